@@ -1,0 +1,270 @@
+//! The async client.
+
+use hrl_proto::v1 as pb;
+use hrl_proto::v1::environment_service_client::EnvironmentServiceClient;
+use tonic::transport::{Channel, Endpoint};
+use tonic_health::pb::health_check_response::ServingStatus;
+use tonic_health::pb::health_client::HealthClient;
+
+use crate::error::{ClientError, error_chain};
+
+/// Largest message the client sends or accepts. Step responses with raw state for big
+/// batches run to megabytes; the server enforces its own (configurable) limit.
+pub const MAX_MESSAGE_BYTES: usize = 256 * 1024 * 1024;
+
+/// The gRPC service name the health service reports for environments.
+pub const ENVIRONMENT_SERVICE: &str = "hrl.v1.EnvironmentService";
+
+/// An async connection to one hrl-server. Cheap to clone; clones share the connection and may
+/// be used concurrently.
+#[derive(Debug, Clone)]
+pub struct Client {
+    url: String,
+    envs: EnvironmentServiceClient<Channel>,
+    health: HealthClient<Channel>,
+}
+
+/// Adds `http://` when the URL has no scheme, so `127.0.0.1:50051` works too.
+fn normalise_url(url: &str) -> String {
+    if url.contains("://") {
+        url.to_owned()
+    } else {
+        format!("http://{url}")
+    }
+}
+
+impl Client {
+    /// Connects to `url` (e.g. `http://127.0.0.1:50051`) and fails fast with a clear error when
+    /// nothing listens there.
+    pub async fn connect(url: &str) -> Result<Self, ClientError> {
+        let url = normalise_url(url);
+        let endpoint = Endpoint::from_shared(url.clone()).map_err(|e| ClientError::InvalidUrl {
+            url: url.clone(),
+            message: error_chain(&e),
+        })?;
+        let channel = endpoint
+            .connect_timeout(std::time::Duration::from_secs(10))
+            .connect()
+            .await
+            .map_err(|e| ClientError::Connect {
+                url: url.clone(),
+                message: error_chain(&e),
+            })?;
+        Ok(Self::from_channel(url, channel))
+    }
+
+    /// Wraps an existing channel (for callers that configure TLS, timeouts, etc. themselves).
+    pub fn from_channel(url: String, channel: Channel) -> Self {
+        let envs = EnvironmentServiceClient::new(channel.clone())
+            .max_decoding_message_size(MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES);
+        let health = HealthClient::new(channel);
+        Self { url, envs, health }
+    }
+
+    /// The URL this client connected to.
+    pub fn url(&self) -> &str {
+        &self.url
+    }
+
+    /// The raw generated stub, for calls this wrapper does not cover.
+    pub fn environments_stub(&self) -> EnvironmentServiceClient<Channel> {
+        self.envs.clone()
+    }
+
+    /// grpc.health.v1 Check for `service` ("" is the whole server).
+    pub async fn health(&self, service: &str) -> Result<ServingStatus, ClientError> {
+        let resp = self
+            .health
+            .clone()
+            .check(tonic_health::pb::HealthCheckRequest {
+                service: service.to_owned(),
+            })
+            .await?
+            .into_inner();
+        Ok(ServingStatus::try_from(resp.status).unwrap_or(ServingStatus::Unknown))
+    }
+
+    /// Creates an environment; the server resets it with its seed.
+    pub async fn create_environment(
+        &self,
+        request: pb::CreateEnvironmentRequest,
+    ) -> Result<pb::Environment, ClientError> {
+        Ok(self
+            .envs
+            .clone()
+            .create_environment(request)
+            .await?
+            .into_inner())
+    }
+
+    /// Resets `id`: seeded random reset when `qpos` and `qvel` are both empty, otherwise to
+    /// exactly that state (lengths nq and nv).
+    pub async fn reset_environment(
+        &self,
+        id: &str,
+        qpos: Vec<f64>,
+        qvel: Vec<f64>,
+    ) -> Result<pb::EnvironmentState, ClientError> {
+        let request = pb::ResetEnvironmentRequest {
+            id: id.to_owned(),
+            qpos,
+            qvel,
+        };
+        Ok(self
+            .envs
+            .clone()
+            .reset_environment(request)
+            .await?
+            .into_inner())
+    }
+
+    /// Applies `actions` in order, one environment step each.
+    pub async fn step_environment(
+        &self,
+        request: pb::StepEnvironmentRequest,
+    ) -> Result<pb::StepEnvironmentResponse, ClientError> {
+        Ok(self
+            .envs
+            .clone()
+            .step_environment(request)
+            .await?
+            .into_inner())
+    }
+
+    /// Convenience form of [`Client::step_environment`] taking plain action vectors.
+    pub async fn step(
+        &self,
+        id: &str,
+        actions: Vec<Vec<f64>>,
+        include_raw: bool,
+        last_only: bool,
+    ) -> Result<pb::StepEnvironmentResponse, ClientError> {
+        self.step_environment(step_request(id, actions, include_raw, last_only))
+            .await
+    }
+
+    /// The current observation and raw state of `id`, without stepping.
+    pub async fn get_environment_state(
+        &self,
+        id: &str,
+    ) -> Result<pb::EnvironmentState, ClientError> {
+        let request = pb::GetEnvironmentStateRequest { id: id.to_owned() };
+        Ok(self
+            .envs
+            .clone()
+            .get_environment_state(request)
+            .await?
+            .into_inner())
+    }
+
+    /// All live environments.
+    pub async fn list_environments(&self) -> Result<Vec<pb::Environment>, ClientError> {
+        Ok(self
+            .envs
+            .clone()
+            .list_environments(pb::ListEnvironmentsRequest {})
+            .await?
+            .into_inner()
+            .environments)
+    }
+
+    /// Deletes `id` and stops its worker thread.
+    pub async fn delete_environment(&self, id: &str) -> Result<(), ClientError> {
+        let request = pb::DeleteEnvironmentRequest { id: id.to_owned() };
+        self.envs.clone().delete_environment(request).await?;
+        Ok(())
+    }
+
+    /// The built-in arenas with their maze maps.
+    pub async fn list_arenas(&self) -> Result<Vec<pb::BuiltinArena>, ClientError> {
+        Ok(self
+            .envs
+            .clone()
+            .list_arenas(pb::ListArenasRequest {})
+            .await?
+            .into_inner()
+            .arenas)
+    }
+}
+
+/// A step request from plain action vectors.
+pub fn step_request(
+    id: &str,
+    actions: Vec<Vec<f64>>,
+    include_raw: bool,
+    last_only: bool,
+) -> pb::StepEnvironmentRequest {
+    pb::StepEnvironmentRequest {
+        id: id.to_owned(),
+        actions: actions
+            .into_iter()
+            .map(|values| pb::Action { values })
+            .collect(),
+        include_raw,
+        last_only,
+    }
+}
+
+/// An arena spec naming a built-in arena ("free", "cross", ...).
+pub fn builtin_arena(name: &str) -> pb::ArenaSpec {
+    pb::ArenaSpec {
+        kind: Some(pb::arena_spec::Kind::Builtin(name.to_owned())),
+    }
+}
+
+/// An arena spec from maze-map rows (`scale` and `wall_height` 0 mean the server defaults).
+pub fn maze_arena(rows: Vec<String>, scale: f64, wall_height: f64) -> pb::ArenaSpec {
+    pb::ArenaSpec {
+        kind: Some(pb::arena_spec::Kind::Maze(pb::MazeMap {
+            rows,
+            scale,
+            wall_height,
+        })),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn urls_without_scheme_get_http() {
+        assert_eq!(normalise_url("127.0.0.1:1"), "http://127.0.0.1:1");
+        assert_eq!(normalise_url("https://h:1"), "https://h:1");
+    }
+
+    #[test]
+    fn step_request_keeps_order() {
+        let r = step_request("e", vec![vec![1.0], vec![2.0]], true, false);
+        assert_eq!(r.actions.len(), 2);
+        assert_eq!(r.actions[1].values, vec![2.0]);
+        assert!(r.include_raw && !r.last_only);
+    }
+
+    #[tokio::test]
+    async fn connect_to_nothing_is_a_clear_error() {
+        // Bind then drop to get a port nobody listens on.
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .map(|a| a.port())
+            .unwrap_or(1);
+        let err = Client::connect(&format!("http://127.0.0.1:{port}"))
+            .await
+            .err();
+        let msg = err.map(|e| e.to_string()).unwrap_or_default();
+        assert!(
+            msg.starts_with("cannot connect to http://127.0.0.1:"),
+            "{msg}"
+        );
+    }
+
+    #[tokio::test]
+    async fn bad_url_is_invalid_url() {
+        let err = Client::connect("http://exa mple:1").await.err();
+        assert!(
+            matches!(err, Some(ClientError::InvalidUrl { .. })),
+            "{err:?}"
+        );
+    }
+}

@@ -1,0 +1,36 @@
+//! Typed clients for hrl-server.
+//!
+//! - [`Client`]: async (tokio), one method per `hrl.v1.EnvironmentService` RPC plus
+//!   [`Client::health`].
+//! - [`BlockingClient`]: the same methods, blocking, for scripts.
+//! - [`ClientError`]: every failure; server errors keep their gRPC code and message.
+//!
+//! ```no_run
+//! # fn main() -> Result<(), hrl_client::ClientError> {
+//! use hrl_client::{BlockingClient, builtin_arena, proto};
+//! let client = BlockingClient::connect("http://127.0.0.1:50051")?;
+//! let env = client.create_environment(proto::CreateEnvironmentRequest {
+//!     arena: Some(builtin_arena("cross")),
+//!     gear: 150,
+//!     seed: 1,
+//!     contact_forces: false,
+//! })?;
+//! let out = client.step(&env.id, vec![vec![0.0; 8]; 100], false, true)?;
+//! println!("steps {}", out.steps);
+//! # Ok(()) }
+//! ```
+
+mod blocking;
+mod client;
+mod error;
+pub mod json;
+
+pub use blocking::BlockingClient;
+pub use client::{
+    Client, ENVIRONMENT_SERVICE, MAX_MESSAGE_BYTES, builtin_arena, maze_arena, step_request,
+};
+pub use error::{ClientError, code_name};
+/// The generated `hrl.v1` messages, re-exported so callers need no direct hrl-proto dependency.
+pub use hrl_proto::v1 as proto;
+/// The grpc.health.v1 serving status returned by [`Client::health`].
+pub use tonic_health::pb::health_check_response::ServingStatus;

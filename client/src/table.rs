@@ -1,0 +1,91 @@
+//! A minimal plain-text table for the CLI's human-readable output.
+
+/// Column alignment.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Align {
+    Left,
+    Right,
+}
+
+/// Rows of cells under a header, padded to the widest cell of each column.
+#[derive(Debug)]
+pub struct Table {
+    header: Vec<String>,
+    align: Vec<Align>,
+    rows: Vec<Vec<String>>,
+}
+
+impl Table {
+    /// A table with these column headers and alignments (`align` shorter than `header` means
+    /// the rest are left-aligned).
+    pub fn new(header: &[&str], align: &[Align]) -> Self {
+        let align = (0..header.len())
+            .map(|i| align.get(i).copied().unwrap_or(Align::Left))
+            .collect();
+        Self {
+            header: header.iter().map(|s| (*s).to_owned()).collect(),
+            align,
+            rows: Vec::new(),
+        }
+    }
+
+    /// Appends one row; missing cells print empty, extra cells are dropped.
+    pub fn row(&mut self, cells: Vec<String>) {
+        self.rows.push(cells);
+    }
+
+    /// The table as text, one line per row, each ending with a newline.
+    pub fn render(&self) -> String {
+        let n = self.header.len();
+        let mut width: Vec<usize> = self.header.iter().map(|h| h.chars().count()).collect();
+        for r in &self.rows {
+            for (i, c) in r.iter().take(n).enumerate() {
+                width[i] = width[i].max(c.chars().count());
+            }
+        }
+        let mut out = String::new();
+        let mut line = |cells: &[String]| {
+            let mut s = String::new();
+            for (i, w) in width.iter().enumerate() {
+                let cell = cells.get(i).map(String::as_str).unwrap_or("");
+                let pad = w.saturating_sub(cell.chars().count());
+                if i > 0 {
+                    s.push_str("  ");
+                }
+                match self.align[i] {
+                    Align::Left => {
+                        s.push_str(cell);
+                        // No trailing spaces after the last column.
+                        if i + 1 < n {
+                            s.extend(std::iter::repeat_n(' ', pad));
+                        }
+                    }
+                    Align::Right => {
+                        s.extend(std::iter::repeat_n(' ', pad));
+                        s.push_str(cell);
+                    }
+                }
+            }
+            out.push_str(s.trim_end());
+            out.push('\n');
+        };
+        line(&self.header);
+        for r in &self.rows {
+            line(r);
+        }
+        out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn pads_columns() {
+        let mut t = Table::new(&["ID", "N"], &[Align::Left, Align::Right]);
+        t.row(vec!["abc".into(), "1".into()]);
+        t.row(vec!["d".into(), "100".into()]);
+        assert_eq!(t.render(), "ID     N\nabc    1\nd    100\n");
+    }
+}

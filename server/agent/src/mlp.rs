@@ -1,0 +1,293 @@
+//! Multi-layer perceptrons with a hand-written backward pass.
+//!
+//! One [`Mlp`] holds `groups` independent networks of the same shape as stacked weights
+//! `(groups, in, out)`, so TD3's twin critics run as one batched matmul per layer. Weights are
+//! stored `(in, out)` — the transpose of PyTorch's `Linear.weight` — so a layer is `x @ W + b`.
+//! Nothing here records an autograd graph: [`Mlp::forward`] keeps the activations the backward
+//! pass needs and [`Mlp::backward`] applies the chain rule layer by layer.
+
+use candle_core::Tensor;
+use rand::Rng;
+
+use crate::error::Result;
+use crate::tensor::{from_vec, read, write};
+
+/// What follows the last linear layer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum Head {
+    /// Nothing (Q networks).
+    Identity,
+    /// `scale * tanh(z)` (the policy, scaled to the action bound).
+    Tanh {
+        /// The action bound.
+        scale: f32,
+    },
+}
+
+/// Which of the stacked networks a pass uses.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum Groups {
+    /// Every network, batched.
+    All,
+    /// One network (TD3's policy loss uses the first critic only).
+    One(usize),
+}
+
+/// Stacked MLPs with ReLU hidden layers.
+#[derive(Debug)]
+pub(crate) struct Mlp {
+    groups: usize,
+    /// Layer widths: `[input, hidden..., output]`.
+    sizes: Vec<usize>,
+    /// Layer `l`: `(groups, sizes[l], sizes[l + 1])`.
+    pub(crate) weights: Vec<Tensor>,
+    /// Layer `l`: `(groups, sizes[l + 1])`.
+    pub(crate) biases: Vec<Tensor>,
+    head: Head,
+}
+
+/// The activations of one forward pass, kept for [`Mlp::backward`].
+pub(crate) struct Trace {
+    /// The shared input `(batch, in)`.
+    x: Tensor,
+    /// Post-ReLU output of each hidden layer, `(gc, batch, width)`.
+    hidden: Vec<Tensor>,
+    /// `tanh(z)` of a [`Head::Tanh`] network, `(gc, batch, out)`.
+    tanh: Option<Tensor>,
+    /// The network output `(gc, batch, out)` (scaled for [`Head::Tanh`]).
+    pub(crate) out: Tensor,
+    batch: usize,
+    g0: usize,
+    gc: usize,
+}
+
+/// Parameter gradients, in layer order.
+pub(crate) struct Grads {
+    /// Layer `l`: `(gc, in, out)`.
+    pub(crate) weights: Vec<Tensor>,
+    /// Layer `l`: `gc * out` values.
+    pub(crate) biases: Vec<Vec<f32>>,
+}
+
+impl Mlp {
+    /// PyTorch `nn.Linear` initialisation: weights and biases uniform in ±1/sqrt(fan_in),
+    /// drawn network by network, layer by layer, weights (row-major `(in, out)`) before biases.
+    pub(crate) fn new(groups: usize, sizes: &[usize], head: Head, rng: &mut impl Rng) -> Result<Self> {
+        let layers = sizes.len() - 1;
+        let mut w: Vec<Vec<f32>> = (0..layers).map(|l| vec![0.0; groups * sizes[l] * sizes[l + 1]]).collect();
+        let mut b: Vec<Vec<f32>> = (0..layers).map(|l| vec![0.0; groups * sizes[l + 1]]).collect();
+        for g in 0..groups {
+            for l in 0..layers {
+                let (fan_in, fan_out) = (sizes[l], sizes[l + 1]);
+                let bound = (1.0 / (fan_in as f64).sqrt()) as f32;
+                for v in &mut w[l][g * fan_in * fan_out..(g + 1) * fan_in * fan_out] {
+                    *v = rng.random_range(-bound..bound);
+                }
+                for v in &mut b[l][g * fan_out..(g + 1) * fan_out] {
+                    *v = rng.random_range(-bound..bound);
+                }
+            }
+        }
+        let weights = w
+            .into_iter()
+            .enumerate()
+            .map(|(l, v)| from_vec(v, &[groups, sizes[l], sizes[l + 1]]))
+            .collect::<Result<_>>()?;
+        let biases = b
+            .into_iter()
+            .enumerate()
+            .map(|(l, v)| from_vec(v, &[groups, sizes[l + 1]]))
+            .collect::<Result<_>>()?;
+        Ok(Self {
+            groups,
+            sizes: sizes.to_vec(),
+            weights,
+            biases,
+            head,
+        })
+    }
+
+    /// An independent copy (new storage), as `copy.deepcopy` makes TD3's target networks.
+    pub(crate) fn deep_copy(&self) -> Result<Self> {
+        Ok(Self {
+            groups: self.groups,
+            sizes: self.sizes.clone(),
+            weights: self.weights.iter().map(Tensor::copy).collect::<candle_core::Result<_>>()?,
+            biases: self.biases.iter().map(Tensor::copy).collect::<candle_core::Result<_>>()?,
+            head: self.head,
+        })
+    }
+
+    /// Number of linear layers.
+    pub(crate) fn layers(&self) -> usize {
+        self.sizes.len() - 1
+    }
+
+    /// Width of the output layer.
+    pub(crate) fn out_dim(&self) -> usize {
+        self.sizes[self.sizes.len() - 1]
+    }
+
+    /// Every parameter tensor with its name: `{prefix}.{layer}.weight` and `.bias`.
+    pub(crate) fn named(&self, prefix: &str) -> Vec<(String, &Tensor)> {
+        let mut out = Vec::with_capacity(2 * self.layers());
+        for l in 0..self.layers() {
+            out.push((format!("{prefix}.{l}.weight"), &self.weights[l]));
+            out.push((format!("{prefix}.{l}.bias"), &self.biases[l]));
+        }
+        out
+    }
+
+    fn range(&self, groups: Groups) -> (usize, usize) {
+        match groups {
+            Groups::All => (0, self.groups),
+            Groups::One(g) => (g, 1),
+        }
+    }
+
+    fn weight(&self, l: usize, g0: usize, gc: usize) -> Result<Tensor> {
+        if gc == self.groups {
+            Ok(self.weights[l].clone())
+        } else {
+            Ok(self.weights[l].narrow(0, g0, gc)?)
+        }
+    }
+
+    /// Forward pass of the selected networks on a shared input `x` of shape `(batch, in)`.
+    pub(crate) fn forward(&self, x: &Tensor, groups: Groups) -> Result<Trace> {
+        let (batch, inp) = x.dims2()?;
+        let (g0, gc) = self.range(groups);
+        let layers = self.layers();
+        let mut hidden: Vec<Tensor> = Vec::with_capacity(layers - 1);
+        let mut tanh = None;
+        let mut out = None;
+        for l in 0..layers {
+            let lhs = match hidden.last() {
+                None => x.unsqueeze(0)?.broadcast_as((gc, batch, inp))?,
+                Some(h) => h.clone(),
+            };
+            let z = lhs.matmul(&self.weight(l, g0, gc)?)?;
+            let n = self.sizes[l + 1];
+            let last = l + 1 == layers;
+            read(&self.biases[l], |bias| {
+                let bias = &bias[g0 * n..(g0 + gc) * n];
+                write(&z, |z| {
+                    for (zg, bg) in z.chunks_exact_mut(batch * n).zip(bias.chunks_exact(n)) {
+                        for row in zg.chunks_exact_mut(n) {
+                            if !last {
+                                for (v, &b) in row.iter_mut().zip(bg) {
+                                    *v = (*v + b).max(0.0);
+                                }
+                            } else if let Head::Tanh { .. } = self.head {
+                                for (v, &b) in row.iter_mut().zip(bg) {
+                                    *v = (*v + b).tanh();
+                                }
+                            } else {
+                                for (v, &b) in row.iter_mut().zip(bg) {
+                                    *v += b;
+                                }
+                            }
+                        }
+                    }
+                })
+            })??;
+            if !last {
+                hidden.push(z);
+            } else if let Head::Tanh { scale } = self.head {
+                let scaled = read(&z, |t| t.iter().map(|&t| scale * t).collect::<Vec<f32>>())?;
+                out = Some(from_vec(scaled, &[gc, batch, n])?);
+                tanh = Some(z);
+            } else {
+                out = Some(z);
+            }
+        }
+        let out = out.ok_or_else(|| candle_core::Error::Msg("network without layers".into()))?;
+        Ok(Trace {
+            x: x.clone(),
+            hidden,
+            tanh,
+            out,
+            batch,
+            g0,
+            gc,
+        })
+    }
+
+    /// Backward pass from `d_out`, the loss gradient w.r.t. the output `(gc, batch, out)`.
+    ///
+    /// With `param_grads` it returns the parameter gradients; with `input_cols = Some((start,
+    /// len))` it also returns the gradient w.r.t. those input columns, `(gc, batch, len)`.
+    pub(crate) fn backward(
+        &self,
+        trace: &Trace,
+        d_out: Vec<f32>,
+        param_grads: bool,
+        input_cols: Option<(usize, usize)>,
+    ) -> Result<(Option<Grads>, Option<Tensor>)> {
+        let (batch, g0, gc) = (trace.batch, trace.g0, trace.gc);
+        let layers = self.layers();
+        let n_out = self.out_dim();
+        let mut d_out = d_out;
+        if let (Head::Tanh { scale }, Some(t)) = (self.head, &trace.tanh) {
+            // out = scale * t, t = tanh(z): dz = (d * scale) * (1 - t^2), PyTorch's order.
+            read(t, |t| {
+                for (d, &t) in d_out.iter_mut().zip(t) {
+                    *d = (*d * scale) * (1.0 - t * t);
+                }
+            })?;
+        }
+        let mut d = from_vec(d_out, &[gc, batch, n_out])?;
+        let mut w_grads = Vec::with_capacity(layers);
+        let mut b_grads = Vec::with_capacity(layers);
+        let mut d_input = None;
+        for l in (0..layers).rev() {
+            let n = self.sizes[l + 1];
+            let w = self.weight(l, g0, gc)?;
+            if param_grads {
+                let lhs_t = if l == 0 {
+                    let inp = self.sizes[0];
+                    trace.x.unsqueeze(0)?.broadcast_as((gc, batch, inp))?.transpose(1, 2)?
+                } else {
+                    trace.hidden[l - 1].transpose(1, 2)?
+                };
+                w_grads.push(lhs_t.matmul(&d)?);
+                b_grads.push(read(&d, |d| {
+                    let mut sums = vec![0.0_f32; gc * n];
+                    for (dg, sg) in d.chunks_exact(batch * n).zip(sums.chunks_exact_mut(n)) {
+                        for row in dg.chunks_exact(n) {
+                            for (s, &v) in sg.iter_mut().zip(row) {
+                                *s += v;
+                            }
+                        }
+                    }
+                    sums
+                })?);
+            }
+            if l > 0 {
+                let d_prev = d.matmul(&w.transpose(1, 2)?)?;
+                // ReLU backward on the layer's output: the gradient passes where h > 0.
+                read(&trace.hidden[l - 1], |h| {
+                    write(&d_prev, |dp| {
+                        for (dp, &h) in dp.iter_mut().zip(h) {
+                            if h <= 0.0 {
+                                *dp = 0.0;
+                            }
+                        }
+                    })
+                })??;
+                d = d_prev;
+            } else if let Some((start, len)) = input_cols {
+                d_input = Some(d.matmul(&w.narrow(1, start, len)?.transpose(1, 2)?)?);
+            }
+        }
+        let grads = param_grads.then(|| {
+            w_grads.reverse();
+            b_grads.reverse();
+            Grads {
+                weights: w_grads,
+                biases: b_grads,
+            }
+        });
+        Ok((grads, d_input))
+    }
+}

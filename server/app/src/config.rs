@@ -1,0 +1,283 @@
+//! Server configuration, layered (later layers win):
+//!
+//! 1. the embedded default, `configs/server.json` (equal to [`ServerConfig::default`]);
+//! 2. `--config FILE` (JSON; any subset of the keys);
+//! 3. environment variables `HRL__SECTION__KEY`, e.g. `HRL__SERVER__LISTEN=0.0.0.0:50051`,
+//!    `HRL__LIMITS__MAX_ENVIRONMENTS=8`, `HRL__TELEMETRY__FORMAT=json`;
+//! 4. command-line flags `--listen` and `--data-dir`.
+//!
+//! Unknown keys are errors, so a typo does not silently fall back to a default.
+
+use std::path::{Path, PathBuf};
+
+use figment::Figment;
+use figment::providers::{Env, Format as _, Json, Serialized};
+use serde::{Deserialize, Serialize};
+
+use crate::error::ServerError;
+
+/// The embedded default configuration (the file is the documentation users copy from).
+pub const DEFAULT_CONFIG_JSON: &str = include_str!("../../../configs/server.json");
+
+/// Prefix of configuration environment variables (`HRL__SECTION__KEY`).
+pub const ENV_PREFIX: &str = "HRL__";
+
+/// Everything the server reads at start-up.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServerConfig {
+    /// Network and storage.
+    pub server: ServerSection,
+    /// Caps on what one client can ask for.
+    pub limits: Limits,
+    /// Logging.
+    pub telemetry: TelemetryConfig,
+}
+
+/// Network and storage settings.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ServerSection {
+    /// Address to listen on, `HOST:PORT` (port 0 picks a free port; the chosen address is
+    /// printed as `hrl-server listening on HOST:PORT`).
+    pub listen: String,
+    /// Directory for everything the server persists (created at start-up if missing).
+    pub data_dir: PathBuf,
+    /// Largest gRPC message the server accepts or sends, in bytes (requests and responses).
+    pub max_message_bytes: usize,
+    /// After SIGTERM/SIGINT, seconds to let in-flight calls finish before stopping anyway.
+    pub shutdown_grace_secs: u64,
+}
+
+impl Default for ServerSection {
+    fn default() -> Self {
+        Self {
+            listen: "127.0.0.1:50051".to_owned(),
+            data_dir: PathBuf::from("./data"),
+            max_message_bytes: 16 * 1024 * 1024,
+            shutdown_grace_secs: 10,
+        }
+    }
+}
+
+/// Caps on requests. Hitting one is an error that names the key, never a crash.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Limits {
+    /// Most live environments (each holds one OS thread and one MuJoCo model).
+    pub max_environments: usize,
+    /// Most actions in one StepEnvironment call.
+    pub max_actions_per_step: usize,
+    /// Most cells (rows × columns) of a user maze map (hrl-sim caps it at 64 × 64 as well).
+    pub max_maze_cells: usize,
+    /// Most wall boxes in a user wall list.
+    pub max_walls: usize,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            max_environments: 64,
+            max_actions_per_step: 10_000,
+            max_maze_cells: hrl_sim::MAX_MAZE_CELLS,
+            max_walls: 1024,
+        }
+    }
+}
+
+/// Log output format.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum LogFormat {
+    /// Human-readable lines.
+    #[default]
+    Text,
+    /// One JSON object per line (for log collectors).
+    Json,
+}
+
+/// Logging settings. Logs go to stderr.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TelemetryConfig {
+    /// `text` or `json`.
+    pub format: LogFormat,
+    /// tracing-subscriber `EnvFilter` directives, e.g. `info` or `info,hrl_server=debug`;
+    /// `RUST_LOG`, when set, takes precedence.
+    pub filter: String,
+}
+
+impl Default for TelemetryConfig {
+    fn default() -> Self {
+        Self {
+            format: LogFormat::Text,
+            filter: "info".to_owned(),
+        }
+    }
+}
+
+/// Values given on the command line; `None` keeps the configured value.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct CliOverrides {
+    /// `--listen HOST:PORT`.
+    pub listen: Option<String>,
+    /// `--data-dir DIR`.
+    pub data_dir: Option<PathBuf>,
+}
+
+impl ServerConfig {
+    /// Builds the configuration from every layer (see the module docs), reading environment
+    /// variables from the process environment.
+    pub fn load(file: Option<&Path>, cli: &CliOverrides) -> Result<Self, ServerError> {
+        Self::figment(file, cli)?
+            .extract::<Self>()
+            .map_err(|e| ServerError::Config(figment_error(&e)))
+            .and_then(|c| c.validate().map(|()| c))
+    }
+
+    fn figment(file: Option<&Path>, cli: &CliOverrides) -> Result<Figment, ServerError> {
+        let mut fig = Figment::from(Json::string(DEFAULT_CONFIG_JSON));
+        if let Some(path) = file {
+            // figment silently skips a missing file; a mistyped --config must be an error.
+            if !path.is_file() {
+                return Err(ServerError::Config(format!(
+                    "--config {}: no such file",
+                    path.display()
+                )));
+            }
+            fig = fig.merge(Json::file_exact(path));
+        }
+        fig = fig.merge(Env::prefixed(ENV_PREFIX).split("__"));
+        if let Some(listen) = &cli.listen {
+            fig = fig.merge(Serialized::default("server.listen", listen));
+        }
+        if let Some(dir) = &cli.data_dir {
+            fig = fig.merge(Serialized::default("server.data_dir", dir));
+        }
+        Ok(fig)
+    }
+
+    /// Checks values serde cannot (e.g. that limits are positive).
+    pub fn validate(&self) -> Result<(), ServerError> {
+        let positive = [
+            ("limits.max_environments", self.limits.max_environments),
+            (
+                "limits.max_actions_per_step",
+                self.limits.max_actions_per_step,
+            ),
+            ("limits.max_maze_cells", self.limits.max_maze_cells),
+            ("server.max_message_bytes", self.server.max_message_bytes),
+        ];
+        for (key, v) in positive {
+            if v == 0 {
+                return Err(ServerError::Config(format!("{key} must be at least 1")));
+            }
+        }
+        if self.server.listen.trim().is_empty() {
+            return Err(ServerError::Config(
+                "server.listen must be HOST:PORT, e.g. 127.0.0.1:50051".to_owned(),
+            ));
+        }
+        if self.server.data_dir.as_os_str().is_empty() {
+            return Err(ServerError::Config(
+                "server.data_dir must be a directory path".to_owned(),
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// One line per figment error, each with the key and where its value came from.
+fn figment_error(e: &figment::Error) -> String {
+    e.clone()
+        .into_iter()
+        .map(|e| e.to_string())
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn from_json(defaults_then: &str) -> Result<ServerConfig, String> {
+        Figment::from(Json::string(DEFAULT_CONFIG_JSON))
+            .merge(Json::string(defaults_then))
+            .extract::<ServerConfig>()
+            .map_err(|e| figment_error(&e))
+    }
+
+    #[test]
+    fn embedded_default_equals_default() {
+        let parsed: ServerConfig = serde_json::from_str(DEFAULT_CONFIG_JSON).unwrap_or_else(|e| {
+            panic!("configs/server.json does not parse: {e}");
+        });
+        assert_eq!(parsed, ServerConfig::default());
+        assert_eq!(parsed.server.listen, "127.0.0.1:50051");
+    }
+
+    #[test]
+    fn embedded_default_names_every_key() {
+        // Every field appears in the file, so it documents the full set of keys.
+        let file: serde_json::Value = serde_json::from_str(DEFAULT_CONFIG_JSON).unwrap_or_default();
+        let full = serde_json::to_value(ServerConfig::default()).unwrap_or_default();
+        assert_eq!(file, full);
+    }
+
+    #[test]
+    fn file_layer_overrides_and_rejects_unknown_keys() {
+        let c = from_json(r#"{"limits": {"max_environments": 3}}"#);
+        assert_eq!(c.map(|c| c.limits.max_environments), Ok(3));
+        let err = from_json(r#"{"limits": {"max_envs": 3}}"#)
+            .err()
+            .unwrap_or_default();
+        assert!(err.contains("max_envs"), "{err}");
+    }
+
+    #[test]
+    #[allow(clippy::result_large_err)] // figment's Jail API returns figment::Error.
+    fn env_and_cli_layers() {
+        figment::Jail::expect_with(|jail| {
+            jail.set_env("HRL__LIMITS__MAX_ENVIRONMENTS", "5");
+            jail.set_env("HRL__SERVER__LISTEN", "0.0.0.0:7000");
+            jail.set_env("HRL__TELEMETRY__FORMAT", "json");
+            let c =
+                ServerConfig::load(None, &CliOverrides::default()).map_err(|e| e.to_string())?;
+            assert_eq!(c.limits.max_environments, 5);
+            assert_eq!(c.server.listen, "0.0.0.0:7000");
+            assert_eq!(c.telemetry.format, LogFormat::Json);
+            // The CLI beats the environment.
+            let cli = CliOverrides {
+                listen: Some("127.0.0.1:0".into()),
+                data_dir: Some("/tmp/x".into()),
+            };
+            let c = ServerConfig::load(None, &cli).map_err(|e| e.to_string())?;
+            assert_eq!(c.server.listen, "127.0.0.1:0");
+            assert_eq!(c.server.data_dir, PathBuf::from("/tmp/x"));
+            // A config file sits between the default and the environment.
+            jail.create_file(
+                "c.json",
+                r#"{"limits": {"max_environments": 9, "max_walls": 7}}"#,
+            )?;
+            let c = ServerConfig::load(Some(Path::new("c.json")), &CliOverrides::default())
+                .map_err(|e| e.to_string())?;
+            assert_eq!(c.limits.max_environments, 5);
+            assert_eq!(c.limits.max_walls, 7);
+            Ok(())
+        });
+    }
+
+    #[test]
+    fn missing_file_and_zero_limit_are_errors() {
+        let e = ServerConfig::load(
+            Some(Path::new("/nonexistent/hrl.json")),
+            &CliOverrides::default(),
+        );
+        assert!(matches!(e, Err(ServerError::Config(m)) if m.contains("/nonexistent/hrl.json")));
+        let mut c = ServerConfig::default();
+        c.limits.max_actions_per_step = 0;
+        assert!(
+            matches!(c.validate(), Err(ServerError::Config(m)) if m.contains("limits.max_actions_per_step"))
+        );
+    }
+}

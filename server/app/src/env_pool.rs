@@ -1,0 +1,554 @@
+//! Live environments, each on its own OS thread.
+//!
+//! A worker thread owns one [`AntEnv`] and serves [`Command`]s from a channel in order, so
+//! physics never runs on the tokio runtime and calls on one environment are serialised without
+//! locks. Handlers send a command and await a tokio oneshot reply.
+
+use std::collections::HashMap;
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::mpsc;
+use std::sync::{Arc, Mutex, PoisonError, RwLock};
+use std::thread::JoinHandle;
+
+use hrl_sim::{ACTION_DIM, AntEnv, EnvConfig, Observation, SimError, StateLayout};
+use tokio::sync::oneshot;
+
+use crate::error::ServerError;
+
+/// One validated control vector.
+pub type Action = [f64; ACTION_DIM];
+
+/// What to build: a validated sim config plus the arena's display name.
+#[derive(Debug, Clone)]
+pub struct EnvSpec {
+    /// The simulation config.
+    pub config: EnvConfig,
+    /// The built-in name, or `custom-maze` / `custom-walls`.
+    pub arena_name: String,
+}
+
+/// The fixed description of a live environment.
+#[derive(Debug, Clone)]
+pub struct EnvInfo {
+    /// Server-assigned id.
+    pub id: String,
+    /// Built-in arena name, or `custom-maze` / `custom-walls`.
+    pub arena_name: String,
+    /// Motor gear (150 or 30).
+    pub gear: u32,
+    /// Reset-noise seed.
+    pub seed: u64,
+    /// Whether s^l carries contact forces.
+    pub contact_forces: bool,
+    /// Names of the s^l, s^m, s^h dimensions.
+    pub layout: StateLayout,
+    /// Arena reset position (x, y).
+    pub start: [f64; 2],
+    /// Creation order, for stable listings.
+    sequence: u64,
+}
+
+/// A live environment's description with its current counters.
+#[derive(Debug, Clone)]
+pub struct EnvSummary {
+    /// The fixed description.
+    pub info: Arc<EnvInfo>,
+    /// Environment steps since creation.
+    pub steps: u64,
+    /// Falls since creation.
+    pub falls: u64,
+}
+
+/// Current state of an environment (after a reset or on request).
+#[derive(Debug, Clone)]
+pub struct EnvSnapshot {
+    /// Environment id.
+    pub id: String,
+    /// s^l, s^m, s^h.
+    pub observation: Observation,
+    /// MuJoCo qpos.
+    pub qpos: Vec<f64>,
+    /// MuJoCo qvel.
+    pub qvel: Vec<f64>,
+    /// Counters after the call.
+    pub counters: Counters,
+}
+
+/// Step and fall counts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Counters {
+    /// Steps since creation.
+    pub steps: u64,
+    /// Falls since creation.
+    pub falls: u64,
+    /// Steps since the last reset.
+    pub episode_steps: u64,
+    /// Falls since the last reset.
+    pub episode_falls: u64,
+}
+
+impl Counters {
+    fn of(env: &AntEnv) -> Self {
+        Self {
+            steps: env.total_steps(),
+            falls: env.total_falls(),
+            episode_steps: env.steps(),
+            episode_falls: env.falls(),
+        }
+    }
+}
+
+/// MuJoCo's generalised positions and velocities.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RawState {
+    /// qpos, length nq.
+    pub qpos: Vec<f64>,
+    /// qvel, length nv.
+    pub qvel: Vec<f64>,
+}
+
+/// What one action did.
+#[derive(Debug, Clone)]
+pub struct StepTransition {
+    /// State after the step.
+    pub observation: Observation,
+    /// The ant fell (and was set upright in place).
+    pub fell: bool,
+    /// qpos and qvel after the step, when asked for.
+    pub raw: Option<RawState>,
+}
+
+/// The result of a batch of steps.
+#[derive(Debug, Clone)]
+pub struct StepBatch {
+    /// One per action, or only the last with `last_only`.
+    pub transitions: Vec<StepTransition>,
+    /// Counters after the batch.
+    pub counters: Counters,
+}
+
+/// How to report a batch.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct StepOptions {
+    /// Add qpos/qvel to each reported transition.
+    pub include_raw: bool,
+    /// Report only the last transition.
+    pub last_only: bool,
+}
+
+type Reply<T> = oneshot::Sender<Result<T, SimError>>;
+
+/// Messages to a worker thread.
+enum Command {
+    Reset {
+        state: Option<RawState>,
+        reply: Reply<EnvSnapshot>,
+    },
+    Step {
+        actions: Vec<Action>,
+        options: StepOptions,
+        reply: Reply<StepBatch>,
+    },
+    State {
+        reply: Reply<EnvSnapshot>,
+    },
+    Stop,
+}
+
+/// A handle on one worker thread.
+struct Worker {
+    info: Arc<EnvInfo>,
+    tx: mpsc::Sender<Command>,
+    /// Creation totals, published by the worker after every command so that listing never
+    /// waits behind a long batch.
+    steps: Arc<AtomicU64>,
+    falls: Arc<AtomicU64>,
+    thread: Mutex<Option<JoinHandle<()>>>,
+}
+
+impl Worker {
+    /// Asks the thread to stop after the commands already queued, and hands back its handle.
+    fn stop(&self) -> Option<JoinHandle<()>> {
+        // A send error means the thread is already gone; joining still reaps it.
+        let _ = self.tx.send(Command::Stop);
+        self.thread
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .take()
+    }
+
+    fn summary(&self) -> EnvSummary {
+        EnvSummary {
+            info: Arc::clone(&self.info),
+            steps: self.steps.load(Ordering::Relaxed),
+            falls: self.falls.load(Ordering::Relaxed),
+        }
+    }
+}
+
+/// Joins a worker thread, logging (not propagating) a panic: the env is gone either way.
+fn join_worker(id: &str, handle: JoinHandle<()>) {
+    if handle.join().is_err() {
+        tracing::error!(env = id, "environment worker thread had panicked");
+    }
+}
+
+/// All live environments.
+pub struct EnvPool {
+    workers: RwLock<HashMap<String, Arc<Worker>>>,
+    /// Live plus being-created environments, so that the limit holds under concurrent creates.
+    reserved: AtomicUsize,
+    max_environments: usize,
+    sequence: AtomicU64,
+    shutting_down: AtomicBool,
+}
+
+impl std::fmt::Debug for EnvPool {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("EnvPool")
+            .field("reserved", &self.reserved.load(Ordering::Relaxed))
+            .field("max_environments", &self.max_environments)
+            .finish_non_exhaustive()
+    }
+}
+
+/// Releases a reserved slot unless the environment made it into the pool.
+struct SlotGuard<'a> {
+    reserved: &'a AtomicUsize,
+    armed: bool,
+}
+
+impl Drop for SlotGuard<'_> {
+    fn drop(&mut self) {
+        if self.armed {
+            self.reserved.fetch_sub(1, Ordering::AcqRel);
+        }
+    }
+}
+
+fn new_id() -> String {
+    let u = uuid::Uuid::new_v4().simple().to_string();
+    format!("env-{}", &u[..12])
+}
+
+impl EnvPool {
+    /// An empty pool holding at most `max_environments` environments.
+    pub fn new(max_environments: usize) -> Self {
+        Self {
+            workers: RwLock::new(HashMap::new()),
+            reserved: AtomicUsize::new(0),
+            max_environments,
+            sequence: AtomicU64::new(0),
+            shutting_down: AtomicBool::new(false),
+        }
+    }
+
+    fn reserve(&self) -> Result<SlotGuard<'_>, ServerError> {
+        let max = self.max_environments;
+        self.reserved
+            .fetch_update(Ordering::AcqRel, Ordering::Acquire, |n| {
+                (n < max).then_some(n + 1)
+            })
+            .map_err(|n| ServerError::LimitExceeded {
+                message: format!(
+                    "cannot create another environment: {n} exist or are being created, the limit \
+                     is {max} (limits.max_environments); delete some first"
+                ),
+            })?;
+        Ok(SlotGuard {
+            reserved: &self.reserved,
+            armed: true,
+        })
+    }
+
+    /// Builds the environment on a new worker thread (model compilation runs there too) and
+    /// returns its description once it is ready.
+    pub async fn create(&self, spec: EnvSpec) -> Result<EnvSummary, ServerError> {
+        if self.shutting_down.load(Ordering::Acquire) {
+            return Err(ServerError::ShuttingDown);
+        }
+        let mut slot = self.reserve()?;
+        let id = {
+            let map = self.workers.read().unwrap_or_else(PoisonError::into_inner);
+            let mut id = new_id();
+            while map.contains_key(&id) {
+                id = new_id();
+            }
+            id
+        };
+        let (tx, rx) = mpsc::channel::<Command>();
+        let (ready_tx, ready_rx) = oneshot::channel::<Result<EnvInfo, SimError>>();
+        let steps = Arc::new(AtomicU64::new(0));
+        let falls = Arc::new(AtomicU64::new(0));
+        let sequence = self.sequence.fetch_add(1, Ordering::Relaxed);
+        let thread = {
+            let (id, steps, falls) = (id.clone(), Arc::clone(&steps), Arc::clone(&falls));
+            std::thread::Builder::new()
+                .name(format!("hrl-{id}"))
+                .spawn(move || {
+                    let _span = tracing::info_span!("env_worker", env = %id).entered();
+                    let env = match AntEnv::new(spec.config) {
+                        Ok(env) => env,
+                        Err(e) => {
+                            let _ = ready_tx.send(Err(e));
+                            return;
+                        }
+                    };
+                    let wid = id.clone();
+                    let info = EnvInfo {
+                        id,
+                        arena_name: spec.arena_name,
+                        gear: env.config().gear.value(),
+                        seed: env.config().seed,
+                        contact_forces: env.config().contact_forces,
+                        layout: env.layout().clone(),
+                        start: env.config().arena.start(),
+                        sequence,
+                    };
+                    // The caller gave up (cancelled RPC): nobody will ever talk to this env.
+                    if ready_tx.send(Ok(info)).is_err() {
+                        return;
+                    }
+                    run_worker(env, &wid, &rx, &steps, &falls);
+                })
+                .map_err(|e| ServerError::io("spawning an environment worker thread", e))?
+        };
+        let info = match ready_rx.await {
+            Ok(Ok(info)) => Arc::new(info),
+            Ok(Err(e)) => {
+                join_worker(&id, thread);
+                return Err(ServerError::Sim(e));
+            }
+            Err(_) => {
+                join_worker(&id, thread);
+                return Err(ServerError::WorkerStopped { id });
+            }
+        };
+        let worker = Arc::new(Worker {
+            info: Arc::clone(&info),
+            tx,
+            steps,
+            falls,
+            thread: Mutex::new(Some(thread)),
+        });
+        {
+            let mut map = self.workers.write().unwrap_or_else(PoisonError::into_inner);
+            // Checked under the lock that shutdown() drains with, so no env outlives shutdown.
+            if self.shutting_down.load(Ordering::Acquire) {
+                drop(map);
+                if let Some(h) = worker.stop() {
+                    join_worker(&id, h);
+                }
+                return Err(ServerError::ShuttingDown);
+            }
+            map.insert(id.clone(), Arc::clone(&worker));
+        }
+        slot.armed = false;
+        tracing::info!(env = %id, arena = %info.arena_name, gear = info.gear, seed = info.seed, "environment created");
+        Ok(worker.summary())
+    }
+
+    fn worker(&self, id: &str) -> Result<Arc<Worker>, ServerError> {
+        self.workers
+            .read()
+            .unwrap_or_else(PoisonError::into_inner)
+            .get(id)
+            .cloned()
+            .ok_or_else(|| ServerError::EnvironmentNotFound { id: id.to_owned() })
+    }
+
+    /// The fixed description of `id`.
+    pub fn info(&self, id: &str) -> Result<Arc<EnvInfo>, ServerError> {
+        Ok(Arc::clone(&self.worker(id)?.info))
+    }
+
+    async fn call<T>(
+        &self,
+        id: &str,
+        make: impl FnOnce(Reply<T>) -> Command,
+    ) -> Result<T, ServerError> {
+        let worker = self.worker(id)?;
+        let (tx, rx) = oneshot::channel();
+        let stopped = || ServerError::WorkerStopped { id: id.to_owned() };
+        worker.tx.send(make(tx)).map_err(|_| stopped())?;
+        rx.await.map_err(|_| stopped())?.map_err(ServerError::Sim)
+    }
+
+    /// Seeded random reset (`state` None) or reset to `(qpos, qvel)`.
+    pub async fn reset(
+        &self,
+        id: &str,
+        state: Option<RawState>,
+    ) -> Result<EnvSnapshot, ServerError> {
+        self.call(id, |reply| Command::Reset { state, reply }).await
+    }
+
+    /// Applies `actions` in order (already validated).
+    pub async fn step(
+        &self,
+        id: &str,
+        actions: Vec<Action>,
+        options: StepOptions,
+    ) -> Result<StepBatch, ServerError> {
+        self.call(id, |reply| Command::Step {
+            actions,
+            options,
+            reply,
+        })
+        .await
+    }
+
+    /// The current state of `id`.
+    pub async fn state(&self, id: &str) -> Result<EnvSnapshot, ServerError> {
+        self.call(id, |reply| Command::State { reply }).await
+    }
+
+    /// Every live environment, in creation order.
+    pub fn list(&self) -> Vec<EnvSummary> {
+        let mut out: Vec<EnvSummary> = self
+            .workers
+            .read()
+            .unwrap_or_else(PoisonError::into_inner)
+            .values()
+            .map(|w| w.summary())
+            .collect();
+        out.sort_by_key(|s| s.info.sequence);
+        out
+    }
+
+    /// Removes `id`, lets its queued commands finish, and joins its thread (off the runtime).
+    pub async fn delete(&self, id: &str) -> Result<(), ServerError> {
+        let worker = self
+            .workers
+            .write()
+            .unwrap_or_else(PoisonError::into_inner)
+            .remove(id)
+            .ok_or_else(|| ServerError::EnvironmentNotFound { id: id.to_owned() })?;
+        self.reserved.fetch_sub(1, Ordering::AcqRel);
+        if let Some(handle) = worker.stop() {
+            let id = id.to_owned();
+            tokio::task::spawn_blocking(move || join_worker(&id, handle))
+                .await
+                .map_err(|e| {
+                    ServerError::io("joining a worker thread", std::io::Error::other(e))
+                })?;
+        }
+        tracing::info!(env = id, "environment deleted");
+        Ok(())
+    }
+
+    /// Refuses new environments, stops every worker and joins them. Blocking: call it from a
+    /// plain thread or `spawn_blocking`.
+    pub fn shutdown(&self) {
+        let drained: Vec<Arc<Worker>> = {
+            let mut map = self.workers.write().unwrap_or_else(PoisonError::into_inner);
+            self.shutting_down.store(true, Ordering::Release);
+            map.drain().map(|(_, w)| w).collect()
+        };
+        let n = drained.len();
+        let handles: Vec<_> = drained
+            .iter()
+            .filter_map(|w| w.stop().map(|h| (w.info.id.clone(), h)))
+            .collect();
+        for (id, h) in handles {
+            join_worker(&id, h);
+        }
+        self.reserved.fetch_sub(n, Ordering::AcqRel);
+        if n > 0 {
+            tracing::info!(stopped = n, "environment workers stopped");
+        }
+    }
+}
+
+fn snapshot(env: &AntEnv, observation: Observation, id: &str) -> EnvSnapshot {
+    EnvSnapshot {
+        id: id.to_owned(),
+        observation,
+        qpos: env.qpos().to_vec(),
+        qvel: env.qvel().to_vec(),
+        counters: Counters::of(env),
+    }
+}
+
+/// The worker loop: serve commands until `Stop` or until every sender is gone.
+fn run_worker(
+    mut env: AntEnv,
+    id: &str,
+    rx: &mpsc::Receiver<Command>,
+    steps: &AtomicU64,
+    falls: &AtomicU64,
+) {
+    while let Ok(cmd) = rx.recv() {
+        match cmd {
+            Command::Reset { state, reply } => {
+                let result = match state {
+                    None => Ok(env.reset()),
+                    Some(s) => env.reset_to(&s.qpos, &s.qvel),
+                }
+                .map(|obs| snapshot(&env, obs, id));
+                // The caller may have gone (cancelled RPC); the reset happened regardless.
+                let _ = reply.send(result);
+            }
+            Command::Step {
+                actions,
+                options,
+                reply,
+            } => {
+                let result = step_batch(&mut env, &actions, options);
+                steps.store(env.total_steps(), Ordering::Relaxed);
+                falls.store(env.total_falls(), Ordering::Relaxed);
+                let _ = reply.send(result);
+            }
+            Command::State { reply } => {
+                let obs = env.observation();
+                let _ = reply.send(Ok(snapshot(&env, obs, id)));
+            }
+            Command::Stop => break,
+        }
+    }
+}
+
+fn step_batch(
+    env: &mut AntEnv,
+    actions: &[Action],
+    options: StepOptions,
+) -> Result<StepBatch, SimError> {
+    let n = actions.len();
+    let mut transitions = Vec::with_capacity(if options.last_only { 1 } else { n });
+    for (i, a) in actions.iter().enumerate() {
+        let out = env.step(a)?;
+        if options.last_only && i + 1 < n {
+            continue;
+        }
+        let raw = options.include_raw.then(|| RawState {
+            qpos: env.qpos().to_vec(),
+            qvel: env.qvel().to_vec(),
+        });
+        transitions.push(StepTransition {
+            observation: out.observation,
+            fell: out.fell,
+            raw,
+        });
+    }
+    Ok(StepBatch {
+        transitions,
+        counters: Counters::of(env),
+    })
+}
+
+/// Builds one Ant and steps it once: proves MuJoCo loads and the model compiles, so the server
+/// can report SERVING honestly.
+pub fn self_check() -> Result<(), ServerError> {
+    let mut env =
+        AntEnv::new(EnvConfig::default()).map_err(|e| ServerError::Startup(e.to_string()))?;
+    let out = env
+        .step(&[0.0; ACTION_DIM])
+        .map_err(|e| ServerError::Startup(e.to_string()))?;
+    if out.observation.low.iter().all(|v| v.is_finite()) {
+        Ok(())
+    } else {
+        Err(ServerError::Startup(
+            "one step of the default Ant gave a non-finite observation".to_owned(),
+        ))
+    }
+}

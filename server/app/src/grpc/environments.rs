@@ -1,0 +1,121 @@
+//! `hrl.v1.EnvironmentService`: thin handlers (validate → convert → domain → convert back).
+
+use std::sync::Arc;
+
+use hrl_proto::v1 as pb;
+use hrl_proto::v1::environment_service_server::EnvironmentService;
+use tonic::{Request, Response, Status};
+
+use crate::config::Limits;
+use crate::env_pool::{EnvPool, StepOptions};
+use crate::grpc::convert;
+use crate::grpc::status::to_status;
+
+/// The EnvironmentService implementation over an [`EnvPool`].
+#[derive(Debug, Clone)]
+pub struct Environments {
+    pool: Arc<EnvPool>,
+    limits: Limits,
+    max_message_bytes: usize,
+}
+
+impl Environments {
+    /// Serves `pool` under `limits`; `max_message_bytes` bounds step responses.
+    pub fn new(pool: Arc<EnvPool>, limits: Limits, max_message_bytes: usize) -> Self {
+        Self {
+            pool,
+            limits,
+            max_message_bytes,
+        }
+    }
+}
+
+#[tonic::async_trait]
+impl EnvironmentService for Environments {
+    #[tracing::instrument(skip_all)]
+    async fn create_environment(
+        &self,
+        request: Request<pb::CreateEnvironmentRequest>,
+    ) -> Result<Response<pb::Environment>, Status> {
+        let spec =
+            convert::create_request(request.into_inner(), &self.limits).map_err(to_status)?;
+        let summary = self.pool.create(spec).await.map_err(to_status)?;
+        Ok(Response::new(convert::environment(&summary)))
+    }
+
+    #[tracing::instrument(skip_all, fields(env = %request.get_ref().id))]
+    async fn reset_environment(
+        &self,
+        request: Request<pb::ResetEnvironmentRequest>,
+    ) -> Result<Response<pb::EnvironmentState>, Status> {
+        let req = request.into_inner();
+        let id = convert::env_id(&req.id).map_err(to_status)?;
+        let state = convert::reset_state(req.qpos, req.qvel).map_err(to_status)?;
+        let snap = self.pool.reset(id, state).await.map_err(to_status)?;
+        Ok(Response::new(convert::environment_state(snap)))
+    }
+
+    #[tracing::instrument(skip_all, fields(env = %request.get_ref().id, n = request.get_ref().actions.len()))]
+    async fn step_environment(
+        &self,
+        request: Request<pb::StepEnvironmentRequest>,
+    ) -> Result<Response<pb::StepEnvironmentResponse>, Status> {
+        let req = request.into_inner();
+        let id = convert::env_id(&req.id).map_err(to_status)?;
+        // Whole batch validated before any step runs.
+        let actions = convert::actions(&req.actions, &self.limits).map_err(to_status)?;
+        let options = StepOptions {
+            include_raw: req.include_raw,
+            last_only: req.last_only,
+        };
+        let info = self.pool.info(id).map_err(to_status)?;
+        convert::check_response_size(&info.layout, actions.len(), options, self.max_message_bytes)
+            .map_err(to_status)?;
+        let batch = self
+            .pool
+            .step(id, actions, options)
+            .await
+            .map_err(to_status)?;
+        Ok(Response::new(convert::step_response(batch)))
+    }
+
+    #[tracing::instrument(skip_all, fields(env = %request.get_ref().id))]
+    async fn get_environment_state(
+        &self,
+        request: Request<pb::GetEnvironmentStateRequest>,
+    ) -> Result<Response<pb::EnvironmentState>, Status> {
+        let req = request.into_inner();
+        let id = convert::env_id(&req.id).map_err(to_status)?;
+        let snap = self.pool.state(id).await.map_err(to_status)?;
+        Ok(Response::new(convert::environment_state(snap)))
+    }
+
+    #[tracing::instrument(skip_all)]
+    async fn list_environments(
+        &self,
+        _request: Request<pb::ListEnvironmentsRequest>,
+    ) -> Result<Response<pb::ListEnvironmentsResponse>, Status> {
+        let environments = self.pool.list().iter().map(convert::environment).collect();
+        Ok(Response::new(pb::ListEnvironmentsResponse { environments }))
+    }
+
+    #[tracing::instrument(skip_all, fields(env = %request.get_ref().id))]
+    async fn delete_environment(
+        &self,
+        request: Request<pb::DeleteEnvironmentRequest>,
+    ) -> Result<Response<pb::DeleteEnvironmentResponse>, Status> {
+        let req = request.into_inner();
+        let id = convert::env_id(&req.id).map_err(to_status)?;
+        self.pool.delete(id).await.map_err(to_status)?;
+        Ok(Response::new(pb::DeleteEnvironmentResponse {}))
+    }
+
+    #[tracing::instrument(skip_all)]
+    async fn list_arenas(
+        &self,
+        _request: Request<pb::ListArenasRequest>,
+    ) -> Result<Response<pb::ListArenasResponse>, Status> {
+        let arenas = convert::builtin_arenas().map_err(to_status)?;
+        Ok(Response::new(pb::ListArenasResponse { arenas }))
+    }
+}

@@ -1,0 +1,109 @@
+//! `hrl-server`: the gRPC service that hosts MuJoCo Ant environments (and, later, the agent).
+//!
+//! - [`config`] — layered configuration (embedded default, file, `HRL__*` env vars, flags).
+//! - [`telemetry`] — logging.
+//! - [`env_pool`] — live environments, one worker thread each; physics never runs on tokio.
+//! - [`grpc`] — services, proto <-> domain conversion, the error -> status mapping, [`serve`].
+//! - [`ServerHandle`] — an in-process server on a background task, for tests and benchmarks.
+
+pub mod config;
+pub mod env_pool;
+pub mod error;
+pub mod grpc;
+pub mod telemetry;
+
+use std::net::SocketAddr;
+
+use tokio::net::TcpListener;
+
+pub use config::ServerConfig;
+pub use error::ServerError;
+pub use grpc::{ENVIRONMENT_SERVICE, serve};
+
+/// Binds the configured listen address (`HOST:PORT`, port 0 for any free port).
+pub async fn bind(listen: &str) -> Result<TcpListener, ServerError> {
+    TcpListener::bind(listen)
+        .await
+        .map_err(|e| ServerError::io(format!("listening on {listen} (server.listen)"), e))
+}
+
+/// The address a listener is bound to.
+pub fn local_addr(listener: &TcpListener) -> Result<SocketAddr, ServerError> {
+    listener
+        .local_addr()
+        .map_err(|e| ServerError::io("reading the bound address", e))
+}
+
+/// Resolves on SIGINT (Ctrl-C) or SIGTERM.
+pub async fn shutdown_signal() {
+    let ctrl_c = async {
+        if let Err(e) = tokio::signal::ctrl_c().await {
+            tracing::error!(error = %e, "cannot listen for SIGINT");
+            std::future::pending::<()>().await;
+        }
+    };
+    #[cfg(unix)]
+    let term = async {
+        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+            Ok(mut s) => {
+                s.recv().await;
+            }
+            Err(e) => {
+                tracing::error!(error = %e, "cannot listen for SIGTERM");
+                std::future::pending::<()>().await;
+            }
+        }
+    };
+    #[cfg(not(unix))]
+    let term = std::future::pending::<()>();
+    tokio::select! {
+        () = ctrl_c => tracing::info!("received SIGINT"),
+        () = term => tracing::info!("received SIGTERM"),
+    }
+}
+
+/// A server running on a background tokio task of the current runtime.
+#[derive(Debug)]
+pub struct ServerHandle {
+    addr: SocketAddr,
+    stop: Option<tokio::sync::oneshot::Sender<()>>,
+    task: tokio::task::JoinHandle<Result<(), ServerError>>,
+}
+
+impl ServerHandle {
+    /// Binds `config.server.listen` and starts serving in the background.
+    pub async fn spawn(config: ServerConfig) -> Result<Self, ServerError> {
+        let listener = bind(&config.server.listen).await?;
+        let addr = local_addr(&listener)?;
+        let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+        let task = tokio::spawn(serve(config, listener, async move {
+            let _ = rx.await;
+        }));
+        Ok(Self {
+            addr,
+            stop: Some(tx),
+            task,
+        })
+    }
+
+    /// The bound address.
+    pub fn addr(&self) -> SocketAddr {
+        self.addr
+    }
+
+    /// `http://ADDR`, for clients.
+    pub fn url(&self) -> String {
+        format!("http://{}", self.addr)
+    }
+
+    /// Stops the server gracefully and waits until every worker has stopped.
+    pub async fn shutdown(mut self) -> Result<(), ServerError> {
+        if let Some(tx) = self.stop.take() {
+            let _ = tx.send(());
+        }
+        match (&mut self.task).await {
+            Ok(r) => r,
+            Err(e) => Err(ServerError::Startup(format!("server task failed: {e}"))),
+        }
+    }
+}

@@ -1,0 +1,99 @@
+//! `hrl-server [--config FILE] [--listen HOST:PORT] [--data-dir DIR]`
+//!
+//! Thin: configuration → bind → announce → serve until SIGINT/SIGTERM → drain.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::Parser;
+use hrl_server::config::{CliOverrides, ServerConfig};
+
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+/// The hrl gRPC server (package hrl.v1). Configuration layers: the embedded default,
+/// then --config FILE, then HRL__SECTION__KEY environment variables, then these flags.
+#[derive(Debug, Parser)]
+#[command(name = "hrl-server", version)]
+struct Args {
+    /// JSON configuration file (any subset of the keys of configs/server.json).
+    #[arg(long, value_name = "FILE")]
+    config: Option<PathBuf>,
+    /// Address to listen on (port 0 picks a free port). Overrides server.listen.
+    #[arg(long, value_name = "HOST:PORT")]
+    listen: Option<String>,
+    /// Directory for persistent data. Overrides server.data_dir.
+    #[arg(long, value_name = "DIR")]
+    data_dir: Option<PathBuf>,
+    /// Print the effective configuration as JSON and exit.
+    #[arg(long)]
+    print_config: bool,
+}
+
+fn main() -> ExitCode {
+    let args = Args::parse();
+    let overrides = CliOverrides {
+        listen: args.listen,
+        data_dir: args.data_dir,
+    };
+    let config = match ServerConfig::load(args.config.as_deref(), &overrides) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("hrl-server: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    if args.print_config {
+        match serde_json::to_string_pretty(&config) {
+            Ok(s) => {
+                #[allow(clippy::print_stdout)]
+                {
+                    println!("{s}");
+                }
+                return ExitCode::SUCCESS;
+            }
+            Err(e) => {
+                eprintln!("hrl-server: {e}");
+                return ExitCode::FAILURE;
+            }
+        }
+    }
+    if let Err(e) = hrl_server::telemetry::init(&config.telemetry) {
+        eprintln!("hrl-server: {e}");
+        return ExitCode::FAILURE;
+    }
+    let runtime = match tokio::runtime::Builder::new_multi_thread()
+        .enable_all()
+        .thread_name("hrl-rpc")
+        .build()
+    {
+        Ok(rt) => rt,
+        Err(e) => {
+            eprintln!("hrl-server: cannot start the tokio runtime: {e}");
+            return ExitCode::FAILURE;
+        }
+    };
+    match runtime.block_on(run(config)) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            tracing::error!(error = %e, "hrl-server stopped with an error");
+            eprintln!("hrl-server: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+async fn run(config: ServerConfig) -> Result<(), hrl_server::ServerError> {
+    let listener = hrl_server::bind(&config.server.listen).await?;
+    let addr = hrl_server::local_addr(&listener)?;
+    // Scripts and the end-to-end tests parse the port from this exact line (stdout), so it is
+    // printed, not logged; the log line below carries the same text on stderr.
+    #[allow(clippy::print_stdout)]
+    {
+        println!("hrl-server listening on {addr}");
+    }
+    tracing::info!(data_dir = %config.server.data_dir.display(), "hrl-server listening on {addr}");
+    hrl_server::serve(config, listener, hrl_server::shutdown_signal()).await?;
+    tracing::info!("hrl-server stopped");
+    Ok(())
+}

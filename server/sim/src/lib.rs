@@ -1,0 +1,32 @@
+//! `hrl-sim`: the MuJoCo Ant of Gymnasium Ant-v5 in arenas (free space, wall boxes, maze maps),
+//! the paper's three-level state split, and in-place fall recovery.
+//!
+//! - [`AntEnv`] is one simulated ant: [`AntEnv::reset`], [`AntEnv::reset_to`], [`AntEnv::step`].
+//!   Its model is our own `assets/ant.xml` (same bodies, joints, ranges, gear, options and RK4
+//!   integrator as Gymnasium Ant-v5; timestep 0.01, [`FRAME_SKIP`] 5), with the arena's walls
+//!   added as world-body box geoms. The same initial state and controls reproduce Gymnasium
+//!   Ant-v5's trajectory (tested against a recorded fixture).
+//! - [`Arena`] is free space, explicit [`WallBox`]es, or a [`MazeMap`]; [`Arena::builtin`] knows
+//!   the names in [`BUILTIN_ARENAS`].
+//! - [`StateLayout`] documents s^l, s^m and s^h dimension by dimension.
+//!
+//! The crate is synchronous and knows nothing of gRPC; every bad input is a [`SimError`] that names
+//! the field. It is the only crate of the workspace that uses `unsafe` (once, to install MuJoCo's
+//! log handler).
+
+mod arena;
+pub mod bench;
+mod env;
+mod error;
+mod mjcf;
+
+pub use arena::{
+    Arena, BUILTIN_ARENAS, CROSS_GOALS, Cell, MAX_COORD, MAX_MAZE_CELLS, MAX_MAZE_SCALE,
+    MAX_MAZE_SIDE, MAX_WALL_HEIGHT, MAX_WALLS, MIN_MAZE_SCALE, MazeMap, MazeMapSpec, WallBox,
+};
+pub use env::{
+    ACTION_DIM, AntEnv, DT, EnvConfig, FRAME_SKIP, INIT_TORSO_Z, MAX_STATE_ABS, N_CONTACT,
+    N_CONTACT_BODIES, NQ, NV, Observation, StateLayout, StepOutcome, TIMESTEP,
+};
+pub use error::SimError;
+pub use mjcf::{ANT_XML, Gear, ant_xml, arena_xml};

@@ -1,0 +1,13 @@
+//! End-to-end tests: each test starts its own real `hrl-server` on `127.0.0.1:0` (see
+//! `hrl_tests::TestServer`) and talks to it the way users do. One test binary (instead of one
+//! per file) keeps the link time down on small machines.
+//!
+//! Needs `cargo build --bins` and `scripts/setup-test-venv.sh` first (`make test` runs both);
+//! without them the tests fail with a message saying so, they never skip.
+
+mod bad_input;
+mod cli;
+mod client;
+mod grpcurl;
+mod python;
+mod shutdown;

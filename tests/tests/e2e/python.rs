@@ -1,0 +1,91 @@
+//! A Python client generated from proto/hrl/v1/*.proto at test time (grpcio-tools), running
+//! examples/python/env_random_walk.py: the any-language path of the API.
+
+use std::ffi::OsStr;
+use std::process::Command;
+
+use hrl_tests::{COMMAND_TIMEOUT, TestServer, python, python_bin, repo_root, run};
+
+#[test]
+fn generated_python_client_walks_the_ant() -> anyhow::Result<()> {
+    let python_path = python_bin()?;
+    let server = TestServer::start()?;
+    let gen_dir = tempfile::Builder::new().prefix("hrl-e2e-pygen-").tempdir()?;
+    let repo = repo_root();
+
+    // Generate the client the way the example's docs say.
+    let mut generate = Command::new(repo.join("examples/python/generate_client.sh"));
+    generate.arg(gen_dir.path()).env("PYTHON", &python_path);
+    run(generate, None, COMMAND_TIMEOUT)?.ok()?;
+    for f in ["hrl/v1/environment_pb2.py", "hrl/v1/environment_pb2_grpc.py"] {
+        assert!(gen_dir.path().join(f).is_file(), "protoc did not write {f}");
+    }
+
+    let script = repo.join("examples/python/env_random_walk.py");
+    let addr = server.addr();
+    let out = python(
+        &[
+            script.as_os_str(),
+            OsStr::new(&addr),
+            OsStr::new("--gen-dir"),
+            gen_dir.path().as_os_str(),
+            OsStr::new("--arena"),
+            OsStr::new("cross"),
+            OsStr::new("--seed"),
+            OsStr::new("4"),
+            OsStr::new("--batches"),
+            OsStr::new("3"),
+            OsStr::new("--batch-size"),
+            OsStr::new("25"),
+        ],
+        gen_dir.path(),
+        &[],
+    )?
+    .ok()?;
+    let summary = out.json()?;
+    assert_eq!(summary["arena"], "cross", "{out}");
+    assert_eq!(summary["seed"], 4, "{out}");
+    assert_eq!(summary["transitions"], 75, "{out}");
+    assert_eq!(summary["steps"], 75, "{out}");
+    assert_eq!(summary["observation_dims_ok"], true, "{out}");
+    assert_eq!(
+        summary["layout"],
+        serde_json::json!({"low": 27, "mid": 7, "high": 2, "action_dim": 8, "nq": 15, "nv": 14}),
+        "{out}"
+    );
+    assert!(summary["falls"].as_u64().is_some_and(|f| f <= 75), "{out}");
+    assert_ne!(summary["start_xy"], summary["final_xy"], "the ant moved: {out}");
+    assert_eq!(summary["deleted"], true, "{out}");
+
+    // The script cleaned up after itself, and the server is fine.
+    let client = hrl_client::BlockingClient::connect(&server.url())?;
+    assert!(client.list_environments()?.is_empty());
+    server.assert_serving()
+}
+
+#[test]
+fn python_example_reports_grpc_errors() -> anyhow::Result<()> {
+    let server = TestServer::start()?;
+    let gen_dir = tempfile::Builder::new().prefix("hrl-e2e-pygen-").tempdir()?;
+    let mut generate = Command::new(repo_root().join("examples/python/generate_client.sh"));
+    generate.arg(gen_dir.path()).env("PYTHON", python_bin()?);
+    run(generate, None, COMMAND_TIMEOUT)?.ok()?;
+    let script = repo_root().join("examples/python/env_random_walk.py");
+    let addr = server.addr();
+    let out = python(
+        &[
+            script.as_os_str(),
+            OsStr::new(&addr),
+            OsStr::new("--gen-dir"),
+            gen_dir.path().as_os_str(),
+            OsStr::new("--arena"),
+            OsStr::new("atlantis"),
+        ],
+        gen_dir.path(),
+        &[],
+    )?
+    .failed()?;
+    assert!(out.stderr.contains("INVALID_ARGUMENT"), "{out}");
+    assert!(out.stderr.contains("arena"), "{out}");
+    Ok(())
+}
