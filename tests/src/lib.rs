@@ -30,8 +30,9 @@ pub const ENVIRONMENT_SERVICE: &str = "hrl.v1.EnvironmentService";
 /// How long [`TestServer::start`] waits for the port line and then for SERVING.
 pub const START_TIMEOUT: Duration = Duration::from_secs(30);
 
-/// How long a SIGTERM'd server gets to exit before it is killed.
-pub const SHUTDOWN_TIMEOUT: Duration = Duration::from_secs(10);
+/// How long a SIGTERM'd server gets to exit before it is killed (above the server's default
+/// `server.shutdown_grace_secs` of 10, so a server that honours its grace period is never killed).
+pub const SHUTDOWN_TIMEOUT: Duration = Duration::from_secs(15);
 
 /// Default limit for one external command (CLI, grpcurl, Python) run by the tests.
 pub const COMMAND_TIMEOUT: Duration = Duration::from_secs(60);
@@ -115,7 +116,10 @@ pub fn grpcurl_bin() -> anyhow::Result<PathBuf> {
     if let Some(p) = std::env::var_os("HRL_GRPCURL") {
         let p = PathBuf::from(p);
         if !p.is_file() {
-            bail!("HRL_GRPCURL points at {}, which does not exist", p.display());
+            bail!(
+                "HRL_GRPCURL points at {}, which does not exist",
+                p.display()
+            );
         }
         return Ok(p);
     }
@@ -181,7 +185,13 @@ pub async fn health_check(url: &str, service: &str) -> anyhow::Result<ServingSta
             service: service.to_owned(),
         })
         .await
-        .map_err(|s| anyhow!("health Check({service:?}) failed: {:?}: {}", s.code(), s.message()))?
+        .map_err(|s| {
+            anyhow!(
+                "health Check({service:?}) failed: {:?}: {}",
+                s.code(),
+                s.message()
+            )
+        })?
         .into_inner();
     Ok(ServingStatus::try_from(resp.status).unwrap_or(ServingStatus::Unknown))
 }
@@ -306,10 +316,16 @@ impl TestServer {
     }
 
     fn exited(&mut self) -> Option<ExitStatus> {
-        self.child.as_mut().and_then(|c| c.try_wait().ok().flatten())
+        self.child
+            .as_mut()
+            .and_then(|c| c.try_wait().ok().flatten())
     }
 
-    fn wait_for_port(&mut self, rx: &mpsc::Receiver<u16>, deadline: Instant) -> anyhow::Result<u16> {
+    fn wait_for_port(
+        &mut self,
+        rx: &mpsc::Receiver<u16>,
+        deadline: Instant,
+    ) -> anyhow::Result<u16> {
         loop {
             match rx.recv_timeout(Duration::from_millis(50)) {
                 Ok(port) => return Ok(port),
@@ -426,7 +442,9 @@ impl TestServer {
     pub async fn raw_stub(
         &self,
     ) -> anyhow::Result<
-        hrl_proto::v1::environment_service_client::EnvironmentServiceClient<tonic::transport::Channel>,
+        hrl_proto::v1::environment_service_client::EnvironmentServiceClient<
+            tonic::transport::Channel,
+        >,
     > {
         let channel = tonic::transport::Endpoint::from_shared(self.url())?
             .connect_timeout(Duration::from_secs(5))
@@ -480,14 +498,19 @@ impl TestServer {
     /// Like [`TestServer::hrl`], feeding `stdin` to the process.
     pub fn hrl_stdin(&self, args: &[&str], stdin: Option<&[u8]>) -> anyhow::Result<CmdOutput> {
         let mut cmd = Command::new(cli_bin()?);
-        cmd.arg("--server").arg(self.url()).args(args).env("NO_COLOR", "1");
+        cmd.arg("--server")
+            .arg(self.url())
+            .args(args)
+            .env("NO_COLOR", "1");
         run(cmd, stdin, COMMAND_TIMEOUT)
     }
 
     /// Runs grpcurl with `-plaintext` prepended, in a fresh empty temporary working directory
     /// (so no `.proto` file is at hand: everything must come from server reflection).
     pub fn grpcurl(&self, args: &[&str]) -> anyhow::Result<CmdOutput> {
-        let cwd = tempfile::Builder::new().prefix("hrl-e2e-grpcurl-").tempdir()?;
+        let cwd = tempfile::Builder::new()
+            .prefix("hrl-e2e-grpcurl-")
+            .tempdir()?;
         let mut cmd = Command::new(grpcurl_bin()?);
         cmd.arg("-plaintext")
             .arg("-max-time")
@@ -500,11 +523,19 @@ impl TestServer {
 
 impl Drop for TestServer {
     fn drop(&mut self) {
-        if self.child.is_some()
-            && let Err(e) = self.terminate(SHUTDOWN_TIMEOUT)
-        {
+        if self.child.is_none() {
+            return;
+        }
+        match self.terminate(SHUTDOWN_TIMEOUT) {
+            // A slow stop usually means a client connection nobody drives any more (see the
+            // e2e tests' module docs); say so, since it costs every test that much time.
+            Ok((status, took)) if !status.success() || took > Duration::from_secs(2) => eprintln!(
+                "hrl-e2e: test server on port {} took {took:?} to stop after SIGTERM ({status})",
+                self.port
+            ),
+            Ok(_) => {}
             // terminate() has killed and reaped it; say why so a hang on shutdown is visible.
-            eprintln!("hrl-e2e: stopping the test server: {e:#}");
+            Err(e) => eprintln!("hrl-e2e: stopping the test server: {e:#}"),
         }
     }
 }
@@ -660,7 +691,9 @@ pub fn run(mut cmd: Command, stdin: Option<&[u8]>, timeout: Duration) -> anyhow:
     })
 }
 
-fn read_all_in_thread<R: Read + Send + 'static>(pipe: Option<R>) -> std::thread::JoinHandle<String> {
+fn read_all_in_thread<R: Read + Send + 'static>(
+    pipe: Option<R>,
+) -> std::thread::JoinHandle<String> {
     std::thread::spawn(move || {
         let mut buf = Vec::new();
         if let Some(mut p) = pipe {
@@ -709,7 +742,10 @@ mod tests {
             Some(777)
         );
         assert_eq!(parse_listening_port("listening on 127.0.0.1:1"), None);
-        assert_eq!(parse_listening_port("hrl-server listening on nowhere"), None);
+        assert_eq!(
+            parse_listening_port("hrl-server listening on nowhere"),
+            None
+        );
     }
 
     #[test]
@@ -717,7 +753,10 @@ mod tests {
         let a = random_actions(10, 8, 3);
         assert_eq!(a, random_actions(10, 8, 3));
         assert_eq!(a.len(), 10);
-        assert!(a.iter().all(|v| v.len() == 8 && v.iter().all(|x| (-1.0..=1.0).contains(x))));
+        assert!(
+            a.iter()
+                .all(|v| v.len() == 8 && v.iter().all(|x| (-1.0..=1.0).contains(x)))
+        );
     }
 
     #[test]

@@ -406,3 +406,137 @@ impl Td3 {
         Ok(td3)
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::replay::ReplayBuffer;
+
+    fn small() -> Td3Config {
+        Td3Config {
+            hidden_sizes: vec![16, 16],
+            batch_size: 32,
+            ..Td3Config::default()
+        }
+    }
+
+    fn buffer(seed: u64) -> ReplayBuffer {
+        let mut rng = ChaCha8Rng::seed_from_u64(seed);
+        let mut rb = ReplayBuffer::new(6, 2, 500, seed).expect("buffer");
+        for i in 0..300 {
+            let o: Vec<f32> = (0..6).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let a: Vec<f32> = (0..2).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let o2: Vec<f32> = (0..6).map(|_| rng.random_range(-1.0..1.0)).collect();
+            rb.push(&o, &a, o[0] - a[1], &o2, i % 50 == 49).expect("push");
+        }
+        rb
+    }
+
+    fn train(td3: &mut Td3, rb: &mut ReplayBuffer, n: usize) -> Vec<UpdateStats> {
+        (0..n)
+            .map(|_| {
+                let batch = rb.sample(td3.config().batch_size).expect("sample");
+                td3.update(&batch).expect("update")
+            })
+            .collect()
+    }
+
+    fn all_tensors(td3: &Td3) -> Vec<(String, Vec<u32>)> {
+        td3.tensor_names()
+            .into_iter()
+            .map(|n| {
+                let bits = td3.tensor(&n).expect("tensor").iter().map(|v| v.to_bits()).collect();
+                (n, bits)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn same_seed_gives_bit_identical_training_and_another_seed_does_not() {
+        let run = |seed| {
+            let mut td3 = Td3::new(6, 2, &small(), seed).expect("td3");
+            let mut rb = buffer(1);
+            let stats = train(&mut td3, &mut rb, 20);
+            (all_tensors(&td3), stats)
+        };
+        let (a, sa) = run(3);
+        let (b, sb) = run(3);
+        assert_eq!(a, b);
+        assert_eq!(sa, sb);
+        assert!(sa.iter().step_by(2).all(|s| s.actor_loss.is_some()));
+        assert!(sa.iter().skip(1).step_by(2).all(|s| s.actor_loss.is_none()));
+        let (c, _) = run(4);
+        assert_ne!(a, c);
+    }
+
+    #[test]
+    fn initialisation_follows_pytorch_linear_bounds_and_targets_start_equal() {
+        let td3 = Td3::new(6, 2, &small(), 0).expect("td3");
+        let w = td3.tensor("critic.0.weight").expect("w");
+        assert_eq!(td3.tensor_shape("critic.0.weight").expect("shape"), vec![2, 8, 16]);
+        let bound = 1.0 / 8.0_f32.sqrt();
+        assert!(w.iter().all(|v| v.abs() <= bound));
+        assert!(w.iter().any(|v| v.abs() > 0.9 * bound));
+        assert_eq!(td3.tensor("actor.2.bias").expect("b"), td3.tensor("actor_target.2.bias").expect("t"));
+        let a = td3.act(&[0.1; 6]).expect("act");
+        assert_eq!(a.len(), 2);
+        assert!(a.iter().all(|v| v.abs() < 1.0));
+        assert_eq!(td3.act_batch(&[0.1; 12]).expect("batch")[..2], a[..]);
+    }
+
+    #[test]
+    fn save_and_load_restore_everything_bit_exactly() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let path = dir.path().join("td3.safetensors");
+        let mut td3 = Td3::new(6, 2, &small(), 9).expect("td3");
+        let mut rb = buffer(2);
+        train(&mut td3, &mut rb, 7);
+        td3.save(&path).expect("save");
+        let mut back = Td3::load(&path).expect("load");
+        assert_eq!(all_tensors(&back), all_tensors(&td3));
+        assert_eq!(back.updates(), 7);
+        assert_eq!(back.adam_steps(), td3.adam_steps());
+        assert_eq!(back.config(), td3.config());
+        // Training continues identically: the noise RNG and the policy-delay phase were saved.
+        let mut rb2 = rb.clone();
+        let s1 = train(&mut td3, &mut rb, 5);
+        let s2 = train(&mut back, &mut rb2, 5);
+        assert_eq!(s1, s2);
+        assert_eq!(all_tensors(&back), all_tensors(&td3));
+        assert!(std::fs::read_dir(dir.path()).expect("dir").count() == 1, "temporary file left behind");
+    }
+
+    #[test]
+    fn bad_inputs_are_errors_naming_the_field() {
+        let mut td3 = Td3::new(6, 2, &small(), 0).expect("td3");
+        let err = td3.act(&[0.0; 5]).expect_err("short obs");
+        assert!(err.to_string().contains("`obs`"), "{err}");
+        let mut batch = buffer(0).sample(4).expect("sample");
+        batch.done.pop();
+        let err = td3.update(&batch).expect_err("short done");
+        assert!(err.to_string().contains("batch.done"), "{err}");
+        let batch = buffer(0).sample(4).expect("sample");
+        let err = td3.update_with_noise(&batch, &[0.0; 3]).expect_err("short noise");
+        assert!(err.to_string().contains("noise"), "{err}");
+        assert!(td3.tensor("actor_target.0.weight.exp_avg").is_err());
+        assert!(td3.set_tensor("actor.0.bias", &[0.0; 3]).is_err());
+        let cfg = Td3Config {
+            noise_clip: f32::NAN,
+            ..small()
+        };
+        let err = Td3::new(6, 2, &cfg, 0).expect_err("nan");
+        assert!(err.to_string().contains("noise_clip"), "{err}");
+    }
+
+    #[test]
+    fn critic_loss_falls_on_a_fixed_batch() {
+        let mut td3 = Td3::new(6, 2, &small(), 5).expect("td3");
+        let batch = buffer(3).sample(64).expect("sample");
+        let first = td3.update(&batch).expect("update").critic_loss;
+        let mut last = first;
+        for _ in 0..200 {
+            last = td3.update(&batch).expect("update").critic_loss;
+        }
+        assert!(last < 0.5 * first, "critic loss {first} -> {last}");
+    }
+}

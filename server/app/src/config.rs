@@ -102,7 +102,8 @@ pub enum LogFormat {
 pub struct TelemetryConfig {
     /// `text` or `json`.
     pub format: LogFormat,
-    /// tracing-subscriber `EnvFilter` directives, e.g. `info` or `info,hrl_server=debug`;
+    /// tracing-subscriber `EnvFilter` directives, e.g. `info` or `info,hrl_server=debug`
+    /// (default `info,mujoco=warn`: MuJoCo logs its model compile timings at info);
     /// `RUST_LOG`, when set, takes precedence.
     pub filter: String,
 }
@@ -111,7 +112,7 @@ impl Default for TelemetryConfig {
     fn default() -> Self {
         Self {
             format: LogFormat::Text,
-            filter: "info".to_owned(),
+            filter: "info,mujoco=warn".to_owned(),
         }
     }
 }

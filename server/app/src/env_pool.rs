@@ -552,3 +552,83 @@ pub fn self_check() -> Result<(), ServerError> {
         ))
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn spec(seed: u64) -> EnvSpec {
+        EnvSpec {
+            config: EnvConfig {
+                seed,
+                ..EnvConfig::default()
+            },
+            arena_name: "free".to_owned(),
+        }
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn limit_holds_under_concurrent_creates() {
+        let pool = Arc::new(EnvPool::new(3));
+        let tasks: Vec<_> = (0..8)
+            .map(|i| {
+                let pool = Arc::clone(&pool);
+                tokio::spawn(async move { pool.create(spec(i)).await })
+            })
+            .collect();
+        let mut ok = 0;
+        let mut exhausted = 0;
+        for t in tasks {
+            match t.await {
+                Ok(Ok(_)) => ok += 1,
+                Ok(Err(ServerError::LimitExceeded { .. })) => exhausted += 1,
+                other => panic!("unexpected {other:?}"),
+            }
+        }
+        assert_eq!((ok, exhausted), (3, 5));
+        assert_eq!(pool.list().len(), 3);
+        pool.shutdown();
+        assert!(pool.list().is_empty());
+        assert!(matches!(
+            pool.create(spec(0)).await,
+            Err(ServerError::ShuttingDown)
+        ));
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn step_delete_and_counters() {
+        let pool = EnvPool::new(2);
+        let id = match pool.create(spec(1)).await {
+            Ok(s) => s.info.id.clone(),
+            Err(e) => panic!("{e}"),
+        };
+        let opts = StepOptions {
+            include_raw: true,
+            last_only: true,
+        };
+        let batch = pool.step(&id, vec![[0.0; ACTION_DIM]; 7], opts).await;
+        let batch = batch.unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(batch.transitions.len(), 1);
+        assert_eq!(batch.counters.steps, 7);
+        assert!(batch.transitions[0].raw.is_some());
+        assert_eq!(
+            pool.list()[0].steps,
+            7,
+            "listing sees the published counters"
+        );
+        assert!(pool.delete(&id).await.is_ok());
+        assert!(matches!(
+            pool.state(&id).await,
+            Err(ServerError::EnvironmentNotFound { .. })
+        ));
+        // The slot was released: two more fit.
+        assert!(pool.create(spec(2)).await.is_ok());
+        assert!(pool.create(spec(3)).await.is_ok());
+        pool.shutdown();
+    }
+
+    #[test]
+    fn self_check_passes() {
+        assert!(self_check().is_ok());
+    }
+}

@@ -23,7 +23,9 @@ fn main() -> anyhow::Result<()> {
         ..EnvConfig::default()
     };
     let default_cfg = EnvConfig::default();
-    println!("hrl-sim throughput: Ant, free arena, gear 150, {n} env steps (5 mj_step each) per run");
+    println!(
+        "hrl-sim throughput: Ant, free arena, gear 150, {n} env steps (5 mj_step each) per run"
+    );
 
     // Warm up caches and the CPU clock once, then alternate (a) and (b) so that drift on a shared
     // machine hits both alike; report the best of three for each.

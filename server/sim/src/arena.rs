@@ -512,8 +512,7 @@ const ANTMAZE_UMAZE: &[&str] = &["11111", "1r001", "11101", "1g001", "11111"];
 
 /// D4RL `BIG_MAZE_TEST` (antmaze-medium-*-v2).
 const ANTMAZE_MEDIUM: &[&str] = &[
-    "11111111", "1r011001", "10010001", "11000111", "10010001", "10100101", "100010g1",
-    "11111111",
+    "11111111", "1r011001", "10010001", "11000111", "10010001", "10100101", "100010g1", "11111111",
 ];
 
 /// D4RL `HARDEST_MAZE_TEST` (antmaze-large-*-v2).
@@ -609,6 +608,16 @@ impl Arena {
                             format!("must be a finite number within ±{MAX_COORD}, got {s}"),
                         ));
                     }
+                }
+                // A torso started inside a wall would be shot out by the contact solver.
+                if let Some(i) = walls.iter().position(|w| w.contains(*start, 0.0)) {
+                    return Err(SimError::invalid(
+                        "arena.start",
+                        format!(
+                            "({}, {}) lies inside arena.walls[{i}]; start the ant on free floor",
+                            start[0], start[1]
+                        ),
+                    ));
                 }
                 Ok(())
             }

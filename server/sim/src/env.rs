@@ -134,7 +134,8 @@ impl EnvConfig {
 ///   (torso linear velocity x y z, torso angular velocity x y z, 8 hinge velocities), then with
 ///   `contact_forces` the 78 values of `cfrc_ext` for bodies 1..13 (6 each: torque x y z, force
 ///   x y z, about the centre of mass), clipped to `contact_force_range` — exactly Gymnasium's
-///   layout and values.
+///   layout and values after every step. (After a reset Gymnasium reports stale zeros because it
+///   has not called `mj_rnePostConstraint` yet; we report the actual forces of the reset state.)
 /// - `mid` (s^m, external, 7 dims): torso x, y, z, qw, qx, qy, qz (`qpos[0..7]`).
 /// - `high` (s^h, dimensions of interest, 2 dims): torso x, y.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -156,9 +157,11 @@ impl StateLayout {
             .collect();
         low.extend(JOINT_NAMES.iter().map(|j| format!("{j}_angle")));
         low.extend(
-            ["torso_vx", "torso_vy", "torso_vz", "torso_wx", "torso_wy", "torso_wz"]
-                .iter()
-                .map(|s| (*s).to_owned()),
+            [
+                "torso_vx", "torso_vy", "torso_vz", "torso_wx", "torso_wy", "torso_wz",
+            ]
+            .iter()
+            .map(|s| (*s).to_owned()),
         );
         low.extend(JOINT_NAMES.iter().map(|j| format!("{j}_vel")));
         if contact_forces {
@@ -353,7 +356,9 @@ impl AntEnv {
 
     /// One environment step: set the 8 controls (MuJoCo clamps them to [−1, 1]), run
     /// [`FRAME_SKIP`] physics steps, and check health. An unhealthy ant is counted as a fall and,
-    /// with `recover_falls`, set upright in place (see [`recover`](Self::recover)).
+    /// with `recover_falls`, set upright in place: same torso x-y, yaw heading kept, torso at
+    /// [`INIT_TORSO_Z`], joints at rest (0), all velocities 0. If MuJoCo itself had to reset a
+    /// blown-up state, the ant is recovered at its last healthy x-y instead (never teleported).
     ///
     /// Errors: `action` not of length [`ACTION_DIM`] or with a non-finite element.
     pub fn step(&mut self, action: &[f64]) -> Result<StepOutcome, SimError> {

@@ -1,5 +1,8 @@
 //! AntEnv behaviour: validation, resets, falls, walls, builtins.
 
+// A failed unwrap is how a test reports failure.
+#![allow(clippy::unwrap_used)]
+
 use hrl_sim::{
     ACTION_DIM, AntEnv, Arena, BUILTIN_ARENAS, EnvConfig, Gear, MazeMap, NQ, NV, SimError, WallBox,
 };
@@ -53,11 +56,18 @@ fn every_builtin_loads_and_steps_from_its_start() {
         let mut e = env(arena);
         let q = e.qpos();
         // Reset noise is at most 0.1 in x and y.
-        assert!((q[0] - start[0]).abs() <= 0.1 && (q[1] - start[1]).abs() <= 0.1, "{name}");
+        assert!(
+            (q[0] - start[0]).abs() <= 0.1 && (q[1] - start[1]).abs() <= 0.1,
+            "{name}"
+        );
         // The ant never starts inside (or within a leg of) a wall.
         assert!(walls.iter().all(|w| !w.contains(start, 0.5)), "{name}");
         // Geoms: the floor, one box per wall, and the ant's sphere and 12 capsules.
-        assert_eq!(e.model().ffi().ngeom as usize, 1 + walls.len() + 13, "{name}");
+        assert_eq!(
+            e.model().ffi().ngeom as usize,
+            1 + walls.len() + 13,
+            "{name}"
+        );
         for t in 0..50 {
             let a = [((t as f64) * 0.3).sin(); ACTION_DIM];
             let out = e.step(&a).expect(name);
@@ -114,7 +124,10 @@ fn walls_block_the_ant() {
         "without walls the ant should slide past x=-2.5, got {free}"
     );
     // Torso radius 0.25: its centre stays on our side of the wall face at x = -1.5.
-    assert!(cross > -1.5 + 0.2, "the wall did not stop the ant: min x {cross}");
+    assert!(
+        cross > -1.5 + 0.2,
+        "the wall did not stop the ant: min x {cross}"
+    );
 }
 
 #[test]
@@ -195,11 +208,19 @@ fn upside_down_ant_is_recovered_in_place_and_counted() {
     assert_eq!((e.falls(), e.total_falls()), (1, 1));
     let q = e.qpos().to_vec();
     // Same place (one 0.05 s step of a resting ant moves it by far less than 5 cm)...
-    assert!((q[0] - x).hypot(q[1] - y) < 0.05, "moved to ({}, {})", q[0], q[1]);
+    assert!(
+        (q[0] - x).hypot(q[1] - y) < 0.05,
+        "moved to ({}, {})",
+        q[0],
+        q[1]
+    );
     // ...upright at the initial height, heading kept, joints at rest, still.
     assert_eq!(q[2], hrl_sim::INIT_TORSO_Z);
     let heading = (2.0 * q[3] * q[6]).atan2(1.0 - 2.0 * q[6] * q[6]);
-    assert!((heading - yaw).abs() < 0.05, "heading {heading}, wanted {yaw}");
+    assert!(
+        (heading - yaw).abs() < 0.05,
+        "heading {heading}, wanted {yaw}"
+    );
     assert!(q[7..].iter().all(|j| *j == 0.0));
     assert!(e.qvel().iter().all(|v| *v == 0.0));
     assert!(e.is_healthy());
@@ -280,6 +301,21 @@ fn config_is_validated_and_round_trips_through_json() {
         "arena.walls[0].center[1]"
     );
 
+    assert_eq!(
+        bad(EnvConfig {
+            arena: Arena::Walls {
+                walls: vec![WallBox {
+                    center: [1.0, 0.0],
+                    half_size: [1.5, 0.5],
+                    height: 1.0
+                }],
+                start: [0.0, 0.0]
+            },
+            ..d()
+        }),
+        "arena.start"
+    );
+
     let cfg = EnvConfig {
         arena: Arena::builtin("skull").unwrap(),
         gear: Gear::Gear30,
@@ -319,4 +355,20 @@ fn user_maze_map_env_starts_at_r() {
     let e = env(Arena::Maze(map));
     assert!((e.qpos()[0] - start[0]).abs() <= 0.1);
     assert!((e.qpos()[1] - start[1]).abs() <= 0.1);
+}
+
+#[test]
+fn a_blown_up_state_is_recovered_where_the_ant_was_not_at_the_origin() {
+    // Hinge velocities of 1e5 rad/s make MuJoCo's state go bad; MuJoCo then resets its data
+    // (which would put the ant back at the origin). That must count as a fall, in place.
+    let mut e = env(Arena::Free);
+    let mut v = [0.0; NV];
+    v[6] = 1e5;
+    v[8] = -1e5;
+    e.reset_to(&rest_qpos(5.0, 5.0, 0.75, [1.0, 0.0, 0.0, 0.0]), &v)
+        .unwrap();
+    let out = e.step(&[0.0; ACTION_DIM]).unwrap();
+    assert!(out.fell);
+    assert_eq!(&e.qpos()[..3], &[5.0, 5.0, hrl_sim::INIT_TORSO_Z]);
+    assert!(e.is_healthy());
 }

@@ -23,7 +23,10 @@ struct Fixture {
 const TOL: f64 = 1e-9;
 
 fn load() -> anyhow::Result<Fixture> {
-    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/tests/fixtures/ant_v5_fixture.json");
+    let path = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/tests/fixtures/ant_v5_fixture.json"
+    );
     Ok(serde_json::from_str(&std::fs::read_to_string(path)?)?)
 }
 
@@ -82,7 +85,10 @@ fn recovery_matches_until_the_first_fall_then_recovers_in_place() -> anyhow::Res
     env.reset_to(&fx.qpos0, &fx.qvel0)?;
     for t in 0..first_fall {
         let out = env.step(&fx.actions[t])?;
-        assert!(!out.fell, "step {t}: fall reported before Gymnasium's state shows one");
+        assert!(
+            !out.fell,
+            "step {t}: fall reported before Gymnasium's state shows one"
+        );
         assert!(max_abs_diff(env.qpos(), &fx.qpos[t]) <= TOL, "step {t}");
     }
     let out = env.step(&fx.actions[first_fall])?;

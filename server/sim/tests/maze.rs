@@ -1,6 +1,9 @@
 //! Maze map parsing, validation and geometry (no physics).
 
-use hrl_sim::{Arena, Cell, MazeMap, SimError, ant_xml, Gear};
+// A failed unwrap is how a test reports failure.
+#![allow(clippy::unwrap_used)]
+
+use hrl_sim::{Arena, Cell, Gear, MazeMap, SimError, ant_xml};
 
 fn rows(r: &[&str]) -> Vec<String> {
     r.iter().map(|s| (*s).to_owned()).collect()
@@ -15,9 +18,16 @@ fn err(r: &[&str], scale: f64, height: f64) -> (String, String) {
 
 #[test]
 fn ragged_row_is_rejected_with_its_index() {
-    let (field, reason) = err(&["1111111", "1r00001", "1000001", "100001", "1111111"], 3.0, 1.0);
+    let (field, reason) = err(
+        &["1111111", "1r00001", "1000001", "100001", "1111111"],
+        3.0,
+        1.0,
+    );
     assert_eq!(field, "maze.rows[3]");
-    assert_eq!(reason.split(';').next().unwrap(), "row has 6 cells, expected 7 (the length of row 0)");
+    assert_eq!(
+        reason.split(';').next().unwrap(),
+        "row has 6 cells, expected 7 (the length of row 0)"
+    );
     let (field, _) = err(&["111", "1r1", ""], 3.0, 1.0);
     assert_eq!(field, "maze.rows[2]");
     let (field, _) = err(&[], 3.0, 1.0);
@@ -85,7 +95,10 @@ fn geometry_follows_gymnasium_robotics() {
     let Arena::Maze(m) = Arena::builtin("antmaze-umaze").unwrap() else {
         panic!("umaze is a map")
     };
-    assert_eq!((m.n_rows(), m.n_cols(), m.scale(), m.wall_height()), (5, 5, 4.0, 2.0));
+    assert_eq!(
+        (m.n_rows(), m.n_cols(), m.scale(), m.wall_height()),
+        (5, 5, 4.0, 2.0)
+    );
     assert_eq!(m.cell_center(0, 0), [-8.0, 8.0]);
     assert_eq!(m.cell_center(4, 4), [8.0, -8.0]);
     assert_eq!(m.reset_position(), [-4.0, 4.0]);
@@ -94,7 +107,11 @@ fn geometry_follows_gymnasium_robotics() {
     assert_eq!(m.free_positions().len(), 7);
     let walls = m.walls();
     assert_eq!(walls.len(), 18);
-    assert!(walls.iter().all(|w| w.half_size == [2.0, 2.0] && w.height == 2.0));
+    assert!(
+        walls
+            .iter()
+            .all(|w| w.half_size == [2.0, 2.0] && w.height == 2.0)
+    );
     assert_eq!(m.cell_at([-4.0, 4.0]), Some((1, 1)));
     assert_eq!(m.cell_at([-9.99, 9.99]), Some((0, 0)));
     assert_eq!(m.cell_at([10.5, 0.0]), None);
@@ -114,12 +131,19 @@ fn builtin_maps_have_the_documented_shape() {
     assert_eq!(skull.goal_cells().len(), 4);
     assert_eq!(skull.reset_position(), [0.0, 0.0]);
     let complex = map("complex");
-    assert_eq!((complex.n_rows(), complex.n_cols(), complex.scale()), (11, 10, 3.0));
+    assert_eq!(
+        (complex.n_rows(), complex.n_cols(), complex.scale()),
+        (11, 10, 3.0)
+    );
     assert_eq!(complex.reset_cell(), (1, 1));
     // The areas of DESIGN.md: skull about 1.7x the cross's free area, complex about 4.2x.
     let free_area = |m: &MazeMap| m.free_cells().len() as f64 * m.scale() * m.scale();
     let (s, c) = (free_area(&skull), free_area(&complex));
-    assert!((2.0..=3.0).contains(&(c / s)), "complex/skull area ratio {}", c / s);
+    assert!(
+        (2.0..=3.0).contains(&(c / s)),
+        "complex/skull area ratio {}",
+        c / s
+    );
     let medium = map("antmaze-medium");
     assert_eq!((medium.n_rows(), medium.n_cols()), (8, 8));
     let large = map("antmaze-large");
@@ -138,7 +162,10 @@ fn cross_is_the_design_md_cross() {
     assert_eq!(walls[0].center, [1.0, -2.5]);
     assert_eq!(walls[11].half_size, [0.5, 3.0]);
     for g in hrl_sim::CROSS_GOALS {
-        assert!(walls.iter().all(|w| !w.contains(g, 0.5)), "goal {g:?} touches a wall");
+        assert!(
+            walls.iter().all(|w| !w.contains(g, 0.5)),
+            "goal {g:?} touches a wall"
+        );
     }
 }
 

@@ -1,7 +1,7 @@
 //! Malformed requests, sent with the raw generated stub (no client-side checks), each get the
 //! right gRPC code and a message naming the field — and never hurt the server.
 //!
-//! Every case runs twice: alone on a fresh server (one `#[tokio::test]` each, so a failure
+//! Every case runs twice: alone on a fresh server (one test each, so a failure
 //! names the case), and all in a row on one server that must still report SERVING and step a
 //! healthy environment afterwards.
 
@@ -67,7 +67,10 @@ fn maze_rows(rows: Vec<String>) -> pb::CreateEnvironmentRequest {
 fn step(id: &str, actions: Vec<Vec<f64>>) -> pb::StepEnvironmentRequest {
     pb::StepEnvironmentRequest {
         id: id.to_owned(),
-        actions: actions.into_iter().map(|values| pb::Action { values }).collect(),
+        actions: actions
+            .into_iter()
+            .map(|values| pb::Action { values })
+            .collect(),
         include_raw: false,
         last_only: true,
     }
@@ -91,17 +94,23 @@ fn default_batch_limit() -> anyhow::Result<usize> {
 }
 
 async fn map_ragged_rows(s: &mut Stub, _env: &str) -> anyhow::Result<()> {
-    let r = s.create_environment(maze(&["11111", "1r001", "101", "11111"])).await;
+    let r = s
+        .create_environment(maze(&["11111", "1r001", "101", "11111"]))
+        .await;
     expect_status(r, Code::InvalidArgument, &["rows[2]"])
 }
 
 async fn map_without_reset(s: &mut Stub, _env: &str) -> anyhow::Result<()> {
-    let r = s.create_environment(maze(&["1111", "1001", "1g01", "1111"])).await;
+    let r = s
+        .create_environment(maze(&["1111", "1001", "1g01", "1111"]))
+        .await;
     expect_status(r, Code::InvalidArgument, &["rows", "reset"])
 }
 
 async fn map_unknown_symbol(s: &mut Stub, _env: &str) -> anyhow::Result<()> {
-    let r = s.create_environment(maze(&["1111", "1r01", "10x1", "1111"])).await;
+    let r = s
+        .create_environment(maze(&["1111", "1r01", "10x1", "1111"]))
+        .await;
     expect_status(r, Code::InvalidArgument, &["rows[2][2]", "'x'"])
 }
 
@@ -110,7 +119,11 @@ async fn map_too_large(s: &mut Stub, _env: &str) -> anyhow::Result<()> {
     rows[1].replace_range(1..2, "r");
     let r = s.create_environment(maze_rows(rows)).await;
     // Above limits.max_maze_cells: a resource limit, named by its config key.
-    expect_status(r, Code::ResourceExhausted, &["arena.maze", "max_maze_cells"])
+    expect_status(
+        r,
+        Code::ResourceExhausted,
+        &["arena.maze", "max_maze_cells"],
+    )
 }
 
 async fn map_too_many_rows(s: &mut Stub, _env: &str) -> anyhow::Result<()> {
@@ -128,7 +141,10 @@ async fn map_no_rows(s: &mut Stub, _env: &str) -> anyhow::Result<()> {
 
 async fn map_bad_scale(s: &mut Stub, _env: &str) -> anyhow::Result<()> {
     let mut req = maze(&["111", "1r1", "111"]);
-    if let Some(pb::ArenaSpec { kind: Some(pb::arena_spec::Kind::Maze(m)) }) = req.arena.as_mut() {
+    if let Some(pb::ArenaSpec {
+        kind: Some(pb::arena_spec::Kind::Maze(m)),
+    }) = req.arena.as_mut()
+    {
         m.scale = f64::NAN;
     }
     let r = s.create_environment(req).await;
@@ -140,8 +156,20 @@ async fn walls_negative_size(s: &mut Stub, _env: &str) -> anyhow::Result<()> {
         arena: Some(pb::ArenaSpec {
             kind: Some(pb::arena_spec::Kind::Walls(pb::WallList {
                 walls: vec![
-                    pb::WallBox { center_x: 3.0, center_y: 0.0, half_x: 0.5, half_y: 2.0, height: 1.0 },
-                    pb::WallBox { center_x: -3.0, center_y: 0.0, half_x: -1.0, half_y: 2.0, height: 1.0 },
+                    pb::WallBox {
+                        center_x: 3.0,
+                        center_y: 0.0,
+                        half_x: 0.5,
+                        half_y: 2.0,
+                        height: 1.0,
+                    },
+                    pb::WallBox {
+                        center_x: -3.0,
+                        center_y: 0.0,
+                        half_x: -1.0,
+                        half_y: 2.0,
+                        height: 1.0,
+                    },
                 ],
                 start_x: 0.0,
                 start_y: 0.0,
@@ -156,14 +184,20 @@ async fn walls_negative_size(s: &mut Stub, _env: &str) -> anyhow::Result<()> {
 }
 
 async fn nan_action(s: &mut Stub, env: &str) -> anyhow::Result<()> {
-    let r = s.step_environment(step(env, vec![vec![0.0; 8], action_with(f64::NAN)])).await;
+    let r = s
+        .step_environment(step(env, vec![vec![0.0; 8], action_with(f64::NAN)]))
+        .await;
     expect_status(r, Code::InvalidArgument, &["actions[1].values[3]"])
 }
 
 async fn inf_action(s: &mut Stub, env: &str) -> anyhow::Result<()> {
-    let r = s.step_environment(step(env, vec![action_with(f64::INFINITY)])).await;
+    let r = s
+        .step_environment(step(env, vec![action_with(f64::INFINITY)]))
+        .await;
     expect_status(r, Code::InvalidArgument, &["actions[0].values[3]"])?;
-    let r = s.step_environment(step(env, vec![action_with(f64::NEG_INFINITY)])).await;
+    let r = s
+        .step_environment(step(env, vec![action_with(f64::NEG_INFINITY)]))
+        .await;
     expect_status(r, Code::InvalidArgument, &["actions[0].values[3]"])
 }
 
@@ -183,25 +217,37 @@ async fn empty_actions(s: &mut Stub, env: &str) -> anyhow::Result<()> {
 
 async fn oversized_batch(s: &mut Stub, env: &str) -> anyhow::Result<()> {
     let limit = default_batch_limit()?;
-    let r = s.step_environment(step(env, vec![vec![0.0; 8]; limit + 1])).await;
-    expect_status(r, Code::ResourceExhausted, &["actions", "max_actions_per_step"])
+    let r = s
+        .step_environment(step(env, vec![vec![0.0; 8]; limit + 1]))
+        .await;
+    expect_status(
+        r,
+        Code::ResourceExhausted,
+        &["actions", "max_actions_per_step"],
+    )
 }
 
 async fn step_unknown_id(s: &mut Stub, _env: &str) -> anyhow::Result<()> {
-    let r = s.step_environment(step("no-such-env", vec![vec![0.0; 8]])).await;
+    let r = s
+        .step_environment(step("no-such-env", vec![vec![0.0; 8]]))
+        .await;
     expect_status(r, Code::NotFound, &["no-such-env"])
 }
 
 async fn get_unknown_id(s: &mut Stub, _env: &str) -> anyhow::Result<()> {
     let r = s
-        .get_environment_state(pb::GetEnvironmentStateRequest { id: "no-such-env".into() })
+        .get_environment_state(pb::GetEnvironmentStateRequest {
+            id: "no-such-env".into(),
+        })
         .await;
     expect_status(r, Code::NotFound, &["no-such-env"])
 }
 
 async fn delete_unknown_id(s: &mut Stub, _env: &str) -> anyhow::Result<()> {
     let r = s
-        .delete_environment(pb::DeleteEnvironmentRequest { id: "no-such-env".into() })
+        .delete_environment(pb::DeleteEnvironmentRequest {
+            id: "no-such-env".into(),
+        })
         .await;
     expect_status(r, Code::NotFound, &["no-such-env"])
 }
@@ -233,7 +279,11 @@ async fn reset_qpos_without_qvel(s: &mut Stub, env: &str) -> anyhow::Result<()> 
     qpos[2] = 0.75;
     qpos[3] = 1.0;
     let r = s
-        .reset_environment(pb::ResetEnvironmentRequest { id: env.to_owned(), qpos, qvel: vec![] })
+        .reset_environment(pb::ResetEnvironmentRequest {
+            id: env.to_owned(),
+            qpos,
+            qvel: vec![],
+        })
         .await;
     expect_status(r, Code::InvalidArgument, &["qvel"])
 }
@@ -245,7 +295,11 @@ async fn reset_nan_qvel(s: &mut Stub, env: &str) -> anyhow::Result<()> {
     let mut qvel = vec![0.0; 14];
     qvel[6] = f64::NAN;
     let r = s
-        .reset_environment(pb::ResetEnvironmentRequest { id: env.to_owned(), qpos, qvel })
+        .reset_environment(pb::ResetEnvironmentRequest {
+            id: env.to_owned(),
+            qpos,
+            qvel,
+        })
         .await;
     expect_status(r, Code::InvalidArgument, &["qvel[6]"])
 }
@@ -298,16 +352,15 @@ async fn missing_arena(s: &mut Stub, _env: &str) -> anyhow::Result<()> {
 
 /// A fresh healthy environment for the cases that need one.
 async fn healthy_env(s: &mut Stub) -> anyhow::Result<String> {
-    Ok(s
-        .create_environment(pb::CreateEnvironmentRequest {
-            arena: builtin("free"),
-            gear: 150,
-            seed: 1,
-            contact_forces: false,
-        })
-        .await?
-        .into_inner()
-        .id)
+    Ok(s.create_environment(pb::CreateEnvironmentRequest {
+        arena: builtin("free"),
+        gear: 150,
+        seed: 1,
+        contact_forces: false,
+    })
+    .await?
+    .into_inner()
+    .id)
 }
 
 /// After bad input the server still serves and the environment still steps.
@@ -318,14 +371,17 @@ async fn still_works(server: &TestServer, s: &mut Stub, env: &str) -> anyhow::Re
         .await
         .map_err(|e| anyhow::anyhow!("stepping a healthy env after bad input: {e}"))?
         .into_inner();
-    anyhow::ensure!(resp.transitions.len() == 1, "last_only gives one transition");
+    anyhow::ensure!(
+        resp.transitions.len() == 1,
+        "last_only gives one transition"
+    );
     Ok(())
 }
 
 macro_rules! cases {
     ($($name:ident),* $(,)?) => {
         $(
-            #[tokio::test]
+            #[tokio::test(flavor = "multi_thread", worker_threads = 1)]
             async fn $name() -> anyhow::Result<()> {
                 let server = TestServer::start()?;
                 let mut stub = server.raw_stub().await?;
@@ -335,7 +391,7 @@ macro_rules! cases {
             }
         )*
 
-        #[tokio::test]
+        #[tokio::test(flavor = "multi_thread", worker_threads = 1)]
         async fn all_cases_on_one_server_then_still_serving() -> anyhow::Result<()> {
             let server = TestServer::start()?;
             let mut stub = server.raw_stub().await?;
@@ -385,22 +441,25 @@ mod each {
 
 /// A small batch limit set through a `HRL__` environment variable: at the limit is fine, one
 /// more is RESOURCE_EXHAUSTED naming the limit's config key.
-#[tokio::test]
+#[tokio::test(flavor = "multi_thread", worker_threads = 1)]
 async fn batch_limit_from_environment_variable() -> anyhow::Result<()> {
     let server = TestServer::builder()
         .env("HRL__LIMITS__MAX_ACTIONS_PER_STEP", "16")
         .start()?;
     let mut stub = server.raw_stub().await?;
     let env = healthy_env(&mut stub).await?;
-    stub.step_environment(step(&env, vec![vec![0.0; 8]; 16])).await?;
-    let r = stub.step_environment(step(&env, vec![vec![0.0; 8]; 17])).await;
+    stub.step_environment(step(&env, vec![vec![0.0; 8]; 16]))
+        .await?;
+    let r = stub
+        .step_environment(step(&env, vec![vec![0.0; 8]; 17]))
+        .await;
     expect_status(r, Code::ResourceExhausted, &["max_actions_per_step", "16"])?;
     still_works(&server, &mut stub, &env).await
 }
 
 /// The environment limit set through a config file: the third create is RESOURCE_EXHAUSTED,
 /// and deleting one makes room again.
-#[tokio::test]
+#[tokio::test(flavor = "multi_thread", worker_threads = 1)]
 async fn environment_limit_from_config_file() -> anyhow::Result<()> {
     let server = TestServer::builder()
         .config(serde_json::json!({ "limits": { "max_environments": 2 } }))
@@ -417,7 +476,8 @@ async fn environment_limit_from_config_file() -> anyhow::Result<()> {
         })
         .await;
     expect_status(r, Code::ResourceExhausted, &["max_environments"])?;
-    stub.delete_environment(pb::DeleteEnvironmentRequest { id: a }).await?;
+    stub.delete_environment(pb::DeleteEnvironmentRequest { id: a })
+        .await?;
     let c = healthy_env(&mut stub).await?;
     still_works(&server, &mut stub, &c).await
 }

@@ -47,7 +47,10 @@ fn json_create_step_list_delete() -> anyhow::Result<()> {
     assert_eq!(transitions.len(), 12, "{out}");
     assert_eq!(as_u64(&out, "steps")?, 12);
     for t in &transitions {
-        assert_eq!(t["observation"]["low"].as_array().map_or(0, Vec::len), low_dim);
+        assert_eq!(
+            t["observation"]["low"].as_array().map_or(0, Vec::len),
+            low_dim
+        );
         assert_eq!(t["observation"]["mid"].as_array().map_or(0, Vec::len), 7);
         assert_eq!(t["observation"]["high"].as_array().map_or(0, Vec::len), 2);
         assert!(t.get("raw").is_none(), "raw only with --raw: {t}");
@@ -57,7 +60,10 @@ fn json_create_step_list_delete() -> anyhow::Result<()> {
     // Step from stdin with --raw.
     let stdin = serde_json::to_vec(&random_actions(3, 8, 12))?;
     let out = server
-        .hrl_stdin(&["--json", "env", "step", &id, "--actions", "-", "--raw"], Some(&stdin))?
+        .hrl_stdin(
+            &["--json", "env", "step", &id, "--actions", "-", "--raw"],
+            Some(&stdin),
+        )?
         .ok()?
         .json()?;
     assert_eq!(as_u64(&out, "steps")?, 15);
@@ -69,13 +75,18 @@ fn json_create_step_list_delete() -> anyhow::Result<()> {
     let qpos = "0.5,-0.25,0.6,1,0,0,0,0,0.8,0,-0.8,0,-0.8,0,0.8";
     let qvel = "0,0,0,0,0,0,0,0,0,0,0,0,0,0";
     let reset = server
-        .hrl(&["--json", "env", "reset", &id, "--qpos", qpos, "--qvel", qvel])?
+        .hrl(&[
+            "--json", "env", "reset", &id, "--qpos", qpos, "--qvel", qvel,
+        ])?
         .ok()?
         .json()?;
     let got: Vec<f64> = serde_json::from_value(reset["raw"]["qpos"].clone())?;
     let want: Vec<f64> = qpos.split(',').map(str::parse).collect::<Result<_, _>>()?;
     assert_eq!(got, want, "{reset}");
-    assert_eq!(reset["observation"]["high"], serde_json::json!([0.5, -0.25]));
+    assert_eq!(
+        reset["observation"]["high"],
+        serde_json::json!([0.5, -0.25])
+    );
 
     // List (JSON and table) shows it with its counters.
     let list = server.hrl(&["--json", "env", "list"])?.ok()?.json()?;
@@ -90,7 +101,10 @@ fn json_create_step_list_delete() -> anyhow::Result<()> {
     assert!(table.stdout.contains("cross"), "{table}");
 
     // Delete, then it is gone.
-    let deleted = server.hrl(&["--json", "env", "delete", &id])?.ok()?.json()?;
+    let deleted = server
+        .hrl(&["--json", "env", "delete", &id])?
+        .ok()?
+        .json()?;
     assert_eq!(deleted["deleted"], id.as_str());
     let list = server.hrl(&["--json", "env", "list"])?.ok()?.json()?;
     assert_eq!(list["environments"], serde_json::json!([]), "{list}");
@@ -106,14 +120,26 @@ fn human_output_and_map_file() -> anyhow::Result<()> {
     assert_eq!(health.stdout.trim(), "SERVING", "{health}");
 
     // Human `create` prints the id alone, so `ID=$(hrl env create ...)` works in scripts.
-    let created = server.hrl(&["env", "create", "--arena", "free", "--gear", "30"])?.ok()?;
+    let created = server
+        .hrl(&["env", "create", "--arena", "free", "--gear", "30"])?
+        .ok()?;
     let id = created.stdout.trim().to_owned();
-    assert!(!id.is_empty() && !id.contains(char::is_whitespace), "{created}");
+    assert!(
+        !id.is_empty() && !id.contains(char::is_whitespace),
+        "{created}"
+    );
 
     let map = dir.path().join("tiny.map");
     std::fs::write(&map, "11111\n1r0g1\n11111\n")?;
     let maze = server
-        .hrl(&["env", "create", "--map", &map.to_string_lossy(), "--seed", "2"])?
+        .hrl(&[
+            "env",
+            "create",
+            "--map",
+            &map.to_string_lossy(),
+            "--seed",
+            "2",
+        ])?
         .ok()?;
     let maze_id = maze.stdout.trim().to_owned();
 
@@ -125,7 +151,13 @@ fn human_output_and_map_file() -> anyhow::Result<()> {
     let file = dir.path().join("a.json");
     std::fs::write(&file, serde_json::to_vec(&random_actions(4, 8, 1))?)?;
     let step = server
-        .hrl(&["env", "step", &maze_id, "--actions", &file.to_string_lossy()])?
+        .hrl(&[
+            "env",
+            "step",
+            &maze_id,
+            "--actions",
+            &file.to_string_lossy(),
+        ])?
         .ok()?;
     assert!(step.stdout.contains("steps 4"), "{step}");
 
@@ -138,23 +170,35 @@ fn human_output_and_map_file() -> anyhow::Result<()> {
 fn errors_exit_non_zero_with_the_grpc_code_on_stderr() -> anyhow::Result<()> {
     let server = TestServer::start()?;
 
-    let missing = server.hrl(&["--json", "env", "delete", "no-such-env"])?.failed()?;
+    let missing = server
+        .hrl(&["--json", "env", "delete", "no-such-env"])?
+        .failed()?;
     assert!(missing.stderr.contains("NOT_FOUND"), "{missing}");
     assert!(missing.stderr.contains("no-such-env"), "{missing}");
-    assert!(missing.stdout.trim().is_empty(), "--json prints nothing on stdout on error: {missing}");
+    assert!(
+        missing.stdout.trim().is_empty(),
+        "--json prints nothing on stdout on error: {missing}"
+    );
 
-    let bad_arena = server.hrl(&["env", "create", "--arena", "atlantis"])?.failed()?;
+    let bad_arena = server
+        .hrl(&["env", "create", "--arena", "atlantis"])?
+        .failed()?;
     assert!(bad_arena.stderr.contains("INVALID_ARGUMENT"), "{bad_arena}");
     assert!(bad_arena.stderr.contains("arena"), "{bad_arena}");
 
-    let bad_gear = server.hrl(&["env", "create", "--arena", "free", "--gear", "77"])?.failed()?;
+    let bad_gear = server
+        .hrl(&["env", "create", "--arena", "free", "--gear", "77"])?
+        .failed()?;
     assert!(bad_gear.stderr.contains("INVALID_ARGUMENT"), "{bad_gear}");
     assert!(bad_gear.stderr.contains("gear"), "{bad_gear}");
 
     let env = server.hrl(&["env", "create", "--arena", "free"])?.ok()?;
     let id = env.stdout.trim().to_owned();
     let short = server
-        .hrl_stdin(&["env", "step", &id, "--actions", "-"], Some(b"[[0.1, 0.2]]"))?
+        .hrl_stdin(
+            &["env", "step", &id, "--actions", "-"],
+            Some(b"[[0.1, 0.2]]"),
+        )?
         .failed()?;
     assert!(short.stderr.contains("INVALID_ARGUMENT"), "{short}");
     assert!(short.stderr.contains("actions"), "{short}");
@@ -166,9 +210,16 @@ fn errors_exit_non_zero_with_the_grpc_code_on_stderr() -> anyhow::Result<()> {
     assert!(garbage.stderr.contains("--actions"), "{garbage}");
 
     // Nothing listening: a clear connection error, not a panic.
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?.port();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
     let mut cmd = std::process::Command::new(hrl_tests::cli_bin()?);
-    cmd.args(["--server", &format!("http://127.0.0.1:{port}"), "env", "list"]);
+    cmd.args([
+        "--server",
+        &format!("http://127.0.0.1:{port}"),
+        "env",
+        "list",
+    ]);
     let dead = hrl_tests::run(cmd, None, hrl_tests::COMMAND_TIMEOUT)?.failed()?;
     assert!(dead.stderr.contains("cannot connect"), "{dead}");
     assert!(!dead.stderr.contains("panicked"), "{dead}");

@@ -10,7 +10,11 @@ const ACTION_DIM: usize = 8;
 const LOW_DIM: usize = 27;
 const LOW_DIM_CONTACT: usize = 27 + 78;
 
-fn create_request(arena: proto::ArenaSpec, gear: u32, seed: u64) -> proto::CreateEnvironmentRequest {
+fn create_request(
+    arena: proto::ArenaSpec,
+    gear: u32,
+    seed: u64,
+) -> proto::CreateEnvironmentRequest {
     proto::CreateEnvironmentRequest {
         arena: Some(arena),
         gear,
@@ -33,13 +37,20 @@ fn check_layout(env: &proto::Environment, low_dim: usize) -> anyhow::Result<prot
     Ok(layout)
 }
 
-fn check_observation(o: Option<&proto::Observation>, layout: &proto::StateLayout) -> anyhow::Result<()> {
+fn check_observation(
+    o: Option<&proto::Observation>,
+    layout: &proto::StateLayout,
+) -> anyhow::Result<()> {
     let o = o.ok_or_else(|| anyhow::anyhow!("missing observation"))?;
     assert_eq!(o.low.len(), layout.low.len(), "s^l length");
     assert_eq!(o.mid.len(), layout.mid.len(), "s^m length");
     assert_eq!(o.high.len(), layout.high.len(), "s^h length");
     assert!(
-        o.low.iter().chain(&o.mid).chain(&o.high).all(|v| v.is_finite()),
+        o.low
+            .iter()
+            .chain(&o.mid)
+            .chain(&o.high)
+            .all(|v| v.is_finite()),
         "non-finite observation: {o:?}"
     );
     // s^h is the torso x-y, which is also the head of s^m.
@@ -50,8 +61,14 @@ fn check_observation(o: Option<&proto::Observation>, layout: &proto::StateLayout
 /// The observation is a pure function of (qpos, qvel): s^m = qpos[0..7], s^h = qpos[0..2],
 /// s^l = qpos[2..] ++ qvel (no contact forces).
 fn check_split(state: &proto::EnvironmentState) -> anyhow::Result<()> {
-    let o = state.observation.as_ref().ok_or_else(|| anyhow::anyhow!("no observation"))?;
-    let raw = state.raw.as_ref().ok_or_else(|| anyhow::anyhow!("no raw state"))?;
+    let o = state
+        .observation
+        .as_ref()
+        .ok_or_else(|| anyhow::anyhow!("no observation"))?;
+    let raw = state
+        .raw
+        .as_ref()
+        .ok_or_else(|| anyhow::anyhow!("no raw state"))?;
     assert_eq!(raw.qpos.len(), NQ);
     assert_eq!(raw.qvel.len(), NV);
     assert_eq!(o.mid[..], raw.qpos[..7]);
@@ -61,7 +78,7 @@ fn check_split(state: &proto::EnvironmentState) -> anyhow::Result<()> {
     Ok(())
 }
 
-#[tokio::test]
+#[tokio::test(flavor = "multi_thread", worker_threads = 1)]
 async fn async_client_full_lifecycle() -> anyhow::Result<()> {
     let server = TestServer::start()?;
     let client = Client::connect(&server.url()).await?;
@@ -72,21 +89,34 @@ async fn async_client_full_lifecycle() -> anyhow::Result<()> {
     );
 
     // Built-in cross maze.
-    let env = client.create_environment(create_request(builtin_arena("cross"), 150, 7)).await?;
+    let env = client
+        .create_environment(create_request(builtin_arena("cross"), 150, 7))
+        .await?;
     assert!(!env.id.is_empty());
     assert_eq!(env.arena, "cross");
     assert_eq!(env.gear, 150);
     assert_eq!(env.seed, 7);
     assert_eq!((env.steps, env.falls), (0, 0));
-    assert_eq!((env.start_x, env.start_y), (0.0, 0.0), "the cross starts at the origin");
+    assert_eq!(
+        (env.start_x, env.start_y),
+        (0.0, 0.0),
+        "the cross starts at the origin"
+    );
     let layout = check_layout(&env, LOW_DIM)?;
 
     let initial = client.get_environment_state(&env.id).await?;
     assert_eq!(initial.id, env.id);
     check_observation(initial.observation.as_ref(), &layout)?;
     check_split(&initial)?;
-    let xy = &initial.observation.as_ref().map(|o| o.high.clone()).unwrap_or_default();
-    assert!(xy[0].abs() < 0.2 && xy[1].abs() < 0.2, "reset noise is small: {xy:?}");
+    let xy = &initial
+        .observation
+        .as_ref()
+        .map(|o| o.high.clone())
+        .unwrap_or_default();
+    assert!(
+        xy[0].abs() < 0.2 && xy[1].abs() < 0.2,
+        "reset noise is small: {xy:?}"
+    );
 
     // A batch of random actions: one transition per action, counters add up.
     let n = 60;
@@ -107,7 +137,10 @@ async fn async_client_full_lifecycle() -> anyhow::Result<()> {
         .step(&env.id, random_actions(10, ACTION_DIM, 2), true, true)
         .await?;
     assert_eq!(out2.transitions.len(), 1);
-    let raw = out2.transitions[0].raw.as_ref().ok_or_else(|| anyhow::anyhow!("no raw"))?;
+    let raw = out2.transitions[0]
+        .raw
+        .as_ref()
+        .ok_or_else(|| anyhow::anyhow!("no raw"))?;
     assert_eq!((raw.qpos.len(), raw.qvel.len()), (NQ, NV));
     assert_eq!(out2.steps, n as u64 + 10);
     assert!(out2.falls >= out.falls);
@@ -129,8 +162,13 @@ async fn async_client_full_lifecycle() -> anyhow::Result<()> {
     // Hips at 0.1 rad; ankles inside their ranges (legs 1 and 4 bend up, 2 and 3 down).
     qpos[7..].copy_from_slice(&[0.1, 0.6, 0.1, -0.6, 0.1, -0.6, 0.1, 0.6]);
     let qvel: Vec<f64> = (0..NV).map(|i| 0.01 * i as f64).collect();
-    let reset = client.reset_environment(&env.id, qpos.clone(), qvel.clone()).await?;
-    let raw = reset.raw.as_ref().ok_or_else(|| anyhow::anyhow!("reset returned no raw"))?;
+    let reset = client
+        .reset_environment(&env.id, qpos.clone(), qvel.clone())
+        .await?;
+    let raw = reset
+        .raw
+        .as_ref()
+        .ok_or_else(|| anyhow::anyhow!("reset returned no raw"))?;
     assert_eq!(raw.qpos, qpos);
     assert_eq!(raw.qvel, qvel);
     check_split(&reset)?;
@@ -145,7 +183,9 @@ async fn async_client_full_lifecycle() -> anyhow::Result<()> {
     check_split(&seeded)?;
 
     // Free space, gear 30, and a user map.
-    let free = client.create_environment(create_request(builtin_arena("free"), 30, 1)).await?;
+    let free = client
+        .create_environment(create_request(builtin_arena("free"), 30, 1))
+        .await?;
     assert_eq!(free.arena, "free");
     assert_eq!(free.gear, 30);
     check_layout(&free, LOW_DIM)?;
@@ -167,7 +207,9 @@ async fn async_client_full_lifecycle() -> anyhow::Result<()> {
         (mxy[0] - maze.start_x).abs() < 0.2 && (mxy[1] - maze.start_y).abs() < 0.2,
         "the ant starts at the r cell: {mxy:?}"
     );
-    let mout = client.step(&maze.id, random_actions(20, ACTION_DIM, 4), false, true).await?;
+    let mout = client
+        .step(&maze.id, random_actions(20, ACTION_DIM, 4), false, true)
+        .await?;
     assert_eq!(mout.steps, 20);
 
     // Contact forces add 78 dims to s^l.
@@ -180,7 +222,9 @@ async fn async_client_full_lifecycle() -> anyhow::Result<()> {
         })
         .await?;
     let cf_layout = check_layout(&cf, LOW_DIM_CONTACT)?;
-    let cf_out = client.step(&cf.id, random_actions(5, ACTION_DIM, 5), false, false).await?;
+    let cf_out = client
+        .step(&cf.id, random_actions(5, ACTION_DIM, 5), false, false)
+        .await?;
     for t in &cf_out.transitions {
         check_observation(t.observation.as_ref(), &cf_layout)?;
     }
@@ -191,18 +235,36 @@ async fn async_client_full_lifecycle() -> anyhow::Result<()> {
     for id in [&env.id, &free.id, &maze.id, &cf.id] {
         assert!(ids.contains(&id.as_str()), "{id} missing from {ids:?}");
     }
-    let listed = list.iter().find(|e| e.id == env.id).ok_or_else(|| anyhow::anyhow!("gone"))?;
+    let listed = list
+        .iter()
+        .find(|e| e.id == env.id)
+        .ok_or_else(|| anyhow::anyhow!("gone"))?;
     assert_eq!(listed.steps, out2.steps);
     assert_eq!(listed.arena, "cross");
 
     // Delete, then every call on it is NOT_FOUND and list no longer shows it.
     client.delete_environment(&env.id).await?;
     let err = client.get_environment_state(&env.id).await.err();
-    assert_eq!(err.as_ref().and_then(|e| e.code()), Some(tonic::Code::NotFound), "{err:?}");
-    let err = client.step(&env.id, random_actions(1, ACTION_DIM, 0), false, false).await.err();
-    assert_eq!(err.as_ref().and_then(|e| e.code()), Some(tonic::Code::NotFound), "{err:?}");
+    assert_eq!(
+        err.as_ref().and_then(|e| e.code()),
+        Some(tonic::Code::NotFound),
+        "{err:?}"
+    );
+    let err = client
+        .step(&env.id, random_actions(1, ACTION_DIM, 0), false, false)
+        .await
+        .err();
+    assert_eq!(
+        err.as_ref().and_then(|e| e.code()),
+        Some(tonic::Code::NotFound),
+        "{err:?}"
+    );
     let err = client.delete_environment(&env.id).await.err();
-    assert_eq!(err.as_ref().and_then(|e| e.code()), Some(tonic::Code::NotFound), "{err:?}");
+    assert_eq!(
+        err.as_ref().and_then(|e| e.code()),
+        Some(tonic::Code::NotFound),
+        "{err:?}"
+    );
     let list = client.list_environments().await?;
     assert!(list.iter().all(|e| e.id != env.id));
     assert_eq!(list.len(), 3);
@@ -210,30 +272,55 @@ async fn async_client_full_lifecycle() -> anyhow::Result<()> {
     // Built-in arenas are listed with their maps.
     let arenas = client.list_arenas().await?;
     let names: Vec<&str> = arenas.iter().map(|a| a.name.as_str()).collect();
-    for name in ["free", "cross", "skull", "complex", "antmaze-umaze", "antmaze-medium", "antmaze-large"] {
+    for name in [
+        "free",
+        "cross",
+        "skull",
+        "complex",
+        "antmaze-umaze",
+        "antmaze-medium",
+        "antmaze-large",
+    ] {
         assert!(names.contains(&name), "{name} missing from {names:?}");
     }
-    let skull = arenas.iter().find(|a| a.name == "skull").and_then(|a| a.maze.clone());
+    let skull = arenas
+        .iter()
+        .find(|a| a.name == "skull")
+        .and_then(|a| a.maze.clone());
     assert_eq!(
         skull.map(|m| m.rows).unwrap_or_default(),
-        ["1111111", "1g010g1", "1010101", "100r001", "1101011", "1g000g1", "1111111"]
+        [
+            "1111111", "1g010g1", "1010101", "100r001", "1101011", "1g000g1", "1111111"
+        ]
     );
     server.assert_serving()
 }
 
-#[tokio::test]
+#[tokio::test(flavor = "multi_thread", worker_threads = 1)]
 async fn same_seed_and_actions_give_the_same_trajectory() -> anyhow::Result<()> {
     let server = TestServer::start()?;
     let client = Client::connect(&server.url()).await?;
-    let a = client.create_environment(create_request(builtin_arena("free"), 150, 42)).await?;
-    let b = client.create_environment(create_request(builtin_arena("free"), 150, 42)).await?;
-    let c = client.create_environment(create_request(builtin_arena("free"), 150, 43)).await?;
+    let a = client
+        .create_environment(create_request(builtin_arena("free"), 150, 42))
+        .await?;
+    let b = client
+        .create_environment(create_request(builtin_arena("free"), 150, 42))
+        .await?;
+    let c = client
+        .create_environment(create_request(builtin_arena("free"), 150, 43))
+        .await?;
     let actions = random_actions(40, ACTION_DIM, 9);
     let ra = client.step(&a.id, actions.clone(), true, false).await?;
     let rb = client.step(&b.id, actions.clone(), true, false).await?;
     let rc = client.step(&c.id, actions, true, false).await?;
-    assert_eq!(ra.transitions, rb.transitions, "same seed, same actions, same trajectory");
-    assert_ne!(ra.transitions, rc.transitions, "another seed starts elsewhere");
+    assert_eq!(
+        ra.transitions, rb.transitions,
+        "same seed, same actions, same trajectory"
+    );
+    assert_ne!(
+        ra.transitions, rc.transitions,
+        "another seed starts elsewhere"
+    );
     Ok(())
 }
 
@@ -253,7 +340,11 @@ fn blocking_client_lifecycle() -> anyhow::Result<()> {
     let state = client.get_environment_state(&env.id)?;
     assert_eq!(state.steps, 25);
     check_split(&state)?;
-    let qpos = state.raw.as_ref().map(|r| r.qpos.clone()).unwrap_or_default();
+    let qpos = state
+        .raw
+        .as_ref()
+        .map(|r| r.qpos.clone())
+        .unwrap_or_default();
     let qvel = vec![0.0; NV];
     let reset = client.reset_environment(&env.id, qpos.clone(), qvel.clone())?;
     assert_eq!(reset.raw.as_ref().map(|r| &r.qpos), Some(&qpos));
@@ -261,7 +352,11 @@ fn blocking_client_lifecycle() -> anyhow::Result<()> {
     assert!(client.list_environments()?.iter().any(|e| e.id == env.id));
     client.delete_environment(&env.id)?;
     let err = client.get_environment_state(&env.id).err();
-    assert_eq!(err.as_ref().and_then(|e| e.code()), Some(tonic::Code::NotFound), "{err:?}");
+    assert_eq!(
+        err.as_ref().and_then(|e| e.code()),
+        Some(tonic::Code::NotFound),
+        "{err:?}"
+    );
     assert!(client.list_environments()?.is_empty());
     Ok(())
 }

@@ -23,7 +23,9 @@ fn reflection_lists_and_describes_services() -> anyhow::Result<()> {
         "no reflection service listed: {list}"
     );
 
-    let methods = server.grpcurl(&[&addr, "list", "hrl.v1.EnvironmentService"])?.ok()?;
+    let methods = server
+        .grpcurl(&[&addr, "list", "hrl.v1.EnvironmentService"])?
+        .ok()?;
     for m in [
         "CreateEnvironment",
         "ResetEnvironment",
@@ -34,10 +36,15 @@ fn reflection_lists_and_describes_services() -> anyhow::Result<()> {
         "ListArenas",
     ] {
         let full = format!("hrl.v1.EnvironmentService.{m}");
-        assert!(methods.stdout.lines().any(|l| l.trim() == full), "{full} missing: {methods}");
+        assert!(
+            methods.stdout.lines().any(|l| l.trim() == full),
+            "{full} missing: {methods}"
+        );
     }
 
-    let service = server.grpcurl(&[&addr, "describe", "hrl.v1.EnvironmentService"])?.ok()?;
+    let service = server
+        .grpcurl(&[&addr, "describe", "hrl.v1.EnvironmentService"])?
+        .ok()?;
     assert!(service.stdout.contains("is a service"), "{service}");
     assert!(
         service
@@ -45,8 +52,15 @@ fn reflection_lists_and_describes_services() -> anyhow::Result<()> {
             .contains("rpc StepEnvironment ( .hrl.v1.StepEnvironmentRequest ) returns ( .hrl.v1.StepEnvironmentResponse )"),
         "{service}"
     );
-    let message = server.grpcurl(&[&addr, "describe", "hrl.v1.StepEnvironmentRequest"])?.ok()?;
-    assert!(message.stdout.contains("repeated .hrl.v1.Action actions = 2"), "{message}");
+    let message = server
+        .grpcurl(&[&addr, "describe", "hrl.v1.StepEnvironmentRequest"])?
+        .ok()?;
+    assert!(
+        message
+            .stdout
+            .contains("repeated .hrl.v1.Action actions = 2"),
+        "{message}"
+    );
     assert!(message.stdout.contains("bool include_raw = 3"), "{message}");
     Ok(())
 }
@@ -55,7 +69,9 @@ fn reflection_lists_and_describes_services() -> anyhow::Result<()> {
 fn health_check_via_grpcurl() -> anyhow::Result<()> {
     let server = TestServer::start()?;
     let addr = server.addr();
-    let all = server.grpcurl(&[&addr, "grpc.health.v1.Health/Check"])?.ok()?;
+    let all = server
+        .grpcurl(&[&addr, "grpc.health.v1.Health/Check"])?
+        .ok()?;
     assert_eq!(parse(&all)?["status"], "SERVING", "{all}");
     let env = server
         .grpcurl(&[
@@ -67,7 +83,12 @@ fn health_check_via_grpcurl() -> anyhow::Result<()> {
         .ok()?;
     assert_eq!(parse(&env)?["status"], "SERVING", "{env}");
     let unknown = server
-        .grpcurl(&["-d", r#"{"service": "no.such.Service"}"#, &addr, "grpc.health.v1.Health/Check"])?
+        .grpcurl(&[
+            "-d",
+            r#"{"service": "no.such.Service"}"#,
+            &addr,
+            "grpc.health.v1.Health/Check",
+        ])?
         .failed()?;
     assert!(unknown.stderr.contains("NotFound"), "{unknown}");
     Ok(())
@@ -106,15 +127,28 @@ fn create_and_step_with_json() -> anyhow::Result<()> {
     })
     .to_string();
     let stepped = server
-        .grpcurl(&["-d", &body, &addr, "hrl.v1.EnvironmentService/StepEnvironment"])?
+        .grpcurl(&[
+            "-d",
+            &body,
+            &addr,
+            "hrl.v1.EnvironmentService/StepEnvironment",
+        ])?
         .ok()?;
     let resp = parse(&stepped)?;
     let transitions = resp["transitions"].as_array().cloned().unwrap_or_default();
     assert_eq!(transitions.len(), 3, "{stepped}");
     assert_eq!(resp["steps"], "3", "{stepped}");
     for t in &transitions {
-        assert_eq!(t["observation"]["low"].as_array().map_or(0, Vec::len), 27, "{t}");
-        assert_eq!(t["observation"]["high"].as_array().map_or(0, Vec::len), 2, "{t}");
+        assert_eq!(
+            t["observation"]["low"].as_array().map_or(0, Vec::len),
+            27,
+            "{t}"
+        );
+        assert_eq!(
+            t["observation"]["high"].as_array().map_or(0, Vec::len),
+            2,
+            "{t}"
+        );
         assert_eq!(t["raw"]["qpos"].as_array().map_or(0, Vec::len), 15, "{t}");
     }
 

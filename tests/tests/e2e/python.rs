@@ -10,14 +10,19 @@ use hrl_tests::{COMMAND_TIMEOUT, TestServer, python, python_bin, repo_root, run}
 fn generated_python_client_walks_the_ant() -> anyhow::Result<()> {
     let python_path = python_bin()?;
     let server = TestServer::start()?;
-    let gen_dir = tempfile::Builder::new().prefix("hrl-e2e-pygen-").tempdir()?;
+    let gen_dir = tempfile::Builder::new()
+        .prefix("hrl-e2e-pygen-")
+        .tempdir()?;
     let repo = repo_root();
 
     // Generate the client the way the example's docs say.
     let mut generate = Command::new(repo.join("examples/python/generate_client.sh"));
     generate.arg(gen_dir.path()).env("PYTHON", &python_path);
     run(generate, None, COMMAND_TIMEOUT)?.ok()?;
-    for f in ["hrl/v1/environment_pb2.py", "hrl/v1/environment_pb2_grpc.py"] {
+    for f in [
+        "hrl/v1/environment_pb2.py",
+        "hrl/v1/environment_pb2_grpc.py",
+    ] {
         assert!(gen_dir.path().join(f).is_file(), "protoc did not write {f}");
     }
 
@@ -54,7 +59,10 @@ fn generated_python_client_walks_the_ant() -> anyhow::Result<()> {
         "{out}"
     );
     assert!(summary["falls"].as_u64().is_some_and(|f| f <= 75), "{out}");
-    assert_ne!(summary["start_xy"], summary["final_xy"], "the ant moved: {out}");
+    assert_ne!(
+        summary["start_xy"], summary["final_xy"],
+        "the ant moved: {out}"
+    );
     assert_eq!(summary["deleted"], true, "{out}");
 
     // The script cleaned up after itself, and the server is fine.
@@ -66,7 +74,9 @@ fn generated_python_client_walks_the_ant() -> anyhow::Result<()> {
 #[test]
 fn python_example_reports_grpc_errors() -> anyhow::Result<()> {
     let server = TestServer::start()?;
-    let gen_dir = tempfile::Builder::new().prefix("hrl-e2e-pygen-").tempdir()?;
+    let gen_dir = tempfile::Builder::new()
+        .prefix("hrl-e2e-pygen-")
+        .tempdir()?;
     let mut generate = Command::new(repo_root().join("examples/python/generate_client.sh"));
     generate.arg(gen_dir.path()).env("PYTHON", python_bin()?);
     run(generate, None, COMMAND_TIMEOUT)?.ok()?;

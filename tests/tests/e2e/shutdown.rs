@@ -3,7 +3,7 @@
 
 use std::time::Duration;
 
-use hrl_client::{BlockingClient, builtin_arena, proto};
+use hrl_client::{BlockingClient, Client, builtin_arena, proto};
 use hrl_tests::{TestServer, random_actions};
 
 #[test]
@@ -21,20 +21,66 @@ fn sigterm_exits_zero_quickly() -> anyhow::Result<()> {
     }
     drop(client);
     let (status, took) = server.terminate(Duration::from_secs(10))?;
-    assert!(status.success(), "exit status {status}; log:\n{}", server.log());
-    assert!(took < Duration::from_secs(5), "took {took:?} to stop; log:\n{}", server.log());
+    assert!(
+        status.success(),
+        "exit status {status}; log:\n{}",
+        server.log()
+    );
+    assert!(
+        took < Duration::from_secs(5),
+        "took {took:?} to stop; log:\n{}",
+        server.log()
+    );
     Ok(())
 }
 
 #[test]
-fn sigterm_with_an_open_connection() -> anyhow::Result<()> {
+fn sigterm_with_an_open_idle_connection() -> anyhow::Result<()> {
     let mut server = TestServer::start()?;
-    // A client that stays connected (idle HTTP/2 connection) must not hold shutdown up for long.
+    // A connected, idle async client whose runtime keeps running (as in any real async
+    // program): it answers the server's GOAWAY, so shutdown does not wait on it.
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()?;
+    let client = runtime.block_on(Client::connect(&server.url()))?;
+    runtime.block_on(client.list_environments())?;
+    let (status, took) = server.terminate(Duration::from_secs(15))?;
+    assert!(
+        status.success(),
+        "exit status {status}; log:\n{}",
+        server.log()
+    );
+    assert!(
+        took < Duration::from_secs(5),
+        "took {took:?} to stop; log:\n{}",
+        server.log()
+    );
+    drop(client);
+    Ok(())
+}
+
+/// A client that never reads its socket (here: a `BlockingClient`, whose current-thread
+/// runtime only runs inside a call) cannot acknowledge the GOAWAY; the server gives up on it
+/// after `server.shutdown_grace_secs` and still exits 0.
+#[test]
+fn unresponsive_client_is_cut_off_after_the_grace_period() -> anyhow::Result<()> {
+    let mut server = TestServer::builder()
+        .config(serde_json::json!({ "server": { "shutdown_grace_secs": 1 } }))
+        .start()?;
     let client = BlockingClient::connect(&server.url())?;
     client.list_environments()?;
     let (status, took) = server.terminate(Duration::from_secs(15))?;
-    assert!(status.success(), "exit status {status}; log:\n{}", server.log());
-    assert!(took < Duration::from_secs(5), "took {took:?} to stop; log:\n{}", server.log());
+    assert!(
+        status.success(),
+        "exit status {status}; log:\n{}",
+        server.log()
+    );
+    assert!(
+        took < Duration::from_secs(4),
+        "took {took:?} to stop; log:\n{}",
+        server.log()
+    );
     drop(client);
     Ok(())
 }
