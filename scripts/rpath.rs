@@ -3,6 +3,8 @@
 //! `$ORIGIN` finds the library beside the binary (Docker image); the second entry finds
 //! `third_party/mujoco/lib` in a checkout.
 
+#![allow(clippy::print_stdout)]
+
 fn main() {
     println!("cargo:rustc-link-arg=-Wl,-rpath,$ORIGIN");
     if let Ok(dir) = std::env::var("MUJOCO_DYNAMIC_LINK_DIR") {
