@@ -30,9 +30,12 @@ for _ in $(seq 1 300); do
 done
 [ -n "$addr" ] || { echo "server did not start" >&2; cat "$log" >&2; exit 1; }
 url="http://$addr"
-echo "== server up at $url"
-
-"$hrl" --server "$url" health
+# Listening comes before SERVING: poll gRPC health (bounded) rather than sleeping a fixed time.
+for _ in $(seq 1 100); do
+  "$hrl" --server "$url" health >/dev/null 2>&1 && break
+  sleep 0.1
+done
+echo "== server up at $url: $("$hrl" --server "$url" health)"
 echo "== creating a cross-maze environment"
 id="$("$hrl" --server "$url" --json env create --arena cross --seed 1 |
   python3 -c 'import json,sys; print(json.load(sys.stdin)["id"])')"
