@@ -7,8 +7,9 @@
 //! Measures (a) `hrl_sim::bench::raw_physics_steps_per_sec` (copy controls + 5 × mj_step, no
 //! observation), (b) `AntEnv::step` in a loop, and (c) StepEnvironment calls from `hrl-client`
 //! against an in-process server on 127.0.0.1:0, with batches of 100 and 1000 actions, last_only
-//! false and true. Prints steps/s and the ratio to (a); the target is ≥ 0.8 for big batches.
-//! Client, server and physics share this machine's cores.
+//! false and true. Prints steps/s and the ratios to (a) (target ≥ 0.8) and to (b) (the cost of
+//! gRPC alone). Client, server and physics share this machine's cores, so (a) and (b) are
+//! re-measured around each row.
 
 use std::time::Instant;
 
@@ -42,20 +43,31 @@ fn main() -> anyhow::Result<()> {
     let cfg = EnvConfig::default();
     // Warm the caches and the CPU clock once before timing anything.
     hrl_sim::bench::raw_physics_steps_per_sec(&cfg, steps / 10 + 1)?;
-    let raw = hrl_sim::bench::raw_physics_steps_per_sec(&cfg, steps)?;
-    let env = hrl_sim::bench::env_steps_per_sec(&cfg, steps)?;
+    let raw = || hrl_sim::bench::raw_physics_steps_per_sec(&cfg, steps);
+    let env_loop = || hrl_sim::bench::env_steps_per_sec(&cfg, steps);
+    // (a) then (b) before and after each gRPC row; each ratio uses the mean of the two, so that
+    // load from other processes affects both sides alike.
+    let baselines = || -> anyhow::Result<(f64, f64)> { Ok((raw()?, env_loop()?)) };
+    let (raw0, env0) = baselines()?;
+    let (raw1, env1) = baselines()?;
     println!("steps per measurement: {steps}; ant gear 150, free arena");
-    println!("{:<44} {:>12} {:>9}", "loop", "steps/s", "vs raw");
     println!(
-        "{:<44} {:>12.0} {:>9.3}",
-        "(a) raw mj_step loop (hrl_sim::bench)", raw, 1.0
+        "(a) and (b) are re-measured before and after every gRPC row; ratios use their means."
     );
     println!(
-        "{:<44} {:>12.0} {:>9.3}",
-        "(b) AntEnv::step (observation, health)",
-        env,
-        env / raw
+        "{:<40} {:>10} {:>10} {:>10} {:>7} {:>7}",
+        "loop", "steps/s", "(a) mean", "(b) mean", "vs (a)", "vs (b)"
     );
+    let row = |name: &str, sps: f64, a: f64, b: f64| {
+        println!(
+            "{name:<40} {sps:>10.0} {a:>10.0} {b:>10.0} {:>7.3} {:>7.3}",
+            sps / a,
+            sps / b
+        );
+    };
+    let (a, b) = ((raw0 + raw1) / 2.0, (env0 + env1) / 2.0);
+    row("(a) raw mj_step loop (hrl_sim::bench)", a, a, b);
+    row("(b) AntEnv::step (observation, health)", b, a, b);
 
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -91,18 +103,20 @@ fn main() -> anyhow::Result<()> {
             let calls = steps.div_ceil(batch as u64).max(2);
             // One untimed call: connection and allocator warm-up.
             client.step_environment(request.clone()).await?;
+            let (raw0, env0) = baselines()?;
             let t = Instant::now();
             for _ in 0..calls {
                 let resp = client.step_environment(request.clone()).await?;
                 std::hint::black_box(resp);
             }
             let secs = t.elapsed().as_secs_f64();
+            let (raw1, env1) = baselines()?;
             let sps = (calls * batch as u64) as f64 / secs;
-            println!(
-                "{:<44} {:>12.0} {:>9.3}",
-                format!("(c) gRPC batch {batch}, last_only {last_only}"),
+            row(
+                &format!("(c) gRPC batch {batch}, last_only {last_only}"),
                 sps,
-                sps / raw
+                (raw0 + raw1) / 2.0,
+                (env0 + env1) / 2.0,
             );
         }
         client.delete_environment(&env.id).await?;
