@@ -6,8 +6,10 @@ use tonic_health::pb::health_check_response::ServingStatus;
 use crate::client::Client;
 use crate::error::ClientError;
 
-/// [`Client`] driven by its own current-thread tokio runtime. Do not use it from inside an
-/// async context (tokio forbids nested `block_on`); use [`Client`] there.
+/// [`Client`] driven by its own one-worker tokio runtime. The worker keeps the HTTP/2
+/// connection alive between calls (a current-thread runtime would leave it undriven, so an idle
+/// client could not answer the server's shutdown GOAWAY/PING and would hold up its drain).
+/// Do not use it from inside an async context (tokio forbids nested `block_on`); use [`Client`] there.
 #[derive(Debug)]
 pub struct BlockingClient {
     runtime: tokio::runtime::Runtime,
@@ -17,7 +19,8 @@ pub struct BlockingClient {
 impl BlockingClient {
     /// Connects to `url` (e.g. `http://127.0.0.1:50051`).
     pub fn connect(url: &str) -> Result<Self, ClientError> {
-        let runtime = tokio::runtime::Builder::new_current_thread()
+        let runtime = tokio::runtime::Builder::new_multi_thread()
+            .worker_threads(1)
             .enable_all()
             .build()
             .map_err(ClientError::Runtime)?;

@@ -73,8 +73,29 @@ fn random_buffer(seed: u64) -> Result<ReplayBuffer> {
     Ok(rb)
 }
 
+/// CPU time this process has used, in seconds (Linux `/proc/self/stat`, 10 ms ticks): the
+/// update rate per CPU-second is less disturbed than wall time by other work on the machine.
+fn cpu_seconds() -> Result<f64> {
+    let stat = std::fs::read_to_string("/proc/self/stat")?;
+    // Fields after the parenthesised command name; utime and stime are fields 14 and 15.
+    let rest = stat.rsplit_once(')').context("/proc/self/stat format")?.1;
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = |i: usize| -> Result<f64> {
+        Ok(f.get(i).context("/proc/self/stat field")?.parse::<f64>()?)
+    };
+    // USER_HZ is 100 on every Linux ABI this runs on.
+    Ok((ticks(11)? + ticks(12)?) / 100.0)
+}
+
+/// A rate measured two ways: per wall-clock second and per CPU-second.
+#[derive(Clone, Copy)]
+struct Rate {
+    wall: f64,
+    cpu: f64,
+}
+
 /// Updates per second over `updates` after `warmup`, from a fresh learner.
-fn ours_updates(rb: &mut ReplayBuffer, warmup: usize, updates: usize, seed: u64) -> Result<f64> {
+fn ours_updates(rb: &mut ReplayBuffer, warmup: usize, updates: usize, seed: u64) -> Result<Rate> {
     let cfg = Td3Config::default();
     let mut td3 = Td3::new(OBS, ACT, &cfg, seed)?;
     let mut batch = Default::default();
@@ -82,12 +103,15 @@ fn ours_updates(rb: &mut ReplayBuffer, warmup: usize, updates: usize, seed: u64)
         rb.sample_into(cfg.batch_size, &mut batch)?;
         td3.update(&batch)?;
     }
-    let start = Instant::now();
+    let (start, cpu0) = (Instant::now(), cpu_seconds()?);
     for _ in 0..updates {
         rb.sample_into(cfg.batch_size, &mut batch)?;
         td3.update(&batch)?;
     }
-    Ok(updates as f64 / start.elapsed().as_secs_f64())
+    Ok(Rate {
+        wall: updates as f64 / start.elapsed().as_secs_f64(),
+        cpu: updates as f64 / (cpu_seconds()? - cpu0),
+    })
 }
 
 /// Median latency in µs of `act` on one observation.
@@ -109,7 +133,7 @@ fn ours_act_us(calls: usize) -> Result<f64> {
 }
 
 struct TorchResult {
-    updates_per_s: f64,
+    updates: Rate,
     act_median_us: f64,
     version: String,
     fused_adam: bool,
@@ -123,16 +147,30 @@ fn torch_run(a: &Args) -> Result<TorchResult> {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("benches/td3_update_torch.py");
     let out = Command::new(torch_python())
         .arg(script)
-        .args(["--updates", &a.updates.to_string(), "--warmup", &a.warmup.to_string()])
+        .args([
+            "--updates",
+            &a.updates.to_string(),
+            "--warmup",
+            &a.warmup.to_string(),
+        ])
         .output()
         .context("running the PyTorch reference")?;
     if !out.status.success() {
-        bail!("PyTorch reference failed: {}", String::from_utf8_lossy(&out.stderr));
+        bail!(
+            "PyTorch reference failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
     }
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).context("PyTorch output")?;
-    let num = |k: &str| v[k].as_f64().with_context(|| format!("PyTorch output lacks {k}"));
+    let num = |k: &str| {
+        v[k].as_f64()
+            .with_context(|| format!("PyTorch output lacks {k}"))
+    };
     Ok(TorchResult {
-        updates_per_s: num("updates_per_s")?,
+        updates: Rate {
+            wall: num("updates_per_s")?,
+            cpu: num("updates_per_cpu_s")?,
+        },
         act_median_us: num("act_median_us")?,
         version: v["torch"].as_str().unwrap_or("?").to_string(),
         fused_adam: v["fused_adam"].as_bool().unwrap_or(false),
@@ -170,25 +208,36 @@ fn main() -> Result<()> {
     let mut rb = random_buffer(0)?;
     let mut ratios = Vec::new();
     let mut torch_act = None;
+    let mut version = None;
+    println!("updates/s, per wall-clock second [per CPU-second]:");
     for round in 0..a.rounds {
         let ours = ours_updates(&mut rb, a.warmup, a.updates, round as u64)?;
-        print!("round {round}: ours {ours:7.1} updates/s");
+        print!("round {round}: ours {:6.1} [{:6.1}]", ours.wall, ours.cpu);
         if torch {
             let t = torch_run(&a)?;
-            let ratio = ours / t.updates_per_s;
+            let ratio = Rate {
+                wall: ours.wall / t.updates.wall,
+                cpu: ours.cpu / t.updates.cpu,
+            };
             println!(
-                "   PyTorch {} (fused Adam: {}) {:7.1} updates/s   ratio {ratio:.2}x",
-                t.version, t.fused_adam, t.updates_per_s
+                "   PyTorch {:6.1} [{:6.1}]   ratio {:.2}x [{:.2}x]",
+                t.updates.wall, t.updates.cpu, ratio.wall, ratio.cpu
             );
             ratios.push(ratio);
             torch_act = Some(t.act_median_us);
+            version = Some(format!("{} (fused Adam: {})", t.version, t.fused_adam));
         } else {
             println!();
         }
     }
     if !ratios.is_empty() {
-        let mean = ratios.iter().sum::<f64>() / ratios.len() as f64;
-        println!("mean ratio ours / PyTorch: {mean:.2}x");
+        let n = ratios.len() as f64;
+        let wall = ratios.iter().map(|r| r.wall).sum::<f64>() / n;
+        let cpu = ratios.iter().map(|r| r.cpu).sum::<f64>() / n;
+        println!("mean ratio ours / PyTorch: {wall:.2}x [{cpu:.2}x]");
+        if let Some(v) = version {
+            println!("PyTorch {v}");
+        }
     }
     let act = ours_act_us(20_000)?;
     print!("policy inference, 1 x {OBS} -> {ACT}, median: ours {act:.1} µs");

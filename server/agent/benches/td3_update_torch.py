@@ -132,10 +132,10 @@ def update(data, timer):
 
 for t in range(args.warmup):
     update(sample(), t)
-start = time.perf_counter()
+start, cpu0 = time.perf_counter(), time.process_time()
 for t in range(args.updates):
     update(sample(), t)
-elapsed = time.perf_counter() - start
+elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu0
 
 # Single-observation policy inference as Spinning Up's get_action calls it.
 obs = np.random.default_rng(args.seed).standard_normal(args.obs).astype(np.float32)
@@ -147,6 +147,7 @@ for _ in range(args.inference):
 
 print(json.dumps({
     "updates_per_s": args.updates / elapsed,
+    "updates_per_cpu_s": args.updates / cpu,
     "act_median_us": statistics.median(lat) * 1e6,
     "torch": torch.__version__,
     "fused_adam": fused,

@@ -2,7 +2,7 @@
 
 use crate::error::Result;
 use crate::mlp::{Grads, Mlp};
-use crate::tensor::{read, write};
+use crate::tensor::{Kernel, read, vectorized, write};
 
 /// Adam state for every parameter of one [`Mlp`]: first and second moments and the step count.
 #[derive(Debug, Clone)]
@@ -68,9 +68,26 @@ impl Adam {
             let (mw, vw) = (&mut mw[2 * l], &mut vw[2 * l]);
             let (mb, vb) = (&mut mb[0], &mut vb[0]);
             read(&grads.weights[l], |g| {
-                write(&net.weights[l], |p| kernel(p, g, mw, vw, &c))
+                write(&net.weights[l], |p| {
+                    vectorized(Step {
+                        p,
+                        g,
+                        m: mw,
+                        v: vw,
+                        c: &c,
+                    })
+                })
             })??;
-            write(&net.biases[l], |p| kernel(p, &grads.biases[l], mb, vb, &c))?;
+            let g = &grads.biases[l];
+            write(&net.biases[l], |p| {
+                vectorized(Step {
+                    p,
+                    g,
+                    m: mb,
+                    v: vb,
+                    c: &c,
+                })
+            })?;
         }
         Ok(())
     }
@@ -78,11 +95,31 @@ impl Adam {
 
 /// `exp_avg.lerp_(g, 1 - b1); exp_avg_sq.mul_(b2).addcmul_(g, g, 1 - b2);
 /// denom = exp_avg_sq.sqrt() / sqrt(bc2) + eps; p.addcdiv_(exp_avg, denom, -lr / bc1)`.
-fn kernel(p: &mut [f32], g: &[f32], m: &mut [f32], v: &mut [f32], c: &Consts) {
-    for (((p, &g), m), v) in p.iter_mut().zip(g).zip(m.iter_mut()).zip(v.iter_mut()) {
-        *m += c.one_minus_beta1 * (g - *m);
-        *v = *v * c.beta2 + (c.one_minus_beta2 * g) * g;
-        let denom = v.sqrt() / c.bias_correction2_sqrt + c.eps;
-        *p += (c.neg_step_size * *m) / denom;
+struct Step<'a> {
+    p: &'a mut [f32],
+    g: &'a [f32],
+    m: &'a mut [f32],
+    v: &'a mut [f32],
+    c: &'a Consts,
+}
+
+impl Kernel for Step<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run(self) {
+        let c = self.c;
+        for (((p, &g), m), v) in self
+            .p
+            .iter_mut()
+            .zip(self.g)
+            .zip(self.m.iter_mut())
+            .zip(self.v.iter_mut())
+        {
+            *m += c.one_minus_beta1 * (g - *m);
+            *v = *v * c.beta2 + (c.one_minus_beta2 * g) * g;
+            let denom = v.sqrt() / c.bias_correction2_sqrt + c.eps;
+            *p += (c.neg_step_size * *m) / denom;
+        }
     }
 }

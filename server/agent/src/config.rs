@@ -106,7 +106,10 @@ impl Td3Config {
             if v.is_finite() && v > 0.0 {
                 Ok(())
             } else {
-                Err(invalid(field, format!("must be positive and finite, got {v}")))
+                Err(invalid(
+                    field,
+                    format!("must be positive and finite, got {v}"),
+                ))
             }
         };
         let non_negative = |field, v: f64| {
@@ -117,10 +120,16 @@ impl Td3Config {
             }
         };
         if !(self.gamma.is_finite() && (0.0..=1.0).contains(&self.gamma)) {
-            return Err(invalid("gamma", format!("must be in [0, 1], got {}", self.gamma)));
+            return Err(invalid(
+                "gamma",
+                format!("must be in [0, 1], got {}", self.gamma),
+            ));
         }
         if !(self.polyak.is_finite() && (0.0..=1.0).contains(&self.polyak)) {
-            return Err(invalid("polyak", format!("must be in [0, 1], got {}", self.polyak)));
+            return Err(invalid(
+                "polyak",
+                format!("must be in [0, 1], got {}", self.polyak),
+            ));
         }
         positive("pi_lr", self.pi_lr)?;
         positive("q_lr", self.q_lr)?;
@@ -177,6 +186,11 @@ mod tests {
             hidden_sizes: vec![],
             ..Td3Config::default()
         };
-        assert!(cfg.validate().expect_err("empty").to_string().contains("hidden_sizes"));
+        assert!(
+            cfg.validate()
+                .expect_err("empty")
+                .to_string()
+                .contains("hidden_sizes")
+        );
     }
 }

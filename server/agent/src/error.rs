@@ -50,6 +50,24 @@ pub enum AgentError {
     /// The safetensors codec rejected a file or a tensor.
     #[error("safetensors: {0}")]
     Safetensors(#[from] safetensors::SafeTensorError),
+    /// The simulator refused a configuration or an action (its message names the field).
+    #[error("simulation: {0}")]
+    Sim(#[from] hrl_sim::SimError),
+    /// Training produced a non-finite value (a diverged critic, a blown-up reward); continuing
+    /// would only write garbage into checkpoints.
+    #[error("training diverged at env step {env_step}: {what} is {value}")]
+    Diverged {
+        /// Environment steps done when it was noticed.
+        env_step: u64,
+        /// The quantity that went bad (e.g. `critic_loss`).
+        what: &'static str,
+        /// Its value.
+        value: f64,
+    },
+    /// An operation was asked of an object whose state does not allow it (stepping a finished
+    /// navigation, a dynamics set whose size differs from the behaviour library, ...).
+    #[error("{0}")]
+    InvalidState(String),
 }
 
 /// Result alias for this crate.

@@ -47,7 +47,10 @@ mod tests {
         let flushed = std::thread::spawn(|| {
             let tiny = std::hint::black_box(1.0e-38_f32);
             let before = std::hint::black_box(tiny) * std::hint::black_box(0.01_f32);
-            assert!(before > 0.0, "denormal expected before enabling, got {before}");
+            assert!(
+                before > 0.0,
+                "denormal expected before enabling, got {before}"
+            );
             assert!(enable_flush_denormals());
             let after = std::hint::black_box(tiny) * std::hint::black_box(0.01_f32);
             after == 0.0

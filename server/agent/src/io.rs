@@ -33,7 +33,9 @@ pub(crate) fn write_safetensors(
     let views = tensors
         .iter()
         .zip(&bytes)
-        .map(|((name, shape, _), b)| Ok((name.clone(), TensorView::new(Dtype::F32, shape.clone(), b)?)))
+        .map(|((name, shape, _), b)| {
+            Ok((name.clone(), TensorView::new(Dtype::F32, shape.clone(), b)?))
+        })
         .collect::<Result<Vec<_>>>()?;
     let buf = safetensors::serialize(views, Some(meta))?;
     let file_name = path
@@ -132,7 +134,9 @@ impl Checkpoint {
         if let Some(shape) = shape
             && got.as_slice() != shape
         {
-            return Err(self.error(format!("tensor `{name}` has shape {got:?}, expected {shape:?}")));
+            return Err(self.error(format!(
+                "tensor `{name}` has shape {got:?}, expected {shape:?}"
+            )));
         }
         Ok(data.clone())
     }
@@ -177,7 +181,8 @@ impl RngState {
         }
         let mut seed = [0u8; 32];
         for (i, b) in seed.iter_mut().enumerate() {
-            *b = u8::from_str_radix(hex.get(2 * i..2 * i + 2).ok_or_else(bad)?, 16).map_err(|_| bad())?;
+            *b = u8::from_str_radix(hex.get(2 * i..2 * i + 2).ok_or_else(bad)?, 16)
+                .map_err(|_| bad())?;
         }
         Ok(Self {
             seed,

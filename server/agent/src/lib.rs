@@ -1,6 +1,15 @@
 //! The hierarchical agent of Gothoskar et al., "From proprioception to long-horizon planning in
-//! novel environments": for now its low level, the TD3 learner behind each behaviour.
+//! novel environments": its low level (behaviour library, TD3) and mid level (dynamics, MPC).
 //!
+//! - [`BehaviorTrainer`] — trains one behaviour (paper §2.2) from a [`LibrarySpec`]; checkpoints
+//!   and resumes bit-exactly. [`BehaviorLibrary`] — the trained policies with their manifest,
+//!   saved and loaded atomically; [`evaluate()`] measures them. The `train-library` binary
+//!   trains a whole library (`configs/behaviours-gear150.json`, `-gear30.json`).
+//! - Mid level (paper §2.3): [`DynamicsSet`] — one [`DynamicsModel`] per behaviour predicting
+//!   the L-step change of s^m, trained on a [`MidTrajectory`]; [`Mpc`] — behaviour-sequence
+//!   MPC, batched over all candidates; [`Navigator`] / [`go_to`] — plan, run one step of the
+//!   chosen behaviour, replan; generic over [`Environment`] and [`BehaviourPolicies`].
+//!   [`tasks`] holds the paper's experiments ([`free_space`]).
 //! - [`Td3`] — policy, twin critics, targets and Adam, updated exactly as Spinning Up's TD3,
 //!   with a hand-written backward pass over candle matmuls (see `mlp`).
 //! - [`ReplayBuffer`] / [`Batch`] — flat f32 ring buffer with seeded sampling.
@@ -13,17 +22,47 @@
 //! each update allocates a few hundred kB of activations, which glibc serves with page faults.
 
 mod adam;
+pub mod behavior;
+mod checkpoint;
 mod config;
+pub mod curves;
+pub mod dynamics;
+pub mod environment;
 mod error;
+pub mod evaluate;
 mod fpu;
 mod io;
+pub mod library;
 mod mlp;
+pub mod mpc;
+pub mod navigation;
 mod replay;
+mod store;
+pub mod tasks;
 mod td3;
 mod tensor;
 
+pub use behavior::{
+    ActorTensor, BehaviorSpec, BehaviorTrainer, DynamicsSamples, EpisodeRecord, LearningCurve,
+    LibrarySpec, LossRecord, MID_DIM, TrainProgress, TrainedBehavior, behaviour_reward,
+};
+pub use checkpoint::CHECKPOINT_FORMAT;
 pub use config::Td3Config;
+pub use dynamics::{
+    DynamicsConfig, DynamicsManifest, DynamicsModel, DynamicsReport, DynamicsSet, MidTrajectory,
+    MidTransition, TranslationFrame,
+};
+pub use environment::{BehaviourPolicies, Environment, record_behaviour};
 pub use error::{AgentError, Result};
+pub use evaluate::{BehaviorEvaluation, RolloutMetrics, RolloutTracker, evaluate};
 pub use fpu::enable_flush_denormals;
+pub use library::{
+    BehaviorLibrary, BehaviourEntry, LIBRARY_FORMAT, LIBRARY_FORMAT_VERSION, LibraryManifest,
+};
+pub use mpc::{Mpc, MpcConfig, MpcDecision, Sampler};
+pub use navigation::{
+    NavigationConfig, NavigationResult, NavigationStatus, Navigator, StepRecord, go_to,
+};
 pub use replay::{Batch, ReplayBuffer};
+pub use tasks::free_space::{FreeSpaceConfig, FreeSpaceEpisode, FreeSpaceResult, free_space};
 pub use td3::{Td3, UpdateStats};

@@ -10,7 +10,7 @@ use candle_core::Tensor;
 use rand::Rng;
 
 use crate::error::Result;
-use crate::tensor::{from_vec, read, write};
+use crate::tensor::{Kernel, from_vec, read, read2, vectorized, write};
 
 /// What follows the last linear layer.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -72,10 +72,19 @@ pub(crate) struct Grads {
 impl Mlp {
     /// PyTorch `nn.Linear` initialisation: weights and biases uniform in ±1/sqrt(fan_in),
     /// drawn network by network, layer by layer, weights (row-major `(in, out)`) before biases.
-    pub(crate) fn new(groups: usize, sizes: &[usize], head: Head, rng: &mut impl Rng) -> Result<Self> {
+    pub(crate) fn new(
+        groups: usize,
+        sizes: &[usize],
+        head: Head,
+        rng: &mut impl Rng,
+    ) -> Result<Self> {
         let layers = sizes.len() - 1;
-        let mut w: Vec<Vec<f32>> = (0..layers).map(|l| vec![0.0; groups * sizes[l] * sizes[l + 1]]).collect();
-        let mut b: Vec<Vec<f32>> = (0..layers).map(|l| vec![0.0; groups * sizes[l + 1]]).collect();
+        let mut w: Vec<Vec<f32>> = (0..layers)
+            .map(|l| vec![0.0; groups * sizes[l] * sizes[l + 1]])
+            .collect();
+        let mut b: Vec<Vec<f32>> = (0..layers)
+            .map(|l| vec![0.0; groups * sizes[l + 1]])
+            .collect();
         for g in 0..groups {
             for l in 0..layers {
                 let (fan_in, fan_out) = (sizes[l], sizes[l + 1]);
@@ -112,8 +121,16 @@ impl Mlp {
         Ok(Self {
             groups: self.groups,
             sizes: self.sizes.clone(),
-            weights: self.weights.iter().map(Tensor::copy).collect::<candle_core::Result<_>>()?,
-            biases: self.biases.iter().map(Tensor::copy).collect::<candle_core::Result<_>>()?,
+            weights: self
+                .weights
+                .iter()
+                .map(Tensor::copy)
+                .collect::<candle_core::Result<_>>()?,
+            biases: self
+                .biases
+                .iter()
+                .map(Tensor::copy)
+                .collect::<candle_core::Result<_>>()?,
             head: self.head,
         })
     }
@@ -166,29 +183,42 @@ impl Mlp {
                 None => x.unsqueeze(0)?.broadcast_as((gc, batch, inp))?,
                 Some(h) => h.clone(),
             };
-            let z = lhs.matmul(&self.weight(l, g0, gc)?)?;
             let n = self.sizes[l + 1];
+            let z = match hidden.last() {
+                // A single output (the Q head) is a dot product per row: gemm's setup costs more
+                // than the arithmetic at this size.
+                Some(h) if n == 1 => {
+                    let k = self.sizes[l];
+                    let q = read2(h, &self.weights[l], |h, w| {
+                        vectorized(RowDots {
+                            h,
+                            w: &w[g0 * k..(g0 + gc) * k],
+                            batch,
+                            k,
+                        })
+                    })?;
+                    from_vec(q, &[gc, batch, 1])?
+                }
+                _ => lhs.matmul(&self.weight(l, g0, gc)?)?,
+            };
             let last = l + 1 == layers;
+            let act = if !last {
+                Act::Relu
+            } else if let Head::Tanh { .. } = self.head {
+                Act::Tanh
+            } else {
+                Act::Identity
+            };
             read(&self.biases[l], |bias| {
                 let bias = &bias[g0 * n..(g0 + gc) * n];
                 write(&z, |z| {
-                    for (zg, bg) in z.chunks_exact_mut(batch * n).zip(bias.chunks_exact(n)) {
-                        for row in zg.chunks_exact_mut(n) {
-                            if !last {
-                                for (v, &b) in row.iter_mut().zip(bg) {
-                                    *v = (*v + b).max(0.0);
-                                }
-                            } else if let Head::Tanh { .. } = self.head {
-                                for (v, &b) in row.iter_mut().zip(bg) {
-                                    *v = (*v + b).tanh();
-                                }
-                            } else {
-                                for (v, &b) in row.iter_mut().zip(bg) {
-                                    *v += b;
-                                }
-                            }
-                        }
-                    }
+                    vectorized(BiasAct {
+                        z,
+                        bias,
+                        batch,
+                        n,
+                        act,
+                    })
                 })
             })??;
             if !last {
@@ -231,9 +261,11 @@ impl Mlp {
         if let (Head::Tanh { scale }, Some(t)) = (self.head, &trace.tanh) {
             // out = scale * t, t = tanh(z): dz = (d * scale) * (1 - t^2), PyTorch's order.
             read(t, |t| {
-                for (d, &t) in d_out.iter_mut().zip(t) {
-                    *d = (*d * scale) * (1.0 - t * t);
-                }
+                vectorized(TanhBackward {
+                    d: &mut d_out,
+                    t,
+                    scale,
+                })
             })?;
         }
         let mut d = from_vec(d_out, &[gc, batch, n_out])?;
@@ -242,38 +274,45 @@ impl Mlp {
         let mut d_input = None;
         for l in (0..layers).rev() {
             let n = self.sizes[l + 1];
+            if n == 1 && l > 0 {
+                // Single-output layer: rank-1 products by hand (see `forward`).
+                let k = self.sizes[l];
+                let h = &trace.hidden[l - 1];
+                let (dw, d_prev) = read2(&d, h, |d, h| {
+                    read(&self.weights[l], |w| {
+                        let w = &w[g0 * k..(g0 + gc) * k];
+                        let dw =
+                            param_grads.then(|| vectorized(WeightedRowSums { h, d, batch, k }));
+                        (dw, vectorized(OuterReluBackward { d, w, h, batch, k }))
+                    })
+                })??;
+                if let Some(dw) = dw {
+                    w_grads.push(from_vec(dw, &[gc, k, 1])?);
+                    b_grads.push(read(&d, |d| vectorized(ColumnSums { d, gc, batch, n: 1 }))?);
+                }
+                d = from_vec(d_prev, &[gc, batch, k])?;
+                continue;
+            }
             let w = self.weight(l, g0, gc)?;
             if param_grads {
                 let lhs_t = if l == 0 {
                     let inp = self.sizes[0];
-                    trace.x.unsqueeze(0)?.broadcast_as((gc, batch, inp))?.transpose(1, 2)?
+                    trace
+                        .x
+                        .unsqueeze(0)?
+                        .broadcast_as((gc, batch, inp))?
+                        .transpose(1, 2)?
                 } else {
                     trace.hidden[l - 1].transpose(1, 2)?
                 };
                 w_grads.push(lhs_t.matmul(&d)?);
-                b_grads.push(read(&d, |d| {
-                    let mut sums = vec![0.0_f32; gc * n];
-                    for (dg, sg) in d.chunks_exact(batch * n).zip(sums.chunks_exact_mut(n)) {
-                        for row in dg.chunks_exact(n) {
-                            for (s, &v) in sg.iter_mut().zip(row) {
-                                *s += v;
-                            }
-                        }
-                    }
-                    sums
-                })?);
+                b_grads.push(read(&d, |d| vectorized(ColumnSums { d, gc, batch, n }))?);
             }
             if l > 0 {
                 let d_prev = d.matmul(&w.transpose(1, 2)?)?;
                 // ReLU backward on the layer's output: the gradient passes where h > 0.
                 read(&trace.hidden[l - 1], |h| {
-                    write(&d_prev, |dp| {
-                        for (dp, &h) in dp.iter_mut().zip(h) {
-                            if h <= 0.0 {
-                                *dp = 0.0;
-                            }
-                        }
-                    })
+                    write(&d_prev, |dp| vectorized(ReluBackward { d: dp, h }))
                 })??;
                 d = d_prev;
             } else if let Some((start, len)) = input_cols {
@@ -289,5 +328,225 @@ impl Mlp {
             }
         });
         Ok((grads, d_input))
+    }
+}
+
+/// The activation applied after a layer's bias.
+#[derive(Clone, Copy)]
+enum Act {
+    Relu,
+    Tanh,
+    Identity,
+}
+
+/// `z[g, r, :] = act(z[g, r, :] + bias[g, :])` for `z` of shape `(gc, batch, n)`.
+struct BiasAct<'a> {
+    z: &'a mut [f32],
+    bias: &'a [f32],
+    batch: usize,
+    n: usize,
+    act: Act,
+}
+
+impl Kernel for BiasAct<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run(self) {
+        let Self {
+            z,
+            bias,
+            batch,
+            n,
+            act,
+        } = self;
+        for (zg, bg) in z.chunks_exact_mut(batch * n).zip(bias.chunks_exact(n)) {
+            for row in zg.chunks_exact_mut(n) {
+                match act {
+                    Act::Relu => {
+                        for (v, &b) in row.iter_mut().zip(bg) {
+                            let x = *v + b;
+                            *v = if x > 0.0 { x } else { 0.0 };
+                        }
+                    }
+                    Act::Tanh => {
+                        for (v, &b) in row.iter_mut().zip(bg) {
+                            *v = (*v + b).tanh();
+                        }
+                    }
+                    Act::Identity => {
+                        for (v, &b) in row.iter_mut().zip(bg) {
+                            *v += b;
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// `out = scale * t`, `t = tanh(z)`: `dz = (d * scale) * (1 - t^2)`, in PyTorch's order.
+struct TanhBackward<'a> {
+    d: &'a mut [f32],
+    t: &'a [f32],
+    scale: f32,
+}
+
+impl Kernel for TanhBackward<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run(self) {
+        for (d, &t) in self.d.iter_mut().zip(self.t) {
+            *d = (*d * self.scale) * (1.0 - t * t);
+        }
+    }
+}
+
+/// ReLU backward on the layer's output `h`: the gradient passes where `h > 0`.
+struct ReluBackward<'a> {
+    d: &'a mut [f32],
+    h: &'a [f32],
+}
+
+impl Kernel for ReluBackward<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run(self) {
+        for (d, &h) in self.d.iter_mut().zip(self.h) {
+            *d = if h > 0.0 { *d } else { 0.0 };
+        }
+    }
+}
+
+/// Sums over the batch of `d` `(gc, batch, n)`: the bias gradient, `gc * n` values.
+struct ColumnSums<'a> {
+    d: &'a [f32],
+    gc: usize,
+    batch: usize,
+    n: usize,
+}
+
+impl Kernel for ColumnSums<'_> {
+    type Output = Vec<f32>;
+
+    #[inline(always)]
+    fn run(self) -> Vec<f32> {
+        let Self { d, gc, batch, n } = self;
+        let mut sums = vec![0.0_f32; gc * n];
+        for (dg, sg) in d.chunks_exact(batch * n).zip(sums.chunks_exact_mut(n)) {
+            for row in dg.chunks_exact(n) {
+                for (s, &v) in sg.iter_mut().zip(row) {
+                    *s += v;
+                }
+            }
+        }
+        sums
+    }
+}
+
+/// `q[g, r] = h[g, r, :] . w[g, :]` for `h` of shape `(gc, batch, k)`: `gc * batch` values.
+struct RowDots<'a> {
+    h: &'a [f32],
+    w: &'a [f32],
+    batch: usize,
+    k: usize,
+}
+
+impl Kernel for RowDots<'_> {
+    type Output = Vec<f32>;
+
+    #[inline(always)]
+    fn run(self) -> Vec<f32> {
+        let Self { h, w, batch, k } = self;
+        let mut out = vec![0.0_f32; h.len() / k];
+        let mut o = 0;
+        for (hg, wg) in h.chunks_exact(batch * k).zip(w.chunks_exact(k)) {
+            for row in hg.chunks_exact(k) {
+                // Sixteen partial sums, so that the loop vectorises (one running sum cannot).
+                let mut acc = [0.0_f32; 16];
+                let (rc, rr) = row.as_chunks::<16>();
+                let (wc, wr) = wg.as_chunks::<16>();
+                for (a, b) in rc.iter().zip(wc) {
+                    for i in 0..16 {
+                        acc[i] += a[i] * b[i];
+                    }
+                }
+                let mut sum = 0.0;
+                for (a, b) in rr.iter().zip(wr) {
+                    sum += a * b;
+                }
+                for a in acc {
+                    sum += a;
+                }
+                out[o] = sum;
+                o += 1;
+            }
+        }
+        out
+    }
+}
+
+/// `dw[g, :] = sum_r d[g, r] * h[g, r, :]`, the weight gradient of a single-output layer.
+struct WeightedRowSums<'a> {
+    h: &'a [f32],
+    d: &'a [f32],
+    batch: usize,
+    k: usize,
+}
+
+impl Kernel for WeightedRowSums<'_> {
+    type Output = Vec<f32>;
+
+    #[inline(always)]
+    fn run(self) -> Vec<f32> {
+        let Self { h, d, batch, k } = self;
+        let mut dw = vec![0.0_f32; h.len() / batch];
+        for ((hg, dg), wg) in h
+            .chunks_exact(batch * k)
+            .zip(d.chunks_exact(batch))
+            .zip(dw.chunks_exact_mut(k))
+        {
+            for (row, &dr) in hg.chunks_exact(k).zip(dg) {
+                for (acc, &x) in wg.iter_mut().zip(row) {
+                    *acc += dr * x;
+                }
+            }
+        }
+        dw
+    }
+}
+
+/// `d_prev[g, r, :] = d[g, r] * w[g, :]` where `h[g, r, :] > 0`, else 0: the input gradient
+/// of a single-output layer through the ReLU before it.
+struct OuterReluBackward<'a> {
+    d: &'a [f32],
+    w: &'a [f32],
+    h: &'a [f32],
+    batch: usize,
+    k: usize,
+}
+
+impl Kernel for OuterReluBackward<'_> {
+    type Output = Vec<f32>;
+
+    #[inline(always)]
+    fn run(self) -> Vec<f32> {
+        let Self { d, w, h, batch, k } = self;
+        let mut out = vec![0.0_f32; h.len()];
+        for (((og, hg), dg), wg) in out
+            .chunks_exact_mut(batch * k)
+            .zip(h.chunks_exact(batch * k))
+            .zip(d.chunks_exact(batch))
+            .zip(w.chunks_exact(k))
+        {
+            for ((orow, hrow), &dr) in og.chunks_exact_mut(k).zip(hg.chunks_exact(k)).zip(dg) {
+                for ((o, &h), &w) in orow.iter_mut().zip(hrow).zip(wg) {
+                    *o = if h > 0.0 { dr * w } else { 0.0 };
+                }
+            }
+        }
+        out
     }
 }

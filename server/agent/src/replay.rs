@@ -78,7 +78,11 @@ impl ReplayBuffer {
     /// seeded with `seed`. Memory grows with use, up to `capacity * (2 obs_dim + act_dim + 2)`
     /// floats.
     pub fn new(obs_dim: usize, act_dim: usize, capacity: usize, seed: u64) -> Result<Self> {
-        for (field, v) in [("obs_dim", obs_dim), ("act_dim", act_dim), ("capacity", capacity)] {
+        for (field, v) in [
+            ("obs_dim", obs_dim),
+            ("act_dim", act_dim),
+            ("capacity", capacity),
+        ] {
             if v == 0 {
                 return Err(AgentError::BadInput {
                     field,
@@ -128,7 +132,14 @@ impl ReplayBuffer {
 
     /// Stores one transition, overwriting the oldest once full. `done` is the termination flag
     /// only: pass `false` for a time-limit truncation.
-    pub fn push(&mut self, obs: &[f32], act: &[f32], rew: f32, next_obs: &[f32], done: bool) -> Result<()> {
+    pub fn push(
+        &mut self,
+        obs: &[f32],
+        act: &[f32],
+        rew: f32,
+        next_obs: &[f32],
+        done: bool,
+    ) -> Result<()> {
         check_len("obs", self.obs_dim, obs.len())?;
         check_len("act", self.act_dim, act.len())?;
         check_len("next_obs", self.obs_dim, next_obs.len())?;
@@ -175,7 +186,9 @@ impl ReplayBuffer {
             batch.obs.extend_from_slice(&self.obs[i * o..(i + 1) * o]);
             batch.act.extend_from_slice(&self.act[i * a..(i + 1) * a]);
             batch.rew.push(self.rew[i]);
-            batch.next_obs.extend_from_slice(&self.next_obs[i * o..(i + 1) * o]);
+            batch
+                .next_obs
+                .extend_from_slice(&self.next_obs[i * o..(i + 1) * o]);
             batch.done.push(self.done[i]);
         }
         Ok(())
@@ -193,10 +206,22 @@ impl ReplayBuffer {
         meta.insert("next".to_string(), self.next.to_string());
         RngState::of(&self.rng).insert(&mut meta, "rng");
         let tensors = vec![
-            ("obs".to_string(), vec![n, self.obs_dim], self.obs.as_slice()),
-            ("act".to_string(), vec![n, self.act_dim], self.act.as_slice()),
+            (
+                "obs".to_string(),
+                vec![n, self.obs_dim],
+                self.obs.as_slice(),
+            ),
+            (
+                "act".to_string(),
+                vec![n, self.act_dim],
+                self.act.as_slice(),
+            ),
             ("rew".to_string(), vec![n], self.rew.as_slice()),
-            ("next_obs".to_string(), vec![n, self.obs_dim], self.next_obs.as_slice()),
+            (
+                "next_obs".to_string(),
+                vec![n, self.obs_dim],
+                self.next_obs.as_slice(),
+            ),
             ("done".to_string(), vec![n], self.done.as_slice()),
         ];
         write_safetensors(path.as_ref(), &tensors, meta)
@@ -214,7 +239,9 @@ impl ReplayBuffer {
         let rew = ck.tensor("rew", None)?;
         let n = rew.len();
         if n > capacity || next >= capacity.max(1) {
-            return Err(ck.error(format!("{n} transitions, next slot {next}, capacity {capacity}")));
+            return Err(ck.error(format!(
+                "{n} transitions, next slot {next}, capacity {capacity}"
+            )));
         }
         Ok(Self {
             obs_dim,
@@ -239,8 +266,14 @@ mod tests {
         let mut rb = ReplayBuffer::new(2, 1, capacity, 7).expect("new");
         for i in 0..pushes {
             let x = i as f32;
-            rb.push(&[x, -x], &[0.5 * x], x, &[x + 1.0, -x - 1.0], i.is_multiple_of(3))
-                .expect("push");
+            rb.push(
+                &[x, -x],
+                &[0.5 * x],
+                x,
+                &[x + 1.0, -x - 1.0],
+                i.is_multiple_of(3),
+            )
+            .expect("push");
         }
         rb
     }
@@ -261,7 +294,14 @@ mod tests {
             assert_eq!(&b.obs[2 * k..2 * k + 2], &[x, -x]);
             assert_eq!(b.act[k], 0.5 * x);
             assert_eq!(&b.next_obs[2 * k..2 * k + 2], &[x + 1.0, -x - 1.0]);
-            assert_eq!(b.done[k], if (x as usize).is_multiple_of(3) { 1.0 } else { 0.0 });
+            assert_eq!(
+                b.done[k],
+                if (x as usize).is_multiple_of(3) {
+                    1.0
+                } else {
+                    0.0
+                }
+            );
         }
     }
 
@@ -269,7 +309,9 @@ mod tests {
     fn bad_sizes_and_empty_sampling_are_errors() {
         let mut rb = ReplayBuffer::new(2, 1, 4, 0).expect("new");
         assert!(matches!(rb.sample(1), Err(AgentError::EmptyReplay)));
-        let err = rb.push(&[0.0], &[0.0], 0.0, &[0.0, 0.0], false).expect_err("short obs");
+        let err = rb
+            .push(&[0.0], &[0.0], 0.0, &[0.0, 0.0], false)
+            .expect_err("short obs");
         assert!(err.to_string().contains("`obs`"), "{err}");
         assert!(ReplayBuffer::new(0, 1, 4, 0).is_err());
     }
@@ -286,8 +328,10 @@ mod tests {
         assert_eq!(back.done, rb.done);
         assert_eq!(back.next, rb.next);
         assert_eq!(back.sample(10).expect("a"), rb.sample(10).expect("b"));
-        back.push(&[9.0, 9.0], &[9.0], 9.0, &[9.0, 9.0], false).expect("push");
-        rb.push(&[9.0, 9.0], &[9.0], 9.0, &[9.0, 9.0], false).expect("push");
+        back.push(&[9.0, 9.0], &[9.0], 9.0, &[9.0, 9.0], false)
+            .expect("push");
+        rb.push(&[9.0, 9.0], &[9.0], 9.0, &[9.0, 9.0], false)
+            .expect("push");
         assert_eq!(back.rew, rb.rew);
     }
 }

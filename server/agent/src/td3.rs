@@ -15,7 +15,7 @@ use crate::error::{AgentError, Result, check_len};
 use crate::io::{Checkpoint, RngState, write_safetensors};
 use crate::mlp::{Groups, Head, Mlp};
 use crate::replay::Batch;
-use crate::tensor::{from_vec, read, to_vec, write};
+use crate::tensor::{Kernel, from_vec, read, to_vec, vectorized, write};
 
 /// What one [`Td3::update`] measured.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -65,21 +65,55 @@ fn cat_rows(a: &[f32], wa: usize, b: &[f32], wb: usize) -> Vec<f32> {
     out
 }
 
+/// `t = keep * t + take * o`, element-wise.
+struct Polyak<'a> {
+    t: &'a mut [f32],
+    o: &'a [f32],
+    keep: f32,
+    take: f32,
+}
+
+impl Kernel for Polyak<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn run(self) {
+        for (t, &o) in self.t.iter_mut().zip(self.o) {
+            *t = *t * self.keep + self.take * o;
+        }
+    }
+}
+
 /// `target = polyak * target + (1 - polyak) * online`, in place, as
 /// `p_targ.mul_(polyak); p_targ.add_((1 - polyak) * p)`.
 fn polyak_update(target: &Mlp, online: &Mlp, polyak: f64) -> Result<()> {
     let keep = polyak as f32;
     let take = (1.0 - polyak) as f32;
-    for (t, o) in target.weights.iter().chain(&target.biases).zip(online.weights.iter().chain(&online.biases)) {
-        read(o, |o| {
-            write(t, |t| {
-                for (t, &o) in t.iter_mut().zip(o) {
-                    *t = *t * keep + take * o;
-                }
-            })
-        })??;
+    for (t, o) in target
+        .weights
+        .iter()
+        .chain(&target.biases)
+        .zip(online.weights.iter().chain(&online.biases))
+    {
+        read(o, |o| write(t, |t| vectorized(Polyak { t, o, keep, take })))??;
     }
     Ok(())
+}
+
+/// Logs once per process when candle's matmuls would use rayon: with more than one thread each
+/// small matmul of an update pays ~35 µs of thread hand-off (measured here), several times the
+/// arithmetic.
+fn warn_unless_single_threaded() {
+    static ONCE: std::sync::Once = std::sync::Once::new();
+    ONCE.call_once(|| {
+        let threads = std::env::var("RAYON_NUM_THREADS").ok();
+        if threads.as_deref() != Some("1") {
+            tracing::warn!(
+                RAYON_NUM_THREADS = threads.as_deref().unwrap_or("unset"),
+                "TD3 updates run several times slower unless the process starts with RAYON_NUM_THREADS=1"
+            );
+        }
+    });
 }
 
 impl Td3 {
@@ -88,6 +122,7 @@ impl Td3 {
     /// critics); the targets start as copies.
     pub fn new(obs_dim: usize, act_dim: usize, cfg: &Td3Config, seed: u64) -> Result<Self> {
         cfg.validate()?;
+        warn_unless_single_threaded();
         for (field, v) in [("obs_dim", obs_dim), ("act_dim", act_dim)] {
             if v == 0 {
                 return Err(AgentError::BadInput {
@@ -194,7 +229,12 @@ impl Td3 {
         let b = batch.len();
         check_len("noise", b * a, noise.len())?;
         let cfg = &self.cfg;
-        let (limit, clip, sigma, gamma) = (cfg.action_limit, cfg.noise_clip, cfg.target_noise, cfg.gamma);
+        let (limit, clip, sigma, gamma) = (
+            cfg.action_limit,
+            cfg.noise_clip,
+            cfg.target_noise,
+            cfg.gamma,
+        );
 
         // Bootstrap target y = r + gamma (1 - d) min(Q1', Q2')(s', clip(pi'(s') + eps)).
         let next_obs = from_vec(batch.next_obs.clone(), &[b, o])?;
@@ -207,7 +247,9 @@ impl Td3 {
                 .collect();
             cat_rows(&batch.next_obs, o, &a2, a)
         })?;
-        let q_next = self.critic_target.forward(&from_vec(x_next, &[b, o + a])?, Groups::All)?;
+        let q_next = self
+            .critic_target
+            .forward(&from_vec(x_next, &[b, o + a])?, Groups::All)?;
         let y: Vec<f32> = read(&q_next.out, |q| {
             (0..b)
                 .map(|r| batch.rew[r] + (gamma * (1.0 - batch.done[r])) * q[r].min(q[b + r]))
@@ -234,7 +276,8 @@ impl Td3 {
             (loss, mean(0), mean(1), dq)
         })?;
         let (grads, _) = self.critic.backward(&q, dq, true, None)?;
-        let grads = grads.ok_or_else(|| candle_core::Error::Msg("critic gradients missing".into()))?;
+        let grads =
+            grads.ok_or_else(|| candle_core::Error::Msg("critic gradients missing".into()))?;
         self.critic_opt.step(&self.critic, &grads)?;
 
         let mut actor_loss = None;
@@ -244,12 +287,18 @@ impl Td3 {
             let obs = from_vec(batch.obs.clone(), &[b, o])?;
             let pi = self.actor.forward(&obs, Groups::All)?;
             let x_pi = read(&pi.out, |p| cat_rows(&batch.obs, o, p, a))?;
-            let q1 = self.critic.forward(&from_vec(x_pi, &[b, o + a])?, Groups::One(0))?;
+            let q1 = self
+                .critic
+                .forward(&from_vec(x_pi, &[b, o + a])?, Groups::One(0))?;
             actor_loss = Some(read(&q1.out, |q| -(q.iter().sum::<f32>() / b as f32))?);
-            let (_, d_act) = self.critic.backward(&q1, vec![-1.0 / b as f32; b], false, Some((o, a)))?;
-            let d_act = d_act.ok_or_else(|| candle_core::Error::Msg("action gradient missing".into()))?;
+            let (_, d_act) =
+                self.critic
+                    .backward(&q1, vec![-1.0 / b as f32; b], false, Some((o, a)))?;
+            let d_act =
+                d_act.ok_or_else(|| candle_core::Error::Msg("action gradient missing".into()))?;
             let (grads, _) = self.actor.backward(&pi, to_vec(&d_act)?, true, None)?;
-            let grads = grads.ok_or_else(|| candle_core::Error::Msg("policy gradients missing".into()))?;
+            let grads =
+                grads.ok_or_else(|| candle_core::Error::Msg("policy gradients missing".into()))?;
             self.actor_opt.step(&self.actor, &grads)?;
             polyak_update(&self.actor_target, &self.actor, self.cfg.polyak)?;
             polyak_update(&self.critic_target, &self.critic, self.cfg.polyak)?;
@@ -300,7 +349,10 @@ impl Td3 {
             expected: "a name from Td3::tensor_names".into(),
             got: name.to_string(),
         };
-        let (base, moment) = match MOMENTS.iter().position(|s| name.ends_with(&format!(".{s}"))) {
+        let (base, moment) = match MOMENTS
+            .iter()
+            .position(|s| name.ends_with(&format!(".{s}")))
+        {
             // ".exp_avg_sq" also ends with "_sq", never with ".exp_avg": positions are exact.
             Some(k) => (&name[..name.len() - MOMENTS[k].len() - 1], Some(k)),
             None => (name, None),
@@ -313,26 +365,40 @@ impl Td3 {
             return Err(unknown());
         }
         let m = self.net(net).ok_or_else(unknown)?;
-        let idx = m.named(net).iter().position(|(n, _)| n == base).ok_or_else(unknown)?;
+        let idx = m
+            .named(net)
+            .iter()
+            .position(|(n, _)| n == base)
+            .ok_or_else(unknown)?;
         Ok((net, idx, moment))
     }
 
     /// The shape of a named tensor.
     pub fn tensor_shape(&self, name: &str) -> Result<Vec<usize>> {
         let (net, idx, _) = self.locate(name)?;
-        let m = self.net(net).ok_or_else(|| candle_core::Error::Msg("net".into()))?;
+        let m = self
+            .net(net)
+            .ok_or_else(|| candle_core::Error::Msg("net".into()))?;
         Ok(m.named(net)[idx].1.dims().to_vec())
     }
 
     /// A copy of a named tensor's data (row-major; see [`Td3::tensor_names`]).
     pub fn tensor(&self, name: &str) -> Result<Vec<f32>> {
         let (net, idx, moment) = self.locate(name)?;
-        let opt = |net| if net == "actor" { &self.actor_opt } else { &self.critic_opt };
+        let opt = |net| {
+            if net == "actor" {
+                &self.actor_opt
+            } else {
+                &self.critic_opt
+            }
+        };
         match moment {
             Some(0) => Ok(opt(net).m[idx].clone()),
             Some(_) => Ok(opt(net).v[idx].clone()),
             None => {
-                let m = self.net(net).ok_or_else(|| candle_core::Error::Msg("net".into()))?;
+                let m = self
+                    .net(net)
+                    .ok_or_else(|| candle_core::Error::Msg("net".into()))?;
                 to_vec(m.named(net)[idx].1)
             }
         }
@@ -343,12 +409,18 @@ impl Td3 {
         let (net, idx, moment) = self.locate(name)?;
         let n: usize = self.tensor_shape(name)?.iter().product();
         check_len("data", n, data.len())?;
-        let opt = if net == "actor" { &mut self.actor_opt } else { &mut self.critic_opt };
+        let opt = if net == "actor" {
+            &mut self.actor_opt
+        } else {
+            &mut self.critic_opt
+        };
         match moment {
             Some(0) => opt.m[idx].copy_from_slice(data),
             Some(_) => opt.v[idx].copy_from_slice(data),
             None => {
-                let m = self.net(net).ok_or_else(|| candle_core::Error::Msg("net".into()))?;
+                let m = self
+                    .net(net)
+                    .ok_or_else(|| candle_core::Error::Msg("net".into()))?;
                 write(m.named(net)[idx].1, |t| t.copy_from_slice(data))?;
             }
         }
@@ -364,8 +436,14 @@ impl Td3 {
     /// to a safetensors file, atomically. [`Td3::load`] restores it bit-exactly.
     pub fn save(&self, path: impl AsRef<Path>) -> Result<()> {
         let names = self.tensor_names();
-        let data = names.iter().map(|n| self.tensor(n)).collect::<Result<Vec<_>>>()?;
-        let shapes = names.iter().map(|n| self.tensor_shape(n)).collect::<Result<Vec<_>>>()?;
+        let data = names
+            .iter()
+            .map(|n| self.tensor(n))
+            .collect::<Result<Vec<_>>>()?;
+        let shapes = names
+            .iter()
+            .map(|n| self.tensor_shape(n))
+            .collect::<Result<Vec<_>>>()?;
         let tensors: Vec<(String, Vec<usize>, &[f32])> = names
             .into_iter()
             .zip(shapes)
@@ -381,8 +459,14 @@ impl Td3 {
         meta.insert("act_dim".to_string(), self.act_dim.to_string());
         meta.insert("seed".to_string(), self.seed.to_string());
         meta.insert("updates".to_string(), self.updates.to_string());
-        meta.insert("actor_adam_step".to_string(), self.actor_opt.step.to_string());
-        meta.insert("critic_adam_step".to_string(), self.critic_opt.step.to_string());
+        meta.insert(
+            "actor_adam_step".to_string(),
+            self.actor_opt.step.to_string(),
+        );
+        meta.insert(
+            "critic_adam_step".to_string(),
+            self.critic_opt.step.to_string(),
+        );
         RngState::of(&self.noise_rng).insert(&mut meta, "noise_rng");
         write_safetensors(path.as_ref(), &tensors, meta)
     }
@@ -393,7 +477,12 @@ impl Td3 {
         ck.expect_format(FORMAT)?;
         let cfg: Td3Config = serde_json::from_str(ck.meta("config")?)
             .map_err(|e| ck.error(format!("metadata `config`: {e}")))?;
-        let mut td3 = Self::new(ck.meta_usize("obs_dim")?, ck.meta_usize("act_dim")?, &cfg, ck.meta_parse("seed")?)?;
+        let mut td3 = Self::new(
+            ck.meta_usize("obs_dim")?,
+            ck.meta_usize("act_dim")?,
+            &cfg,
+            ck.meta_parse("seed")?,
+        )?;
         for name in td3.tensor_names() {
             let shape = td3.tensor_shape(&name)?;
             let data = ck.tensor(&name, Some(&shape))?;
@@ -427,7 +516,8 @@ mod tests {
             let o: Vec<f32> = (0..6).map(|_| rng.random_range(-1.0..1.0)).collect();
             let a: Vec<f32> = (0..2).map(|_| rng.random_range(-1.0..1.0)).collect();
             let o2: Vec<f32> = (0..6).map(|_| rng.random_range(-1.0..1.0)).collect();
-            rb.push(&o, &a, o[0] - a[1], &o2, i % 50 == 49).expect("push");
+            rb.push(&o, &a, o[0] - a[1], &o2, i % 50 == 49)
+                .expect("push");
         }
         rb
     }
@@ -445,7 +535,12 @@ mod tests {
         td3.tensor_names()
             .into_iter()
             .map(|n| {
-                let bits = td3.tensor(&n).expect("tensor").iter().map(|v| v.to_bits()).collect();
+                let bits = td3
+                    .tensor(&n)
+                    .expect("tensor")
+                    .iter()
+                    .map(|v| v.to_bits())
+                    .collect();
                 (n, bits)
             })
             .collect()
@@ -473,11 +568,17 @@ mod tests {
     fn initialisation_follows_pytorch_linear_bounds_and_targets_start_equal() {
         let td3 = Td3::new(6, 2, &small(), 0).expect("td3");
         let w = td3.tensor("critic.0.weight").expect("w");
-        assert_eq!(td3.tensor_shape("critic.0.weight").expect("shape"), vec![2, 8, 16]);
+        assert_eq!(
+            td3.tensor_shape("critic.0.weight").expect("shape"),
+            vec![2, 8, 16]
+        );
         let bound = 1.0 / 8.0_f32.sqrt();
         assert!(w.iter().all(|v| v.abs() <= bound));
         assert!(w.iter().any(|v| v.abs() > 0.9 * bound));
-        assert_eq!(td3.tensor("actor.2.bias").expect("b"), td3.tensor("actor_target.2.bias").expect("t"));
+        assert_eq!(
+            td3.tensor("actor.2.bias").expect("b"),
+            td3.tensor("actor_target.2.bias").expect("t")
+        );
         let a = td3.act(&[0.1; 6]).expect("act");
         assert_eq!(a.len(), 2);
         assert!(a.iter().all(|v| v.abs() < 1.0));
@@ -503,7 +604,10 @@ mod tests {
         let s2 = train(&mut back, &mut rb2, 5);
         assert_eq!(s1, s2);
         assert_eq!(all_tensors(&back), all_tensors(&td3));
-        assert!(std::fs::read_dir(dir.path()).expect("dir").count() == 1, "temporary file left behind");
+        assert!(
+            std::fs::read_dir(dir.path()).expect("dir").count() == 1,
+            "temporary file left behind"
+        );
     }
 
     #[test]
@@ -516,7 +620,9 @@ mod tests {
         let err = td3.update(&batch).expect_err("short done");
         assert!(err.to_string().contains("batch.done"), "{err}");
         let batch = buffer(0).sample(4).expect("sample");
-        let err = td3.update_with_noise(&batch, &[0.0; 3]).expect_err("short noise");
+        let err = td3
+            .update_with_noise(&batch, &[0.0; 3])
+            .expect_err("short noise");
         assert!(err.to_string().contains("noise"), "{err}");
         assert!(td3.tensor("actor_target.0.weight.exp_avg").is_err());
         assert!(td3.set_tensor("actor.0.bias", &[0.0; 3]).is_err());

@@ -23,8 +23,15 @@ pub(crate) fn read<R>(t: &Tensor, f: impl FnOnce(&[f32]) -> R) -> Result<R> {
     let Storage::Cpu(CpuStorage::F32(data)) = &*storage else {
         return Err(not_cpu_f32("read").into());
     };
-    let (start, end) = layout.contiguous_offsets().ok_or_else(|| not_cpu_f32("read"))?;
+    let (start, end) = layout
+        .contiguous_offsets()
+        .ok_or_else(|| not_cpu_f32("read"))?;
     Ok(f(&data[start..end]))
+}
+
+/// Runs `f` on the data of two tensors (which may share storage: both locks are read locks).
+pub(crate) fn read2<R>(a: &Tensor, b: &Tensor, f: impl FnOnce(&[f32], &[f32]) -> R) -> Result<R> {
+    read(a, |a| read(b, |b| f(a, b)))?
 }
 
 /// Copies the data of `t` out (tests, checkpoints).
@@ -43,7 +50,9 @@ impl<F: FnOnce(&mut [f32])> InplaceOp1 for WriteOp<F> {
         let CpuStorage::F32(data) = storage else {
             return Err(not_cpu_f32("write"));
         };
-        let (start, end) = layout.contiguous_offsets().ok_or_else(|| not_cpu_f32("write"))?;
+        let (start, end) = layout
+            .contiguous_offsets()
+            .ok_or_else(|| not_cpu_f32("write"))?;
         let f = self
             .0
             .borrow_mut()
@@ -70,4 +79,36 @@ pub(crate) fn write<R>(t: &Tensor, f: impl FnOnce(&mut [f32]) -> R) -> Result<R>
 /// Wraps `data` (moved, not copied) as a CPU tensor of `shape`.
 pub(crate) fn from_vec(data: Vec<f32>, shape: &[usize]) -> Result<Tensor> {
     Ok(Tensor::from_vec(data, shape, &Device::Cpu)?)
+}
+
+/// An element-wise loop to run at the widest vector width the CPU has, through [`vectorized`].
+///
+/// `run` must be `#[inline(always)]` and contain the loops themselves (no closures of its own
+/// doing the work): only code inlined into pulp's `#[target_feature]` entry point is compiled for
+/// AVX-512 / AVX2. A closure handed to such an entry point is inlined or not at LLVM's
+/// discretion, and the profile showed the larger ones falling back to SSE2 or scalar code.
+pub(crate) trait Kernel {
+    /// What the kernel returns.
+    type Output;
+    /// The loops.
+    fn run(self) -> Self::Output;
+}
+
+struct Dispatch<K>(K);
+
+impl<K: Kernel> pulp::WithSimd for Dispatch<K> {
+    type Output = K::Output;
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) -> K::Output {
+        self.0.run()
+    }
+}
+
+/// Runs `kernel` compiled for AVX-512, AVX2 or baseline SSE2, whichever this CPU has (detected
+/// at run time), so plain loops auto-vectorise at full width while the binary still runs on
+/// any x86_64.
+#[inline(always)]
+pub(crate) fn vectorized<K: Kernel>(kernel: K) -> K::Output {
+    pulp::Arch::new().dispatch(Dispatch(kernel))
 }

@@ -63,7 +63,10 @@ fn ours(
         let get = |k: String| data(&torch[&k]).with_context(|| k.clone());
         let (ws, w) = get(format!("pi.{l}.weight"))?;
         out.insert(format!("{actor}.{l}.weight{suffix}"), transpose(&ws, &w));
-        out.insert(format!("{actor}.{l}.bias{suffix}"), get(format!("pi.{l}.bias"))?.1);
+        out.insert(
+            format!("{actor}.{l}.bias{suffix}"),
+            get(format!("pi.{l}.bias"))?.1,
+        );
         let (s1, w1) = get(format!("q1.{l}.weight"))?;
         let (s2, w2) = get(format!("q2.{l}.weight"))?;
         let mut w = transpose(&s1, &w1);
@@ -78,20 +81,36 @@ fn ours(
 
 /// Largest error relative to the reference tensor's scale.
 fn rel_err(ours: &[f32], theirs: &[f32]) -> f32 {
-    let scale = theirs.iter().fold(0.0_f32, |m, v| m.max(v.abs())).max(f32::MIN_POSITIVE);
+    let scale = theirs
+        .iter()
+        .fold(0.0_f32, |m, v| m.max(v.abs()))
+        .max(f32::MIN_POSITIVE);
     ours.iter()
         .zip(theirs)
         .fold(0.0_f32, |m, (a, b)| m.max((a - b).abs()))
         / scale
 }
 
-fn check_all(td3: &Td3, expected: &BTreeMap<String, Vec<f32>>, what: &str, worst: &mut f32) -> Result<()> {
+fn check_all(
+    td3: &Td3,
+    expected: &BTreeMap<String, Vec<f32>>,
+    what: &str,
+    worst: &mut f32,
+) -> Result<()> {
     for (name, theirs) in expected {
         let mine = td3.tensor(name)?;
-        ensure!(mine.len() == theirs.len(), "{what}: {name}: {} vs {} values", mine.len(), theirs.len());
+        ensure!(
+            mine.len() == theirs.len(),
+            "{what}: {name}: {} vs {} values",
+            mine.len(),
+            theirs.len()
+        );
         let err = rel_err(&mine, theirs);
         *worst = worst.max(err);
-        ensure!(err <= TOL, "{what}: {name}: error {err:e} relative to scale exceeds {TOL:e}");
+        ensure!(
+            err <= TOL,
+            "{what}: {name}: error {err:e} relative to scale exceeds {TOL:e}"
+        );
     }
     Ok(())
 }
@@ -124,7 +143,12 @@ fn two_updates_match_pytorch() -> Result<()> {
     let initial = ours(&fix["initial"], "actor", "critic", "", layers)?;
     for (name, v) in &initial {
         td3.set_tensor(name, v)?;
-        td3.set_tensor(&name.replacen("actor", "actor_target", 1).replacen("critic", "critic_target", 1), v)?;
+        td3.set_tensor(
+            &name
+                .replacen("actor", "actor_target", 1)
+                .replacen("critic", "critic_target", 1),
+            v,
+        )?;
     }
 
     let mut worst = 0.0_f32;
@@ -145,7 +169,11 @@ fn two_updates_match_pytorch() -> Result<()> {
         let critic_loss = u["critic_loss"].as_f64().context("critic_loss")? as f32;
         let err = (stats.critic_loss - critic_loss).abs() / critic_loss.abs();
         worst = worst.max(err);
-        ensure!(err <= TOL, "{what}: critic loss {} vs {critic_loss}", stats.critic_loss);
+        ensure!(
+            err <= TOL,
+            "{what}: critic loss {} vs {critic_loss}",
+            stats.critic_loss
+        );
         match (stats.actor_loss, u["actor_loss"].as_f64()) {
             (Some(ours), Some(theirs)) => {
                 let theirs = theirs as f32;
@@ -157,13 +185,37 @@ fn two_updates_match_pytorch() -> Result<()> {
             (ours, theirs) => bail!("{what}: actor loss {ours:?} vs {theirs:?}"),
         }
 
-        check_all(&td3, &ours(&u["online"], "actor", "critic", "", layers)?, &what, &mut worst)?;
-        check_all(&td3, &ours(&u["target"], "actor_target", "critic_target", "", layers)?, &what, &mut worst)?;
-        check_all(&td3, &ours(&u["exp_avg"], "actor", "critic", ".exp_avg", layers)?, &what, &mut worst)?;
-        check_all(&td3, &ours(&u["exp_avg_sq"], "actor", "critic", ".exp_avg_sq", layers)?, &what, &mut worst)?;
+        check_all(
+            &td3,
+            &ours(&u["online"], "actor", "critic", "", layers)?,
+            &what,
+            &mut worst,
+        )?;
+        check_all(
+            &td3,
+            &ours(&u["target"], "actor_target", "critic_target", "", layers)?,
+            &what,
+            &mut worst,
+        )?;
+        check_all(
+            &td3,
+            &ours(&u["exp_avg"], "actor", "critic", ".exp_avg", layers)?,
+            &what,
+            &mut worst,
+        )?;
+        check_all(
+            &td3,
+            &ours(&u["exp_avg_sq"], "actor", "critic", ".exp_avg_sq", layers)?,
+            &what,
+            &mut worst,
+        )?;
         let steps = &u["adam_steps"];
         ensure!(
-            td3.adam_steps() == (steps["pi"].as_u64().context("pi")?, steps["q"].as_u64().context("q")?),
+            td3.adam_steps()
+                == (
+                    steps["pi"].as_u64().context("pi")?,
+                    steps["q"].as_u64().context("q")?
+                ),
             "{what}: adam steps {:?}",
             td3.adam_steps()
         );
