@@ -10,6 +10,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .filter(|p| p.extension().is_some_and(|x| x == "proto"))
         .collect();
     files.sort();
+    // The directory too, so that a new .proto file is picked up.
+    println!("cargo:rerun-if-changed={}", dir.join("hrl/v1").display());
     for f in &files {
         println!("cargo:rerun-if-changed={}", f.display());
     }

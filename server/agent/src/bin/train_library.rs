@@ -1,0 +1,334 @@
+//! `train-library`: trains every behaviour of a library spec, one learner thread per behaviour,
+//! with checkpoints and automatic resume, then saves the library, its learning curves (CSV and
+//! SVG) and an evaluation table.
+//!
+//! ```text
+//! cargo run --release -p hrl-agent --bin train-library -- \
+//!     --spec configs/behaviours-gear150.json --out assets/libraries/gear150 [--threads 2]
+//! ```
+//!
+//! Checkpoints go to `--checkpoint-dir` (default `<out>.checkpoints`), one `behaviour-<i>/`
+//! each, every `checkpoint_every` steps; rerunning the same command continues from them.
+//! Progress lines go to stderr (`RUST_LOG` filters them, default `info,mujoco=warn`); the table
+//! to stdout.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Instant;
+
+use anyhow::{Context, Result, bail};
+use clap::Parser;
+use hrl_agent::curves::{episodes_csv, losses_csv, returns_svg};
+use hrl_agent::{
+    BehaviorEvaluation, BehaviorLibrary, BehaviorTrainer, LearningCurve, LibrarySpec,
+    TrainedBehavior, enable_flush_denormals, evaluate,
+};
+
+// Each TD3 update allocates a few hundred kB of activations; glibc malloc serves them with page
+// faults (TD3-NOTES.md: mimalloc took an update from 9.2 to 5.7 ms).
+#[global_allocator]
+static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
+/// Trains a behaviour library (paper §2.2) and saves it.
+#[derive(Debug, Parser)]
+#[command(version, about)]
+struct Args {
+    /// Library spec, JSON (see configs/behaviours-gear150.json).
+    #[arg(long)]
+    spec: PathBuf,
+    /// Library directory to write (manifest.json, library.safetensors, dynamics.safetensors,
+    /// curves_*.csv, returns.svg, evaluation.json); replaced as a whole.
+    #[arg(long)]
+    out: PathBuf,
+    /// Checkpoint directory, one `behaviour-<i>/` per behaviour (default: `<out>.checkpoints`).
+    /// Behaviours with a checkpoint there resume from it.
+    #[arg(long)]
+    checkpoint_dir: Option<PathBuf>,
+    /// Learner threads, one behaviour each (default: available cores).
+    #[arg(long)]
+    threads: Option<usize>,
+    /// A progress line per behaviour every this many environment steps.
+    #[arg(long, default_value_t = 5000)]
+    log_every: u64,
+    /// Override `td3.total_steps` of the spec (e.g. for a short smoke run).
+    #[arg(long)]
+    total_steps: Option<u64>,
+    /// Override `td3.start_steps` of the spec.
+    #[arg(long)]
+    start_steps: Option<u64>,
+    /// Train only the first N behaviours of the spec (the library then holds those N).
+    #[arg(long)]
+    max_behaviours: Option<usize>,
+    /// Evaluation rollouts per behaviour (0 skips the evaluation).
+    #[arg(long, default_value_t = 10)]
+    eval_rollouts: usize,
+    /// Steps per evaluation rollout (100 steps = 5 s).
+    #[arg(long, default_value_t = 100)]
+    eval_steps: usize,
+    /// Seed of the evaluation's resets.
+    #[arg(long, default_value_t = 1)]
+    eval_seed: u64,
+}
+
+fn load_spec(args: &Args) -> Result<LibrarySpec> {
+    let text = std::fs::read_to_string(&args.spec)
+        .with_context(|| format!("reading {}", args.spec.display()))?;
+    let mut spec: LibrarySpec =
+        serde_json::from_str(&text).with_context(|| format!("parsing {}", args.spec.display()))?;
+    if let Some(n) = args.total_steps {
+        spec.td3.total_steps = n;
+    }
+    if let Some(n) = args.start_steps {
+        spec.td3.start_steps = n;
+    }
+    if let Some(n) = args.max_behaviours {
+        let all = spec.behaviours();
+        if n == 0 || n > all.len() {
+            bail!("--max-behaviours must be in 1..={}, got {n}", all.len());
+        }
+        spec.behaviours = all[..n].to_vec();
+    }
+    spec.validate()?;
+    Ok(spec)
+}
+
+fn fmt_duration(secs: f64) -> String {
+    if !secs.is_finite() {
+        return "?".into();
+    }
+    let s = secs.round() as u64;
+    format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
+}
+
+/// Trains behaviour `index` to the end (or until `abort`), checkpointing on the way.
+fn train_one(
+    spec: &LibrarySpec,
+    index: usize,
+    dir: &Path,
+    log_every: u64,
+    abort: &AtomicBool,
+) -> Result<Option<TrainedBehavior>> {
+    let mut t = if BehaviorTrainer::checkpoint_exists(dir) {
+        BehaviorTrainer::resume(spec, index, dir)
+            .with_context(|| format!("resuming from {}", dir.display()))?
+    } else {
+        BehaviorTrainer::new(spec, index)?
+    };
+    let name = t.behaviour().name.clone();
+    let every = spec.checkpoint_every;
+    let started = Instant::now();
+    let steps0 = t.progress().env_steps;
+    while !t.is_done() {
+        if abort.load(Ordering::Relaxed) {
+            t.checkpoint(dir)?;
+            tracing::warn!(behaviour = %name, "stopping early: another behaviour failed");
+            return Ok(None);
+        }
+        let done = t.progress().env_steps;
+        let chunk = (every - done % every).min(log_every - done % log_every);
+        let p = t.train_steps(chunk)?;
+        if p.env_steps.is_multiple_of(every) || t.is_done() {
+            t.checkpoint(dir)?;
+        }
+        if p.env_steps.is_multiple_of(log_every) || t.is_done() {
+            let rate = (p.env_steps - steps0) as f64 / started.elapsed().as_secs_f64();
+            let eta = (p.total_steps - p.env_steps) as f64 / rate;
+            let opt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.3}"));
+            tracing::info!(
+                behaviour = %name,
+                steps = format!("{}/{}", p.env_steps, p.total_steps),
+                episodes = p.episodes,
+                falls = p.falls,
+                last_return = opt(p.last_episode_return),
+                mean_return_10 = opt(p.mean_return_10),
+                critic_loss = opt(p.critic_loss),
+                actor_loss = opt(p.actor_loss),
+                updates = p.updates,
+                updates_per_s = format!("{:.0}", p.updates_per_sec),
+                steps_per_s = format!("{rate:.0}"),
+                eta = fmt_duration(eta),
+                "progress"
+            );
+        }
+    }
+    Ok(Some(t.finish()?))
+}
+
+#[allow(clippy::print_stdout)]
+fn print_table(lib: &BehaviorLibrary, evals: &[BehaviorEvaluation]) {
+    let m = lib.manifest();
+    println!(
+        "library {} (gear {}), {} rollouts x {} steps ({:.1} s) per behaviour:",
+        m.name(),
+        m.gear(),
+        evals.first().map_or(0, |e| e.rollouts),
+        evals.first().map_or(0, |e| e.steps),
+        evals.first().map_or(0.0, |e| e.steps as f64 * hrl_sim::DT)
+    );
+    println!(
+        "{:<10} {:>11} {:>8} {:>9} {:>11} {:>12} {:>6} {:>14}",
+        "behaviour",
+        "progress m",
+        "std m",
+        "drift m",
+        "heading deg",
+        "|heading| deg",
+        "falls",
+        "commanded m"
+    );
+    for e in evals {
+        println!(
+            "{:<10} {:>11.3} {:>8.3} {:>9.3} {:>11.1} {:>12.1} {:>6} {:>14.2}",
+            e.name,
+            e.progress_mean,
+            e.progress_std,
+            e.drift_mean,
+            e.heading_change_mean_deg,
+            e.heading_change_abs_mean_deg,
+            e.falls,
+            e.commanded_distance
+        );
+    }
+}
+
+fn write_outputs(out: &Path, lib: &BehaviorLibrary) -> Result<()> {
+    let m = lib.manifest();
+    let curves: Vec<(&str, &LearningCurve)> = m
+        .behaviours
+        .iter()
+        .map(|b| (b.name.as_str(), &b.curve))
+        .collect();
+    let write = |name: &str, text: String| {
+        let path = out.join(name);
+        std::fs::write(&path, text).with_context(|| format!("writing {}", path.display()))
+    };
+    write("curves_episodes.csv", episodes_csv(&curves))?;
+    write("curves_losses.csv", losses_csv(&curves))?;
+    let title = format!("behaviour library {} (gear {})", m.name(), m.gear());
+    write("returns.svg", returns_svg(&title, &curves, 10))?;
+    Ok(())
+}
+
+fn main() -> Result<()> {
+    // candle re-reads RAYON_NUM_THREADS before every matmul and would otherwise spread each
+    // learner's matmuls over all cores (slower, TD3-NOTES.md); setting it in-process is `unsafe`
+    // in edition 2024, so re-run this binary with it set.
+    if std::env::var("RAYON_NUM_THREADS").as_deref() != Ok("1") {
+        let status = Command::new(std::env::current_exe()?)
+            .args(std::env::args_os().skip(1))
+            .env("RAYON_NUM_THREADS", "1")
+            .status()?;
+        std::process::exit(status.code().unwrap_or(1));
+    }
+    tracing_subscriber::fmt()
+        .with_writer(std::io::stderr)
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "info,mujoco=warn".into()),
+        )
+        .init();
+    let args = Args::parse();
+    let spec = Arc::new(load_spec(&args)?);
+    let n = spec.behaviours().len();
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .clamp(1, n);
+    let ck_root = args.checkpoint_dir.clone().unwrap_or_else(|| {
+        let mut s = args.out.clone().into_os_string();
+        s.push(".checkpoints");
+        PathBuf::from(s)
+    });
+    tracing::info!(
+        library = %spec.name,
+        gear = spec.gear,
+        behaviours = n,
+        total_steps = spec.td3.total_steps,
+        threads,
+        checkpoints = %ck_root.display(),
+        "training"
+    );
+    let started = Instant::now();
+    let next = Arc::new(AtomicUsize::new(0));
+    let abort = Arc::new(AtomicBool::new(false));
+    let results: Arc<Mutex<Vec<Option<TrainedBehavior>>>> = Arc::new(Mutex::new(vec![None; n]));
+    let handles: Vec<_> = (0..threads)
+        .map(|w| {
+            let (spec, next, abort, results, root) = (
+                spec.clone(),
+                next.clone(),
+                abort.clone(),
+                results.clone(),
+                ck_root.clone(),
+            );
+            let log_every = args.log_every.max(1);
+            std::thread::Builder::new()
+                .name(format!("learner-{w}"))
+                .spawn(move || -> Result<()> {
+                    // MXCSR is per thread: every learner thread flushes denormals itself.
+                    enable_flush_denormals();
+                    loop {
+                        let i = next.fetch_add(1, Ordering::Relaxed);
+                        if i >= spec.behaviours().len() || abort.load(Ordering::Relaxed) {
+                            return Ok(());
+                        }
+                        let dir = root.join(format!("behaviour-{i}"));
+                        match train_one(&spec, i, &dir, log_every, &abort) {
+                            Ok(Some(t)) => {
+                                results
+                                    .lock()
+                                    .map_err(|_| anyhow::anyhow!("results lock poisoned"))?[i] =
+                                    Some(t);
+                            }
+                            Ok(None) => return Ok(()),
+                            Err(e) => {
+                                abort.store(true, Ordering::Relaxed);
+                                return Err(e.context(format!("behaviour {i}")));
+                            }
+                        }
+                    }
+                })
+                .context("spawning a learner thread")
+        })
+        .collect::<Result<_>>()?;
+    let mut failures = Vec::new();
+    for h in handles {
+        match h.join() {
+            Ok(Ok(())) => {}
+            Ok(Err(e)) => failures.push(format!("{e:#}")),
+            Err(_) => failures.push("a learner thread panicked".into()),
+        }
+    }
+    if !failures.is_empty() {
+        bail!(
+            "training failed (checkpoints kept in {}): {}",
+            ck_root.display(),
+            failures.join("; ")
+        );
+    }
+    let trained: Vec<TrainedBehavior> =
+        std::mem::take(&mut *results.lock().map_err(|_| anyhow::anyhow!("lock"))?)
+            .into_iter()
+            .enumerate()
+            .map(|(i, t)| t.with_context(|| format!("behaviour {i} has no result")))
+            .collect::<Result<_>>()?;
+    let lib = BehaviorLibrary::from_trained(&spec, trained)?;
+    lib.save(&args.out)?;
+    write_outputs(&args.out, &lib)?;
+    tracing::info!(out = %args.out.display(), wall = fmt_duration(started.elapsed().as_secs_f64()), "library saved");
+    if args.eval_rollouts > 0 {
+        let evals = evaluate(
+            &lib,
+            args.eval_rollouts,
+            args.eval_steps.max(1),
+            args.eval_seed,
+        )?;
+        let path = args.out.join("evaluation.json");
+        std::fs::write(&path, serde_json::to_string_pretty(&evals)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+        print_table(&lib, &evals);
+    }
+    Ok(())
+}

@@ -1,0 +1,277 @@
+//! Learning curves as CSV tables and a hand-written SVG line chart (no plotting dependency).
+
+use std::fmt::Write;
+
+use crate::behavior::LearningCurve;
+
+/// `behaviour,name,env_step,return,length,terminated`, one row per episode.
+pub fn episodes_csv(curves: &[(&str, &LearningCurve)]) -> String {
+    let mut s = String::from("behaviour,name,env_step,return,length,terminated\n");
+    for (b, (name, c)) in curves.iter().enumerate() {
+        for e in &c.episodes {
+            let _ = writeln!(
+                s,
+                "{b},{},{},{},{},{}",
+                csv_field(name),
+                e.env_step,
+                e.ret,
+                e.length,
+                e.terminated
+            );
+        }
+    }
+    s
+}
+
+/// `behaviour,name,env_step,updates,critic_loss,actor_loss,q_mean`, one row per curve point
+/// (`actor_loss` empty where the window had no policy update).
+pub fn losses_csv(curves: &[(&str, &LearningCurve)]) -> String {
+    let mut s = String::from("behaviour,name,env_step,updates,critic_loss,actor_loss,q_mean\n");
+    for (b, (name, c)) in curves.iter().enumerate() {
+        for l in &c.losses {
+            let actor = l.actor_loss.map(|a| a.to_string()).unwrap_or_default();
+            let _ = writeln!(
+                s,
+                "{b},{},{},{},{},{actor},{}",
+                csv_field(name),
+                l.env_step,
+                l.updates,
+                l.critic_loss,
+                l.q_mean
+            );
+        }
+    }
+    s
+}
+
+/// Quotes a CSV field when it holds a comma, quote or newline.
+fn csv_field(s: &str) -> String {
+    if s.contains([',', '"', '\n']) {
+        format!("\"{}\"", s.replace('"', "\"\""))
+    } else {
+        s.to_string()
+    }
+}
+
+fn xml_escape(s: &str) -> String {
+    s.replace('&', "&amp;")
+        .replace('<', "&lt;")
+        .replace('>', "&gt;")
+        .replace('"', "&quot;")
+}
+
+/// Round tick step (1, 2 or 5 times a power of ten) giving about `n` ticks over `span`.
+fn tick_step(span: f64, n: f64) -> f64 {
+    if !(span.is_finite() && span > 0.0) {
+        return 1.0;
+    }
+    let raw = span / n;
+    let mag = 10_f64.powf(raw.log10().floor());
+    let r = raw / mag;
+    mag * if r < 1.5 {
+        1.0
+    } else if r < 3.5 {
+        2.0
+    } else if r < 7.5 {
+        5.0
+    } else {
+        10.0
+    }
+}
+
+fn fmt_tick(v: f64) -> String {
+    let a = v.abs();
+    if a >= 1e6 {
+        format!("{:.1}M", v / 1e6)
+    } else if a >= 1e3 {
+        format!("{}K", v / 1e3)
+    } else if a == 0.0 || a >= 1.0 {
+        format!("{v}")
+    } else {
+        format!("{v:.2}")
+    }
+}
+
+const COLOURS: [&str; 8] = [
+    "#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf",
+];
+
+/// An SVG chart of episode return against environment steps, one polyline per behaviour,
+/// each a moving average over `window` episodes (the raw returns of a TD3 run are noisy).
+pub fn returns_svg(title: &str, curves: &[(&str, &LearningCurve)], window: usize) -> String {
+    let window = window.max(1);
+    let series: Vec<Vec<(f64, f64)>> = curves
+        .iter()
+        .map(|(_, c)| {
+            let mut sum = 0.0;
+            c.episodes
+                .iter()
+                .enumerate()
+                .map(|(i, e)| {
+                    sum += e.ret;
+                    if i >= window {
+                        sum -= c.episodes[i - window].ret;
+                    }
+                    (e.env_step as f64, sum / (i + 1).min(window) as f64)
+                })
+                .collect()
+        })
+        .collect();
+    let pts = series.iter().flatten();
+    let x_max = pts.clone().map(|p| p.0).fold(0.0, f64::max).max(1.0);
+    let (mut y_min, mut y_max) = pts.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
+        (lo.min(p.1), hi.max(p.1))
+    });
+    if !y_min.is_finite() {
+        (y_min, y_max) = (0.0, 1.0);
+    }
+    if y_max - y_min < 1e-9 {
+        y_max = y_min + 1.0;
+    }
+    let ys = tick_step(y_max - y_min, 6.0);
+    let (y_lo, y_hi) = ((y_min / ys).floor() * ys, (y_max / ys).ceil() * ys);
+    let xs = tick_step(x_max, 6.0);
+    let x_hi = (x_max / xs).ceil() * xs;
+    let (w, h, left, right, top, bottom) = (800.0, 480.0, 70.0, 130.0, 40.0, 50.0);
+    let (pw, ph) = (w - left - right, h - top - bottom);
+    let sx = |x: f64| left + x / x_hi * pw;
+    let sy = |y: f64| top + (y_hi - y) / (y_hi - y_lo) * ph;
+
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="12">"#
+    );
+    let _ = writeln!(s, r#"<rect width="{w}" height="{h}" fill="white"/>"#);
+    let _ = writeln!(
+        s,
+        r#"<text x="{}" y="22" text-anchor="middle" font-size="15">{}</text>"#,
+        left + pw / 2.0,
+        xml_escape(title)
+    );
+    // Grid and ticks.
+    let mut y = y_lo;
+    while y <= y_hi + ys * 1e-6 {
+        let py = sy(y);
+        let _ = writeln!(
+            s,
+            r##"<line x1="{left}" y1="{py:.1}" x2="{:.1}" y2="{py:.1}" stroke="#ddd"/><text x="{:.1}" y="{:.1}" text-anchor="end">{}</text>"##,
+            left + pw,
+            left - 6.0,
+            py + 4.0,
+            fmt_tick(y)
+        );
+        y += ys;
+    }
+    let mut x = 0.0;
+    while x <= x_hi + xs * 1e-6 {
+        let px = sx(x);
+        let _ = writeln!(
+            s,
+            r##"<line x1="{px:.1}" y1="{top}" x2="{px:.1}" y2="{:.1}" stroke="#eee"/><text x="{px:.1}" y="{:.1}" text-anchor="middle">{}</text>"##,
+            top + ph,
+            top + ph + 18.0,
+            fmt_tick(x)
+        );
+        x += xs;
+    }
+    let _ = writeln!(
+        s,
+        r##"<rect x="{left}" y="{top}" width="{pw}" height="{ph}" fill="none" stroke="#333"/>"##
+    );
+    let _ = writeln!(
+        s,
+        r#"<text x="{}" y="{}" text-anchor="middle">environment steps</text>"#,
+        left + pw / 2.0,
+        h - 10.0
+    );
+    let _ = writeln!(
+        s,
+        r#"<text transform="translate(18 {}) rotate(-90)" text-anchor="middle">episode return (mean of {window})</text>"#,
+        top + ph / 2.0
+    );
+    for (i, ((name, _), pts)) in curves.iter().zip(&series).enumerate() {
+        let colour = COLOURS[i % COLOURS.len()];
+        if !pts.is_empty() {
+            let mut poly = String::new();
+            for &(x, y) in pts {
+                let _ = write!(poly, "{:.1},{:.1} ", sx(x), sy(y));
+            }
+            let _ = writeln!(
+                s,
+                r#"<polyline fill="none" stroke="{colour}" stroke-width="1.5" points="{}"/>"#,
+                poly.trim_end()
+            );
+        }
+        let ly = top + 10.0 + 20.0 * i as f64;
+        let lx = left + pw + 15.0;
+        let _ = writeln!(
+            s,
+            r#"<line x1="{lx}" y1="{ly}" x2="{}" y2="{ly}" stroke="{colour}" stroke-width="3"/><text x="{}" y="{}">{}</text>"#,
+            lx + 20.0,
+            lx + 26.0,
+            ly + 4.0,
+            xml_escape(name)
+        );
+    }
+    s.push_str("</svg>\n");
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::behavior::{EpisodeRecord, LossRecord};
+
+    fn curve() -> LearningCurve {
+        LearningCurve {
+            episodes: (1..=5)
+                .map(|i| EpisodeRecord {
+                    env_step: 100 * i,
+                    ret: i as f64,
+                    length: 100,
+                    terminated: i == 2,
+                })
+                .collect(),
+            losses: vec![LossRecord {
+                env_step: 500,
+                updates: 50,
+                critic_loss: 0.5,
+                actor_loss: None,
+                q_mean: 1.0,
+            }],
+        }
+    }
+
+    #[test]
+    fn csv_has_one_row_per_record() {
+        let c = curve();
+        let e = episodes_csv(&[("+x", &c), ("a,b", &c)]);
+        assert_eq!(e.lines().count(), 11);
+        assert!(
+            e.lines()
+                .nth(2)
+                .expect("row")
+                .starts_with("0,+x,200,2,100,true")
+        );
+        assert!(e.contains("1,\"a,b\",100,1,100,false"));
+        let l = losses_csv(&[("+x", &c)]);
+        assert_eq!(l.lines().nth(1), Some("0,+x,500,50,0.5,,1"));
+    }
+
+    #[test]
+    fn svg_is_well_formed_with_one_polyline_per_behaviour() {
+        let c = curve();
+        let svg = returns_svg(
+            "test <lib>",
+            &[("+x", &c), ("-x", &LearningCurve::default()), ("+y", &c)],
+            2,
+        );
+        assert!(svg.starts_with("<svg") && svg.trim_end().ends_with("</svg>"));
+        assert_eq!(svg.matches("<polyline").count(), 2);
+        assert!(svg.contains("test &lt;lib&gt;"));
+        assert!(!svg.contains("NaN") && !svg.contains("inf"));
+        // Moving average of 2 over returns 1..5 ends at 4.5.
+        assert!((tick_step(95.0, 6.0) - 20.0).abs() < 1e-12);
+    }
+}
