@@ -62,6 +62,10 @@ pub struct LibrarySpec {
     pub dynamics_samples: usize,
     /// Environment steps between points of the loss curve (averages over that window).
     pub curve_every: u64,
+    /// Weight of each s^m dimension (x y z qw qx qy qz) in the reward's L1 norm:
+    /// `R_v = 1 - sum_k w_k |(s^m_{t+1} - s^m_t)_k - v_k|`. The paper weighs all seven equally
+    /// (all 1); zeros make the reward ignore a dimension (e.g. torso bounce and rocking).
+    pub reward_weights: Vec<f64>,
 }
 
 impl Default for LibrarySpec {
@@ -77,6 +81,7 @@ impl Default for LibrarySpec {
             checkpoint_every: 10_000,
             dynamics_samples: 50_000,
             curve_every: 1000,
+            reward_weights: vec![1.0; MID_DIM],
         }
     }
 }
@@ -156,6 +161,20 @@ impl LibrarySpec {
         if self.curve_every == 0 {
             return Err(invalid("curve_every", "must be at least 1"));
         }
+        if self.reward_weights.len() != MID_DIM
+            || self
+                .reward_weights
+                .iter()
+                .any(|w| !(w.is_finite() && *w >= 0.0))
+        {
+            return Err(invalid(
+                "reward_weights",
+                format!(
+                    "must be {MID_DIM} finite numbers >= 0 (x y z qw qx qy qz), got {:?}",
+                    self.reward_weights
+                ),
+            ));
+        }
         Ok(())
     }
 
@@ -201,11 +220,18 @@ impl LibrarySpec {
 
 /// The behaviour reward `R_v = 1 - ||(s^m_{t+1} - s^m_t) - v||_1` (paper eq. 1).
 pub fn behaviour_reward(mid: &[f64], next_mid: &[f64], v: &[f64]) -> f64 {
+    weighted_behaviour_reward(mid, next_mid, v, &[1.0; MID_DIM])
+}
+
+/// `1 - sum_k w_k |(s^m_{t+1} - s^m_t)_k - v_k|`: [`behaviour_reward`] with per-dimension
+/// weights ([`LibrarySpec::reward_weights`]).
+pub fn weighted_behaviour_reward(mid: &[f64], next_mid: &[f64], v: &[f64], w: &[f64]) -> f64 {
     let l1: f64 = mid
         .iter()
         .zip(next_mid)
         .zip(v)
-        .map(|((a, b), v)| ((b - a) - v).abs())
+        .zip(w)
+        .map(|(((a, b), v), w)| w * ((b - a) - v).abs())
         .sum();
     1.0 - l1
 }
@@ -781,7 +807,12 @@ impl BehaviorTrainer {
         let out = self.env.step(&widen(&action))?;
         let next_low = to_f32(&out.observation.low);
         let next_mid = out.observation.mid;
-        let reward = behaviour_reward(&self.obs_mid, &next_mid, &self.behaviour.v);
+        let reward = weighted_behaviour_reward(
+            &self.obs_mid,
+            &next_mid,
+            &self.behaviour.v,
+            &self.spec.reward_weights,
+        );
         if !reward.is_finite() {
             return Err(AgentError::Diverged {
                 env_step: t,
@@ -1009,6 +1040,9 @@ mod tests {
         let r = behaviour_reward(&mid, &next, &v);
         assert!((r - (1.0 - (0.01 + 0.01 + 0.02))).abs() < 1e-12, "{r}");
         assert_eq!(behaviour_reward(&mid, &mid, &[0.0; 7]), 1.0);
+        let w = [1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.5];
+        let r = weighted_behaviour_reward(&mid, &next, &v, &w);
+        assert!((r - (1.0 - (0.01 + 0.01))).abs() < 1e-12, "{r}");
     }
 
     #[test]
@@ -1080,6 +1114,13 @@ mod tests {
                     ..Default::default()
                 },
                 "checkpoint_every",
+            ),
+            (
+                LibrarySpec {
+                    reward_weights: vec![1.0; 6],
+                    ..Default::default()
+                },
+                "reward_weights",
             ),
             (
                 LibrarySpec {

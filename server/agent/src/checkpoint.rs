@@ -136,6 +136,15 @@ fn check_compatible(saved: &LibrarySpec, spec: &LibrarySpec, index: usize) -> Re
             ),
         );
     }
+    if saved.reward_weights != spec.reward_weights {
+        return mismatch(
+            "reward_weights",
+            format!(
+                "checkpoint has {:?}, spec {:?}",
+                saved.reward_weights, spec.reward_weights
+            ),
+        );
+    }
     if saved.curve_every != spec.curve_every {
         return mismatch(
             "curve_every",

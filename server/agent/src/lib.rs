@@ -45,6 +45,7 @@ mod tensor;
 pub use behavior::{
     ActorTensor, BehaviorSpec, BehaviorTrainer, DynamicsSamples, EpisodeRecord, LearningCurve,
     LibrarySpec, LossRecord, MID_DIM, TrainProgress, TrainedBehavior, behaviour_reward,
+    weighted_behaviour_reward,
 };
 pub use checkpoint::CHECKPOINT_FORMAT;
 pub use config::Td3Config;

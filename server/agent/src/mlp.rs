@@ -550,3 +550,125 @@ impl Kernel for OuterReluBackward<'_> {
         out
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::tensor::to_vec;
+    use rand::SeedableRng;
+    use rand_chacha::ChaCha8Rng;
+
+    /// `sum(c * out)` for the selected groups.
+    fn loss(net: &Mlp, x: &Tensor, groups: Groups, c: &[f32]) -> f64 {
+        let out = to_vec(&net.forward(x, groups).expect("forward").out).expect("out");
+        out.iter()
+            .zip(c)
+            .map(|(&o, &c)| f64::from(o) * f64::from(c))
+            .sum()
+    }
+
+    /// Compares the analytic gradients with central differences, for every parameter and the
+    /// requested input columns.
+    fn check(net: &Mlp, groups: Groups, input_cols: (usize, usize), rng: &mut ChaCha8Rng) {
+        let (batch, inp) = (3, net.sizes[0]);
+        let xs: Vec<f32> = (0..batch * inp)
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let x = from_vec(xs.clone(), &[batch, inp]).expect("x");
+        let gc = if groups == Groups::All { net.groups } else { 1 };
+        let c: Vec<f32> = (0..gc * batch * net.out_dim())
+            .map(|_| rng.random_range(-1.0..1.0))
+            .collect();
+        let trace = net.forward(&x, groups).expect("forward");
+        let (grads, dx) = net
+            .backward(&trace, c.clone(), true, Some(input_cols))
+            .expect("backward");
+        let grads = grads.expect("grads");
+        // Small enough that no ReLU input crosses zero (1e-2 did, for this seed), large enough
+        // that f32 rounding of the loss stays far below the tolerance.
+        let eps = 1e-3_f32;
+        let close = |analytic: f32, numeric: f64, what: &str| {
+            let err = (f64::from(analytic) - numeric).abs();
+            assert!(
+                err <= 2e-3 * (1.0 + numeric.abs()),
+                "{what}: analytic {analytic} vs numeric {numeric}"
+            );
+        };
+        let (g0, _) = net.range(groups);
+        for l in 0..net.layers() {
+            let per_group = net.sizes[l] * net.sizes[l + 1];
+            let analytic = to_vec(&grads.weights[l]).expect("dw");
+            for (i, &a) in analytic.iter().enumerate() {
+                let idx = g0 * per_group + i;
+                let nudge =
+                    |delta: f32| write(&net.weights[l], |w| w[idx] += delta).expect("nudge");
+                nudge(eps);
+                let up = loss(net, &x, groups, &c);
+                nudge(-2.0 * eps);
+                let down = loss(net, &x, groups, &c);
+                nudge(eps);
+                close(
+                    a,
+                    (up - down) / (2.0 * f64::from(eps)),
+                    &format!("layer {l} weight {i}"),
+                );
+            }
+            let n = net.sizes[l + 1];
+            for (i, &a) in grads.biases[l].iter().enumerate() {
+                let idx = g0 * n + i;
+                let nudge = |delta: f32| write(&net.biases[l], |b| b[idx] += delta).expect("nudge");
+                nudge(eps);
+                let up = loss(net, &x, groups, &c);
+                nudge(-2.0 * eps);
+                let down = loss(net, &x, groups, &c);
+                nudge(eps);
+                close(
+                    a,
+                    (up - down) / (2.0 * f64::from(eps)),
+                    &format!("layer {l} bias {i}"),
+                );
+            }
+        }
+        let (start, len) = input_cols;
+        let dx = to_vec(&dx.expect("dx")).expect("dx");
+        for r in 0..batch {
+            for j in 0..len {
+                let at = |delta: f32| {
+                    let mut xs = xs.clone();
+                    xs[r * inp + start + j] += delta;
+                    loss(net, &from_vec(xs, &[batch, inp]).expect("x"), groups, &c)
+                };
+                let numeric = (at(eps) - at(-eps)) / (2.0 * f64::from(eps));
+                // dx is (gc, batch, len): summed over groups, it is the gradient of the loss.
+                let analytic: f32 = (0..gc).map(|g| dx[(g * batch + r) * len + j]).sum();
+                close(analytic, numeric, &format!("input {r},{j}"));
+            }
+        }
+    }
+
+    #[test]
+    fn backward_matches_central_differences() {
+        let mut rng = ChaCha8Rng::seed_from_u64(11);
+        // Twin Q-style nets with a single output (the hand-written rank-1 path) and the policy
+        // style with a scaled tanh head (the gemm path for every layer).
+        let twin = Mlp::new(2, &[5, 7, 6, 1], Head::Identity, &mut rng).expect("twin");
+        check(&twin, Groups::All, (2, 3), &mut rng);
+        check(&twin, Groups::One(0), (0, 5), &mut rng);
+        check(&twin, Groups::One(1), (3, 2), &mut rng);
+        let policy = Mlp::new(1, &[4, 6, 3], Head::Tanh { scale: 0.7 }, &mut rng).expect("policy");
+        check(&policy, Groups::All, (0, 4), &mut rng);
+    }
+
+    #[test]
+    fn one_group_equals_its_slice_of_all_groups() {
+        let mut rng = ChaCha8Rng::seed_from_u64(12);
+        let twin = Mlp::new(2, &[5, 8, 8, 1], Head::Identity, &mut rng).expect("twin");
+        let xs: Vec<f32> = (0..20).map(|_| rng.random_range(-1.0..1.0)).collect();
+        let x = from_vec(xs, &[4, 5]).expect("x");
+        let all = to_vec(&twin.forward(&x, Groups::All).expect("all").out).expect("all");
+        for g in 0..2 {
+            let one = to_vec(&twin.forward(&x, Groups::One(g)).expect("one").out).expect("one");
+            assert_eq!(one, all[g * 4..(g + 1) * 4]);
+        }
+    }
+}

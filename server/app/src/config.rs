@@ -3,7 +3,7 @@
 //! 1. the embedded default, `configs/server.json` (equal to [`ServerConfig::default`]);
 //! 2. `--config FILE` (JSON; any subset of the keys);
 //! 3. environment variables `HRL__SECTION__KEY`, e.g. `HRL__SERVER__LISTEN=0.0.0.0:50051`,
-//!    `HRL__LIMITS__MAX_ENVIRONMENTS=8`, `HRL__TELEMETRY__FORMAT=json`;
+//!    `HRL__LIMITS__MAX_ENVIRONMENTS=8`, `HRL__JOBS__WORKERS=2`, `HRL__TELEMETRY__FORMAT=json`;
 //! 4. command-line flags `--listen` and `--data-dir`.
 //!
 //! Unknown keys are errors, so a typo does not silently fall back to a default.
@@ -30,6 +30,8 @@ pub struct ServerConfig {
     pub server: ServerSection,
     /// Caps on what one client can ask for.
     pub limits: Limits,
+    /// Training jobs (long-running operations) and their worker threads.
+    pub jobs: JobsConfig,
     /// Logging.
     pub telemetry: TelemetryConfig,
 }
@@ -72,6 +74,8 @@ pub struct Limits {
     pub max_maze_cells: usize,
     /// Most wall boxes in a user wall list.
     pub max_walls: usize,
+    /// Most environment steps one EvaluateLibrary call may run (rollouts × steps × behaviours).
+    pub max_evaluation_steps: u64,
 }
 
 impl Default for Limits {
@@ -81,6 +85,53 @@ impl Default for Limits {
             max_actions_per_step: 10_000,
             max_maze_cells: hrl_sim::MAX_MAZE_CELLS,
             max_walls: 1024,
+            max_evaluation_steps: 200_000,
+        }
+    }
+}
+
+/// Training jobs: a pool of worker threads (never the RPC runtime) that train the behaviours of
+/// queued operations, one behaviour per thread at a time, in chunks.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct JobsConfig {
+    /// Worker threads training behaviours; 0 means one per available core.
+    pub workers: usize,
+    /// Most operations queued or running at once; TrainLibrary beyond it is RESOURCE_EXHAUSTED.
+    pub max_queued: usize,
+    /// Environment steps per training chunk: cancellation, shutdown and progress updates are
+    /// looked at between chunks (checkpoints also end a chunk).
+    pub chunk_steps: u64,
+    /// Seconds between progress writes to SQLite while a job runs (state changes and
+    /// checkpoints are written at once; watchers see every chunk regardless).
+    pub progress_persist_secs: u64,
+    /// Keep `<data_dir>/jobs/<op-id>/` (one checkpoint per behaviour, replay buffer included:
+    /// ~100 MB per behaviour at 400K steps) after an operation ends, instead of deleting it.
+    pub keep_checkpoints: bool,
+    /// Most EvaluateLibrary calls running at once (each on its own thread); more wait.
+    pub max_evaluations: usize,
+}
+
+impl Default for JobsConfig {
+    fn default() -> Self {
+        Self {
+            workers: 0,
+            max_queued: 16,
+            chunk_steps: 1000,
+            progress_persist_secs: 5,
+            keep_checkpoints: false,
+            max_evaluations: 2,
+        }
+    }
+}
+
+impl JobsConfig {
+    /// The number of worker threads `workers` asks for (0 → available cores, at least 1).
+    pub fn worker_threads(&self) -> usize {
+        if self.workers > 0 {
+            self.workers
+        } else {
+            std::thread::available_parallelism().map_or(1, std::num::NonZero::get)
         }
     }
 }
@@ -168,6 +219,16 @@ impl ServerConfig {
             ),
             ("limits.max_maze_cells", self.limits.max_maze_cells),
             ("server.max_message_bytes", self.server.max_message_bytes),
+            ("jobs.max_queued", self.jobs.max_queued),
+            ("jobs.max_evaluations", self.jobs.max_evaluations),
+            (
+                "jobs.chunk_steps",
+                usize::try_from(self.jobs.chunk_steps).unwrap_or(usize::MAX),
+            ),
+            (
+                "limits.max_evaluation_steps",
+                usize::try_from(self.limits.max_evaluation_steps).unwrap_or(usize::MAX),
+            ),
         ];
         for (key, v) in positive {
             if v == 0 {

@@ -1,6 +1,7 @@
 //! The one error type of `hrl-server`. Its mapping to gRPC status codes lives in
 //! `grpc/status.rs` (one exhaustive `match`).
 
+use hrl_agent::AgentError;
 use hrl_sim::SimError;
 
 /// Everything that can go wrong in the server, from bad requests to start-up failures.
@@ -18,12 +19,54 @@ pub enum ServerError {
     /// The simulation rejected the input or failed (its message names the field).
     #[error(transparent)]
     Sim(#[from] SimError),
+    /// The agent library rejected the input or failed (training, loading, evaluating).
+    #[error(transparent)]
+    Agent(#[from] AgentError),
     /// No environment has this id (never created, or deleted).
     #[error("environment '{id}' not found")]
     EnvironmentNotFound {
         /// The id that was asked for.
         id: String,
     },
+    /// No operation has this id.
+    #[error("operation '{id}' not found")]
+    OperationNotFound {
+        /// The id that was asked for.
+        id: String,
+    },
+    /// No behaviour library has this id (never trained, or deleted).
+    #[error("library '{id}' not found")]
+    LibraryNotFound {
+        /// The id that was asked for.
+        id: String,
+    },
+    /// The request is valid but the resource's state does not allow it (cancelling a finished
+    /// operation, evaluating a quarantined library, ...); the message says why.
+    #[error("{message}")]
+    FailedPrecondition {
+        /// What is in the way and what to do instead.
+        message: String,
+    },
+    /// Stored data is corrupt or missing (a checksum mismatch found while using it); the
+    /// artefact has been quarantined.
+    #[error("{message}")]
+    DataLoss {
+        /// Which artefact, what is wrong, where it was moved.
+        message: String,
+    },
+    /// The SQLite database failed.
+    #[error("database ({context}): {source}")]
+    Database {
+        /// What the server was doing.
+        context: String,
+        /// The underlying error.
+        #[source]
+        source: rusqlite::Error,
+    },
+    /// The store holds something this server cannot read (an unknown state, malformed JSON,
+    /// a schema newer than this build).
+    #[error("store: {0}")]
+    Store(String),
     /// A configured limit would be exceeded; the message names the config key.
     #[error("{message}")]
     LimitExceeded {
@@ -66,6 +109,21 @@ impl ServerError {
         Self::InvalidArgument {
             field: field.into(),
             reason: reason.into(),
+        }
+    }
+
+    /// Shorthand for [`ServerError::Database`].
+    pub fn db(context: impl Into<String>, source: rusqlite::Error) -> Self {
+        Self::Database {
+            context: context.into(),
+            source,
+        }
+    }
+
+    /// Shorthand for [`ServerError::FailedPrecondition`].
+    pub fn precondition(message: impl Into<String>) -> Self {
+        Self::FailedPrecondition {
+            message: message.into(),
         }
     }
 

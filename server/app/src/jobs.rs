@@ -1,0 +1,1001 @@
+//! The job manager: long-running operations on a pool of worker threads (never the RPC
+//! runtime).
+//!
+//! A TrainLibrary operation is one [`BehaviorTrainer`] per behaviour. Each behaviour is a
+//! unit of work in one FIFO queue shared by all operations; a worker thread takes a unit and
+//! trains that behaviour to the end in chunks of `train_steps(n)` (n ≤ `jobs.chunk_steps`,
+//! and chunks end on checkpoint boundaries), then takes the next. So at most `jobs.workers`
+//! trainers (each with its replay buffer) are in memory, and the behaviours of one library
+//! train in parallel when workers are free.
+//!
+//! Between chunks a worker publishes progress (a tokio `watch` channel per operation, which
+//! WatchOperation streams), persists it to SQLite every `jobs.progress_persist_secs`, and looks
+//! at the cancel flag and the shutdown flag. Every `checkpoint_every` environment steps, and
+//! when a behaviour is done, it checkpoints under `<data_dir>/jobs/<op-id>/behaviour-<i>/`
+//! (atomically: the trainer writes a staging directory and swaps it in).
+//!
+//! When the last behaviour is done, the worker builds the library, saves it through the
+//! artefact storage (`libraries/<lib-id>/`) and records the artefact and SUCCEEDED in one
+//! SQLite transaction. Restart safety: operations left QUEUED or RUNNING (by a crash, a
+//! `kill -9`, or a stop) are resumed at start-up; every behaviour continues from its last
+//! checkpoint (one that finished resumes as done), so the step counts stay exact.
+
+use std::collections::{HashMap, VecDeque};
+use std::panic::AssertUnwindSafe;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError, RwLock};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use hrl_agent::{BehaviorLibrary, BehaviorTrainer, LibrarySpec, TrainProgress, TrainedBehavior};
+use tokio::sync::watch;
+
+use crate::config::JobsConfig;
+use crate::error::ServerError;
+use crate::operation::{
+    BehaviourProgress, BehaviourState, OpState, OperationKind, OperationRecord, TrainingProgress,
+    library_id_for, new_operation_id, now_ms,
+};
+use crate::store::{
+    ArtefactKind, ArtefactRecord, ArtefactState, ArtefactStorage, LibraryBehaviourMeta,
+    LibraryMeta, Store, library_key,
+};
+
+/// Directory (under the data dir) holding each operation's checkpoints.
+pub const JOBS_DIR: &str = "jobs";
+
+/// gRPC code recorded for a cancelled operation (CANCELLED).
+const CODE_CANCELLED: i32 = 1;
+/// gRPC code recorded for a failed operation (INTERNAL).
+const CODE_INTERNAL: i32 = 13;
+
+/// What a watcher gets: a live channel, or the final record of a finished operation.
+#[derive(Debug)]
+pub enum Watch {
+    /// Snapshots of a queued or running operation; the last one has `state.is_done()`.
+    Live(watch::Receiver<OperationRecord>),
+    /// The operation had already finished.
+    Finished(OperationRecord),
+}
+
+/// One behaviour of one operation, waiting for a worker.
+struct Unit {
+    job: Arc<Job>,
+    index: usize,
+}
+
+/// A queued or running operation.
+struct Job {
+    id: String,
+    spec: LibrarySpec,
+    /// Set by CancelOperation, or by a failing behaviour to stop the others.
+    cancel: AtomicBool,
+    state: Mutex<JobState>,
+    tx: watch::Sender<OperationRecord>,
+}
+
+struct JobState {
+    record: OperationRecord,
+    trained: Vec<Option<TrainedBehavior>>,
+    /// Units a worker is on now.
+    running: usize,
+    /// No unit may start any more (finishing, or done).
+    finished: bool,
+    /// The first behaviour failure, which ends the operation as FAILED.
+    failure: Option<String>,
+    last_persist: Instant,
+    /// When the first unit started in this process, and what was trained here since: the
+    /// wall-clock rates and the ETA.
+    origin: Option<Instant>,
+    steps_here: u64,
+    updates_here: u64,
+}
+
+/// How a worker left a behaviour.
+enum Stop {
+    Done(Box<TrainedBehavior>),
+    Cancelled,
+    ShuttingDown,
+}
+
+struct Shared {
+    store: Arc<Store>,
+    storage: Arc<dyn ArtefactStorage>,
+    jobs_dir: PathBuf,
+    cfg: JobsConfig,
+    queue: Mutex<VecDeque<Unit>>,
+    wake: Condvar,
+    active: RwLock<HashMap<String, Arc<Job>>>,
+    stopping: AtomicBool,
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(PoisonError::into_inner)
+}
+
+/// Queued and running operations and the worker threads that run them.
+pub struct JobManager {
+    shared: Arc<Shared>,
+    workers: Mutex<Vec<JoinHandle<()>>>,
+}
+
+impl std::fmt::Debug for JobManager {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("JobManager")
+            .field("jobs_dir", &self.shared.jobs_dir)
+            .field("cfg", &self.shared.cfg)
+            .finish_non_exhaustive()
+    }
+}
+
+/// The progress of a spec before any training: every behaviour pending.
+fn initial_progress(spec: &LibrarySpec) -> TrainingProgress {
+    TrainingProgress {
+        behaviours: spec
+            .behaviours()
+            .into_iter()
+            .enumerate()
+            .map(|(index, b)| BehaviourProgress {
+                index,
+                name: b.name,
+                total_steps: spec.td3.total_steps,
+                ..BehaviourProgress::default()
+            })
+            .collect(),
+        ..TrainingProgress::default()
+    }
+}
+
+impl JobManager {
+    /// Starts `cfg.worker_threads()` workers and resumes the operations the store lists as
+    /// QUEUED or RUNNING. Blocking (SQLite): call it off the runtime.
+    pub fn start(
+        cfg: &JobsConfig,
+        store: Arc<Store>,
+        storage: Arc<dyn ArtefactStorage>,
+        data_dir: &Path,
+    ) -> Result<Self, ServerError> {
+        let jobs_dir = data_dir.join(JOBS_DIR);
+        std::fs::create_dir_all(&jobs_dir)
+            .map_err(|e| ServerError::io(format!("creating {}", jobs_dir.display()), e))?;
+        let shared = Arc::new(Shared {
+            store,
+            storage,
+            jobs_dir,
+            cfg: cfg.clone(),
+            queue: Mutex::new(VecDeque::new()),
+            wake: Condvar::new(),
+            active: RwLock::new(HashMap::new()),
+            stopping: AtomicBool::new(false),
+        });
+        let manager = Self {
+            shared: Arc::clone(&shared),
+            workers: Mutex::new(Vec::new()),
+        };
+        manager.resume_interrupted()?;
+        let n = cfg.worker_threads();
+        for w in 0..n {
+            let shared = Arc::clone(&shared);
+            let handle = std::thread::Builder::new()
+                .name(format!("hrl-job-{w}"))
+                .spawn(move || worker_loop(&shared))
+                .map_err(|e| ServerError::io("spawning a job worker thread", e))?;
+            lock(&manager.workers).push(handle);
+        }
+        tracing::info!(workers = n, "job workers started");
+        Ok(manager)
+    }
+
+    /// Re-creates every unfinished operation from its record and queues its behaviours; each
+    /// continues from its last checkpoint when a worker takes it.
+    fn resume_interrupted(&self) -> Result<(), ServerError> {
+        let s = &self.shared;
+        for mut record in s.store.unfinished_operations()? {
+            let spec = match serde_json::from_str::<LibrarySpec>(&record.spec_json)
+                .map_err(|e| e.to_string())
+                .and_then(|spec| spec.validate().map(|()| spec).map_err(|e| e.to_string()))
+            {
+                Ok(spec) => spec,
+                Err(e) => {
+                    let msg = format!("cannot resume after a restart: the stored spec: {e}");
+                    tracing::error!(op = %record.id, "{msg}");
+                    record.state = OpState::Failed;
+                    record.error = Some((CODE_INTERNAL, msg));
+                    record.updated_ms = now_ms();
+                    s.store.put_operation(&record)?;
+                    continue;
+                }
+            };
+            record.resume_count += 1;
+            record.notes.push(format!(
+                "server restarted while {}; resuming from the last checkpoints (restart {})",
+                record.state.as_str(),
+                record.resume_count
+            ));
+            for b in &mut record.progress.behaviours {
+                b.state = BehaviourState::Pending;
+                b.resumed_from_step = None;
+            }
+            record.updated_ms = now_ms();
+            s.store.put_operation(&record)?;
+            tracing::info!(
+                op = %record.id,
+                state = record.state.as_str(),
+                restart = record.resume_count,
+                "resuming an interrupted operation"
+            );
+            self.activate(record, spec);
+        }
+        Ok(())
+    }
+
+    /// Registers a recorded operation as active and queues all its behaviours.
+    fn activate(&self, record: OperationRecord, spec: LibrarySpec) -> OperationRecord {
+        let n = spec.behaviours().len();
+        let (tx, _) = watch::channel(record.clone());
+        let job = Arc::new(Job {
+            id: record.id.clone(),
+            spec,
+            cancel: AtomicBool::new(false),
+            state: Mutex::new(JobState {
+                record: record.clone(),
+                trained: (0..n).map(|_| None).collect(),
+                running: 0,
+                finished: false,
+                failure: None,
+                last_persist: Instant::now(),
+                origin: None,
+                steps_here: 0,
+                updates_here: 0,
+            }),
+            tx,
+        });
+        let s = &self.shared;
+        s.active
+            .write()
+            .unwrap_or_else(PoisonError::into_inner)
+            .insert(job.id.clone(), Arc::clone(&job));
+        {
+            let mut q = lock(&s.queue);
+            for index in 0..n {
+                q.push_back(Unit {
+                    job: Arc::clone(&job),
+                    index,
+                });
+            }
+        }
+        s.wake.notify_all();
+        record
+    }
+
+    /// Records and queues a TrainLibrary operation for a validated spec; `spec_json` is the
+    /// request as sent. Blocking (SQLite).
+    pub fn submit_training(
+        &self,
+        spec: LibrarySpec,
+        spec_json: String,
+    ) -> Result<OperationRecord, ServerError> {
+        let s = &self.shared;
+        if s.stopping.load(Ordering::Acquire) {
+            return Err(ServerError::ShuttingDown);
+        }
+        let active = s.active.read().unwrap_or_else(PoisonError::into_inner).len();
+        if active >= s.cfg.max_queued {
+            return Err(ServerError::LimitExceeded {
+                message: format!(
+                    "{active} operations are queued or running, the limit is {} \
+                     (jobs.max_queued); wait for one to finish or cancel one",
+                    s.cfg.max_queued
+                ),
+            });
+        }
+        let record = OperationRecord::new(
+            new_operation_id(),
+            OperationKind::TrainLibrary,
+            spec_json,
+            initial_progress(&spec),
+        );
+        s.store.put_operation(&record)?;
+        tracing::info!(
+            op = %record.id,
+            library = %spec.name,
+            behaviours = record.progress.behaviours.len(),
+            total_steps = spec.td3.total_steps,
+            "training queued"
+        );
+        Ok(self.activate(record, spec))
+    }
+
+    fn active(&self, id: &str) -> Option<Arc<Job>> {
+        self.shared
+            .active
+            .read()
+            .unwrap_or_else(PoisonError::into_inner)
+            .get(id)
+            .cloned()
+    }
+
+    /// One operation: the live record when active, else the stored one. Blocking (SQLite).
+    pub fn get(&self, id: &str) -> Result<OperationRecord, ServerError> {
+        if let Some(job) = self.active(id) {
+            return Ok(lock(&job.state).record.clone());
+        }
+        self.shared
+            .store
+            .get_operation(id)?
+            .ok_or_else(|| ServerError::OperationNotFound { id: id.to_owned() })
+    }
+
+    /// Every operation, oldest first, active ones with their live progress. Blocking.
+    pub fn list(&self) -> Result<Vec<OperationRecord>, ServerError> {
+        let mut all = self.shared.store.list_operations()?;
+        for r in &mut all {
+            if let Some(job) = self.active(&r.id) {
+                *r = lock(&job.state).record.clone();
+            }
+        }
+        Ok(all)
+    }
+
+    /// Asks an operation to stop. Queued: CANCELLED at once. Running: its workers stop after
+    /// their current chunk and the last one marks it CANCELLED. Blocking (SQLite).
+    pub fn cancel(&self, id: &str) -> Result<OperationRecord, ServerError> {
+        let Some(job) = self.active(id) else {
+            let record = self.get(id)?;
+            return match record.state {
+                OpState::Cancelled => Ok(record),
+                state => Err(ServerError::precondition(format!(
+                    "operation '{id}' already {}; only a QUEUED or RUNNING operation can be \
+                     cancelled",
+                    state.as_str()
+                ))),
+            };
+        };
+        let mut st = lock(&job.state);
+        if st.record.state.is_done() {
+            let state = st.record.state;
+            drop(st);
+            return match state {
+                OpState::Cancelled => Ok(self.get(id)?),
+                state => Err(ServerError::precondition(format!(
+                    "operation '{id}' already {}; only a QUEUED or RUNNING operation can be \
+                     cancelled",
+                    state.as_str()
+                ))),
+            };
+        }
+        if st.finished {
+            return Err(ServerError::precondition(format!(
+                "operation '{id}' has trained every behaviour and is saving its library; it can \
+                 no longer be cancelled (delete the library instead)"
+            )));
+        }
+        if !job.cancel.swap(true, Ordering::AcqRel) {
+            tracing::info!(op = %id, running = st.running, "cancel requested");
+            st.record.notes.push("cancellation requested".to_owned());
+        }
+        if st.running == 0 {
+            job.finish_locked(&self.shared, &mut st, OpState::Cancelled);
+            let record = st.record.clone();
+            drop(st);
+            self.shared.retire(&job);
+            return Ok(record);
+        }
+        st.record.updated_ms = now_ms();
+        job.tx.send_replace(st.record.clone());
+        Ok(st.record.clone())
+    }
+
+    /// A live view of an operation, or its final record. Blocking (SQLite) for finished ones.
+    pub fn watch(&self, id: &str) -> Result<Watch, ServerError> {
+        if let Some(job) = self.active(id) {
+            return Ok(Watch::Live(job.tx.subscribe()));
+        }
+        Ok(Watch::Finished(self.get(id)?))
+    }
+
+    /// Stops the workers after their current chunk (each checkpoints what it trained, so the
+    /// operation resumes there on the next start) and joins them. Operations stay QUEUED or
+    /// RUNNING in the store. Blocking.
+    pub fn shutdown(&self) {
+        let s = &self.shared;
+        s.stopping.store(true, Ordering::Release);
+        // Taking the queue lock orders the flag before any worker's next wait.
+        drop(lock(&s.queue));
+        s.wake.notify_all();
+        let handles: Vec<_> = lock(&self.workers).drain(..).collect();
+        let n = handles.len();
+        for h in handles {
+            if h.join().is_err() {
+                tracing::error!("a job worker thread had panicked");
+            }
+        }
+        if n > 0 {
+            tracing::info!(stopped = n, "job workers stopped");
+        }
+    }
+}
+
+impl Shared {
+    fn checkpoint_dir(&self, op: &str, index: usize) -> PathBuf {
+        self.jobs_dir.join(op).join(format!("behaviour-{index}"))
+    }
+
+    fn next_unit(&self) -> Option<Unit> {
+        let mut q = lock(&self.queue);
+        loop {
+            if self.stopping.load(Ordering::Acquire) {
+                return None;
+            }
+            if let Some(u) = q.pop_front() {
+                return Some(u);
+            }
+            q = self.wake.wait(q).unwrap_or_else(PoisonError::into_inner);
+        }
+    }
+
+    /// Forgets a finished operation and deletes its checkpoints (unless configured to keep
+    /// them). Call with no lock held, after the final record was stored and published.
+    fn retire(&self, job: &Job) {
+        self.active
+            .write()
+            .unwrap_or_else(PoisonError::into_inner)
+            .remove(&job.id);
+        if self.cfg.keep_checkpoints {
+            return;
+        }
+        let dir = self.jobs_dir.join(&job.id);
+        match std::fs::remove_dir_all(&dir) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => {
+                tracing::warn!(op = %job.id, dir = %dir.display(), error = %e, "cannot delete checkpoints");
+            }
+        }
+    }
+}
+
+fn worker_loop(shared: &Shared) {
+    // MXCSR is per thread (hrl-agent's threading rules).
+    hrl_agent::enable_flush_denormals();
+    while let Some(unit) = shared.next_unit() {
+        run_unit(shared, &unit.job, unit.index);
+    }
+}
+
+fn run_unit(shared: &Shared, job: &Arc<Job>, index: usize) {
+    if !job.begin_unit(shared, index) {
+        return;
+    }
+    let span = tracing::info_span!("train", op = %job.id, behaviour = index);
+    let _entered = span.enter();
+    let outcome = std::panic::catch_unwind(AssertUnwindSafe(|| train_behaviour(shared, job, index)))
+        .unwrap_or_else(|panic| {
+            let what = panic
+                .downcast_ref::<&str>()
+                .map(|s| (*s).to_owned())
+                .or_else(|| panic.downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "unknown panic".to_owned());
+            Err(ServerError::Store(format!("training panicked: {what}")))
+        });
+    match outcome {
+        Ok(Stop::Done(trained)) => {
+            if let Some(trained) = job.behaviour_done(shared, index, *trained) {
+                let result = finalize(shared, job, trained);
+                let mut st = lock(&job.state);
+                match result {
+                    Ok(()) => {}
+                    Err(e) => {
+                        let msg = format!("saving the library failed: {e}");
+                        tracing::error!("{msg}");
+                        st.failure = Some(msg);
+                        job.finish_locked(shared, &mut st, OpState::Failed);
+                    }
+                }
+                drop(st);
+                shared.retire(job);
+            }
+        }
+        Ok(Stop::Cancelled) => job.unit_left(shared, index, None),
+        Ok(Stop::ShuttingDown) => job.unit_paused(shared, index),
+        Err(e) => job.unit_left(shared, index, Some(e)),
+    }
+}
+
+/// Trains behaviour `index` of `job` to its end, or until cancel or shutdown.
+fn train_behaviour(shared: &Shared, job: &Job, index: usize) -> Result<Stop, ServerError> {
+    let dir = shared.checkpoint_dir(&job.id, index);
+    let resumed = BehaviorTrainer::checkpoint_exists(&dir);
+    let mut t = if resumed {
+        BehaviorTrainer::resume(&job.spec, index, &dir)?
+    } else {
+        BehaviorTrainer::new(&job.spec, index)?
+    };
+    let every = job.spec.checkpoint_every;
+    let mut progress = t.progress();
+    let mut checkpoint_step = if resumed { progress.env_steps } else { 0 };
+    job.started(shared, index, &progress, resumed);
+    while !t.is_done() {
+        if job.cancel.load(Ordering::Acquire) {
+            return Ok(Stop::Cancelled);
+        }
+        if shared.stopping.load(Ordering::Acquire) {
+            if progress.env_steps > checkpoint_step {
+                t.checkpoint(&dir)?;
+                checkpoint_step = progress.env_steps;
+            }
+            job.update(shared, index, &progress, &progress, checkpoint_step, true);
+            tracing::info!(env_steps = progress.env_steps, "paused for shutdown");
+            return Ok(Stop::ShuttingDown);
+        }
+        let done = progress.env_steps;
+        let n = shared.cfg.chunk_steps.min(every - done % every);
+        let before = progress;
+        progress = t.train_steps(n)?;
+        let checkpointed = progress.env_steps.is_multiple_of(every) || t.is_done();
+        if checkpointed {
+            t.checkpoint(&dir)?;
+            checkpoint_step = progress.env_steps;
+        }
+        job.update(shared, index, &before, &progress, checkpoint_step, checkpointed);
+    }
+    Ok(Stop::Done(Box::new(t.finish()?)))
+}
+
+/// Saves the library of a fully trained job and records it with the SUCCEEDED operation.
+fn finalize(shared: &Shared, job: &Job, trained: Vec<TrainedBehavior>) -> Result<(), ServerError> {
+    let library = BehaviorLibrary::from_trained(&job.spec, trained)?;
+    let id = library_id_for(&job.id);
+    let key = library_key(&id);
+    let staged = shared.storage.staging_dir(&key)?;
+    library.save(&staged)?;
+    let digest = shared.storage.put_dir(&key, &staged)?;
+    let m = library.manifest();
+    let meta = LibraryMeta {
+        name: m.name().to_owned(),
+        gear: m.gear(),
+        obs_dim: m.obs_dim,
+        behaviours: m
+            .behaviours
+            .iter()
+            .map(|b| LibraryBehaviourMeta {
+                name: b.name.clone(),
+                v: b.v.clone(),
+                env_steps: b.env_steps,
+                episodes: b.episodes,
+                falls: b.falls,
+                updates: b.updates,
+            })
+            .collect(),
+    };
+    let artefact = ArtefactRecord {
+        id: id.clone(),
+        kind: ArtefactKind::Library,
+        path: key,
+        meta: serde_json::to_value(&meta)
+            .map_err(|e| ServerError::Store(format!("serialising library meta: {e}")))?,
+        state: ArtefactState::Ok,
+        state_reason: String::new(),
+        created_ms: now_ms(),
+        operation_id: Some(job.id.clone()),
+        digest,
+    };
+    let mut st = lock(&job.state);
+    let mut record = st.record.clone();
+    record.state = OpState::Succeeded;
+    record.result = Some(id.clone());
+    record.progress.eta_seconds = Some(0.0);
+    record.notes.push(format!(
+        "library {id} saved ({} bytes, sha256 {})",
+        artefact.digest.size, artefact.digest.sha256
+    ));
+    record.updated_ms = now_ms();
+    // Only once both are recorded is the operation done (else the caller marks it FAILED).
+    shared.store.put_operation_with_artefact(&record, &artefact)?;
+    st.record = record;
+    job.tx.send_replace(st.record.clone());
+    tracing::info!(op = %job.id, library = %id, bytes = artefact.digest.size, "library saved");
+    Ok(())
+}
+
+fn fill(b: &mut BehaviourProgress, p: &TrainProgress) {
+    b.env_steps = p.env_steps;
+    b.total_steps = p.total_steps;
+    b.episodes = p.episodes;
+    b.falls = p.falls;
+    b.last_episode_return = p.last_episode_return;
+    b.mean_return_10 = p.mean_return_10;
+    b.critic_loss = p.critic_loss;
+    b.actor_loss = p.actor_loss;
+    b.updates = p.updates;
+    b.updates_per_sec = p.updates_per_sec;
+    b.env_steps_per_sec = p.env_steps_per_sec;
+}
+
+impl Job {
+    /// Claims a unit for a worker; `false` when the operation is finishing or cancelled.
+    fn begin_unit(&self, shared: &Shared, index: usize) -> bool {
+        let mut st = lock(&self.state);
+        if st.finished || self.cancel.load(Ordering::Acquire) {
+            return false;
+        }
+        st.running += 1;
+        st.origin.get_or_insert_with(Instant::now);
+        if st.record.state == OpState::Queued {
+            st.record.state = OpState::Running;
+            tracing::info!(op = %self.id, "training started");
+        }
+        if let Some(b) = st.record.progress.behaviours.get_mut(index) {
+            b.state = BehaviourState::Training;
+        }
+        st.record.updated_ms = now_ms();
+        self.persist_locked(shared, &mut st);
+        self.tx.send_replace(st.record.clone());
+        true
+    }
+
+    /// The trainer is built (fresh or from its checkpoint).
+    fn started(&self, shared: &Shared, index: usize, p: &TrainProgress, resumed: bool) {
+        let mut st = lock(&self.state);
+        let b = &mut st.record.progress.behaviours[index];
+        fill(b, p);
+        let name = b.name.clone();
+        if resumed {
+            b.resumed_from_step = Some(p.env_steps);
+            b.checkpoint_step = p.env_steps;
+            tracing::info!(behaviour = %name, env_steps = p.env_steps, "resumed from its checkpoint");
+            st.record.notes.push(format!(
+                "behaviour {index} ({name}) resumed from step {} (its last checkpoint)",
+                p.env_steps
+            ));
+        } else if st.record.resume_count > 0 {
+            b.checkpoint_step = 0;
+            st.record.notes.push(format!(
+                "behaviour {index} ({name}) had no checkpoint; started from step 0"
+            ));
+        }
+        st.record.updated_ms = now_ms();
+        self.persist_locked(shared, &mut st);
+        self.tx.send_replace(st.record.clone());
+    }
+
+    /// A chunk is done: publish, and persist when due (always after a checkpoint).
+    fn update(
+        &self,
+        shared: &Shared,
+        index: usize,
+        before: &TrainProgress,
+        p: &TrainProgress,
+        checkpoint_step: u64,
+        persist_now: bool,
+    ) {
+        let mut st = lock(&self.state);
+        st.steps_here += p.env_steps.saturating_sub(before.env_steps);
+        st.updates_here += p.updates.saturating_sub(before.updates);
+        let b = &mut st.record.progress.behaviours[index];
+        fill(b, p);
+        b.checkpoint_step = checkpoint_step;
+        let secs = st.origin.map_or(0.0, |o| o.elapsed().as_secs_f64());
+        let (steps_here, updates_here) = (st.steps_here, st.updates_here);
+        let progress = &mut st.record.progress;
+        if secs > 0.0 {
+            progress.env_steps_per_sec = steps_here as f64 / secs;
+            progress.updates_per_sec = updates_here as f64 / secs;
+        }
+        let left = progress.total_steps().saturating_sub(progress.env_steps());
+        progress.eta_seconds = (progress.env_steps_per_sec > 0.0 && secs >= 1.0)
+            .then(|| left as f64 / progress.env_steps_per_sec);
+        st.record.updated_ms = now_ms();
+        let due = st.last_persist.elapsed()
+            >= Duration::from_secs(shared.cfg.progress_persist_secs);
+        if persist_now || due {
+            self.persist_locked(shared, &mut st);
+        }
+        self.tx.send_replace(st.record.clone());
+    }
+
+    /// Writes the record; a failing database is logged, not fatal to training (the next write
+    /// or the checkpoints carry the state).
+    fn persist_locked(&self, shared: &Shared, st: &mut JobState) {
+        st.last_persist = Instant::now();
+        if let Err(e) = shared.store.put_operation(&st.record) {
+            tracing::error!(op = %self.id, error = %e, "cannot record progress");
+        }
+    }
+
+    /// Marks the operation done, stores and publishes it. The caller then retires the job.
+    fn finish_locked(&self, shared: &Shared, st: &mut JobState, state: OpState) {
+        st.finished = true;
+        let state = if st.failure.is_some() {
+            OpState::Failed
+        } else {
+            state
+        };
+        st.record.state = state;
+        st.record.error = match state {
+            OpState::Failed => Some((
+                CODE_INTERNAL,
+                st.failure.clone().unwrap_or_else(|| "failed".to_owned()),
+            )),
+            OpState::Cancelled => Some((CODE_CANCELLED, "cancelled by request".to_owned())),
+            _ => None,
+        };
+        st.record.progress.eta_seconds = None;
+        for b in &mut st.record.progress.behaviours {
+            if b.state == BehaviourState::Training {
+                b.state = BehaviourState::Pending;
+            }
+        }
+        st.record.updated_ms = now_ms();
+        self.persist_locked(shared, st);
+        self.tx.send_replace(st.record.clone());
+        match state {
+            OpState::Failed => tracing::error!(op = %self.id, error = ?st.record.error, "operation failed"),
+            _ => tracing::info!(op = %self.id, state = state.as_str(), "operation finished"),
+        }
+    }
+
+    /// A behaviour finished training. Returns every trained behaviour when it was the last,
+    /// with the job marked finishing (no unit starts any more).
+    fn behaviour_done(
+        &self,
+        shared: &Shared,
+        index: usize,
+        trained: TrainedBehavior,
+    ) -> Option<Vec<TrainedBehavior>> {
+        let mut st = lock(&self.state);
+        st.running -= 1;
+        st.record.progress.behaviours[index].state = BehaviourState::Done;
+        st.trained[index] = Some(trained);
+        if self.cancel.load(Ordering::Acquire) {
+            if st.running == 0 && !st.finished {
+                self.finish_locked(shared, &mut st, OpState::Cancelled);
+                drop(st);
+                shared.retire(self);
+            }
+            return None;
+        }
+        st.record.updated_ms = now_ms();
+        self.persist_locked(shared, &mut st);
+        self.tx.send_replace(st.record.clone());
+        if st.finished || st.trained.iter().any(Option::is_none) {
+            return None;
+        }
+        st.finished = true;
+        Some(st.trained.iter_mut().filter_map(Option::take).collect())
+    }
+
+    /// A worker left a behaviour because of a cancel (`error` None) or an error.
+    fn unit_left(&self, shared: &Shared, index: usize, error: Option<ServerError>) {
+        let mut st = lock(&self.state);
+        st.running -= 1;
+        if let Some(e) = error {
+            let name = st.record.progress.behaviours[index].name.clone();
+            tracing::error!(error = %e, "training behaviour {index} ({name}) failed");
+            if st.failure.is_none() {
+                st.failure = Some(format!("behaviour {index} ({name}): {e}"));
+            }
+            // Stop the other behaviours: the library cannot be completed.
+            self.cancel.store(true, Ordering::Release);
+        }
+        if st.running == 0 && !st.finished {
+            self.finish_locked(shared, &mut st, OpState::Cancelled);
+            drop(st);
+            shared.retire(self);
+        }
+    }
+
+    /// A worker stopped for shutdown after checkpointing; the record stays unfinished.
+    fn unit_paused(&self, shared: &Shared, index: usize) {
+        let mut st = lock(&self.state);
+        st.running -= 1;
+        st.record.progress.behaviours[index].state = BehaviourState::Pending;
+        st.record.updated_ms = now_ms();
+        self.persist_locked(shared, &mut st);
+        self.tx.send_replace(st.record.clone());
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::store::{DATABASE_FILE, LocalDirStorage};
+
+    /// A spec that trains in well under a second per behaviour.
+    fn tiny_spec(total_steps: u64, checkpoint_every: u64) -> LibrarySpec {
+        let mut spec = LibrarySpec {
+            name: "tiny".into(),
+            checkpoint_every,
+            dynamics_samples: 50,
+            curve_every: 50,
+            ..LibrarySpec::default()
+        };
+        spec.behaviours = spec.behaviours()[..2].to_vec();
+        spec.td3.hidden_sizes = vec![16, 16];
+        spec.td3.total_steps = total_steps;
+        spec.td3.start_steps = 50;
+        spec.td3.update_after = 50;
+        spec.td3.update_every = 25;
+        spec.td3.batch_size = 16;
+        spec.td3.replay_size = 1000;
+        spec
+    }
+
+    struct Fixture {
+        dir: tempfile::TempDir,
+        store: Arc<Store>,
+        storage: Arc<LocalDirStorage>,
+    }
+
+    fn fixture() -> Fixture {
+        let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+        let store = Arc::new(
+            Store::open(&dir.path().join(DATABASE_FILE)).unwrap_or_else(|e| panic!("{e}")),
+        );
+        let storage =
+            Arc::new(LocalDirStorage::new(dir.path()).unwrap_or_else(|e| panic!("{e}")));
+        Fixture {
+            dir,
+            store,
+            storage,
+        }
+    }
+
+    fn manager(f: &Fixture, cfg: &JobsConfig) -> JobManager {
+        JobManager::start(
+            cfg,
+            Arc::clone(&f.store),
+            Arc::clone(&f.storage) as Arc<dyn ArtefactStorage>,
+            f.dir.path(),
+        )
+        .unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    fn cfg(workers: usize) -> JobsConfig {
+        JobsConfig {
+            workers,
+            chunk_steps: 25,
+            progress_persist_secs: 0,
+            ..JobsConfig::default()
+        }
+    }
+
+    fn wait_done(m: &JobManager, id: &str) -> OperationRecord {
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            let r = m.get(id).unwrap_or_else(|e| panic!("{e}"));
+            if r.state.is_done() {
+                return r;
+            }
+            assert!(Instant::now() < deadline, "operation never finished: {r:?}");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+
+    #[test]
+    fn queued_running_succeeded_with_library_and_no_checkpoints_left() {
+        let f = fixture();
+        let m = manager(&f, &cfg(2));
+        let spec = tiny_spec(150, 50);
+        let r = m
+            .submit_training(spec, "{}".into())
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(r.state, OpState::Queued);
+        assert_eq!(r.progress.total_steps(), 300);
+        let rx = match m.watch(&r.id) {
+            Ok(Watch::Live(rx)) => rx,
+            other => panic!("{other:?}"),
+        };
+        // The live channel sees the states in order (polled: this is a plain thread).
+        let mut seen = vec![OpState::Queued];
+        let deadline = Instant::now() + Duration::from_secs(60);
+        while !seen.last().is_some_and(|s| s.is_done()) && Instant::now() < deadline {
+            let s = rx.borrow().state;
+            if seen.last() != Some(&s) {
+                seen.push(s);
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        assert_eq!(seen.first(), Some(&OpState::Queued));
+        assert_eq!(seen.last(), Some(&OpState::Succeeded), "{seen:?}");
+        let done = wait_done(&m, &r.id);
+        assert_eq!(done.state, OpState::Succeeded, "{done:?}");
+        assert_eq!(done.progress.env_steps(), 300);
+        let lib = done.result.clone().unwrap_or_default();
+        assert_eq!(lib, library_id_for(&r.id));
+        let art = f.store.get_artefact(&lib).unwrap_or_else(|e| panic!("{e}"));
+        let art = art.unwrap_or_else(|| panic!("no artefact for {lib}"));
+        assert!(art.digest.size > 0 && art.digest.files.len() == 3, "{art:?}");
+        assert!(
+            BehaviorLibrary::load(&f.dir.path().join(&art.path)).is_ok(),
+            "the saved library loads"
+        );
+        assert!(!f.dir.path().join(JOBS_DIR).join(&r.id).exists());
+        // Finished operations come from the store.
+        assert!(matches!(m.watch(&r.id), Ok(Watch::Finished(_))));
+        assert!(matches!(
+            m.cancel(&r.id),
+            Err(ServerError::FailedPrecondition { .. })
+        ));
+        m.shutdown();
+    }
+
+    #[test]
+    fn cancel_queued_and_running() {
+        let f = fixture();
+        let m = manager(&f, &cfg(1));
+        // The first job occupies the only worker; the second stays queued.
+        let a = m
+            .submit_training(tiny_spec(100_000, 50_000), "{}".into())
+            .unwrap_or_else(|e| panic!("{e}"));
+        let b = m
+            .submit_training(tiny_spec(100, 50), "{}".into())
+            .unwrap_or_else(|e| panic!("{e}"));
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while m.get(&a.id).map(|r| r.progress.env_steps()).unwrap_or(0) == 0 {
+            assert!(Instant::now() < deadline, "job a never started");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let cb = m.cancel(&b.id).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(cb.state, OpState::Cancelled, "queued → cancelled at once");
+        assert_eq!(cb.error.as_ref().map(|e| e.0), Some(CODE_CANCELLED));
+        let started = Instant::now();
+        let ca = m.cancel(&a.id).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(ca.state, OpState::Running, "running: stops after its chunk");
+        let done = wait_done(&m, &a.id);
+        assert_eq!(done.state, OpState::Cancelled);
+        assert!(started.elapsed() < Duration::from_secs(10));
+        assert!(done.result.is_none());
+        assert!(f.store.list_artefacts(None).unwrap_or_default().is_empty());
+        // Cancelling again is a no-op; unknown ids are NOT_FOUND.
+        assert_eq!(m.cancel(&a.id).map(|r| r.state).ok(), Some(OpState::Cancelled));
+        assert!(matches!(
+            m.get("op-nope"),
+            Err(ServerError::OperationNotFound { .. })
+        ));
+        m.shutdown();
+    }
+
+    #[test]
+    fn shutdown_checkpoints_and_restart_resumes_exactly() {
+        let f = fixture();
+        let spec = tiny_spec(600, 100);
+        let id = {
+            let m = manager(&f, &cfg(2));
+            let r = m
+                .submit_training(spec.clone(), serde_json::to_string(&spec).unwrap_or_default())
+                .unwrap_or_else(|e| panic!("{e}"));
+            let deadline = Instant::now() + Duration::from_secs(30);
+            while m.get(&r.id).map(|r| r.progress.env_steps()).unwrap_or(0) < 100 {
+                assert!(Instant::now() < deadline, "never trained 100 steps");
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            m.shutdown();
+            r.id
+        };
+        let stored = f.store.get_operation(&id).unwrap_or_default();
+        let stored = stored.unwrap_or_else(|| panic!("no record"));
+        assert!(!stored.state.is_done(), "{stored:?}");
+        let at_stop = stored.progress.env_steps();
+        assert!(at_stop < 1200, "it was stopped before the end: {stored:?}");
+
+        let m = manager(&f, &cfg(2));
+        let done = wait_done(&m, &id);
+        assert_eq!(done.state, OpState::Succeeded, "{done:?}");
+        assert_eq!(done.resume_count, 1);
+        assert!(done.notes.iter().any(|n| n.contains("resumed from step")), "{:?}", done.notes);
+        assert_eq!(done.progress.env_steps(), 1200, "exact, not double-counted");
+        let lib = f
+            .store
+            .get_artefact(done.result.as_deref().unwrap_or_default())
+            .unwrap_or_default()
+            .unwrap_or_else(|| panic!("no library"));
+        let lib = BehaviorLibrary::load(&f.dir.path().join(&lib.path))
+            .unwrap_or_else(|e| panic!("{e}"));
+        for b in &lib.manifest().behaviours {
+            assert_eq!(b.env_steps, 600);
+        }
+        m.shutdown();
+    }
+}
