@@ -19,12 +19,18 @@ pub struct BlockingClient {
 impl BlockingClient {
     /// Connects to `url` (e.g. `http://127.0.0.1:50051`).
     pub fn connect(url: &str) -> Result<Self, ClientError> {
+        Self::connect_with(url, &crate::ConnectOptions::default())
+    }
+
+    /// Connects with TLS, a bearer token and/or a per-call deadline (see
+    /// [`Client::connect_with`]).
+    pub fn connect_with(url: &str, options: &crate::ConnectOptions) -> Result<Self, ClientError> {
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(1)
             .enable_all()
             .build()
             .map_err(ClientError::Runtime)?;
-        let inner = runtime.block_on(Client::connect(url))?;
+        let inner = runtime.block_on(Client::connect_with(url, options))?;
         Ok(Self { runtime, inner })
     }
 
@@ -96,5 +102,63 @@ impl BlockingClient {
     /// See [`Client::list_arenas`].
     pub fn list_arenas(&self) -> Result<Vec<pb::BuiltinArena>, ClientError> {
         self.runtime.block_on(self.inner.list_arenas())
+    }
+
+    /// See [`Client::train_library`].
+    pub fn train_library(&self, spec_json: &str) -> Result<pb::Operation, ClientError> {
+        self.runtime.block_on(self.inner.train_library(spec_json))
+    }
+
+    /// See [`Client::list_libraries`].
+    pub fn list_libraries(&self) -> Result<Vec<pb::Library>, ClientError> {
+        self.runtime.block_on(self.inner.list_libraries())
+    }
+
+    /// See [`Client::get_library`].
+    pub fn get_library(&self, id: &str, include_curves: bool) -> Result<pb::Library, ClientError> {
+        self.runtime
+            .block_on(self.inner.get_library(id, include_curves))
+    }
+
+    /// See [`Client::delete_library`].
+    pub fn delete_library(&self, id: &str) -> Result<(), ClientError> {
+        self.runtime.block_on(self.inner.delete_library(id))
+    }
+
+    /// See [`Client::evaluate_library`].
+    pub fn evaluate_library(
+        &self,
+        id: &str,
+        rollouts: u32,
+        steps: u32,
+        seed: u64,
+    ) -> Result<pb::EvaluateLibraryResponse, ClientError> {
+        self.runtime
+            .block_on(self.inner.evaluate_library(id, rollouts, steps, seed))
+    }
+
+    /// See [`Client::get_operation`].
+    pub fn get_operation(&self, id: &str) -> Result<pb::Operation, ClientError> {
+        self.runtime.block_on(self.inner.get_operation(id))
+    }
+
+    /// See [`Client::list_operations`].
+    pub fn list_operations(&self) -> Result<Vec<pb::Operation>, ClientError> {
+        self.runtime.block_on(self.inner.list_operations())
+    }
+
+    /// See [`Client::cancel_operation`].
+    pub fn cancel_operation(&self, id: &str) -> Result<pb::Operation, ClientError> {
+        self.runtime.block_on(self.inner.cancel_operation(id))
+    }
+
+    /// See [`Client::wait_operation`]: blocks until the operation is done.
+    pub fn wait_operation(
+        &self,
+        id: &str,
+        on_update: impl FnMut(&pb::Operation),
+    ) -> Result<pb::Operation, ClientError> {
+        self.runtime
+            .block_on(self.inner.wait_operation(id, on_update))
     }
 }

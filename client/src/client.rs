@@ -1,11 +1,14 @@
 //! The async client.
 
 use hrl_proto::v1 as pb;
+use hrl_proto::v1::behaviour_service_client::BehaviourServiceClient;
 use hrl_proto::v1::environment_service_client::EnvironmentServiceClient;
-use tonic::transport::{Channel, Endpoint};
+use hrl_proto::v1::operation_service_client::OperationServiceClient;
+use tonic::transport::Channel;
 use tonic_health::pb::health_check_response::ServingStatus;
 use tonic_health::pb::health_client::HealthClient;
 
+use crate::connect::{CallMetadata, ConnectOptions, Transport};
 use crate::error::{ClientError, error_chain};
 
 /// Largest message the client sends or accepts. Step responses with raw state for big
@@ -20,8 +23,18 @@ pub const ENVIRONMENT_SERVICE: &str = "hrl.v1.EnvironmentService";
 #[derive(Debug, Clone)]
 pub struct Client {
     url: String,
-    envs: EnvironmentServiceClient<Channel>,
-    health: HealthClient<Channel>,
+    envs: EnvironmentServiceClient<Transport>,
+    behaviours: BehaviourServiceClient<Transport>,
+    operations: OperationServiceClient<Transport>,
+    health: HealthClient<Transport>,
+}
+
+/// The upper-case name of an operation's state without its prefix (`SUCCEEDED`, ...).
+pub fn operation_state_name(op: &pb::Operation) -> &'static str {
+    let name = pb::OperationState::try_from(op.state)
+        .unwrap_or(pb::OperationState::Unspecified)
+        .as_str_name();
+    name.strip_prefix("OPERATION_STATE_").unwrap_or(name)
 }
 
 /// Adds `http://` when the URL has no scheme, so `127.0.0.1:50051` works too.
@@ -37,29 +50,47 @@ impl Client {
     /// Connects to `url` (e.g. `http://127.0.0.1:50051`) and fails fast with a clear error when
     /// nothing listens there.
     pub async fn connect(url: &str) -> Result<Self, ClientError> {
+        Self::connect_with(url, &ConnectOptions::default()).await
+    }
+
+    /// Connects with TLS (`https://` URLs), a bearer token and/or a per-call deadline.
+    pub async fn connect_with(url: &str, options: &ConnectOptions) -> Result<Self, ClientError> {
         let url = normalise_url(url);
-        let endpoint = Endpoint::from_shared(url.clone()).map_err(|e| ClientError::InvalidUrl {
+        let metadata = options.call_metadata()?;
+        let endpoint = options.endpoint(&url)?;
+        let channel = endpoint.connect().await.map_err(|e| ClientError::Connect {
             url: url.clone(),
             message: error_chain(&e),
         })?;
-        let channel = endpoint
-            .connect_timeout(std::time::Duration::from_secs(10))
-            .connect()
-            .await
-            .map_err(|e| ClientError::Connect {
-                url: url.clone(),
-                message: error_chain(&e),
-            })?;
-        Ok(Self::from_channel(url, channel))
+        Ok(Self::from_channel_with(url, channel, metadata))
     }
 
     /// Wraps an existing channel (for callers that configure TLS, timeouts, etc. themselves).
     pub fn from_channel(url: String, channel: Channel) -> Self {
+        Self::from_channel_with(url, channel, CallMetadata::default())
+    }
+
+    /// Wraps an existing channel, adding `metadata` (token, deadline) to every call; see
+    /// [`ConnectOptions::call_metadata`].
+    pub fn from_channel_with(url: String, channel: Channel, metadata: CallMetadata) -> Self {
+        let channel = Transport::new(channel, metadata);
         let envs = EnvironmentServiceClient::new(channel.clone())
             .max_decoding_message_size(MAX_MESSAGE_BYTES)
             .max_encoding_message_size(MAX_MESSAGE_BYTES);
+        let behaviours = BehaviourServiceClient::new(channel.clone())
+            .max_decoding_message_size(MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES);
+        let operations = OperationServiceClient::new(channel.clone())
+            .max_decoding_message_size(MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES);
         let health = HealthClient::new(channel);
-        Self { url, envs, health }
+        Self {
+            url,
+            envs,
+            behaviours,
+            operations,
+            health,
+        }
     }
 
     /// The URL this client connected to.
@@ -68,7 +99,7 @@ impl Client {
     }
 
     /// The raw generated stub, for calls this wrapper does not cover.
-    pub fn environments_stub(&self) -> EnvironmentServiceClient<Channel> {
+    pub fn environments_stub(&self) -> EnvironmentServiceClient<Transport> {
         self.envs.clone()
     }
 
@@ -185,6 +216,157 @@ impl Client {
             .await?
             .into_inner()
             .arenas)
+    }
+
+    /// Starts training a behaviour library from a spec (JSON, any subset of the keys of
+    /// configs/behaviours-gear150.json); returns the queued operation.
+    pub async fn train_library(&self, spec_json: &str) -> Result<pb::Operation, ClientError> {
+        let request = pb::TrainLibraryRequest {
+            spec_json: spec_json.to_owned(),
+        };
+        Ok(self
+            .behaviours
+            .clone()
+            .train_library(request)
+            .await?
+            .into_inner())
+    }
+
+    /// Every library the server holds.
+    pub async fn list_libraries(&self) -> Result<Vec<pb::Library>, ClientError> {
+        Ok(self
+            .behaviours
+            .clone()
+            .list_libraries(pb::ListLibrariesRequest {})
+            .await?
+            .into_inner()
+            .libraries)
+    }
+
+    /// One library with its manifest (learning curves only with `include_curves`).
+    pub async fn get_library(
+        &self,
+        id: &str,
+        include_curves: bool,
+    ) -> Result<pb::Library, ClientError> {
+        let request = pb::GetLibraryRequest {
+            id: id.to_owned(),
+            include_curves,
+        };
+        Ok(self
+            .behaviours
+            .clone()
+            .get_library(request)
+            .await?
+            .into_inner())
+    }
+
+    /// Deletes a library.
+    pub async fn delete_library(&self, id: &str) -> Result<(), ClientError> {
+        let request = pb::DeleteLibraryRequest { id: id.to_owned() };
+        self.behaviours.clone().delete_library(request).await?;
+        Ok(())
+    }
+
+    /// Evaluates every behaviour of a library (`rollouts`/`steps` 0: the server's defaults,
+    /// 10 and 100).
+    pub async fn evaluate_library(
+        &self,
+        id: &str,
+        rollouts: u32,
+        steps: u32,
+        seed: u64,
+    ) -> Result<pb::EvaluateLibraryResponse, ClientError> {
+        let request = pb::EvaluateLibraryRequest {
+            id: id.to_owned(),
+            rollouts,
+            steps,
+            seed,
+        };
+        Ok(self
+            .behaviours
+            .clone()
+            .evaluate_library(request)
+            .await?
+            .into_inner())
+    }
+
+    /// One operation (`id` is `op-...` or `operations/op-...`).
+    pub async fn get_operation(&self, id: &str) -> Result<pb::Operation, ClientError> {
+        let request = pb::GetOperationRequest {
+            name: id.to_owned(),
+        };
+        Ok(self
+            .operations
+            .clone()
+            .get_operation(request)
+            .await?
+            .into_inner())
+    }
+
+    /// Every operation the server has recorded, oldest first.
+    pub async fn list_operations(&self) -> Result<Vec<pb::Operation>, ClientError> {
+        Ok(self
+            .operations
+            .clone()
+            .list_operations(pb::ListOperationsRequest {})
+            .await?
+            .into_inner()
+            .operations)
+    }
+
+    /// Asks an operation to stop; returns it as it is right after the request (a running one
+    /// becomes CANCELLED within a training chunk: use [`Client::wait_operation`]).
+    pub async fn cancel_operation(&self, id: &str) -> Result<pb::Operation, ClientError> {
+        let request = pb::CancelOperationRequest {
+            name: id.to_owned(),
+        };
+        Ok(self
+            .operations
+            .clone()
+            .cancel_operation(request)
+            .await?
+            .into_inner())
+    }
+
+    /// The raw WatchOperation stream: snapshots until one has `done` set.
+    pub async fn watch_operation(
+        &self,
+        id: &str,
+    ) -> Result<tonic::Streaming<pb::Operation>, ClientError> {
+        let request = pb::WatchOperationRequest {
+            name: id.to_owned(),
+        };
+        Ok(self
+            .operations
+            .clone()
+            .watch_operation(request)
+            .await?
+            .into_inner())
+    }
+
+    /// Watches an operation until it is done, calling `on_update` with every snapshot, and
+    /// returns the final one (whatever its state). A stream that ends early (server stopping)
+    /// is an error.
+    pub async fn wait_operation(
+        &self,
+        id: &str,
+        mut on_update: impl FnMut(&pb::Operation),
+    ) -> Result<pb::Operation, ClientError> {
+        let mut stream = self.watch_operation(id).await?;
+        while let Some(op) = stream.message().await? {
+            on_update(&op);
+            if op.done {
+                return Ok(op);
+            }
+        }
+        Err(ClientError::Rpc {
+            code: tonic::Code::Unavailable,
+            message: format!(
+                "the watch of operation '{id}' ended before it finished (is the server \
+                 stopping?); watch it again"
+            ),
+        })
     }
 }
 

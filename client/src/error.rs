@@ -27,6 +27,14 @@ pub enum ClientError {
         /// The server's message (it names the offending field).
         message: String,
     },
+    /// A connection option (token, CA file, ...) is unusable.
+    #[error("invalid {option}: {message}")]
+    InvalidOption {
+        /// Which option.
+        option: &'static str,
+        /// What is wrong with it.
+        message: String,
+    },
     /// The blocking client could not start its tokio runtime.
     #[error("cannot start the client runtime: {0}")]
     Runtime(#[source] std::io::Error),
@@ -37,13 +45,35 @@ impl ClientError {
     pub fn code(&self) -> Option<tonic::Code> {
         match self {
             Self::Rpc { code, .. } => Some(*code),
-            Self::InvalidUrl { .. } | Self::Connect { .. } | Self::Runtime(_) => None,
+            Self::InvalidUrl { .. }
+            | Self::Connect { .. }
+            | Self::InvalidOption { .. }
+            | Self::Runtime(_) => None,
         }
     }
 }
 
 impl From<tonic::Status> for ClientError {
     fn from(status: tonic::Status) -> Self {
+        // tonic reports its own client-side deadline (grpc-timeout) as CANCELLED "Timeout
+        // expired"; it is a deadline, so say DEADLINE_EXCEEDED as every other gRPC client does.
+        let timed_out = status.code() == tonic::Code::Cancelled && {
+            let mut cur = std::error::Error::source(&status);
+            let mut found = false;
+            while let Some(e) = cur {
+                found |= e.downcast_ref::<tonic::TimeoutExpired>().is_some();
+                cur = e.source();
+            }
+            found
+        };
+        if timed_out {
+            return Self::Rpc {
+                code: tonic::Code::DeadlineExceeded,
+                message: "the call's deadline passed before the server answered (the server \
+                          stops the call's work at its deadline)"
+                    .to_owned(),
+            };
+        }
         Self::Rpc {
             code: status.code(),
             message: status.message().to_owned(),

@@ -107,6 +107,170 @@ pub fn builtin_arena(a: &pb::BuiltinArena) -> Value {
     })
 }
 
+/// A protobuf timestamp as RFC 3339 UTC (`2026-01-31T12:00:00.250Z`); `null` when unset.
+pub fn timestamp(t: Option<&prost_types::Timestamp>) -> Value {
+    t.map_or(Value::Null, |t| Value::String(rfc3339(t)))
+}
+
+/// RFC 3339 UTC with milliseconds.
+pub fn rfc3339(t: &prost_types::Timestamp) -> String {
+    let days = t.seconds.div_euclid(86_400);
+    let secs = t.seconds.rem_euclid(86_400);
+    // Civil date from days since 1970-01-01 (Howard Hinnant's algorithm).
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let day = doy - (153 * mp + 2) / 5 + 1;
+    let month = if mp < 10 { mp + 3 } else { mp - 9 };
+    let year = yoe + era * 400 + i64::from(month <= 2);
+    format!(
+        "{year:04}-{month:02}-{day:02}T{:02}:{:02}:{:02}.{:03}Z",
+        secs / 3600,
+        secs / 60 % 60,
+        secs % 60,
+        t.nanos / 1_000_000
+    )
+}
+
+/// The upper-case name of an enum value without its type prefix (`OPERATION_STATE_QUEUED`
+/// → `QUEUED`).
+fn short(name: &'static str, prefix: &str) -> &'static str {
+    name.strip_prefix(prefix).unwrap_or(name)
+}
+
+fn behaviour_state(v: i32) -> &'static str {
+    short(
+        pb::BehaviourTrainingState::try_from(v)
+            .unwrap_or(pb::BehaviourTrainingState::Unspecified)
+            .as_str_name(),
+        "BEHAVIOUR_TRAINING_STATE_",
+    )
+}
+
+/// A library's state name (`OK`, `QUARANTINED`, `MISSING`).
+pub fn library_state(v: i32) -> &'static str {
+    short(
+        pb::LibraryState::try_from(v)
+            .unwrap_or(pb::LibraryState::Unspecified)
+            .as_str_name(),
+        "LIBRARY_STATE_",
+    )
+}
+
+/// Training progress.
+pub fn training_progress(p: &pb::TrainingProgress) -> Value {
+    json!({
+        "env_steps": p.env_steps,
+        "total_steps": p.total_steps,
+        "fraction": p.fraction,
+        "env_steps_per_sec": p.env_steps_per_sec,
+        "updates_per_sec": p.updates_per_sec,
+        "eta_seconds": p.eta_seconds,
+        "resumed_from_steps": p.resumed_from_steps,
+        "behaviours": p.behaviours.iter().map(|b| json!({
+            "index": b.index,
+            "name": b.name,
+            "state": behaviour_state(b.state),
+            "env_steps": b.env_steps,
+            "total_steps": b.total_steps,
+            "episodes": b.episodes,
+            "falls": b.falls,
+            "last_episode_return": b.last_episode_return,
+            "mean_return_10": b.mean_return_10,
+            "critic_loss": b.critic_loss,
+            "actor_loss": b.actor_loss,
+            "updates": b.updates,
+            "updates_per_sec": b.updates_per_sec,
+            "env_steps_per_sec": b.env_steps_per_sec,
+            "checkpoint_step": b.checkpoint_step,
+            "resumed_from_step": b.resumed_from_step,
+        })).collect::<Vec<_>>(),
+    })
+}
+
+/// A long-running operation; `state` is `QUEUED`, `RUNNING`, `SUCCEEDED`, `FAILED` or
+/// `CANCELLED`.
+pub fn operation(o: &pb::Operation) -> Value {
+    json!({
+        "id": o.id,
+        "name": o.name,
+        "kind": o.kind,
+        "state": crate::client::operation_state_name(o),
+        "done": o.done,
+        "progress": o.progress.as_ref().map(training_progress),
+        "error": o.error.as_ref().map(|e| json!({ "code": e.code, "message": e.message })),
+        "result": o.result,
+        "library_id": o.library_id,
+        "create_time": timestamp(o.create_time.as_ref()),
+        "update_time": timestamp(o.update_time.as_ref()),
+        "resume_count": o.resume_count,
+        "notes": o.notes,
+        "spec_json": o.spec_json,
+    })
+}
+
+/// A behaviour library; `manifest` is the parsed manifest JSON when the server sent one.
+pub fn library(l: &pb::Library) -> Value {
+    let manifest = if l.manifest_json.is_empty() {
+        Value::Null
+    } else {
+        serde_json::from_str(&l.manifest_json).unwrap_or(Value::Null)
+    };
+    json!({
+        "id": l.id,
+        "name": l.name,
+        "gear": l.gear,
+        "obs_dim": l.obs_dim,
+        "state": library_state(l.state),
+        "state_reason": l.state_reason,
+        "operation_id": l.operation_id,
+        "path": l.path,
+        "size_bytes": l.size_bytes,
+        "sha256": l.sha256,
+        "create_time": timestamp(l.create_time.as_ref()),
+        "behaviours": l.behaviours.iter().map(|b| json!({
+            "name": b.name,
+            "v": b.v,
+            "env_steps": b.env_steps,
+            "episodes": b.episodes,
+            "falls": b.falls,
+            "updates": b.updates,
+        })).collect::<Vec<_>>(),
+        "manifest": manifest,
+    })
+}
+
+/// An evaluation table.
+pub fn evaluation(r: &pb::EvaluateLibraryResponse) -> Value {
+    json!({
+        "library_id": r.library_id,
+        "rollouts": r.rollouts,
+        "steps": r.steps,
+        "seed": r.seed,
+        "behaviours": r.behaviours.iter().map(|b| json!({
+            "name": b.name,
+            "progress_mean": b.progress_mean,
+            "progress_std": b.progress_std,
+            "drift_mean": b.drift_mean,
+            "heading_change_mean_deg": b.heading_change_mean_deg,
+            "heading_change_abs_mean_deg": b.heading_change_abs_mean_deg,
+            "falls": b.falls,
+            "commanded_distance": b.commanded_distance,
+            "speed_mean": b.speed_mean,
+            "per_rollout": b.per_rollout.iter().map(|r| json!({
+                "progress": r.progress,
+                "drift": r.drift,
+                "heading_change_deg": r.heading_change_deg,
+                "displacement": [r.displacement_x, r.displacement_y],
+                "falls": r.falls,
+            })).collect::<Vec<_>>(),
+        })).collect::<Vec<_>>(),
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -133,5 +297,33 @@ mod tests {
         assert_eq!(v["transitions"][0]["fell"], true);
         assert_eq!(v["transitions"][0]["observation"]["high"][1], 0.25);
         assert!(v["transitions"][0].get("raw").is_none());
+    }
+
+    #[test]
+    fn timestamps_are_rfc3339() {
+        let t = |seconds, nanos| prost_types::Timestamp { seconds, nanos };
+        assert_eq!(rfc3339(&t(0, 0)), "1970-01-01T00:00:00.000Z");
+        assert_eq!(
+            rfc3339(&t(951_782_400, 250_000_000)),
+            "2000-02-29T00:00:00.250Z"
+        );
+        assert_eq!(rfc3339(&t(1_767_225_599, 0)), "2025-12-31T23:59:59.000Z");
+        assert_eq!(timestamp(None), Value::Null);
+    }
+
+    #[test]
+    fn operation_state_names_are_short() {
+        let op = pb::Operation {
+            state: pb::OperationState::Cancelled as i32,
+            done: true,
+            ..pb::Operation::default()
+        };
+        let v = operation(&op);
+        assert_eq!(v["state"], "CANCELLED");
+        assert_eq!(v["done"], true);
+        assert_eq!(
+            library_state(pb::LibraryState::Quarantined as i32),
+            "QUARANTINED"
+        );
     }
 }

@@ -1,7 +1,8 @@
 //! Typed clients for hrl-server.
 //!
-//! - [`Client`]: async (tokio), one method per `hrl.v1.EnvironmentService` RPC plus
-//!   [`Client::health`].
+//! - [`Client`]: async (tokio), one method per RPC of `hrl.v1.EnvironmentService`,
+//!   `BehaviourService` and `OperationService`, plus [`Client::health`] and
+//!   [`Client::wait_operation`] (watch until done).
 //! - [`BlockingClient`]: the same methods, blocking, for scripts.
 //! - [`ClientError`]: every failure; server errors keep their gRPC code and message.
 //!
@@ -22,13 +23,16 @@
 
 mod blocking;
 mod client;
+mod connect;
 mod error;
 pub mod json;
 
 pub use blocking::BlockingClient;
 pub use client::{
-    Client, ENVIRONMENT_SERVICE, MAX_MESSAGE_BYTES, builtin_arena, maze_arena, step_request,
+    Client, ENVIRONMENT_SERVICE, MAX_MESSAGE_BYTES, builtin_arena, maze_arena,
+    operation_state_name, step_request,
 };
+pub use connect::{CallMetadata, ConnectOptions, TOKEN_ENV, Transport};
 pub use error::{ClientError, code_name};
 /// The generated `hrl.v1` messages, re-exported so callers need no direct hrl-proto dependency.
 pub use hrl_proto::v1 as proto;

@@ -6,6 +6,7 @@
 // Printing is this binary's job.
 #![allow(clippy::print_stdout)]
 
+mod progress;
 mod table;
 
 use std::io::Read as _;
@@ -14,7 +15,10 @@ use std::process::ExitCode;
 
 use anyhow::{Context as _, bail};
 use clap::{Args, Parser, Subcommand};
-use hrl_client::{Client, ServingStatus, builtin_arena, json, maze_arena, proto, step_request};
+use hrl_client::{
+    Client, ConnectOptions, ServingStatus, TOKEN_ENV, builtin_arena, json, maze_arena,
+    operation_state_name, proto, step_request,
+};
 use serde_json::Value;
 use table::{Align, Table};
 
@@ -32,8 +36,53 @@ struct Cli {
     /// Print exactly one JSON document on stdout instead of text.
     #[arg(long, global = true)]
     json: bool,
+    /// File holding the server's bearer token (sent as `authorization: Bearer <token>`).
+    /// Without it, the token is read from the HRL_TOKEN environment variable, if set.
+    #[arg(long, global = true, value_name = "FILE")]
+    token_file: Option<PathBuf>,
+    /// PEM CA certificate that signed the server's TLS certificate (needs an https:// URL;
+    /// without it, https:// uses the system roots).
+    #[arg(long, global = true, value_name = "FILE")]
+    ca_file: Option<PathBuf>,
+    /// Host name to verify the server's certificate against, when it differs from the URL's.
+    #[arg(long, global = true, value_name = "NAME")]
+    tls_domain: Option<String>,
+    /// Deadline of each call in seconds (the server stops the call's work at it).
+    #[arg(long, global = true, value_name = "SECONDS")]
+    timeout: Option<f64>,
     #[command(subcommand)]
     command: Command,
+}
+
+impl Cli {
+    /// Connection options from the flags and HRL_TOKEN (`--token-file` wins over HRL_TOKEN).
+    fn connect_options(&self) -> anyhow::Result<ConnectOptions> {
+        let token = match &self.token_file {
+            Some(path) => Some(ConnectOptions::read_token_file(path)?),
+            None => std::env::var(TOKEN_ENV)
+                .ok()
+                .filter(|t| !t.trim().is_empty()),
+        };
+        let ca_pem = match &self.ca_file {
+            Some(path) => Some(
+                std::fs::read(path)
+                    .with_context(|| format!("--ca-file {}: cannot read", path.display()))?,
+            ),
+            None => None,
+        };
+        let timeout = match self.timeout {
+            None => None,
+            Some(t) if t.is_finite() && t > 0.0 => Some(std::time::Duration::from_secs_f64(t)),
+            Some(t) => bail!("--timeout {t}: must be a positive number of seconds"),
+        };
+        Ok(ConnectOptions {
+            token,
+            ca_pem,
+            tls_domain: self.tls_domain.clone(),
+            timeout,
+            connect_timeout: None,
+        })
+    }
 }
 
 #[derive(Debug, Subcommand)]
@@ -47,6 +96,80 @@ enum Command {
     /// Remote Ant environments.
     #[command(subcommand)]
     Env(EnvCommand),
+    /// Behaviour libraries: train (a long-running operation), list, show, evaluate, delete.
+    #[command(subcommand, alias = "behaviors")]
+    Behaviours(BehavioursCommand),
+    /// Long-running operations (training jobs).
+    #[command(subcommand)]
+    Op(OpCommand),
+}
+
+#[derive(Debug, Subcommand)]
+enum BehavioursCommand {
+    /// Start training a library; prints the operation id (with --watch: waits, showing
+    /// progress on stderr, and exits non-zero unless it SUCCEEDED).
+    Train {
+        /// Library spec, JSON (any subset of configs/behaviours-gear150.json; `-` reads stdin).
+        #[arg(long)]
+        spec: String,
+        /// Follow the operation until it is done, with a progress bar on stderr.
+        #[arg(long)]
+        watch: bool,
+    },
+    /// List the libraries the server holds.
+    List,
+    /// Show one library: key fields, behaviours, and (with --json) its manifest.
+    Show {
+        /// Library id (lib-...).
+        id: String,
+        /// Include every behaviour's learning curve in the manifest.
+        #[arg(long)]
+        curves: bool,
+    },
+    /// Run every behaviour from rest and tabulate what it does.
+    Evaluate {
+        /// Library id (lib-...).
+        id: String,
+        /// Rollouts per behaviour.
+        #[arg(long, default_value_t = 10)]
+        rollouts: u32,
+        /// Steps per rollout (100 steps = 5 simulated seconds).
+        #[arg(long, default_value_t = 100)]
+        steps: u32,
+        /// Seed of the rollouts' resets.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+    },
+    /// Delete a library (record and files).
+    Delete {
+        /// Library id (lib-...).
+        id: String,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum OpCommand {
+    /// List every operation, oldest first.
+    List,
+    /// Show one operation.
+    Get {
+        /// Operation id (op-...).
+        id: String,
+    },
+    /// Follow an operation until it is done (progress bar on stderr); exits non-zero unless it
+    /// SUCCEEDED.
+    Watch {
+        /// Operation id (op-...).
+        id: String,
+    },
+    /// Cancel a queued or running operation and wait until it has stopped.
+    Cancel {
+        /// Operation id (op-...).
+        id: String,
+        /// Return right after the request instead of waiting for CANCELLED.
+        #[arg(long)]
+        no_wait: bool,
+    },
 }
 
 #[derive(Debug, Subcommand)]
@@ -164,7 +287,7 @@ fn print_json(v: &Value) {
 }
 
 async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
-    let client = Client::connect(&cli.server).await?;
+    let client = Client::connect_with(&cli.server, &cli.connect_options()?).await?;
     match cli.command {
         Command::Health { service } => {
             let status = client.health(&service).await?;
@@ -184,7 +307,413 @@ async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             env_command(&client, cmd, cli.json).await?;
             Ok(ExitCode::SUCCESS)
         }
+        Command::Behaviours(cmd) => behaviours_command(&client, cmd, cli.json).await,
+        Command::Op(cmd) => op_command(&client, cmd, cli.json).await,
     }
+}
+
+/// Reads `--spec FILE|-`; the server validates the contents.
+fn read_spec(source: &str) -> anyhow::Result<String> {
+    if source == "-" {
+        let mut s = String::new();
+        std::io::stdin()
+            .read_to_string(&mut s)
+            .context("--spec -: cannot read stdin")?;
+        Ok(s)
+    } else {
+        std::fs::read_to_string(source).with_context(|| format!("--spec {source}: cannot read"))
+    }
+}
+
+/// Follows an operation to its end with a progress bar on stderr, prints the final operation
+/// (`--json`: as JSON on stdout), and turns anything but SUCCEEDED into a failure exit.
+async fn watch_to_end(client: &Client, id: &str, as_json: bool) -> anyhow::Result<ExitCode> {
+    let mut bar = progress::OperationBar::new();
+    let op = client
+        .wait_operation(id, |op| bar.update(op))
+        .await
+        .with_context(|| format!("watching operation {id}"))?;
+    bar.finish(&op);
+    if as_json {
+        print_json(&json::operation(&op));
+    } else {
+        print_operation(&op);
+    }
+    if op.state == proto::OperationState::Succeeded as i32 {
+        Ok(ExitCode::SUCCESS)
+    } else {
+        let why = op
+            .error
+            .as_ref()
+            .map(|e| format!(": {}", e.message))
+            .unwrap_or_default();
+        eprintln!("error: operation {id} {}{why}", operation_state_name(&op));
+        Ok(ExitCode::FAILURE)
+    }
+}
+
+async fn behaviours_command(
+    client: &Client,
+    cmd: BehavioursCommand,
+    as_json: bool,
+) -> anyhow::Result<ExitCode> {
+    match cmd {
+        BehavioursCommand::Train { spec, watch } => {
+            let text = read_spec(&spec)?;
+            let op = client
+                .train_library(&text)
+                .await
+                .with_context(|| format!("--spec {spec}"))?;
+            if watch {
+                if !as_json {
+                    eprintln!("operation {}", op.id);
+                }
+                return watch_to_end(client, &op.id, as_json).await;
+            }
+            if as_json {
+                print_json(&json::operation(&op));
+            } else {
+                println!("{}", op.id);
+            }
+        }
+        BehavioursCommand::List => {
+            let libs = client.list_libraries().await?;
+            if as_json {
+                let list: Vec<Value> = libs.iter().map(json::library).collect();
+                print_json(&serde_json::json!({ "libraries": list }));
+            } else if libs.is_empty() {
+                println!("no libraries");
+            } else {
+                let mut t = Table::new(
+                    &[
+                        "ID",
+                        "NAME",
+                        "GEAR",
+                        "BEHAVIOURS",
+                        "STEPS",
+                        "STATE",
+                        "CREATED",
+                    ],
+                    &[
+                        Align::Left,
+                        Align::Left,
+                        Align::Right,
+                        Align::Left,
+                        Align::Right,
+                        Align::Left,
+                        Align::Left,
+                    ],
+                );
+                for l in &libs {
+                    let names: Vec<&str> = l.behaviours.iter().map(|b| b.name.as_str()).collect();
+                    let steps: u64 = l.behaviours.iter().map(|b| b.env_steps).sum();
+                    t.row(vec![
+                        l.id.clone(),
+                        l.name.clone(),
+                        l.gear.to_string(),
+                        names.join(" "),
+                        steps.to_string(),
+                        json::library_state(l.state).to_owned(),
+                        created(l.create_time.as_ref()),
+                    ]);
+                }
+                print!("{}", t.render());
+            }
+        }
+        BehavioursCommand::Show { id, curves } => {
+            let lib = client.get_library(&id, curves).await?;
+            if as_json {
+                print_json(&json::library(&lib));
+            } else {
+                print_library(&lib);
+            }
+        }
+        BehavioursCommand::Evaluate {
+            id,
+            rollouts,
+            steps,
+            seed,
+        } => {
+            let eval = client.evaluate_library(&id, rollouts, steps, seed).await?;
+            if as_json {
+                print_json(&json::evaluation(&eval));
+            } else {
+                print_evaluation(&eval);
+            }
+        }
+        BehavioursCommand::Delete { id } => {
+            client.delete_library(&id).await?;
+            if as_json {
+                print_json(&serde_json::json!({ "deleted": id }));
+            } else {
+                println!("deleted {id}");
+            }
+        }
+    }
+    Ok(ExitCode::SUCCESS)
+}
+
+async fn op_command(client: &Client, cmd: OpCommand, as_json: bool) -> anyhow::Result<ExitCode> {
+    match cmd {
+        OpCommand::List => {
+            let ops = client.list_operations().await?;
+            if as_json {
+                let list: Vec<Value> = ops.iter().map(json::operation).collect();
+                print_json(&serde_json::json!({ "operations": list }));
+            } else if ops.is_empty() {
+                println!("no operations");
+            } else {
+                let mut t = Table::new(
+                    &["ID", "KIND", "STATE", "STEPS", "CREATED", "RESULT"],
+                    &[
+                        Align::Left,
+                        Align::Left,
+                        Align::Left,
+                        Align::Right,
+                        Align::Left,
+                    ],
+                );
+                for o in &ops {
+                    let (done, total) = o
+                        .progress
+                        .as_ref()
+                        .map_or((0, 0), |p| (p.env_steps, p.total_steps));
+                    t.row(vec![
+                        o.id.clone(),
+                        o.kind.clone(),
+                        operation_state_name(o).to_owned(),
+                        format!("{done}/{total}"),
+                        created(o.create_time.as_ref()),
+                        o.result.clone(),
+                    ]);
+                }
+                print!("{}", t.render());
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        OpCommand::Get { id } => {
+            let op = client.get_operation(&id).await?;
+            if as_json {
+                print_json(&json::operation(&op));
+            } else {
+                print_operation(&op);
+            }
+            Ok(ExitCode::SUCCESS)
+        }
+        OpCommand::Watch { id } => watch_to_end(client, &id, as_json).await,
+        OpCommand::Cancel { id, no_wait } => {
+            let mut op = client.cancel_operation(&id).await?;
+            if !no_wait && !op.done {
+                op = client.wait_operation(&id, |_| {}).await?;
+            }
+            if as_json {
+                print_json(&json::operation(&op));
+            } else {
+                println!("{} {}", op.id, operation_state_name(&op));
+            }
+            let cancelled = op.state == proto::OperationState::Cancelled as i32;
+            if no_wait || cancelled {
+                Ok(ExitCode::SUCCESS)
+            } else {
+                eprintln!(
+                    "error: operation {id} finished as {} before the cancel took effect",
+                    operation_state_name(&op)
+                );
+                Ok(ExitCode::FAILURE)
+            }
+        }
+    }
+}
+
+/// A creation time for tables (`2026-01-31 12:00:00`).
+fn created(t: Option<&prost_types::Timestamp>) -> String {
+    t.map_or_else(String::new, |t| {
+        json::rfc3339(t)
+            .get(..19)
+            .unwrap_or_default()
+            .replace('T', " ")
+    })
+}
+
+fn opt(v: Option<f64>) -> String {
+    v.map_or_else(|| "-".to_owned(), |v| format!("{v:.3}"))
+}
+
+fn print_operation(op: &proto::Operation) {
+    println!("id        {}", op.id);
+    println!("kind      {}", op.kind);
+    println!("state     {}", operation_state_name(op));
+    println!("created   {}", created(op.create_time.as_ref()));
+    println!("updated   {}", created(op.update_time.as_ref()));
+    if !op.library_id.is_empty() {
+        println!("library   {}", op.library_id);
+    }
+    if let Some(e) = &op.error {
+        println!("error     {} (code {})", e.message, e.code);
+    }
+    if op.resume_count > 0 {
+        println!("resumed   {} time(s) after a restart", op.resume_count);
+    }
+    if let Some(p) = &op.progress {
+        println!(
+            "steps     {}/{} ({:.1}%)",
+            p.env_steps,
+            p.total_steps,
+            100.0 * p.fraction
+        );
+        if !op.done {
+            println!(
+                "rate      {:.0} steps/s, {:.0} updates/s, ETA {}",
+                p.env_steps_per_sec,
+                p.updates_per_sec,
+                progress::fmt_eta(p.eta_seconds)
+            );
+        }
+        let mut t = Table::new(
+            &[
+                "#",
+                "BEHAVIOUR",
+                "STATE",
+                "STEPS",
+                "EPISODES",
+                "RETURN",
+                "MEAN10",
+                "CRITIC",
+                "ACTOR",
+                "CHECKPOINT",
+            ],
+            &[
+                Align::Right,
+                Align::Left,
+                Align::Left,
+                Align::Right,
+                Align::Right,
+                Align::Right,
+                Align::Right,
+                Align::Right,
+                Align::Right,
+                Align::Right,
+            ],
+        );
+        for b in &p.behaviours {
+            let state = proto::BehaviourTrainingState::try_from(b.state)
+                .unwrap_or(proto::BehaviourTrainingState::Unspecified)
+                .as_str_name();
+            t.row(vec![
+                b.index.to_string(),
+                b.name.clone(),
+                state
+                    .strip_prefix("BEHAVIOUR_TRAINING_STATE_")
+                    .unwrap_or(state)
+                    .to_owned(),
+                format!("{}/{}", b.env_steps, b.total_steps),
+                b.episodes.to_string(),
+                opt(b.last_episode_return),
+                opt(b.mean_return_10),
+                opt(b.critic_loss),
+                opt(b.actor_loss),
+                b.checkpoint_step.to_string(),
+            ]);
+        }
+        print!("{}", t.render());
+    }
+    for n in &op.notes {
+        println!("note      {n}");
+    }
+}
+
+fn print_library(lib: &proto::Library) {
+    println!("id          {}", lib.id);
+    println!("name        {}", lib.name);
+    println!("gear        {}", lib.gear);
+    println!("state       {}", json::library_state(lib.state));
+    if !lib.state_reason.is_empty() {
+        println!("reason      {}", lib.state_reason);
+    }
+    println!("operation   {}", lib.operation_id);
+    println!("path        {}", lib.path);
+    println!("size        {} bytes", lib.size_bytes);
+    println!("sha256      {}", lib.sha256);
+    println!("created     {}", created(lib.create_time.as_ref()));
+    println!("obs_dim     {}", lib.obs_dim);
+    let mut t = Table::new(
+        &[
+            "BEHAVIOUR",
+            "V (x y)",
+            "STEPS",
+            "EPISODES",
+            "FALLS",
+            "UPDATES",
+        ],
+        &[
+            Align::Left,
+            Align::Left,
+            Align::Right,
+            Align::Right,
+            Align::Right,
+            Align::Right,
+        ],
+    );
+    for b in &lib.behaviours {
+        t.row(vec![
+            b.name.clone(),
+            format!(
+                "{:+.3} {:+.3}",
+                b.v.first().copied().unwrap_or(0.0),
+                b.v.get(1).copied().unwrap_or(0.0)
+            ),
+            b.env_steps.to_string(),
+            b.episodes.to_string(),
+            b.falls.to_string(),
+            b.updates.to_string(),
+        ]);
+    }
+    print!("{}", t.render());
+}
+
+fn print_evaluation(e: &proto::EvaluateLibraryResponse) {
+    println!(
+        "library {}: {} rollouts x {} steps per behaviour (seed {})",
+        e.library_id, e.rollouts, e.steps, e.seed
+    );
+    let mut t = Table::new(
+        &[
+            "BEHAVIOUR",
+            "PROGRESS m",
+            "STD m",
+            "DRIFT m",
+            "HEADING deg",
+            "|HEADING| deg",
+            "FALLS",
+            "COMMANDED m",
+            "SPEED m/s",
+        ],
+        &[
+            Align::Left,
+            Align::Right,
+            Align::Right,
+            Align::Right,
+            Align::Right,
+            Align::Right,
+            Align::Right,
+            Align::Right,
+            Align::Right,
+        ],
+    );
+    for b in &e.behaviours {
+        t.row(vec![
+            b.name.clone(),
+            format!("{:.3}", b.progress_mean),
+            format!("{:.3}", b.progress_std),
+            format!("{:.3}", b.drift_mean),
+            format!("{:.1}", b.heading_change_mean_deg),
+            format!("{:.1}", b.heading_change_abs_mean_deg),
+            b.falls.to_string(),
+            format!("{:.2}", b.commanded_distance),
+            format!("{:.3}", b.speed_mean),
+        ]);
+    }
+    print!("{}", t.render());
 }
 
 async fn env_command(client: &Client, cmd: EnvCommand, as_json: bool) -> anyhow::Result<()> {
@@ -414,6 +943,30 @@ mod tests {
     use clap::CommandFactory as _;
 
     #[test]
+    fn connection_flags() {
+        let cli = Cli::try_parse_from([
+            "hrl",
+            "--timeout",
+            "2.5",
+            "--ca-file",
+            "/nonexistent/ca.pem",
+            "health",
+        ]);
+        let cli = cli.unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(cli.timeout, Some(2.5));
+        // The CA file is read when connecting: a missing one names the flag.
+        let err = cli
+            .connect_options()
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert!(err.contains("--ca-file"), "{err}");
+        let cli = Cli::try_parse_from(["hrl", "--timeout", "-1", "env", "list"]);
+        let err = cli.map(|c| c.connect_options().is_err());
+        assert!(err.unwrap_or(true), "a negative --timeout is refused");
+    }
+
+    #[test]
     fn cli_is_consistent() {
         Cli::command().debug_assert();
     }
@@ -443,6 +996,42 @@ mod tests {
         assert!(
             Cli::try_parse_from(["hrl", "env", "step", "e", "--actions", "-", "--raw"]).is_ok()
         );
+    }
+
+    #[test]
+    fn parses_behaviour_and_op_commands() {
+        let c = Cli::try_parse_from(["hrl", "behaviours", "train", "--spec", "s.json", "--watch"])
+            .map(|c| c.command);
+        assert!(
+            matches!(
+                c,
+                Ok(Command::Behaviours(BehavioursCommand::Train {
+                    watch: true,
+                    ..
+                }))
+            ),
+            "{c:?}"
+        );
+        let c = Cli::try_parse_from(["hrl", "behaviours", "evaluate", "lib-1", "--rollouts", "2"])
+            .map(|c| c.command);
+        match c {
+            Ok(Command::Behaviours(BehavioursCommand::Evaluate {
+                rollouts, steps, ..
+            })) => assert_eq!((rollouts, steps), (2, 100)),
+            other => panic!("unexpected {other:?}"),
+        }
+        for args in [
+            &["hrl", "behaviours", "list"][..],
+            &["hrl", "behaviours", "show", "lib-1"],
+            &["hrl", "behaviours", "delete", "lib-1"],
+            &["hrl", "op", "list"],
+            &["hrl", "op", "get", "op-1"],
+            &["hrl", "op", "watch", "op-1"],
+            &["hrl", "op", "cancel", "op-1", "--no-wait"],
+        ] {
+            assert!(Cli::try_parse_from(args).is_ok(), "{args:?}");
+        }
+        assert!(Cli::try_parse_from(["hrl", "behaviours", "train"]).is_err());
     }
 
     #[test]

@@ -22,7 +22,10 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, anyhow, bail};
 use rand::{Rng, SeedableRng};
+pub use secure::{METRICS_MARKER, TestTls, http_get, parse_port_after, sample};
 use tonic_health::pb::health_check_response::ServingStatus;
+
+mod secure;
 
 /// The service name the server's health service reports for environments.
 pub const ENVIRONMENT_SERVICE: &str = "hrl.v1.EnvironmentService";
@@ -173,8 +176,24 @@ where
 
 /// One grpc.health.v1 Check against `addr` (`http://HOST:PORT`), with short timeouts.
 pub async fn health_check(url: &str, service: &str) -> anyhow::Result<ServingStatus> {
-    let channel = tonic::transport::Endpoint::from_shared(url.to_owned())
-        .with_context(|| format!("bad URL {url}"))?
+    health_check_tls(url, service, None).await
+}
+
+/// [`health_check`] over TLS (`https://` URL) trusting `ca_pem`, or plaintext when `None`.
+pub async fn health_check_tls(
+    url: &str,
+    service: &str,
+    ca_pem: Option<&str>,
+) -> anyhow::Result<ServingStatus> {
+    let mut endpoint = tonic::transport::Endpoint::from_shared(url.to_owned())
+        .with_context(|| format!("bad URL {url}"))?;
+    if let Some(ca) = ca_pem {
+        endpoint = endpoint.tls_config(
+            tonic::transport::ClientTlsConfig::new()
+                .ca_certificate(tonic::transport::Certificate::from_pem(ca)),
+        )?;
+    }
+    let channel = endpoint
         .connect_timeout(Duration::from_secs(2))
         .timeout(Duration::from_secs(5))
         .connect()
@@ -202,6 +221,10 @@ pub struct TestServerBuilder {
     env: Vec<(String, String)>,
     config: Option<serde_json::Value>,
     args: Vec<String>,
+    tls: Option<Arc<TestTls>>,
+    token: Option<String>,
+    metrics: bool,
+    data_dir: Option<PathBuf>,
 }
 
 impl TestServerBuilder {
@@ -223,22 +246,70 @@ impl TestServerBuilder {
         self
     }
 
+    /// Uses `dir` as the data directory instead of a fresh temporary one, so that a second
+    /// server can start on what a first one left (restart and crash tests). The caller owns
+    /// `dir` and removes it.
+    pub fn data_dir(mut self, dir: &Path) -> Self {
+        self.data_dir = Some(dir.to_path_buf());
+        self
+    }
+
+    /// Serves TLS with `tls` (the harness's own health checks, [`TestServer::url`],
+    /// [`TestServer::client`], `hrl` and grpcurl then use it).
+    pub fn tls(mut self, tls: Arc<TestTls>) -> Self {
+        self.tls = Some(tls);
+        self
+    }
+
+    /// Requires `token` on every RPC but health and reflection (through `HRL_AUTH_TOKEN`);
+    /// [`TestServer::client`] sends it.
+    pub fn auth_token(mut self, token: &str) -> Self {
+        self.token = Some(token.to_owned());
+        self
+    }
+
+    /// Serves Prometheus metrics on a free port (see [`TestServer::metrics`]).
+    pub fn metrics(mut self) -> Self {
+        self.metrics = true;
+        self
+    }
+
     /// Spawns the server and waits until it is bound and reports SERVING.
     pub fn start(self) -> anyhow::Result<TestServer> {
         TestServer::start_with(self)
     }
 }
 
+/// A data directory: the server's own temporary one, or one the test passed in.
+#[derive(Debug)]
+enum DataDir {
+    Temp(tempfile::TempDir),
+    Given(PathBuf),
+}
+
+impl DataDir {
+    fn path(&self) -> &Path {
+        match self {
+            Self::Temp(t) => t.path(),
+            Self::Given(p) => p,
+        }
+    }
+}
+
 /// A real `hrl-server` process on `127.0.0.1:<ephemeral port>` with its own temporary data
-/// directory. Dropping it sends SIGTERM, waits up to [`SHUTDOWN_TIMEOUT`], then kills it.
+/// directory (or the one given to [`TestServerBuilder::data_dir`]). Dropping it sends SIGTERM,
+/// waits up to [`SHUTDOWN_TIMEOUT`], then kills it.
 #[derive(Debug)]
 pub struct TestServer {
     child: Option<Child>,
     port: u16,
     log: Arc<Mutex<String>>,
-    data_dir: tempfile::TempDir,
+    data_dir: DataDir,
     // Kept alive for the server's lifetime: it reads the file at start and may reread it.
     _config_dir: Option<tempfile::TempDir>,
+    tls: Option<Arc<TestTls>>,
+    token: Option<String>,
+    metrics_port: Option<u16>,
 }
 
 impl TestServer {
@@ -254,10 +325,15 @@ impl TestServer {
 
     fn start_with(opts: TestServerBuilder) -> anyhow::Result<Self> {
         let bin = server_bin()?;
-        let data_dir = tempfile::Builder::new()
-            .prefix("hrl-e2e-data-")
-            .tempdir()
-            .context("cannot create the server's data dir")?;
+        let data_dir = match &opts.data_dir {
+            Some(dir) => DataDir::Given(dir.clone()),
+            None => DataDir::Temp(
+                tempfile::Builder::new()
+                    .prefix("hrl-e2e-data-")
+                    .tempdir()
+                    .context("cannot create the server's data dir")?,
+            ),
+        };
         let mut cmd = Command::new(&bin);
         cmd.arg("--listen")
             .arg("127.0.0.1:0")
@@ -284,6 +360,18 @@ impl TestServer {
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
             .stderr(Stdio::piped());
+        // A token in the developer's shell must not turn auth on for every test.
+        cmd.env_remove("HRL_AUTH_TOKEN");
+        if let Some(tls) = &opts.tls {
+            cmd.env("HRL__TLS__CERT_FILE", tls.cert_file())
+                .env("HRL__TLS__KEY_FILE", tls.key_file());
+        }
+        if let Some(token) = &opts.token {
+            cmd.env("HRL_AUTH_TOKEN", token);
+        }
+        if opts.metrics {
+            cmd.env("HRL__METRICS__LISTEN", "127.0.0.1:0");
+        }
         for (k, v) in &opts.env {
             cmd.env(k, v);
         }
@@ -308,10 +396,16 @@ impl TestServer {
             log,
             data_dir,
             _config_dir: config_dir,
+            tls: opts.tls.clone(),
+            token: opts.token.clone(),
+            metrics_port: None,
         };
         let deadline = Instant::now() + START_TIMEOUT;
         server.port = server.wait_for_port(&port_rx, deadline)?;
         server.wait_for_serving(deadline)?;
+        if opts.metrics {
+            server.metrics_port = Some(server.wait_for_log_port(METRICS_MARKER, deadline)?);
+        }
         Ok(server)
     }
 
@@ -357,9 +451,10 @@ impl TestServer {
         let url = self.url();
         let mut backoff = Duration::from_millis(10);
         loop {
+            let ca = self.tls.as_ref().map(|t| t.cert_pem().to_owned());
             let probe = block_on_fresh(async {
-                let all = health_check(&url, "").await?;
-                let env = health_check(&url, ENVIRONMENT_SERVICE).await?;
+                let all = health_check_tls(&url, "", ca.as_deref()).await?;
+                let env = health_check_tls(&url, ENVIRONMENT_SERVICE, ca.as_deref()).await?;
                 anyhow::Ok((all, env))
             })?;
             let last = match probe {
@@ -396,9 +491,62 @@ impl TestServer {
         format!("127.0.0.1:{}", self.port)
     }
 
-    /// `http://127.0.0.1:PORT`, for hrl-client and the CLI's `--server`.
+    /// `http://127.0.0.1:PORT` (`https://` with TLS), for hrl-client and the CLI's `--server`.
     pub fn url(&self) -> String {
-        format!("http://127.0.0.1:{}", self.port)
+        let scheme = if self.tls.is_some() { "https" } else { "http" };
+        format!("{scheme}://127.0.0.1:{}", self.port)
+    }
+
+    /// The TLS certificate the server uses, if it serves TLS.
+    pub fn tls(&self) -> Option<&TestTls> {
+        self.tls.as_deref()
+    }
+
+    /// Connection options that satisfy this server: its token and its CA.
+    pub fn connect_options(&self) -> hrl_client::ConnectOptions {
+        hrl_client::ConnectOptions {
+            token: self.token.clone(),
+            ca_pem: self.tls.as_ref().map(|t| t.cert_pem().as_bytes().to_vec()),
+            ..hrl_client::ConnectOptions::default()
+        }
+    }
+
+    /// An hrl-client connected with [`TestServer::connect_options`].
+    pub async fn client(&self) -> anyhow::Result<hrl_client::Client> {
+        Ok(hrl_client::Client::connect_with(&self.url(), &self.connect_options()).await?)
+    }
+
+    /// The metrics endpoint's port (servers built with [`TestServerBuilder::metrics`]).
+    pub fn metrics_port(&self) -> Option<u16> {
+        self.metrics_port
+    }
+
+    /// `GET /metrics`: the Prometheus text, failing unless the answer is 200.
+    pub fn metrics(&self) -> anyhow::Result<String> {
+        let port = self
+            .metrics_port
+            .ok_or_else(|| anyhow!("this server was started without .metrics()"))?;
+        let (status, body) = http_get(port, "/metrics")?;
+        if status != 200 {
+            bail!("GET /metrics answered {status}: {body}");
+        }
+        Ok(body)
+    }
+
+    /// Waits until the log holds a line with `marker HOST:PORT` and returns the port.
+    fn wait_for_log_port(&mut self, marker: &str, deadline: Instant) -> anyhow::Result<u16> {
+        loop {
+            if let Some(port) = self.log().lines().find_map(|l| parse_port_after(l, marker)) {
+                return Ok(port);
+            }
+            if Instant::now() > deadline {
+                bail!(
+                    "the server never logged '{marker}HOST:PORT'; its output:\n{}",
+                    self.log()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
     }
 
     /// The server's temporary data directory.
@@ -419,7 +567,8 @@ impl TestServer {
     /// grpc.health.v1 status of `service` ("" for the whole server), from sync or async code.
     pub fn health(&self, service: &str) -> anyhow::Result<ServingStatus> {
         let url = self.url();
-        block_on_fresh(async move { health_check(&url, service).await })?
+        let ca = self.tls.as_ref().map(|t| t.cert_pem().to_owned());
+        block_on_fresh(async move { health_check_tls(&url, service, ca.as_deref()).await })?
     }
 
     /// Fails unless both "" and `hrl.v1.EnvironmentService` report SERVING.
@@ -490,6 +639,18 @@ impl TestServer {
         }
     }
 
+    /// Kills the server with SIGKILL (`kill -9`: no shutdown code runs, as in a crash or an
+    /// OOM kill) and reaps it. The data dir stays for a restart.
+    pub fn kill_hard(&mut self) -> anyhow::Result<ExitStatus> {
+        let mut child = self
+            .child
+            .take()
+            .ok_or_else(|| anyhow!("the server was already stopped"))?;
+        // std's Child::kill sends SIGKILL on Unix.
+        child.kill().context("cannot SIGKILL the server")?;
+        child.wait().context("cannot reap the killed server")
+    }
+
     /// Runs the `hrl` CLI with `--server <url>` and then `args`.
     pub fn hrl(&self, args: &[&str]) -> anyhow::Result<CmdOutput> {
         self.hrl_stdin(args, None)
@@ -498,22 +659,43 @@ impl TestServer {
     /// Like [`TestServer::hrl`], feeding `stdin` to the process.
     pub fn hrl_stdin(&self, args: &[&str], stdin: Option<&[u8]>) -> anyhow::Result<CmdOutput> {
         let mut cmd = Command::new(cli_bin()?);
-        cmd.arg("--server")
-            .arg(self.url())
-            .args(args)
-            .env("NO_COLOR", "1");
+        cmd.arg("--server").arg(self.url());
+        if let Some(tls) = &self.tls {
+            cmd.arg("--ca-file").arg(tls.cert_file());
+        }
+        // Tests decide about tokens themselves (see hrl_env).
+        cmd.env_remove("HRL_TOKEN");
+        cmd.args(args).env("NO_COLOR", "1");
         run(cmd, stdin, COMMAND_TIMEOUT)
     }
 
-    /// Runs grpcurl with `-plaintext` prepended, in a fresh empty temporary working directory
-    /// (so no `.proto` file is at hand: everything must come from server reflection).
+    /// Runs the `hrl` CLI like [`TestServer::hrl`] with extra environment variables.
+    pub fn hrl_env(&self, args: &[&str], env: &[(&str, &str)]) -> anyhow::Result<CmdOutput> {
+        let mut cmd = Command::new(cli_bin()?);
+        cmd.arg("--server").arg(self.url());
+        if let Some(tls) = &self.tls {
+            cmd.arg("--ca-file").arg(tls.cert_file());
+        }
+        cmd.env_remove("HRL_TOKEN").args(args).env("NO_COLOR", "1");
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
+        run(cmd, None, COMMAND_TIMEOUT)
+    }
+
+    /// Runs grpcurl with `-plaintext` prepended (`-cacert CERT` for a TLS server), in a fresh
+    /// empty temporary working directory (so no `.proto` file is at hand: everything must come
+    /// from server reflection).
     pub fn grpcurl(&self, args: &[&str]) -> anyhow::Result<CmdOutput> {
         let cwd = tempfile::Builder::new()
             .prefix("hrl-e2e-grpcurl-")
             .tempdir()?;
         let mut cmd = Command::new(grpcurl_bin()?);
-        cmd.arg("-plaintext")
-            .arg("-max-time")
+        match &self.tls {
+            Some(tls) => cmd.arg("-cacert").arg(tls.cert_file()),
+            None => cmd.arg("-plaintext"),
+        };
+        cmd.arg("-max-time")
             .arg("30")
             .args(args)
             .current_dir(cwd.path());

@@ -10,6 +10,10 @@
 //!   MPC, batched over all candidates; [`Navigator`] / [`go_to`] — plan, run one step of the
 //!   chosen behaviour, replan; generic over [`Environment`] and [`BehaviourPolicies`].
 //!   [`tasks`] holds the paper's experiments ([`free_space`]).
+//! - Top level (paper §2.4, Algorithm 1): [`GridGraph`] — grid nodes over x-y, edges unknown /
+//!   feasible / blocked, saved as JSON; [`Explorer`] / [`explore()`] — learn it by visiting the
+//!   closest frontier node; [`PathFollower`] / [`follow_to`] — shortest feasible path, node by
+//!   node through the [`Navigator`], replanning when the agent leaves the path or an edge blocks.
 //! - [`Td3`] — policy, twin critics, targets and Adam, updated exactly as Spinning Up's TD3,
 //!   with a hand-written backward pass over candle matmuls (see `mlp`).
 //! - [`ReplayBuffer`] / [`Batch`] — flat f32 ring buffer with seeded sampling.
@@ -30,12 +34,15 @@ pub mod dynamics;
 pub mod environment;
 mod error;
 pub mod evaluate;
+pub mod explore;
 mod fpu;
+pub mod graph;
 mod io;
 pub mod library;
 mod mlp;
 pub mod mpc;
 pub mod navigation;
+pub mod planner;
 mod replay;
 mod store;
 pub mod tasks;
@@ -56,13 +63,25 @@ pub use dynamics::{
 pub use environment::{BehaviourPolicies, Environment, record_behaviour};
 pub use error::{AgentError, Result};
 pub use evaluate::{BehaviorEvaluation, RolloutMetrics, RolloutTracker, evaluate};
+pub use explore::{
+    ExploreConfig, ExploreProgress, ExploreResult, ExploreStatus, Explorer, FrontierTarget,
+    closest_frontier, explore,
+};
 pub use fpu::enable_flush_denormals;
+pub use graph::{
+    Edge, EdgeState, GRAPH_FORMAT_VERSION, GraphChange, GraphConfig, GraphCounts, GridBounds,
+    GridGraph, NodeId, NodeState,
+};
 pub use library::{
     BehaviorLibrary, BehaviourEntry, LIBRARY_FORMAT, LIBRARY_FORMAT_VERSION, LibraryManifest,
 };
 pub use mpc::{Mpc, MpcConfig, MpcDecision, Sampler};
 pub use navigation::{
     NavigationConfig, NavigationResult, NavigationStatus, Navigator, StepRecord, go_to,
+};
+pub use planner::{
+    FollowConfig, FollowResult, FollowStatus, GraphStep, PathFollower, ShortestPaths, follow_to,
+    shortest_path, shortest_paths,
 };
 pub use replay::{Batch, ReplayBuffer};
 pub use tasks::free_space::{FreeSpaceConfig, FreeSpaceEpisode, FreeSpaceResult, free_space};

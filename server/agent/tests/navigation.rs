@@ -1,104 +1,16 @@
 //! The navigation loop and the free-space task: on a point-mass double (exact, fast) and on
 //! the real MuJoCo Ant (the loop runs, records, counts falls, never teleports).
 
-use std::cell::Cell;
+mod common;
 
 use anyhow::{Result, ensure};
+use common::{Compass, PointMass, Sinusoids, constant_models};
 use hrl_agent::dynamics::MID_DIM;
 use hrl_agent::{
-    AgentError, BehaviourPolicies, DynamicsConfig, DynamicsModel, DynamicsSet, Environment,
-    FreeSpaceConfig, NavigationConfig, NavigationStatus, Navigator, free_space, go_to,
-    record_behaviour,
+    AgentError, DynamicsConfig, DynamicsModel, DynamicsSet, Environment, FreeSpaceConfig,
+    NavigationConfig, NavigationStatus, Navigator, free_space, go_to, record_behaviour,
 };
-use hrl_sim::{AntEnv, EnvConfig, Observation, StepOutcome};
-
-/// A point that moves by its 2-d action (clipped to `max_step` in norm) each step, at a fixed
-/// heading. s^m = (x, y, 0.6, heading quaternion), s^l = its last action.
-struct PointMass {
-    pos: [f64; 2],
-    last: [f64; 2],
-    yaw: f64,
-    max_step: f64,
-}
-
-impl PointMass {
-    fn new(yaw: f64) -> Self {
-        Self {
-            pos: [0.0; 2],
-            last: [0.0; 2],
-            yaw,
-            max_step: 0.2,
-        }
-    }
-}
-
-impl Environment for PointMass {
-    fn observation(&self) -> Observation {
-        let (s, c) = (self.yaw / 2.0).sin_cos();
-        Observation {
-            low: self.last.to_vec(),
-            mid: vec![self.pos[0], self.pos[1], 0.6, c, 0.0, 0.0, s],
-            high: self.pos.to_vec(),
-        }
-    }
-
-    fn step(&mut self, action: &[f64]) -> hrl_agent::Result<StepOutcome> {
-        let n = action[0].hypot(action[1]);
-        let k = if n > self.max_step {
-            self.max_step / n
-        } else {
-            1.0
-        };
-        self.last = [k * action[0], k * action[1]];
-        self.pos[0] += self.last[0];
-        self.pos[1] += self.last[1];
-        Ok(StepOutcome {
-            observation: self.observation(),
-            fell: false,
-        })
-    }
-
-    fn reset_at_rest(&mut self) -> hrl_agent::Result<Observation> {
-        self.pos = [0.0; 2];
-        self.last = [0.0; 2];
-        Ok(self.observation())
-    }
-}
-
-/// Four behaviours for the point mass: +x, -x, +y, -y at `speed` per step.
-struct Compass {
-    speed: f64,
-}
-
-impl BehaviourPolicies for Compass {
-    fn len(&self) -> usize {
-        4
-    }
-
-    fn act(&self, behaviour: usize, _low: &[f64]) -> hrl_agent::Result<Vec<f64>> {
-        let s = self.speed;
-        Ok(match behaviour {
-            0 => vec![s, 0.0],
-            1 => vec![-s, 0.0],
-            2 => vec![0.0, s],
-            _ => vec![0.0, -s],
-        })
-    }
-}
-
-fn constant_models(step: f64, l: usize) -> Result<DynamicsSet> {
-    let cfg = DynamicsConfig {
-        hidden_sizes: vec![8],
-        time_scale: l,
-        ..DynamicsConfig::default()
-    };
-    let d = step * l as f64;
-    let models = [(d, 0.0), (-d, 0.0), (0.0, d), (0.0, -d)]
-        .iter()
-        .map(|&(dx, dy)| DynamicsModel::constant("c", &[dx, dy, 0.0, 0.0, 0.0, 0.0, 0.0], &cfg))
-        .collect::<hrl_agent::Result<Vec<_>>>()?;
-    Ok(DynamicsSet::new(models)?)
-}
+use hrl_sim::{AntEnv, EnvConfig};
 
 #[test]
 fn go_to_reaches_a_goal_and_records_the_trajectory() -> Result<()> {
@@ -320,32 +232,11 @@ fn free_space_metric_is_the_normalised_distance() -> Result<()> {
     Ok(())
 }
 
-/// Open-loop "gaits" for the Ant: behaviour `b` drives every motor with a sinusoid whose phase
-/// depends on the motor and on `b`. Not a walking controller; enough to move and sometimes flip
-/// the ant, which is all the loop test needs.
-struct Sinusoids {
-    t: Cell<u64>,
-}
-
-impl BehaviourPolicies for Sinusoids {
-    fn len(&self) -> usize {
-        4
-    }
-
-    fn act(&self, behaviour: usize, _low: &[f64]) -> hrl_agent::Result<Vec<f64>> {
-        let t = self.t.get();
-        self.t.set(t + 1);
-        Ok((0..8)
-            .map(|j| (0.5 * t as f64 + 1.3 * j as f64 + 0.9 * behaviour as f64).sin())
-            .collect())
-    }
-}
-
 #[test]
 fn go_to_on_the_real_ant_runs_records_and_counts_falls() -> Result<()> {
     let mut env = AntEnv::new(EnvConfig::default())?;
     env.reset_at_rest()?;
-    let policies = Sinusoids { t: Cell::new(0) };
+    let policies = Sinusoids::new();
     let dynamics = constant_models(0.05, 3)?;
     let before = env.total_falls();
     let r = go_to(

@@ -205,11 +205,24 @@ mod tests {
         let t = BearerToken::new("s3cret-token", "test").unwrap_or_else(|e| panic!("{e}"));
         assert!(t.check(&headers(Some("Bearer s3cret-token"))).is_ok());
         assert!(t.check(&headers(Some("bearer s3cret-token"))).is_ok());
-        for bad in [None, Some("Bearer wrong"), Some("Basic s3cret-token"), Some("s3cret-token"), Some("Bearer ")] {
+        for bad in [
+            None,
+            Some("Bearer wrong"),
+            Some("Basic s3cret-token"),
+            Some("s3cret-token"),
+            Some("Bearer "),
+        ] {
             let s = t.check(&headers(bad)).err();
-            assert_eq!(s.as_ref().map(tonic::Status::code), Some(tonic::Code::Unauthenticated), "{bad:?}");
+            assert_eq!(
+                s.as_ref().map(tonic::Status::code),
+                Some(tonic::Code::Unauthenticated),
+                "{bad:?}"
+            );
         }
-        let missing = t.check(&headers(None)).err().map(|s| s.message().to_owned());
+        let missing = t
+            .check(&headers(None))
+            .err()
+            .map(|s| s.message().to_owned());
         assert!(
             missing.is_some_and(|m| m.contains("authorization: Bearer <token>")),
             "the message says what to send"
@@ -220,7 +233,9 @@ mod tests {
     #[test]
     fn exempt_paths() {
         assert!(exempt("/grpc.health.v1.Health/Check"));
-        assert!(exempt("/grpc.reflection.v1alpha.ServerReflection/ServerReflectionInfo"));
+        assert!(exempt(
+            "/grpc.reflection.v1alpha.ServerReflection/ServerReflectionInfo"
+        ));
         assert!(!exempt("/hrl.v1.EnvironmentService/ListEnvironments"));
         assert!(!exempt("/grpc.health.v1.HealthX/Check"));
     }
@@ -237,10 +252,19 @@ mod tests {
             t.as_ref()
                 .is_some_and(|t| t.check(&headers(Some(&format!("Bearer {s}")))).is_ok())
         };
-        assert!(ok(&resolve_from(&cfg, None)?, "from-file"), "file, newline trimmed");
+        assert!(
+            ok(&resolve_from(&cfg, None)?, "from-file"),
+            "file, newline trimmed"
+        );
         let both = resolve_from(&cfg, Some("from-env".into()))?;
-        assert!(ok(&both, "from-env") && !ok(&both, "from-file"), "the env var wins");
-        assert!(resolve_from(&AuthConfig::default(), None)?.is_none(), "off by default");
+        assert!(
+            ok(&both, "from-env") && !ok(&both, "from-file"),
+            "the env var wins"
+        );
+        assert!(
+            resolve_from(&AuthConfig::default(), None)?.is_none(),
+            "off by default"
+        );
         // Empty sources are errors, not "auth off".
         assert!(resolve_from(&AuthConfig::default(), Some("".into())).is_err());
         std::fs::write(&file, "  \n").map_err(|e| ServerError::io("write", e))?;

@@ -14,7 +14,10 @@ use figment::Figment;
 use figment::providers::{Env, Format as _, Json, Serialized};
 use serde::{Deserialize, Serialize};
 
+pub use crate::auth::AuthConfig;
 use crate::error::ServerError;
+pub use crate::metrics::MetricsConfig;
+pub use crate::tls::TlsConfig;
 
 /// The embedded default configuration (the file is the documentation users copy from).
 pub const DEFAULT_CONFIG_JSON: &str = include_str!("../../../configs/server.json");
@@ -34,6 +37,12 @@ pub struct ServerConfig {
     pub jobs: JobsConfig,
     /// Logging.
     pub telemetry: TelemetryConfig,
+    /// Bearer-token authentication (off by default; see [`crate::auth`]).
+    pub auth: AuthConfig,
+    /// TLS on the gRPC port (off by default; see [`crate::tls`]).
+    pub tls: TlsConfig,
+    /// The Prometheus metrics endpoint (off by default; see [`crate::metrics`]).
+    pub metrics: MetricsConfig,
 }
 
 /// Network and storage settings.
@@ -100,7 +109,8 @@ pub struct JobsConfig {
     /// Most operations queued or running at once; TrainLibrary beyond it is RESOURCE_EXHAUSTED.
     pub max_queued: usize,
     /// Environment steps per training chunk: cancellation, shutdown and progress updates are
-    /// looked at between chunks (checkpoints also end a chunk).
+    /// looked at between chunks (checkpoints also end a chunk). At the paper's sizes a step
+    /// with its update costs a few ms, so 250 steps keep a cancel or a SIGTERM to ~1-2 s.
     pub chunk_steps: u64,
     /// Seconds between progress writes to SQLite while a job runs (state changes and
     /// checkpoints are written at once; watchers see every chunk regardless).
@@ -117,7 +127,7 @@ impl Default for JobsConfig {
         Self {
             workers: 0,
             max_queued: 16,
-            chunk_steps: 1000,
+            chunk_steps: 250,
             progress_persist_secs: 5,
             keep_checkpoints: false,
             max_evaluations: 2,
@@ -243,6 +253,18 @@ impl ServerConfig {
         if self.server.data_dir.as_os_str().is_empty() {
             return Err(ServerError::Config(
                 "server.data_dir must be a directory path".to_owned(),
+            ));
+        }
+        self.tls.validate()?;
+        if self
+            .metrics
+            .listen
+            .as_deref()
+            .is_some_and(|l| l.trim().is_empty())
+        {
+            return Err(ServerError::Config(
+                "metrics.listen must be HOST:PORT (e.g. 127.0.0.1:9464) or null for no metrics"
+                    .to_owned(),
             ));
         }
         Ok(())

@@ -9,11 +9,13 @@ use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex, PoisonError, RwLock};
 use std::thread::JoinHandle;
+use std::time::Instant;
 
 use hrl_sim::{ACTION_DIM, AntEnv, EnvConfig, Observation, SimError, StateLayout};
 use tokio::sync::oneshot;
 
 use crate::error::ServerError;
+use crate::metrics;
 
 /// One validated control vector.
 pub type Action = [f64; ACTION_DIM];
@@ -125,6 +127,55 @@ pub struct StepBatch {
     pub transitions: Vec<StepTransition>,
     /// Counters after the batch.
     pub counters: Counters,
+    /// Actions applied (all of them unless `stopped` is set).
+    pub done: usize,
+    /// Why the batch stopped before its last action, if it did.
+    pub stopped: Option<StopReason>,
+}
+
+/// Why a batch stopped before its last action.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopReason {
+    /// The call's deadline passed.
+    Deadline,
+    /// The caller went away (its RPC was cancelled or its deadline fired first).
+    Cancelled,
+}
+
+/// What a worker looks at between actions to stop a batch early.
+#[derive(Debug, Clone, Default)]
+struct StopSignal {
+    /// Set when the caller's future is dropped.
+    cancelled: Arc<AtomicBool>,
+    /// The caller's deadline.
+    deadline: Option<Instant>,
+}
+
+impl StopSignal {
+    fn check(&self) -> Option<StopReason> {
+        if self.cancelled.load(Ordering::Relaxed) {
+            Some(StopReason::Cancelled)
+        } else if self.deadline.is_some_and(|d| Instant::now() >= d) {
+            Some(StopReason::Deadline)
+        } else {
+            None
+        }
+    }
+}
+
+/// Sets the flag when dropped while armed: an RPC future dropped mid-await (client gone,
+/// deadline passed) thereby tells its worker to stop instead of finishing work nobody wants.
+struct CancelOnDrop {
+    flag: Arc<AtomicBool>,
+    armed: bool,
+}
+
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        if self.armed {
+            self.flag.store(true, Ordering::Relaxed);
+        }
+    }
 }
 
 /// How to report a batch.
@@ -147,6 +198,7 @@ enum Command {
     Step {
         actions: Vec<Action>,
         options: StepOptions,
+        stop: StopSignal,
         reply: Reply<StepBatch>,
     },
     State {
@@ -344,6 +396,7 @@ impl EnvPool {
             map.insert(id.clone(), Arc::clone(&worker));
         }
         slot.armed = false;
+        metrics::environment_opened();
         tracing::info!(env = %id, arena = %info.arena_name, gear = info.gear, seed = info.seed, "environment created");
         Ok(worker.summary())
     }
@@ -390,12 +443,54 @@ impl EnvPool {
         actions: Vec<Action>,
         options: StepOptions,
     ) -> Result<StepBatch, ServerError> {
-        self.call(id, |reply| Command::Step {
-            actions,
-            options,
-            reply,
-        })
-        .await
+        self.step_until(id, actions, options, None).await
+    }
+
+    /// Like [`EnvPool::step`], but the worker stops between actions once `deadline` passes
+    /// (DEADLINE_EXCEEDED) or once this future is dropped (the caller went away). Steps already
+    /// taken stay taken: the environment's counters include them.
+    pub async fn step_until(
+        &self,
+        id: &str,
+        actions: Vec<Action>,
+        options: StepOptions,
+        deadline: Option<Instant>,
+    ) -> Result<StepBatch, ServerError> {
+        let total = actions.len();
+        let stop = StopSignal {
+            cancelled: Arc::new(AtomicBool::new(false)),
+            deadline,
+        };
+        let mut guard = CancelOnDrop {
+            flag: Arc::clone(&stop.cancelled),
+            armed: true,
+        };
+        let batch = self
+            .call(id, |reply| Command::Step {
+                actions,
+                options,
+                stop,
+                reply,
+            })
+            .await;
+        guard.armed = false;
+        let batch = batch?;
+        let (done, steps) = (batch.done, batch.counters.steps);
+        match batch.stopped {
+            None => Ok(batch),
+            Some(StopReason::Deadline) => Err(ServerError::DeadlineExceeded {
+                message: format!(
+                    "environment '{id}': the call's deadline passed after {done} of {total} \
+                     actions; the environment keeps those steps (it is at step {steps}); send \
+                     smaller batches or a longer deadline"
+                ),
+            }),
+            Some(StopReason::Cancelled) => Err(ServerError::CallCancelled {
+                message: format!(
+                    "environment '{id}': the call was cancelled after {done} of {total} actions"
+                ),
+            }),
+        }
     }
 
     /// The current state of `id`.
@@ -425,6 +520,7 @@ impl EnvPool {
             .remove(id)
             .ok_or_else(|| ServerError::EnvironmentNotFound { id: id.to_owned() })?;
         self.reserved.fetch_sub(1, Ordering::AcqRel);
+        metrics::environments_closed(1);
         if let Some(handle) = worker.stop() {
             let id = id.to_owned();
             tokio::task::spawn_blocking(move || join_worker(&id, handle))
@@ -454,6 +550,7 @@ impl EnvPool {
             join_worker(&id, h);
         }
         self.reserved.fetch_sub(n, Ordering::AcqRel);
+        metrics::environments_closed(n);
         if n > 0 {
             tracing::info!(stopped = n, "environment workers stopped");
         }
@@ -492,9 +589,20 @@ fn run_worker(
             Command::Step {
                 actions,
                 options,
+                stop,
                 reply,
             } => {
-                let result = step_batch(&mut env, &actions, options);
+                let before = env.total_steps();
+                let result = step_batch(&mut env, &actions, options, &stop);
+                metrics::add_env_steps(env.total_steps().saturating_sub(before));
+                if let Ok(StepBatch {
+                    stopped: Some(why),
+                    done,
+                    ..
+                }) = &result
+                {
+                    tracing::info!(reason = ?why, done, total = actions.len(), "step batch stopped early");
+                }
                 steps.store(env.total_steps(), Ordering::Relaxed);
                 falls.store(env.total_falls(), Ordering::Relaxed);
                 let _ = reply.send(result);
@@ -512,10 +620,20 @@ fn step_batch(
     env: &mut AntEnv,
     actions: &[Action],
     options: StepOptions,
+    stop: &StopSignal,
 ) -> Result<StepBatch, SimError> {
     let n = actions.len();
     let mut transitions = Vec::with_capacity(if options.last_only { 1 } else { n });
     for (i, a) in actions.iter().enumerate() {
+        // Checked before every action: an atomic load and a clock read, ~1% of a step.
+        if let Some(why) = stop.check() {
+            return Ok(StepBatch {
+                transitions,
+                counters: Counters::of(env),
+                done: i,
+                stopped: Some(why),
+            });
+        }
         let out = env.step(a)?;
         if options.last_only && i + 1 < n {
             continue;
@@ -533,6 +651,8 @@ fn step_batch(
     Ok(StepBatch {
         transitions,
         counters: Counters::of(env),
+        done: n,
+        stopped: None,
     })
 }
 
@@ -624,6 +744,52 @@ mod tests {
         // The slot was released: two more fit.
         assert!(pool.create(spec(2)).await.is_ok());
         assert!(pool.create(spec(3)).await.is_ok());
+        pool.shutdown();
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn deadline_and_cancellation_stop_a_batch_early() {
+        const N: usize = 200_000;
+        let pool = EnvPool::new(1);
+        let id = match pool.create(spec(4)).await {
+            Ok(s) => s.info.id.clone(),
+            Err(e) => panic!("{e}"),
+        };
+        let opts = StepOptions {
+            include_raw: false,
+            last_only: true,
+        };
+        let deadline = Instant::now() + std::time::Duration::from_millis(100);
+        let r = pool
+            .step_until(&id, vec![[0.0; ACTION_DIM]; N], opts, Some(deadline))
+            .await;
+        let msg = match r {
+            Err(ServerError::DeadlineExceeded { message }) => message,
+            other => panic!("expected DeadlineExceeded, got {other:?}"),
+        };
+        assert!(msg.contains(&format!("of {N} actions")), "{msg}");
+        let after_deadline = pool.state(&id).await.map(|s| s.counters.steps).unwrap_or(0);
+        assert!(
+            after_deadline > 0 && after_deadline < N as u64,
+            "{after_deadline}"
+        );
+
+        // Dropping the call's future (what tonic does when a client goes away) stops it too.
+        let pool = Arc::new(pool);
+        let task = {
+            let (pool, id) = (Arc::clone(&pool), id.clone());
+            tokio::spawn(async move { pool.step(&id, vec![[0.0; ACTION_DIM]; N], opts).await })
+        };
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+        task.abort();
+        let started = Instant::now();
+        let after_cancel = pool.state(&id).await.map(|s| s.counters.steps).unwrap_or(0);
+        // ~100 ms of stepping, far from the whole batch (MuJoCo runs well under 1M steps/s).
+        assert!(
+            after_cancel - after_deadline < N as u64 / 2,
+            "the cancelled batch stopped early: {after_deadline} then {after_cancel}"
+        );
+        assert!(started.elapsed() < std::time::Duration::from_secs(2));
         pool.shutdown();
     }
 

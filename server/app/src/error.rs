@@ -73,6 +73,19 @@ pub enum ServerError {
         /// What was too big, the limit, its config key and how to get under it.
         message: String,
     },
+    /// The call's deadline (`grpc-timeout`) passed before its work was done; the message says
+    /// how far it got.
+    #[error("{message}")]
+    DeadlineExceeded {
+        /// What was interrupted and how far it got.
+        message: String,
+    },
+    /// The caller cancelled the call (or went away) before its work was done.
+    #[error("{message}")]
+    CallCancelled {
+        /// What was interrupted and how far it got.
+        message: String,
+    },
     /// The server is stopping and takes no new work.
     #[error("the server is shutting down")]
     ShuttingDown,

@@ -280,7 +280,11 @@ impl JobManager {
         if s.stopping.load(Ordering::Acquire) {
             return Err(ServerError::ShuttingDown);
         }
-        let active = s.active.read().unwrap_or_else(PoisonError::into_inner).len();
+        let active = s
+            .active
+            .read()
+            .unwrap_or_else(PoisonError::into_inner)
+            .len();
         if active >= s.cfg.max_queued {
             return Err(ServerError::LimitExceeded {
                 message: format!(
@@ -470,15 +474,19 @@ fn run_unit(shared: &Shared, job: &Arc<Job>, index: usize) {
     }
     let span = tracing::info_span!("train", op = %job.id, behaviour = index);
     let _entered = span.enter();
-    let outcome = std::panic::catch_unwind(AssertUnwindSafe(|| train_behaviour(shared, job, index)))
-        .unwrap_or_else(|panic| {
-            let what = panic
-                .downcast_ref::<&str>()
-                .map(|s| (*s).to_owned())
-                .or_else(|| panic.downcast_ref::<String>().cloned())
-                .unwrap_or_else(|| "unknown panic".to_owned());
-            Err(ServerError::Store(format!("training panicked: {what}")))
-        });
+    let outcome =
+        std::panic::catch_unwind(AssertUnwindSafe(|| train_behaviour(shared, job, index)))
+            .unwrap_or_else(|panic| {
+                let what = panic
+                    .downcast_ref::<&str>()
+                    .map(|s| (*s).to_owned())
+                    .or_else(|| panic.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "unknown panic".to_owned());
+                Err(ServerError::io(
+                    "training",
+                    std::io::Error::other(format!("the trainer panicked: {what}")),
+                ))
+            });
     match outcome {
         Ok(Stop::Done(trained)) => {
             if let Some(trained) = job.behaviour_done(shared, index, *trained) {
@@ -538,7 +546,14 @@ fn train_behaviour(shared: &Shared, job: &Job, index: usize) -> Result<Stop, Ser
             t.checkpoint(&dir)?;
             checkpoint_step = progress.env_steps;
         }
-        job.update(shared, index, &before, &progress, checkpoint_step, checkpointed);
+        job.update(
+            shared,
+            index,
+            &before,
+            &progress,
+            checkpoint_step,
+            checkpointed,
+        );
     }
     Ok(Stop::Done(Box::new(t.finish()?)))
 }
@@ -592,7 +607,9 @@ fn finalize(shared: &Shared, job: &Job, trained: Vec<TrainedBehavior>) -> Result
     ));
     record.updated_ms = now_ms();
     // Only once both are recorded is the operation done (else the caller marks it FAILED).
-    shared.store.put_operation_with_artefact(&record, &artefact)?;
+    shared
+        .store
+        .put_operation_with_artefact(&record, &artefact)?;
     st.record = record;
     job.tx.send_replace(st.record.clone());
     tracing::info!(op = %job.id, library = %id, bytes = artefact.digest.size, "library saved");
@@ -638,6 +655,7 @@ impl Job {
     /// The trainer is built (fresh or from its checkpoint).
     fn started(&self, shared: &Shared, index: usize, p: &TrainProgress, resumed: bool) {
         let mut st = lock(&self.state);
+        let restarted = st.record.resume_count > 0;
         let b = &mut st.record.progress.behaviours[index];
         fill(b, p);
         let name = b.name.clone();
@@ -649,7 +667,7 @@ impl Job {
                 "behaviour {index} ({name}) resumed from step {} (its last checkpoint)",
                 p.env_steps
             ));
-        } else if st.record.resume_count > 0 {
+        } else if restarted {
             b.checkpoint_step = 0;
             st.record.notes.push(format!(
                 "behaviour {index} ({name}) had no checkpoint; started from step 0"
@@ -670,6 +688,8 @@ impl Job {
         checkpoint_step: u64,
         persist_now: bool,
     ) {
+        crate::metrics::record_training_steps(p.env_steps.saturating_sub(before.env_steps));
+        crate::metrics::record_updates(p.updates.saturating_sub(before.updates));
         let mut st = lock(&self.state);
         st.steps_here += p.env_steps.saturating_sub(before.env_steps);
         st.updates_here += p.updates.saturating_sub(before.updates);
@@ -687,8 +707,8 @@ impl Job {
         progress.eta_seconds = (progress.env_steps_per_sec > 0.0 && secs >= 1.0)
             .then(|| left as f64 / progress.env_steps_per_sec);
         st.record.updated_ms = now_ms();
-        let due = st.last_persist.elapsed()
-            >= Duration::from_secs(shared.cfg.progress_persist_secs);
+        let due =
+            st.last_persist.elapsed() >= Duration::from_secs(shared.cfg.progress_persist_secs);
         if persist_now || due {
             self.persist_locked(shared, &mut st);
         }
@@ -731,7 +751,9 @@ impl Job {
         self.persist_locked(shared, st);
         self.tx.send_replace(st.record.clone());
         match state {
-            OpState::Failed => tracing::error!(op = %self.id, error = ?st.record.error, "operation failed"),
+            OpState::Failed => {
+                tracing::error!(op = %self.id, error = ?st.record.error, "operation failed")
+            }
             _ => tracing::info!(op = %self.id, state = state.as_str(), "operation finished"),
         }
     }
@@ -833,8 +855,7 @@ mod tests {
         let store = Arc::new(
             Store::open(&dir.path().join(DATABASE_FILE)).unwrap_or_else(|e| panic!("{e}")),
         );
-        let storage =
-            Arc::new(LocalDirStorage::new(dir.path()).unwrap_or_else(|e| panic!("{e}")));
+        let storage = Arc::new(LocalDirStorage::new(dir.path()).unwrap_or_else(|e| panic!("{e}")));
         Fixture {
             dir,
             store,
@@ -906,12 +927,21 @@ mod tests {
         assert_eq!(lib, library_id_for(&r.id));
         let art = f.store.get_artefact(&lib).unwrap_or_else(|e| panic!("{e}"));
         let art = art.unwrap_or_else(|| panic!("no artefact for {lib}"));
-        assert!(art.digest.size > 0 && art.digest.files.len() == 3, "{art:?}");
+        assert!(
+            art.digest.size > 0 && art.digest.files.len() == 3,
+            "{art:?}"
+        );
         assert!(
             BehaviorLibrary::load(&f.dir.path().join(&art.path)).is_ok(),
             "the saved library loads"
         );
-        assert!(!f.dir.path().join(JOBS_DIR).join(&r.id).exists());
+        // The job is retired (checkpoints deleted) right after its final snapshot.
+        let ckpts = f.dir.path().join(JOBS_DIR).join(&r.id);
+        let deadline = Instant::now() + Duration::from_secs(10);
+        while ckpts.exists() {
+            assert!(Instant::now() < deadline, "checkpoints never deleted");
+            std::thread::sleep(Duration::from_millis(5));
+        }
         // Finished operations come from the store.
         assert!(matches!(m.watch(&r.id), Ok(Watch::Finished(_))));
         assert!(matches!(
@@ -949,7 +979,10 @@ mod tests {
         assert!(done.result.is_none());
         assert!(f.store.list_artefacts(None).unwrap_or_default().is_empty());
         // Cancelling again is a no-op; unknown ids are NOT_FOUND.
-        assert_eq!(m.cancel(&a.id).map(|r| r.state).ok(), Some(OpState::Cancelled));
+        assert_eq!(
+            m.cancel(&a.id).map(|r| r.state).ok(),
+            Some(OpState::Cancelled)
+        );
         assert!(matches!(
             m.get("op-nope"),
             Err(ServerError::OperationNotFound { .. })
@@ -964,7 +997,10 @@ mod tests {
         let id = {
             let m = manager(&f, &cfg(2));
             let r = m
-                .submit_training(spec.clone(), serde_json::to_string(&spec).unwrap_or_default())
+                .submit_training(
+                    spec.clone(),
+                    serde_json::to_string(&spec).unwrap_or_default(),
+                )
                 .unwrap_or_else(|e| panic!("{e}"));
             let deadline = Instant::now() + Duration::from_secs(30);
             while m.get(&r.id).map(|r| r.progress.env_steps()).unwrap_or(0) < 100 {
@@ -984,15 +1020,19 @@ mod tests {
         let done = wait_done(&m, &id);
         assert_eq!(done.state, OpState::Succeeded, "{done:?}");
         assert_eq!(done.resume_count, 1);
-        assert!(done.notes.iter().any(|n| n.contains("resumed from step")), "{:?}", done.notes);
+        assert!(
+            done.notes.iter().any(|n| n.contains("resumed from step")),
+            "{:?}",
+            done.notes
+        );
         assert_eq!(done.progress.env_steps(), 1200, "exact, not double-counted");
         let lib = f
             .store
             .get_artefact(done.result.as_deref().unwrap_or_default())
             .unwrap_or_default()
             .unwrap_or_else(|| panic!("no library"));
-        let lib = BehaviorLibrary::load(&f.dir.path().join(&lib.path))
-            .unwrap_or_else(|e| panic!("{e}"));
+        let lib =
+            BehaviorLibrary::load(&f.dir.path().join(&lib.path)).unwrap_or_else(|e| panic!("{e}"));
         for b in &lib.manifest().behaviours {
             assert_eq!(b.env_steps, 600);
         }

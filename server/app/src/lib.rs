@@ -1,16 +1,28 @@
-//! `hrl-server`: the gRPC service that hosts MuJoCo Ant environments (and, later, the agent).
+//! `hrl-server`: the gRPC service that hosts MuJoCo Ant environments and trains the agent.
 //!
 //! - [`config`] — layered configuration (embedded default, file, `HRL__*` env vars, flags).
 //! - [`telemetry`] — logging.
 //! - [`env_pool`] — live environments, one worker thread each; physics never runs on tokio.
+//! - [`store`] — SQLite records (operations, artefacts) and artefact files with checksums.
+//! - [`operation`] — long-running operations as recorded.
+//! - [`jobs`] — the job manager: training on worker threads, checkpoints, resume on restart.
+//! - [`libraries`] — behaviour libraries: list, inspect, delete, evaluate.
 //! - [`grpc`] — services, proto <-> domain conversion, the error -> status mapping, [`serve`].
+//! - [`auth`], [`tls`], [`metrics`] — bearer tokens, TLS, the Prometheus endpoint.
 //! - [`ServerHandle`] — an in-process server on a background task, for tests and benchmarks.
 
+pub mod auth;
 pub mod config;
 pub mod env_pool;
 pub mod error;
 pub mod grpc;
+pub mod jobs;
+pub mod libraries;
+pub mod metrics;
+pub mod operation;
+pub mod store;
 pub mod telemetry;
+pub mod tls;
 
 use std::net::SocketAddr;
 
@@ -18,7 +30,7 @@ use tokio::net::TcpListener;
 
 pub use config::ServerConfig;
 pub use error::ServerError;
-pub use grpc::{ENVIRONMENT_SERVICE, serve};
+pub use grpc::{BEHAVIOUR_SERVICE, ENVIRONMENT_SERVICE, OPERATION_SERVICE, serve};
 
 /// Binds the configured listen address (`HOST:PORT`, port 0 for any free port).
 pub async fn bind(listen: &str) -> Result<TcpListener, ServerError> {

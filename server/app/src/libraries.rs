@@ -12,7 +12,9 @@ use hrl_agent::{BehaviorEvaluation, BehaviorLibrary};
 use tokio::sync::{Semaphore, oneshot};
 
 use crate::error::ServerError;
-use crate::store::{ArtefactKind, ArtefactRecord, ArtefactState, ArtefactStorage, LibraryMeta, Store};
+use crate::store::{
+    ArtefactKind, ArtefactRecord, ArtefactState, ArtefactStorage, LibraryMeta, Store,
+};
 
 /// Name of a library's manifest inside its directory (hrl-agent's format).
 pub const MANIFEST_FILE: &str = "manifest.json";
@@ -89,11 +91,10 @@ impl Libraries {
         let path = self.storage.local_path(&record.path)?.join(MANIFEST_FILE);
         let text = std::fs::read_to_string(&path)
             .map_err(|e| ServerError::io(format!("reading {}", path.display()), e))?;
-        let mut manifest: serde_json::Value = serde_json::from_str(&text).map_err(|e| {
-            ServerError::DataLoss {
+        let mut manifest: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| ServerError::DataLoss {
                 message: format!("library '{id}': {MANIFEST_FILE} is not valid JSON: {e}"),
-            }
-        })?;
+            })?;
         if !include_curves
             && let Some(bs) = manifest
                 .get_mut("behaviours")

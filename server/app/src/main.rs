@@ -30,8 +30,41 @@ struct Args {
     print_config: bool,
 }
 
+/// Environment variable candle's matrix products read on every call (see below).
+const RAYON_THREADS_ENV: &str = "RAYON_NUM_THREADS";
+
+/// Training runs one TD3 learner per job worker thread; candle would otherwise spread each
+/// learner's matmuls over every core, which was slower (hrl-agent's threading rules). Setting
+/// the variable in-process is `unsafe` in edition 2024, so when it is unset the server
+/// re-executes itself with it set: `exec` keeps the process id, so signals (and `kill -9`)
+/// still reach the server itself. An explicit value is respected.
+#[cfg(unix)]
+fn ensure_single_threaded_matmuls() -> Result<(), String> {
+    use std::os::unix::process::CommandExt as _;
+    if std::env::var_os(RAYON_THREADS_ENV).is_some() {
+        return Ok(());
+    }
+    let exe = std::env::current_exe().map_err(|e| format!("cannot find the executable: {e}"))?;
+    let err = std::process::Command::new(exe)
+        .args(std::env::args_os().skip(1))
+        .env(RAYON_THREADS_ENV, "1")
+        .exec();
+    Err(format!(
+        "cannot re-execute with {RAYON_THREADS_ENV}=1: {err}"
+    ))
+}
+
+#[cfg(not(unix))]
+fn ensure_single_threaded_matmuls() -> Result<(), String> {
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let args = Args::parse();
+    if let Err(e) = ensure_single_threaded_matmuls() {
+        eprintln!("hrl-server: {e}");
+        return ExitCode::FAILURE;
+    }
     let overrides = CliOverrides {
         listen: args.listen,
         data_dir: args.data_dir,

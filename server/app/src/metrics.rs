@@ -28,7 +28,7 @@ use std::convert::Infallible;
 use std::fmt::Write as _;
 use std::net::SocketAddr;
 use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
-use std::sync::{LazyLock, Mutex, PoisonError};
+use std::sync::{Arc, LazyLock, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
 use http_body_util::Full;
@@ -131,6 +131,32 @@ struct Registry {
 }
 
 static REGISTRY: LazyLock<Registry> = LazyLock::new(Registry::default);
+
+/// Counts jobs by state on demand (the job manager registers one; see [`set_jobs_source`]).
+type JobsSource = Arc<dyn Fn() -> Option<Vec<(String, u64)>> + Send + Sync>;
+
+static JOBS_SOURCE: Mutex<Option<JobsSource>> = Mutex::new(None);
+
+/// Registers a function that counts jobs by state; it runs (on the blocking pool) at every
+/// scrape and its counts replace those given to [`set_jobs`]. `None` from it keeps the last
+/// counts. The last registration wins (one per process in practice).
+pub fn set_jobs_source(source: impl Fn() -> Option<Vec<(String, u64)>> + Send + Sync + 'static) {
+    *JOBS_SOURCE.lock().unwrap_or_else(PoisonError::into_inner) = Some(Arc::new(source));
+}
+
+/// Runs the registered jobs source, if any, and stores its counts.
+async fn refresh_jobs() {
+    let source = JOBS_SOURCE
+        .lock()
+        .unwrap_or_else(PoisonError::into_inner)
+        .clone();
+    let Some(source) = source else { return };
+    if let Ok(Some(counts)) = tokio::task::spawn_blocking(move || source()).await {
+        for (state, n) in counts {
+            set_jobs(&state, n);
+        }
+    }
+}
 
 /// Counts `n` environment steps run for StepEnvironment calls.
 pub fn add_env_steps(n: u64) {
@@ -345,7 +371,12 @@ pub fn render() -> String {
 
     header(&mut out, "hrl_jobs", "gauge", "Jobs by state.");
     for (state, n) in r.jobs.lock().unwrap_or_else(PoisonError::into_inner).iter() {
-        let _ = writeln!(out, "hrl_jobs{{state=\"{}\"}} {}", escape(state), (*n).max(0));
+        let _ = writeln!(
+            out,
+            "hrl_jobs{{state=\"{}\"}} {}",
+            escape(state),
+            (*n).max(0)
+        );
     }
 
     header(&mut out, "hrl_environments", "gauge", "Live environments.");
@@ -375,10 +406,17 @@ pub fn render() -> String {
     );
     let rpc = r.rpc.lock().unwrap_or_else(PoisonError::into_inner);
     let mut keys: Vec<&(String, Code)> = rpc.keys().collect();
-    keys.sort_by(|a, b| a.0.cmp(&b.0).then_with(|| code_name(a.1).cmp(code_name(b.1))));
+    keys.sort_by(|a, b| {
+        a.0.cmp(&b.0)
+            .then_with(|| code_name(a.1).cmp(code_name(b.1)))
+    });
     for key in keys {
         let Some(h) = rpc.get(key) else { continue };
-        let labels = format!("method=\"{}\",code=\"{}\"", escape(&key.0), code_name(key.1));
+        let labels = format!(
+            "method=\"{}\",code=\"{}\"",
+            escape(&key.0),
+            code_name(key.1)
+        );
         let mut cumulative = 0;
         for (i, n) in h.buckets.iter().enumerate() {
             cumulative += n;
@@ -394,11 +432,20 @@ pub fn render() -> String {
             "hrl_rpc_duration_seconds_sum{{{labels}}} {}",
             float(h.sum)
         );
-        let _ = writeln!(out, "hrl_rpc_duration_seconds_count{{{labels}}} {}", h.count);
+        let _ = writeln!(
+            out,
+            "hrl_rpc_duration_seconds_count{{{labels}}} {}",
+            h.count
+        );
     }
     drop(rpc);
 
-    header(&mut out, "hrl_build_info", "gauge", "The running hrl-server version.");
+    header(
+        &mut out,
+        "hrl_build_info",
+        "gauge",
+        "The running hrl-server version.",
+    );
     let _ = writeln!(
         out,
         "hrl_build_info{{version=\"{}\"}} 1",
@@ -427,12 +474,9 @@ impl Drop for MetricsEndpoint {
     }
 }
 
-/// Binds `config.listen` (when set) and serves `GET /metrics` until `stop` turns true.
-/// Returns `None` when metrics are off.
-pub async fn start(
-    config: &MetricsConfig,
-    stop: watch::Receiver<bool>,
-) -> Result<Option<MetricsEndpoint>, ServerError> {
+/// Binds `config.listen` (when set) and logs the bound address; `None` when metrics are off.
+/// Bind first, so that a taken port fails start-up before anything else starts.
+pub async fn bind(config: &MetricsConfig) -> Result<Option<TcpListener>, ServerError> {
     let Some(listen) = config.listen.as_deref() else {
         return Ok(None);
     };
@@ -444,17 +488,29 @@ pub async fn start(
         .map_err(|e| ServerError::io("reading the metrics endpoint's address", e))?;
     // Tests and scripts find the port from this line (like the gRPC listen line).
     tracing::info!("hrl-server metrics listening on {addr}");
+    Ok(Some(listener))
+}
+
+/// Serves `GET /metrics` on `listener` until `stop` turns true (or the handle is dropped).
+pub fn spawn(listener: TcpListener, stop: watch::Receiver<bool>) -> MetricsEndpoint {
+    let addr = listener
+        .local_addr()
+        .unwrap_or_else(|_| SocketAddr::from(([0, 0, 0, 0], 0)));
     let task = tokio::spawn(run(listener, stop));
-    Ok(Some(MetricsEndpoint { addr, task }))
+    MetricsEndpoint { addr, task }
 }
 
 async fn run(listener: TcpListener, mut stop: watch::Receiver<bool>) {
+    let stopped = async move {
+        let _ = stop.wait_for(|s| *s).await;
+    };
+    tokio::pin!(stopped);
     let mut connections = tokio::task::JoinSet::new();
     let mut tick = tokio::time::interval(Duration::from_secs(1));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     loop {
         tokio::select! {
-            _ = stop.wait_for(|s| *s) => break,
+            () = &mut stopped => break,
             _ = tick.tick() => {
                 let (rpc, training) = env_steps();
                 REGISTRY
@@ -481,7 +537,12 @@ async fn run(listener: TcpListener, mut stop: watch::Receiver<bool>) {
 
 async fn serve_connection(stream: tokio::net::TcpStream) {
     let io = hyper_util::rt::TokioIo::new(stream);
-    let service = hyper::service::service_fn(|req| async move { Ok::<_, Infallible>(respond(&req)) });
+    let service = hyper::service::service_fn(|req| async move {
+        if req.uri().path() == "/metrics" {
+            refresh_jobs().await;
+        }
+        Ok::<_, Infallible>(respond(&req))
+    });
     let result = hyper::server::conn::http1::Builder::new()
         .timer(hyper_util::rt::TokioTimer::new())
         .header_read_timeout(Duration::from_secs(10))
@@ -508,8 +569,10 @@ fn respond<B>(req: &http::Request<B>) -> http::Response<Full<Bytes>> {
             http::StatusCode::METHOD_NOT_ALLOWED,
             "only GET and HEAD\n".to_owned(),
         );
-        resp.headers_mut()
-            .insert(http::header::ALLOW, http::HeaderValue::from_static("GET, HEAD"));
+        resp.headers_mut().insert(
+            http::header::ALLOW,
+            http::HeaderValue::from_static("GET, HEAD"),
+        );
         return resp;
     }
     match req.uri().path() {
@@ -577,9 +640,18 @@ mod tests {
         job_transition(Some("test_state_a"), Some("test_state_b"));
         set_jobs("test_state_c", 4);
         let text = render();
-        assert!(text.contains("hrl_jobs{state=\"test_state_a\"} 1"), "{text}");
-        assert!(text.contains("hrl_jobs{state=\"test_state_b\"} 1"), "{text}");
-        assert!(text.contains("hrl_jobs{state=\"test_state_c\"} 4"), "{text}");
+        assert!(
+            text.contains("hrl_jobs{state=\"test_state_a\"} 1"),
+            "{text}"
+        );
+        assert!(
+            text.contains("hrl_jobs{state=\"test_state_b\"} 1"),
+            "{text}"
+        );
+        assert!(
+            text.contains("hrl_jobs{state=\"test_state_c\"} 4"),
+            "{text}"
+        );
         assert!(text.contains("# TYPE hrl_td3_updates_total counter"));
     }
 
@@ -607,7 +679,9 @@ mod tests {
         };
         assert_eq!(get("/metrics"), Some(http::StatusCode::OK));
         assert_eq!(get("/nope"), Some(http::StatusCode::NOT_FOUND));
-        let post = http::Request::post("/metrics").body(()).map(|r| respond(&r).status());
+        let post = http::Request::post("/metrics")
+            .body(())
+            .map(|r| respond(&r).status());
         assert_eq!(post.ok(), Some(http::StatusCode::METHOD_NOT_ALLOWED));
     }
 }

@@ -106,13 +106,20 @@ mod tests {
             cert_file: Some("c.pem".into()),
             key_file: None,
         };
-        let e = half.validate().err().map(|e| e.to_string()).unwrap_or_default();
+        let e = half
+            .validate()
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
         assert!(e.contains("tls.key_file"), "{e}");
         let missing = TlsConfig {
             cert_file: Some("/nonexistent/c.pem".into()),
             key_file: Some("/nonexistent/k.pem".into()),
         };
-        let e = server_tls(&missing).err().map(|e| e.to_string()).unwrap_or_default();
+        let e = server_tls(&missing)
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
         assert!(e.contains("tls.cert_file /nonexistent/c.pem"), "{e}");
     }
 

@@ -10,9 +10,15 @@
 //! Needs `cargo build --bins` and `scripts/setup-test-venv.sh` first (`make test` runs both);
 //! without them the tests fail with a message saying so, they never skip.
 
+mod access;
 mod bad_input;
+mod behaviours;
 mod cli;
 mod client;
+mod deadlines;
 mod grpcurl;
+mod hostile;
+mod load;
+mod metrics;
 mod python;
 mod shutdown;

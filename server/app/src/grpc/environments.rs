@@ -8,8 +8,8 @@ use tonic::{Request, Response, Status};
 
 use crate::config::Limits;
 use crate::env_pool::{EnvPool, StepOptions};
-use crate::grpc::convert;
 use crate::grpc::status::to_status;
+use crate::grpc::{convert, middleware};
 
 /// The EnvironmentService implementation over an [`EnvPool`].
 #[derive(Debug, Clone)]
@@ -60,6 +60,9 @@ impl EnvironmentService for Environments {
         &self,
         request: Request<pb::StepEnvironmentRequest>,
     ) -> Result<Response<pb::StepEnvironmentResponse>, Status> {
+        // The worker stops between actions at the client's deadline (or when this call is
+        // dropped), so an abandoned huge batch does not keep the environment busy.
+        let deadline = middleware::deadline(&request);
         let req = request.into_inner();
         let id = convert::env_id(&req.id).map_err(to_status)?;
         // Whole batch validated before any step runs.
@@ -73,7 +76,7 @@ impl EnvironmentService for Environments {
             .map_err(to_status)?;
         let batch = self
             .pool
-            .step(id, actions, options)
+            .step_until(id, actions, options, deadline)
             .await
             .map_err(to_status)?;
         Ok(Response::new(convert::step_response(batch)))

@@ -1,14 +1,19 @@
 //! The gRPC surface: services, conversion, status mapping, and the serve loop.
 
+pub mod behaviours;
 pub mod convert;
 pub mod environments;
+pub mod middleware;
+pub mod operations;
 pub mod status;
 
 use std::future::Future;
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
+use hrl_proto::v1::behaviour_service_server::BehaviourServiceServer;
 use hrl_proto::v1::environment_service_server::EnvironmentServiceServer;
+use hrl_proto::v1::operation_service_server::OperationServiceServer;
 use tokio::net::TcpListener;
 use tonic::server::NamedService as _;
 use tonic::transport::Server;
@@ -18,18 +23,80 @@ use tonic_health::ServingStatus;
 use crate::config::ServerConfig;
 use crate::env_pool::{EnvPool, self_check};
 use crate::error::ServerError;
+use crate::jobs::JobManager;
+use crate::libraries::Libraries;
+use crate::store::{ArtefactStorage, DATABASE_FILE, LocalDirStorage, Store, verify_artefacts};
+use behaviours::Behaviours;
 use environments::Environments;
+use operations::Operations;
 
 /// Full gRPC name of the environment service, as grpc.health.v1 reports it.
 pub const ENVIRONMENT_SERVICE: &str = <EnvironmentServiceServer<Environments>>::NAME;
+/// Full gRPC name of the behaviour-library service.
+pub const BEHAVIOUR_SERVICE: &str = <BehaviourServiceServer<Behaviours>>::NAME;
+/// Full gRPC name of the long-running operation service.
+pub const OPERATION_SERVICE: &str = <OperationServiceServer<Operations>>::NAME;
+
+/// Every name grpc.health.v1 reports on ("" is the whole server).
+const HEALTH_NAMES: [&str; 4] = [
+    "",
+    ENVIRONMENT_SERVICE,
+    BEHAVIOUR_SERVICE,
+    OPERATION_SERVICE,
+];
+
+/// Runs blocking work (SQLite, file hashing) on tokio's blocking pool, off the RPC workers.
+pub async fn blocking<T, F>(f: F) -> Result<T, ServerError>
+where
+    F: FnOnce() -> Result<T, ServerError> + Send + 'static,
+    T: Send + 'static,
+{
+    tokio::task::spawn_blocking(f).await.map_err(|e| {
+        ServerError::io(
+            "a blocking task failed",
+            std::io::Error::other(e.to_string()),
+        )
+    })?
+}
+
+/// The durable parts of a server: the store, artefact storage (verified), the job manager
+/// (interrupted operations resumed) and the libraries.
+struct Durable {
+    jobs: Arc<JobManager>,
+    libraries: Arc<Libraries>,
+}
+
+/// Opens `<data_dir>/hrl.sqlite`, verifies every artefact (quarantining bad ones) and starts
+/// the job workers, which resume interrupted operations. Blocking.
+fn open_durable(config: &ServerConfig) -> Result<Durable, ServerError> {
+    let data_dir = &config.server.data_dir;
+    let store = Arc::new(Store::open(&data_dir.join(DATABASE_FILE))?);
+    let storage: Arc<dyn ArtefactStorage> = Arc::new(LocalDirStorage::new(data_dir)?);
+    verify_artefacts(&store, storage.as_ref())?;
+    let jobs = Arc::new(JobManager::start(
+        &config.jobs,
+        Arc::clone(&store),
+        Arc::clone(&storage),
+        data_dir,
+    )?);
+    let libraries = Arc::new(Libraries::new(
+        store,
+        storage,
+        config.jobs.max_evaluations,
+        config.limits.max_evaluation_steps,
+    ));
+    Ok(Durable { jobs, libraries })
+}
 
 /// Serves every service on `listener` until `shutdown` resolves (or the start-up self check
 /// fails), then lets in-flight calls finish for up to `server.shutdown_grace_secs` and stops
 /// every environment worker.
 ///
-/// Health reports NOT_SERVING for "" and `hrl.v1.EnvironmentService` until the self check
-/// (build and step one Ant) has passed, SERVING after, and NOT_SERVING again once shutdown
-/// begins.
+/// Before serving, the store is opened and migrated, artefacts are verified and the job
+/// workers start (resuming interrupted operations). Health reports NOT_SERVING for "" and
+/// every hrl.v1 service until the self check (build and step one Ant) has passed, SERVING
+/// after, and NOT_SERVING again once shutdown begins. On the way out the job workers stop
+/// after their current chunk, checkpointing it.
 pub async fn serve<F>(
     config: ServerConfig,
     listener: TcpListener,
@@ -43,9 +110,42 @@ where
         .await
         .map_err(|e| ServerError::io(format!("creating data dir {}", data_dir.display()), e))?;
 
+    // Everything that can fail on bad settings is checked before the job workers start.
+    let token = crate::auth::resolve(&config.auth)?;
+    let tls = crate::tls::server_tls(&config.tls)?;
+    let metrics_listener = crate::metrics::bind(&config.metrics).await?;
+    let server_builder = crate::tls::apply(Server::builder(), tls)?;
+    let durable = {
+        let config = config.clone();
+        blocking(move || open_durable(&config)).await?
+    };
+    {
+        // `hrl_jobs{state}` counts the operations the manager knows, at every scrape.
+        let jobs = Arc::downgrade(&durable.jobs);
+        crate::metrics::set_jobs_source(move || {
+            let ops = jobs.upgrade()?.list().ok()?;
+            use crate::operation::OpState;
+            let mut counts: std::collections::BTreeMap<String, u64> = [
+                OpState::Queued,
+                OpState::Running,
+                OpState::Succeeded,
+                OpState::Failed,
+                OpState::Cancelled,
+            ]
+            .iter()
+            .map(|s| (s.as_str().to_ascii_lowercase(), 0))
+            .collect();
+            for op in ops {
+                *counts
+                    .entry(op.state.as_str().to_ascii_lowercase())
+                    .or_default() += 1;
+            }
+            Some(counts.into_iter().collect())
+        });
+    }
     let pool = Arc::new(EnvPool::new(config.limits.max_environments));
     let (reporter, health) = tonic_health::server::health_reporter();
-    for name in ["", ENVIRONMENT_SERVICE] {
+    for name in HEALTH_NAMES {
         reporter
             .set_service_status(name, ServingStatus::NotServing)
             .await;
@@ -68,16 +168,29 @@ where
     ))
     .max_decoding_message_size(max)
     .max_encoding_message_size(max);
+    // `stopping` flips once: on the shutdown signal or when the self check fails.
+    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+    let behaviour_service = BehaviourServiceServer::new(Behaviours::new(
+        Arc::clone(&durable.jobs),
+        Arc::clone(&durable.libraries),
+    ))
+    .max_decoding_message_size(max)
+    .max_encoding_message_size(max);
+    let operation_service =
+        OperationServiceServer::new(Operations::new(Arc::clone(&durable.jobs), stop_rx.clone()))
+            .max_decoding_message_size(max)
+            .max_encoding_message_size(max);
 
-    let router = Server::builder()
+    let _metrics = metrics_listener.map(|l| crate::metrics::spawn(l, stop_rx.clone()));
+    let router = server_builder
         .trace_fn(|req| tracing::info_span!("rpc", method = %req.uri().path()))
+        .layer(middleware::RpcLayer::new(token, max))
         .add_service(health)
         .add_service(reflection_v1)
         .add_service(reflection_v1alpha)
-        .add_service(environments);
-
-    // `stopping` flips once: on the shutdown signal or when the self check fails.
-    let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
+        .add_service(environments)
+        .add_service(behaviour_service)
+        .add_service(operation_service);
     let failure: Arc<Mutex<Option<ServerError>>> = Arc::new(Mutex::new(None));
     let ready = {
         let (reporter, failure, stop_tx) =
@@ -88,7 +201,7 @@ where
                 .unwrap_or_else(|e| Err(ServerError::Startup(format!("self check panicked: {e}"))));
             match result {
                 Ok(()) => {
-                    for name in ["", ENVIRONMENT_SERVICE] {
+                    for name in HEALTH_NAMES {
                         reporter
                             .set_service_status(name, ServingStatus::Serving)
                             .await;
@@ -110,7 +223,7 @@ where
                 () = shutdown => {}
                 _ = stop_rx.wait_for(|s| *s) => {}
             }
-            for name in ["", ENVIRONMENT_SERVICE] {
+            for name in HEALTH_NAMES {
                 reporter
                     .set_service_status(name, ServingStatus::NotServing)
                     .await;
@@ -142,6 +255,10 @@ where
     let stop_pool = Arc::clone(&pool);
     if let Err(e) = tokio::task::spawn_blocking(move || stop_pool.shutdown()).await {
         tracing::error!(error = %e, "stopping environment workers panicked");
+    }
+    let jobs = Arc::clone(&durable.jobs);
+    if let Err(e) = tokio::task::spawn_blocking(move || jobs.shutdown()).await {
+        tracing::error!(error = %e, "stopping job workers panicked");
     }
     if let Some(e) = failure
         .lock()

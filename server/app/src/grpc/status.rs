@@ -43,6 +43,8 @@ pub fn code(err: &ServerError) -> Code {
         ServerError::FailedPrecondition { .. } => Code::FailedPrecondition,
         ServerError::DataLoss { .. } => Code::DataLoss,
         ServerError::LimitExceeded { .. } => Code::ResourceExhausted,
+        ServerError::DeadlineExceeded { .. } => Code::DeadlineExceeded,
+        ServerError::CallCancelled { .. } => Code::Cancelled,
         // UNAVAILABLE tells clients to retry elsewhere or later, which is right while stopping.
         ServerError::ShuttingDown => Code::Unavailable,
         ServerError::WorkerStopped { .. }

@@ -347,7 +347,10 @@ impl ArtefactStorage for LocalDirStorage {
         fs::create_dir_all(parent).map_err(io(format!("creating {}", parent.display())))?;
         if fs::symlink_metadata(&target).is_ok() {
             // Only a job re-saving after a crash gets here (its first save had no record).
-            tracing::warn!(artefact = key, "replacing an unrecorded artefact of the same key");
+            tracing::warn!(
+                artefact = key,
+                "replacing an unrecorded artefact of the same key"
+            );
             self.remove_via_staging(&target, &flat(key))?;
         }
         fs::rename(staged, &target).map_err(io(format!(
@@ -527,7 +530,10 @@ mod tests {
         assert_eq!(s.list("results")?, ["results/r1.json"]);
         let q = s.quarantine("results/r1.json", "test")?;
         let q = q.unwrap_or_default();
-        assert!(q.starts_with("quarantine/") && q.ends_with("results_r1.json"), "{q}");
+        assert!(
+            q.starts_with("quarantine/") && q.ends_with("results_r1.json"),
+            "{q}"
+        );
         assert!(dir.path().join(&q).is_file());
         assert!(s.digest("results/r1.json")?.is_none());
         assert!(s.quarantine("results/r1.json", "again")?.is_none());

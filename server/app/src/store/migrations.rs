@@ -85,7 +85,9 @@ pub fn migrate_to(
         tx.execute_batch(MIGRATIONS[v as usize])
             .and_then(|()| tx.pragma_update(None, "user_version", v + 1))
             .and_then(|()| tx.commit())
-            .map_err(|e| ServerError::db(format!("migrating the schema to version {}", v + 1), e))?;
+            .map_err(|e| {
+                ServerError::db(format!("migrating the schema to version {}", v + 1), e)
+            })?;
     }
     Ok((from, version(conn)?))
 }
@@ -147,7 +149,8 @@ mod tests {
             .map_err(|e| ServerError::db("pragma", e))?;
         let err = migrate(&mut conn, &path).err().map(|e| e.to_string());
         assert!(
-            err.as_deref().is_some_and(|m| m.contains("newer hrl-server")),
+            err.as_deref()
+                .is_some_and(|m| m.contains("newer hrl-server")),
             "{err:?}"
         );
         Ok(())

@@ -639,7 +639,10 @@ mod tests {
     fn put_library(storage: &LocalDirStorage, id: &str) -> Result<Digest, ServerError> {
         let key = library_key(id);
         let staged = storage.staging_dir(&key)?;
-        for (name, bytes) in [("manifest.json", &b"{}"[..]), ("library.safetensors", b"abcd")] {
+        for (name, bytes) in [
+            ("manifest.json", &b"{}"[..]),
+            ("library.safetensors", b"abcd"),
+        ] {
             std::fs::write(staged.join(name), bytes)
                 .map_err(|e| ServerError::io("writing a test file", e))?;
         }
@@ -671,7 +674,9 @@ mod tests {
         assert_eq!(report.unrecorded, ["libraries/lib-stray"]);
         assert!(!leftover.exists(), "staging area emptied");
 
-        let bad = store.get_artefact("lib-bad")?.map(|a| (a.state, a.state_reason));
+        let bad = store
+            .get_artefact("lib-bad")?
+            .map(|a| (a.state, a.state_reason));
         let (state, reason) = bad.unwrap_or((ArtefactState::Ok, String::new()));
         assert_eq!(state, ArtefactState::Quarantined);
         assert!(
@@ -692,7 +697,13 @@ mod tests {
         assert_eq!(q.len(), 4, "two directories and their notes: {q:?}");
         // A second pass finds nothing new.
         let again = verify_artefacts(&store, &storage)?;
-        assert_eq!(again, VerifyReport { ok: 1, ..VerifyReport::default() });
+        assert_eq!(
+            again,
+            VerifyReport {
+                ok: 1,
+                ..VerifyReport::default()
+            }
+        );
         Ok(())
     }
 
@@ -705,7 +716,10 @@ mod tests {
         o.result = Some("lib-1".into());
         let d = Digest::from_files(vec![]);
         store.put_operation_with_artefact(&o, &library_artefact("lib-1", d))?;
-        assert_eq!(store.get_operation(&o.id)?.map(|o| o.state), Some(OpState::Succeeded));
+        assert_eq!(
+            store.get_operation(&o.id)?.map(|o| o.state),
+            Some(OpState::Succeeded)
+        );
         assert_eq!(store.list_artefacts(Some(ArtefactKind::Library))?.len(), 1);
         assert!(store.delete_artefact("lib-1")?);
         assert!(!store.delete_artefact("lib-1")?);

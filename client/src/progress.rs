@@ -1,0 +1,130 @@
+//! The progress bars of `--watch` (on stderr, so `--json` output stays clean): environment
+//! steps of all behaviours against their total with the server's rates and ETA, and one bar
+//! per behaviour with its latest episode returns and losses.
+
+use hrl_client::proto;
+use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+/// Formats an ETA in seconds as `H:MM:SS` (`?` while unknown).
+pub fn fmt_eta(secs: Option<f64>) -> String {
+    match secs {
+        Some(s) if s.is_finite() && s >= 0.0 => {
+            let s = s.round() as u64;
+            format!("{}:{:02}:{:02}", s / 3600, s / 60 % 60, s % 60)
+        }
+        _ => "?".to_owned(),
+    }
+}
+
+fn short(v: Option<f64>) -> String {
+    v.map_or_else(|| "-".to_owned(), |v| format!("{v:.2}"))
+}
+
+/// The summary line: rates and ETA over all behaviours.
+pub fn summary(p: &proto::TrainingProgress) -> String {
+    format!(
+        "{:.0} steps/s {:.0} upd/s ETA {}",
+        p.env_steps_per_sec,
+        p.updates_per_sec,
+        fmt_eta(p.eta_seconds)
+    )
+}
+
+/// One behaviour's line: mean return of the last 10 episodes (else the last one), critic and
+/// actor losses, its own rate.
+pub fn behaviour_line(b: &proto::BehaviourProgress) -> String {
+    format!(
+        "R={} Lq={} Lpi={} {:.0} steps/s",
+        short(b.mean_return_10.or(b.last_episode_return)),
+        short(b.critic_loss),
+        short(b.actor_loss),
+        b.env_steps_per_sec
+    )
+}
+
+/// indicatif bars fed with operation snapshots: one for the whole operation, one per
+/// behaviour. Drawn on stderr, and only when it is a terminal.
+pub struct OperationBar {
+    multi: MultiProgress,
+    total: Option<ProgressBar>,
+    behaviours: Vec<ProgressBar>,
+}
+
+fn style(template: &str) -> ProgressStyle {
+    ProgressStyle::with_template(template)
+        .unwrap_or_else(|_| ProgressStyle::default_bar())
+        .progress_chars("=> ")
+}
+
+impl OperationBar {
+    /// No bars until the first snapshot says how many behaviours and steps there are.
+    pub fn new() -> Self {
+        Self {
+            multi: MultiProgress::with_draw_target(ProgressDrawTarget::stderr()),
+            total: None,
+            behaviours: Vec::new(),
+        }
+    }
+
+    /// Shows a snapshot.
+    pub fn update(&mut self, op: &proto::Operation) {
+        let Some(p) = &op.progress else { return };
+        let total = self.total.get_or_insert_with(|| {
+            let bar = self.multi.add(ProgressBar::new(p.total_steps));
+            bar.set_style(style("{prefix:<9} [{bar:30}] {pos}/{len} steps {wide_msg}"));
+            bar
+        });
+        total.set_prefix(hrl_client::operation_state_name(op));
+        total.set_length(p.total_steps);
+        total.set_position(p.env_steps);
+        total.set_message(summary(p));
+        while self.behaviours.len() < p.behaviours.len() {
+            let bar = self.multi.add(ProgressBar::new(0));
+            bar.set_style(style("  {prefix:<7} [{bar:30}] {pos}/{len} {wide_msg}"));
+            self.behaviours.push(bar);
+        }
+        for (bar, b) in self.behaviours.iter().zip(&p.behaviours) {
+            bar.set_prefix(b.name.clone());
+            bar.set_length(b.total_steps);
+            bar.set_position(b.env_steps);
+            bar.set_message(behaviour_line(b));
+        }
+    }
+
+    /// Leaves the final state on screen.
+    pub fn finish(&mut self, op: &proto::Operation) {
+        self.update(op);
+        for bar in self.total.iter().chain(&self.behaviours) {
+            bar.abandon();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn eta_and_summary() {
+        assert_eq!(fmt_eta(Some(3725.4)), "1:02:05");
+        assert_eq!(fmt_eta(None), "?");
+        assert_eq!(fmt_eta(Some(f64::NAN)), "?");
+        let p = proto::TrainingProgress {
+            env_steps_per_sec: 1234.4,
+            updates_per_sec: 99.6,
+            eta_seconds: Some(61.0),
+            behaviours: vec![proto::BehaviourProgress {
+                name: "+x".into(),
+                mean_return_10: Some(0.812),
+                critic_loss: Some(0.0123),
+                ..proto::BehaviourProgress::default()
+            }],
+            ..proto::TrainingProgress::default()
+        };
+        assert_eq!(summary(&p), "1234 steps/s 100 upd/s ETA 0:01:01");
+        assert_eq!(
+            behaviour_line(&p.behaviours[0]),
+            "R=0.81 Lq=0.01 Lpi=- 0 steps/s"
+        );
+    }
+}

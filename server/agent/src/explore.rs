@@ -1,0 +1,406 @@
+//! Reward-free exploration that learns the graph (paper §2.4: "selecting the closest unexplored
+//! node outside of our connected component").
+//!
+//! The explored component is the set of nodes reachable from the agent's nearest node over
+//! feasible edges. Its frontier is every node outside it that shares an *unknown* edge with a
+//! node inside it. The target is the frontier node that is closest *by path*: the length of the
+//! shortest feasible path to its neighbour inside the component plus the one hop across the
+//! unknown edge (the paper cites online graph exploration, where "we must account for the cost
+//! of traversing to the node we want to explore"; with Euclidean distance the agent would walk
+//! back and forth through a maze for targets behind a wall). Ties go to the target nearer to
+//! the agent in a straight line, then to the lower node (row, then column).
+//!
+//! The path is followed node by node with the mid level ([`crate::Navigator`]): subgoal = the
+//! next node's position, reached within T, at most M steps each (the graph's
+//! [`crate::GraphConfig`]). Every step re-associates the agent with its nearest node: a new node
+//! is marked visited and a move to a neighbouring node marks that edge feasible (also when it
+//! happens incidentally, off the planned path). A subgoal not reached within M steps marks the
+//! edge it was attempted along blocked. After a leg ends (target reached, edge blocked, or the
+//! agent left the path) the next target is chosen from where the agent is. Exploration ends when
+//! the frontier is empty or the step budget is spent. The environment is only ever stepped:
+//! never reset, never teleported.
+
+use serde::{Deserialize, Serialize};
+
+use crate::dynamics::DynamicsSet;
+use crate::environment::{BehaviourPolicies, Environment};
+use crate::error::{AgentError, Result};
+use crate::graph::{GraphChange, GraphCounts, GridGraph, NodeId};
+use crate::navigation::NavigationConfig;
+use crate::planner::{GraphStep, WalkEvent, Walker, shortest_paths};
+
+/// Exploration settings; M and T come from the graph's [`crate::GraphConfig`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ExploreConfig {
+    /// Environment steps the exploration may take (ours: 200 000; the paper explores until no
+    /// frontier is left: about 21 000 steps in the cross maze, 96 000 in the complex maze).
+    pub budget: u64,
+    /// The mid level. Its `threshold` and `stop_at_goal` are replaced by the graph's T and
+    /// `true`; `record` defaults to false here (a long exploration need not keep every step).
+    pub navigation: NavigationConfig,
+}
+
+impl Default for ExploreConfig {
+    fn default() -> Self {
+        Self {
+            budget: 200_000,
+            navigation: NavigationConfig {
+                record: false,
+                ..NavigationConfig::default()
+            },
+        }
+    }
+}
+
+impl ExploreConfig {
+    /// Checks every field; the error names the field at fault.
+    pub fn validate(&self) -> Result<()> {
+        if self.budget == 0 {
+            return Err(AgentError::InvalidConfig {
+                field: "budget",
+                reason: "must be at least 1 step".into(),
+            });
+        }
+        self.navigation.validate()
+    }
+}
+
+/// Where an exploration stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ExploreStatus {
+    /// Following a path to a frontier node.
+    Running,
+    /// No frontier left: every node reachable from the agent's component is visited and every
+    /// edge out of the component is known.
+    Explored,
+    /// The step budget is spent.
+    BudgetExhausted,
+}
+
+/// The next exploration target and how to get there.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FrontierTarget {
+    /// The frontier node to explore.
+    pub target: NodeId,
+    /// Its neighbour inside the explored component, where the unknown edge starts.
+    pub via: NodeId,
+    /// Path length to `via` over feasible edges plus the hop to `target`.
+    pub cost: f64,
+    /// The plan: the start node, ..., `via`, `target`.
+    pub path: Vec<NodeId>,
+    /// Number of frontier nodes there were to choose from.
+    pub frontier: usize,
+}
+
+/// The closest frontier node from `from` (the agent's nearest node; `position` is the agent's
+/// x-y, for ties), by the rule in the module docs; `None` when the frontier is empty.
+pub fn closest_frontier(
+    graph: &GridGraph,
+    from: NodeId,
+    position: [f64; 2],
+) -> Result<Option<FrontierTarget>> {
+    let sp = shortest_paths(graph, from)?;
+    let mut frontier = vec![false; graph.counts().nodes];
+    let mut count = 0;
+    // (cost, straight-line distance, target index, via)
+    let mut best: Option<(f64, f64, usize, NodeId)> = None;
+    for a in graph.nodes() {
+        let Some(da) = sp.distance(a) else { continue };
+        for b in graph.neighbours(a) {
+            if graph.edge_state(a, b) != Some(crate::graph::EdgeState::Unknown)
+                || sp.distance(b).is_some()
+            {
+                continue;
+            }
+            let bi = graph.index(b);
+            if !frontier[bi] {
+                frontier[bi] = true;
+                count += 1;
+            }
+            let pb = graph.position(b);
+            let key = (
+                da + graph.edge_length(a, b),
+                (pb[0] - position[0]).hypot(pb[1] - position[1]),
+                bi,
+                a,
+            );
+            let better = match &best {
+                None => true,
+                Some(k) => key
+                    .0
+                    .total_cmp(&k.0)
+                    .then(key.1.total_cmp(&k.1))
+                    .then(key.2.cmp(&k.2))
+                    .then((key.3.iy, key.3.ix).cmp(&(k.3.iy, k.3.ix)))
+                    .is_lt(),
+            };
+            if better {
+                best = Some(key);
+            }
+        }
+    }
+    Ok(best.and_then(|(cost, _, bi, via)| {
+        let target = graph.node_at(bi);
+        let mut path = sp.path_to(via)?;
+        path.push(target);
+        Some(FrontierTarget {
+            target,
+            via,
+            cost,
+            path,
+            frontier: count,
+        })
+    }))
+}
+
+/// Counters of an exploration, cheap to copy for streaming.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExploreProgress {
+    /// Where it stands.
+    pub status: ExploreStatus,
+    /// Environment steps taken.
+    pub env_steps: u64,
+    /// Falls (each recovered in place by the environment).
+    pub falls: u64,
+    /// Nodes visited, edges feasible and blocked, and the grid's sizes.
+    pub graph: GraphCounts,
+    /// Frontier nodes when the current target was chosen (0 once explored).
+    pub frontier: usize,
+    /// Targets chosen so far.
+    pub targets_chosen: u64,
+    /// Targets reached within T.
+    pub targets_reached: u64,
+    /// Subgoals not reached within M steps (each blocked an edge).
+    pub failed_attempts: u64,
+    /// Legs abandoned because the agent left the path.
+    pub deviations: u64,
+    /// The agent's position (x, y).
+    pub position: [f64; 2],
+    /// The agent's nearest node.
+    pub node: NodeId,
+    /// The frontier node being explored.
+    pub target: Option<NodeId>,
+    /// The node being approached.
+    pub subgoal: Option<NodeId>,
+}
+
+/// An exploration in progress; [`step`](Self::step) takes the environment, policies and
+/// dynamics, so the explorer can live on a worker thread and stream each step.
+#[derive(Debug, Clone)]
+pub struct Explorer {
+    budget: u64,
+    graph: GridGraph,
+    walker: Walker,
+    status: ExploreStatus,
+    frontier: usize,
+    targets_chosen: u64,
+    targets_reached: u64,
+    failed_attempts: u64,
+    deviations: u64,
+}
+
+impl Explorer {
+    /// Starts exploring `graph` (fresh or partly learnt) from the agent's position in `env`:
+    /// marks its nearest node visited and chooses the first target. With nothing to explore the
+    /// explorer starts [`ExploreStatus::Explored`].
+    pub fn new<E: Environment + ?Sized>(
+        env: &E,
+        mut graph: GridGraph,
+        cfg: &ExploreConfig,
+    ) -> Result<Self> {
+        cfg.validate()?;
+        let mut changes = Vec::new();
+        let walker = Walker::new(env, &mut graph, &cfg.navigation, &mut changes)?;
+        let mut e = Self {
+            budget: cfg.budget,
+            graph,
+            walker,
+            status: ExploreStatus::Running,
+            frontier: 0,
+            targets_chosen: 0,
+            targets_reached: 0,
+            failed_attempts: 0,
+            deviations: 0,
+        };
+        e.plan(env)?;
+        Ok(e)
+    }
+
+    /// Chooses the next target and starts the leg there, or ends the exploration.
+    fn plan<E: Environment + ?Sized>(&mut self, env: &E) -> Result<()> {
+        // Each pass either starts a leg or resolves one frontier node without a step, so the
+        // loop ends within one pass per node.
+        for _ in 0..=self.graph.counts().nodes {
+            if self.walker.steps() >= self.budget {
+                self.status = ExploreStatus::BudgetExhausted;
+                return Ok(());
+            }
+            let node = self.walker.node();
+            let Some(t) = closest_frontier(&self.graph, node, self.walker.position())? else {
+                self.frontier = 0;
+                self.status = ExploreStatus::Explored;
+                tracing::debug!(
+                    steps = self.walker.steps(),
+                    visited = self.graph.counts().visited,
+                    "exploration complete: no frontier left"
+                );
+                return Ok(());
+            };
+            self.frontier = t.frontier;
+            self.targets_chosen += 1;
+            tracing::trace!(from = %node, target = %t.target, cost = t.cost, "exploration target");
+            let (via, target) = (t.via, t.target);
+            if !self.walker.begin(env, &self.graph, t.path)? {
+                return Ok(());
+            }
+            // Already within T of the target although its neighbour `via` is the nearest node:
+            // the agent stands on the boundary between the two. With T <= spacing / 2 only a
+            // tie does this; count the target as reached from `via`, so it leaves the frontier.
+            self.targets_reached += 1;
+            let mut changes = Vec::new();
+            self.graph.record_move(via, target, &mut changes)?;
+        }
+        Err(AgentError::InvalidState(
+            "exploration chose targets that were already reached without moving".into(),
+        ))
+    }
+
+    /// Where the exploration stands.
+    pub fn status(&self) -> ExploreStatus {
+        self.status
+    }
+
+    /// Whether no more steps will be taken.
+    pub fn is_done(&self) -> bool {
+        self.status != ExploreStatus::Running
+    }
+
+    /// Steps taken so far.
+    pub fn steps(&self) -> u64 {
+        self.walker.steps()
+    }
+
+    /// The graph learnt so far.
+    pub fn graph(&self) -> &GridGraph {
+        &self.graph
+    }
+
+    /// The counters.
+    pub fn progress(&self) -> ExploreProgress {
+        ExploreProgress {
+            status: self.status,
+            env_steps: self.walker.steps(),
+            falls: self.walker.falls(),
+            graph: self.graph.counts(),
+            frontier: self.frontier,
+            targets_chosen: self.targets_chosen,
+            targets_reached: self.targets_reached,
+            failed_attempts: self.failed_attempts,
+            deviations: self.deviations,
+            position: self.walker.position(),
+            node: self.walker.node(),
+            target: self.walker.target(),
+            subgoal: self.walker.subgoal(),
+        }
+    }
+
+    /// One control step towards the current subgoal, the graph update, and the next target
+    /// when the leg ended. Errors once the exploration is over.
+    pub fn step<E, P>(
+        &mut self,
+        env: &mut E,
+        policies: &P,
+        dynamics: &DynamicsSet,
+    ) -> Result<GraphStep>
+    where
+        E: Environment + ?Sized,
+        P: BehaviourPolicies + ?Sized,
+    {
+        if self.is_done() {
+            return Err(AgentError::InvalidState(format!(
+                "exploration is over ({:?} after {} steps)",
+                self.status,
+                self.steps()
+            )));
+        }
+        let mut changes: Vec<GraphChange> = Vec::new();
+        let (record, event) =
+            self.walker
+                .step(env, policies, dynamics, &mut self.graph, &mut changes)?;
+        match event {
+            WalkEvent::Moving => {
+                if self.walker.steps() >= self.budget {
+                    self.status = ExploreStatus::BudgetExhausted;
+                }
+            }
+            WalkEvent::Arrived => {
+                self.targets_reached += 1;
+                self.plan(env)?;
+            }
+            // An exploration path always has an edge before its subgoal, so `Failed` (no edge
+            // to blame) cannot happen; it is counted with the failures all the same.
+            WalkEvent::Blocked(_) | WalkEvent::Failed => {
+                self.failed_attempts += 1;
+                self.plan(env)?;
+            }
+            WalkEvent::Deviated => {
+                self.deviations += 1;
+                self.plan(env)?;
+            }
+        }
+        Ok(GraphStep {
+            record,
+            node: self.walker.node(),
+            changes,
+            subgoal: self.walker.subgoal(),
+            target: self.walker.target(),
+        })
+    }
+
+    /// The final counters and the learnt graph, consuming the explorer.
+    pub fn finish(self) -> ExploreResult {
+        ExploreResult {
+            progress: self.progress(),
+            graph: self.graph,
+        }
+    }
+}
+
+/// The outcome of an exploration: its counters and the learnt graph.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ExploreResult {
+    /// The final counters.
+    pub progress: ExploreProgress,
+    /// The learnt graph.
+    pub graph: GridGraph,
+}
+
+/// Runs an [`Explorer`] to the end from the agent's position in `env`.
+pub fn explore<E, P>(
+    env: &mut E,
+    policies: &P,
+    dynamics: &DynamicsSet,
+    graph: GridGraph,
+    cfg: &ExploreConfig,
+) -> Result<ExploreResult>
+where
+    E: Environment + ?Sized,
+    P: BehaviourPolicies + ?Sized,
+{
+    let mut e = Explorer::new(env, graph, cfg)?;
+    while !e.is_done() {
+        e.step(env, policies, dynamics)?;
+    }
+    let r = e.finish();
+    tracing::debug!(
+        steps = r.progress.env_steps,
+        visited = r.progress.graph.visited,
+        feasible = r.progress.graph.feasible,
+        blocked = r.progress.graph.blocked,
+        status = ?r.progress.status,
+        "exploration finished"
+    );
+    Ok(r)
+}

@@ -1,0 +1,751 @@
+//! Planning on the learnt graph and following the plan (paper §2.4, Algorithm 1).
+//!
+//! - [`shortest_paths`] / [`shortest_path`] — Dijkstra over feasible edges only (edge length =
+//!   the spacing along its axis; ties broken by node order, so plans are reproducible).
+//! - [`PathFollower`] — Algorithm 1: plan a path from the agent's nearest node to the goal node,
+//!   give the path's nodes one by one to the mid level ([`Navigator`]) as subgoals, each reached
+//!   when closer than T and allowed M steps. Where the paper returns `false` after M steps, we
+//!   mark that edge blocked and replan; we also replan when the agent leaves the path (its
+//!   nearest node is not on the remaining path), as the paper's text says. The run ends when
+//!   the goal node is reached, when no feasible path is left, or when the step budget is spent.
+//!   Motion along the way keeps updating the graph exactly as in exploration.
+//! - Two rules beyond Algorithm 1, both about an agent that is *in* a node's cell (that node
+//!   is its nearest) without being within T of it: if that node lies further along the path
+//!   than the subgoal, the subgoals before it count as passed (the agent got ahead); if the
+//!   M steps run out while it is in the subgoal's own cell, the edge is not blocked (the move
+//!   into the cell just proved it feasible): an intermediate subgoal counts as passed, a final
+//!   one ends the leg without blame. Without the second rule a stall at a wall corner would
+//!   block the edge the agent had just crossed.
+//!
+//! The follower owns the graph while it runs (it learns from the run) and hands it back from
+//! [`PathFollower::finish`]; it holds no borrow of the environment, the policies or the
+//! dynamics, so it can be stepped from a worker that streams progress.
+
+use std::cmp::Ordering as CmpOrdering;
+use std::collections::BinaryHeap;
+
+use serde::{Deserialize, Serialize};
+
+use crate::dynamics::DynamicsSet;
+use crate::environment::{BehaviourPolicies, Environment};
+use crate::error::{AgentError, Result};
+use crate::graph::{Edge, EdgeState, GraphChange, GridGraph, NodeId};
+use crate::navigation::{NavigationConfig, NavigationStatus, Navigator, StepRecord};
+
+/// Distances and predecessors from one node over feasible edges.
+#[derive(Debug, Clone)]
+pub struct ShortestPaths {
+    from: NodeId,
+    shape: [usize; 2],
+    dist: Vec<f64>,
+    prev: Vec<usize>,
+}
+
+impl ShortestPaths {
+    /// The source node.
+    pub fn source(&self) -> NodeId {
+        self.from
+    }
+
+    fn index(&self, n: NodeId) -> Option<usize> {
+        (n.ix < self.shape[0] && n.iy < self.shape[1]).then(|| n.iy * self.shape[0] + n.ix)
+    }
+
+    /// Path length from the source to `node` over feasible edges; `None` when unreachable.
+    pub fn distance(&self, node: NodeId) -> Option<f64> {
+        self.index(node)
+            .map(|i| self.dist[i])
+            .filter(|d| d.is_finite())
+    }
+
+    /// The shortest path from the source to `node`, both included; `None` when unreachable.
+    pub fn path_to(&self, node: NodeId) -> Option<Vec<NodeId>> {
+        let mut i = self.index(node)?;
+        if !self.dist[i].is_finite() {
+            return None;
+        }
+        let nx = self.shape[0];
+        let mut path = vec![node];
+        while self.prev[i] != usize::MAX {
+            i = self.prev[i];
+            path.push(NodeId::new(i % nx, i / nx));
+        }
+        path.reverse();
+        Some(path)
+    }
+}
+
+/// A heap entry ordered so that `BinaryHeap` pops the smallest distance, then the smallest
+/// node index.
+#[derive(PartialEq)]
+struct Entry(f64, usize);
+
+impl Eq for Entry {}
+
+impl PartialOrd for Entry {
+    fn partial_cmp(&self, other: &Self) -> Option<CmpOrdering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl Ord for Entry {
+    fn cmp(&self, other: &Self) -> CmpOrdering {
+        other.0.total_cmp(&self.0).then(other.1.cmp(&self.1))
+    }
+}
+
+/// Dijkstra from `from` over the feasible edges of `graph`.
+pub fn shortest_paths(graph: &GridGraph, from: NodeId) -> Result<ShortestPaths> {
+    if !graph.contains(from) {
+        return Err(AgentError::BadInput {
+            field: "from",
+            expected: format!("a node of the {:?} grid", graph.shape()),
+            got: from.to_string(),
+        });
+    }
+    let n = graph.counts().nodes;
+    let mut dist = vec![f64::INFINITY; n];
+    let mut prev = vec![usize::MAX; n];
+    let mut heap = BinaryHeap::new();
+    let s = graph.index(from);
+    dist[s] = 0.0;
+    heap.push(Entry(0.0, s));
+    while let Some(Entry(d, i)) = heap.pop() {
+        if d > dist[i] {
+            continue;
+        }
+        let a = graph.node_at(i);
+        for b in graph.neighbours(a) {
+            if graph.edge_state(a, b) != Some(EdgeState::Feasible) {
+                continue;
+            }
+            let j = graph.index(b);
+            let nd = d + graph.edge_length(a, b);
+            if nd < dist[j] {
+                dist[j] = nd;
+                prev[j] = i;
+                heap.push(Entry(nd, j));
+            }
+        }
+    }
+    Ok(ShortestPaths {
+        from,
+        shape: graph.shape(),
+        dist,
+        prev,
+    })
+}
+
+/// The shortest path from `from` to `to` over feasible edges (both ends included), or `None`
+/// when `to` is not in `from`'s component.
+pub fn shortest_path(graph: &GridGraph, from: NodeId, to: NodeId) -> Result<Option<Vec<NodeId>>> {
+    if !graph.contains(to) {
+        return Err(AgentError::BadInput {
+            field: "to",
+            expected: format!("a node of the {:?} grid", graph.shape()),
+            got: to.to_string(),
+        });
+    }
+    Ok(shortest_paths(graph, from)?.path_to(to))
+}
+
+/// One control step taken by the top level (exploration or path following).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct GraphStep {
+    /// The mid level's record of the step (behaviour, position, distance to the subgoal, fall).
+    pub record: StepRecord,
+    /// The agent's nearest node after the step.
+    pub node: NodeId,
+    /// What the step changed in the graph.
+    pub changes: Vec<GraphChange>,
+    /// The subgoal being approached after the step (`None` between legs or at the end).
+    pub subgoal: Option<NodeId>,
+    /// The end node of the current leg (exploration target or goal node), if any.
+    pub target: Option<NodeId>,
+}
+
+/// How one leg of path following ended, or that it goes on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum WalkEvent {
+    /// The leg goes on.
+    Moving,
+    /// The last node of the path was reached within T.
+    Arrived,
+    /// A subgoal was not reached within M steps; this edge is now blocked.
+    Blocked(Edge),
+    /// The last node was not reached within M steps with no edge to blame: the agent is in
+    /// its cell (or the path had one node) but never came within T.
+    Failed,
+    /// The agent's nearest node left the remaining path.
+    Deviated,
+}
+
+/// The mid-level settings used for subgoals: the caller's MPC, with the graph's T as the
+/// threshold and stopping at each subgoal.
+fn subgoal_navigation(nav: &NavigationConfig, graph: &GridGraph) -> Result<NavigationConfig> {
+    if nav.mpc.cost_dims.len() != 2 {
+        return Err(AgentError::InvalidConfig {
+            field: "navigation.mpc.cost_dims",
+            reason: format!(
+                "the graph lives in (x, y): needs exactly two cost dims, got {:?}",
+                nav.mpc.cost_dims
+            ),
+        });
+    }
+    let mut cfg = nav.clone();
+    cfg.threshold = graph.config().threshold;
+    cfg.stop_at_goal = true;
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+/// Follows one path at a time through a [`Navigator`] and keeps the graph up to date with the
+/// agent's motion; shared by [`PathFollower`] and [`crate::explore::Explorer`].
+#[derive(Debug, Clone)]
+pub(crate) struct Walker {
+    nav: Navigator,
+    max_subgoal_steps: u64,
+    node: NodeId,
+    path: Vec<NodeId>,
+    /// Index in `path` of the subgoal being approached.
+    next: usize,
+    active: bool,
+}
+
+impl Walker {
+    /// Associates the agent with its nearest node (marked visited).
+    pub(crate) fn new<E: Environment + ?Sized>(
+        env: &E,
+        graph: &mut GridGraph,
+        nav: &NavigationConfig,
+        changes: &mut Vec<GraphChange>,
+    ) -> Result<Self> {
+        let cfg = subgoal_navigation(nav, graph)?;
+        // An idle navigator (budget 0) that only knows where the agent is; every leg gives it
+        // a subgoal with `set_goal`, which keeps its MPC sampler and counters.
+        let nav = Navigator::new(env, &[0.0, 0.0], 0, &cfg)?;
+        let p = nav.position();
+        let node = graph.nearest_node([p[0], p[1]]);
+        if graph.mark_visited(node)? {
+            changes.push(GraphChange::Visited(node));
+        }
+        Ok(Self {
+            nav,
+            max_subgoal_steps: graph.config().max_subgoal_steps,
+            node,
+            path: Vec::new(),
+            next: 0,
+            active: false,
+        })
+    }
+
+    pub(crate) fn position(&self) -> [f64; 2] {
+        let p = self.nav.position();
+        [p[0], p[1]]
+    }
+
+    pub(crate) fn node(&self) -> NodeId {
+        self.node
+    }
+
+    pub(crate) fn steps(&self) -> u64 {
+        self.nav.steps()
+    }
+
+    pub(crate) fn falls(&self) -> u64 {
+        self.nav.falls()
+    }
+
+    pub(crate) fn navigator(&self) -> &Navigator {
+        &self.nav
+    }
+
+    pub(crate) fn into_navigator(self) -> Navigator {
+        self.nav
+    }
+
+    /// The subgoal being approached, while a leg is active.
+    pub(crate) fn subgoal(&self) -> Option<NodeId> {
+        self.active.then(|| self.path[self.next])
+    }
+
+    /// The last node of the active leg.
+    pub(crate) fn target(&self) -> Option<NodeId> {
+        self.active.then(|| self.path.last().copied()).flatten()
+    }
+
+    /// The remaining path of the active leg: the last node reached, then the subgoals.
+    pub(crate) fn remaining(&self) -> &[NodeId] {
+        if self.active {
+            &self.path[self.next.saturating_sub(1)..]
+        } else {
+            &[]
+        }
+    }
+
+    /// Starts a leg along `path` (which starts at the agent's node). The first subgoal is the
+    /// second node, or the only node of a one-node path. Returns `true` when the whole path is
+    /// already reached (nothing to step).
+    pub(crate) fn begin<E: Environment + ?Sized>(
+        &mut self,
+        env: &E,
+        graph: &GridGraph,
+        path: Vec<NodeId>,
+    ) -> Result<bool> {
+        if path.is_empty() {
+            return Err(AgentError::InvalidState("empty path".into()));
+        }
+        self.next = usize::from(path.len() > 1);
+        self.path = path;
+        self.active = true;
+        self.nav.set_goal(
+            env,
+            &graph.position(self.path[self.next]),
+            self.max_subgoal_steps,
+        )?;
+        self.settle(env, graph)
+    }
+
+    /// Moves on past every subgoal already within T; `true` when the path is done.
+    fn settle<E: Environment + ?Sized>(&mut self, env: &E, graph: &GridGraph) -> Result<bool> {
+        while self.nav.status() == NavigationStatus::Reached {
+            self.next += 1;
+            if self.next >= self.path.len() {
+                self.active = false;
+                return Ok(true);
+            }
+            self.nav.set_goal(
+                env,
+                &graph.position(self.path[self.next]),
+                self.max_subgoal_steps,
+            )?;
+        }
+        Ok(false)
+    }
+
+    /// One control step towards the current subgoal, then the graph update and the leg's fate.
+    pub(crate) fn step<E, P>(
+        &mut self,
+        env: &mut E,
+        policies: &P,
+        dynamics: &DynamicsSet,
+        graph: &mut GridGraph,
+        changes: &mut Vec<GraphChange>,
+    ) -> Result<(StepRecord, WalkEvent)>
+    where
+        E: Environment + ?Sized,
+        P: BehaviourPolicies + ?Sized,
+    {
+        if !self.active {
+            return Err(AgentError::InvalidState(
+                "no path to follow: the run is over".into(),
+            ));
+        }
+        let record = self.nav.step(env, policies, dynamics)?;
+        let node = graph.nearest_node([record.position[0], record.position[1]]);
+        if node != self.node {
+            graph.record_move(self.node, node, changes)?;
+            self.node = node;
+        }
+        let event = match self.nav.status() {
+            NavigationStatus::Reached => {
+                if self.settle(env, graph)? {
+                    WalkEvent::Arrived
+                } else {
+                    WalkEvent::Moving
+                }
+            }
+            // M steps without coming within T of the subgoal.
+            NavigationStatus::BudgetExhausted if node == self.path[self.next] => {
+                // It is in the subgoal's cell, so it did move along the edge (which the move
+                // just marked feasible): blocking it would contradict that. An intermediate
+                // subgoal counts as passed, as when the agent gets ahead of the path; the last
+                // node still needs T, so that leg ends without blame.
+                if self.next + 1 < self.path.len() {
+                    self.next += 1;
+                    self.nav.set_goal(
+                        env,
+                        &graph.position(self.path[self.next]),
+                        self.max_subgoal_steps,
+                    )?;
+                    if self.settle(env, graph)? {
+                        WalkEvent::Arrived
+                    } else {
+                        WalkEvent::Moving
+                    }
+                } else {
+                    self.active = false;
+                    WalkEvent::Failed
+                }
+            }
+            NavigationStatus::BudgetExhausted => {
+                self.active = false;
+                if self.next == 0 {
+                    WalkEvent::Failed
+                } else {
+                    let (a, b) = (self.path[self.next - 1], self.path[self.next]);
+                    if graph.mark_edge(a, b, EdgeState::Blocked)? != EdgeState::Blocked {
+                        changes.push(GraphChange::Edge(GridGraph::edge_of(
+                            a,
+                            b,
+                            EdgeState::Blocked,
+                        )));
+                    }
+                    WalkEvent::Blocked(GridGraph::edge_of(a, b, EdgeState::Blocked))
+                }
+            }
+            NavigationStatus::Running => {
+                let from = self.next.saturating_sub(1);
+                match self.path[from..].iter().position(|&n| n == node) {
+                    None => {
+                        self.active = false;
+                        WalkEvent::Deviated
+                    }
+                    // Ahead of the subgoal (it passed the subgoal's cell without coming within
+                    // T of its centre): the nodes behind count as done.
+                    Some(off) if from + off > self.next => {
+                        self.next = (from + off + 1).min(self.path.len() - 1);
+                        self.nav.set_goal(
+                            env,
+                            &graph.position(self.path[self.next]),
+                            self.max_subgoal_steps,
+                        )?;
+                        if self.settle(env, graph)? {
+                            WalkEvent::Arrived
+                        } else {
+                            WalkEvent::Moving
+                        }
+                    }
+                    Some(_) => WalkEvent::Moving,
+                }
+            }
+        };
+        Ok((record, event))
+    }
+}
+
+/// Settings of [`PathFollower`]; M and T come from the graph's [`crate::GraphConfig`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FollowConfig {
+    /// Environment steps allowed in all (ours: 10 000; the paper's goal phase takes about 200
+    /// to 1000 steps).
+    pub budget: u64,
+    /// The mid level. Its `threshold` and `stop_at_goal` are replaced by the graph's T and
+    /// `true`: every subgoal ends when reached.
+    pub navigation: NavigationConfig,
+}
+
+impl Default for FollowConfig {
+    fn default() -> Self {
+        Self {
+            budget: 10_000,
+            navigation: NavigationConfig::default(),
+        }
+    }
+}
+
+impl FollowConfig {
+    /// Checks every field; the error names the field at fault.
+    pub fn validate(&self) -> Result<()> {
+        if self.budget == 0 {
+            return Err(AgentError::InvalidConfig {
+                field: "budget",
+                reason: "must be at least 1 step".into(),
+            });
+        }
+        self.navigation.validate()
+    }
+}
+
+/// Where a path following stands.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum FollowStatus {
+    /// On the way.
+    Running,
+    /// The goal node was reached within T.
+    Reached,
+    /// No feasible path from the agent's node to the goal node (at the start: the goal is not
+    /// in the explored component; later: the edges that led there turned out blocked).
+    Unreachable,
+    /// The step budget is spent.
+    BudgetExhausted,
+}
+
+/// The outcome of a path following.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FollowResult {
+    /// The goal asked for (x, y).
+    pub goal: [f64; 2],
+    /// The goal node: the node nearest to `goal`.
+    pub goal_node: NodeId,
+    /// Why it ended (or `running`).
+    pub status: FollowStatus,
+    /// Whether the goal node was reached.
+    pub reached: bool,
+    /// Environment steps taken.
+    pub steps: u64,
+    /// Falls (each recovered in place by the environment).
+    pub falls: u64,
+    /// Position at the start.
+    pub start: [f64; 2],
+    /// Position at the end.
+    pub final_position: [f64; 2],
+    /// Distance from the final position to the goal node.
+    pub final_distance: f64,
+    /// Every path planned, in order (the first plan, then each replan).
+    pub plans: Vec<Vec<NodeId>>,
+    /// Edges found blocked on the way (a subgoal not reached within M steps).
+    pub blocked: Vec<Edge>,
+    /// Replans because the agent left the path.
+    pub deviations: u64,
+    /// Positions: the start, then after every step.
+    pub trajectory: Vec<[f64; 2]>,
+    /// How often each behaviour ran.
+    pub behaviour_counts: Vec<u64>,
+    /// The mid level's per-step records (empty when `navigation.record` is off).
+    pub records: Vec<StepRecord>,
+}
+
+/// Algorithm 1 with replanning, one environment step at a time. See the module docs.
+#[derive(Debug, Clone)]
+pub struct PathFollower {
+    budget: u64,
+    graph: GridGraph,
+    walker: Walker,
+    goal: [f64; 2],
+    goal_node: NodeId,
+    status: FollowStatus,
+    start: [f64; 2],
+    plans: Vec<Vec<NodeId>>,
+    blocked: Vec<Edge>,
+    deviations: u64,
+    trajectory: Vec<[f64; 2]>,
+}
+
+impl PathFollower {
+    /// Plans from the agent's nearest node in `env` to the node nearest `goal` (x, y) on
+    /// `graph`'s feasible edges. `goal` must lie in the grid's area. With no feasible path the
+    /// follower starts (and stays) [`FollowStatus::Unreachable`], having taken no step.
+    pub fn new<E: Environment + ?Sized>(
+        env: &E,
+        mut graph: GridGraph,
+        goal: [f64; 2],
+        cfg: &FollowConfig,
+    ) -> Result<Self> {
+        cfg.validate()?;
+        if !graph.covers(goal) {
+            let o = graph.origin();
+            let far = graph.position(NodeId::new(graph.shape()[0] - 1, graph.shape()[1] - 1));
+            return Err(AgentError::BadInput {
+                field: "goal",
+                expected: format!(
+                    "a finite point in the graph's area (nodes from {o:?} to {far:?}, give or \
+                     take half a spacing)"
+                ),
+                got: format!("{goal:?}"),
+            });
+        }
+        let mut changes = Vec::new();
+        let walker = Walker::new(env, &mut graph, &cfg.navigation, &mut changes)?;
+        let start = walker.position();
+        let mut f = Self {
+            budget: cfg.budget,
+            goal_node: graph.nearest_node(goal),
+            graph,
+            walker,
+            goal,
+            status: FollowStatus::Running,
+            start,
+            plans: Vec::new(),
+            blocked: Vec::new(),
+            deviations: 0,
+            trajectory: vec![start],
+        };
+        f.plan(env)?;
+        Ok(f)
+    }
+
+    /// Plans from the agent's node and starts the leg, or ends the run.
+    fn plan<E: Environment + ?Sized>(&mut self, env: &E) -> Result<()> {
+        if self.walker.steps() >= self.budget {
+            self.status = FollowStatus::BudgetExhausted;
+            return Ok(());
+        }
+        let from = self.walker.node();
+        match shortest_path(&self.graph, from, self.goal_node)? {
+            None => {
+                tracing::debug!(%from, to = %self.goal_node, "no feasible path to the goal");
+                self.status = FollowStatus::Unreachable;
+            }
+            Some(path) => {
+                self.plans.push(path.clone());
+                if self.walker.begin(env, &self.graph, path)? {
+                    self.status = FollowStatus::Reached;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Where the run stands.
+    pub fn status(&self) -> FollowStatus {
+        self.status
+    }
+
+    /// Whether no more steps will be taken.
+    pub fn is_done(&self) -> bool {
+        self.status != FollowStatus::Running
+    }
+
+    /// Steps taken so far.
+    pub fn steps(&self) -> u64 {
+        self.walker.steps()
+    }
+
+    /// The agent's position (x, y) as of the last step.
+    pub fn position(&self) -> [f64; 2] {
+        self.walker.position()
+    }
+
+    /// The agent's nearest node.
+    pub fn node(&self) -> NodeId {
+        self.walker.node()
+    }
+
+    /// The subgoal being approached.
+    pub fn subgoal(&self) -> Option<NodeId> {
+        self.walker.subgoal()
+    }
+
+    /// The rest of the current plan: the last node reached, then the subgoals to come.
+    pub fn remaining_path(&self) -> &[NodeId] {
+        self.walker.remaining()
+    }
+
+    /// The graph as updated by the run so far.
+    pub fn graph(&self) -> &GridGraph {
+        &self.graph
+    }
+
+    /// One control step (Algorithm 1's loop body), then replanning if the leg ended. Errors
+    /// once the run is over.
+    pub fn step<E, P>(
+        &mut self,
+        env: &mut E,
+        policies: &P,
+        dynamics: &DynamicsSet,
+    ) -> Result<GraphStep>
+    where
+        E: Environment + ?Sized,
+        P: BehaviourPolicies + ?Sized,
+    {
+        if self.is_done() {
+            return Err(AgentError::InvalidState(format!(
+                "path following is over ({:?} after {} steps)",
+                self.status,
+                self.steps()
+            )));
+        }
+        let mut changes = Vec::new();
+        let (record, event) =
+            self.walker
+                .step(env, policies, dynamics, &mut self.graph, &mut changes)?;
+        self.trajectory.push(self.walker.position());
+        match event {
+            WalkEvent::Moving => {
+                if self.walker.steps() >= self.budget {
+                    self.status = FollowStatus::BudgetExhausted;
+                }
+            }
+            WalkEvent::Arrived => self.status = FollowStatus::Reached,
+            WalkEvent::Blocked(edge) => {
+                tracing::debug!(a = %edge.a, b = %edge.b, "edge blocked; replanning");
+                self.blocked.push(edge);
+                self.plan(env)?;
+            }
+            WalkEvent::Failed => self.plan(env)?,
+            WalkEvent::Deviated => {
+                self.deviations += 1;
+                self.plan(env)?;
+            }
+        }
+        Ok(GraphStep {
+            record,
+            node: self.walker.node(),
+            changes,
+            subgoal: self.walker.subgoal(),
+            target: self.walker.target(),
+        })
+    }
+
+    /// The result so far (the run may go on).
+    pub fn result(&self) -> FollowResult {
+        let nav = self.walker.navigator().result();
+        let mut r = self.summary();
+        r.behaviour_counts = nav.behaviour_counts;
+        r.records = nav.records;
+        r
+    }
+
+    /// The result without the mid level's counts and records.
+    fn summary(&self) -> FollowResult {
+        let final_position = self.walker.position();
+        let g = self.graph.position(self.goal_node);
+        FollowResult {
+            goal: self.goal,
+            goal_node: self.goal_node,
+            status: self.status,
+            reached: self.status == FollowStatus::Reached,
+            steps: self.walker.steps(),
+            falls: self.walker.falls(),
+            start: self.start,
+            final_position,
+            final_distance: (final_position[0] - g[0]).hypot(final_position[1] - g[1]),
+            plans: self.plans.clone(),
+            blocked: self.blocked.clone(),
+            deviations: self.deviations,
+            trajectory: self.trajectory.clone(),
+            behaviour_counts: Vec::new(),
+            records: Vec::new(),
+        }
+    }
+
+    /// The result and the graph, consuming the follower (no copy of the step records).
+    pub fn finish(self) -> (FollowResult, GridGraph) {
+        let mut r = self.summary();
+        let nav = self.walker.into_navigator().finish();
+        r.behaviour_counts = nav.behaviour_counts;
+        r.records = nav.records;
+        (r, self.graph)
+    }
+}
+
+/// Runs a [`PathFollower`] to the end: from the agent's position in `env` to the node nearest
+/// `goal` on `graph`. Returns the result and the graph as updated by the run.
+pub fn follow_to<E, P>(
+    env: &mut E,
+    policies: &P,
+    dynamics: &DynamicsSet,
+    graph: GridGraph,
+    goal: [f64; 2],
+    cfg: &FollowConfig,
+) -> Result<(FollowResult, GridGraph)>
+where
+    E: Environment + ?Sized,
+    P: BehaviourPolicies + ?Sized,
+{
+    let mut f = PathFollower::new(env, graph, goal, cfg)?;
+    while !f.is_done() {
+        f.step(env, policies, dynamics)?;
+    }
+    let (result, graph) = f.finish();
+    tracing::debug!(
+        steps = result.steps,
+        reached = result.reached,
+        replans = result.plans.len().saturating_sub(1),
+        "path following finished"
+    );
+    Ok((result, graph))
+}

@@ -1,0 +1,457 @@
+//! Exploration and path following (paper §2.4, Algorithm 1) on a point mass that respects
+//! walls (exact, fast), and a smoke test of the loop on the real MuJoCo Ant.
+
+mod common;
+
+use std::collections::BTreeSet;
+
+use anyhow::{Result, ensure};
+use common::{Compass, PointMass, Sinusoids, constant_models};
+use hrl_agent::{
+    AgentError, EdgeState, Environment, ExploreConfig, ExploreStatus, Explorer, FollowConfig,
+    FollowStatus, GraphChange, GraphConfig, GridBounds, GridGraph, NodeId, PathFollower, Sampler,
+    explore, follow_to,
+};
+use hrl_sim::{AntEnv, Arena, EnvConfig, MazeMap, WallBox};
+
+/// The D4RL U maze (antmaze-umaze's layout) at 2 m cells: a 7 x 7 grid of 1 m nodes over the
+/// free cells, the U's inner wall cutting off four of them.
+fn umaze() -> Result<MazeMap> {
+    let rows: Vec<String> = ["11111", "1r001", "11101", "1g001", "11111"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    Ok(MazeMap::parse(&rows, 2.0, 1.0)?)
+}
+
+fn exhaustive<T>(mut cfg: T, nav: impl Fn(&mut T) -> &mut hrl_agent::NavigationConfig) -> T {
+    // No sampling luck: every decision is the best of all 16 behaviour pairs.
+    nav(&mut cfg).mpc.sampler = Sampler::Exhaustive;
+    cfg
+}
+
+fn explore_cfg(budget: u64) -> ExploreConfig {
+    exhaustive(
+        ExploreConfig {
+            budget,
+            ..ExploreConfig::default()
+        },
+        |c| &mut c.navigation,
+    )
+}
+
+fn follow_cfg(budget: u64) -> FollowConfig {
+    exhaustive(
+        FollowConfig {
+            budget,
+            ..FollowConfig::default()
+        },
+        |c| &mut c.navigation,
+    )
+}
+
+/// Whether the segment between two node positions passes through a wall's interior.
+fn crosses_wall(walls: &[WallBox], a: [f64; 2], b: [f64; 2]) -> bool {
+    (0..=20).any(|k| {
+        let t = k as f64 / 20.0;
+        let p = [a[0] + t * (b[0] - a[0]), a[1] + t * (b[1] - a[1])];
+        walls.iter().any(|w| w.contains(p, -0.01))
+    })
+}
+
+#[test]
+fn exploration_maps_a_u_maze_and_the_follower_crosses_it() -> Result<()> {
+    let map = umaze()?;
+    let walls = map.walls();
+    let start = map.reset_position();
+    assert_eq!(start, [-2.0, 2.0]);
+    let graph = GridGraph::for_arena(&Arena::Maze(map.clone()), &GraphConfig::default())?;
+    assert_eq!((graph.shape(), graph.origin()), ([7, 7], [-3.0, -3.0]));
+
+    // Ground truth: a node is reachable when it lies in (the closure of) a free cell — the
+    // disc's radius 0.2 lets its centre within T = 0.5 of every such node, wall faces and
+    // corners included — and unreachable otherwise (inside the U's inner wall).
+    let reachable: BTreeSet<NodeId> = graph
+        .nodes()
+        .filter(|&n| {
+            let p = graph.position(n);
+            map.free_positions()
+                .iter()
+                .any(|c| (p[0] - c[0]).abs() <= 1.0 && (p[1] - c[1]).abs() <= 1.0)
+        })
+        .collect();
+    assert_eq!(reachable.len(), 45);
+    let walled: BTreeSet<(NodeId, NodeId)> = graph
+        .edges()
+        .filter(|e| reachable.contains(&e.a) != reachable.contains(&e.b))
+        .map(|e| (e.a, e.b))
+        .collect();
+    assert_eq!(walled.len(), 9);
+
+    let mut env = PointMass::among(walls.clone(), start);
+    let policies = Compass { speed: 0.1 };
+    let dynamics = constant_models(0.1, 3)?;
+    let cfg = explore_cfg(20_000);
+
+    // Step by step, as a server would stream it; replaying the streamed changes onto the
+    // initial graph must rebuild the learnt one.
+    let mut replay = graph.clone();
+    let mut explorer = Explorer::new(&env, graph, &cfg)?;
+    replay.mark_visited(explorer.progress().node)?;
+    let mut last = env.pos;
+    while !explorer.is_done() {
+        let s = explorer.step(&mut env, &policies, &dynamics)?;
+        for c in &s.changes {
+            match *c {
+                GraphChange::Visited(n) => {
+                    ensure!(replay.mark_visited(n)?, "{n} reported visited twice");
+                }
+                GraphChange::Edge(e) => {
+                    replay.mark_edge(e.a, e.b, e.state)?;
+                }
+            }
+        }
+        let moved = (env.pos[0] - last[0]).hypot(env.pos[1] - last[1]);
+        ensure!(moved <= 0.1 + 1e-12, "moved {moved} in one step");
+        ensure!(!env.collides(env.pos), "inside a wall at {:?}", env.pos);
+        assert_eq!(s.record.position, env.pos.to_vec());
+        last = env.pos;
+    }
+    let p = explorer.progress();
+    let learnt = explorer.finish().graph;
+    assert_eq!(replay, learnt);
+    eprintln!("explore: {p:?}");
+    assert_eq!(p.status, ExploreStatus::Explored);
+    assert_eq!(p.falls, 0);
+
+    // Every reachable node visited, nothing else.
+    let visited: BTreeSet<NodeId> = learnt.visited_nodes().into_iter().collect();
+    assert_eq!(visited, reachable);
+    // Blocked wherever the wall is; no feasible edge through a wall.
+    let blocked: BTreeSet<(NodeId, NodeId)> = learnt
+        .known_edges()
+        .iter()
+        .filter(|e| e.state == EdgeState::Blocked)
+        .map(|e| (e.a, e.b))
+        .collect();
+    ensure!(
+        blocked.is_superset(&walled),
+        "walled edges not blocked: {:?}",
+        walled.difference(&blocked).collect::<Vec<_>>()
+    );
+    // The rest are false blocks from the M-step rule at a convex wall corner: approaching a
+    // node diagonally across the corner, the wall-blind H = 2 MPC's tie-break sends the disc
+    // into the wall first, and it stays stuck for M steps. They run along a wall face and are
+    // few; they do not cut the map.
+    let false_blocks: Vec<_> = blocked.difference(&walled).collect();
+    eprintln!("false blocks at wall corners: {false_blocks:?}");
+    ensure!(false_blocks.len() <= 2, "{false_blocks:?}");
+    for &&(a, b) in &false_blocks {
+        let (pa, pb) = (learnt.position(a), learnt.position(b));
+        let mid = [(pa[0] + pb[0]) / 2.0, (pa[1] + pb[1]) / 2.0];
+        ensure!(
+            walls.iter().any(|w| w.contains(mid, 1e-9)),
+            "{a} - {b} is not along a wall"
+        );
+    }
+    for e in learnt.known_edges() {
+        if e.state == EdgeState::Feasible {
+            ensure!(
+                !crosses_wall(&walls, learnt.position(e.a), learnt.position(e.b)),
+                "feasible edge {} - {} crosses a wall",
+                e.a,
+                e.b
+            );
+        }
+    }
+    // One M-step failure per blocked edge, and the reachable nodes form one component.
+    assert_eq!(p.failed_attempts as usize, blocked.len());
+    assert_eq!(p.graph.visited, 45);
+    assert_eq!(p.graph.blocked, blocked.len());
+    assert_eq!(learnt.component(learnt.nearest_node(start)).len(), 45);
+    ensure!(
+        p.env_steps > 9 * 100 && p.env_steps < 4_000,
+        "{} steps",
+        p.env_steps
+    );
+    assert_eq!(p.frontier, 0);
+
+    // The same run end to end gives the same graph (reproducible).
+    let mut again = PointMass::among(walls.clone(), start);
+    let r = explore(
+        &mut again,
+        &policies,
+        &dynamics,
+        GridGraph::for_arena(&Arena::Maze(map.clone()), &GraphConfig::default())?,
+        &cfg,
+    )?;
+    assert_eq!(r.graph, learnt);
+    assert_eq!(r.progress, p);
+
+    // Algorithm 1: from the start around the U to the goal cell.
+    env.reset_at_rest()?;
+    let goal = map.goal_positions()[0];
+    assert_eq!(goal, [-2.0, -2.0]);
+    let (res, after) = follow_to(
+        &mut env,
+        &policies,
+        &dynamics,
+        learnt.clone(),
+        goal,
+        &follow_cfg(2_000),
+    )?;
+    eprintln!(
+        "follow: {:?} in {} steps, plan {:?}",
+        res.status, res.steps, res.plans
+    );
+    assert_eq!(res.status, FollowStatus::Reached);
+    assert!(res.reached && res.final_distance < 0.5);
+    assert_eq!(res.goal_node, learnt.nearest_node(goal));
+    // The plan runs over feasible edges from the start node to the goal node, around the U
+    // (at least 10 edges of 1 m), and was never revised.
+    let plan = &res.plans[0];
+    assert_eq!(res.plans.len(), 1, "{:?}", res.plans);
+    assert_eq!(plan[0], learnt.nearest_node(start));
+    assert_eq!(*plan.last().expect("plan"), res.goal_node);
+    ensure!(plan.len() > 10, "{plan:?}");
+    for w in plan.windows(2) {
+        assert_eq!(learnt.edge_state(w[0], w[1]), Some(EdgeState::Feasible));
+    }
+    // Edges are learnt only by moving along them, and the point mass never strays off its
+    // axis moves, so the feasible edges form a spanning tree (44 for 45 nodes) and the shortest
+    // feasible path zigzags. The follower cuts the zigzags where it enters a later node's cell
+    // early, so it needs fewer than 0.1 m per step along the plan, never fewer than the 9.5 m
+    // around the U.
+    assert_eq!(learnt.counts().feasible, 44);
+    let metres = (plan.len() - 1) as f64;
+    ensure!(
+        res.steps >= 95 && (res.steps as f64) <= metres * 10.0 + 40.0,
+        "{} steps for a {metres} m plan",
+        res.steps
+    );
+    assert_eq!(res.trajectory.len() as u64, res.steps + 1);
+    assert_eq!(res.trajectory[0], start);
+    assert_eq!(res.records.len() as u64, res.steps);
+    assert!(res.blocked.is_empty() && res.deviations == 0);
+    assert_eq!(after, learnt, "a clean run learns nothing new");
+    Ok(())
+}
+
+#[test]
+fn the_follower_replans_when_an_edge_turns_out_blocked() -> Result<()> {
+    // A 3 x 3 graph believed fully open, but a wall stands between (0, 0) and (1, 0).
+    let mut g = GridGraph::new(&GraphConfig {
+        bounds: Some(GridBounds {
+            min: [0.0, 0.0],
+            max: [2.0, 2.0],
+        }),
+        ..GraphConfig::default()
+    })?;
+    for n in g.nodes().collect::<Vec<_>>() {
+        g.mark_visited(n)?;
+    }
+    for e in g.edges().collect::<Vec<_>>() {
+        g.mark_edge(e.a, e.b, EdgeState::Feasible)?;
+    }
+    let wall = WallBox {
+        center: [0.5, 0.0],
+        half_size: [0.05, 0.25],
+        height: 1.0,
+    };
+    let mut env = PointMass::among(vec![wall], [0.0, 0.0]);
+    let policies = Compass { speed: 0.1 };
+    let dynamics = constant_models(0.1, 3)?;
+    let (a, b) = (NodeId::new(0, 0), NodeId::new(1, 0));
+
+    let mut f = PathFollower::new(&env, g, [2.0, 0.0], &follow_cfg(1_000))?;
+    assert_eq!(f.remaining_path(), &[a, b, NodeId::new(2, 0)]);
+    assert_eq!(f.subgoal(), Some(b));
+    let mut streamed = Vec::new();
+    while !f.is_done() {
+        let s = f.step(&mut env, &policies, &dynamics)?;
+        streamed.extend(s.changes);
+        ensure!(!env.collides(env.pos));
+    }
+    let (r, graph) = f.finish();
+    eprintln!(
+        "replan: {:?} in {} steps, plans {:?}",
+        r.status, r.steps, r.plans
+    );
+    assert_eq!(r.status, FollowStatus::Reached);
+    // M = 100 steps pushing at the wall, then the blocked edge and a 4-edge detour. Coming
+    // down to (1, 0) the disc stalls at the wall's corner (see the U-maze test) for up to
+    // another M steps, but inside (1, 0)'s cell: the edge it just crossed stays feasible and
+    // it goes on to the goal.
+    assert_eq!(r.blocked.len(), 1, "{:?}", r.blocked);
+    assert_eq!((r.blocked[0].a, r.blocked[0].b), (a, b));
+    assert_eq!(graph.edge_state(a, b), Some(EdgeState::Blocked));
+    assert_eq!(r.plans.len(), 2);
+    assert_eq!(r.plans[1].len(), 5);
+    assert!(!r.plans[1].windows(2).any(|w| w == [a, b]));
+    ensure!(r.steps > 100 && r.steps < 2 * 100 + 60, "{} steps", r.steps);
+    assert_eq!(
+        graph.edge_state(NodeId::new(1, 1), b),
+        Some(EdgeState::Feasible)
+    );
+    assert!(streamed.iter().any(|c| matches!(
+        c,
+        GraphChange::Edge(e) if e.state == EdgeState::Blocked && (e.a, e.b) == (a, b)
+    )));
+    // Stepping after the end is an error, not a panic.
+    let mut f = PathFollower::new(&env, graph.clone(), [2.0, 0.0], &follow_cfg(10))?;
+    assert_eq!((f.status(), f.steps()), (FollowStatus::Reached, 0));
+    assert!(matches!(
+        f.step(&mut env, &policies, &dynamics),
+        Err(AgentError::InvalidState(_))
+    ));
+    Ok(())
+}
+
+#[test]
+fn edge_cases_end_cleanly() -> Result<()> {
+    let policies = Compass { speed: 0.1 };
+    let dynamics = constant_models(0.1, 3)?;
+    let open = GraphConfig {
+        bounds: Some(GridBounds {
+            min: [0.0, 0.0],
+            max: [3.0, 0.0],
+        }),
+        ..GraphConfig::default()
+    };
+    let mut env = PointMass::new(0.0);
+    // A goal off the graph names the field.
+    let g = GridGraph::new(&open)?;
+    assert!(matches!(
+        PathFollower::new(&env, g.clone(), [9.0, 0.0], &follow_cfg(10)),
+        Err(AgentError::BadInput { field: "goal", .. })
+    ));
+    // A goal outside the explored component: unreachable, no step taken.
+    let f = PathFollower::new(&env, g.clone(), [3.0, 0.0], &follow_cfg(10))?;
+    assert_eq!((f.status(), f.steps()), (FollowStatus::Unreachable, 0));
+    // A one-row corridor of 4 nodes in free space: explored in a few dozen steps.
+    let r = explore(
+        &mut env,
+        &policies,
+        &dynamics,
+        g.clone(),
+        &explore_cfg(1_000),
+    )?;
+    assert_eq!(r.progress.status, ExploreStatus::Explored);
+    assert_eq!(
+        (r.progress.graph.visited, r.progress.graph.feasible),
+        (4, 3)
+    );
+    ensure!(r.progress.env_steps < 40, "{:?}", r.progress);
+    // The budget ends an exploration.
+    env.reset_at_rest()?;
+    let r = explore(&mut env, &policies, &dynamics, g.clone(), &explore_cfg(7))?;
+    assert_eq!(r.progress.status, ExploreStatus::BudgetExhausted);
+    assert_eq!(r.progress.env_steps, 7);
+    // Nothing to explore: done before any step; stepping then is an error.
+    let single = GridGraph::new(&GraphConfig {
+        bounds: Some(GridBounds {
+            min: [0.0, 0.0],
+            max: [0.0, 0.0],
+        }),
+        ..GraphConfig::default()
+    })?;
+    env.reset_at_rest()?;
+    let mut e = Explorer::new(&env, single, &explore_cfg(10))?;
+    assert_eq!((e.status(), e.steps()), (ExploreStatus::Explored, 0));
+    assert!(matches!(
+        e.step(&mut env, &policies, &dynamics),
+        Err(AgentError::InvalidState(_))
+    ));
+    // Configs name the field.
+    assert!(matches!(
+        Explorer::new(&env, g.clone(), &explore_cfg(0)),
+        Err(AgentError::InvalidConfig {
+            field: "budget",
+            ..
+        })
+    ));
+    let mut three_d = explore_cfg(10);
+    three_d.navigation.mpc.cost_dims = vec![0, 1, 2];
+    assert!(matches!(
+        Explorer::new(&env, g, &three_d),
+        Err(AgentError::InvalidConfig {
+            field: "navigation.mpc.cost_dims",
+            ..
+        })
+    ));
+    Ok(())
+}
+
+#[test]
+fn exploration_state_can_live_on_a_worker_thread() {
+    fn send_sync<T: Send + Sync>() {}
+    send_sync::<Explorer>();
+    send_sync::<PathFollower>();
+    send_sync::<GridGraph>();
+}
+
+#[test]
+fn exploration_loop_runs_on_the_real_ant() -> Result<()> {
+    // No trained library yet: open-loop sinusoids and nominal constant models. This checks the
+    // loop, the counters and that the ant is only ever stepped, not whether it explores well.
+    let arena = Arena::builtin("cross")?;
+    let mut env = AntEnv::new(EnvConfig {
+        arena: arena.clone(),
+        ..EnvConfig::default()
+    })?;
+    env.reset_at_rest()?;
+    let policies = Sinusoids::new();
+    let dynamics = constant_models(0.05, 3)?;
+    let graph = GridGraph::for_arena(&arena, &GraphConfig::default())?;
+    let falls_before = env.total_falls();
+    let mut e = Explorer::new(
+        &env,
+        graph,
+        &ExploreConfig {
+            budget: 250,
+            ..ExploreConfig::default()
+        },
+    )?;
+    let mut last = env.observation().high;
+    let mut falls = 0;
+    while !e.is_done() {
+        let s = e.step(&mut env, &policies, &dynamics)?;
+        let pos = env.observation().high;
+        assert_eq!(s.record.position, pos);
+        let d = (pos[0] - last[0]).hypot(pos[1] - last[1]);
+        ensure!(d < 0.5, "step {}: moved {d} m", s.record.step);
+        ensure!(pos.iter().all(|v| v.is_finite()));
+        falls += u64::from(s.record.fell);
+        last = pos;
+    }
+    let p = e.progress();
+    eprintln!("ant explore: {p:?}");
+    assert_eq!(p.status, ExploreStatus::BudgetExhausted);
+    assert_eq!(p.env_steps, 250);
+    assert_eq!(p.falls, falls);
+    assert_eq!(p.falls, env.total_falls() - falls_before);
+    ensure!(p.graph.visited >= 1 && p.targets_chosen >= 1, "{p:?}");
+    let graph = e.finish().graph;
+    // The graph it learnt round-trips, and a follower on it ends cleanly.
+    assert_eq!(GridGraph::from_json(&graph.to_json()?)?, graph);
+    let (r, _) = follow_to(
+        &mut env,
+        &policies,
+        &dynamics,
+        graph,
+        hrl_sim::CROSS_GOALS[2],
+        &FollowConfig {
+            budget: 50,
+            ..FollowConfig::default()
+        },
+    )?;
+    ensure!(
+        matches!(
+            r.status,
+            FollowStatus::Unreachable | FollowStatus::BudgetExhausted
+        ),
+        "{:?}",
+        r.status
+    );
+    Ok(())
+}

@@ -1,0 +1,99 @@
+//! `hrl.v1.BehaviourService`: thin handlers (validate → convert → domain → convert back).
+
+use std::sync::Arc;
+
+use hrl_proto::v1 as pb;
+use hrl_proto::v1::behaviour_service_server::BehaviourService;
+use tonic::{Request, Response, Status};
+
+use crate::grpc::status::to_status;
+use crate::grpc::{blocking, convert};
+use crate::jobs::JobManager;
+use crate::libraries::Libraries;
+
+/// The BehaviourService implementation.
+#[derive(Debug, Clone)]
+pub struct Behaviours {
+    jobs: Arc<JobManager>,
+    libraries: Arc<Libraries>,
+}
+
+impl Behaviours {
+    /// Trains through `jobs`, serves libraries from `libraries`.
+    pub fn new(jobs: Arc<JobManager>, libraries: Arc<Libraries>) -> Self {
+        Self { jobs, libraries }
+    }
+}
+
+#[tonic::async_trait]
+impl BehaviourService for Behaviours {
+    #[tracing::instrument(skip_all)]
+    async fn train_library(
+        &self,
+        request: Request<pb::TrainLibraryRequest>,
+    ) -> Result<Response<pb::Operation>, Status> {
+        let spec_json = request.into_inner().spec_json;
+        let spec = convert::library_spec(&spec_json).map_err(to_status)?;
+        let jobs = Arc::clone(&self.jobs);
+        let record = blocking(move || jobs.submit_training(spec, spec_json))
+            .await
+            .map_err(to_status)?;
+        Ok(Response::new(convert::operation(&record)))
+    }
+
+    #[tracing::instrument(skip_all)]
+    async fn list_libraries(
+        &self,
+        _request: Request<pb::ListLibrariesRequest>,
+    ) -> Result<Response<pb::ListLibrariesResponse>, Status> {
+        let libs = Arc::clone(&self.libraries);
+        let records = blocking(move || libs.list()).await.map_err(to_status)?;
+        let libraries = records.iter().map(|r| convert::library(r, None)).collect();
+        Ok(Response::new(pb::ListLibrariesResponse { libraries }))
+    }
+
+    #[tracing::instrument(skip_all, fields(library = %request.get_ref().id))]
+    async fn get_library(
+        &self,
+        request: Request<pb::GetLibraryRequest>,
+    ) -> Result<Response<pb::Library>, Status> {
+        let req = request.into_inner();
+        let id = convert::library_id(&req.id).map_err(to_status)?.to_owned();
+        let libs = Arc::clone(&self.libraries);
+        let (record, manifest) = blocking(move || libs.get(&id, req.include_curves))
+            .await
+            .map_err(to_status)?;
+        Ok(Response::new(convert::library(&record, manifest)))
+    }
+
+    #[tracing::instrument(skip_all, fields(library = %request.get_ref().id))]
+    async fn delete_library(
+        &self,
+        request: Request<pb::DeleteLibraryRequest>,
+    ) -> Result<Response<pb::DeleteLibraryResponse>, Status> {
+        let id = convert::library_id(&request.get_ref().id)
+            .map_err(to_status)?
+            .to_owned();
+        let libs = Arc::clone(&self.libraries);
+        blocking(move || libs.delete(&id))
+            .await
+            .map_err(to_status)?;
+        Ok(Response::new(pb::DeleteLibraryResponse {}))
+    }
+
+    #[tracing::instrument(skip_all, fields(library = %request.get_ref().id))]
+    async fn evaluate_library(
+        &self,
+        request: Request<pb::EvaluateLibraryRequest>,
+    ) -> Result<Response<pb::EvaluateLibraryResponse>, Status> {
+        let req = request.into_inner();
+        let id = convert::library_id(&req.id).map_err(to_status)?;
+        let params = convert::eval_params(&req);
+        let evals = self
+            .libraries
+            .evaluate(id, params)
+            .await
+            .map_err(to_status)?;
+        Ok(Response::new(convert::evaluation(id, params, evals)))
+    }
+}

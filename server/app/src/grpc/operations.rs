@@ -1,0 +1,138 @@
+//! `hrl.v1.OperationService`: thin handlers over the [`JobManager`].
+
+use std::pin::Pin;
+use std::sync::Arc;
+
+use futures::Stream;
+use hrl_proto::v1 as pb;
+use hrl_proto::v1::operation_service_server::OperationService;
+use tokio::sync::watch;
+use tonic::{Request, Response, Status};
+
+use crate::error::ServerError;
+use crate::grpc::status::to_status;
+use crate::grpc::{blocking, convert};
+use crate::jobs::{JobManager, Watch};
+use crate::operation::{OperationRecord, parse_operation_name};
+
+/// The OperationService implementation.
+#[derive(Debug, Clone)]
+pub struct Operations {
+    jobs: Arc<JobManager>,
+    /// Flips to true when the server starts stopping: open watch streams end then, so that
+    /// they do not hold up the graceful shutdown.
+    stopping: watch::Receiver<bool>,
+}
+
+impl Operations {
+    /// Serves `jobs`; `stopping` ends watch streams at shutdown.
+    pub fn new(jobs: Arc<JobManager>, stopping: watch::Receiver<bool>) -> Self {
+        Self { jobs, stopping }
+    }
+}
+
+/// The stream WatchOperation returns.
+pub type OperationStream = Pin<Box<dyn Stream<Item = Result<pb::Operation, Status>> + Send>>;
+
+/// Snapshots from `rx` until one is done (inclusive), or until the server stops.
+fn live_stream(
+    rx: watch::Receiver<OperationRecord>,
+    stopping: watch::Receiver<bool>,
+) -> OperationStream {
+    // State: (receiver, stop signal, first item pending, ended).
+    let stream = futures::stream::unfold(
+        (rx, stopping, true, false),
+        |(mut rx, mut stopping, first, ended)| async move {
+            if ended {
+                return None;
+            }
+            if !first {
+                let stopped = tokio::select! {
+                    changed = rx.changed() => {
+                        // The job is gone after its final snapshot, which was already sent.
+                        changed.ok()?;
+                        false
+                    }
+                    _ = stopping.wait_for(|s| *s) => true,
+                };
+                if stopped {
+                    let status = Status::unavailable(
+                        "the server is shutting down; the operation resumes when it starts \
+                         again, watch it then",
+                    );
+                    return Some((Err(status), (rx, stopping, false, true)));
+                }
+            }
+            let record = rx.borrow_and_update().clone();
+            let done = record.state.is_done();
+            Some((Ok(convert::operation(&record)), (rx, stopping, false, done)))
+        },
+    );
+    Box::pin(stream)
+}
+
+#[tonic::async_trait]
+impl OperationService for Operations {
+    #[tracing::instrument(skip_all, fields(op = %request.get_ref().name))]
+    async fn get_operation(
+        &self,
+        request: Request<pb::GetOperationRequest>,
+    ) -> Result<Response<pb::Operation>, Status> {
+        let id = parse_operation_name(&request.get_ref().name)
+            .map_err(to_status)?
+            .to_owned();
+        let jobs = Arc::clone(&self.jobs);
+        let record = blocking(move || jobs.get(&id)).await.map_err(to_status)?;
+        Ok(Response::new(convert::operation(&record)))
+    }
+
+    #[tracing::instrument(skip_all)]
+    async fn list_operations(
+        &self,
+        _request: Request<pb::ListOperationsRequest>,
+    ) -> Result<Response<pb::ListOperationsResponse>, Status> {
+        let jobs = Arc::clone(&self.jobs);
+        let records = blocking(move || jobs.list()).await.map_err(to_status)?;
+        let operations = records.iter().map(convert::operation).collect();
+        Ok(Response::new(pb::ListOperationsResponse { operations }))
+    }
+
+    #[tracing::instrument(skip_all, fields(op = %request.get_ref().name))]
+    async fn cancel_operation(
+        &self,
+        request: Request<pb::CancelOperationRequest>,
+    ) -> Result<Response<pb::Operation>, Status> {
+        let id = parse_operation_name(&request.get_ref().name)
+            .map_err(to_status)?
+            .to_owned();
+        let jobs = Arc::clone(&self.jobs);
+        let record = blocking(move || jobs.cancel(&id))
+            .await
+            .map_err(to_status)?;
+        Ok(Response::new(convert::operation(&record)))
+    }
+
+    type WatchOperationStream = OperationStream;
+
+    #[tracing::instrument(skip_all, fields(op = %request.get_ref().name))]
+    async fn watch_operation(
+        &self,
+        request: Request<pb::WatchOperationRequest>,
+    ) -> Result<Response<Self::WatchOperationStream>, Status> {
+        let id = parse_operation_name(&request.get_ref().name)
+            .map_err(to_status)?
+            .to_owned();
+        if *self.stopping.borrow() {
+            return Err(to_status(ServerError::ShuttingDown));
+        }
+        let jobs = Arc::clone(&self.jobs);
+        let stream = match blocking(move || jobs.watch(&id)).await.map_err(to_status)? {
+            Watch::Live(rx) => live_stream(rx, self.stopping.clone()),
+            Watch::Finished(record) => {
+                let op = convert::operation(&record);
+                Box::pin(futures::stream::once(async move { Ok(op) })) as OperationStream
+            }
+        };
+        Ok(Response::new(stream))
+    }
+}

@@ -1,0 +1,273 @@
+//! Access control end to end: bearer-token auth (from `HRL_AUTH_TOKEN` and from
+//! `auth.token_file`) through hrl-client, the `hrl` CLI and grpcurl, and TLS with a
+//! self-signed certificate generated at test time.
+
+use std::sync::Arc;
+
+use hrl_client::{Client, ClientError, ConnectOptions, ServingStatus, builtin_arena, proto};
+use hrl_tests::{TestServer, TestTls};
+use tonic::Code;
+
+const TOKEN: &str = "e2e-token-5f1c0a9d3b";
+
+fn create_request() -> proto::CreateEnvironmentRequest {
+    proto::CreateEnvironmentRequest {
+        arena: Some(builtin_arena("free")),
+        gear: 150,
+        seed: 1,
+        contact_forces: false,
+    }
+}
+
+fn expect_code<T: std::fmt::Debug>(
+    r: Result<T, ClientError>,
+    code: Code,
+    needle: &str,
+) -> anyhow::Result<()> {
+    match r {
+        Err(ClientError::Rpc { code: c, message }) if c == code => {
+            anyhow::ensure!(
+                message.contains(needle),
+                "{code:?} message lacks {needle:?}: {message}"
+            );
+            Ok(())
+        }
+        other => anyhow::bail!("expected {code:?}, got {other:?}"),
+    }
+}
+
+async fn client_with_token(server: &TestServer, token: Option<&str>) -> anyhow::Result<Client> {
+    let opts = ConnectOptions {
+        token: token.map(str::to_owned),
+        ..server.connect_options()
+    };
+    Ok(Client::connect_with(&server.url(), &opts).await?)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 1)]
+async fn bearer_token_guards_every_rpc_but_health_and_reflection() -> anyhow::Result<()> {
+    let server = TestServer::builder().auth_token(TOKEN).start()?;
+
+    // No token: UNAUTHENTICATED, and the message says which header to send.
+    let anonymous = client_with_token(&server, None).await?;
+    expect_code(
+        anonymous.list_environments().await,
+        Code::Unauthenticated,
+        "authorization: Bearer <token>",
+    )?;
+    expect_code(
+        anonymous.create_environment(create_request()).await,
+        Code::Unauthenticated,
+        "authorization",
+    )?;
+    expect_code(
+        anonymous.list_operations().await,
+        Code::Unauthenticated,
+        "Bearer",
+    )?;
+    // Health needs no token (load balancers, Docker health checks).
+    assert_eq!(anonymous.health("").await?, ServingStatus::Serving);
+
+    // A wrong token, a token of a different length, and a wrong scheme.
+    for bad in ["e2e-token-5f1c0a9d3c", "x", &format!("{TOKEN}{TOKEN}")] {
+        let c = client_with_token(&server, Some(bad)).await?;
+        expect_code(
+            c.list_environments().await,
+            Code::Unauthenticated,
+            "invalid bearer token",
+        )?;
+    }
+
+    // The right token: everything works.
+    let client = server.client().await?;
+    let env = client.create_environment(create_request()).await?;
+    let out = client
+        .step(&env.id, vec![vec![0.0; 8]; 5], false, true)
+        .await?;
+    assert_eq!(out.steps, 5);
+    client.delete_environment(&env.id).await?;
+    assert!(client.list_environments().await?.is_empty());
+
+    // grpcurl: reflection works without a token, calls need -H.
+    let addr = server.addr();
+    let list = server.grpcurl(&[&addr, "list"])?.ok()?;
+    assert!(list.stdout.contains("hrl.v1.EnvironmentService"), "{list}");
+    let denied = server
+        .grpcurl(&[&addr, "hrl.v1.EnvironmentService/ListEnvironments"])?
+        .failed()?;
+    assert!(denied.stderr.contains("Unauthenticated"), "{denied}");
+    let header = format!("authorization: Bearer {TOKEN}");
+    server
+        .grpcurl(&[
+            "-H",
+            &header,
+            &addr,
+            "hrl.v1.EnvironmentService/ListEnvironments",
+        ])?
+        .ok()?;
+
+    // The CLI: HRL_TOKEN, --token-file (which wins over HRL_TOKEN), and neither.
+    let denied = server.hrl(&["env", "list"])?.failed()?;
+    assert!(denied.stderr.contains("UNAUTHENTICATED"), "{denied}");
+    server
+        .hrl_env(&["env", "list"], &[("HRL_TOKEN", TOKEN)])?
+        .ok()?;
+    let dir = tempfile::tempdir()?;
+    let file = dir.path().join("token");
+    std::fs::write(&file, format!("{TOKEN}\n"))?;
+    let file = file.to_string_lossy().into_owned();
+    server
+        .hrl_env(
+            &["--token-file", &file, "env", "list"],
+            &[("HRL_TOKEN", "wrong")],
+        )?
+        .ok()?;
+    server.hrl(&["health"])?.ok()?;
+    server.assert_serving()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 1)]
+async fn token_from_config_file_and_env_precedence() -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let file = dir.path().join("server-token");
+    std::fs::write(&file, "from-the-file\n")?;
+    let server = TestServer::builder()
+        .config(serde_json::json!({ "auth": { "token_file": file } }))
+        .start()?;
+    client_with_token(&server, Some("from-the-file"))
+        .await?
+        .list_environments()
+        .await?;
+    expect_code(
+        client_with_token(&server, None)
+            .await?
+            .list_environments()
+            .await,
+        Code::Unauthenticated,
+        "authorization",
+    )?;
+    drop(server);
+
+    // HRL_AUTH_TOKEN wins over auth.token_file.
+    let server = TestServer::builder()
+        .config(serde_json::json!({ "auth": { "token_file": file } }))
+        .auth_token("from-the-env")
+        .start()?;
+    client_with_token(&server, Some("from-the-env"))
+        .await?
+        .list_environments()
+        .await?;
+    expect_code(
+        client_with_token(&server, Some("from-the-file"))
+            .await?
+            .list_environments()
+            .await,
+        Code::Unauthenticated,
+        "invalid",
+    )?;
+    assert!(
+        server.log().contains("using HRL_AUTH_TOKEN"),
+        "{}",
+        server.log()
+    );
+    Ok(())
+}
+
+#[test]
+fn empty_or_missing_token_file_stops_start_up() -> anyhow::Result<()> {
+    let dir = tempfile::tempdir()?;
+    let file = dir.path().join("empty");
+    std::fs::write(&file, "\n")?;
+    let err = TestServer::builder()
+        .config(serde_json::json!({ "auth": { "token_file": file } }))
+        .start()
+        .err()
+        .map(|e| format!("{e:#}"))
+        .unwrap_or_default();
+    assert!(
+        err.contains("auth.token_file") && err.contains("empty"),
+        "{err}"
+    );
+    Ok(())
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 1)]
+async fn tls_with_a_self_signed_certificate() -> anyhow::Result<()> {
+    let tls = Arc::new(TestTls::generate()?);
+    let server = TestServer::builder()
+        .tls(Arc::clone(&tls))
+        .auth_token(TOKEN)
+        .start()?;
+    assert!(server.url().starts_with("https://"));
+
+    // hrl-client over https, trusting the generated certificate.
+    let client = server.client().await?;
+    let env = client.create_environment(create_request()).await?;
+    let out = client
+        .step(&env.id, vec![vec![0.1; 8]; 3], false, false)
+        .await?;
+    assert_eq!(out.transitions.len(), 3);
+
+    // The CLI (the harness adds --ca-file) and grpcurl (-cacert) over TLS.
+    let listed = server
+        .hrl_env(&["--json", "env", "list"], &[("HRL_TOKEN", TOKEN)])?
+        .ok()?
+        .json()?;
+    assert_eq!(listed["environments"][0]["id"], env.id.as_str(), "{listed}");
+    let addr = server.addr();
+    let health = server
+        .grpcurl(&[&addr, "grpc.health.v1.Health/Check"])?
+        .ok()?;
+    assert!(health.stdout.contains("SERVING"), "{health}");
+
+    // Without the CA the certificate is not trusted; plaintext to a TLS port fails too.
+    let untrusted = Client::connect(&server.url()).await.err();
+    assert!(
+        matches!(untrusted, Some(ClientError::Connect { .. })),
+        "{untrusted:?}"
+    );
+    let plaintext = Client::connect(&format!("http://{addr}"))
+        .await
+        .map(|c| async move { c.health("").await });
+    let plain_failed = match plaintext {
+        Err(_) => true,
+        Ok(call) => call.await.is_err(),
+    };
+    assert!(
+        plain_failed,
+        "a plaintext client must not reach a TLS server"
+    );
+    // A CA with an http:// URL is a usage error, not a silent plaintext connection.
+    let opts = ConnectOptions {
+        ca_pem: Some(tls.cert_pem().as_bytes().to_vec()),
+        ..ConnectOptions::default()
+    };
+    assert!(matches!(
+        Client::connect_with(&format!("http://{addr}"), &opts).await,
+        Err(ClientError::InvalidUrl { .. })
+    ));
+    client.delete_environment(&env.id).await?;
+    server.assert_serving()
+}
+
+#[test]
+fn tls_config_errors_name_the_keys() -> anyhow::Result<()> {
+    let tls = TestTls::generate()?;
+    let err = TestServer::builder()
+        .env("HRL__TLS__CERT_FILE", &tls.cert_file().to_string_lossy())
+        .start()
+        .err()
+        .map(|e| format!("{e:#}"))
+        .unwrap_or_default();
+    assert!(err.contains("tls.key_file"), "{err}");
+    // The certificate given as the key.
+    let err = TestServer::builder()
+        .env("HRL__TLS__CERT_FILE", &tls.cert_file().to_string_lossy())
+        .env("HRL__TLS__KEY_FILE", &tls.cert_file().to_string_lossy())
+        .start()
+        .err()
+        .map(|e| format!("{e:#}"))
+        .unwrap_or_default();
+    assert!(err.contains("tls.key_file"), "{err}");
+    Ok(())
+}
