@@ -475,6 +475,31 @@ fn kill_dash_nine_mid_training_resumes_from_checkpoints() -> anyhow::Result<()> 
             "{b:?}"
         );
     }
+    // Training is deterministic and resume is exact: the same spec trained without a crash
+    // gives the same learning curves (every episode's return, every loss point).
+    let again = client.train_library(&tiny_spec(TOTAL, EVERY).to_string())?;
+    let again = client.wait_operation(&again.id, |_| {})?;
+    assert_eq!(again.state, proto::OperationState::Succeeded as i32);
+    let curves = |id: &str| -> anyhow::Result<Value> {
+        let lib = client.get_library(id, true)?;
+        let manifest: Value = serde_json::from_str(&lib.manifest_json)?;
+        Ok(manifest["behaviours"]
+            .as_array()
+            .into_iter()
+            .flatten()
+            .map(|b| b["curve"].clone())
+            .collect())
+    };
+    let (resumed, uninterrupted) = (curves(&done.library_id)?, curves(&again.library_id)?);
+    assert!(
+        resumed[0]["losses"]
+            .as_array()
+            .is_some_and(|l| !l.is_empty())
+    );
+    assert_eq!(
+        resumed, uninterrupted,
+        "resumed and uninterrupted training differ"
+    );
     Ok(())
 }
 
