@@ -17,7 +17,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     }
     let fds = protox::compile(&files, [&dir])?;
     let out = PathBuf::from(env::var("OUT_DIR")?);
-    fs::write(out.join("hrl_descriptor.bin"), prost::Message::encode_to_vec(&fds))?;
+    fs::write(
+        out.join("hrl_descriptor.bin"),
+        prost::Message::encode_to_vec(&fds),
+    )?;
     tonic_prost_build::configure()
         .build_server(true)
         .build_client(true)
