@@ -1,5 +1,7 @@
 //! The one error type of this crate.
 
+pub use hrl_proto::code_name;
+
 /// What can go wrong talking to an hrl-server.
 #[derive(Debug, thiserror::Error)]
 pub enum ClientError {
@@ -78,30 +80,6 @@ impl From<tonic::Status> for ClientError {
             code: status.code(),
             message: status.message().to_owned(),
         }
-    }
-}
-
-/// The canonical upper-case name of a gRPC code, as grpcurl and the gRPC docs print it.
-pub fn code_name(code: tonic::Code) -> &'static str {
-    use tonic::Code;
-    match code {
-        Code::Ok => "OK",
-        Code::Cancelled => "CANCELLED",
-        Code::Unknown => "UNKNOWN",
-        Code::InvalidArgument => "INVALID_ARGUMENT",
-        Code::DeadlineExceeded => "DEADLINE_EXCEEDED",
-        Code::NotFound => "NOT_FOUND",
-        Code::AlreadyExists => "ALREADY_EXISTS",
-        Code::PermissionDenied => "PERMISSION_DENIED",
-        Code::ResourceExhausted => "RESOURCE_EXHAUSTED",
-        Code::FailedPrecondition => "FAILED_PRECONDITION",
-        Code::Aborted => "ABORTED",
-        Code::OutOfRange => "OUT_OF_RANGE",
-        Code::Unimplemented => "UNIMPLEMENTED",
-        Code::Internal => "INTERNAL",
-        Code::Unavailable => "UNAVAILABLE",
-        Code::DataLoss => "DATA_LOSS",
-        Code::Unauthenticated => "UNAUTHENTICATED",
     }
 }
 
