@@ -9,7 +9,7 @@
 
 use std::time::Instant;
 
-use hrl_sim::{ACTION_DIM, AntEnv, EnvConfig, Gear, NQ, NV};
+use hrl_sim::{ACTION_DIM, AntEnv, DT, EnvConfig, Gear, NQ, NV};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
@@ -65,7 +65,85 @@ pub struct LibrarySpec {
     /// Weight of each s^m dimension (x y z qw qx qy qz) in the reward's L1 norm:
     /// `R_v = 1 - sum_k w_k |(s^m_{t+1} - s^m_t)_k - v_k|`. The paper weighs all seven equally
     /// (all 1); zeros make the reward ignore a dimension (e.g. torso bounce and rocking).
+    /// Used by the `paper` reward only.
     pub reward_weights: Vec<f64>,
+    /// Which reward trains the behaviours: the paper's `R_v` (default) or Gymnasium-style
+    /// `progress` along v.
+    pub reward: RewardKind,
+}
+
+/// The training reward of a behaviour.
+///
+/// The paper's `R_v` caps the pay for progress at |v| per step and pays ~0.95 for standing
+/// still, which TD3 settles on (session-1 runs: 0.007-0.44 m per 100 steps after 400K steps).
+/// `Progress` is Gymnasium Ant-v5's reward turned towards v, which TD3 is known to learn from:
+/// standing earns only `healthy`, every metre along v pays more.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum RewardKind {
+    /// `R_v = 1 - sum_k w_k |(s^m_{t+1} - s^m_t)_k - v_k|` with `reward_weights` (paper eq. 1).
+    Paper,
+    /// `healthy + forward_weight min(u·d, max_speed) - lateral_weight |u×d|
+    /// - ctrl_cost_weight ||a||²`, where `u` is the torso's x-y velocity over the step (m/s) and
+    /// `d` the unit x-y direction of v.
+    Progress {
+        /// Reward per step for not having fallen (Gymnasium: 1).
+        healthy: f64,
+        /// Reward per m/s of velocity along v (Gymnasium: 1).
+        #[serde(default = "one")]
+        forward_weight: f64,
+        /// Velocity along v above this (m/s) earns nothing more; `null`: no cap (Gymnasium).
+        /// A cap stops the policy trading stability for speed it does not need.
+        #[serde(default)]
+        max_speed: Option<f64>,
+        /// Penalty per m/s of sideways velocity, so that the gait keeps its line.
+        lateral_weight: f64,
+        /// Weight of the squared action norm (Gymnasium: 0.5).
+        ctrl_cost_weight: f64,
+    },
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+impl Default for RewardKind {
+    fn default() -> Self {
+        Self::Paper
+    }
+}
+
+impl RewardKind {
+    /// The reward of one step of behaviour `v` that took s^m from `mid` to `next_mid` with
+    /// `action`; `weights` are [`LibrarySpec::reward_weights`].
+    pub fn reward(
+        &self,
+        mid: &[f64],
+        next_mid: &[f64],
+        v: &[f64],
+        weights: &[f64],
+        action: &[f32],
+    ) -> f64 {
+        match *self {
+            Self::Paper => weighted_behaviour_reward(mid, next_mid, v, weights),
+            Self::Progress {
+                healthy,
+                forward_weight,
+                max_speed,
+                lateral_weight,
+                ctrl_cost_weight,
+            } => {
+                let norm = v[0].hypot(v[1]);
+                let (dx, dy) = (v[0] / norm, v[1] / norm);
+                let (ux, uy) = ((next_mid[0] - mid[0]) / DT, (next_mid[1] - mid[1]) / DT);
+                let ctrl: f64 = action.iter().map(|&a| f64::from(a).powi(2)).sum();
+                let along = (ux * dx + uy * dy).min(max_speed.unwrap_or(f64::INFINITY));
+                healthy + forward_weight * along
+                    - lateral_weight * (ux * dy - uy * dx).abs()
+                    - ctrl_cost_weight * ctrl
+            }
+        }
+    }
 }
 
 impl Default for LibrarySpec {
@@ -82,6 +160,7 @@ impl Default for LibrarySpec {
             dynamics_samples: 50_000,
             curve_every: 1000,
             reward_weights: vec![1.0; MID_DIM],
+            reward: RewardKind::Paper,
         }
     }
 }
@@ -174,6 +253,44 @@ impl LibrarySpec {
                     self.reward_weights
                 ),
             ));
+        }
+        if let RewardKind::Progress {
+            healthy,
+            forward_weight,
+            max_speed,
+            lateral_weight,
+            ctrl_cost_weight,
+        } = self.reward
+        {
+            if max_speed.is_some_and(|m| !(m.is_finite() && m > 0.0)) {
+                return Err(invalid(
+                    "reward.max_speed",
+                    "must be a finite speed > 0 (m/s)",
+                ));
+            }
+            if ![healthy, forward_weight, lateral_weight, ctrl_cost_weight]
+                .iter()
+                .all(|w| w.is_finite() && *w >= 0.0)
+            {
+                return Err(invalid(
+                    "reward",
+                    "healthy, forward_weight, lateral_weight and ctrl_cost_weight must be finite \
+                     and >= 0",
+                ));
+            }
+            if let Some(b) = self
+                .behaviours()
+                .iter()
+                .find(|b| b.v[0] == 0.0 && b.v[1] == 0.0)
+            {
+                return Err(invalid(
+                    "reward",
+                    format!(
+                        "the progress reward needs an x-y direction, behaviour {:?} has none",
+                        b.name
+                    ),
+                ));
+            }
         }
         Ok(())
     }
@@ -807,11 +924,12 @@ impl BehaviorTrainer {
         let out = self.env.step(&widen(&action))?;
         let next_low = to_f32(&out.observation.low);
         let next_mid = out.observation.mid;
-        let reward = weighted_behaviour_reward(
+        let reward = self.spec.reward.reward(
             &self.obs_mid,
             &next_mid,
             &self.behaviour.v,
             &self.spec.reward_weights,
+            &action,
         );
         if !reward.is_finite() {
             return Err(AgentError::Diverged {
@@ -1043,6 +1161,62 @@ mod tests {
         let w = [1.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.5];
         let r = weighted_behaviour_reward(&mid, &next, &v, &w);
         assert!((r - (1.0 - (0.01 + 0.01))).abs() < 1e-12, "{r}");
+    }
+
+    #[test]
+    fn progress_reward_pays_velocity_along_v_and_penalises_sideways_and_effort() {
+        let progress = RewardKind::Progress {
+            healthy: 1.0,
+            forward_weight: 1.0,
+            max_speed: None,
+            lateral_weight: 2.0,
+            ctrl_cost_weight: 0.5,
+        };
+        let mid = [1.0, 2.0, 0.5, 1.0, 0.0, 0.0, 0.0];
+        // 0.1 m along -y (behaviour direction) and 0.02 m along +x in one 0.05 s step.
+        let next = [1.02, 1.9, 0.4, 1.0, 0.0, 0.0, 0.3];
+        let v = [0.0, -0.05, 0.0, 0.0, 0.0, 0.0, 0.0];
+        let action = [0.5_f32, -0.5, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0];
+        let r = progress.reward(&mid, &next, &v, &[1.0; MID_DIM], &action);
+        let expect = 1.0 + 0.1 / DT - 2.0 * 0.02 / DT - 0.5 * 1.5;
+        assert!((r - expect).abs() < 1e-9, "{r} vs {expect}");
+        // A speed cap: 2 m/s along v pays as 1 m/s.
+        let capped = RewardKind::Progress {
+            healthy: 1.0,
+            forward_weight: 4.0,
+            max_speed: Some(1.0),
+            lateral_weight: 2.0,
+            ctrl_cost_weight: 0.5,
+        };
+        let r = capped.reward(&mid, &next, &v, &[1.0; MID_DIM], &action);
+        let expect = 1.0 + 4.0 * 1.0 - 2.0 * 0.02 / DT - 0.5 * 1.5;
+        assert!((r - expect).abs() < 1e-9, "{r} vs {expect}");
+        // Standing still earns only the healthy term, walking along v beats it.
+        let still = progress.reward(&mid, &mid, &v, &[1.0; MID_DIM], &[0.0; 8]);
+        assert_eq!(still, 1.0);
+        // The paper variant is R_v, whatever the action.
+        let paper = RewardKind::Paper.reward(&mid, &next, &v, &[1.0; MID_DIM], &action);
+        assert_eq!(paper, behaviour_reward(&mid, &next, &v));
+    }
+
+    #[test]
+    fn progress_reward_needs_an_xy_direction() {
+        let spec = LibrarySpec {
+            behaviours: vec![BehaviorSpec {
+                name: "up".into(),
+                v: vec![0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.0],
+            }],
+            reward: RewardKind::Progress {
+                healthy: 1.0,
+                forward_weight: 1.0,
+                max_speed: None,
+                lateral_weight: 1.0,
+                ctrl_cost_weight: 0.5,
+            },
+            ..LibrarySpec::default()
+        };
+        let err = spec.validate().unwrap_err().to_string();
+        assert!(err.contains("reward") && err.contains("\"up\""), "{err}");
     }
 
     #[test]

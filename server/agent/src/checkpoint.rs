@@ -145,6 +145,12 @@ fn check_compatible(saved: &LibrarySpec, spec: &LibrarySpec, index: usize) -> Re
             ),
         );
     }
+    if saved.reward != spec.reward {
+        return mismatch(
+            "reward",
+            format!("checkpoint has {:?}, spec {:?}", saved.reward, spec.reward),
+        );
+    }
     if saved.curve_every != spec.curve_every {
         return mismatch(
             "curve_every",

@@ -7,6 +7,9 @@
 //!     --spec configs/behaviours-gear150.json --out assets/libraries/gear150 [--threads 2]
 //! ```
 //!
+//! After the policies it trains the behaviour dynamics models on the kept s^m samples
+//! (`<out>/dynamics/`, skip with `--skip-dynamics`).
+//!
 //! Checkpoints go to `--checkpoint-dir` (default `<out>.checkpoints`), one `behaviour-<i>/`
 //! each, every `checkpoint_every` steps; rerunning the same command continues from them.
 //! Progress lines go to stderr (`RUST_LOG` filters them, default `info,mujoco=warn`); the table
@@ -22,8 +25,8 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use hrl_agent::curves::{episodes_csv, losses_csv, returns_svg};
 use hrl_agent::{
-    BehaviorEvaluation, BehaviorLibrary, BehaviorTrainer, LearningCurve, LibrarySpec,
-    TrainedBehavior, enable_flush_denormals, evaluate,
+    BehaviorEvaluation, BehaviorLibrary, BehaviorTrainer, DynamicsConfig, DynamicsSet,
+    LearningCurve, LibrarySpec, TrainedBehavior, enable_flush_denormals, evaluate,
 };
 
 // Each TD3 update allocates a few hundred kB of activations; glibc malloc serves them with page
@@ -70,6 +73,9 @@ struct Args {
     /// Seed of the evaluation's resets.
     #[arg(long, default_value_t = 1)]
     eval_seed: u64,
+    /// Do not train the behaviour dynamics models (`<out>/dynamics/`, paper §2.3).
+    #[arg(long)]
+    skip_dynamics: bool,
 }
 
 fn load_spec(args: &Args) -> Result<LibrarySpec> {
@@ -318,6 +324,26 @@ fn main() -> Result<()> {
     lib.save(&args.out)?;
     write_outputs(&args.out, &lib)?;
     tracing::info!(out = %args.out.display(), wall = fmt_duration(started.elapsed().as_secs_f64()), "library saved");
+    if !args.skip_dynamics {
+        let started = Instant::now();
+        let dynamics = DynamicsSet::train_from_library(&lib, &DynamicsConfig::default())?;
+        dynamics.save(args.out.join("dynamics"))?;
+        for m in dynamics.models() {
+            let r = m.report();
+            tracing::info!(
+                behaviour = m.name(),
+                train_pairs = r.train_pairs,
+                heldout_xy_error_mean = ?r.heldout_xy_error_mean,
+                heldout_xy_error_p95 = ?r.heldout_xy_error_p95,
+                baseline_mean = ?r.heldout_xy_baseline_mean,
+                "dynamics model"
+            );
+        }
+        tracing::info!(
+            wall = fmt_duration(started.elapsed().as_secs_f64()),
+            "dynamics models saved"
+        );
+    }
     if args.eval_rollouts > 0 {
         let evals = evaluate(
             &lib,
