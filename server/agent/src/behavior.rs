@@ -78,10 +78,11 @@ pub struct LibrarySpec {
 /// still, which TD3 settles on (session-1 runs: 0.007-0.44 m per 100 steps after 400K steps).
 /// `Progress` is Gymnasium Ant-v5's reward turned towards v, which TD3 is known to learn from:
 /// standing earns only `healthy`, every metre along v pays more.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum RewardKind {
     /// `R_v = 1 - sum_k w_k |(s^m_{t+1} - s^m_t)_k - v_k|` with `reward_weights` (paper eq. 1).
+    #[default]
     Paper,
     /// `healthy + forward_weight min(u·d, max_speed) - lateral_weight |u×d|
     /// - ctrl_cost_weight ||a||²`, where `u` is the torso's x-y velocity over the step (m/s) and
@@ -105,12 +106,6 @@ pub enum RewardKind {
 
 fn one() -> f64 {
     1.0
-}
-
-impl Default for RewardKind {
-    fn default() -> Self {
-        Self::Paper
-    }
 }
 
 impl RewardKind {
@@ -1215,7 +1210,7 @@ mod tests {
             },
             ..LibrarySpec::default()
         };
-        let err = spec.validate().unwrap_err().to_string();
+        let err = spec.validate().expect_err("no x-y direction").to_string();
         assert!(err.contains("reward") && err.contains("\"up\""), "{err}");
     }
 

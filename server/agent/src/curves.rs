@@ -45,7 +45,7 @@ pub fn losses_csv(curves: &[(&str, &LearningCurve)]) -> String {
 }
 
 /// Quotes a CSV field when it holds a comma, quote or newline.
-fn csv_field(s: &str) -> String {
+pub(crate) fn csv_field(s: &str) -> String {
     if s.contains([',', '"', '\n']) {
         format!("\"{}\"", s.replace('"', "\"\""))
     } else {
@@ -53,7 +53,7 @@ fn csv_field(s: &str) -> String {
     }
 }
 
-fn xml_escape(s: &str) -> String {
+pub(crate) fn xml_escape(s: &str) -> String {
     s.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")
@@ -61,7 +61,7 @@ fn xml_escape(s: &str) -> String {
 }
 
 /// Round tick step (1, 2 or 5 times a power of ten) giving about `n` ticks over `span`.
-fn tick_step(span: f64, n: f64) -> f64 {
+pub(crate) fn tick_step(span: f64, n: f64) -> f64 {
     if !(span.is_finite() && span > 0.0) {
         return 1.0;
     }
@@ -79,7 +79,7 @@ fn tick_step(span: f64, n: f64) -> f64 {
     }
 }
 
-fn fmt_tick(v: f64) -> String {
+pub(crate) fn fmt_tick(v: f64) -> String {
     let a = v.abs();
     if a >= 1e6 {
         format!("{:.1}M", v / 1e6)
@@ -92,7 +92,7 @@ fn fmt_tick(v: f64) -> String {
     }
 }
 
-const COLOURS: [&str; 8] = [
+pub(crate) const COLOURS: [&str; 8] = [
     "#1f77b4", "#d62728", "#2ca02c", "#ff7f0e", "#9467bd", "#8c564b", "#e377c2", "#17becf",
 ];
 

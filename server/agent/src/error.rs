@@ -68,6 +68,10 @@ pub enum AgentError {
     /// navigation, a dynamics set whose size differs from the behaviour library, ...).
     #[error("{0}")]
     InvalidState(String),
+    /// A task's observer asked the run to stop ([`crate::tasks::TaskObserver::progress`]
+    /// returned false); nothing after that step was done.
+    #[error("cancelled by the observer")]
+    Cancelled,
 }
 
 /// Result alias for this crate.

@@ -9,7 +9,13 @@
 //!   the L-step change of s^m, trained on a [`MidTrajectory`]; [`Mpc`] — behaviour-sequence
 //!   MPC, batched over all candidates; [`Navigator`] / [`go_to`] — plan, run one step of the
 //!   chosen behaviour, replan; generic over [`Environment`] and [`BehaviourPolicies`].
-//!   [`tasks`] holds the paper's experiments ([`free_space`]).
+//! - [`tasks`] — the paper's experiments by name ([`TaskName`], [`TaskSpec`] with config
+//!   overrides): free space, waypoints, the cross maze with a fixed goal, random goals in the
+//!   cross, skull and complex mazes, any user maze; [`run_task`] runs one on the Ant with a
+//!   library ([`run_task_with`] in any environment), streaming [`TaskProgress`] to a
+//!   [`TaskObserver`] that may cancel it; [`ResultsTable`] puts our numbers beside the paper's.
+//!   The `run-experiments` binary runs them over seeds.
+//! - [`svg`] — [`render_svg`] draws an arena, a learnt graph, a trajectory and goals.
 //! - Top level (paper §2.4, Algorithm 1): [`GridGraph`] — grid nodes over x-y, edges unknown /
 //!   feasible / blocked, saved as JSON; [`Explorer`] / [`explore()`] — learn it by visiting the
 //!   closest frontier node; [`PathFollower`] / [`follow_to`] — shortest feasible path, node by
@@ -45,13 +51,14 @@ pub mod navigation;
 pub mod planner;
 mod replay;
 mod store;
+pub mod svg;
 pub mod tasks;
 mod td3;
 mod tensor;
 
 pub use behavior::{
     ActorTensor, BehaviorSpec, BehaviorTrainer, DynamicsSamples, EpisodeRecord, LearningCurve,
-    LibrarySpec, LossRecord, MID_DIM, TrainProgress, TrainedBehavior, behaviour_reward,
+    LibrarySpec, LossRecord, MID_DIM, RewardKind, TrainProgress, TrainedBehavior, behaviour_reward,
     weighted_behaviour_reward,
 };
 pub use checkpoint::CHECKPOINT_FORMAT;
@@ -81,8 +88,17 @@ pub use navigation::{
 };
 pub use planner::{
     FollowConfig, FollowResult, FollowStatus, GraphStep, PathFollower, ShortestPaths, follow_to,
-    shortest_path, shortest_paths,
+    shortest_path, shortest_path_over, shortest_paths, shortest_paths_over,
 };
 pub use replay::{Batch, ReplayBuffer};
-pub use tasks::free_space::{FreeSpaceConfig, FreeSpaceEpisode, FreeSpaceResult, free_space};
+pub use svg::{Picture, line_chart_svg, render_svg};
+pub use tasks::free_space::{
+    FreeSpaceConfig, FreeSpaceEpisode, FreeSpaceEvent, FreeSpaceResult, free_space,
+    free_space_observed,
+};
+pub use tasks::{
+    CrossFixedConfig, CurvePoint, FreeSpaceTaskConfig, MazeConfig, RandomGoalConfig, ResultsTable,
+    TableRow, TaskConfig, TaskName, TaskObserver, TaskProgress, TaskResult, TaskSpec,
+    WaypointsConfig, curves_csv, curves_svg, results_csv, run_task, run_task_with,
+};
 pub use td3::{Td3, UpdateStats};

@@ -96,6 +96,21 @@ impl Ord for Entry {
 
 /// Dijkstra from `from` over the feasible edges of `graph`.
 pub fn shortest_paths(graph: &GridGraph, from: NodeId) -> Result<ShortestPaths> {
+    shortest_paths_over(graph, from, None)
+}
+
+/// Dijkstra from `from` over the feasible edges of `graph` and, when `unknown_edge_cost` is
+/// set, also over the unknown edges between two visited nodes at that multiple of their length.
+///
+/// Exploration records only the edges the agent walked, so the feasible graph of an explored
+/// maze is close to a spanning tree; paths over it zigzag along its branches. An unknown edge
+/// between two visited nodes is usually open floor; trying it costs at most M steps (it is then
+/// blocked and the path replanned).
+pub fn shortest_paths_over(
+    graph: &GridGraph,
+    from: NodeId,
+    unknown_edge_cost: Option<f64>,
+) -> Result<ShortestPaths> {
     if !graph.contains(from) {
         return Err(AgentError::BadInput {
             field: "from",
@@ -116,11 +131,18 @@ pub fn shortest_paths(graph: &GridGraph, from: NodeId) -> Result<ShortestPaths> 
         }
         let a = graph.node_at(i);
         for b in graph.neighbours(a) {
-            if graph.edge_state(a, b) != Some(EdgeState::Feasible) {
-                continue;
-            }
+            let factor = match graph.edge_state(a, b) {
+                Some(EdgeState::Feasible) => 1.0,
+                Some(EdgeState::Unknown) if graph.is_visited(a) && graph.is_visited(b) => {
+                    match unknown_edge_cost {
+                        Some(c) => c,
+                        None => continue,
+                    }
+                }
+                _ => continue,
+            };
             let j = graph.index(b);
-            let nd = d + graph.edge_length(a, b);
+            let nd = d + factor * graph.edge_length(a, b);
             if nd < dist[j] {
                 dist[j] = nd;
                 prev[j] = i;
@@ -139,6 +161,16 @@ pub fn shortest_paths(graph: &GridGraph, from: NodeId) -> Result<ShortestPaths> 
 /// The shortest path from `from` to `to` over feasible edges (both ends included), or `None`
 /// when `to` is not in `from`'s component.
 pub fn shortest_path(graph: &GridGraph, from: NodeId, to: NodeId) -> Result<Option<Vec<NodeId>>> {
+    shortest_path_over(graph, from, to, None)
+}
+
+/// [`shortest_path`] over [`shortest_paths_over`]'s edges.
+pub fn shortest_path_over(
+    graph: &GridGraph,
+    from: NodeId,
+    to: NodeId,
+    unknown_edge_cost: Option<f64>,
+) -> Result<Option<Vec<NodeId>>> {
     if !graph.contains(to) {
         return Err(AgentError::BadInput {
             field: "to",
@@ -146,7 +178,7 @@ pub fn shortest_path(graph: &GridGraph, from: NodeId, to: NodeId) -> Result<Opti
             got: to.to_string(),
         });
     }
-    Ok(shortest_paths(graph, from)?.path_to(to))
+    Ok(shortest_paths_over(graph, from, unknown_edge_cost)?.path_to(to))
 }
 
 /// One control step taken by the top level (exploration or path following).
@@ -434,6 +466,9 @@ pub struct FollowConfig {
     /// The mid level. Its `threshold` and `stop_at_goal` are replaced by the graph's T and
     /// `true`: every subgoal ends when reached.
     pub navigation: NavigationConfig,
+    /// Also plan over unknown edges between two visited nodes, at this multiple of their
+    /// length (ours: 1.5; `null` = feasible edges only, the paper). See [`shortest_paths_over`].
+    pub unknown_edge_cost: Option<f64>,
 }
 
 impl Default for FollowConfig {
@@ -441,6 +476,7 @@ impl Default for FollowConfig {
         Self {
             budget: 10_000,
             navigation: NavigationConfig::default(),
+            unknown_edge_cost: Some(1.5),
         }
     }
 }
@@ -452,6 +488,15 @@ impl FollowConfig {
             return Err(AgentError::InvalidConfig {
                 field: "budget",
                 reason: "must be at least 1 step".into(),
+            });
+        }
+        if self
+            .unknown_edge_cost
+            .is_some_and(|c| !(c.is_finite() && c >= 1.0))
+        {
+            return Err(AgentError::InvalidConfig {
+                field: "unknown_edge_cost",
+                reason: "must be a finite factor >= 1 (or null)".into(),
             });
         }
         self.navigation.validate()
@@ -512,6 +557,7 @@ pub struct FollowResult {
 #[derive(Debug, Clone)]
 pub struct PathFollower {
     budget: u64,
+    unknown_edge_cost: Option<f64>,
     graph: GridGraph,
     walker: Walker,
     goal: [f64; 2],
@@ -552,6 +598,7 @@ impl PathFollower {
         let start = walker.position();
         let mut f = Self {
             budget: cfg.budget,
+            unknown_edge_cost: cfg.unknown_edge_cost,
             goal_node: graph.nearest_node(goal),
             graph,
             walker,
@@ -574,7 +621,7 @@ impl PathFollower {
             return Ok(());
         }
         let from = self.walker.node();
-        match shortest_path(&self.graph, from, self.goal_node)? {
+        match shortest_path_over(&self.graph, from, self.goal_node, self.unknown_edge_cost)? {
             None => {
                 tracing::debug!(%from, to = %self.goal_node, "no feasible path to the goal");
                 self.status = FollowStatus::Unreachable;

@@ -40,10 +40,12 @@ fn explore_cfg(budget: u64) -> ExploreConfig {
     )
 }
 
+/// Algorithm 1 as the paper has it: plans over feasible edges only.
 fn follow_cfg(budget: u64) -> FollowConfig {
     exhaustive(
         FollowConfig {
             budget,
+            unknown_edge_cost: None,
             ..FollowConfig::default()
         },
         |c| &mut c.navigation,
@@ -233,6 +235,31 @@ fn exploration_maps_a_u_maze_and_the_follower_crosses_it() -> Result<()> {
     assert_eq!(res.trajectory[0], start);
     assert_eq!(res.records.len() as u64, res.steps);
     assert!(res.blocked.is_empty() && res.deviations == 0);
+
+    // Ours: also trying unknown edges between visited nodes cuts the zigzags.
+    env.reset_at_rest()?;
+    let (ours, _) = follow_to(
+        &mut env,
+        &policies,
+        &dynamics,
+        learnt.clone(),
+        goal,
+        &FollowConfig {
+            unknown_edge_cost: Some(1.5),
+            ..follow_cfg(2_000)
+        },
+    )?;
+    eprintln!(
+        "follow with unknown edges: {:?} in {} steps (feasible only: {})",
+        ours.status, ours.steps, res.steps
+    );
+    assert_eq!(ours.status, FollowStatus::Reached);
+    ensure!(
+        ours.steps < res.steps,
+        "{} steps, feasible-only {}",
+        ours.steps,
+        res.steps
+    );
     assert_eq!(after, learnt, "a clean run learns nothing new");
     Ok(())
 }

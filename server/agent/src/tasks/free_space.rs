@@ -12,7 +12,7 @@ use serde::{Deserialize, Serialize};
 use crate::dynamics::DynamicsSet;
 use crate::environment::{BehaviourPolicies, Environment};
 use crate::error::{AgentError, Result};
-use crate::navigation::{NavigationConfig, Navigator};
+use crate::navigation::{NavigationConfig, Navigator, StepRecord};
 
 /// The free-space task; defaults are the paper's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -119,6 +119,38 @@ where
     E: Environment + ?Sized,
     P: BehaviourPolicies + ?Sized,
 {
+    free_space_observed(env, policies, dynamics, cfg, &mut |_| Ok(()))
+}
+
+/// What [`free_space_observed`] reports as it goes.
+#[derive(Debug)]
+pub enum FreeSpaceEvent<'a> {
+    /// An episode begins (0-based index) with the agent at rest at `start`.
+    EpisodeStart {
+        /// Index of the episode.
+        episode: usize,
+        /// Where the agent stands (x, y).
+        start: [f64; 2],
+    },
+    /// One control step was taken.
+    Step(&'a StepRecord),
+    /// An episode ended.
+    EpisodeEnd(&'a FreeSpaceEpisode),
+}
+
+/// [`free_space`] with a callback on every episode start, step and episode end; an error from
+/// the callback (e.g. [`AgentError::Cancelled`]) stops the run and is returned.
+pub fn free_space_observed<E, P>(
+    env: &mut E,
+    policies: &P,
+    dynamics: &DynamicsSet,
+    cfg: &FreeSpaceConfig,
+    on_event: &mut dyn FnMut(FreeSpaceEvent<'_>) -> Result<()>,
+) -> Result<FreeSpaceResult>
+where
+    E: Environment + ?Sized,
+    P: BehaviourPolicies + ?Sized,
+{
     cfg.validate()?;
     let mut goal_rng = ChaCha8Rng::seed_from_u64(cfg.seed);
     let r = cfg.goal_range;
@@ -132,7 +164,14 @@ where
             }
         };
         let norm = goal[0].hypot(goal[1]);
-        env.reset_at_rest()?;
+        let obs = env.reset_at_rest()?;
+        on_event(FreeSpaceEvent::EpisodeStart {
+            episode: i,
+            start: [
+                obs.mid.first().copied().unwrap_or(0.0),
+                obs.mid.get(1).copied().unwrap_or(0.0),
+            ],
+        })?;
         let mut nav_cfg = cfg.navigation.clone();
         nav_cfg.stop_at_goal = false;
         nav_cfg.record = false;
@@ -142,6 +181,7 @@ where
         let mut min_distance = nav.distance();
         while !nav.is_done() {
             let rec = nav.step(env, policies, dynamics)?;
+            on_event(FreeSpaceEvent::Step(&rec))?;
             sum += rec.distance;
             min_distance = min_distance.min(rec.distance);
         }
@@ -156,7 +196,7 @@ where
             falls = result.falls,
             "free_space episode"
         );
-        episodes.push(FreeSpaceEpisode {
+        let episode = FreeSpaceEpisode {
             goal,
             normalized_distance,
             final_distance: result.final_distance,
@@ -164,7 +204,9 @@ where
             reached_at: result.reached_at,
             falls: result.falls,
             behaviour_counts: result.behaviour_counts,
-        });
+        };
+        on_event(FreeSpaceEvent::EpisodeEnd(&episode))?;
+        episodes.push(episode);
     }
     let n = episodes.len() as f64;
     let mean = episodes.iter().map(|e| e.normalized_distance).sum::<f64>() / n;

@@ -21,6 +21,8 @@ fn agent_code(agent: &AgentError) -> Code {
         // a spec or argument the server passed through unchanged.
         AgentError::InvalidConfig { .. } | AgentError::BadInput { .. } => Code::InvalidArgument,
         AgentError::Sim(sim) => sim_code(sim),
+        // A run stopped because its observer (a cancel request) said so.
+        AgentError::Cancelled => Code::Cancelled,
         // A library or checkpoint file that does not parse is corrupt data.
         AgentError::Checkpoint { .. } | AgentError::Safetensors(_) => Code::DataLoss,
         AgentError::EmptyReplay

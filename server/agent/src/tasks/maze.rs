@@ -1,0 +1,659 @@
+//! The maze tasks (paper §5.3-5.5): the cross maze with a fixed goal found under a sparse
+//! reward ([`CrossFixedConfig`]), and the random-goal mazes — cross, skull, complex and any
+//! user map — explored reward-free and then navigated to goals drawn by seed
+//! ([`RandomGoalConfig`], [`MazeConfig`]).
+//!
+//! Every phase runs from where the last one left the ant: exploration ([`Explorer`]) from the
+//! start, then each goal episode plans on the learnt graph and follows the plan with
+//! Algorithm 1 ([`PathFollower`]) from where the ant stands. With `return_to_start` (default)
+//! the ant first walks back to the start node, also with Algorithm 1, so that every goal
+//! episode starts where the paper's do (its episodes reset the ant to the start; ours never
+//! teleport it); those steps are reported as `return_steps`, not as goal steps.
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+use crate::dynamics::DynamicsSet;
+use crate::environment::{BehaviourPolicies, Environment};
+use crate::error::{AgentError, Result};
+use crate::explore::{ExploreConfig, ExploreStatus, Explorer};
+use crate::graph::GridGraph;
+use crate::navigation::NavigationConfig;
+use crate::planner::{FollowConfig, FollowResult, PathFollower};
+use crate::tasks::registry::{
+    Common, Run, TaskName, TaskObserver, TaskResult, graph_task_config, seed_for,
+};
+use hrl_sim::{Arena, CROSS_GOALS, MazeMap};
+
+graph_task_config! {
+    /// The fixed-goal cross maze (after SAC-LSP): the goal is unknown; the agent explores until
+    /// the sparse reward fires, then goes to the node where it fired. Defaults are the paper's
+    /// where it gives them.
+    pub struct CrossFixedConfig {
+        /// Motor gear (paper: 150).
+        pub gear: u32 = 150,
+        /// The goal (paper: (12, 0), the end of the cross's right arm).
+        pub goal: [f64; 2] = CROSS_GOALS[2],
+        /// The sparse reward is 1 while the ant is closer than this to the goal, else 0 (ours:
+        /// 1.0, the waypoint task's radius).
+        pub reward_radius: f64 = 1.0,
+        /// Environment steps the search may take (the paper explores the whole cross in about
+        /// 21 000).
+        pub explore_budget: u64 = 200_000,
+        /// Environment steps allowed to go to the goal node once it is found.
+        pub goal_budget: u64 = 10_000,
+    }
+}
+
+graph_task_config! {
+    /// The random-goal mazes (cross, skull, complex): explore reward-free until no frontier is
+    /// left, then `episodes` goal episodes, each to a goal drawn by seed. Defaults are the
+    /// paper's where it gives them.
+    pub struct RandomGoalConfig {
+        /// Motor gear (paper: 150 for cross and skull, 30 for complex).
+        pub gear: u32 = 150,
+        /// Environment steps the exploration may take (paper: about 21 000 for the cross,
+        /// 31 000 for the skull, 96 000 for the complex maze).
+        pub explore_budget: u64 = 200_000,
+        /// Goal episodes after the exploration (ours: 10).
+        pub episodes: usize = 10,
+        /// Environment steps allowed per goal episode (paper: goal reaching takes about 200 to
+        /// 1000).
+        pub goal_budget: u64 = 10_000,
+        /// Walk back to the start node before each goal episode (steps reported as
+        /// `return_steps`), so episodes start where the paper's do; false: each episode starts
+        /// where the last ended.
+        pub return_to_start: bool = true,
+        /// Goal candidates (x, y); `null`: the task's own (cross: (6, -6), (6, 6), (12, 0);
+        /// skull: its 4 `g` cells; complex: every free cell but the start's).
+        pub goals: Option<Vec<[f64; 2]>> = None,
+    }
+}
+
+impl RandomGoalConfig {
+    /// The defaults for `task` (its paper gear).
+    pub fn for_task(task: TaskName) -> Self {
+        Self {
+            gear: task.gear(),
+            ..Self::default()
+        }
+    }
+
+    /// Checks every field; the error names the field at fault.
+    pub fn validate(&self) -> Result<()> {
+        check_budgets(self.explore_budget, self.goal_budget)?;
+        if self.episodes == 0 {
+            return Err(invalid("episodes", "must be at least 1 (ours: 10)"));
+        }
+        self.common().validate()
+    }
+
+    /// The run plan for `task` in `arena`: goal candidates checked against the arena and the
+    /// graph.
+    pub(crate) fn resolve(&self, task: TaskName, arena: &Arena) -> Result<GoalTask> {
+        self.validate()?;
+        let candidates = match (&self.goals, task, arena) {
+            (Some(g), _, _) => g.clone(),
+            (None, TaskName::CrossRandom, _) => CROSS_GOALS.to_vec(),
+            (None, TaskName::Complex, Arena::Maze(map)) => free_cells_but_start(map),
+            (None, _, Arena::Maze(map)) => map.goal_positions(),
+            (None, _, _) => {
+                return Err(invalid(
+                    "goals",
+                    format!("task {task} has no goals of its own: give some"),
+                ));
+            }
+        };
+        GoalTask::new(
+            arena.clone(),
+            candidates,
+            self.common(),
+            Budgets {
+                explore: self.explore_budget,
+                goal: self.goal_budget,
+                episodes: self.episodes,
+                return_to_start: self.return_to_start,
+            },
+        )
+    }
+}
+
+graph_task_config! {
+    /// A user map run like the random-goal mazes: `map` in the Gymnasium-Robotics format (one
+    /// string per row, top row first: `1` wall, `0` free, `r` the start, `g` a goal), then
+    /// reward-free exploration and goal episodes.
+    pub struct MazeConfig {
+        /// Motor gear (150 or 30).
+        pub gear: u32 = 150,
+        /// The map rows (required), e.g. `["11111", "1r001", "11101", "1g001", "11111"]`.
+        pub map: Vec<String> = Vec::new(),
+        /// Cell size in metres (Gymnasium-Robotics' `maze_size_scaling`; antmaze: 4).
+        pub scale: f64 = 4.0,
+        /// Wall height in metres; `null`: half the cell size (the Gymnasium-Robotics ratio).
+        pub wall_height: Option<f64> = None,
+        /// Goal candidates (x, y); `null`: the map's `g` (and `c`) cells, or every free cell
+        /// but the start's when it has none.
+        pub goals: Option<Vec<[f64; 2]>> = None,
+        /// Environment steps the exploration may take.
+        pub explore_budget: u64 = 200_000,
+        /// Goal episodes after the exploration.
+        pub episodes: usize = 10,
+        /// Environment steps allowed per goal episode.
+        pub goal_budget: u64 = 10_000,
+        /// Walk back to the start node before each goal episode (see [`RandomGoalConfig`]).
+        pub return_to_start: bool = true,
+    }
+}
+
+impl MazeConfig {
+    /// Checks every field; the error names the field at fault.
+    pub fn validate(&self) -> Result<()> {
+        check_budgets(self.explore_budget, self.goal_budget)?;
+        if self.episodes == 0 {
+            return Err(invalid("episodes", "must be at least 1"));
+        }
+        self.common().validate()?;
+        self.map()?;
+        Ok(())
+    }
+
+    /// The parsed map.
+    pub fn map(&self) -> Result<MazeMap> {
+        if self.map.is_empty() {
+            return Err(invalid(
+                "map",
+                "the maze task needs a map: one string per row, e.g. [\"11111\", \"1r001\", \
+                 \"11101\", \"1g001\", \"11111\"]",
+            ));
+        }
+        let height = self.wall_height.unwrap_or(0.5 * self.scale);
+        Ok(MazeMap::parse(&self.map, self.scale, height)?)
+    }
+
+    /// The run plan: the map's arena and goal candidates.
+    pub(crate) fn resolve(&self) -> Result<GoalTask> {
+        self.validate()?;
+        let map = self.map()?;
+        let candidates = match &self.goals {
+            Some(g) => g.clone(),
+            None if !map.goal_cells().is_empty() => map.goal_positions(),
+            None => free_cells_but_start(&map),
+        };
+        GoalTask::new(
+            Arena::Maze(map),
+            candidates,
+            self.common(),
+            Budgets {
+                explore: self.explore_budget,
+                goal: self.goal_budget,
+                episodes: self.episodes,
+                return_to_start: self.return_to_start,
+            },
+        )
+    }
+}
+
+impl CrossFixedConfig {
+    /// Checks every field; the error names the field at fault.
+    pub fn validate(&self) -> Result<()> {
+        check_budgets(self.explore_budget, self.goal_budget)?;
+        if !(self.reward_radius.is_finite() && self.reward_radius > 0.0) {
+            return Err(invalid(
+                "reward_radius",
+                format!("must be positive and finite, got {}", self.reward_radius),
+            ));
+        }
+        if self.goal.iter().any(|v| !v.is_finite()) {
+            return Err(invalid(
+                "goal",
+                format!("must be finite, got {:?}", self.goal),
+            ));
+        }
+        self.common().validate()
+    }
+}
+
+fn invalid(field: &'static str, reason: impl Into<String>) -> AgentError {
+    AgentError::InvalidConfig {
+        field,
+        reason: reason.into(),
+    }
+}
+
+fn check_budgets(explore: u64, goal: u64) -> Result<()> {
+    if explore == 0 {
+        return Err(invalid("explore_budget", "must be at least 1 step"));
+    }
+    if goal == 0 {
+        return Err(invalid("goal_budget", "must be at least 1 step"));
+    }
+    Ok(())
+}
+
+fn free_cells_but_start(map: &MazeMap) -> Vec<[f64; 2]> {
+    let start = map.reset_cell();
+    map.free_cells()
+        .into_iter()
+        .filter(|&c| c != start)
+        .map(|(r, c)| map.cell_center(r, c))
+        .collect()
+}
+
+/// Step budgets and episode count of a random-goal run.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Budgets {
+    explore: u64,
+    goal: u64,
+    episodes: usize,
+    return_to_start: bool,
+}
+
+/// A random-goal run, resolved: arena, graph, goal candidates, budgets.
+#[derive(Debug, Clone)]
+pub(crate) struct GoalTask {
+    graph: GridGraph,
+    candidates: Vec<[f64; 2]>,
+    common: Common,
+    budgets: Budgets,
+    start: [f64; 2],
+    free_area_m2: Option<f64>,
+}
+
+impl GoalTask {
+    fn new(
+        arena: Arena,
+        candidates: Vec<[f64; 2]>,
+        common: Common,
+        budgets: Budgets,
+    ) -> Result<Self> {
+        let graph = GridGraph::for_arena(&arena, &common.graph(None))?;
+        if candidates.is_empty() {
+            return Err(invalid("goals", "no goal candidates"));
+        }
+        let walls = arena.walls();
+        for (i, g) in candidates.iter().enumerate() {
+            if g.iter().any(|v| !v.is_finite()) || !graph.covers(*g) {
+                return Err(invalid(
+                    "goals",
+                    format!("goal {i} {g:?} lies outside the arena's grid"),
+                ));
+            }
+            if let Some(w) = walls.iter().position(|w| w.contains(*g, 0.0)) {
+                return Err(invalid(
+                    "goals",
+                    format!("goal {i} {g:?} lies inside wall {w}"),
+                ));
+            }
+        }
+        let free_area_m2 = match &arena {
+            Arena::Maze(m) => Some(m.free_cells().len() as f64 * m.scale() * m.scale()),
+            _ => None,
+        };
+        Ok(Self {
+            graph,
+            candidates,
+            common,
+            budgets,
+            start: arena.start(),
+            free_area_m2,
+        })
+    }
+}
+
+/// The agent's x-y.
+pub(crate) fn position<E: Environment + ?Sized>(env: &E) -> [f64; 2] {
+    let o = env.observation();
+    [
+        o.mid.first().copied().unwrap_or(f64::NAN),
+        o.mid.get(1).copied().unwrap_or(f64::NAN),
+    ]
+}
+
+fn graph_counters(run: &mut Run<'_>, graph: &GridGraph) {
+    let c = graph.counts();
+    run.set("nodes_visited", c.visited as f64);
+    run.set("edges_feasible", c.feasible as f64);
+    run.set("edges_blocked", c.blocked as f64);
+    run.set("edges_known", (c.feasible + c.blocked) as f64);
+}
+
+/// How an exploration phase ended.
+pub(crate) struct Explored {
+    pub(crate) graph: GridGraph,
+    pub(crate) steps: u64,
+    pub(crate) complete: bool,
+}
+
+/// Explores from where the agent stands; after every step `watch` sees the position and may
+/// stop the phase (a reward fired). The fraction estimate runs from `f0` to `f1` with the
+/// share of visited nodes among visited plus frontier nodes.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn explore_phase<E, P>(
+    env: &mut E,
+    policies: &P,
+    dynamics: &DynamicsSet,
+    graph: GridGraph,
+    budget: u64,
+    navigation: NavigationConfig,
+    run: &mut Run<'_>,
+    (f0, f1): (f64, f64),
+    watch: &mut dyn FnMut(&mut Run<'_>, [f64; 2]) -> bool,
+) -> Result<Explored>
+where
+    E: Environment + ?Sized,
+    P: BehaviourPolicies + ?Sized,
+{
+    run.phase("explore", position(env))?;
+    let cfg = ExploreConfig { budget, navigation };
+    let mut explorer = Explorer::new(env, graph, &cfg)?;
+    let mut stopped = false;
+    while !explorer.is_done() {
+        let s = explorer.step(env, policies, dynamics)?;
+        let due = run.step(&s.record);
+        if watch(run, [s.record.position[0], s.record.position[1]]) {
+            stopped = true;
+        }
+        if due || stopped || explorer.is_done() {
+            let p = explorer.progress();
+            graph_counters(run, explorer.graph());
+            run.set("frontier", p.frontier as f64);
+            let known = (p.graph.visited + p.frontier).max(1) as f64;
+            run.set_fraction(f0 + (f1 - f0) * p.graph.visited as f64 / known);
+            run.report()?;
+        }
+        if stopped {
+            break;
+        }
+    }
+    let status = explorer.status();
+    let steps = explorer.steps();
+    let graph = explorer.finish().graph;
+    tracing::debug!(steps, ?status, stopped, "exploration phase over");
+    Ok(Explored {
+        graph,
+        steps,
+        complete: status == ExploreStatus::Explored,
+    })
+}
+
+/// Follows the graph from where the agent stands to the node nearest `goal` (Algorithm 1);
+/// `watch` may stop the leg after any step. Returns the follower's result, the updated graph
+/// and whether `watch` stopped it.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn follow_phase<E, P>(
+    env: &mut E,
+    policies: &P,
+    dynamics: &DynamicsSet,
+    graph: GridGraph,
+    goal: [f64; 2],
+    cfg: FollowConfig,
+    run: &mut Run<'_>,
+    watch: &mut dyn FnMut(&mut Run<'_>, [f64; 2]) -> bool,
+) -> Result<(FollowResult, GridGraph, bool)>
+where
+    E: Environment + ?Sized,
+    P: BehaviourPolicies + ?Sized,
+{
+    let mut follower = PathFollower::new(env, graph, goal, &cfg)?;
+    let mut stopped = false;
+    while !follower.is_done() {
+        let s = follower.step(env, policies, dynamics)?;
+        let due = run.step(&s.record);
+        if watch(run, [s.record.position[0], s.record.position[1]]) {
+            stopped = true;
+        }
+        if due {
+            graph_counters(run, follower.graph());
+            run.report()?;
+        }
+        if stopped {
+            break;
+        }
+    }
+    let (result, graph) = follower.finish();
+    Ok((result, graph, stopped))
+}
+
+fn mean_std(v: &[f64]) -> Option<(f64, f64)> {
+    if v.is_empty() {
+        return None;
+    }
+    let n = v.len() as f64;
+    let mean = v.iter().sum::<f64>() / n;
+    let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
+    Some((mean, var.sqrt()))
+}
+
+/// Explore, then goal episodes (see the module docs).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn run_random<E, P>(
+    task: TaskName,
+    seed: u64,
+    t: &GoalTask,
+    env: &mut E,
+    policies: &P,
+    dynamics: &DynamicsSet,
+    observer: &mut dyn TaskObserver,
+    started: Instant,
+) -> Result<TaskResult>
+where
+    E: Environment + ?Sized,
+    P: BehaviourPolicies + ?Sized,
+{
+    let mut run = Run::new(observer, t.common.progress_every);
+    let mut rng = ChaCha8Rng::seed_from_u64(seed_for(seed, 2));
+    run.point(0.0);
+    let explored = explore_phase(
+        env,
+        policies,
+        dynamics,
+        t.graph.clone(),
+        t.budgets.explore,
+        t.common.navigation(seed_for(seed, 1)),
+        &mut run,
+        (0.0, 0.6),
+        &mut |_, _| false,
+    )?;
+    let explore_steps = explored.steps;
+    let mut graph = explored.graph;
+    run.point(0.0);
+    tracing::info!(
+        %task,
+        seed,
+        explore_steps,
+        complete = explored.complete,
+        visited = graph.counts().visited,
+        "exploration done"
+    );
+
+    let start_node = graph.nearest_node(t.start);
+    let start_pos = graph.position(start_node);
+    let episodes = t.budgets.episodes;
+    let (mut goal_steps, mut return_steps) = (Vec::new(), Vec::new());
+    let mut reached = 0usize;
+    let mut replans = 0usize;
+    run.phase("goal", position(env))?;
+    for i in 0..episodes {
+        run.set_fraction(0.6 + 0.4 * i as f64 / episodes as f64);
+        let leg_seed = |k: u64| seed_for(seed, 100 + 2 * i as u64 + k);
+        if t.budgets.return_to_start && graph.nearest_node(position(env)) != start_node {
+            let before = run.env_steps;
+            let (r, g, _) = follow_phase(
+                env,
+                policies,
+                dynamics,
+                graph,
+                start_pos,
+                t.common.follow(t.budgets.goal, leg_seed(0)),
+                &mut run,
+                &mut |_, _| false,
+            )?;
+            graph = g;
+            return_steps.push((run.env_steps - before) as f64);
+            if !r.reached {
+                tracing::warn!(episode = i, status = ?r.status, "return to the start failed");
+            }
+        }
+        // The goal is drawn among candidates away from the agent's node, so that no episode
+        // is over before it starts.
+        let here = graph.nearest_node(position(env));
+        let away: Vec<[f64; 2]> = t
+            .candidates
+            .iter()
+            .copied()
+            .filter(|&g| graph.nearest_node(g) != here)
+            .collect();
+        let pool = if away.is_empty() {
+            &t.candidates
+        } else {
+            &away
+        };
+        let goal = pool[rng.random_range(0..pool.len())];
+        let (r, g, _) = follow_phase(
+            env,
+            policies,
+            dynamics,
+            graph,
+            goal,
+            t.common.follow(t.budgets.goal, leg_seed(1)),
+            &mut run,
+            &mut |_, _| false,
+        )?;
+        graph = g;
+        replans += r.plans.len().saturating_sub(1);
+        if r.reached {
+            reached += 1;
+            goal_steps.push(r.steps as f64);
+        }
+        tracing::info!(
+            %task,
+            seed,
+            episode = i,
+            goal_x = goal[0],
+            goal_y = goal[1],
+            reached = r.reached,
+            steps = r.steps,
+            status = ?r.status,
+            "goal episode"
+        );
+        run.set("episodes_done", (i + 1) as f64);
+        run.set("goals_reached", reached as f64);
+        graph_counters(&mut run, &graph);
+        run.point(reached as f64 / (i + 1) as f64);
+        run.report()?;
+    }
+
+    let c = graph.counts();
+    let mut m = BTreeMap::new();
+    m.insert("explore_steps".into(), explore_steps as f64);
+    m.insert("explored".into(), f64::from(u8::from(explored.complete)));
+    if let Some((mean, std)) = mean_std(&goal_steps) {
+        m.insert("goal_steps".into(), mean);
+        m.insert("goal_steps_std".into(), std);
+    }
+    if let Some((mean, _)) = mean_std(&return_steps) {
+        m.insert("return_steps".into(), mean);
+    }
+    m.insert("success_rate".into(), reached as f64 / episodes as f64);
+    m.insert("episodes".into(), episodes as f64);
+    m.insert("replans".into(), replans as f64);
+    m.insert("nodes_visited".into(), c.visited as f64);
+    m.insert("edges_feasible".into(), c.feasible as f64);
+    m.insert("edges_blocked".into(), c.blocked as f64);
+    if let Some(a) = t.free_area_m2 {
+        m.insert("free_area_m2".into(), a);
+        m.insert("explore_steps_per_m2".into(), explore_steps as f64 / a);
+    }
+    run.finish(task, seed, m, Some(graph), started)
+}
+
+/// The fixed-goal cross maze: explore until the sparse reward fires, then go to that node.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn run_fixed<E, P>(
+    task: TaskName,
+    seed: u64,
+    c: &CrossFixedConfig,
+    env: &mut E,
+    policies: &P,
+    dynamics: &DynamicsSet,
+    observer: &mut dyn TaskObserver,
+    started: Instant,
+) -> Result<TaskResult>
+where
+    E: Environment + ?Sized,
+    P: BehaviourPolicies + ?Sized,
+{
+    let common = c.common();
+    let arena = Arena::builtin("cross")?;
+    let graph = GridGraph::for_arena(&arena, &common.graph(None))?;
+    let mut run = Run::new(observer, common.progress_every);
+    run.point(0.0);
+    let (goal, radius) = (c.goal, c.reward_radius);
+    let mut found_at: Option<[f64; 2]> = None;
+    let explored = explore_phase(
+        env,
+        policies,
+        dynamics,
+        graph,
+        c.explore_budget,
+        common.navigation(seed_for(seed, 1)),
+        &mut run,
+        (0.0, 0.9),
+        &mut |_, p| {
+            let hit = (p[0] - goal[0]).hypot(p[1] - goal[1]) < radius;
+            if hit {
+                found_at = Some(p);
+            }
+            hit
+        },
+    )?;
+    let search_steps = explored.steps;
+    let mut graph = explored.graph;
+    let mut m = BTreeMap::new();
+    m.insert("explore_steps".into(), search_steps as f64);
+    m.insert("explored".into(), f64::from(u8::from(explored.complete)));
+    m.insert("found".into(), f64::from(u8::from(found_at.is_some())));
+    let mut success = false;
+    if let Some(p) = found_at {
+        run.point(0.0);
+        let node = graph.nearest_node(p);
+        let target = graph.position(node);
+        run.phase("goal", position(env))?;
+        let (r, g, _) = follow_phase(
+            env,
+            policies,
+            dynamics,
+            graph,
+            target,
+            common.follow(c.goal_budget, seed_for(seed, 100)),
+            &mut run,
+            &mut |_, _| false,
+        )?;
+        graph = g;
+        success = r.reached;
+        m.insert("goal_steps".into(), r.steps as f64);
+        if success {
+            m.insert("success_steps".into(), run.env_steps as f64);
+            run.point(1.0);
+        }
+    } else {
+        tracing::warn!(
+            %task,
+            seed,
+            steps = search_steps,
+            "the sparse reward never fired: goal not found"
+        );
+        run.point(0.0);
+    }
+    m.insert("success".into(), f64::from(u8::from(success)));
+    m.insert("success_rate".into(), f64::from(u8::from(success)));
+    let cts = graph.counts();
+    m.insert("nodes_visited".into(), cts.visited as f64);
+    m.insert("edges_feasible".into(), cts.feasible as f64);
+    m.insert("edges_blocked".into(), cts.blocked as f64);
+    run.set("goals_reached", f64::from(u8::from(success)));
+    run.finish(task, seed, m, Some(graph), started)
+}

@@ -1,0 +1,961 @@
+//! The paper's experiments by name: [`TaskName`], a run's [`TaskSpec`] (task, seed, config
+//! overrides), what a run reports while it goes ([`TaskProgress`] to a [`TaskObserver`], which
+//! can cancel it) and what it returns ([`TaskResult`]).
+//!
+//! [`run_task`] runs a spec on the real MuJoCo Ant with a trained [`BehaviorLibrary`];
+//! [`run_task_with`] runs it in any [`Environment`] with any [`BehaviourPolicies`] (the tests'
+//! point mass). The ant is never reset or teleported during a maze or waypoint task: every
+//! phase starts where the last one ended, and falls are recovered in place by the environment
+//! (and counted). Only free space starts each episode from rest at the origin, as the paper's
+//! (DADS's) free-space evaluation does.
+
+use std::collections::BTreeMap;
+use std::fmt;
+use std::str::FromStr;
+use std::time::Instant;
+
+use hrl_sim::{AntEnv, Arena, EnvConfig, Gear};
+use serde::{Deserialize, Serialize};
+use serde_json::{Map, Value};
+
+use crate::dynamics::DynamicsSet;
+use crate::environment::{BehaviourPolicies, Environment};
+use crate::error::{AgentError, Result};
+use crate::graph::{GraphConfig, GridBounds, GridGraph};
+use crate::library::BehaviorLibrary;
+use crate::mpc::{MpcConfig, Sampler};
+use crate::navigation::{NavigationConfig, StepRecord};
+use crate::planner::FollowConfig;
+use crate::tasks::free_space::{FreeSpaceConfig, free_space_observed};
+use crate::tasks::maze::{CrossFixedConfig, MazeConfig, RandomGoalConfig};
+use crate::tasks::waypoints::WaypointsConfig;
+
+/// The experiments of the paper's section 5 (DESIGN.md §3), plus `maze` for any user map.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TaskName {
+    /// Reach x-y goals uniform in `[-15, 15]²` in free space; normalised distance (paper 0.49).
+    FreeSpace,
+    /// Free space explored within `[-8, 8]²`, five waypoints in order, reward only for the next.
+    Waypoints,
+    /// Cross maze, one fixed goal (12, 0) found by exploring with a sparse reward.
+    CrossFixed,
+    /// Cross maze explored reward-free, then one of its 3 goals per episode.
+    CrossRandom,
+    /// Skull maze explored reward-free, then one of its 4 goals per episode.
+    SkullRandom,
+    /// Complex maze (gear 30) explored reward-free, then a free cell revealed as the goal.
+    Complex,
+    /// A user map (overrides `map`, `scale`, `goals`) run like the random-goal mazes.
+    Maze,
+}
+
+const ALL_TASKS: [TaskName; 7] = [
+    TaskName::FreeSpace,
+    TaskName::Waypoints,
+    TaskName::CrossFixed,
+    TaskName::CrossRandom,
+    TaskName::SkullRandom,
+    TaskName::Complex,
+    TaskName::Maze,
+];
+
+impl TaskName {
+    /// Every task, in the paper's order.
+    pub fn all() -> &'static [TaskName] {
+        &ALL_TASKS
+    }
+
+    /// The snake_case name (`"free_space"`, `"cross_random"`, ...), as in JSON.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            TaskName::FreeSpace => "free_space",
+            TaskName::Waypoints => "waypoints",
+            TaskName::CrossFixed => "cross_fixed",
+            TaskName::CrossRandom => "cross_random",
+            TaskName::SkullRandom => "skull_random",
+            TaskName::Complex => "complex",
+            TaskName::Maze => "maze",
+        }
+    }
+
+    /// The paper's motor gear for the task: 30 for waypoints and the complex maze, else 150.
+    pub fn gear(self) -> u32 {
+        match self {
+            TaskName::Waypoints | TaskName::Complex => 30,
+            _ => 150,
+        }
+    }
+
+    /// One line on what the task is and what it measures.
+    pub fn description(self) -> &'static str {
+        match self {
+            TaskName::FreeSpace => {
+                "free arena, gear 150: x-y goals uniform in [-15,15]^2, T = 200 steps; metric \
+                 normalised distance (paper 0.49 (0.17))"
+            }
+            TaskName::Waypoints => {
+                "free arena explored within [-8,8]^2, gear 30: waypoints (5,0) (5,5) (-5,5) \
+                 (-5,0) (5,0), reward only for the next within 1.0; waypoints reached vs steps"
+            }
+            TaskName::CrossFixed => {
+                "cross maze, gear 150: one fixed goal (12,0), sparse reward; explore until found, \
+                 then go there; success vs steps"
+            }
+            TaskName::CrossRandom => {
+                "cross maze, gear 150: explore reward-free, then one of 3 goals per episode; \
+                 explore steps, goal steps, success"
+            }
+            TaskName::SkullRandom => {
+                "skull maze, gear 150: explore reward-free, then one of its 4 goal cells per \
+                 episode; explore steps, goal steps, success"
+            }
+            TaskName::Complex => {
+                "complex maze, gear 30: explore reward-free, then a free cell revealed as the \
+                 goal; explore steps, goal steps"
+            }
+            TaskName::Maze => {
+                "user map (overrides map, scale, goals): explore reward-free, then goals in turn"
+            }
+        }
+    }
+}
+
+impl fmt::Display for TaskName {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
+
+impl FromStr for TaskName {
+    type Err = AgentError;
+
+    fn from_str(s: &str) -> Result<Self> {
+        ALL_TASKS
+            .iter()
+            .copied()
+            .find(|t| t.as_str() == s)
+            .ok_or_else(|| AgentError::BadInput {
+                field: "task",
+                expected: format!(
+                    "one of {}",
+                    ALL_TASKS
+                        .iter()
+                        .map(|t| t.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ),
+                got: format!("{s:?}"),
+            })
+    }
+}
+
+/// One run of one task. `overrides` is merged as JSON over the task's default config (e.g.
+/// `{"explore_budget": 20000, "sampler": "exhaustive", "episodes": 3}`); an unknown key is
+/// [`AgentError::InvalidConfig`] naming it. `Maze` takes its map from overrides (`{"map":
+/// ["1111", "1r01", ...], "scale": 4.0, "goals": [[x, y], ...]}`), so any user map works.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TaskSpec {
+    /// Which experiment.
+    pub task: TaskName,
+    /// Seeds the environment's start noise, the MPC sampler and the goal draws.
+    pub seed: u64,
+    /// Top-level keys of the task's config to replace (a key's whole value is replaced).
+    #[serde(default)]
+    pub overrides: Map<String, Value>,
+}
+
+impl TaskSpec {
+    /// The task with its default (paper) config.
+    pub fn new(task: TaskName, seed: u64) -> Self {
+        Self {
+            task,
+            seed,
+            overrides: Map::new(),
+        }
+    }
+
+    /// The spec with `key` overridden by `value`.
+    pub fn with_override(mut self, key: &str, value: impl Into<Value>) -> Self {
+        self.overrides.insert(key.to_owned(), value.into());
+        self
+    }
+
+    /// Cheap check: resolves the overrides, checks every range and builds the arena (no
+    /// MuJoCo model is compiled).
+    pub fn validate(&self) -> Result<()> {
+        let cfg = self.config()?;
+        let arena = cfg.arena()?;
+        // Goal candidates are checked against the arena and its grid.
+        match &cfg {
+            TaskConfig::CrossRandom(c) | TaskConfig::SkullRandom(c) | TaskConfig::Complex(c) => {
+                c.resolve(self.task, &arena)?;
+            }
+            TaskConfig::Maze(c) => {
+                c.resolve()?;
+            }
+            TaskConfig::FreeSpace(_) | TaskConfig::Waypoints(_) | TaskConfig::CrossFixed(_) => {}
+        }
+        Ok(())
+    }
+
+    /// The task's config: its defaults with the overrides merged in, validated.
+    pub fn config(&self) -> Result<TaskConfig> {
+        let cfg = match self.task {
+            TaskName::FreeSpace => TaskConfig::FreeSpace(merge(self.task, &self.overrides)?),
+            TaskName::Waypoints => TaskConfig::Waypoints(merge(self.task, &self.overrides)?),
+            TaskName::CrossFixed => TaskConfig::CrossFixed(merge(self.task, &self.overrides)?),
+            TaskName::CrossRandom => TaskConfig::CrossRandom(merge_random(self)?),
+            TaskName::SkullRandom => TaskConfig::SkullRandom(merge_random(self)?),
+            TaskName::Complex => TaskConfig::Complex(merge_random(self)?),
+            TaskName::Maze => TaskConfig::Maze(merge(self.task, &self.overrides)?),
+        };
+        cfg.validate()?;
+        Ok(cfg)
+    }
+
+    /// The resolved config as JSON (every key with its value), for APIs that show it.
+    pub fn config_json(&self) -> Result<Value> {
+        self.config()?.to_json()
+    }
+
+    /// The arena the task runs in.
+    pub fn arena(&self) -> Result<Arena> {
+        self.config()?.arena()
+    }
+}
+
+fn merge_random(spec: &TaskSpec) -> Result<RandomGoalConfig> {
+    let defaults = RandomGoalConfig::for_task(spec.task);
+    merge_over(defaults, spec.task, &spec.overrides)
+}
+
+fn merge<T>(task: TaskName, overrides: &Map<String, Value>) -> Result<T>
+where
+    T: Default + Serialize + serde::de::DeserializeOwned,
+{
+    merge_over(T::default(), task, overrides)
+}
+
+/// Merges `overrides` over `defaults` key by key. An unknown key, or a value of the wrong
+/// type, is an error naming the key.
+fn merge_over<T>(defaults: T, task: TaskName, overrides: &Map<String, Value>) -> Result<T>
+where
+    T: Serialize + serde::de::DeserializeOwned,
+{
+    let bad = |reason: String| AgentError::InvalidConfig {
+        field: "overrides",
+        reason,
+    };
+    let Value::Object(mut base) =
+        serde_json::to_value(&defaults).map_err(|e| bad(format!("defaults: {e}")))?
+    else {
+        return Err(bad("a task config serialises as a JSON object".into()));
+    };
+    for (key, value) in overrides {
+        if !base.contains_key(key) {
+            let known: Vec<&str> = base.keys().map(String::as_str).collect();
+            return Err(bad(format!(
+                "unknown key `{key}` for task {task}; known keys: {}",
+                known.join(", ")
+            )));
+        }
+        // One key at a time over the defaults, so that a type error names its key.
+        let mut trial = base.clone();
+        trial.insert(key.clone(), value.clone());
+        if let Err(e) = serde_json::from_value::<T>(Value::Object(trial)) {
+            return Err(bad(format!("`{key}` for task {task}: {e}")));
+        }
+        base.insert(key.clone(), value.clone());
+    }
+    serde_json::from_value(Value::Object(base)).map_err(|e| bad(format!("task {task}: {e}")))
+}
+
+/// A task's resolved config (defaults with the overrides merged in).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(untagged)]
+pub enum TaskConfig {
+    /// [`TaskName::FreeSpace`].
+    FreeSpace(FreeSpaceTaskConfig),
+    /// [`TaskName::Waypoints`].
+    Waypoints(WaypointsConfig),
+    /// [`TaskName::CrossFixed`].
+    CrossFixed(CrossFixedConfig),
+    /// [`TaskName::CrossRandom`].
+    CrossRandom(RandomGoalConfig),
+    /// [`TaskName::SkullRandom`].
+    SkullRandom(RandomGoalConfig),
+    /// [`TaskName::Complex`].
+    Complex(RandomGoalConfig),
+    /// [`TaskName::Maze`].
+    Maze(MazeConfig),
+}
+
+impl TaskConfig {
+    /// Checks every field; the error names the field at fault.
+    pub fn validate(&self) -> Result<()> {
+        match self {
+            TaskConfig::FreeSpace(c) => c.validate(),
+            TaskConfig::Waypoints(c) => c.validate(),
+            TaskConfig::CrossFixed(c) => c.validate(),
+            TaskConfig::CrossRandom(c) | TaskConfig::SkullRandom(c) | TaskConfig::Complex(c) => {
+                c.validate()
+            }
+            TaskConfig::Maze(c) => c.validate(),
+        }
+    }
+
+    /// The motor gear the task runs at.
+    pub fn gear(&self) -> u32 {
+        match self {
+            TaskConfig::FreeSpace(c) => c.gear,
+            TaskConfig::Waypoints(c) => c.gear,
+            TaskConfig::CrossFixed(c) => c.gear,
+            TaskConfig::CrossRandom(c) | TaskConfig::SkullRandom(c) | TaskConfig::Complex(c) => {
+                c.gear
+            }
+            TaskConfig::Maze(c) => c.gear,
+        }
+    }
+
+    /// The arena the task runs in.
+    pub fn arena(&self) -> Result<Arena> {
+        Ok(match self {
+            TaskConfig::FreeSpace(_) | TaskConfig::Waypoints(_) => Arena::Free,
+            TaskConfig::CrossFixed(_) | TaskConfig::CrossRandom(_) => Arena::builtin("cross")?,
+            TaskConfig::SkullRandom(_) => Arena::builtin("skull")?,
+            TaskConfig::Complex(_) => Arena::builtin("complex")?,
+            TaskConfig::Maze(c) => Arena::Maze(c.map()?),
+        })
+    }
+
+    /// The config as JSON.
+    pub fn to_json(&self) -> Result<Value> {
+        serde_json::to_value(self).map_err(|e| AgentError::InvalidState(format!("config: {e}")))
+    }
+}
+
+/// Checks a gear value: the simulator knows 150 and 30.
+pub(crate) fn check_gear(gear: u32) -> Result<Gear> {
+    Gear::try_from(gear).map_err(|_| AgentError::InvalidConfig {
+        field: "gear",
+        reason: format!("must be 150 or 30, got {gear}"),
+    })
+}
+
+/// The MPC and top-level settings every graph task shares, gathered from its flat config.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Common {
+    pub(crate) gear: u32,
+    pub(crate) spacing: f64,
+    pub(crate) max_subgoal_steps: u64,
+    pub(crate) threshold: f64,
+    pub(crate) sampler: Sampler,
+    pub(crate) horizon: usize,
+    pub(crate) mpc_samples: usize,
+    pub(crate) progress_every: u64,
+    pub(crate) unknown_edge_cost: Option<f64>,
+}
+
+impl Common {
+    pub(crate) fn validate(&self) -> Result<()> {
+        check_gear(self.gear)?;
+        self.follow(1, 0).validate()?;
+        if self.mpc_samples == 0 {
+            return Err(AgentError::InvalidConfig {
+                field: "mpc_samples",
+                reason: "must be at least 1 (paper: 16)".into(),
+            });
+        }
+        if self.progress_every == 0 {
+            return Err(AgentError::InvalidConfig {
+                field: "progress_every",
+                reason: "must be at least 1 step".into(),
+            });
+        }
+        self.graph(None).validate()?;
+        self.navigation(0).validate()
+    }
+
+    /// The mid level: MPC with this seed, threshold T, stopping at each subgoal, no records.
+    pub(crate) fn navigation(&self, seed: u64) -> NavigationConfig {
+        NavigationConfig {
+            threshold: self.threshold,
+            stop_at_goal: true,
+            record: false,
+            mpc: MpcConfig {
+                horizon: self.horizon,
+                sampler: self.sampler,
+                samples: self.mpc_samples,
+                seed,
+                cost_dims: vec![0, 1],
+            },
+        }
+    }
+
+    /// Algorithm 1's settings for a goal leg of at most `budget` steps.
+    pub(crate) fn follow(&self, budget: u64, seed: u64) -> FollowConfig {
+        FollowConfig {
+            budget,
+            navigation: self.navigation(seed),
+            unknown_edge_cost: self.unknown_edge_cost,
+        }
+    }
+
+    /// The graph: spacing, M, T; bounds given or from the arena; a node on the start.
+    pub(crate) fn graph(&self, bounds: Option<GridBounds>) -> GraphConfig {
+        GraphConfig {
+            spacing: [self.spacing; 2],
+            bounds,
+            anchor: None,
+            max_subgoal_steps: self.max_subgoal_steps,
+            threshold: self.threshold,
+        }
+    }
+}
+
+/// Defines a graph task's config struct: its own fields, then the fields shared by every graph
+/// task (MPC and graph settings), with serde defaults and [`Common`].
+macro_rules! graph_task_config {
+    (
+        $(#[$meta:meta])*
+        pub struct $name:ident {
+            $( $(#[$fmeta:meta])* pub $field:ident : $ty:ty = $default:expr, )*
+        }
+    ) => {
+        $(#[$meta])*
+        #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+        #[serde(default, deny_unknown_fields)]
+        pub struct $name {
+            $( $(#[$fmeta])* pub $field: $ty, )*
+            /// Grid interval along x and y, in metres (paper: 1.0).
+            pub spacing: f64,
+            /// M: steps allowed per subgoal before its edge counts as blocked (paper: 100).
+            pub max_subgoal_steps: u64,
+            /// T: a subgoal (and a goal node) counts as reached closer than this (paper: 0.5).
+            pub threshold: f64,
+            /// How the MPC picks candidate behaviour sequences (paper: uniform; or exhaustive).
+            pub sampler: $crate::mpc::Sampler,
+            /// H: behaviours per MPC candidate sequence (paper: 2).
+            pub horizon: usize,
+            /// K: sequences the uniform sampler draws per decision (paper: 16).
+            pub mpc_samples: usize,
+            /// Environment steps between progress reports (and cancellation checks).
+            pub progress_every: u64,
+            /// Goal legs also plan over unknown edges between visited nodes, at this multiple
+            /// of their length (ours: 1.5; `null`: feasible edges only, as the paper).
+            pub unknown_edge_cost: Option<f64>,
+        }
+
+        impl $name {
+            /// The shared MPC and graph settings.
+            pub(crate) fn common(&self) -> $crate::tasks::registry::Common {
+                $crate::tasks::registry::Common {
+                    gear: self.gear,
+                    spacing: self.spacing,
+                    max_subgoal_steps: self.max_subgoal_steps,
+                    threshold: self.threshold,
+                    sampler: self.sampler,
+                    horizon: self.horizon,
+                    mpc_samples: self.mpc_samples,
+                    progress_every: self.progress_every,
+                    unknown_edge_cost: self.unknown_edge_cost,
+                }
+            }
+
+            /// The config with the paper's shared settings and these task fields.
+            #[allow(clippy::too_many_arguments)]
+            fn with_defaults($($field: $ty),*) -> Self {
+                Self {
+                    $($field,)*
+                    spacing: 1.0,
+                    max_subgoal_steps: 100,
+                    threshold: 0.5,
+                    sampler: $crate::mpc::Sampler::Uniform,
+                    horizon: 2,
+                    mpc_samples: 16,
+                    progress_every: $crate::tasks::registry::PROGRESS_EVERY,
+                    unknown_edge_cost: Some(1.5),
+                }
+            }
+        }
+
+        impl Default for $name {
+            fn default() -> Self {
+                Self::with_defaults($($default),*)
+            }
+        }
+    };
+}
+pub(crate) use graph_task_config;
+
+/// Default environment steps between progress reports.
+pub(crate) const PROGRESS_EVERY: u64 = 250;
+
+/// The free-space task's config; defaults are the paper's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FreeSpaceTaskConfig {
+    /// Motor gear (paper: 150).
+    pub gear: u32,
+    /// Episodes, each with its own goal (paper: 10).
+    pub episodes: usize,
+    /// T, control steps per episode (paper: 200).
+    pub episode_steps: u64,
+    /// Goals are uniform in `[-goal_range, goal_range]²` (paper: 15).
+    pub goal_range: f64,
+    /// An episode counts as a success when the agent came closer than this to the goal
+    /// (reported beside the paper's metric; ours: 0.5, the paper's T).
+    pub threshold: f64,
+    /// How the MPC picks candidate behaviour sequences (paper: uniform; or exhaustive).
+    pub sampler: Sampler,
+    /// H: behaviours per MPC candidate sequence (paper: 2).
+    pub horizon: usize,
+    /// K: sequences the uniform sampler draws per decision (paper: 16).
+    pub mpc_samples: usize,
+    /// Environment steps between progress reports (and cancellation checks).
+    pub progress_every: u64,
+}
+
+impl Default for FreeSpaceTaskConfig {
+    fn default() -> Self {
+        let fs = FreeSpaceConfig::default();
+        Self {
+            gear: 150,
+            episodes: fs.episodes,
+            episode_steps: fs.episode_steps,
+            goal_range: fs.goal_range,
+            threshold: fs.navigation.threshold,
+            sampler: Sampler::Uniform,
+            horizon: 2,
+            mpc_samples: 16,
+            progress_every: PROGRESS_EVERY,
+        }
+    }
+}
+
+impl FreeSpaceTaskConfig {
+    /// Checks every field; the error names the field at fault.
+    pub fn validate(&self) -> Result<()> {
+        check_gear(self.gear)?;
+        if self.mpc_samples == 0 {
+            return Err(AgentError::InvalidConfig {
+                field: "mpc_samples",
+                reason: "must be at least 1 (paper: 16)".into(),
+            });
+        }
+        if self.progress_every == 0 {
+            return Err(AgentError::InvalidConfig {
+                field: "progress_every",
+                reason: "must be at least 1 step".into(),
+            });
+        }
+        self.free_space(0).validate()
+    }
+
+    /// The wrapped task's config with goal seed `seed`.
+    pub(crate) fn free_space(&self, seed: u64) -> FreeSpaceConfig {
+        FreeSpaceConfig {
+            episodes: self.episodes,
+            episode_steps: self.episode_steps,
+            goal_range: self.goal_range,
+            seed,
+            navigation: NavigationConfig {
+                threshold: self.threshold,
+                stop_at_goal: false,
+                record: false,
+                mpc: MpcConfig {
+                    horizon: self.horizon,
+                    sampler: self.sampler,
+                    samples: self.mpc_samples,
+                    seed: seed_for(seed, 1),
+                    cost_dims: vec![0, 1],
+                },
+            },
+        }
+    }
+}
+
+/// A seed for stream `stream` of run seed `seed` (splitmix64), so the MPC sampler, the goal
+/// draws and the environment never share a stream.
+pub(crate) fn seed_for(seed: u64, stream: u64) -> u64 {
+    let mut z = seed
+        .wrapping_add(stream.wrapping_mul(0x9E37_79B9_7F4A_7C15))
+        .wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    z ^ (z >> 31)
+}
+
+/// Progress every few hundred environment steps.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TaskProgress {
+    /// Environment steps taken so far.
+    pub env_steps: u64,
+    /// "explore", "goal", "return", "search", "episode", ...
+    pub phase: String,
+    /// 0..=1, best estimate of the whole run's completion.
+    pub fraction: f64,
+    /// Live counters: "nodes_visited", "edges_known", "falls", "goals_reached", ...
+    pub counters: BTreeMap<String, f64>,
+}
+
+/// Called on the running thread; returning false cancels the run (it then returns
+/// [`AgentError::Cancelled`]).
+pub trait TaskObserver {
+    /// Takes one progress report; `false` stops the run.
+    fn progress(&mut self, p: &TaskProgress) -> bool;
+}
+
+/// Any `FnMut(&TaskProgress) -> bool` is an observer (`&mut |_| true` runs to the end).
+impl<F: FnMut(&TaskProgress) -> bool> TaskObserver for F {
+    fn progress(&mut self, p: &TaskProgress) -> bool {
+        self(p)
+    }
+}
+
+/// One point of a sample-efficiency curve.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CurvePoint {
+    /// Environment steps taken when the value was measured.
+    pub env_steps: u64,
+    /// Success so far (or waypoints reached).
+    pub value: f64,
+}
+
+/// What a run returns.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TaskResult {
+    /// Which task ran.
+    pub task: TaskName,
+    /// Its seed.
+    pub seed: u64,
+    /// Named scalar results, e.g. "explore_steps", "goal_steps", "success_rate",
+    /// "waypoints_reached", "normalised_distance"; the paper's metric of the task among them.
+    pub metrics: BTreeMap<String, f64>,
+    /// Sample-efficiency curve: success (or waypoints reached) against environment steps.
+    pub curve: Vec<CurvePoint>,
+    /// Graph at the end (maze and waypoint tasks), for pictures and the API.
+    pub graph: Option<GridGraph>,
+    /// x-y of the ant over the run's last phase (for pictures), at most a few thousand points.
+    pub trajectory: Vec<[f64; 2]>,
+    /// Environment steps of the whole run.
+    pub env_steps: u64,
+    /// Falls over the whole run (each recovered in place).
+    pub falls: u64,
+    /// Wall-clock seconds the run took.
+    pub wall_secs: f64,
+}
+
+/// Most trajectory points a result keeps; longer phases are thinned evenly.
+pub const MAX_TRAJECTORY_POINTS: usize = 4000;
+
+/// Bookkeeping shared by the tasks: step and fall counts, progress reports and cancellation,
+/// the curve and the (thinned) trajectory of the current phase.
+pub(crate) struct Run<'o> {
+    observer: &'o mut dyn TaskObserver,
+    every: u64,
+    next_report: u64,
+    pub(crate) env_steps: u64,
+    pub(crate) falls: u64,
+    phase: String,
+    fraction: f64,
+    pub(crate) counters: BTreeMap<String, f64>,
+    pub(crate) curve: Vec<CurvePoint>,
+    trajectory: Vec<[f64; 2]>,
+    stride: u64,
+    phase_steps: u64,
+}
+
+impl<'o> Run<'o> {
+    pub(crate) fn new(observer: &'o mut dyn TaskObserver, every: u64) -> Self {
+        Self {
+            observer,
+            every: every.max(1),
+            next_report: every.max(1),
+            env_steps: 0,
+            falls: 0,
+            phase: "start".into(),
+            fraction: 0.0,
+            counters: BTreeMap::new(),
+            curve: Vec::new(),
+            trajectory: Vec::new(),
+            stride: 1,
+            phase_steps: 0,
+        }
+    }
+
+    /// Starts a phase: a new trajectory beginning at `position`, and a report.
+    pub(crate) fn phase(&mut self, name: &str, position: [f64; 2]) -> Result<()> {
+        self.phase = name.to_owned();
+        self.trajectory.clear();
+        self.trajectory.push(position);
+        self.stride = 1;
+        self.phase_steps = 0;
+        self.report()
+    }
+
+    /// Raises the completion estimate (it never goes back).
+    pub(crate) fn set_fraction(&mut self, f: f64) {
+        if f.is_finite() {
+            self.fraction = self.fraction.max(f.clamp(0.0, 1.0));
+        }
+    }
+
+    pub(crate) fn set(&mut self, counter: &str, value: f64) {
+        self.counters.insert(counter.to_owned(), value);
+    }
+
+    /// Books one environment step; `true` when a report is due (call [`Self::report`] after
+    /// updating the counters).
+    pub(crate) fn step(&mut self, record: &StepRecord) -> bool {
+        self.env_steps += 1;
+        self.phase_steps += 1;
+        if record.fell {
+            self.falls += 1;
+        }
+        if self.phase_steps.is_multiple_of(self.stride) {
+            self.trajectory
+                .push([record.position[0], record.position[1]]);
+            if self.trajectory.len() >= MAX_TRAJECTORY_POINTS {
+                // Keep every other point and double the stride: the phase stays evenly sampled.
+                let mut i = 0;
+                self.trajectory.retain(|_| {
+                    i += 1;
+                    i % 2 == 1
+                });
+                self.stride *= 2;
+            }
+        }
+        self.env_steps >= self.next_report
+    }
+
+    /// Sends a report; `Err(Cancelled)` when the observer says stop.
+    pub(crate) fn report(&mut self) -> Result<()> {
+        while self.next_report <= self.env_steps {
+            self.next_report += self.every;
+        }
+        self.counters.insert("falls".into(), self.falls as f64);
+        let p = TaskProgress {
+            env_steps: self.env_steps,
+            phase: self.phase.clone(),
+            fraction: self.fraction,
+            counters: self.counters.clone(),
+        };
+        if self.observer.progress(&p) {
+            Ok(())
+        } else {
+            tracing::info!(env_steps = self.env_steps, phase = %self.phase, "task cancelled");
+            Err(AgentError::Cancelled)
+        }
+    }
+
+    pub(crate) fn point(&mut self, value: f64) {
+        self.curve.push(CurvePoint {
+            env_steps: self.env_steps,
+            value,
+        });
+    }
+
+    /// The result, with the final report (fraction 1).
+    pub(crate) fn finish(
+        mut self,
+        task: TaskName,
+        seed: u64,
+        metrics: BTreeMap<String, f64>,
+        graph: Option<GridGraph>,
+        started: Instant,
+    ) -> Result<TaskResult> {
+        self.phase = "done".into();
+        self.fraction = 1.0;
+        self.report()?;
+        Ok(TaskResult {
+            task,
+            seed,
+            metrics,
+            curve: self.curve,
+            graph,
+            trajectory: self.trajectory,
+            env_steps: self.env_steps,
+            falls: self.falls,
+            wall_secs: started.elapsed().as_secs_f64(),
+        })
+    }
+}
+
+/// Runs `spec` on the real MuJoCo Ant with `library`'s policies and their `dynamics`.
+///
+/// The ant is built for the task's arena and gear (the library must have been trained at that
+/// gear; override `gear` to run a task at another), seeded with `spec.seed`, with fall
+/// recovery in place. See [`run_task_with`].
+pub fn run_task(
+    spec: &TaskSpec,
+    library: &BehaviorLibrary,
+    dynamics: &DynamicsSet,
+    observer: &mut dyn TaskObserver,
+) -> Result<TaskResult> {
+    let cfg = spec.config()?;
+    let gear = cfg.gear();
+    if library.manifest().gear() != gear {
+        return Err(AgentError::InvalidConfig {
+            field: "gear",
+            reason: format!(
+                "task {} runs the gear-{gear} ant but library `{}` was trained at gear {}; use a \
+                 gear-{gear} library or override \"gear\": {}",
+                spec.task,
+                library.manifest().name(),
+                library.manifest().gear(),
+                library.manifest().gear()
+            ),
+        });
+    }
+    let env_cfg = EnvConfig {
+        arena: cfg.arena()?,
+        gear: check_gear(gear)?,
+        seed: spec.seed,
+        contact_forces: library.manifest().spec.contact_forces,
+        recover_falls: true,
+        ..EnvConfig::default()
+    };
+    // `AntEnv::new` resets once with the seeded Gymnasium start noise: every seed starts from
+    // its own pose at the arena's start.
+    let mut env = AntEnv::new(env_cfg)?;
+    run_configured(spec, &cfg, &mut env, library, dynamics, observer)
+}
+
+/// Runs `spec` in `env`, which must stand at the task's arena start ([`TaskSpec::arena`]):
+/// the generic form of [`run_task`], for test doubles and other simulators.
+pub fn run_task_with<E, P>(
+    spec: &TaskSpec,
+    env: &mut E,
+    policies: &P,
+    dynamics: &DynamicsSet,
+    observer: &mut dyn TaskObserver,
+) -> Result<TaskResult>
+where
+    E: Environment + ?Sized,
+    P: BehaviourPolicies + ?Sized,
+{
+    let cfg = spec.config()?;
+    run_configured(spec, &cfg, env, policies, dynamics, observer)
+}
+
+fn run_configured<E, P>(
+    spec: &TaskSpec,
+    cfg: &TaskConfig,
+    env: &mut E,
+    policies: &P,
+    dynamics: &DynamicsSet,
+    observer: &mut dyn TaskObserver,
+) -> Result<TaskResult>
+where
+    E: Environment + ?Sized,
+    P: BehaviourPolicies + ?Sized,
+{
+    if policies.len() != dynamics.len() {
+        return Err(AgentError::InvalidState(format!(
+            "the behaviour library has {} behaviours but the dynamics set {} models",
+            policies.len(),
+            dynamics.len()
+        )));
+    }
+    let started = Instant::now();
+    tracing::info!(task = %spec.task, seed = spec.seed, "task started");
+    let result = match cfg {
+        TaskConfig::FreeSpace(c) => {
+            run_free_space(spec, c, env, policies, dynamics, observer, started)
+        }
+        TaskConfig::Waypoints(c) => crate::tasks::waypoints::run(
+            spec.task, spec.seed, c, env, policies, dynamics, observer, started,
+        ),
+        TaskConfig::CrossFixed(c) => crate::tasks::maze::run_fixed(
+            spec.task, spec.seed, c, env, policies, dynamics, observer, started,
+        ),
+        TaskConfig::CrossRandom(c) | TaskConfig::SkullRandom(c) | TaskConfig::Complex(c) => {
+            let arena = cfg.arena()?;
+            let goal_task = c.resolve(spec.task, &arena)?;
+            crate::tasks::maze::run_random(
+                spec.task, spec.seed, &goal_task, env, policies, dynamics, observer, started,
+            )
+        }
+        TaskConfig::Maze(c) => {
+            let goal_task = c.resolve()?;
+            crate::tasks::maze::run_random(
+                spec.task, spec.seed, &goal_task, env, policies, dynamics, observer, started,
+            )
+        }
+    }?;
+    tracing::info!(
+        task = %spec.task,
+        seed = spec.seed,
+        env_steps = result.env_steps,
+        falls = result.falls,
+        wall_secs = result.wall_secs,
+        metrics = ?result.metrics,
+        "task finished"
+    );
+    Ok(result)
+}
+
+fn run_free_space<E, P>(
+    spec: &TaskSpec,
+    c: &FreeSpaceTaskConfig,
+    env: &mut E,
+    policies: &P,
+    dynamics: &DynamicsSet,
+    observer: &mut dyn TaskObserver,
+    started: Instant,
+) -> Result<TaskResult>
+where
+    E: Environment + ?Sized,
+    P: BehaviourPolicies + ?Sized,
+{
+    let fs = c.free_space(spec.seed);
+    let mut run = Run::new(observer, c.progress_every);
+    let total = (fs.episodes as u64 * fs.episode_steps).max(1) as f64;
+    let mut reached = 0usize;
+    let mut episodes_done = 0usize;
+    run.point(0.0);
+    let result = free_space_observed(env, policies, dynamics, &fs, &mut |event| {
+        match event {
+            FreeSpaceEvent::EpisodeStart { episode, start } => {
+                run.phase(&format!("episode {}", episode + 1), start)?;
+            }
+            FreeSpaceEvent::Step(rec) => {
+                if run.step(rec) {
+                    run.set_fraction(run.env_steps as f64 / total);
+                    run.report()?;
+                }
+            }
+            FreeSpaceEvent::EpisodeEnd(ep) => {
+                episodes_done += 1;
+                if ep.reached_at.is_some() {
+                    reached += 1;
+                }
+                run.set("episodes_done", episodes_done as f64);
+                run.set("goals_reached", reached as f64);
+                run.point(reached as f64 / episodes_done as f64);
+            }
+        }
+        Ok(())
+    })?;
+    let n = result.episodes.len().max(1) as f64;
+    let mut metrics = BTreeMap::new();
+    metrics.insert("normalised_distance".into(), result.mean);
+    metrics.insert("normalised_distance_std".into(), result.std);
+    metrics.insert("success_rate".into(), reached as f64 / n);
+    metrics.insert(
+        "final_distance".into(),
+        result
+            .episodes
+            .iter()
+            .map(|e| e.final_distance)
+            .sum::<f64>()
+            / n,
+    );
+    metrics.insert("episodes".into(), result.episodes.len() as f64);
+    run.finish(spec.task, spec.seed, metrics, None, started)
+}
+
+pub(crate) use crate::tasks::free_space::FreeSpaceEvent;
