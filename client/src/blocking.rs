@@ -39,6 +39,11 @@ impl BlockingClient {
         &self.inner
     }
 
+    /// Runs `f` to completion on this client's runtime (for the calls in other modules).
+    pub(crate) fn block_on<F: std::future::Future>(&self, f: F) -> F::Output {
+        self.runtime.block_on(f)
+    }
+
     /// See [`Client::health`].
     pub fn health(&self, service: &str) -> Result<ServingStatus, ClientError> {
         self.runtime.block_on(self.inner.health(service))

@@ -1,8 +1,10 @@
 //! The async client.
 
 use hrl_proto::v1 as pb;
+use hrl_proto::v1::agent_service_client::AgentServiceClient;
 use hrl_proto::v1::behaviour_service_client::BehaviourServiceClient;
 use hrl_proto::v1::environment_service_client::EnvironmentServiceClient;
+use hrl_proto::v1::experiment_service_client::ExperimentServiceClient;
 use hrl_proto::v1::operation_service_client::OperationServiceClient;
 use tonic::transport::Channel;
 use tonic_health::pb::health_check_response::ServingStatus;
@@ -26,6 +28,10 @@ pub struct Client {
     envs: EnvironmentServiceClient<Transport>,
     behaviours: BehaviourServiceClient<Transport>,
     operations: OperationServiceClient<Transport>,
+    /// ExperimentService; its calls are in `experiments.rs`.
+    pub(crate) experiments: ExperimentServiceClient<Transport>,
+    /// AgentService; its calls are in `agents.rs`.
+    pub(crate) agents: AgentServiceClient<Transport>,
     health: HealthClient<Transport>,
 }
 
@@ -83,12 +89,20 @@ impl Client {
         let operations = OperationServiceClient::new(channel.clone())
             .max_decoding_message_size(MAX_MESSAGE_BYTES)
             .max_encoding_message_size(MAX_MESSAGE_BYTES);
+        let experiments = ExperimentServiceClient::new(channel.clone())
+            .max_decoding_message_size(MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES);
+        let agents = AgentServiceClient::new(channel.clone())
+            .max_decoding_message_size(MAX_MESSAGE_BYTES)
+            .max_encoding_message_size(MAX_MESSAGE_BYTES);
         let health = HealthClient::new(channel);
         Self {
             url,
             envs,
             behaviours,
             operations,
+            experiments,
+            agents,
             health,
         }
     }

@@ -170,6 +170,7 @@ pub fn training_progress(p: &pb::TrainingProgress) -> Value {
         "updates_per_sec": p.updates_per_sec,
         "eta_seconds": p.eta_seconds,
         "resumed_from_steps": p.resumed_from_steps,
+        "counters": p.counters.iter().collect::<std::collections::BTreeMap<_, _>>(),
         "behaviours": p.behaviours.iter().map(|b| json!({
             "index": b.index,
             "name": b.name,
@@ -209,6 +210,9 @@ pub fn operation(o: &pb::Operation) -> Value {
         "resume_count": o.resume_count,
         "notes": o.notes,
         "spec_json": o.spec_json,
+        "result_json": o.result_json,
+        // The result document itself, when there is one (train_dynamics, explore).
+        "result_doc": serde_json::from_str::<Value>(&o.result_json).ok(),
     })
 }
 

@@ -21,12 +21,15 @@
 //! # Ok(()) }
 //! ```
 
+mod agents;
 mod blocking;
 mod client;
 mod connect;
 mod error;
+mod experiments;
 pub mod json;
 
+pub use agents::Navigation;
 pub use blocking::BlockingClient;
 pub use client::{
     Client, ENVIRONMENT_SERVICE, MAX_MESSAGE_BYTES, builtin_arena, maze_arena,
@@ -34,6 +37,7 @@ pub use client::{
 };
 pub use connect::{CallMetadata, ConnectOptions, TOKEN_ENV, Transport};
 pub use error::{ClientError, code_name};
+pub use experiments::{batch_state_name, run_state_name};
 /// The generated `hrl.v1` messages, re-exported so callers need no direct hrl-proto dependency.
 pub use hrl_proto::v1 as proto;
 /// The grpc.health.v1 serving status returned by [`Client::health`].

@@ -6,6 +6,8 @@
 // Printing is this binary's job.
 #![allow(clippy::print_stdout)]
 
+mod agent_cmd;
+mod batch_cmd;
 mod progress;
 mod table;
 
@@ -102,6 +104,15 @@ enum Command {
     /// Long-running operations (training jobs).
     #[command(subcommand)]
     Op(OpCommand),
+    /// Agents: train dynamics, create, explore (grow the graph), graph pictures, navigate.
+    #[command(subcommand)]
+    Agent(agent_cmd::AgentCommand),
+    /// Experiment batches: many task × seed runs (submit, watch, results, list, cancel).
+    #[command(subcommand)]
+    Batch(batch_cmd::BatchCommand),
+    /// The paper's experiments: run one task over seeds as a batch and print the results.
+    #[command(subcommand)]
+    Experiment(batch_cmd::ExperimentCommand),
 }
 
 #[derive(Debug, Subcommand)]
@@ -309,6 +320,9 @@ async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         }
         Command::Behaviours(cmd) => behaviours_command(&client, cmd, cli.json).await,
         Command::Op(cmd) => op_command(&client, cmd, cli.json).await,
+        Command::Agent(cmd) => agent_cmd::agent_command(&client, cmd, cli.json).await,
+        Command::Batch(cmd) => batch_cmd::batch_command(&client, cmd, cli.json).await,
+        Command::Experiment(cmd) => batch_cmd::experiment_command(&client, cmd, cli.json).await,
     }
 }
 
@@ -561,6 +575,17 @@ fn print_operation(op: &proto::Operation) {
             p.total_steps,
             100.0 * p.fraction
         );
+        if p.behaviours.is_empty() && !p.counters.is_empty() {
+            // Operations other than library training (train_dynamics, explore).
+            println!("progress  {}", progress::summary(p));
+            if !op.result_json.is_empty() {
+                println!("result    {}", op.result_json);
+            }
+            for n in &op.notes {
+                println!("note      {n}");
+            }
+            return;
+        }
         if !op.done {
             println!(
                 "rate      {:.0} steps/s, {:.0} updates/s, ETA {}",

@@ -22,6 +22,17 @@ fn short(v: Option<f64>) -> String {
 
 /// The summary line: rates and ETA over all behaviours.
 pub fn summary(p: &proto::TrainingProgress) -> String {
+    if p.behaviours.is_empty() && !p.counters.is_empty() {
+        // Operations other than training (train_dynamics, explore) report named counters.
+        let mut parts: Vec<String> = p
+            .counters
+            .iter()
+            .filter(|(k, _)| !k.starts_with("work_"))
+            .map(|(k, v)| format!("{k}={}", (v * 100.0).round() / 100.0))
+            .collect();
+        parts.sort();
+        return parts.join(" ");
+    }
     format!(
         "{:.0} steps/s {:.0} upd/s ETA {}",
         p.env_steps_per_sec,

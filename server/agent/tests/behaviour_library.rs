@@ -5,8 +5,8 @@ use std::path::Path;
 
 use anyhow::Result;
 use hrl_agent::{
-    BehaviorLibrary, BehaviorSpec, BehaviorTrainer, LibrarySpec, MID_DIM, Td3, Td3Config,
-    TrainedBehavior, evaluate,
+    BehaviorLibrary, BehaviorSpec, BehaviorTrainer, LibrarySpec, MID_DIM, RewardKind, Td3,
+    Td3Config, TrainedBehavior, evaluate,
 };
 
 fn tiny_spec() -> LibrarySpec {
@@ -347,10 +347,28 @@ fn shipped_configs_parse_and_validate() -> Result<()> {
         let spec: LibrarySpec = serde_json::from_str(&std::fs::read_to_string(&path)?)?;
         spec.validate()?;
         assert_eq!((spec.gear, spec.speed), (gear, speed), "{file}");
+        // The paper's TD3 table except the schedule: 25K random steps (not 1e5) and fewer
+        // steps in all, which the progress reward needs (notes/runs/reward-study-session2.md).
         assert_eq!(
-            spec.td3,
+            Td3Config {
+                start_steps: Td3Config::default().start_steps,
+                total_steps: Td3Config::default().total_steps,
+                ..spec.td3.clone()
+            },
             Td3Config::default(),
             "{file}: the paper's TD3 values"
+        );
+        assert_eq!(spec.td3.start_steps, 25_000, "{file}");
+        assert!(
+            matches!(
+                spec.reward,
+                RewardKind::Progress {
+                    max_speed: Some(_),
+                    ..
+                }
+            ),
+            "{file}: {:?}",
+            spec.reward
         );
         assert_eq!(spec.behaviours().len(), 4);
     }

@@ -14,7 +14,9 @@ use figment::Figment;
 use figment::providers::{Env, Format as _, Json, Serialized};
 use serde::{Deserialize, Serialize};
 
+pub use crate::agents::{AgentsConfig, LibrariesConfig};
 pub use crate::auth::AuthConfig;
+pub use crate::batches::BatchesConfig;
 use crate::error::ServerError;
 pub use crate::metrics::MetricsConfig;
 pub use crate::tls::TlsConfig;
@@ -43,6 +45,12 @@ pub struct ServerConfig {
     pub tls: TlsConfig,
     /// The Prometheus metrics endpoint (off by default; see [`crate::metrics`]).
     pub metrics: MetricsConfig,
+    /// Experiment batches and their worker threads (see [`crate::batches`]).
+    pub batches: BatchesConfig,
+    /// Pretrained behaviour libraries imported at start-up (see [`crate::agents`]).
+    pub libraries: LibrariesConfig,
+    /// Limits and defaults of agent work: exploration and navigation (see [`crate::agents`]).
+    pub agents: AgentsConfig,
 }
 
 /// Network and storage settings.
@@ -256,6 +264,7 @@ impl ServerConfig {
             ));
         }
         self.tls.validate()?;
+        self.batches.validate()?;
         if self
             .metrics
             .listen

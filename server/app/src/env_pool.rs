@@ -11,7 +11,7 @@ use std::sync::{Arc, Mutex, PoisonError, RwLock};
 use std::thread::JoinHandle;
 use std::time::Instant;
 
-use hrl_sim::{ACTION_DIM, AntEnv, EnvConfig, Observation, SimError, StateLayout};
+use hrl_sim::{ACTION_DIM, AntEnv, Arena, EnvConfig, Observation, SimError, StateLayout};
 use tokio::sync::oneshot;
 
 use crate::error::ServerError;
@@ -46,6 +46,8 @@ pub struct EnvInfo {
     pub layout: StateLayout,
     /// Arena reset position (x, y).
     pub start: [f64; 2],
+    /// The arena (walls and maze map), for agents' graphs and pictures.
+    pub arena: Arena,
     /// Creation order, for stable listings.
     sequence: u64,
 }
@@ -204,7 +206,85 @@ enum Command {
     State {
         reply: Reply<EnvSnapshot>,
     },
+    /// Agent work that drives the environment itself (see [`EnvPool::claim`]).
+    Run {
+        job: RunJob,
+    },
     Stop,
+}
+
+/// What agent work running on an environment's worker thread can look at.
+#[derive(Debug, Clone)]
+pub struct RunContext {
+    stop: Arc<AtomicBool>,
+    busy: Arc<Mutex<Option<String>>>,
+}
+
+impl RunContext {
+    /// Whether the pool is shutting down: the work should stop at its next step.
+    pub fn stopping(&self) -> bool {
+        self.stop.load(Ordering::Acquire)
+    }
+
+    /// Releases the claim before the job returns, for work that is done with the environment
+    /// and is about to report its end: a caller acting on that report finds the environment
+    /// free. The job must not touch the environment after this.
+    pub fn release(&self) {
+        *self.busy.lock().unwrap_or_else(PoisonError::into_inner) = None;
+    }
+}
+
+/// Agent work run on an environment's worker thread with the environment itself, so that an
+/// exploration or a navigation steps MuJoCo without a channel round trip per step. It reports
+/// through channels of its own.
+pub type RunJob = Box<dyn FnOnce(&mut AntEnv, &RunContext) + Send>;
+
+/// An environment reserved for one piece of agent work: while held (and while the work runs),
+/// every other call on the environment is FAILED_PRECONDITION naming the holder. Dropping an
+/// unused claim releases it.
+pub struct EnvClaim {
+    worker: Arc<Worker>,
+    armed: bool,
+}
+
+impl std::fmt::Debug for EnvClaim {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("EnvClaim")
+            .field("env", &self.worker.info.id)
+            .finish_non_exhaustive()
+    }
+}
+
+impl EnvClaim {
+    /// The claimed environment's description.
+    pub fn info(&self) -> &Arc<EnvInfo> {
+        &self.worker.info
+    }
+
+    /// Queues `job` on the environment's worker thread; the claim is released when the job
+    /// returns (or panics).
+    pub fn run(mut self, job: RunJob) -> Result<(), ServerError> {
+        self.worker
+            .tx
+            .send(Command::Run { job })
+            .map_err(|_| ServerError::WorkerStopped {
+                id: self.worker.info.id.clone(),
+            })?;
+        self.armed = false;
+        Ok(())
+    }
+}
+
+impl Drop for EnvClaim {
+    fn drop(&mut self) {
+        if self.armed {
+            *self
+                .worker
+                .busy
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner) = None;
+        }
+    }
 }
 
 /// A handle on one worker thread.
@@ -215,12 +295,17 @@ struct Worker {
     /// waits behind a long batch.
     steps: Arc<AtomicU64>,
     falls: Arc<AtomicU64>,
+    /// Who holds the environment for agent work (None: free for plain calls).
+    busy: Arc<Mutex<Option<String>>>,
+    /// Set at shutdown so that running agent work stops at its next step.
+    abort: Arc<AtomicBool>,
     thread: Mutex<Option<JoinHandle<()>>>,
 }
 
 impl Worker {
     /// Asks the thread to stop after the commands already queued, and hands back its handle.
     fn stop(&self) -> Option<JoinHandle<()>> {
+        self.abort.store(true, Ordering::Release);
         // A send error means the thread is already gone; joining still reaps it.
         let _ = self.tx.send(Command::Stop);
         self.thread
@@ -332,9 +417,12 @@ impl EnvPool {
         let (ready_tx, ready_rx) = oneshot::channel::<Result<EnvInfo, SimError>>();
         let steps = Arc::new(AtomicU64::new(0));
         let falls = Arc::new(AtomicU64::new(0));
+        let busy = Arc::new(Mutex::new(None));
+        let abort = Arc::new(AtomicBool::new(false));
         let sequence = self.sequence.fetch_add(1, Ordering::Relaxed);
         let thread = {
             let (id, steps, falls) = (id.clone(), Arc::clone(&steps), Arc::clone(&falls));
+            let (busy, abort) = (Arc::clone(&busy), Arc::clone(&abort));
             std::thread::Builder::new()
                 .name(format!("hrl-{id}"))
                 .spawn(move || {
@@ -355,13 +443,20 @@ impl EnvPool {
                         contact_forces: env.config().contact_forces,
                         layout: env.layout().clone(),
                         start: env.config().arena.start(),
+                        arena: env.config().arena.clone(),
                         sequence,
                     };
                     // The caller gave up (cancelled RPC): nobody will ever talk to this env.
                     if ready_tx.send(Ok(info)).is_err() {
                         return;
                     }
-                    run_worker(env, &wid, &rx, &steps, &falls);
+                    let published = Published {
+                        steps: &steps,
+                        falls: &falls,
+                        busy: &busy,
+                        abort: &abort,
+                    };
+                    run_worker(env, &wid, &rx, &published);
                 })
                 .map_err(|e| ServerError::io("spawning an environment worker thread", e))?
         };
@@ -381,6 +476,8 @@ impl EnvPool {
             tx,
             steps,
             falls,
+            busy,
+            abort,
             thread: Mutex::new(Some(thread)),
         });
         {
@@ -410,6 +507,30 @@ impl EnvPool {
             .ok_or_else(|| ServerError::EnvironmentNotFound { id: id.to_owned() })
     }
 
+    /// Reserves `id` for agent work described by `holder` (e.g. "agent ag-1 exploring
+    /// (operation op-2)"); FAILED_PRECONDITION when someone else holds it.
+    pub fn claim(&self, id: &str, holder: String) -> Result<EnvClaim, ServerError> {
+        let worker = self.worker(id)?;
+        {
+            let mut busy = worker.busy.lock().unwrap_or_else(PoisonError::into_inner);
+            if let Some(h) = busy.as_ref() {
+                return Err(busy_message(id, h));
+            }
+            *busy = Some(holder);
+        }
+        Ok(EnvClaim {
+            worker,
+            armed: true,
+        })
+    }
+
+    /// Who holds `id` for agent work now (None: free, or no such environment).
+    pub fn busy_with(&self, id: &str) -> Option<String> {
+        let worker = self.worker(id).ok()?;
+        let busy = worker.busy.lock().unwrap_or_else(PoisonError::into_inner);
+        busy.clone()
+    }
+
     /// The fixed description of `id`.
     pub fn info(&self, id: &str) -> Result<Arc<EnvInfo>, ServerError> {
         Ok(Arc::clone(&self.worker(id)?.info))
@@ -421,6 +542,7 @@ impl EnvPool {
         make: impl FnOnce(Reply<T>) -> Command,
     ) -> Result<T, ServerError> {
         let worker = self.worker(id)?;
+        busy_error(&worker)?;
         let (tx, rx) = oneshot::channel();
         let stopped = || ServerError::WorkerStopped { id: id.to_owned() };
         worker.tx.send(make(tx)).map_err(|_| stopped())?;
@@ -513,6 +635,7 @@ impl EnvPool {
 
     /// Removes `id`, lets its queued commands finish, and joins its thread (off the runtime).
     pub async fn delete(&self, id: &str) -> Result<(), ServerError> {
+        busy_error(&*self.worker(id)?)?;
         let worker = self
             .workers
             .write()
@@ -557,6 +680,31 @@ impl EnvPool {
     }
 }
 
+fn busy_message(id: &str, holder: &str) -> ServerError {
+    ServerError::precondition(format!(
+        "environment '{id}' is busy: {holder}; wait until that is done or cancel it (hrl op \
+         cancel), or use another environment"
+    ))
+}
+
+/// FAILED_PRECONDITION when agent work holds the environment.
+fn busy_error(worker: &Worker) -> Result<(), ServerError> {
+    let busy = worker.busy.lock().unwrap_or_else(PoisonError::into_inner);
+    match busy.as_ref() {
+        Some(h) => Err(busy_message(&worker.info.id, h)),
+        None => Ok(()),
+    }
+}
+
+/// What a worker publishes for readers on other threads.
+#[derive(Clone, Copy)]
+struct Published<'a> {
+    steps: &'a AtomicU64,
+    falls: &'a AtomicU64,
+    busy: &'a Arc<Mutex<Option<String>>>,
+    abort: &'a Arc<AtomicBool>,
+}
+
 fn snapshot(env: &AntEnv, observation: Observation, id: &str) -> EnvSnapshot {
     EnvSnapshot {
         id: id.to_owned(),
@@ -568,13 +716,13 @@ fn snapshot(env: &AntEnv, observation: Observation, id: &str) -> EnvSnapshot {
 }
 
 /// The worker loop: serve commands until `Stop` or until every sender is gone.
-fn run_worker(
-    mut env: AntEnv,
-    id: &str,
-    rx: &mpsc::Receiver<Command>,
-    steps: &AtomicU64,
-    falls: &AtomicU64,
-) {
+fn run_worker(mut env: AntEnv, id: &str, rx: &mpsc::Receiver<Command>, published: &Published<'_>) {
+    let Published {
+        steps,
+        falls,
+        busy,
+        abort,
+    } = *published;
     while let Ok(cmd) = rx.recv() {
         match cmd {
             Command::Reset { state, reply } => {
@@ -610,6 +758,23 @@ fn run_worker(
             Command::State { reply } => {
                 let obs = env.observation();
                 let _ = reply.send(Ok(snapshot(&env, obs, id)));
+            }
+            Command::Run { job } => {
+                let before = env.total_steps();
+                let ctx = RunContext {
+                    stop: Arc::clone(abort),
+                    busy: Arc::clone(busy),
+                };
+                let ran = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    job(&mut env, &ctx);
+                }));
+                if ran.is_err() {
+                    tracing::error!("agent work panicked on this environment's worker");
+                }
+                metrics::add_env_steps(env.total_steps().saturating_sub(before));
+                steps.store(env.total_steps(), Ordering::Relaxed);
+                falls.store(env.total_falls(), Ordering::Relaxed);
+                *busy.lock().unwrap_or_else(PoisonError::into_inner) = None;
             }
             Command::Stop => break,
         }
@@ -791,6 +956,62 @@ mod tests {
         );
         assert!(started.elapsed() < std::time::Duration::from_secs(2));
         pool.shutdown();
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn claimed_env_refuses_plain_calls_and_shutdown_stops_its_work() {
+        let pool = EnvPool::new(1);
+        let id = match pool.create(spec(5)).await {
+            Ok(s) => s.info.id.clone(),
+            Err(e) => panic!("{e}"),
+        };
+        // An unused claim is released when dropped.
+        drop(pool.claim(&id, "test holder".into()));
+        assert!(pool.busy_with(&id).is_none());
+        let claim = pool
+            .claim(&id, "agent ag-1 exploring".into())
+            .unwrap_or_else(|e| panic!("{e}"));
+        let again = pool.claim(&id, "another".into()).err();
+        assert!(
+            matches!(&again, Some(ServerError::FailedPrecondition { message }) if message.contains("agent ag-1 exploring")),
+            "{again:?}"
+        );
+        let (tx, rx) = std::sync::mpsc::channel();
+        claim
+            .run(Box::new(move |env: &mut AntEnv, ctx: &RunContext| {
+                let mut n = 0u64;
+                while !ctx.stopping() && n < 10_000_000 {
+                    let _ = env.step(&[0.0; ACTION_DIM]);
+                    n += 1;
+                }
+                let _ = tx.send(n);
+            }))
+            .unwrap_or_else(|e| panic!("{e}"));
+        let step = pool
+            .step(&id, vec![[0.0; ACTION_DIM]], StepOptions::default())
+            .await
+            .err();
+        assert!(
+            matches!(&step, Some(ServerError::FailedPrecondition { message }) if message.contains("busy")),
+            "{step:?}"
+        );
+        assert!(matches!(
+            pool.delete(&id).await,
+            Err(ServerError::FailedPrecondition { .. })
+        ));
+        std::thread::sleep(std::time::Duration::from_millis(50));
+        let started = Instant::now();
+        let pool = Arc::new(pool);
+        let p2 = Arc::clone(&pool);
+        tokio::task::spawn_blocking(move || p2.shutdown())
+            .await
+            .unwrap_or_else(|e| panic!("{e}"));
+        let n = rx.recv().unwrap_or(0);
+        assert!(
+            n > 0 && n < 10_000_000,
+            "stopped early by the shutdown: {n}"
+        );
+        assert!(started.elapsed() < std::time::Duration::from_secs(5));
     }
 
     #[test]

@@ -40,6 +40,18 @@ pub enum ServerError {
         /// The id that was asked for.
         id: String,
     },
+    /// No batch has this id.
+    #[error("batch '{id}' not found")]
+    BatchNotFound {
+        /// The id that was asked for.
+        id: String,
+    },
+    /// No agent has this id (never created, or deleted).
+    #[error("agent '{id}' not found")]
+    AgentNotFound {
+        /// The id that was asked for.
+        id: String,
+    },
     /// The request is valid but the resource's state does not allow it (cancelling a finished
     /// operation, evaluating a quarantined library, ...); the message says why.
     #[error("{message}")]

@@ -55,8 +55,8 @@ const CODE_INTERNAL: i32 = 13;
 pub enum Watch {
     /// Snapshots of a queued or running operation; the last one has `state.is_done()`.
     Live(watch::Receiver<OperationRecord>),
-    /// The operation had already finished.
-    Finished(OperationRecord),
+    /// The operation had already finished (boxed: a record is much larger than a receiver).
+    Finished(Box<OperationRecord>),
 }
 
 /// One behaviour of one operation, waiting for a worker.
@@ -118,6 +118,8 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 pub struct JobManager {
     shared: Arc<Shared>,
     workers: Mutex<Vec<JoinHandle<()>>>,
+    /// Operations run outside the training queue (train_dynamics, explore).
+    tracked: crate::tracked::Registry,
 }
 
 impl std::fmt::Debug for JobManager {
@@ -170,6 +172,10 @@ impl JobManager {
             stopping: AtomicBool::new(false),
         });
         let manager = Self {
+            tracked: crate::tracked::Registry::new(
+                Arc::clone(&shared.store),
+                Duration::from_secs(cfg.progress_persist_secs),
+            ),
             shared: Arc::clone(&shared),
             workers: Mutex::new(Vec::new()),
         };
@@ -192,6 +198,21 @@ impl JobManager {
     fn resume_interrupted(&self) -> Result<(), ServerError> {
         let s = &self.shared;
         for mut record in s.store.unfinished_operations()? {
+            if record.kind != OperationKind::TrainLibrary {
+                // Tracked operations keep no checkpoint (their environment is gone too).
+                let msg = format!(
+                    "interrupted by a server restart while {}; {} operations do not resume, \
+                     start it again",
+                    record.state.as_str(),
+                    record.kind.as_str()
+                );
+                tracing::warn!(op = %record.id, "{msg}");
+                record.state = OpState::Failed;
+                record.error = Some((CODE_INTERNAL, msg));
+                record.updated_ms = now_ms();
+                s.store.put_operation(&record)?;
+                continue;
+            }
             let spec = match serde_json::from_str::<LibrarySpec>(&record.spec_json)
                 .map_err(|e| e.to_string())
                 .and_then(|spec| spec.validate().map(|()| spec).map_err(|e| e.to_string()))
@@ -311,6 +332,11 @@ impl JobManager {
         Ok(self.activate(record, spec))
     }
 
+    /// The registry of operations run outside the training queue (train_dynamics, explore).
+    pub fn tracked(&self) -> &crate::tracked::Registry {
+        &self.tracked
+    }
+
     fn active(&self, id: &str) -> Option<Arc<Job>> {
         self.shared
             .active
@@ -322,6 +348,9 @@ impl JobManager {
 
     /// One operation: the live record when active, else the stored one. Blocking (SQLite).
     pub fn get(&self, id: &str) -> Result<OperationRecord, ServerError> {
+        if let Some(t) = self.tracked.get(id) {
+            return Ok(t.record());
+        }
         if let Some(job) = self.active(id) {
             return Ok(lock(&job.state).record.clone());
         }
@@ -337,6 +366,8 @@ impl JobManager {
         for r in &mut all {
             if let Some(job) = self.active(&r.id) {
                 *r = lock(&job.state).record.clone();
+            } else if let Some(t) = self.tracked.get(&r.id) {
+                *r = t.record();
             }
         }
         Ok(all)
@@ -345,6 +376,9 @@ impl JobManager {
     /// Asks an operation to stop. Queued: CANCELLED at once. Running: its workers stop after
     /// their current chunk and the last one marks it CANCELLED. Blocking (SQLite).
     pub fn cancel(&self, id: &str) -> Result<OperationRecord, ServerError> {
+        if let Some(record) = self.tracked.cancel(id) {
+            return Ok(record);
+        }
         let Some(job) = self.active(id) else {
             let record = self.get(id)?;
             return match record.state {
@@ -393,10 +427,13 @@ impl JobManager {
 
     /// A live view of an operation, or its final record. Blocking (SQLite) for finished ones.
     pub fn watch(&self, id: &str) -> Result<Watch, ServerError> {
+        if let Some(rx) = self.tracked.subscribe(id) {
+            return Ok(Watch::Live(rx));
+        }
         if let Some(job) = self.active(id) {
             return Ok(Watch::Live(job.tx.subscribe()));
         }
-        Ok(Watch::Finished(self.get(id)?))
+        Ok(Watch::Finished(Box::new(self.get(id)?)))
     }
 
     /// Stops the workers after their current chunk (each checkpoints what it trained, so the
@@ -405,6 +442,7 @@ impl JobManager {
     pub fn shutdown(&self) {
         let s = &self.shared;
         s.stopping.store(true, Ordering::Release);
+        self.tracked.cancel_all();
         // Taking the queue lock orders the flag before any worker's next wait.
         drop(lock(&s.queue));
         s.wake.notify_all();

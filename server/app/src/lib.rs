@@ -7,11 +7,16 @@
 //! - [`operation`] — long-running operations as recorded.
 //! - [`jobs`] — the job manager: training on worker threads, checkpoints, resume on restart.
 //! - [`libraries`] — behaviour libraries: list, inspect, delete, evaluate.
+//! - [`batches`] — experiment batches: task runs on worker threads, results in SQLite.
+//! - [`agents`] — agents: dynamics training, library import, exploration, navigation.
+//! - [`tracked`] — operations run outside the training queue (dynamics, exploration).
 //! - [`grpc`] — services, proto <-> domain conversion, the error -> status mapping, [`serve`].
 //! - [`auth`], [`tls`], [`metrics`] — bearer tokens, TLS, the Prometheus endpoint.
 //! - [`ServerHandle`] — an in-process server on a background task, for tests and benchmarks.
 
+pub mod agents;
 pub mod auth;
+pub mod batches;
 pub mod config;
 pub mod env_pool;
 pub mod error;
@@ -23,6 +28,7 @@ pub mod operation;
 pub mod store;
 pub mod telemetry;
 pub mod tls;
+pub mod tracked;
 
 use std::net::SocketAddr;
 
@@ -30,7 +36,10 @@ use tokio::net::TcpListener;
 
 pub use config::ServerConfig;
 pub use error::ServerError;
-pub use grpc::{BEHAVIOUR_SERVICE, ENVIRONMENT_SERVICE, OPERATION_SERVICE, serve};
+pub use grpc::{
+    AGENT_SERVICE, BEHAVIOUR_SERVICE, ENVIRONMENT_SERVICE, EXPERIMENT_SERVICE, OPERATION_SERVICE,
+    serve,
+};
 
 /// Binds the configured listen address (`HOST:PORT`, port 0 for any free port).
 pub async fn bind(listen: &str) -> Result<TcpListener, ServerError> {

@@ -1,11 +1,13 @@
 //! `hrl-server [--config FILE] [--listen HOST:PORT] [--data-dir DIR]`
+//! `hrl-server run --spec FILE --index N [--library-dir DIR]`
 //!
-//! Thin: configuration → bind → announce → serve until SIGINT/SIGTERM → drain.
+//! Thin: configuration → bind → announce → serve until SIGINT/SIGTERM → drain; or, with `run`,
+//! execute one run of a batch spec and print its result (the queue's code path, DESIGN §7).
 
 use std::path::PathBuf;
 use std::process::ExitCode;
 
-use clap::Parser;
+use clap::{Parser, Subcommand};
 use hrl_server::config::{CliOverrides, ServerConfig};
 
 #[global_allocator]
@@ -28,6 +30,27 @@ struct Args {
     /// Print the effective configuration as JSON and exit.
     #[arg(long)]
     print_config: bool,
+    #[command(subcommand)]
+    command: Option<Command>,
+}
+
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Execute run N of a batch spec once, without serving, and print its TaskResult as JSON
+    /// on stdout (the same code path as the batch queue: one run per pod when a batch is
+    /// fanned out). Logs go to stderr.
+    Run {
+        /// Batch spec, JSON (as `hrl batch submit FILE` takes).
+        #[arg(long, value_name = "FILE")]
+        spec: PathBuf,
+        /// Index of the run in the expanded batch (0-based; `hrl batch watch` lists them).
+        #[arg(long, value_name = "N")]
+        index: usize,
+        /// Library directory (with its `dynamics/`); without it the spec's library is looked
+        /// up in the data dir.
+        #[arg(long, value_name = "DIR")]
+        library_dir: Option<PathBuf>,
+    },
 }
 
 /// Environment variable candle's matrix products read on every call (see below).
@@ -95,6 +118,14 @@ fn main() -> ExitCode {
         eprintln!("hrl-server: {e}");
         return ExitCode::FAILURE;
     }
+    if let Some(Command::Run {
+        spec,
+        index,
+        library_dir,
+    }) = &args.command
+    {
+        return run_once(&config, spec, *index, library_dir.as_deref());
+    }
     let runtime = match tokio::runtime::Builder::new_multi_thread()
         .enable_all()
         .thread_name("hrl-rpc")
@@ -111,6 +142,40 @@ fn main() -> ExitCode {
         Err(e) => {
             tracing::error!(error = %e, "hrl-server stopped with an error");
             eprintln!("hrl-server: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// `hrl-server run`: one run, its TaskResult JSON on stdout.
+fn run_once(
+    config: &ServerConfig,
+    spec: &std::path::Path,
+    index: usize,
+    library_dir: Option<&std::path::Path>,
+) -> ExitCode {
+    let result = hrl_server::batches::run_once(
+        spec,
+        index,
+        library_dir,
+        &config.server.data_dir,
+        &config.batches,
+    )
+    .and_then(|r| {
+        serde_json::to_string(&r)
+            .map_err(|e| hrl_server::ServerError::Store(format!("serialising the result: {e}")))
+    });
+    match result {
+        Ok(json) => {
+            #[allow(clippy::print_stdout)]
+            {
+                println!("{json}");
+            }
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            tracing::error!(error = %e, "the run failed");
+            eprintln!("hrl-server run: {e}");
             ExitCode::FAILURE
         }
     }

@@ -14,6 +14,7 @@
 //! | `hrl_env_steps_per_second` | gauge | `source` | steps/s over the last ~10 s (convenience; prefer `rate()`) |
 //! | `hrl_td3_updates_total` | counter | | TD3 gradient updates |
 //! | `hrl_jobs` | gauge | `state` | jobs per state |
+//! | `hrl_batch_runs` | gauge | `state` | experiment batch runs per state (one count query per scrape) |
 //! | `hrl_environments` | gauge | | live environments |
 //! | `hrl_rpc_duration_seconds` | histogram | `method`, `code` | RPC latency, request to last byte |
 //! | `hrl_rpcs_in_flight` | gauge | | RPCs started and not yet finished |
@@ -127,6 +128,7 @@ struct Registry {
     environments: AtomicI64,
     in_flight: AtomicI64,
     jobs: Mutex<BTreeMap<String, i64>>,
+    batch_runs: Mutex<BTreeMap<String, u64>>,
     rpc: Mutex<HashMap<(String, Code), Histogram>>,
     rates: Mutex<RateWindow>,
 }
@@ -143,6 +145,36 @@ static JOBS_SOURCE: Mutex<Option<JobsSource>> = Mutex::new(None);
 /// counts. The last registration wins (one per process in practice).
 pub fn set_jobs_source(source: impl Fn() -> Option<Vec<(String, u64)>> + Send + Sync + 'static) {
     *JOBS_SOURCE.lock().unwrap_or_else(PoisonError::into_inner) = Some(Arc::new(source));
+}
+
+static BATCH_RUNS_SOURCE: Mutex<Option<JobsSource>> = Mutex::new(None);
+
+/// Registers a function that counts experiment batch runs by state (`queued`, `running`, ...);
+/// it runs (on the blocking pool) at every scrape. The last registration wins.
+pub fn set_batch_runs_source(
+    source: impl Fn() -> Option<Vec<(String, u64)>> + Send + Sync + 'static,
+) {
+    *BATCH_RUNS_SOURCE
+        .lock()
+        .unwrap_or_else(PoisonError::into_inner) = Some(Arc::new(source));
+}
+
+/// Runs the registered batch-runs source, if any, and stores its counts.
+async fn refresh_batch_runs() {
+    let source = BATCH_RUNS_SOURCE
+        .lock()
+        .unwrap_or_else(PoisonError::into_inner)
+        .clone();
+    let Some(source) = source else { return };
+    if let Ok(Some(counts)) = tokio::task::spawn_blocking(move || source()).await {
+        let mut runs = REGISTRY
+            .batch_runs
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner);
+        for (state, n) in counts {
+            runs.insert(state, n);
+        }
+    }
 }
 
 /// Runs the registered jobs source, if any, and stores its counts.
@@ -357,6 +389,21 @@ pub fn render() -> String {
         );
     }
 
+    header(
+        &mut out,
+        "hrl_batch_runs",
+        "gauge",
+        "Experiment batch runs by state.",
+    );
+    for (state, n) in r
+        .batch_runs
+        .lock()
+        .unwrap_or_else(PoisonError::into_inner)
+        .iter()
+    {
+        let _ = writeln!(out, "hrl_batch_runs{{state=\"{}\"}} {n}", escape(state));
+    }
+
     header(&mut out, "hrl_environments", "gauge", "Live environments.");
     let _ = writeln!(
         out,
@@ -518,6 +565,7 @@ async fn serve_connection(stream: tokio::net::TcpStream) {
     let service = hyper::service::service_fn(|req| async move {
         if req.uri().path() == "/metrics" {
             refresh_jobs().await;
+            refresh_batch_runs().await;
         }
         Ok::<_, Infallible>(respond(&req))
     });

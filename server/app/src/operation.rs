@@ -86,6 +86,10 @@ impl OpState {
 pub enum OperationKind {
     /// BehaviourService.TrainLibrary.
     TrainLibrary,
+    /// AgentService.TrainDynamics.
+    TrainDynamics,
+    /// AgentService.Explore.
+    Explore,
 }
 
 impl OperationKind {
@@ -93,6 +97,8 @@ impl OperationKind {
     pub fn as_str(self) -> &'static str {
         match self {
             Self::TrainLibrary => "train_library",
+            Self::TrainDynamics => "train_dynamics",
+            Self::Explore => "explore",
         }
     }
 
@@ -100,6 +106,8 @@ impl OperationKind {
     pub fn parse(s: &str) -> Result<Self, ServerError> {
         match s {
             "train_library" => Ok(Self::TrainLibrary),
+            "train_dynamics" => Ok(Self::TrainDynamics),
+            "explore" => Ok(Self::Explore),
             other => Err(ServerError::Store(format!(
                 "operation kind {other:?} in the database is not one this server knows"
             ))),
@@ -170,6 +178,11 @@ pub struct TrainingProgress {
     pub updates_per_sec: f64,
     /// Estimated seconds left.
     pub eta_seconds: Option<f64>,
+    /// Operations other than library training (train_dynamics, explore): named live counters
+    /// ("models_done", "env_steps", "nodes_visited", ...); `work_done` / `work_total` name the
+    /// two that give the overall fraction. Empty for train_library.
+    #[serde(skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub counters: std::collections::BTreeMap<String, f64>,
 }
 
 impl TrainingProgress {

@@ -11,7 +11,9 @@
 //! without them the tests fail with a message saying so, they never skip.
 
 mod access;
+mod agents;
 mod bad_input;
+mod batches;
 mod behaviours;
 mod cli;
 mod client;

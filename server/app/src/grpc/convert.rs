@@ -587,7 +587,13 @@ fn behaviour_state(s: BehaviourState) -> pb::BehaviourTrainingState {
 
 /// The progress message of a training operation.
 pub fn training_progress(p: &TrainingProgress) -> pb::TrainingProgress {
-    let (done, total) = (p.env_steps(), p.total_steps());
+    let (done, total) = if p.behaviours.is_empty() && !p.counters.is_empty() {
+        // Operations without behaviours count their own work (models, environment steps).
+        let get = |k: &str| p.counters.get(k).copied().unwrap_or(0.0).max(0.0) as u64;
+        (get("work_done"), get("work_total"))
+    } else {
+        (p.env_steps(), p.total_steps())
+    };
     pb::TrainingProgress {
         env_steps: done,
         total_steps: total,
@@ -622,6 +628,7 @@ pub fn training_progress(p: &TrainingProgress) -> pb::TrainingProgress {
             })
             .collect(),
         resumed_from_steps: p.resumed_from_steps(),
+        counters: p.counters.iter().map(|(k, v)| (k.clone(), *v)).collect(),
     }
 }
 
@@ -630,6 +637,19 @@ pub fn operation(r: &OperationRecord) -> pb::Operation {
     let library_id = match (r.kind, r.state, &r.result) {
         (OperationKind::TrainLibrary, OpState::Succeeded, Some(id)) => id.clone(),
         _ => String::new(),
+    };
+    // Other kinds keep a JSON result that names what they worked on.
+    let (resource, result_json) = match (r.kind, &r.result) {
+        (OperationKind::TrainLibrary, _) | (_, None) => (None, String::new()),
+        (_, Some(json)) => {
+            let v: serde_json::Value = serde_json::from_str(json).unwrap_or_default();
+            let name = match (v["library_id"].as_str(), v["agent_id"].as_str()) {
+                (_, Some(agent)) => Some(format!("agents/{agent}")),
+                (Some(lib), None) => Some(format!("libraries/{lib}")),
+                (None, None) => None,
+            };
+            (name, json.clone())
+        }
     };
     pb::Operation {
         name: format!("operations/{}", r.id),
@@ -642,10 +662,10 @@ pub fn operation(r: &OperationRecord) -> pb::Operation {
             code: *code,
             message: message.clone(),
         }),
-        result: if library_id.is_empty() {
-            String::new()
-        } else {
-            format!("libraries/{library_id}")
+        result: match resource {
+            Some(name) => name,
+            None if library_id.is_empty() => String::new(),
+            None => format!("libraries/{library_id}"),
         },
         library_id,
         create_time: Some(timestamp(r.created_ms)),
@@ -653,6 +673,7 @@ pub fn operation(r: &OperationRecord) -> pb::Operation {
         resume_count: r.resume_count,
         notes: r.notes.clone(),
         spec_json: r.spec_json.clone(),
+        result_json,
     }
 }
 

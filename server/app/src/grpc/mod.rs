@@ -1,8 +1,10 @@
 //! The gRPC surface: services, conversion, status mapping, and the serve loop.
 
+pub mod agents;
 pub mod behaviours;
 pub mod convert;
 pub mod environments;
+pub mod experiments;
 pub mod middleware;
 pub mod operations;
 pub mod status;
@@ -11,8 +13,10 @@ use std::future::Future;
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;
 
+use hrl_proto::v1::agent_service_server::AgentServiceServer;
 use hrl_proto::v1::behaviour_service_server::BehaviourServiceServer;
 use hrl_proto::v1::environment_service_server::EnvironmentServiceServer;
+use hrl_proto::v1::experiment_service_server::ExperimentServiceServer;
 use hrl_proto::v1::operation_service_server::OperationServiceServer;
 use tokio::net::TcpListener;
 use tonic::server::NamedService as _;
@@ -20,14 +24,17 @@ use tonic::transport::Server;
 use tonic::transport::server::TcpIncoming;
 use tonic_health::ServingStatus;
 
+use crate::batches::BatchManager;
 use crate::config::ServerConfig;
 use crate::env_pool::{EnvPool, self_check};
 use crate::error::ServerError;
 use crate::jobs::JobManager;
 use crate::libraries::Libraries;
 use crate::store::{ArtefactStorage, DATABASE_FILE, LocalDirStorage, Store, verify_artefacts};
+use agents::AgentsService;
 use behaviours::Behaviours;
 use environments::Environments;
+use experiments::Experiments;
 use operations::Operations;
 
 /// Full gRPC name of the environment service, as grpc.health.v1 reports it.
@@ -36,13 +43,20 @@ pub const ENVIRONMENT_SERVICE: &str = <EnvironmentServiceServer<Environments>>::
 pub const BEHAVIOUR_SERVICE: &str = <BehaviourServiceServer<Behaviours>>::NAME;
 /// Full gRPC name of the long-running operation service.
 pub const OPERATION_SERVICE: &str = <OperationServiceServer<Operations>>::NAME;
+/// Full gRPC name of the experiment (batch) service.
+pub const EXPERIMENT_SERVICE: &str = <ExperimentServiceServer<Experiments>>::NAME;
+
+/// Full gRPC name of the agent service.
+pub const AGENT_SERVICE: &str = <AgentServiceServer<AgentsService>>::NAME;
 
 /// Every name grpc.health.v1 reports on ("" is the whole server).
-const HEALTH_NAMES: [&str; 4] = [
+const HEALTH_NAMES: [&str; 6] = [
     "",
     ENVIRONMENT_SERVICE,
     BEHAVIOUR_SERVICE,
     OPERATION_SERVICE,
+    EXPERIMENT_SERVICE,
+    AGENT_SERVICE,
 ];
 
 /// Runs blocking work (SQLite, file hashing) on tokio's blocking pool, off the RPC workers.
@@ -62,8 +76,11 @@ where
 /// The durable parts of a server: the store, artefact storage (verified), the job manager
 /// (interrupted operations resumed) and the libraries.
 struct Durable {
+    store: Arc<Store>,
+    storage: Arc<dyn ArtefactStorage>,
     jobs: Arc<JobManager>,
     libraries: Arc<Libraries>,
+    batches: Arc<BatchManager>,
 }
 
 /// Opens `<data_dir>/hrl.sqlite`, verifies every artefact (quarantining bad ones) and starts
@@ -73,6 +90,7 @@ fn open_durable(config: &ServerConfig) -> Result<Durable, ServerError> {
     let store = Arc::new(Store::open(&data_dir.join(DATABASE_FILE))?);
     let storage: Arc<dyn ArtefactStorage> = Arc::new(LocalDirStorage::new(data_dir)?);
     verify_artefacts(&store, storage.as_ref())?;
+    crate::agents::import_libraries(&store, storage.as_ref(), &config.libraries.import_dirs)?;
     let jobs = Arc::new(JobManager::start(
         &config.jobs,
         Arc::clone(&store),
@@ -80,12 +98,24 @@ fn open_durable(config: &ServerConfig) -> Result<Durable, ServerError> {
         data_dir,
     )?);
     let libraries = Arc::new(Libraries::new(
-        store,
-        storage,
+        Arc::clone(&store),
+        Arc::clone(&storage),
         config.jobs.max_evaluations,
         config.limits.max_evaluation_steps,
     ));
-    Ok(Durable { jobs, libraries })
+    // Batch workers requeue runs a crash left RUNNING (batches.on_restart).
+    let batches = Arc::new(BatchManager::start(
+        &config.batches,
+        Arc::clone(&store),
+        Arc::clone(&libraries),
+    )?);
+    Ok(Durable {
+        store: Arc::clone(&store),
+        storage,
+        jobs,
+        libraries,
+        batches,
+    })
 }
 
 /// Serves every service on `listener` until `shutdown` resolves (or the start-up self check
@@ -143,6 +173,19 @@ where
             Some(counts.into_iter().collect())
         });
     }
+    {
+        // `hrl_batch_runs{state}`: one grouped count query per scrape.
+        let batches = Arc::downgrade(&durable.batches);
+        crate::metrics::set_batch_runs_source(move || {
+            let counts = batches.upgrade()?.run_state_counts().ok()?;
+            Some(
+                counts
+                    .into_iter()
+                    .map(|(s, n)| (s.as_str().to_ascii_lowercase(), n))
+                    .collect(),
+            )
+        });
+    }
     let pool = Arc::new(EnvPool::new(config.limits.max_environments));
     let (reporter, health) = tonic_health::server::health_reporter();
     for name in HEALTH_NAMES {
@@ -176,11 +219,28 @@ where
     ))
     .max_decoding_message_size(max)
     .max_encoding_message_size(max);
+    let agent_service =
+        AgentServiceServer::new(AgentsService::new(Arc::new(crate::agents::Agents::new(
+            Arc::clone(&durable.store),
+            Arc::clone(&durable.storage),
+            Arc::clone(&durable.libraries),
+            Arc::clone(&pool),
+            Arc::clone(&durable.jobs),
+            config.agents.clone(),
+        ))))
+        .max_decoding_message_size(max)
+        .max_encoding_message_size(max);
     let operation_service =
         OperationServiceServer::new(Operations::new(Arc::clone(&durable.jobs), stop_rx.clone()))
             .max_decoding_message_size(max)
             .max_encoding_message_size(max);
 
+    let experiment_service = ExperimentServiceServer::new(Experiments::new(
+        Arc::clone(&durable.batches),
+        stop_rx.clone(),
+    ))
+    .max_decoding_message_size(max)
+    .max_encoding_message_size(max);
     let _metrics = metrics_listener.map(|l| crate::metrics::spawn(l, stop_rx.clone()));
     let router = server_builder
         .trace_fn(|req| tracing::info_span!("rpc", method = %req.uri().path()))
@@ -190,7 +250,9 @@ where
         .add_service(reflection_v1alpha)
         .add_service(environments)
         .add_service(behaviour_service)
-        .add_service(operation_service);
+        .add_service(operation_service)
+        .add_service(experiment_service)
+        .add_service(agent_service);
     let failure: Arc<Mutex<Option<ServerError>>> = Arc::new(Mutex::new(None));
     let ready = {
         let (reporter, failure, stop_tx) =
@@ -259,6 +321,10 @@ where
     let jobs = Arc::clone(&durable.jobs);
     if let Err(e) = tokio::task::spawn_blocking(move || jobs.shutdown()).await {
         tracing::error!(error = %e, "stopping job workers panicked");
+    }
+    let batches = Arc::clone(&durable.batches);
+    if let Err(e) = tokio::task::spawn_blocking(move || batches.shutdown()).await {
+        tracing::error!(error = %e, "stopping batch workers panicked");
     }
     if let Some(e) = failure
         .lock()

@@ -41,7 +41,9 @@ pub fn code(err: &ServerError) -> Code {
         ServerError::Agent(agent) => agent_code(agent),
         ServerError::EnvironmentNotFound { .. }
         | ServerError::OperationNotFound { .. }
-        | ServerError::LibraryNotFound { .. } => Code::NotFound,
+        | ServerError::LibraryNotFound { .. }
+        | ServerError::BatchNotFound { .. }
+        | ServerError::AgentNotFound { .. } => Code::NotFound,
         ServerError::FailedPrecondition { .. } => Code::FailedPrecondition,
         ServerError::DataLoss { .. } => Code::DataLoss,
         ServerError::LimitExceeded { .. } => Code::ResourceExhausted,

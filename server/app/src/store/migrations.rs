@@ -42,6 +42,45 @@ pub const MIGRATIONS: &[&str] = &[
         operation_id  TEXT
     );
     CREATE INDEX artefacts_by_kind ON artefacts (kind);",
+    // 3: experiment batches and their runs (server/app/src/store/batches.rs). A run's result is
+    // written with its SUCCEEDED state in one statement; `attempts` counts restarts.
+    "CREATE TABLE batches (
+        id               TEXT PRIMARY KEY NOT NULL,
+        name             TEXT NOT NULL,
+        spec_json        TEXT NOT NULL,
+        cancel_requested INTEGER NOT NULL DEFAULT 0,
+        created_ms       INTEGER NOT NULL,
+        updated_ms       INTEGER NOT NULL,
+        notes_json       TEXT NOT NULL DEFAULT '[]'
+    );
+    CREATE TABLE batch_runs (
+        batch_id     TEXT NOT NULL REFERENCES batches (id) ON DELETE CASCADE,
+        run_index    INTEGER NOT NULL,
+        task         TEXT NOT NULL,
+        seed         INTEGER NOT NULL,
+        spec_json    TEXT NOT NULL,
+        library_id   TEXT NOT NULL,
+        state        TEXT NOT NULL,
+        attempts     INTEGER NOT NULL DEFAULT 0,
+        error        TEXT,
+        result_json  TEXT,
+        env_steps    INTEGER NOT NULL DEFAULT 0,
+        wall_secs    REAL NOT NULL DEFAULT 0,
+        started_ms   INTEGER,
+        finished_ms  INTEGER,
+        PRIMARY KEY (batch_id, run_index)
+    );
+    CREATE INDEX batch_runs_by_state ON batch_runs (state);",
+    // 4: agents (library + environment + graph); everything but the keys is one JSON document
+    // (server/app/src/store/agents.rs).
+    "CREATE TABLE agents (
+        id            TEXT PRIMARY KEY NOT NULL,
+        library_id    TEXT NOT NULL,
+        env_id        TEXT NOT NULL,
+        record_json   TEXT NOT NULL,
+        created_ms    INTEGER NOT NULL,
+        updated_ms    INTEGER NOT NULL
+    );",
 ];
 
 /// The schema version this build writes.
@@ -112,7 +151,10 @@ mod tests {
         let mut conn = Connection::open(&path).map_err(|e| ServerError::db("open", e))?;
         assert_eq!(version(&conn)?, 0);
         assert_eq!(migrate(&mut conn, &path)?, (0, latest()));
-        assert_eq!(tables(&conn), ["artefacts", "operations"]);
+        let all = tables(&conn);
+        for t in ["artefacts", "batch_runs", "batches", "operations"] {
+            assert!(all.iter().any(|x| x == t), "{t} missing from {all:?}");
+        }
         // Running again applies nothing.
         assert_eq!(migrate(&mut conn, &path)?, (latest(), latest()));
         Ok(())
@@ -136,7 +178,7 @@ mod tests {
             .query_row("SELECT COUNT(*) FROM operations", [], |r| r.get(0))
             .map_err(|e| ServerError::db("count", e))?;
         assert_eq!(n, 1);
-        assert_eq!(tables(&conn), ["artefacts", "operations"]);
+        assert!(tables(&conn).iter().any(|t| t == "artefacts"));
         Ok(())
     }
 

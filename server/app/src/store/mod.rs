@@ -8,7 +8,9 @@
 //!   half-written or corrupt one is logged, marked and moved to `<data_dir>/quarantine/`, and
 //!   an unrecorded one (a crash between writing and recording it) is quarantined too.
 
+pub mod agents;
 pub mod artefacts;
+pub mod batches;
 pub mod migrations;
 
 use std::path::{Path, PathBuf};

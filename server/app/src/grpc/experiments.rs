@@ -1,0 +1,303 @@
+//! `hrl.v1.ExperimentService`: thin handlers over the [`BatchManager`] (validate → convert →
+//! domain → convert back), and the batch ↔ proto conversions.
+
+use std::pin::Pin;
+use std::sync::Arc;
+
+use futures::Stream;
+use hrl_proto::v1 as pb;
+use hrl_proto::v1::experiment_service_server::ExperimentService;
+use tokio::sync::watch;
+use tonic::{Request, Response, Status};
+
+use crate::batches::{
+    BatchManager, BatchResults, BatchState, BatchView, MetricSummary, RunView, parse_batch_name,
+};
+use crate::error::ServerError;
+use crate::grpc::blocking;
+use crate::grpc::convert::timestamp;
+use crate::grpc::status::to_status;
+use crate::store::batches::{RunCounts, RunState};
+
+/// The ExperimentService implementation.
+#[derive(Debug, Clone)]
+pub struct Experiments {
+    batches: Arc<BatchManager>,
+    /// Flips to true when the server starts stopping: open watch streams end then.
+    stopping: watch::Receiver<bool>,
+}
+
+impl Experiments {
+    /// Serves `batches`; `stopping` ends watch streams at shutdown.
+    pub fn new(batches: Arc<BatchManager>, stopping: watch::Receiver<bool>) -> Self {
+        Self { batches, stopping }
+    }
+}
+
+fn batch_state(s: BatchState) -> pb::BatchState {
+    match s {
+        BatchState::Queued => pb::BatchState::Queued,
+        BatchState::Running => pb::BatchState::Running,
+        BatchState::Succeeded => pb::BatchState::Succeeded,
+        BatchState::Failed => pb::BatchState::Failed,
+        BatchState::Cancelled => pb::BatchState::Cancelled,
+    }
+}
+
+fn run_state(s: RunState) -> pb::RunState {
+    match s {
+        RunState::Queued => pb::RunState::Queued,
+        RunState::Running => pb::RunState::Running,
+        RunState::Succeeded => pb::RunState::Succeeded,
+        RunState::Failed => pb::RunState::Failed,
+        RunState::Cancelled => pb::RunState::Cancelled,
+    }
+}
+
+fn counts(c: &RunCounts) -> pb::RunCounts {
+    let n = |s| u32::try_from(c.get(&s).copied().unwrap_or(0)).unwrap_or(u32::MAX);
+    pb::RunCounts {
+        queued: n(RunState::Queued),
+        running: n(RunState::Running),
+        succeeded: n(RunState::Succeeded),
+        failed: n(RunState::Failed),
+        cancelled: n(RunState::Cancelled),
+        total: u32::try_from(c.values().sum::<u64>()).unwrap_or(u32::MAX),
+    }
+}
+
+/// The overrides of a stored run spec (`{}` when it has none or does not parse).
+fn overrides_json(spec_json: &str) -> String {
+    serde_json::from_str::<serde_json::Value>(spec_json)
+        .ok()
+        .and_then(|v| v.get("overrides").cloned())
+        .map_or_else(|| "{}".to_owned(), |o| o.to_string())
+}
+
+fn run(r: &RunView) -> pb::BatchRun {
+    let rec = &r.record;
+    let (phase, env_steps, counters) = match &r.progress {
+        Some(p) => (
+            p.phase.clone(),
+            p.env_steps,
+            p.counters.iter().map(|(k, v)| (k.clone(), *v)).collect(),
+        ),
+        None => (String::new(), rec.env_steps, Default::default()),
+    };
+    pb::BatchRun {
+        index: rec.index,
+        task: rec.task.clone(),
+        seed: rec.seed,
+        overrides_json: overrides_json(&rec.spec_json),
+        library_id: rec.library_id.clone(),
+        state: run_state(rec.state) as i32,
+        fraction: r.fraction(),
+        phase,
+        env_steps,
+        counters,
+        error: rec.error.clone().unwrap_or_default(),
+        attempts: rec.attempts,
+        start_time: rec.started_ms.map(timestamp),
+        finish_time: rec.finished_ms.map(timestamp),
+        wall_secs: rec.wall_secs,
+    }
+}
+
+/// A batch on the wire.
+pub fn batch(v: &BatchView) -> pb::Batch {
+    let state = v.state();
+    pb::Batch {
+        id: v.record.id.clone(),
+        name: format!("batches/{}", v.record.id),
+        display_name: v.record.name.clone(),
+        state: batch_state(state) as i32,
+        done: v.done(),
+        counts: Some(counts(&v.counts)),
+        fraction: v.fraction,
+        runs: v.runs.iter().map(run).collect(),
+        spec_json: v.record.spec_json.clone(),
+        create_time: Some(timestamp(v.record.created_ms)),
+        update_time: Some(timestamp(v.record.updated_ms)),
+        notes: v.record.notes.clone(),
+        cancel_requested: v.record.cancel_requested,
+    }
+}
+
+fn summary(s: &MetricSummary) -> pb::MetricSummary {
+    pb::MetricSummary {
+        task: s.task.clone(),
+        metric: s.metric.clone(),
+        runs: s.runs,
+        mean: s.mean,
+        std: s.std,
+        min: s.min,
+        max: s.max,
+    }
+}
+
+/// Batch results on the wire; each run's full result JSON only when `with_json`.
+pub fn results(r: &BatchResults, with_json: bool) -> pb::BatchResults {
+    pb::BatchResults {
+        batch_id: r.batch.record.id.clone(),
+        batch: Some(batch(&r.batch)),
+        runs: r
+            .runs
+            .iter()
+            .map(|(rec, res)| pb::RunResult {
+                index: rec.index,
+                task: rec.task.clone(),
+                seed: rec.seed,
+                metrics: res.metrics.iter().map(|(k, v)| (k.clone(), *v)).collect(),
+                env_steps: res.env_steps,
+                falls: res.falls,
+                wall_secs: res.wall_secs,
+                result_json: if with_json {
+                    rec.result_json.clone().unwrap_or_default()
+                } else {
+                    String::new()
+                },
+            })
+            .collect(),
+        summary: r.summary.iter().map(summary).collect(),
+        table_text: r.table_text.clone(),
+        table_csv: r.table_csv.clone(),
+        runs_csv: r.runs_csv.clone(),
+    }
+}
+
+/// The stream WatchBatch returns.
+pub type BatchStream = Pin<Box<dyn Stream<Item = Result<pb::Batch, Status>> + Send>>;
+
+/// Snapshots of batch `id` (rebuilt on every change) until one is done, or the server stops.
+fn live_stream(
+    batches: Arc<BatchManager>,
+    id: String,
+    rx: watch::Receiver<u64>,
+    stopping: watch::Receiver<bool>,
+) -> BatchStream {
+    // State: (manager, id, change counter, stop signal, first item pending, ended).
+    let stream = futures::stream::unfold(
+        (batches, id, rx, stopping, true, false),
+        |(batches, id, mut rx, mut stopping, first, ended)| async move {
+            if ended {
+                return None;
+            }
+            if !first {
+                let stopped = tokio::select! {
+                    changed = rx.changed() => {
+                        changed.ok()?;
+                        false
+                    }
+                    _ = stopping.wait_for(|s| *s) => true,
+                };
+                if stopped {
+                    let status = Status::unavailable(
+                        "the server is shutting down; the batch's interrupted runs are requeued \
+                         when it starts again, watch it then",
+                    );
+                    return Some((Err(status), (batches, id, rx, stopping, false, true)));
+                }
+            }
+            rx.borrow_and_update();
+            let (m, i) = (Arc::clone(&batches), id.clone());
+            match blocking(move || m.get(&i)).await {
+                Ok(view) => {
+                    let done = view.done();
+                    Some((Ok(batch(&view)), (batches, id, rx, stopping, false, done)))
+                }
+                Err(e) => Some((Err(to_status(e)), (batches, id, rx, stopping, false, true))),
+            }
+        },
+    );
+    Box::pin(stream)
+}
+
+#[tonic::async_trait]
+impl ExperimentService for Experiments {
+    #[tracing::instrument(skip_all)]
+    async fn submit_batch(
+        &self,
+        request: Request<pb::SubmitBatchRequest>,
+    ) -> Result<Response<pb::Batch>, Status> {
+        let spec_json = request.into_inner().spec_json;
+        let m = Arc::clone(&self.batches);
+        let view = blocking(move || m.submit(spec_json))
+            .await
+            .map_err(to_status)?;
+        tracing::info!(batch = %view.record.id, runs = view.total(), "batch submitted");
+        Ok(Response::new(batch(&view)))
+    }
+
+    #[tracing::instrument(skip_all, fields(batch = %request.get_ref().id))]
+    async fn get_batch(
+        &self,
+        request: Request<pb::GetBatchRequest>,
+    ) -> Result<Response<pb::Batch>, Status> {
+        let id = parse_batch_name(&request.get_ref().id)
+            .map_err(to_status)?
+            .to_owned();
+        let m = Arc::clone(&self.batches);
+        let view = blocking(move || m.get(&id)).await.map_err(to_status)?;
+        Ok(Response::new(batch(&view)))
+    }
+
+    #[tracing::instrument(skip_all)]
+    async fn list_batches(
+        &self,
+        _request: Request<pb::ListBatchesRequest>,
+    ) -> Result<Response<pb::ListBatchesResponse>, Status> {
+        let m = Arc::clone(&self.batches);
+        let views = blocking(move || m.list()).await.map_err(to_status)?;
+        Ok(Response::new(pb::ListBatchesResponse {
+            batches: views.iter().map(batch).collect(),
+        }))
+    }
+
+    #[tracing::instrument(skip_all, fields(batch = %request.get_ref().id))]
+    async fn cancel_batch(
+        &self,
+        request: Request<pb::CancelBatchRequest>,
+    ) -> Result<Response<pb::Batch>, Status> {
+        let id = parse_batch_name(&request.get_ref().id)
+            .map_err(to_status)?
+            .to_owned();
+        let m = Arc::clone(&self.batches);
+        let view = blocking(move || m.cancel(&id)).await.map_err(to_status)?;
+        Ok(Response::new(batch(&view)))
+    }
+
+    type WatchBatchStream = BatchStream;
+
+    #[tracing::instrument(skip_all, fields(batch = %request.get_ref().id))]
+    async fn watch_batch(
+        &self,
+        request: Request<pb::WatchBatchRequest>,
+    ) -> Result<Response<Self::WatchBatchStream>, Status> {
+        let id = parse_batch_name(&request.get_ref().id)
+            .map_err(to_status)?
+            .to_owned();
+        if *self.stopping.borrow() {
+            return Err(to_status(ServerError::ShuttingDown));
+        }
+        let (m, i) = (Arc::clone(&self.batches), id.clone());
+        let rx = blocking(move || m.watch(&i)).await.map_err(to_status)?;
+        Ok(Response::new(live_stream(
+            Arc::clone(&self.batches),
+            id,
+            rx,
+            self.stopping.clone(),
+        )))
+    }
+
+    #[tracing::instrument(skip_all, fields(batch = %request.get_ref().id))]
+    async fn get_batch_results(
+        &self,
+        request: Request<pb::GetBatchResultsRequest>,
+    ) -> Result<Response<pb::BatchResults>, Status> {
+        let req = request.into_inner();
+        let id = parse_batch_name(&req.id).map_err(to_status)?.to_owned();
+        let m = Arc::clone(&self.batches);
+        let r = blocking(move || m.results(&id)).await.map_err(to_status)?;
+        Ok(Response::new(results(&r, req.include_result_json)))
+    }
+}
