@@ -16,8 +16,11 @@
 //! is marked visited and a move to a neighbouring node marks that edge feasible (also when it
 //! happens incidentally, off the planned path). A subgoal not reached within M steps marks the
 //! edge it was attempted along blocked. After a leg ends (target reached, edge blocked, or the
-//! agent left the path) the next target is chosen from where the agent is. Exploration ends when
-//! the frontier is empty or the step budget is spent. The environment is only ever stepped:
+//! agent left the path) the next target is chosen from where the agent is. A target whose legs
+//! ended `max_target_attempts` times without reaching it is given up (ours: a node on a wall's
+//! face can be approached from several sides and over edges an incidental move re-opened, so
+//! without a cap the agent keeps bumping into the same wall). Exploration ends when the
+//! frontier (less the given-up nodes) is empty or the step budget is spent. The environment is only ever stepped:
 //! never reset, never teleported.
 
 use serde::{Deserialize, Serialize};
@@ -39,12 +42,16 @@ pub struct ExploreConfig {
     /// The mid level. Its `threshold` and `stop_at_goal` are replaced by the graph's T and
     /// `true`; `record` defaults to false here (a long exploration need not keep every step).
     pub navigation: NavigationConfig,
+    /// Legs that may end without reaching a target before it is given up (ours: 3; `0`: never
+    /// give up, the paper's rule).
+    pub max_target_attempts: u32,
 }
 
 impl Default for ExploreConfig {
     fn default() -> Self {
         Self {
             budget: 200_000,
+            max_target_attempts: 3,
             navigation: NavigationConfig {
                 record: false,
                 ..NavigationConfig::default()
@@ -101,6 +108,16 @@ pub fn closest_frontier(
     from: NodeId,
     position: [f64; 2],
 ) -> Result<Option<FrontierTarget>> {
+    closest_frontier_excluding(graph, from, position, &|_| false)
+}
+
+/// [`closest_frontier`] ignoring the nodes for which `skip` is true.
+pub fn closest_frontier_excluding(
+    graph: &GridGraph,
+    from: NodeId,
+    position: [f64; 2],
+    skip: &dyn Fn(NodeId) -> bool,
+) -> Result<Option<FrontierTarget>> {
     let sp = shortest_paths(graph, from)?;
     let mut frontier = vec![false; graph.counts().nodes];
     let mut count = 0;
@@ -111,6 +128,7 @@ pub fn closest_frontier(
         for b in graph.neighbours(a) {
             if graph.edge_state(a, b) != Some(crate::graph::EdgeState::Unknown)
                 || sp.distance(b).is_some()
+                || skip(b)
             {
                 continue;
             }
@@ -176,6 +194,8 @@ pub struct ExploreProgress {
     pub failed_attempts: u64,
     /// Legs abandoned because the agent left the path.
     pub deviations: u64,
+    /// Frontier nodes given up after `max_target_attempts` unsuccessful legs.
+    pub targets_given_up: u64,
     /// The agent's position (x, y).
     pub position: [f64; 2],
     /// The agent's nearest node.
@@ -199,6 +219,10 @@ pub struct Explorer {
     targets_reached: u64,
     failed_attempts: u64,
     deviations: u64,
+    max_target_attempts: u32,
+    /// Unsuccessful legs per target node (grid index).
+    attempts: Vec<u32>,
+    targets_given_up: u64,
 }
 
 impl Explorer {
@@ -223,7 +247,11 @@ impl Explorer {
             targets_reached: 0,
             failed_attempts: 0,
             deviations: 0,
+            max_target_attempts: cfg.max_target_attempts,
+            attempts: Vec::new(),
+            targets_given_up: 0,
         };
+        e.attempts = vec![0; e.graph.counts().nodes];
         e.plan(env)?;
         Ok(e)
     }
@@ -238,7 +266,11 @@ impl Explorer {
                 return Ok(());
             }
             let node = self.walker.node();
-            let Some(t) = closest_frontier(&self.graph, node, self.walker.position())? else {
+            let (graph, attempts, cap) = (&self.graph, &self.attempts, self.max_target_attempts);
+            let given_up = |n: NodeId| cap > 0 && attempts[graph.index(n)] >= cap;
+            let Some(t) =
+                closest_frontier_excluding(graph, node, self.walker.position(), &given_up)?
+            else {
                 self.frontier = 0;
                 self.status = ExploreStatus::Explored;
                 tracing::debug!(
@@ -299,6 +331,7 @@ impl Explorer {
             targets_reached: self.targets_reached,
             failed_attempts: self.failed_attempts,
             deviations: self.deviations,
+            targets_given_up: self.targets_given_up,
             position: self.walker.position(),
             node: self.walker.node(),
             target: self.walker.target(),
@@ -326,6 +359,7 @@ impl Explorer {
             )));
         }
         let mut changes: Vec<GraphChange> = Vec::new();
+        let target = self.walker.target();
         let (record, event) =
             self.walker
                 .step(env, policies, dynamics, &mut self.graph, &mut changes)?;
@@ -343,10 +377,12 @@ impl Explorer {
             // to blame) cannot happen; it is counted with the failures all the same.
             WalkEvent::Blocked(_) | WalkEvent::Failed => {
                 self.failed_attempts += 1;
+                self.count_attempt(target);
                 self.plan(env)?;
             }
             WalkEvent::Deviated => {
                 self.deviations += 1;
+                self.count_attempt(target);
                 self.plan(env)?;
             }
         }
@@ -357,6 +393,19 @@ impl Explorer {
             subgoal: self.walker.subgoal(),
             target: self.walker.target(),
         })
+    }
+
+    /// Counts a leg that ended without reaching `target` (if unvisited).
+    fn count_attempt(&mut self, target: Option<NodeId>) {
+        let Some(t) = target.filter(|&t| !self.graph.is_visited(t)) else {
+            return;
+        };
+        let a = &mut self.attempts[self.graph.index(t)];
+        *a += 1;
+        if *a == self.max_target_attempts {
+            self.targets_given_up += 1;
+            tracing::debug!(target = %t, attempts = *a, "exploration target given up");
+        }
     }
 
     /// The final counters and the learnt graph, consuming the explorer.

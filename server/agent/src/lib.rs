@@ -72,7 +72,7 @@ pub use error::{AgentError, Result};
 pub use evaluate::{BehaviorEvaluation, RolloutMetrics, RolloutTracker, evaluate};
 pub use explore::{
     ExploreConfig, ExploreProgress, ExploreResult, ExploreStatus, Explorer, FrontierTarget,
-    closest_frontier, explore,
+    closest_frontier, closest_frontier_excluding, explore,
 };
 pub use fpu::enable_flush_denormals;
 pub use graph::{

@@ -4,7 +4,7 @@
 use anyhow::{Result, ensure};
 use hrl_agent::{
     AgentError, EdgeState, GRAPH_FORMAT_VERSION, GraphConfig, GridBounds, GridGraph, NodeId,
-    NodeState, closest_frontier, shortest_path,
+    NodeState, closest_frontier, closest_frontier_excluding, shortest_path,
 };
 use hrl_sim::Arena;
 
@@ -251,6 +251,15 @@ fn frontier_is_the_unknown_neighbourhood_of_the_explored_component() -> Result<(
     let near_30 = closest_frontier(&g, n(1, 0), [2.45, -0.45])?.expect("frontier");
     assert_eq!((near_30.target, near_30.cost), (n(3, 0), 2.0));
     assert_eq!(near_30.path, vec![n(1, 0), n(2, 0), n(3, 0)]);
+    // A given-up node is skipped: the other one of the tie wins, and the count drops.
+    let skip_21 =
+        closest_frontier_excluding(&g, n(1, 0), [1.4, 0.3], &|b| b == n(2, 1))?.expect("frontier");
+    assert_eq!(
+        (skip_21.target, skip_21.frontier),
+        (n(3, 0), near_21.frontier - 1)
+    );
+    let all = |_: NodeId| true;
+    assert!(closest_frontier_excluding(&g, n(1, 0), [1.4, 0.3], &all)?.is_none());
 
     // Everything known: no frontier.
     let done = open_grid(3, 3)?;

@@ -889,6 +889,7 @@ impl Agents {
                 record: false,
                 ..NavigationConfig::default()
             },
+            ..ExploreConfig::default()
         };
         cfg.validate().map_err(|e| config_error(e, "explore"))?;
         let progress = TrainingProgress {

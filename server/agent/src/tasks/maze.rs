@@ -21,7 +21,6 @@ use crate::environment::{BehaviourPolicies, Environment};
 use crate::error::{AgentError, Result};
 use crate::explore::{ExploreConfig, ExploreStatus, Explorer};
 use crate::graph::GridGraph;
-use crate::navigation::NavigationConfig;
 use crate::planner::{FollowConfig, FollowResult, PathFollower};
 use crate::tasks::registry::{
     Common, Run, TaskName, TaskObserver, TaskResult, graph_task_config, seed_for,
@@ -336,8 +335,7 @@ pub(crate) fn explore_phase<E, P>(
     policies: &P,
     dynamics: &DynamicsSet,
     graph: GridGraph,
-    budget: u64,
-    navigation: NavigationConfig,
+    cfg: ExploreConfig,
     run: &mut Run<'_>,
     (f0, f1): (f64, f64),
     watch: &mut dyn FnMut(&mut Run<'_>, [f64; 2]) -> bool,
@@ -347,7 +345,6 @@ where
     P: BehaviourPolicies + ?Sized,
 {
     run.phase("explore", position(env))?;
-    let cfg = ExploreConfig { budget, navigation };
     let mut explorer = Explorer::new(env, graph, &cfg)?;
     let mut stopped = false;
     while !explorer.is_done() {
@@ -451,8 +448,7 @@ where
         policies,
         dynamics,
         t.graph.clone(),
-        t.budgets.explore,
-        t.common.navigation(seed_for(seed, 1)),
+        t.common.explore(t.budgets.explore, seed_for(seed, 1)),
         &mut run,
         (0.0, 0.6),
         &mut |_, _| false,
@@ -598,8 +594,7 @@ where
         policies,
         dynamics,
         graph,
-        c.explore_budget,
-        common.navigation(seed_for(seed, 1)),
+        common.explore(c.explore_budget, seed_for(seed, 1)),
         &mut run,
         (0.0, 0.9),
         &mut |_, p| {

@@ -21,6 +21,7 @@ use serde_json::{Map, Value};
 use crate::dynamics::DynamicsSet;
 use crate::environment::{BehaviourPolicies, Environment};
 use crate::error::{AgentError, Result};
+use crate::explore::ExploreConfig;
 use crate::graph::{GraphConfig, GridBounds, GridGraph};
 use crate::library::BehaviorLibrary;
 use crate::mpc::{MpcConfig, Sampler};
@@ -356,6 +357,7 @@ pub(crate) struct Common {
     pub(crate) mpc_samples: usize,
     pub(crate) progress_every: u64,
     pub(crate) unknown_edge_cost: Option<f64>,
+    pub(crate) max_target_attempts: u32,
 }
 
 impl Common {
@@ -391,6 +393,15 @@ impl Common {
                 seed,
                 cost_dims: vec![0, 1],
             },
+        }
+    }
+
+    /// Exploration settings for at most `budget` steps.
+    pub(crate) fn explore(&self, budget: u64, seed: u64) -> ExploreConfig {
+        ExploreConfig {
+            budget,
+            navigation: self.navigation(seed),
+            max_target_attempts: self.max_target_attempts,
         }
     }
 
@@ -446,6 +457,9 @@ macro_rules! graph_task_config {
             /// Goal legs also plan over unknown edges between visited nodes, at this multiple
             /// of their length (ours: 1.5; `null`: feasible edges only, as the paper).
             pub unknown_edge_cost: Option<f64>,
+            /// Exploration gives a frontier node up after this many legs that did not reach
+            /// it (ours: 3; 0: never, the paper).
+            pub max_target_attempts: u32,
         }
 
         impl $name {
@@ -461,6 +475,7 @@ macro_rules! graph_task_config {
                     mpc_samples: self.mpc_samples,
                     progress_every: self.progress_every,
                     unknown_edge_cost: self.unknown_edge_cost,
+                    max_target_attempts: self.max_target_attempts,
                 }
             }
 
@@ -477,6 +492,7 @@ macro_rules! graph_task_config {
                     mpc_samples: 16,
                     progress_every: $crate::tasks::registry::PROGRESS_EVERY,
                     unknown_edge_cost: Some(1.5),
+                    max_target_attempts: 3,
                 }
             }
         }

@@ -210,8 +210,7 @@ where
         policies,
         dynamics,
         graph,
-        c.explore_budget.min(c.budget),
-        common.navigation(seed_for(seed, 1)),
+        common.explore(c.explore_budget.min(c.budget), seed_for(seed, 1)),
         &mut run,
         (0.0, 0.0),
         &mut |run, p| {
