@@ -36,20 +36,35 @@ for _ in $(seq 1 100); do
   sleep 0.1
 done
 echo "== server up at $url: $("$hrl" --server "$url" health)"
-echo "== creating a cross-maze environment"
-id="$("$hrl" --server "$url" --json env create --arena cross --seed 1 |
-  python3 -c 'import json,sys; print(json.load(sys.stdin)["id"])')"
-"$hrl" --server "$url" env list
+out="${DEMO_OUT:-demo-output}"
+mkdir -p "$out"
+hrlc() { "$hrl" --server "$url" "$@"; }
+json_field() { python3 -c 'import json,sys; print(json.load(sys.stdin)[sys.argv[1]])' "$1"; }
 
-echo "== stepping it 500 times with uniform random actions (5 batches of 100)"
-python3 - "$work/actions.json" <<'PY'
-import json, random, sys
-random.seed(0)
-json.dump([[random.uniform(-1, 1) for _ in range(8)] for _ in range(100)], open(sys.argv[1], "w"))
-PY
-for i in 1 2 3 4 5; do
-  "$hrl" --server "$url" env step "$id" --actions "$work/actions.json" | tail -n 3
+echo "== the pretrained gear-150 library (imported from assets/libraries at start)"
+hrlc behaviours list
+echo "== creating a cross-maze environment and an agent on it"
+env_id="$(hrlc --json env create --arena cross --seed 1 | json_field id)"
+agent="$(hrlc --json agent create --library gear150 --env "$env_id" | json_field id)"
+echo "agent $agent drives environment $env_id"
+
+echo "== exploring the cross maze (reward-free; stops when no frontier is left)"
+op="$(hrlc --json agent explore "$agent" --budget 40000 | json_field name)"
+hrlc op watch "$op" >/dev/null
+hrlc op get "$op"
+
+total=0
+for goal in 6,-6 6,6 12,0; do
+  echo "== navigating to ($goal) on the learnt graph"
+  summary="$(hrlc --json agent navigate "$agent" --goal "$goal" --svg "$out/path-${goal/,/_}.svg")"
+  echo "$summary" | python3 -c '
+import json, sys
+r = json.load(sys.stdin)
+r = r.get("result", r)
+print("reached" if r.get("reached") else "NOT reached", "in", r.get("steps"), "steps, final distance",
+      round(r.get("final_distance", float("nan")), 2), "m")'
 done
-"$hrl" --server "$url" env list
-"$hrl" --server "$url" env delete "$id"
+hrlc agent graph "$agent" --svg "$out/cross-graph.svg" | tail -n 5
+echo "== wrote $out/cross-graph.svg and $out/path-*.svg"
+hrlc env delete "$env_id" >/dev/null || true
 echo "== done; stopping the server"

@@ -30,7 +30,7 @@ use crate::environment::{BehaviourPolicies, Environment};
 use crate::error::{AgentError, Result};
 use crate::graph::{GraphChange, GraphCounts, GridGraph, NodeId};
 use crate::navigation::NavigationConfig;
-use crate::planner::{GraphStep, WalkEvent, Walker, shortest_paths};
+use crate::planner::{GraphStep, WalkEvent, Walker, planning_node, shortest_paths};
 
 /// Exploration settings; M and T come from the graph's [`crate::GraphConfig`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -268,8 +268,9 @@ impl Explorer {
             let node = self.walker.node();
             let (graph, attempts, cap) = (&self.graph, &self.attempts, self.max_target_attempts);
             let given_up = |n: NodeId| cap > 0 && attempts[graph.index(n)] >= cap;
-            let Some(t) =
-                closest_frontier_excluding(graph, node, self.walker.position(), &given_up)?
+            let from = planning_node(graph, node, self.walker.position());
+            let Some(mut t) =
+                closest_frontier_excluding(graph, from, self.walker.position(), &given_up)?
             else {
                 self.frontier = 0;
                 self.status = ExploreStatus::Explored;
@@ -283,6 +284,9 @@ impl Explorer {
             self.frontier = t.frontier;
             self.targets_chosen += 1;
             tracing::trace!(from = %node, target = %t.target, cost = t.cost, "exploration target");
+            if from != node {
+                t.path.insert(0, node);
+            }
             let (via, target) = (t.via, t.target);
             if !self.walker.begin(env, &self.graph, t.path)? {
                 return Ok(());

@@ -231,6 +231,33 @@ fn subgoal_navigation(nav: &NavigationConfig, graph: &GridGraph) -> Result<Navig
     Ok(cfg)
 }
 
+/// Where plans start: the agent's nearest node `node`, or, when that node has no feasible edge
+/// (the agent got into its cell diagonally or by bumping along a wall, which records no
+/// edge), the visited node with a feasible edge nearest to `position` within 1.5 spacings.
+/// Planning from an isolated node would find nothing to explore and no path to any goal.
+pub(crate) fn planning_node(graph: &GridGraph, node: NodeId, position: [f64; 2]) -> NodeId {
+    let connected = |n: NodeId| {
+        graph
+            .neighbours(n)
+            .any(|m| graph.edge_state(n, m) == Some(EdgeState::Feasible))
+    };
+    if connected(node) {
+        return node;
+    }
+    let reach = 1.5 * graph.config().spacing[0].max(graph.config().spacing[1]);
+    graph
+        .visited_nodes()
+        .into_iter()
+        .filter(|&n| connected(n))
+        .map(|n| {
+            let p = graph.position(n);
+            ((p[0] - position[0]).hypot(p[1] - position[1]), n)
+        })
+        .filter(|(d, _)| *d <= reach)
+        .min_by(|a, b| a.0.total_cmp(&b.0))
+        .map_or(node, |(_, n)| n)
+}
+
 /// Follows one path at a time through a [`Navigator`] and keeps the graph up to date with the
 /// agent's motion; shared by [`PathFollower`] and [`crate::explore::Explorer`].
 #[derive(Debug, Clone)]
@@ -416,6 +443,11 @@ impl Walker {
                     WalkEvent::Failed
                 } else {
                     let (a, b) = (self.path[self.next - 1], self.path[self.next]);
+                    if !graph.neighbours(a).any(|n| n == b) {
+                        // The hop from an isolated node to the planning node (see
+                        // `planning_node`) is no grid edge: nothing to block.
+                        return Ok((record, WalkEvent::Failed));
+                    }
                     if graph.mark_edge(a, b, EdgeState::Blocked)? != EdgeState::Blocked {
                         changes.push(GraphChange::Edge(GridGraph::edge_of(
                             a,
@@ -620,13 +652,17 @@ impl PathFollower {
             self.status = FollowStatus::BudgetExhausted;
             return Ok(());
         }
-        let from = self.walker.node();
+        let node = self.walker.node();
+        let from = planning_node(&self.graph, node, self.walker.position());
         match shortest_path_over(&self.graph, from, self.goal_node, self.unknown_edge_cost)? {
             None => {
                 tracing::debug!(%from, to = %self.goal_node, "no feasible path to the goal");
                 self.status = FollowStatus::Unreachable;
             }
-            Some(path) => {
+            Some(mut path) => {
+                if from != node {
+                    path.insert(0, node);
+                }
                 self.plans.push(path.clone());
                 if self.walker.begin(env, &self.graph, path)? {
                     self.status = FollowStatus::Reached;

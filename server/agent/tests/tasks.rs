@@ -464,3 +464,32 @@ fn maze_task_runs_on_the_real_ant() -> Result<()> {
     ensure!((last[0] - p[0]).abs() < 1e-12 && (last[1] - p[1]).abs() < 1e-12);
     Ok(())
 }
+
+#[test]
+fn the_pretrained_library_explores_a_u_maze_and_reaches_its_goal() -> Result<()> {
+    // End to end on MuJoCo with the committed gear-150 library and its dynamics models: the
+    // U-maze (scale 4, D4RL's antmaze-umaze layout) explored reward-free, then its goal
+    // reached from the start twice, within small budgets.
+    let lib_dir =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/libraries/gear150");
+    let library = hrl_agent::BehaviorLibrary::load(&lib_dir)?;
+    let dynamics = DynamicsSet::load(lib_dir.join("dynamics"))?;
+    let spec = TaskSpec::new(TaskName::Maze, 3)
+        .with_override("map", json!(["11111", "1r001", "11101", "1g001", "11111"]))
+        .with_override("scale", 4.0)
+        .with_override("explore_budget", 15_000)
+        .with_override("episodes", 2)
+        .with_override("goal_budget", 2_000);
+    let r = hrl_agent::run_task(&spec, &library, &dynamics, &mut |_: &TaskProgress| true)?;
+    eprintln!("{:?}", r.metrics);
+    ensure!(metric(&r, "explored")? == 1.0, "{:?}", r.metrics);
+    ensure!(metric(&r, "success_rate")? == 1.0, "{:?}", r.metrics);
+    // Start (4, 4) to goal (4, 12) is 16 m around the U: the ant walks it well within 1000
+    // steps (about 0.06 m per step at full speed).
+    let goal_steps = metric(&r, "goal_steps")?;
+    ensure!(
+        goal_steps > 16.0 / 0.07 && goal_steps < 1000.0,
+        "{goal_steps}"
+    );
+    Ok(())
+}
