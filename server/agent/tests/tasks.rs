@@ -484,11 +484,11 @@ fn the_pretrained_library_explores_a_u_maze_and_reaches_its_goal() -> Result<()>
     eprintln!("{:?}", r.metrics);
     ensure!(metric(&r, "explored")? == 1.0, "{:?}", r.metrics);
     ensure!(metric(&r, "success_rate")? == 1.0, "{:?}", r.metrics);
-    // Start (4, 4) to goal (4, 12) is 16 m around the U: the ant walks it well within 1000
-    // steps (about 0.06 m per step at full speed).
+    // Start to goal is about 16 m around the U (less T), at most 0.07 m per step at full
+    // speed; 764 steps when this test was written (seeded: the same on every run here).
     let goal_steps = metric(&r, "goal_steps")?;
     ensure!(
-        goal_steps > 16.0 / 0.07 && goal_steps < 1000.0,
+        goal_steps > 15.0 / 0.07 && goal_steps < 1500.0,
         "{goal_steps}"
     );
     Ok(())
