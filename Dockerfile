@@ -15,6 +15,9 @@ RUN useradd --system --uid 10001 --create-home hrl \
 # libmujoco.so sits beside the binaries: they carry an $ORIGIN rpath.
 COPY --from=build /out/ /opt/hrl/
 COPY configs/ /opt/hrl/configs/
+# The pretrained libraries: imported into /data at start (libraries.import_dirs).
+COPY assets/libraries/ /opt/hrl/assets/libraries/
+ENV HRL__LIBRARIES__IMPORT_DIRS='["/opt/hrl/assets/libraries"]'
 USER hrl
 EXPOSE 50051
 VOLUME ["/data"]

@@ -42,7 +42,7 @@ pub struct ExploreConfig {
     /// The mid level. Its `threshold` and `stop_at_goal` are replaced by the graph's T and
     /// `true`; `record` defaults to false here (a long exploration need not keep every step).
     pub navigation: NavigationConfig,
-    /// Legs that may end without reaching a target before it is given up (ours: 3; `0`: never
+    /// Legs that may end without reaching a target before it is given up (ours: 6; `0`: never
     /// give up, the paper's rule).
     pub max_target_attempts: u32,
 }
@@ -51,7 +51,7 @@ impl Default for ExploreConfig {
     fn default() -> Self {
         Self {
             budget: 200_000,
-            max_target_attempts: 3,
+            max_target_attempts: 6,
             navigation: NavigationConfig {
                 record: false,
                 ..NavigationConfig::default()

@@ -458,7 +458,7 @@ macro_rules! graph_task_config {
             /// of their length (ours: 1.5; `null`: feasible edges only, as the paper).
             pub unknown_edge_cost: Option<f64>,
             /// Exploration gives a frontier node up after this many legs that did not reach
-            /// it (ours: 3; 0: never, the paper).
+            /// it (ours: 6; 0: never, the paper).
             pub max_target_attempts: u32,
         }
 
@@ -492,7 +492,7 @@ macro_rules! graph_task_config {
                     mpc_samples: 16,
                     progress_every: $crate::tasks::registry::PROGRESS_EVERY,
                     unknown_edge_cost: Some(1.5),
-                    max_target_attempts: 3,
+                    max_target_attempts: 6,
                 }
             }
         }
