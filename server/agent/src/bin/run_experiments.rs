@@ -18,9 +18,10 @@
 //! `--svg-dir` receives one picture per run (`TASK-seedN.svg`), a curve chart per task
 //! (`TASK-curve.svg`), `curves.csv`, `table.csv` and `results.json`.
 
+mod common;
+
 use std::collections::BTreeSet;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::Instant;
@@ -197,23 +198,8 @@ fn write_pictures(dir: &Path, specs: &[TaskSpec], results: &[TaskResult]) -> Res
 
 #[allow(clippy::print_stdout)]
 fn main() -> Result<()> {
-    // candle re-reads RAYON_NUM_THREADS before every matmul and would spread each run's small
-    // matmuls over all cores (slower with one run per thread, TD3-NOTES.md); setting it
-    // in-process is `unsafe` in edition 2024, so re-run this binary with it set.
-    if std::env::var("RAYON_NUM_THREADS").as_deref() != Ok("1") {
-        let status = Command::new(std::env::current_exe()?)
-            .args(std::env::args_os().skip(1))
-            .env("RAYON_NUM_THREADS", "1")
-            .status()?;
-        std::process::exit(status.code().unwrap_or(1));
-    }
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "info,mujoco=warn".into()),
-        )
-        .init();
+    common::reexec_with_one_rayon_thread()?;
+    common::init_tracing();
     let args = Args::parse();
     let overrides = parse_overrides(&args.overrides)?;
     let library = BehaviorLibrary::load(&args.library)

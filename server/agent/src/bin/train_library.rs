@@ -15,8 +15,9 @@
 //! Progress lines go to stderr (`RUST_LOG` filters them, default `info,mujoco=warn`); the table
 //! to stdout.
 
+mod common;
+
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
@@ -218,23 +219,8 @@ fn write_outputs(out: &Path, lib: &BehaviorLibrary) -> Result<()> {
 }
 
 fn main() -> Result<()> {
-    // candle re-reads RAYON_NUM_THREADS before every matmul and would otherwise spread each
-    // learner's matmuls over all cores (slower, TD3-NOTES.md); setting it in-process is `unsafe`
-    // in edition 2024, so re-run this binary with it set.
-    if std::env::var("RAYON_NUM_THREADS").as_deref() != Ok("1") {
-        let status = Command::new(std::env::current_exe()?)
-            .args(std::env::args_os().skip(1))
-            .env("RAYON_NUM_THREADS", "1")
-            .status()?;
-        std::process::exit(status.code().unwrap_or(1));
-    }
-    tracing_subscriber::fmt()
-        .with_writer(std::io::stderr)
-        .with_env_filter(
-            tracing_subscriber::EnvFilter::try_from_default_env()
-                .unwrap_or_else(|_| "info,mujoco=warn".into()),
-        )
-        .init();
+    common::reexec_with_one_rayon_thread()?;
+    common::init_tracing();
     let args = Args::parse();
     let spec = Arc::new(load_spec(&args)?);
     let n = spec.behaviours().len();
