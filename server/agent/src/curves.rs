@@ -117,105 +117,17 @@ pub fn returns_svg(title: &str, curves: &[(&str, &LearningCurve)], window: usize
                 .collect()
         })
         .collect();
-    let pts = series.iter().flatten();
-    let x_max = pts.clone().map(|p| p.0).fold(0.0, f64::max).max(1.0);
-    let (mut y_min, mut y_max) = pts.fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), p| {
-        (lo.min(p.1), hi.max(p.1))
-    });
-    if !y_min.is_finite() {
-        (y_min, y_max) = (0.0, 1.0);
-    }
-    if y_max - y_min < 1e-9 {
-        y_max = y_min + 1.0;
-    }
-    let ys = tick_step(y_max - y_min, 6.0);
-    let (y_lo, y_hi) = ((y_min / ys).floor() * ys, (y_max / ys).ceil() * ys);
-    let xs = tick_step(x_max, 6.0);
-    let x_hi = (x_max / xs).ceil() * xs;
-    let (w, h, left, right, top, bottom) = (800.0, 480.0, 70.0, 130.0, 40.0, 50.0);
-    let (pw, ph) = (w - left - right, h - top - bottom);
-    let sx = |x: f64| left + x / x_hi * pw;
-    let sy = |y: f64| top + (y_hi - y) / (y_hi - y_lo) * ph;
-
-    let mut s = String::new();
-    let _ = writeln!(
-        s,
-        r#"<svg xmlns="http://www.w3.org/2000/svg" width="{w}" height="{h}" viewBox="0 0 {w} {h}" font-family="sans-serif" font-size="12">"#
-    );
-    let _ = writeln!(s, r#"<rect width="{w}" height="{h}" fill="white"/>"#);
-    let _ = writeln!(
-        s,
-        r#"<text x="{}" y="22" text-anchor="middle" font-size="15">{}</text>"#,
-        left + pw / 2.0,
-        xml_escape(title)
-    );
-    // Grid and ticks.
-    let mut y = y_lo;
-    while y <= y_hi + ys * 1e-6 {
-        let py = sy(y);
-        let _ = writeln!(
-            s,
-            r##"<line x1="{left}" y1="{py:.1}" x2="{:.1}" y2="{py:.1}" stroke="#ddd"/><text x="{:.1}" y="{:.1}" text-anchor="end">{}</text>"##,
-            left + pw,
-            left - 6.0,
-            py + 4.0,
-            fmt_tick(y)
-        );
-        y += ys;
-    }
-    let mut x = 0.0;
-    while x <= x_hi + xs * 1e-6 {
-        let px = sx(x);
-        let _ = writeln!(
-            s,
-            r##"<line x1="{px:.1}" y1="{top}" x2="{px:.1}" y2="{:.1}" stroke="#eee"/><text x="{px:.1}" y="{:.1}" text-anchor="middle">{}</text>"##,
-            top + ph,
-            top + ph + 18.0,
-            fmt_tick(x)
-        );
-        x += xs;
-    }
-    let _ = writeln!(
-        s,
-        r##"<rect x="{left}" y="{top}" width="{pw}" height="{ph}" fill="none" stroke="#333"/>"##
-    );
-    let _ = writeln!(
-        s,
-        r#"<text x="{}" y="{}" text-anchor="middle">environment steps</text>"#,
-        left + pw / 2.0,
-        h - 10.0
-    );
-    let _ = writeln!(
-        s,
-        r#"<text transform="translate(18 {}) rotate(-90)" text-anchor="middle">episode return (mean of {window})</text>"#,
-        top + ph / 2.0
-    );
-    for (i, ((name, _), pts)) in curves.iter().zip(&series).enumerate() {
-        let colour = COLOURS[i % COLOURS.len()];
-        if !pts.is_empty() {
-            let mut poly = String::new();
-            for &(x, y) in pts {
-                let _ = write!(poly, "{:.1},{:.1} ", sx(x), sy(y));
-            }
-            let _ = writeln!(
-                s,
-                r#"<polyline fill="none" stroke="{colour}" stroke-width="1.5" points="{}"/>"#,
-                poly.trim_end()
-            );
-        }
-        let ly = top + 10.0 + 20.0 * i as f64;
-        let lx = left + pw + 15.0;
-        let _ = writeln!(
-            s,
-            r#"<line x1="{lx}" y1="{ly}" x2="{}" y2="{ly}" stroke="{colour}" stroke-width="3"/><text x="{}" y="{}">{}</text>"#,
-            lx + 20.0,
-            lx + 26.0,
-            ly + 4.0,
-            xml_escape(name)
-        );
-    }
-    s.push_str("</svg>\n");
-    s
+    let named: Vec<(String, Vec<(f64, f64)>)> = curves
+        .iter()
+        .map(|(name, _)| (*name).to_string())
+        .zip(series)
+        .collect();
+    crate::svg::line_chart_svg(
+        title,
+        "environment steps",
+        &format!("episode return (mean of {window})"),
+        &named,
+    )
 }
 
 #[cfg(test)]
