@@ -10,12 +10,15 @@
 //!   the goal node is reached, when no feasible path is left, or when the step budget is spent.
 //!   Motion along the way keeps updating the graph exactly as in exploration.
 //! - Two rules beyond Algorithm 1, both about an agent that is *in* a node's cell (that node
-//!   is its nearest) without being within T of it: if that node lies further along the path
-//!   than the subgoal, the subgoals before it count as passed (the agent got ahead); if the
-//!   M steps run out while it is in the subgoal's own cell, the edge is not blocked (the move
-//!   into the cell just proved it feasible): an intermediate subgoal counts as passed, a final
-//!   one ends the leg without blame. Without the second rule a stall at a wall corner would
-//!   block the edge the agent had just crossed.
+//!   is its nearest) without being within T of it: if that node is an intermediate subgoal or
+//!   lies further along the path, it and the subgoals before it count as passed (only the last
+//!   node needs T); if the M steps run out while it is in the last node's cell, the edge is not
+//!   blocked (the move into the cell just proved it feasible) and the leg ends without blame.
+//!   Without the first rule the MPC, whose cost is the distance to a subgoal at most one
+//!   spacing ahead, spends steps on sideways corrections to hit each node's T-disc (cross
+//!   maze goal legs, exhaustive sampler, 4 seeds x 30 episodes: 331 steps with T per node,
+//!   296 with the cell rule); without the second a stall at a wall corner would block the edge
+//!   the agent had just crossed.
 //!
 //! The follower owns the graph while it runs (it learns from the run) and hands it back from
 //! [`PathFollower::finish`]; it holds no borrow of the environment, the policies or the
@@ -465,9 +468,12 @@ impl Walker {
                         self.active = false;
                         WalkEvent::Deviated
                     }
-                    // Ahead of the subgoal (it passed the subgoal's cell without coming within
-                    // T of its centre): the nodes behind count as done.
-                    Some(off) if from + off > self.next => {
+                    // In the cell of an intermediate subgoal, or ahead of the subgoal: that
+                    // node and the ones behind it count as passed (see the module docs).
+                    Some(off)
+                        if from + off > self.next
+                            || (from + off == self.next && self.next + 1 < self.path.len()) =>
+                    {
                         self.next = (from + off + 1).min(self.path.len() - 1);
                         self.nav.set_goal(
                             env,

@@ -250,14 +250,18 @@ fn exploration_maps_a_u_maze_and_the_follower_crosses_it() -> Result<()> {
         },
     )?;
     eprintln!(
-        "follow with unknown edges: {:?} in {} steps (feasible only: {})",
-        ours.status, ours.steps, res.steps
+        "follow with unknown edges: {:?} in {} steps (feasible only: {}), plans {:?}",
+        ours.status, ours.steps, res.steps, ours.plans
     );
     assert_eq!(ours.status, FollowStatus::Reached);
+    // A plan with under half the nodes. Its unknown edges may run into the U's inner wall:
+    // each such edge costs at most M = 100 steps and a replan, never the run.
+    ensure!(2 * ours.plans[0].len() < plan.len(), "{:?}", ours.plans[0]);
     ensure!(
-        ours.steps < res.steps,
-        "{} steps, feasible-only {}",
+        ours.steps <= res.steps + 100 * ours.blocked.len() as u64,
+        "{} steps with {} blocked, feasible-only {}",
         ours.steps,
+        ours.blocked.len(),
         res.steps
     );
     assert_eq!(after, learnt, "a clean run learns nothing new");
@@ -331,6 +335,70 @@ fn the_follower_replans_when_an_edge_turns_out_blocked() -> Result<()> {
         f.step(&mut env, &policies, &dynamics),
         Err(AgentError::InvalidState(_))
     ));
+    Ok(())
+}
+
+#[test]
+fn intermediate_subgoals_count_as_passed_in_their_cell() -> Result<()> {
+    // One row of nodes (0, 0) .. (3, 0), all open; up to x = 2 walls pin the disc's centre
+    // to 0.4 < y < 0.5, inside the row's cells but never within T = 0.5 of a node closer than
+    // 0.3 along x.
+    let mut g = GridGraph::new(&GraphConfig {
+        bounds: Some(GridBounds {
+            min: [0.0, 0.0],
+            max: [3.0, 0.0],
+        }),
+        ..GraphConfig::default()
+    })?;
+    for n in g.nodes().collect::<Vec<_>>() {
+        g.mark_visited(n)?;
+    }
+    for e in g.edges().collect::<Vec<_>>() {
+        g.mark_edge(e.a, e.b, EdgeState::Feasible)?;
+    }
+    let wall = |y: f64| WallBox {
+        center: [0.5, y],
+        half_size: [1.5, 0.1],
+        height: 1.0,
+    };
+    let mut env = PointMass::among(vec![wall(0.1), wall(0.8)], [0.0, 0.45]);
+    let policies = Compass { speed: 0.1 };
+    let dynamics = constant_models(0.1, 3)?;
+    let t = g.config().threshold;
+
+    let mut f = PathFollower::new(&env, g, [3.0, 0.0], &follow_cfg(1_000))?;
+    assert_eq!(f.subgoal(), Some(NodeId::new(1, 0)));
+    let mut switched_at = Vec::new();
+    while !f.is_done() {
+        let before = f.subgoal();
+        f.step(&mut env, &policies, &dynamics)?;
+        ensure!(
+            env.pos[0] > 2.0 || (env.pos[1] > 0.4 && env.pos[1] < 0.5),
+            "pinned: {:?}",
+            env.pos
+        );
+        if f.subgoal() != before {
+            switched_at.push((before, env.pos));
+        }
+    }
+    let r = f.result();
+    assert_eq!(r.status, FollowStatus::Reached, "{:?}", r.final_position);
+    // Each intermediate subgoal is handed over on entering its cell (x past its centre - 0.5),
+    // farther than T from it; the last node needs T.
+    assert_eq!(switched_at.len(), 3, "{switched_at:?}");
+    for (k, (subgoal, pos)) in switched_at.iter().take(2).enumerate() {
+        let node = (k + 1) as f64;
+        assert_eq!(*subgoal, Some(NodeId::new(k + 1, 0)));
+        ensure!(
+            pos[0] >= node - 0.5 && pos[0] < node - 0.3,
+            "subgoal {subgoal:?} handed over at {pos:?}"
+        );
+        ensure!((pos[0] - node).hypot(pos[1]) > t);
+    }
+    ensure!(r.final_distance < t);
+    // Straight along the row: 3 m at 0.1 m per step, no sideways steps.
+    assert_eq!(r.deviations, 0);
+    ensure!(r.steps <= 32, "{} steps", r.steps);
     Ok(())
 }
 

@@ -258,7 +258,8 @@ fn waypoints_are_found_in_order_and_revisited_from_memory() -> Result<()> {
     // 1.0 radii).
     let first = metric(&r, "first_lap_steps")?;
     let lap = metric(&r, "lap_steps")?;
-    ensure!(lap < first, "lap {lap} vs first {first}");
+    ensure!(lap < first, "lap {lap} vs first {first}: {:?}", r.curve);
+    eprintln!("first lap {first} steps, later laps {lap}");
     ensure!(lap > 200.0, "lap {lap}");
     // The curve counts the waypoints one by one.
     let values: Vec<f64> = r.curve.iter().map(|p| p.value).collect();

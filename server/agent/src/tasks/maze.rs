@@ -532,6 +532,10 @@ where
             goal_y = goal[1],
             reached = r.reached,
             steps = r.steps,
+            falls = r.falls,
+            replans = r.plans.len().saturating_sub(1),
+            deviations = r.deviations,
+            blocked = r.blocked.len(),
             status = ?r.status,
             "goal episode"
         );

@@ -9,7 +9,8 @@
 //! stood nearest to since the current waypoint became the next one; with waypoints on grid
 //! nodes, standing nearest to a waypoint's node puts the ant within 1.0 of it, so the search
 //! finds every reachable waypoint. With `laps` above 1 the series is repeated, each waypoint
-//! first sought where its reward fired before. The metric is the number of waypoints reached
+//! first sought where its reward fired before, then (should that node miss the reward's
+//! radius) at the nodes around that place, nearest first. The metric is the number of waypoints reached
 //! against environment steps (the curve), and in all.
 
 use std::collections::{BTreeMap, HashSet};
@@ -149,28 +150,38 @@ impl Reward {
     }
 }
 
-/// The closest visited node by path from `from` that is not swept.
-fn closest_unswept(
+/// The next node to search: among the visited, unswept nodes reachable from `from`, the one
+/// closest to `near` (where this waypoint's reward fired before) when given, else the closest
+/// by path; ties go to the shorter path, then the lower node index.
+fn next_search_node(
     graph: &GridGraph,
     from: NodeId,
     swept: &HashSet<NodeId>,
+    near: Option<[f64; 2]>,
 ) -> Result<Option<NodeId>> {
     let sp = shortest_paths(graph, from)?;
-    let mut best: Option<(f64, usize, NodeId)> = None;
+    let mut best: Option<(f64, f64, usize, NodeId)> = None;
     for n in graph.visited_nodes() {
         if swept.contains(&n) {
             continue;
         }
         let Some(d) = sp.distance(n) else { continue };
-        let key = (d, graph.index(n), n);
-        if best
-            .as_ref()
-            .is_none_or(|b| key.0.total_cmp(&b.0).then(key.1.cmp(&b.1)).is_lt())
-        {
+        let first = near.map_or(d, |q| {
+            let p = graph.position(n);
+            (p[0] - q[0]).hypot(p[1] - q[1])
+        });
+        let key = (first, d, graph.index(n), n);
+        if best.as_ref().is_none_or(|b| {
+            key.0
+                .total_cmp(&b.0)
+                .then(key.1.total_cmp(&b.1))
+                .then(key.2.cmp(&b.2))
+                .is_lt()
+        }) {
             best = Some(key);
         }
     }
-    Ok(best.map(|b| b.2))
+    Ok(best.map(|b| b.3))
 }
 
 /// Runs the waypoint task (see the module docs).
@@ -251,7 +262,7 @@ where
                 tried_memory = true;
                 (graph.position(graph.nearest_node(p)), None)
             }
-            _ => match closest_unswept(&graph, here, &reward.swept)? {
+            remembered => match next_search_node(&graph, here, &reward.swept, remembered)? {
                 Some(node) => (graph.position(node), Some(node)),
                 None => {
                     tracing::warn!(
