@@ -52,6 +52,24 @@ fn follow_cfg(budget: u64) -> FollowConfig {
     )
 }
 
+/// A graph over `[0, max]` whose nodes are all visited and edges all feasible.
+fn open_graph(max: [f64; 2]) -> Result<GridGraph> {
+    let mut g = GridGraph::new(&GraphConfig {
+        bounds: Some(GridBounds {
+            min: [0.0, 0.0],
+            max,
+        }),
+        ..GraphConfig::default()
+    })?;
+    for n in g.nodes().collect::<Vec<_>>() {
+        g.mark_visited(n)?;
+    }
+    for e in g.edges().collect::<Vec<_>>() {
+        g.mark_edge(e.a, e.b, EdgeState::Feasible)?;
+    }
+    Ok(g)
+}
+
 /// Whether the segment between two node positions passes through a wall's interior.
 fn crosses_wall(walls: &[WallBox], a: [f64; 2], b: [f64; 2]) -> bool {
     (0..=20).any(|k| {
@@ -271,19 +289,7 @@ fn exploration_maps_a_u_maze_and_the_follower_crosses_it() -> Result<()> {
 #[test]
 fn the_follower_replans_when_an_edge_turns_out_blocked() -> Result<()> {
     // A 3 x 3 graph believed fully open, but a wall stands between (0, 0) and (1, 0).
-    let mut g = GridGraph::new(&GraphConfig {
-        bounds: Some(GridBounds {
-            min: [0.0, 0.0],
-            max: [2.0, 2.0],
-        }),
-        ..GraphConfig::default()
-    })?;
-    for n in g.nodes().collect::<Vec<_>>() {
-        g.mark_visited(n)?;
-    }
-    for e in g.edges().collect::<Vec<_>>() {
-        g.mark_edge(e.a, e.b, EdgeState::Feasible)?;
-    }
+    let g = open_graph([2.0, 2.0])?;
     let wall = WallBox {
         center: [0.5, 0.0],
         half_size: [0.05, 0.25],
@@ -343,19 +349,7 @@ fn intermediate_subgoals_count_as_passed_in_their_cell() -> Result<()> {
     // One row of nodes (0, 0) .. (3, 0), all open; up to x = 2 walls pin the disc's centre
     // to 0.4 < y < 0.5, inside the row's cells but never within T = 0.5 of a node closer than
     // 0.3 along x.
-    let mut g = GridGraph::new(&GraphConfig {
-        bounds: Some(GridBounds {
-            min: [0.0, 0.0],
-            max: [3.0, 0.0],
-        }),
-        ..GraphConfig::default()
-    })?;
-    for n in g.nodes().collect::<Vec<_>>() {
-        g.mark_visited(n)?;
-    }
-    for e in g.edges().collect::<Vec<_>>() {
-        g.mark_edge(e.a, e.b, EdgeState::Feasible)?;
-    }
+    let g = open_graph([3.0, 0.0])?;
     let wall = |y: f64| WallBox {
         center: [0.5, y],
         half_size: [1.5, 0.1],
