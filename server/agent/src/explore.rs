@@ -236,7 +236,8 @@ impl Explorer {
     ) -> Result<Self> {
         cfg.validate()?;
         let mut changes = Vec::new();
-        let walker = Walker::new(env, &mut graph, &cfg.navigation, &mut changes)?;
+        // Exploration legs aim at each subgoal, as the paper's.
+        let walker = Walker::new(env, &mut graph, &cfg.navigation, 0, &mut changes)?;
         let mut e = Self {
             budget: cfg.budget,
             graph,

@@ -87,8 +87,9 @@ pub use navigation::{
     NavigationConfig, NavigationResult, NavigationStatus, Navigator, StepRecord, go_to,
 };
 pub use planner::{
-    FollowConfig, FollowResult, FollowStatus, GraphStep, PathFollower, ShortestPaths, follow_to,
-    shortest_path, shortest_path_over, shortest_paths, shortest_paths_over,
+    FollowConfig, FollowResult, FollowStatus, GraphStep, LOOKAHEAD, PathFollower, ShortestPaths,
+    TURN_COST, follow_to, shortest_path, shortest_path_over, shortest_paths, shortest_paths_over,
+    straightest_path,
 };
 pub use replay::{Batch, ReplayBuffer};
 pub use svg::{Picture, line_chart_svg, render_svg};

@@ -168,6 +168,8 @@ pub struct Navigator {
     reached_at: Option<u64>,
     behaviour_counts: Vec<u64>,
     records: Vec<StepRecord>,
+    /// Where the MPC steers when not at the goal itself (see [`Self::set_aim`]).
+    aim: Option<Vec<f64>>,
 }
 
 impl Navigator {
@@ -200,6 +202,7 @@ impl Navigator {
             reached_at: None,
             behaviour_counts: Vec::new(),
             records: Vec::new(),
+            aim: None,
         };
         nav.start = nav.position_of(&env.observation().mid)?;
         nav.position = nav.start.clone();
@@ -241,10 +244,27 @@ impl Navigator {
             });
         }
         self.goal = goal.to_vec();
+        self.aim = None;
         self.budget = self.steps.saturating_add(budget);
         self.position = self.position_of(&env.observation().mid)?;
         self.reached_at =
             (distance(&self.position, &self.goal) < self.cfg.threshold).then_some(self.steps);
+        Ok(())
+    }
+
+    /// Makes the MPC steer at `aim` instead of the goal until the next [`Self::set_goal`];
+    /// reaching is still judged on the goal. The top level aims past a subgoal that lies on a
+    /// straight run of its path, so that the ant keeps its gait through the subgoal instead of
+    /// correcting sideways to hit it.
+    pub fn set_aim(&mut self, aim: &[f64]) -> Result<()> {
+        if aim.len() != self.goal.len() || aim.iter().any(|v| !v.is_finite()) {
+            return Err(AgentError::BadInput {
+                field: "aim",
+                expected: format!("{} finite values (one per cost dim)", self.goal.len()),
+                got: format!("{aim:?}"),
+            });
+        }
+        self.aim = Some(aim.to_vec());
         Ok(())
     }
 
@@ -323,7 +343,11 @@ impl Navigator {
         }
         let obs = env.observation();
         let before = self.position_of(&obs.mid)?;
-        let decision = self.mpc.decide(dynamics, &obs.mid, &self.goal)?;
+        let decision = self.mpc.decide(
+            dynamics,
+            &obs.mid,
+            self.aim.as_deref().unwrap_or(&self.goal),
+        )?;
         let action = policies.act(decision.behaviour, &obs.low)?;
         let outcome = env.step(&action)?;
         let after = self.position_of(&outcome.observation.mid)?;

@@ -134,15 +134,8 @@ pub fn shortest_paths_over(
         }
         let a = graph.node_at(i);
         for b in graph.neighbours(a) {
-            let factor = match graph.edge_state(a, b) {
-                Some(EdgeState::Feasible) => 1.0,
-                Some(EdgeState::Unknown) if graph.is_visited(a) && graph.is_visited(b) => {
-                    match unknown_edge_cost {
-                        Some(c) => c,
-                        None => continue,
-                    }
-                }
-                _ => continue,
+            let Some(factor) = edge_factor(graph, a, b, unknown_edge_cost) else {
+                continue;
             };
             let j = graph.index(b);
             let nd = d + factor * graph.edge_length(a, b);
@@ -159,6 +152,127 @@ pub fn shortest_paths_over(
         dist,
         prev,
     })
+}
+
+/// The length factor of edge `a`-`b` in plans: 1 when feasible, `unknown_edge_cost` when
+/// unknown between two visited nodes (see [`shortest_paths_over`]); `None` when plans may not
+/// use it.
+fn edge_factor(
+    graph: &GridGraph,
+    a: NodeId,
+    b: NodeId,
+    unknown_edge_cost: Option<f64>,
+) -> Option<f64> {
+    match graph.edge_state(a, b) {
+        Some(EdgeState::Feasible) => Some(1.0),
+        Some(EdgeState::Unknown) if graph.is_visited(a) && graph.is_visited(b) => unknown_edge_cost,
+        _ => None,
+    }
+}
+
+/// Grid directions: +x, -x, +y, -y.
+const DIRECTIONS: usize = 4;
+
+/// The direction of the step from `a` to its grid neighbour `b`.
+fn step_direction(a: NodeId, b: NodeId) -> usize {
+    match (b.ix.cmp(&a.ix), b.iy.cmp(&a.iy)) {
+        (CmpOrdering::Greater, _) => 0,
+        (CmpOrdering::Less, _) => 1,
+        (_, CmpOrdering::Greater) => 2,
+        _ => 3,
+    }
+}
+
+/// The grid direction nearest to a motion `(dx, dy)`; `None` when it has no length.
+fn heading_direction(motion: [f64; 2]) -> Option<usize> {
+    let [dx, dy] = motion;
+    if !(dx.is_finite() && dy.is_finite()) || dx.hypot(dy) < 1e-9 {
+        return None;
+    }
+    Some(if dx.abs() >= dy.abs() {
+        usize::from(dx < 0.0)
+    } else {
+        2 + usize::from(dy < 0.0)
+    })
+}
+
+/// The cheapest path from `from` to `to` (both included) over [`shortest_paths_over`]'s
+/// edges when every change of direction adds `turn_cost` to the path's length, the first step
+/// compared with `heading` (the agent's motion, x-y; `None`: no turn is charged for the first
+/// step). `None` when `to` is not in `from`'s component.
+///
+/// Among grid paths of equal length, plain Dijkstra's pick is arbitrary, often a staircase or
+/// a sideways first step; each turn costs the ant a change of behaviour, and a sideways step
+/// after a replan sends it back across the corridor it drifted into. With `turn_cost` 0 the
+/// path is a shortest one.
+pub fn straightest_path(
+    graph: &GridGraph,
+    from: NodeId,
+    to: NodeId,
+    unknown_edge_cost: Option<f64>,
+    turn_cost: f64,
+    heading: Option<[f64; 2]>,
+) -> Result<Option<Vec<NodeId>>> {
+    for (field, n) in [("from", from), ("to", to)] {
+        if !graph.contains(n) {
+            return Err(AgentError::BadInput {
+                field,
+                expected: format!("a node of the {:?} grid", graph.shape()),
+                got: n.to_string(),
+            });
+        }
+    }
+    // States: node x arrival direction, with one more "no direction" state per node for the
+    // start.
+    let per_node = DIRECTIONS + 1;
+    let states = graph.counts().nodes * per_node;
+    let mut dist = vec![f64::INFINITY; states];
+    let mut prev = vec![usize::MAX; states];
+    let mut heap = BinaryHeap::new();
+    let s =
+        graph.index(from) * per_node + heading.and_then(heading_direction).unwrap_or(DIRECTIONS);
+    dist[s] = 0.0;
+    heap.push(Entry(0.0, s));
+    let target = graph.index(to);
+    let mut end = None;
+    while let Some(Entry(d, state)) = heap.pop() {
+        if d > dist[state] {
+            continue;
+        }
+        let (i, arrived) = (state / per_node, state % per_node);
+        if i == target {
+            end = Some(state);
+            break;
+        }
+        let a = graph.node_at(i);
+        for b in graph.neighbours(a) {
+            let Some(factor) = edge_factor(graph, a, b, unknown_edge_cost) else {
+                continue;
+            };
+            let dir = step_direction(a, b);
+            let turn = if arrived != DIRECTIONS && arrived != dir {
+                turn_cost
+            } else {
+                0.0
+            };
+            let next = graph.index(b) * per_node + dir;
+            let nd = d + factor * graph.edge_length(a, b) + turn;
+            if nd < dist[next] {
+                dist[next] = nd;
+                prev[next] = state;
+                heap.push(Entry(nd, next));
+            }
+        }
+    }
+    Ok(end.map(|mut state| {
+        let mut path = vec![graph.node_at(state / per_node)];
+        while prev[state] != usize::MAX {
+            state = prev[state];
+            path.push(graph.node_at(state / per_node));
+        }
+        path.reverse();
+        path
+    }))
 }
 
 /// The shortest path from `from` to `to` over feasible edges (both ends included), or `None`
@@ -272,14 +386,20 @@ pub(crate) struct Walker {
     /// Index in `path` of the subgoal being approached.
     next: usize,
     active: bool,
+    /// Recent x-y displacement per step, averaged over a few steps (a gait sways from step
+    /// to step); `None` before the first step.
+    motion: Option<[f64; 2]>,
+    lookahead: usize,
 }
 
 impl Walker {
-    /// Associates the agent with its nearest node (marked visited).
+    /// Associates the agent with its nearest node (marked visited). `lookahead`: see
+    /// [`FollowConfig::lookahead`].
     pub(crate) fn new<E: Environment + ?Sized>(
         env: &E,
         graph: &mut GridGraph,
         nav: &NavigationConfig,
+        lookahead: usize,
         changes: &mut Vec<GraphChange>,
     ) -> Result<Self> {
         let cfg = subgoal_navigation(nav, graph)?;
@@ -298,6 +418,8 @@ impl Walker {
             path: Vec::new(),
             next: 0,
             active: false,
+            motion: None,
+            lookahead,
         })
     }
 
@@ -308,6 +430,11 @@ impl Walker {
 
     pub(crate) fn node(&self) -> NodeId {
         self.node
+    }
+
+    /// The agent's recent motion (x-y per step), if it has taken a step.
+    pub(crate) fn motion(&self) -> Option<[f64; 2]> {
+        self.motion
     }
 
     pub(crate) fn steps(&self) -> u64 {
@@ -360,12 +487,33 @@ impl Walker {
         self.next = usize::from(path.len() > 1);
         self.path = path;
         self.active = true;
+        self.set_subgoal(env, graph)?;
+        self.settle(env, graph)
+    }
+
+    /// Hands the mid level `path[next]` with M steps, aimed up to `lookahead` nodes further
+    /// while the path runs straight on past it.
+    fn set_subgoal<E: Environment + ?Sized>(&mut self, env: &E, graph: &GridGraph) -> Result<()> {
         self.nav.set_goal(
             env,
             &graph.position(self.path[self.next]),
             self.max_subgoal_steps,
         )?;
-        self.settle(env, graph)
+        if self.next == 0 {
+            return Ok(());
+        }
+        let dir = step_direction(self.path[self.next - 1], self.path[self.next]);
+        let mut aim = self.next;
+        while aim + 1 < self.path.len()
+            && aim < self.next + self.lookahead
+            && step_direction(self.path[aim], self.path[aim + 1]) == dir
+        {
+            aim += 1;
+        }
+        if aim > self.next {
+            self.nav.set_aim(&graph.position(self.path[aim]))?;
+        }
+        Ok(())
     }
 
     /// Moves on past every subgoal already within T; `true` when the path is done.
@@ -376,11 +524,7 @@ impl Walker {
                 self.active = false;
                 return Ok(true);
             }
-            self.nav.set_goal(
-                env,
-                &graph.position(self.path[self.next]),
-                self.max_subgoal_steps,
-            )?;
+            self.set_subgoal(env, graph)?;
         }
         Ok(false)
     }
@@ -404,6 +548,11 @@ impl Walker {
             ));
         }
         let record = self.nav.step(env, policies, dynamics)?;
+        let d = [record.displacement[0], record.displacement[1]];
+        self.motion = Some(match self.motion {
+            Some(m) => [0.7 * m[0] + 0.3 * d[0], 0.7 * m[1] + 0.3 * d[1]],
+            None => d,
+        });
         let node = graph.nearest_node([record.position[0], record.position[1]]);
         if node != self.node {
             graph.record_move(self.node, node, changes)?;
@@ -425,11 +574,7 @@ impl Walker {
                 // node still needs T, so that leg ends without blame.
                 if self.next + 1 < self.path.len() {
                     self.next += 1;
-                    self.nav.set_goal(
-                        env,
-                        &graph.position(self.path[self.next]),
-                        self.max_subgoal_steps,
-                    )?;
+                    self.set_subgoal(env, graph)?;
                     if self.settle(env, graph)? {
                         WalkEvent::Arrived
                     } else {
@@ -475,11 +620,7 @@ impl Walker {
                             || (from + off == self.next && self.next + 1 < self.path.len()) =>
                     {
                         self.next = (from + off + 1).min(self.path.len() - 1);
-                        self.nav.set_goal(
-                            env,
-                            &graph.position(self.path[self.next]),
-                            self.max_subgoal_steps,
-                        )?;
+                        self.set_subgoal(env, graph)?;
                         if self.settle(env, graph)? {
                             WalkEvent::Arrived
                         } else {
@@ -507,7 +648,20 @@ pub struct FollowConfig {
     /// Also plan over unknown edges between two visited nodes, at this multiple of their
     /// length (ours: 1.5; `null` = feasible edges only, the paper). See [`shortest_paths_over`].
     pub unknown_edge_cost: Option<f64>,
+    /// Each change of direction along a plan counts as this many spacings of extra length,
+    /// the first step compared with the agent's motion (ours: [`TURN_COST`]; 0: any shortest path,
+    /// the paper). See [`straightest_path`].
+    pub turn_cost: f64,
+    /// While the path runs straight on past a subgoal, the MPC aims at the node up to this
+    /// many nodes further (ours: [`LOOKAHEAD`]; 0: at the subgoal, the paper).
+    pub lookahead: usize,
 }
+
+/// [`FollowConfig::turn_cost`]'s default.
+pub const TURN_COST: f64 = 1.0;
+
+/// [`FollowConfig::lookahead`]'s default.
+pub const LOOKAHEAD: usize = 2;
 
 impl Default for FollowConfig {
     fn default() -> Self {
@@ -515,6 +669,8 @@ impl Default for FollowConfig {
             budget: 10_000,
             navigation: NavigationConfig::default(),
             unknown_edge_cost: Some(1.5),
+            turn_cost: TURN_COST,
+            lookahead: LOOKAHEAD,
         }
     }
 }
@@ -535,6 +691,12 @@ impl FollowConfig {
             return Err(AgentError::InvalidConfig {
                 field: "unknown_edge_cost",
                 reason: "must be a finite factor >= 1 (or null)".into(),
+            });
+        }
+        if !(self.turn_cost.is_finite() && self.turn_cost >= 0.0) {
+            return Err(AgentError::InvalidConfig {
+                field: "turn_cost",
+                reason: format!("must be finite and >= 0, got {}", self.turn_cost),
             });
         }
         self.navigation.validate()
@@ -596,6 +758,7 @@ pub struct FollowResult {
 pub struct PathFollower {
     budget: u64,
     unknown_edge_cost: Option<f64>,
+    turn_cost: f64,
     graph: GridGraph,
     walker: Walker,
     goal: [f64; 2],
@@ -632,11 +795,18 @@ impl PathFollower {
             });
         }
         let mut changes = Vec::new();
-        let walker = Walker::new(env, &mut graph, &cfg.navigation, &mut changes)?;
+        let walker = Walker::new(
+            env,
+            &mut graph,
+            &cfg.navigation,
+            cfg.lookahead,
+            &mut changes,
+        )?;
         let start = walker.position();
         let mut f = Self {
             budget: cfg.budget,
             unknown_edge_cost: cfg.unknown_edge_cost,
+            turn_cost: cfg.turn_cost,
             goal_node: graph.nearest_node(goal),
             graph,
             walker,
@@ -660,7 +830,14 @@ impl PathFollower {
         }
         let node = self.walker.node();
         let from = planning_node(&self.graph, node, self.walker.position());
-        match shortest_path_over(&self.graph, from, self.goal_node, self.unknown_edge_cost)? {
+        match straightest_path(
+            &self.graph,
+            from,
+            self.goal_node,
+            self.unknown_edge_cost,
+            self.turn_cost,
+            self.walker.motion(),
+        )? {
             None => {
                 tracing::debug!(%from, to = %self.goal_node, "no feasible path to the goal");
                 self.status = FollowStatus::Unreachable;

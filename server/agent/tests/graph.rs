@@ -4,7 +4,7 @@
 use anyhow::{Result, ensure};
 use hrl_agent::{
     AgentError, EdgeState, GRAPH_FORMAT_VERSION, GraphConfig, GridBounds, GridGraph, NodeId,
-    NodeState, closest_frontier, closest_frontier_excluding, shortest_path,
+    NodeState, closest_frontier, closest_frontier_excluding, shortest_path, straightest_path,
 };
 use hrl_sim::Arena;
 
@@ -303,6 +303,66 @@ fn shortest_path_detours_around_blocked_edges() -> Result<()> {
         shortest_path(&g, n(0, 0), n(5, 0)),
         Err(AgentError::BadInput { field: "to", .. })
     ));
+    Ok(())
+}
+
+/// Direction changes along a path.
+fn turns(path: &[NodeId]) -> usize {
+    let step = |a: NodeId, b: NodeId| (b.ix as i64 - a.ix as i64, b.iy as i64 - a.iy as i64);
+    path.windows(3)
+        .filter(|w| step(w[0], w[1]) != step(w[1], w[2]))
+        .count()
+}
+
+#[test]
+fn straightest_path_prefers_few_turns_and_the_current_heading() -> Result<()> {
+    let g = open_grid(5, 5)?;
+    // Corner to corner: 8 edges whatever the route; with turns charged, one turn.
+    for cost in [0.5, 1.0] {
+        let p = straightest_path(&g, n(0, 0), n(4, 4), None, cost, None)?.expect("path");
+        assert_eq!((p.len(), turns(&p)), (9, 1), "{p:?}");
+    }
+    // The first step follows the heading: moving +y, the L starts up the y axis.
+    let up = straightest_path(&g, n(0, 0), n(4, 4), None, 1.0, Some([0.01, 0.1]))?.expect("up");
+    assert_eq!(up[1], n(0, 1), "{up:?}");
+    let right = straightest_path(&g, n(0, 0), n(4, 4), None, 1.0, Some([0.1, 0.0]))?.expect("x");
+    assert_eq!(right[1], n(1, 0), "{right:?}");
+    // One row off a straight run (a drift to the side): carry on along the row and step back
+    // at the end, rather than stepping back first and turning twice.
+    let drift = straightest_path(&g, n(1, 1), n(4, 0), None, 1.0, Some([0.1, 0.0]))?.expect("p");
+    assert_eq!(drift, vec![n(1, 1), n(2, 1), n(3, 1), n(4, 1), n(4, 0)]);
+    // Around a blocked edge of the bottom row: of the 6-edge detours, the one with two turns
+    // (up at the start, down at the end), not the 4-turn hop around the blocked edge.
+    let mut walled = open_grid(5, 3)?;
+    walled.mark_edge(n(2, 0), n(3, 0), EdgeState::Blocked)?;
+    let p = straightest_path(&walled, n(0, 0), n(4, 0), None, 1.0, None)?.expect("p");
+    assert_eq!((p.len(), turns(&p)), (7, 2), "{p:?}");
+    assert!(!uses_edge(&p, n(2, 0), n(3, 0)));
+    // Edge and goal errors as for the shortest path; a one-node path at the goal.
+    assert_eq!(
+        straightest_path(&g, n(2, 2), n(2, 2), None, 1.0, Some([1.0, 0.0]))?,
+        Some(vec![n(2, 2)])
+    );
+    assert!(matches!(
+        straightest_path(&g, n(0, 0), n(9, 0), None, 1.0, None),
+        Err(AgentError::BadInput { field: "to", .. })
+    ));
+    let mut cut = open_grid(2, 1)?;
+    cut.mark_edge(n(0, 0), n(1, 0), EdgeState::Blocked)?;
+    assert_eq!(
+        straightest_path(&cut, n(0, 0), n(1, 0), None, 1.0, None)?,
+        None
+    );
+    // Unknown edges between visited nodes count only when priced.
+    cut.mark_edge(n(0, 0), n(1, 0), EdgeState::Unknown)?;
+    assert_eq!(
+        straightest_path(&cut, n(0, 0), n(1, 0), None, 1.0, None)?,
+        None
+    );
+    assert_eq!(
+        straightest_path(&cut, n(0, 0), n(1, 0), Some(1.5), 1.0, None)?,
+        Some(vec![n(0, 0), n(1, 0)])
+    );
     Ok(())
 }
 

@@ -147,6 +147,37 @@ fn budget_ends_a_navigation_and_stepping_after_the_end_is_an_error() -> Result<(
 }
 
 #[test]
+fn an_aim_steers_the_mpc_while_the_goal_decides_arrival() -> Result<()> {
+    let mut env = PointMass::new(0.0);
+    let policies = Compass { speed: 0.1 };
+    let dynamics = constant_models(0.1, 3)?;
+    let mut cfg = NavigationConfig::default();
+    cfg.mpc.sampler = hrl_agent::Sampler::Exhaustive;
+    // Goal 1 m along +x, aim 3 m along +x: the run goes straight and stops at the goal.
+    let mut nav = Navigator::new(&env, &[1.0, 0.0], 100, &cfg)?;
+    nav.set_aim(&[3.0, 0.0])?;
+    while !nav.is_done() {
+        let r = nav.step(&mut env, &policies, &dynamics)?;
+        assert_eq!(r.behaviour, 0, "{r:?}");
+    }
+    assert_eq!(nav.status(), NavigationStatus::Reached);
+    ensure!((env.pos[0] - 0.6).abs() < 1e-9, "stopped at {:?}", env.pos);
+    // Aimed sideways, the MPC goes sideways; a new goal drops the aim.
+    nav.set_goal(&env, &[5.0, 0.0], 10)?;
+    nav.set_aim(&[0.6, 3.0])?;
+    assert_eq!(nav.step(&mut env, &policies, &dynamics)?.behaviour, 2);
+    nav.set_goal(&env, &[5.0, 0.0], 10)?;
+    assert_eq!(nav.step(&mut env, &policies, &dynamics)?.behaviour, 0);
+    for bad in [vec![f64::NAN, 0.0], vec![1.0]] {
+        assert!(matches!(
+            nav.set_aim(&bad),
+            Err(AgentError::BadInput { field: "aim", .. })
+        ));
+    }
+    Ok(())
+}
+
+#[test]
 fn navigation_state_can_live_on_a_worker_thread() {
     // The server keeps these on worker threads and shares the dynamics between them.
     fn send_sync<T: Send + Sync>() {}

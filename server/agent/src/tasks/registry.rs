@@ -357,6 +357,8 @@ pub(crate) struct Common {
     pub(crate) mpc_samples: usize,
     pub(crate) progress_every: u64,
     pub(crate) unknown_edge_cost: Option<f64>,
+    pub(crate) turn_cost: f64,
+    pub(crate) lookahead: usize,
     pub(crate) max_target_attempts: u32,
 }
 
@@ -411,6 +413,8 @@ impl Common {
             budget,
             navigation: self.navigation(seed),
             unknown_edge_cost: self.unknown_edge_cost,
+            turn_cost: self.turn_cost,
+            lookahead: self.lookahead,
         }
     }
 
@@ -457,6 +461,12 @@ macro_rules! graph_task_config {
             /// Goal legs also plan over unknown edges between visited nodes, at this multiple
             /// of their length (ours: 1.5; `null`: feasible edges only, as the paper).
             pub unknown_edge_cost: Option<f64>,
+            /// Goal legs count each change of direction as this many spacings of extra
+            /// length (ours: 1.0; 0: any shortest path, the paper).
+            pub turn_cost: f64,
+            /// Goal legs aim up to this many nodes past a subgoal on a straight run (ours: 2;
+            /// 0: at the subgoal, the paper).
+            pub lookahead: usize,
             /// Exploration gives a frontier node up after this many legs that did not reach
             /// it (ours: 6; 0: never, the paper).
             pub max_target_attempts: u32,
@@ -475,6 +485,8 @@ macro_rules! graph_task_config {
                     mpc_samples: self.mpc_samples,
                     progress_every: self.progress_every,
                     unknown_edge_cost: self.unknown_edge_cost,
+                    turn_cost: self.turn_cost,
+                    lookahead: self.lookahead,
                     max_target_attempts: self.max_target_attempts,
                 }
             }
@@ -492,6 +504,8 @@ macro_rules! graph_task_config {
                     mpc_samples: 16,
                     progress_every: $crate::tasks::registry::PROGRESS_EVERY,
                     unknown_edge_cost: Some(1.5),
+                    turn_cost: $crate::planner::TURN_COST,
+                    lookahead: $crate::planner::LOOKAHEAD,
                     max_target_attempts: 6,
                 }
             }
