@@ -30,7 +30,7 @@ use crate::environment::{BehaviourPolicies, Environment};
 use crate::error::{AgentError, Result};
 use crate::graph::{GraphChange, GraphCounts, GridGraph, NodeId};
 use crate::navigation::NavigationConfig;
-use crate::planner::{GraphStep, WalkEvent, Walker, planning_node, shortest_paths};
+use crate::planner::{GraphStep, SubgoalRule, WalkEvent, Walker, planning_node, shortest_paths};
 
 /// Exploration settings; M and T come from the graph's [`crate::GraphConfig`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -236,8 +236,13 @@ impl Explorer {
     ) -> Result<Self> {
         cfg.validate()?;
         let mut changes = Vec::new();
-        // Exploration legs aim at each subgoal, as the paper's.
-        let walker = Walker::new(env, &mut graph, &cfg.navigation, 0, &mut changes)?;
+        let walker = Walker::new(
+            env,
+            &mut graph,
+            &cfg.navigation,
+            SubgoalRule::EXPLORING,
+            &mut changes,
+        )?;
         let mut e = Self {
             budget: cfg.budget,
             graph,

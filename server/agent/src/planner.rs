@@ -10,15 +10,17 @@
 //!   the goal node is reached, when no feasible path is left, or when the step budget is spent.
 //!   Motion along the way keeps updating the graph exactly as in exploration.
 //! - Two rules beyond Algorithm 1, both about an agent that is *in* a node's cell (that node
-//!   is its nearest) without being within T of it: if that node is an intermediate subgoal or
-//!   lies further along the path, it and the subgoals before it count as passed (only the last
-//!   node needs T); if the M steps run out while it is in the last node's cell, the edge is not
-//!   blocked (the move into the cell just proved it feasible) and the leg ends without blame.
-//!   Without the first rule the MPC, whose cost is the distance to a subgoal at most one
-//!   spacing ahead, spends steps on sideways corrections to hit each node's T-disc (cross
-//!   maze goal legs, exhaustive sampler, 4 seeds x 30 episodes: 331 steps with T per node,
-//!   296 with the cell rule); without the second a stall at a wall corner would block the edge
-//!   the agent had just crossed.
+//!   is its nearest) without being within T of it: if that node lies further along the path
+//!   than the subgoal (on goal legs: or is an intermediate subgoal itself), it and the
+//!   subgoals before it count as passed (only the last node needs T); if the M steps run out
+//!   while it is in the subgoal's cell, the edge is not blocked (the move into the cell just
+//!   proved it feasible): an intermediate subgoal counts as passed, the last ends the leg
+//!   without blame. Without the goal legs' cell rule the MPC, whose cost is the distance to a
+//!   subgoal at most one spacing ahead, spends steps on sideways corrections to hit each
+//!   node's T-disc (cross maze, exhaustive sampler, 4 seeds x 30 episodes: 331 steps with T
+//!   per node, 296 with the cell rule); without the second rule a stall at a wall corner would
+//!   block the edge the agent had just crossed. See [`SubgoalRule`] for why exploration keeps
+//!   T per subgoal.
 //!
 //! The follower owns the graph while it runs (it learns from the run) and hands it back from
 //! [`PathFollower::finish`]; it holds no borrow of the environment, the policies or the
@@ -389,17 +391,45 @@ pub(crate) struct Walker {
     /// Recent x-y displacement per step, averaged over a few steps (a gait sways from step
     /// to step); `None` before the first step.
     motion: Option<[f64; 2]>,
+    rule: SubgoalRule,
+}
+
+/// How a [`Walker`] hands out subgoals. Exploration uses the paper's rule (`exploring`); goal
+/// legs pass intermediate subgoals in their cells and aim ahead (`goal_leg`), see the module
+/// docs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct SubgoalRule {
+    /// An intermediate subgoal counts as passed once the agent is in its cell.
+    pass_in_cell: bool,
+    /// See [`FollowConfig::lookahead`].
     lookahead: usize,
 }
 
+impl SubgoalRule {
+    /// Exploration: every subgoal is aimed at and needs T. With the cell rule the complex maze
+    /// left 4 of 10 explorations unfinished at the 200K budget (seeds 3 and 4 then finished
+    /// in 75K and 77K steps without it), so exploration keeps the paper's rule.
+    pub(crate) const EXPLORING: Self = Self {
+        pass_in_cell: false,
+        lookahead: 0,
+    };
+
+    /// Goal legs.
+    pub(crate) fn goal_leg(lookahead: usize) -> Self {
+        Self {
+            pass_in_cell: true,
+            lookahead,
+        }
+    }
+}
+
 impl Walker {
-    /// Associates the agent with its nearest node (marked visited). `lookahead`: see
-    /// [`FollowConfig::lookahead`].
+    /// Associates the agent with its nearest node (marked visited).
     pub(crate) fn new<E: Environment + ?Sized>(
         env: &E,
         graph: &mut GridGraph,
         nav: &NavigationConfig,
-        lookahead: usize,
+        rule: SubgoalRule,
         changes: &mut Vec<GraphChange>,
     ) -> Result<Self> {
         let cfg = subgoal_navigation(nav, graph)?;
@@ -419,7 +449,7 @@ impl Walker {
             next: 0,
             active: false,
             motion: None,
-            lookahead,
+            rule,
         })
     }
 
@@ -505,7 +535,7 @@ impl Walker {
         let dir = step_direction(self.path[self.next - 1], self.path[self.next]);
         let mut aim = self.next;
         while aim + 1 < self.path.len()
-            && aim < self.next + self.lookahead
+            && aim < self.next + self.rule.lookahead
             && step_direction(self.path[aim], self.path[aim + 1]) == dir
         {
             aim += 1;
@@ -617,7 +647,9 @@ impl Walker {
                     // node and the ones behind it count as passed (see the module docs).
                     Some(off)
                         if from + off > self.next
-                            || (from + off == self.next && self.next + 1 < self.path.len()) =>
+                            || (self.rule.pass_in_cell
+                                && from + off == self.next
+                                && self.next + 1 < self.path.len()) =>
                     {
                         self.next = (from + off + 1).min(self.path.len() - 1);
                         self.set_subgoal(env, graph)?;
@@ -799,7 +831,7 @@ impl PathFollower {
             env,
             &mut graph,
             &cfg.navigation,
-            cfg.lookahead,
+            SubgoalRule::goal_leg(cfg.lookahead),
             &mut changes,
         )?;
         let start = walker.position();
