@@ -266,6 +266,29 @@ fn yaw_of(q: &[f64]) -> f64 {
     (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z))
 }
 
+/// Largest x-y distance fall recovery moves the ant to get its rest pose clear of the walls.
+pub const MAX_RECOVERY_SHIFT: f64 = 0.5;
+
+/// Recovery poses to try, in order: in place with the heading kept, then turned by 15°, 30°
+/// and 45° either way, then the same headings on rings of growing radius (0.05 m steps, 16
+/// directions) up to [`MAX_RECOVERY_SHIFT`].
+fn recovery_candidates(x: f64, y: f64, yaw: f64) -> impl Iterator<Item = (f64, f64, f64)> {
+    const TURNS_DEG: [f64; 6] = [0.0, 15.0, -15.0, 30.0, -30.0, 45.0];
+    const RING_STEP: f64 = 0.05;
+    const DIRECTIONS: usize = 16;
+    let rings = (MAX_RECOVERY_SHIFT / RING_STEP).round() as usize;
+    (0..=rings).flat_map(move |ring| {
+        let r = ring as f64 * RING_STEP;
+        let directions = if ring == 0 { 1 } else { DIRECTIONS };
+        TURNS_DEG.iter().flat_map(move |turn| {
+            (0..directions).map(move |k| {
+                let a = k as f64 * std::f64::consts::TAU / DIRECTIONS as f64;
+                (x + r * a.cos(), y + r * a.sin(), yaw + turn.to_radians())
+            })
+        })
+    })
+}
+
 impl AntEnv {
     /// Builds the MJCF for `cfg`, compiles it and resets with `cfg.seed`.
     pub fn new(cfg: EnvConfig) -> Result<Self, SimError> {
@@ -357,8 +380,10 @@ impl AntEnv {
     /// One environment step: set the 8 controls (MuJoCo clamps them to [−1, 1]), run
     /// [`FRAME_SKIP`] physics steps, and check health. An unhealthy ant is counted as a fall and,
     /// with `recover_falls`, set upright in place: same torso x-y, yaw heading kept, torso at
-    /// [`INIT_TORSO_Z`], joints at rest (0), all velocities 0. If MuJoCo itself had to reset a
-    /// blown-up state, the ant is recovered at its last healthy x-y instead (never teleported).
+    /// [`INIT_TORSO_Z`], joints at rest (0), all velocities 0; next to walls turned or moved
+    /// off them by at most [`MAX_RECOVERY_SHIFT`] (see `recover`). If MuJoCo itself had to
+    /// reset a blown-up state, the ant is recovered at its last healthy x-y instead (never
+    /// teleported).
     ///
     /// Errors: `action` not of length [`ACTION_DIM`] or with a non-finite element.
     pub fn step(&mut self, action: &[f64]) -> Result<StepOutcome, SimError> {
@@ -438,7 +463,15 @@ impl AntEnv {
 
     /// Sets the ant upright in place: same torso x-y (the last good one if the state is not
     /// finite), yaw heading kept, torso at [`INIT_TORSO_Z`], joints at rest (0, the model's
-    /// initial pose), all velocities 0. Never moves the ant in x-y.
+    /// initial pose), all velocities 0.
+    ///
+    /// The rest pose spans 0.88 m from the torso in x and y; against a wall, or in a maze corner
+    /// where no heading fits, it would put legs inside the wall, and the contact solver then
+    /// throws the ant up (a "fall" above `healthy_z_range`) every step or two, for ever. So the
+    /// pose is turned (up to ±45°, which covers every heading of the four-legged body) and, if
+    /// no heading fits, moved off the walls by the smallest shift that fits, at most
+    /// [`MAX_RECOVERY_SHIFT`] (as a real ant standing up against a wall pushes off it). Where
+    /// nothing fits the pose stays as it was. In free space it is never moved.
     fn recover(&mut self, use_last_good: bool) {
         let q = self.data.qpos();
         let [mut x, mut y, mut yaw] = self.last_good;
@@ -447,6 +480,42 @@ impl AntEnv {
             y = q[1];
             yaw = yaw_of(&q[3..7]);
         }
+        let pose = recovery_candidates(x, y, yaw)
+            .find(|&(cx, cy, cyaw)| {
+                self.set_rest_pose(cx, cy, cyaw);
+                !self.penetrates()
+            })
+            .unwrap_or_else(|| {
+                tracing::debug!(x, y, "no recovery pose clear of the walls; kept in place");
+                self.set_rest_pose(x, y, yaw);
+                (x, y, yaw)
+            });
+        if self.cfg.contact_forces {
+            self.data.rne_post_constraint();
+        }
+        let shift = (pose.0 - x).hypot(pose.1 - y);
+        if shift > 0.0 || pose.2 != yaw {
+            tracing::debug!(
+                x,
+                y,
+                shift,
+                turn = pose.2 - yaw,
+                "recovery pose moved off a wall"
+            );
+        }
+        self.last_good = [pose.0, pose.1, pose.2];
+        tracing::debug!(
+            x = pose.0,
+            y = pose.1,
+            yaw = pose.2,
+            "ant fell; set upright"
+        );
+    }
+
+    /// The rest pose upright at (x, y) facing `yaw`, all velocities 0, forward kinematics and
+    /// collision detection run. Only the state is replaced (not `mj_resetData`): simulated time
+    /// and controls carry on.
+    fn set_rest_pose(&mut self, x: f64, y: f64, yaw: f64) {
         let mut qpos = self.init_qpos;
         qpos[0] = x;
         qpos[1] = y;
@@ -455,16 +524,15 @@ impl AntEnv {
         qpos[4] = 0.0;
         qpos[5] = 0.0;
         qpos[6] = (yaw / 2.0).sin();
-        let qvel = [0.0; NV];
-        // Only the state is replaced (not mj_resetData): simulated time and controls carry on.
         self.data.qpos_mut().copy_from_slice(&qpos);
-        self.data.qvel_mut().copy_from_slice(&qvel);
+        self.data.qvel_mut().copy_from_slice(&[0.0; NV]);
         self.data.forward();
-        if self.cfg.contact_forces {
-            self.data.rne_post_constraint();
-        }
-        self.last_good = [x, y, yaw];
-        tracing::debug!(x, y, yaw, "ant fell; set upright in place");
+    }
+
+    /// Whether the current pose has a geom inside another. At rest pose height the ant touches
+    /// nothing but walls (its feet are off the floor, and its own geoms do not collide).
+    fn penetrates(&self) -> bool {
+        self.data.contact().iter().any(|c| c.dist < 0.0)
     }
 
     /// The current state split into s^l, s^m, s^h (see [`StateLayout`]).

@@ -231,6 +231,40 @@ fn upside_down_ant_is_recovered_in_place_and_counted() {
 }
 
 #[test]
+fn a_fall_in_a_maze_corner_recovers_clear_of_the_walls() {
+    // An inner corner of the complex maze (walls at x = 6 and y = -4.5) where complex seeds
+    // 0 and 6 ended up: torso 0.55 m and 0.7 m from the walls. The rest pose reaches 0.88 m, so
+    // no heading fits there. Recovering in that very spot threw the ant up again every other
+    // step (over 1000 "falls" in one exploration).
+    let mut e = AntEnv::new(EnvConfig {
+        arena: Arena::builtin("complex").unwrap(),
+        gear: Gear::Gear30,
+        ..EnvConfig::default()
+    })
+    .unwrap();
+    let (x, y) = (6.55, -5.2);
+    e.reset_to(&rest_qpos(x, y, 0.3, upside_down(0.0)), &[0.0; NV])
+        .unwrap();
+    assert!(e.step(&[0.0; ACTION_DIM]).unwrap().fell);
+    let q = e.qpos().to_vec();
+    let shift = (q[0] - x).hypot(q[1] - y);
+    assert!(
+        shift > 0.0 && shift <= hrl_sim::MAX_RECOVERY_SHIFT + 0.01,
+        "recovered {shift} m away, at ({}, {})",
+        q[0],
+        q[1]
+    );
+    // Away from the walls, not through them.
+    assert!(q[0] > x && q[1] < y, "moved to ({}, {})", q[0], q[1]);
+    assert!(e.is_healthy());
+    let mut falls = 0;
+    for _ in 0..100 {
+        falls += u32::from(e.step(&[0.0; ACTION_DIM]).unwrap().fell);
+    }
+    assert_eq!(falls, 0, "the recovered ant kept falling");
+}
+
+#[test]
 fn too_high_is_a_fall_and_recovery_can_be_turned_off() {
     let mut e = AntEnv::new(EnvConfig {
         recover_falls: false,
