@@ -15,7 +15,8 @@
 //! [`crate::GraphConfig`]). Every step re-associates the agent with its nearest node: a new node
 //! is marked visited and a move to a neighbouring node marks that edge feasible (also when it
 //! happens incidentally, off the planned path). A subgoal not reached within M steps marks the
-//! edge it was attempted along blocked. After a leg ends (target reached, edge blocked, or the
+//! edge it was attempted along blocked (a pinned agent is first stepped free, see
+//! [`crate::planner`]). After a leg ends (target reached, edge blocked, or the
 //! agent left the path) the next target is chosen from where the agent is. A target whose legs
 //! ended `max_target_attempts` times without reaching it is given up (ours: a node on a wall's
 //! face can be approached from several sides and over edges an incidental move re-opened, so
@@ -283,6 +284,11 @@ impl Explorer {
                 tracing::debug!(
                     steps = self.walker.steps(),
                     visited = self.graph.counts().visited,
+                    node = %node,
+                    from = %from,
+                    x = self.walker.position()[0],
+                    y = self.walker.position()[1],
+                    given_up = self.graph.nodes().filter(|&n| given_up(n)).count(),
                     "exploration complete: no frontier left"
                 );
                 return Ok(());

@@ -21,13 +21,19 @@
 //!   per node, 296 with the cell rule); without the second rule a stall at a wall corner would
 //!   block the edge the agent had just crossed. See [`SubgoalRule`] for why exploration keeps
 //!   T per subgoal.
+//! - Pinned agents are stepped free: when a leg ends blocked with the agent having moved under
+//!   0.1 m in its last 50 steps (legs against a wall that the dynamics models know nothing of),
+//!   short MPC moves back and to either side come before the next plan (see `Escape`).
+//!   Without them the ant stayed pinned, every later leg failed, and the edges around it were
+//!   blocked until it stood on an island: complex seed 6 declared its exploration complete
+//!   after 25 460 steps with 226 of ~390 nodes visited; with them it explored all 393 in 75 665.
 //!
 //! The follower owns the graph while it runs (it learns from the run) and hands it back from
 //! [`PathFollower::finish`]; it holds no borrow of the environment, the policies or the
 //! dynamics, so it can be stepped from a worker that streams progress.
 
 use std::cmp::Ordering as CmpOrdering;
-use std::collections::BinaryHeap;
+use std::collections::{BinaryHeap, VecDeque};
 
 use serde::{Deserialize, Serialize};
 
@@ -392,6 +398,36 @@ pub(crate) struct Walker {
     /// to step); `None` before the first step.
     motion: Option<[f64; 2]>,
     rule: SubgoalRule,
+    /// The agent's x-y over the last [`PIN_WINDOW`] steps, oldest first.
+    trail: VecDeque<[f64; 2]>,
+    /// Set while stepping a pinned agent free (see [`Escape`]).
+    escape: Option<Escape>,
+}
+
+/// A leg that ends with the agent having moved less than [`PINNED_DISTANCE`] over its last
+/// [`PIN_WINDOW`] steps left it pinned: legs against a wall,
+/// which the dynamics models know nothing of, so the MPC keeps choosing behaviours that push
+/// into it. Seen in maze corners and along walls, where every later leg then failed too and
+/// blocked the edges around the agent until it stood on an island of blocked edges.
+const PIN_WINDOW: usize = 50;
+/// See [`PIN_WINDOW`] (m).
+const PINNED_DISTANCE: f64 = 0.1;
+/// Steps for each escape move.
+const ESCAPE_STEPS: u64 = 25;
+/// Distance (m) from where an escape started at which the agent counts as free.
+const ESCAPE_FREED: f64 = 0.3;
+
+/// Stepping a pinned agent free before its failed leg is reported: short MPC moves towards a
+/// point 1 m away, first straight back from the failed edge, then to either side, until the
+/// agent has moved [`ESCAPE_FREED`]. Ordinary environment steps (counted, never a reset); the
+/// graph keeps learning from them.
+#[derive(Debug, Clone)]
+struct Escape {
+    /// The edge the pinned leg blocked, reported when the escape ends.
+    blocked: Edge,
+    origin: [f64; 2],
+    /// Unit x-y directions still to try, the next one last.
+    directions: Vec<[f64; 2]>,
 }
 
 /// How a [`Walker`] hands out subgoals. Exploration uses the paper's rule (`exploring`); goal
@@ -436,8 +472,8 @@ impl Walker {
         // An idle navigator (budget 0) that only knows where the agent is; every leg gives it
         // a subgoal with `set_goal`, which keeps its MPC sampler and counters.
         let nav = Navigator::new(env, &[0.0, 0.0], 0, &cfg)?;
-        let p = nav.position();
-        let node = graph.nearest_node([p[0], p[1]]);
+        let p = [nav.position()[0], nav.position()[1]];
+        let node = graph.nearest_node(p);
         if graph.mark_visited(node)? {
             changes.push(GraphChange::Visited(node));
         }
@@ -450,6 +486,8 @@ impl Walker {
             active: false,
             motion: None,
             rule,
+            trail: VecDeque::with_capacity(PIN_WINDOW + 1),
+            escape: None,
         })
     }
 
@@ -577,17 +615,12 @@ impl Walker {
                 "no path to follow: the run is over".into(),
             ));
         }
-        let record = self.nav.step(env, policies, dynamics)?;
-        let d = [record.displacement[0], record.displacement[1]];
-        self.motion = Some(match self.motion {
-            Some(m) => [0.7 * m[0] + 0.3 * d[0], 0.7 * m[1] + 0.3 * d[1]],
-            None => d,
-        });
-        let node = graph.nearest_node([record.position[0], record.position[1]]);
-        if node != self.node {
-            graph.record_move(self.node, node, changes)?;
-            self.node = node;
+        let record = self.advance(env, policies, dynamics, graph, changes)?;
+        if self.escape.is_some() {
+            let event = self.escape_progress(env)?;
+            return Ok((record, event));
         }
+        let node = self.node;
         let event = match self.nav.status() {
             NavigationStatus::Reached => {
                 if self.settle(env, graph)? {
@@ -633,7 +666,14 @@ impl Walker {
                             EdgeState::Blocked,
                         )));
                     }
-                    WalkEvent::Blocked(GridGraph::edge_of(a, b, EdgeState::Blocked))
+                    let blocked = GridGraph::edge_of(a, b, EdgeState::Blocked);
+                    if self.is_pinned() {
+                        self.start_escape(env, graph, blocked, a, b)?;
+                        self.active = true;
+                        WalkEvent::Moving
+                    } else {
+                        WalkEvent::Blocked(blocked)
+                    }
                 }
             }
             NavigationStatus::Running => {
@@ -664,6 +704,108 @@ impl Walker {
             }
         };
         Ok((record, event))
+    }
+}
+
+impl Walker {
+    /// One MPC step, the agent's recent motion, and the graph update for a change of node.
+    fn advance<E, P>(
+        &mut self,
+        env: &mut E,
+        policies: &P,
+        dynamics: &DynamicsSet,
+        graph: &mut GridGraph,
+        changes: &mut Vec<GraphChange>,
+    ) -> Result<StepRecord>
+    where
+        E: Environment + ?Sized,
+        P: BehaviourPolicies + ?Sized,
+    {
+        let record = self.nav.step(env, policies, dynamics)?;
+        let d = [record.displacement[0], record.displacement[1]];
+        self.motion = Some(match self.motion {
+            Some(m) => [0.7 * m[0] + 0.3 * d[0], 0.7 * m[1] + 0.3 * d[1]],
+            None => d,
+        });
+        let node = graph.nearest_node([record.position[0], record.position[1]]);
+        if node != self.node {
+            graph.record_move(self.node, node, changes)?;
+            self.node = node;
+        }
+        if self.trail.len() > PIN_WINDOW {
+            self.trail.pop_front();
+        }
+        self.trail
+            .push_back([record.position[0], record.position[1]]);
+        Ok(record)
+    }
+
+    /// Whether the agent moved less than [`PINNED_DISTANCE`] over the last [`PIN_WINDOW`] steps.
+    fn is_pinned(&self) -> bool {
+        match (self.trail.front(), self.trail.back()) {
+            (Some(a), Some(b)) if self.trail.len() > PIN_WINDOW => {
+                (b[0] - a[0]).hypot(b[1] - a[1]) < PINNED_DISTANCE
+            }
+            _ => false,
+        }
+    }
+
+    /// Starts an [`Escape`] after the leg along `a`-`b` left the agent pinned.
+    fn start_escape<E: Environment + ?Sized>(
+        &mut self,
+        env: &E,
+        graph: &GridGraph,
+        blocked: Edge,
+        a: NodeId,
+        b: NodeId,
+    ) -> Result<()> {
+        let (pa, pb) = (graph.position(a), graph.position(b));
+        let len = (pb[0] - pa[0]).hypot(pb[1] - pa[1]);
+        let d = [(pb[0] - pa[0]) / len, (pb[1] - pa[1]) / len];
+        let origin = self.position();
+        tracing::debug!(x = origin[0], y = origin[1], edge = %blocked.a, "pinned: escaping");
+        // Popped from the end: back first, then the two sides.
+        self.escape = Some(Escape {
+            blocked,
+            origin,
+            directions: vec![[d[1], -d[0]], [-d[1], d[0]], [-d[0], -d[1]]],
+        });
+        self.next_escape_move(env)?;
+        Ok(())
+    }
+
+    /// Hands the navigator the next escape move; `false` when none is left.
+    fn next_escape_move<E: Environment + ?Sized>(&mut self, env: &E) -> Result<bool> {
+        let Some(esc) = self.escape.as_mut() else {
+            return Ok(false);
+        };
+        let Some(dir) = esc.directions.pop() else {
+            return Ok(false);
+        };
+        let p = self.position();
+        self.nav
+            .set_goal(env, &[p[0] + dir[0], p[1] + dir[1]], ESCAPE_STEPS)?;
+        Ok(true)
+    }
+
+    /// After an escape step: the blocked edge once the agent is free or every move is spent.
+    fn escape_progress<E: Environment + ?Sized>(&mut self, env: &E) -> Result<WalkEvent> {
+        let Some(origin) = self.escape.as_ref().map(|e| e.origin) else {
+            return Ok(WalkEvent::Moving);
+        };
+        let p = self.position();
+        let freed = (p[0] - origin[0]).hypot(p[1] - origin[1]) >= ESCAPE_FREED;
+        if !freed
+            && (self.nav.status() == NavigationStatus::Running || self.next_escape_move(env)?)
+        {
+            return Ok(WalkEvent::Moving);
+        }
+        tracing::debug!(freed, x = p[0], y = p[1], "escape over");
+        self.active = false;
+        Ok(self
+            .escape
+            .take()
+            .map_or(WalkEvent::Moving, |e| WalkEvent::Blocked(e.blocked)))
     }
 }
 

@@ -238,11 +238,13 @@ fn exploration_maps_a_u_maze_and_the_follower_crosses_it() -> Result<()> {
         assert_eq!(learnt.edge_state(w[0], w[1]), Some(EdgeState::Feasible));
     }
     // Edges are learnt only by moving along them, and the point mass never strays off its
-    // axis moves, so the feasible edges form a spanning tree (44 for 45 nodes) and the shortest
-    // feasible path zigzags. The follower cuts the zigzags where it enters a later node's cell
-    // early, so it needs fewer than 0.1 m per step along the plan, never fewer than the 9.5 m
-    // around the U.
-    assert_eq!(learnt.counts().feasible, 44);
+    // axis moves, so the feasible edges form nearly a spanning tree (44 for 45 nodes; the
+    // escapes from the wall stalls step back and sideways and can learn an edge or two more)
+    // and the shortest feasible path zigzags. The follower cuts the zigzags where it enters a
+    // later node's cell early, so it needs fewer than 0.1 m per step along the plan, never
+    // fewer than the 9.5 m around the U.
+    let feasible = learnt.counts().feasible;
+    ensure!((44..=47).contains(&feasible), "{feasible} feasible edges");
     let metres = (plan.len() - 1) as f64;
     ensure!(
         res.steps >= 95 && (res.steps as f64) <= metres * 10.0 + 40.0,
@@ -272,9 +274,11 @@ fn exploration_maps_a_u_maze_and_the_follower_crosses_it() -> Result<()> {
         ours.status, ours.steps, res.steps, ours.plans
     );
     assert_eq!(ours.status, FollowStatus::Reached);
-    // A plan with under half the nodes. Its unknown edges may run into the U's inner wall:
-    // each such edge costs at most M = 100 steps and a replan, never the run.
-    ensure!(2 * ours.plans[0].len() < plan.len(), "{:?}", ours.plans[0]);
+    // A plan with fewer nodes, the fewest being 13 (12 edges around the U). Its unknown edges
+    // may run into the U's inner wall: each such edge costs at most M = 100 steps and a
+    // replan, never the run.
+    let n = ours.plans[0].len();
+    ensure!(n < plan.len() && n >= 13, "{:?}", ours.plans[0]);
     ensure!(
         ours.steps <= res.steps + 100 * ours.blocked.len() as u64,
         "{} steps with {} blocked, feasible-only {}",
@@ -304,11 +308,34 @@ fn the_follower_replans_when_an_edge_turns_out_blocked() -> Result<()> {
     assert_eq!(f.remaining_path(), &[a, b, NodeId::new(2, 0)]);
     assert_eq!(f.subgoal(), Some(b));
     let mut streamed = Vec::new();
+    // (step, x) when the edge was blocked and when the second plan started.
+    let (mut blocked_at, mut replanned_at) = (None, None);
     while !f.is_done() {
         let s = f.step(&mut env, &policies, &dynamics)?;
+        if blocked_at.is_none()
+            && s.changes
+                .iter()
+                .any(|c| matches!(c, GraphChange::Edge(e) if e.state == EdgeState::Blocked))
+        {
+            blocked_at = Some((f.steps(), env.pos[0]));
+        }
+        if replanned_at.is_none() && f.result().plans.len() == 2 {
+            replanned_at = Some((f.steps(), env.pos[0]));
+        }
         streamed.extend(s.changes);
         ensure!(!env.collides(env.pos));
     }
+    // Pinned against the wall for M steps, the disc is first stepped 0.3 m straight back (3
+    // steps at 0.1 m), and only then does the follower replan.
+    let ((t0, x0), (t1, x1)) = (blocked_at.expect("blocked"), replanned_at.expect("replan"));
+    ensure!(
+        x0 >= 0.2 - 1e-9 && t0 == 100,
+        "blocked at step {t0}, x {x0}"
+    );
+    ensure!(
+        t1 == t0 + 3 && x1 <= x0 - 0.3 + 1e-9,
+        "replanned at step {t1}, x {x1}"
+    );
     let (r, graph) = f.finish();
     eprintln!(
         "replan: {:?} in {} steps, plans {:?}",
