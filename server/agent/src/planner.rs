@@ -705,9 +705,7 @@ impl Walker {
         };
         Ok((record, event))
     }
-}
 
-impl Walker {
     /// One MPC step, the agent's recent motion, and the graph update for a change of node.
     fn advance<E, P>(
         &mut self,
