@@ -411,9 +411,11 @@ impl Explorer {
         })
     }
 
-    /// Counts a leg that ended without reaching `target` (if unvisited).
+    /// Counts a leg that ended without reaching `target`. Visited targets count too: a node the
+    /// agent got into diagonally or along a wall is visited without a feasible edge, so it
+    /// stays on the frontier (cross seed 9 chose one 1004 times while it went uncounted).
     fn count_attempt(&mut self, target: Option<NodeId>) {
-        let Some(t) = target.filter(|&t| !self.graph.is_visited(t)) else {
+        let Some(t) = target else {
             return;
         };
         let a = &mut self.attempts[self.graph.index(t)];
