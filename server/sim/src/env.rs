@@ -493,21 +493,13 @@ impl AntEnv {
         if self.cfg.contact_forces {
             self.data.rne_post_constraint();
         }
-        let shift = (pose.0 - x).hypot(pose.1 - y);
-        if shift > 0.0 || pose.2 != yaw {
-            tracing::debug!(
-                x,
-                y,
-                shift,
-                turn = pose.2 - yaw,
-                "recovery pose moved off a wall"
-            );
-        }
         self.last_good = [pose.0, pose.1, pose.2];
         tracing::debug!(
             x = pose.0,
             y = pose.1,
             yaw = pose.2,
+            shift = (pose.0 - x).hypot(pose.1 - y),
+            turn = pose.2 - yaw,
             "ant fell; set upright"
         );
     }
