@@ -405,10 +405,10 @@ pub(crate) struct Walker {
 }
 
 /// A leg that ends with the agent having moved less than [`PINNED_DISTANCE`] over its last
-/// [`PIN_WINDOW`] steps left it pinned: legs against a wall,
-/// which the dynamics models know nothing of, so the MPC keeps choosing behaviours that push
-/// into it. Seen in maze corners and along walls, where every later leg then failed too and
-/// blocked the edges around the agent until it stood on an island of blocked edges.
+/// [`PIN_WINDOW`] steps left it pinned: legs against a wall, which the dynamics models know
+/// nothing of, so the MPC keeps choosing behaviours that push into it. Seen in maze corners and
+/// along walls, where every later leg then failed too and blocked the edges around the agent
+/// until it stood on an island of blocked edges.
 const PIN_WINDOW: usize = 50;
 /// See [`PIN_WINDOW`] (m).
 const PINNED_DISTANCE: f64 = 0.1;
