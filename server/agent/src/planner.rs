@@ -659,17 +659,14 @@ impl Walker {
                         // `planning_node`) is no grid edge: nothing to block.
                         return Ok((record, WalkEvent::Failed));
                     }
-                    if graph.mark_edge(a, b, EdgeState::Blocked)? != EdgeState::Blocked {
-                        changes.push(GraphChange::Edge(GridGraph::edge_of(
-                            a,
-                            b,
-                            EdgeState::Blocked,
-                        )));
-                    }
                     let blocked = GridGraph::edge_of(a, b, EdgeState::Blocked);
+                    if graph.mark_edge(a, b, EdgeState::Blocked)? != EdgeState::Blocked {
+                        changes.push(GraphChange::Edge(blocked));
+                    }
                     if self.is_pinned() {
-                        self.start_escape(env, graph, blocked, a, b)?;
+                        // The leg stays active until the escape reports the blocked edge.
                         self.active = true;
+                        self.start_escape(env, graph, a, b)?;
                         WalkEvent::Moving
                     } else {
                         WalkEvent::Blocked(blocked)
@@ -748,15 +745,15 @@ impl Walker {
         }
     }
 
-    /// Starts an [`Escape`] after the leg along `a`-`b` left the agent pinned.
+    /// Starts an [`Escape`] after the leg from `a` to `b` left the agent pinned.
     fn start_escape<E: Environment + ?Sized>(
         &mut self,
         env: &E,
         graph: &GridGraph,
-        blocked: Edge,
         a: NodeId,
         b: NodeId,
     ) -> Result<()> {
+        let blocked = GridGraph::edge_of(a, b, EdgeState::Blocked);
         let (pa, pb) = (graph.position(a), graph.position(b));
         let len = (pb[0] - pa[0]).hypot(pb[1] - pa[1]);
         let d = [(pb[0] - pa[0]) / len, (pb[1] - pa[1]) / len];
