@@ -323,13 +323,16 @@ fn write_csv(path: &Path, text: &str) -> anyhow::Result<()> {
 fn print_batch(b: &proto::Batch) {
     println!("batch       {}", b.id);
     if !b.display_name.is_empty() {
-        println!("name        {}", b.display_name);
+        println!(
+            "name        {}",
+            crate::table::escape_controls(&b.display_name)
+        );
     }
     println!("state       {}", batch_state_name(b));
     println!("runs        {}", counts_line(b.counts.as_ref()));
     println!("progress    {:.1}%", b.fraction * 100.0);
     for n in &b.notes {
-        println!("note        {n}");
+        println!("note        {}", crate::table::escape_controls(n));
     }
     if b.runs.is_empty() {
         return;

@@ -22,7 +22,7 @@ use hrl_client::{
     operation_state_name, proto, step_request,
 };
 use serde_json::Value;
-use table::{Align, Table};
+use table::{Align, Table, escape_controls};
 
 #[derive(Debug, Parser)]
 #[command(name = "hrl", version, about = "Command-line client for hrl-server")]
@@ -582,7 +582,7 @@ fn print_operation(op: &proto::Operation) {
                 println!("result    {}", op.result_json);
             }
             for n in &op.notes {
-                println!("note      {n}");
+                println!("note      {}", escape_controls(n));
             }
             return;
         }
@@ -643,17 +643,17 @@ fn print_operation(op: &proto::Operation) {
         print!("{}", t.render());
     }
     for n in &op.notes {
-        println!("note      {n}");
+        println!("note      {}", escape_controls(n));
     }
 }
 
 fn print_library(lib: &proto::Library) {
     println!("id          {}", lib.id);
-    println!("name        {}", lib.name);
+    println!("name        {}", escape_controls(&lib.name));
     println!("gear        {}", lib.gear);
     println!("state       {}", json::library_state(lib.state));
     if !lib.state_reason.is_empty() {
-        println!("reason      {}", lib.state_reason);
+        println!("reason      {}", escape_controls(&lib.state_reason));
     }
     println!("operation   {}", lib.operation_id);
     println!("path        {}", lib.path);

@@ -29,9 +29,12 @@ impl Table {
         }
     }
 
-    /// Appends one row; missing cells print empty, extra cells are dropped.
+    /// Appends one row; missing cells print empty, extra cells are dropped. Control
+    /// characters in a cell (a name stored before the server refused them) are printed
+    /// escaped, so that no cell can move the cursor, retitle the terminal or forge a line.
     pub fn row(&mut self, cells: Vec<String>) {
-        self.rows.push(cells);
+        self.rows
+            .push(cells.into_iter().map(|c| escape_controls(&c)).collect());
     }
 
     /// The table as text, one line per row, each ending with a newline.
@@ -77,6 +80,22 @@ impl Table {
     }
 }
 
+/// `text` with every control character replaced by its Rust escape (`\u{1b}`, `\n`).
+pub fn escape_controls(text: &str) -> String {
+    if !text.chars().any(char::is_control) {
+        return text.to_owned();
+    }
+    text.chars()
+        .map(|c| {
+            if c.is_control() {
+                c.escape_default().to_string()
+            } else {
+                c.to_string()
+            }
+        })
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -87,5 +106,14 @@ mod tests {
         t.row(vec!["abc".into(), "1".into()]);
         t.row(vec!["d".into(), "100".into()]);
         assert_eq!(t.render(), "ID     N\nabc    1\nd    100\n");
+    }
+
+    #[test]
+    fn control_characters_print_escaped() {
+        let mut t = Table::new(&["NAME"], &[]);
+        t.row(vec!["evil\u{1b}]0;owned\u{7}\nforged".into()]);
+        let out = t.render();
+        assert_eq!(out, "NAME\nevil\\u{1b}]0;owned\\u{7}\\nforged\n");
+        assert!(!out.chars().any(|c| c.is_control() && c != '\n'), "{out:?}");
     }
 }

@@ -34,6 +34,7 @@ use hrl_agent::{BehaviorLibrary, DynamicsSet};
 use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
 
+use crate::bounds::Limits;
 use crate::error::ServerError;
 use crate::libraries::{Libraries, meta};
 use crate::operation::now_ms;
@@ -75,6 +76,9 @@ pub struct BatchesConfig {
     pub on_restart: OnRestart,
     /// Least milliseconds between two progress notifications of one run to its watchers.
     pub progress_interval_ms: u64,
+    /// A run the server died under this many times is FAILED at the next start instead of
+    /// requeued (a run that crashes the server must not crash it at every start).
+    pub max_crashes: u32,
 }
 
 impl Default for BatchesConfig {
@@ -85,6 +89,7 @@ impl Default for BatchesConfig {
             max_unfinished_runs: 10_000,
             on_restart: OnRestart::Requeue,
             progress_interval_ms: 250,
+            max_crashes: 3,
         }
     }
 }
@@ -96,6 +101,7 @@ impl BatchesConfig {
             ("batches.max_concurrent_runs", self.max_concurrent_runs),
             ("batches.max_runs_per_batch", self.max_runs_per_batch),
             ("batches.max_unfinished_runs", self.max_unfinished_runs),
+            ("batches.max_crashes", self.max_crashes as usize),
         ] {
             if v == 0 {
                 return Err(ServerError::Config(format!("{key} must be at least 1")));
@@ -236,7 +242,12 @@ impl BatchSpec {
     /// Every run in order: `runs`, then the grid (task-major, then override set, then seed).
     /// More than `max_runs` is LIMIT_EXCEEDED (checked before expanding); no runs, or a run
     /// that does not validate, is INVALID_ARGUMENT naming the run and the field.
-    pub fn expand(&self, max_runs: usize) -> Result<Vec<TaskSpec>, ServerError> {
+    /// Each run's sizes and the batch's names are checked against `limits`.
+    pub fn expand(&self, max_runs: usize, limits: &Limits) -> Result<Vec<TaskSpec>, ServerError> {
+        limits.check_name("spec_json.name", &self.name)?;
+        if let Some(library) = &self.library {
+            limits.check_name("spec_json.library", library)?;
+        }
         let n = self.run_count();
         if n > max_runs as u64 {
             return Err(ServerError::LimitExceeded {
@@ -276,15 +287,21 @@ impl BatchSpec {
         for (i, run) in out.iter().enumerate() {
             run.validate()
                 .map_err(|e| ServerError::invalid(origin(self, i), e.to_string()))?;
+            limits.check_task(&origin(self, i), run)?;
         }
         Ok(out)
     }
 }
 
 /// Parses a batch spec file's text and returns its run `index` (for `hrl-server run`).
-pub fn run_of_spec(json: &str, index: usize, max_runs: usize) -> Result<TaskSpec, ServerError> {
+pub fn run_of_spec(
+    json: &str,
+    index: usize,
+    max_runs: usize,
+    limits: &Limits,
+) -> Result<TaskSpec, ServerError> {
     let spec = BatchSpec::parse(json)?;
-    let runs = spec.expand(max_runs)?;
+    let runs = spec.expand(max_runs, limits)?;
     let n = runs.len();
     runs.into_iter().nth(index).ok_or_else(|| {
         ServerError::invalid(
@@ -486,6 +503,7 @@ struct Shared {
     store: Arc<Store>,
     libraries: Arc<Libraries>,
     cfg: BatchesConfig,
+    limits: Limits,
     queue: Mutex<VecDeque<RunKey>>,
     wake: Condvar,
     stopping: AtomicBool,
@@ -801,22 +819,28 @@ impl BatchManager {
     /// run and starts `cfg.max_concurrent_runs` workers. Blocking (SQLite).
     pub fn start(
         cfg: &BatchesConfig,
+        limits: &Limits,
         store: Arc<Store>,
         libraries: Arc<Libraries>,
     ) -> Result<Self, ServerError> {
         cfg.validate()?;
-        let recovery = store.recover_batch_runs(cfg.on_restart == OnRestart::Requeue, now_ms())?;
+        let recovery = store.recover_batch_runs(
+            cfg.on_restart == OnRestart::Requeue,
+            cfg.max_crashes,
+            now_ms(),
+        )?;
         for (batch, run) in &recovery.requeued {
             tracing::info!(batch = %batch, run, "requeued a run interrupted by a restart");
         }
         for (batch, run) in &recovery.failed {
-            tracing::warn!(batch = %batch, run, "a run interrupted by a restart is marked FAILED (batches.on_restart = fail)");
+            tracing::warn!(batch = %batch, run, "a run interrupted by a restart is marked FAILED (batches.on_restart = fail, or batches.max_crashes reached)");
         }
         let queued = store.queued_runs()?;
         let shared = Arc::new(Shared {
             store,
             libraries,
             cfg: cfg.clone(),
+            limits: limits.clone(),
             queue: Mutex::new(queued.into_iter().collect()),
             wake: Condvar::new(),
             stopping: AtomicBool::new(false),
@@ -850,7 +874,7 @@ impl BatchManager {
             return Err(ServerError::ShuttingDown);
         }
         let spec = BatchSpec::parse(&spec_json)?;
-        let runs = spec.expand(s.cfg.max_runs_per_batch)?;
+        let runs = spec.expand(s.cfg.max_runs_per_batch, &s.limits)?;
         let unfinished = s.store.unfinished_run_count()?;
         if unfinished + runs.len() as u64 > s.cfg.max_unfinished_runs as u64 {
             return Err(ServerError::LimitExceeded {
@@ -1074,6 +1098,7 @@ pub fn library_dir_in_data_dir(
         store,
         libraries: Arc::clone(&libraries),
         cfg: BatchesConfig::default(),
+        limits: Limits::default(),
         queue: Mutex::new(VecDeque::new()),
         wake: Condvar::new(),
         stopping: AtomicBool::new(false),
@@ -1112,11 +1137,12 @@ pub fn run_once(
     library_dir: Option<&Path>,
     data_dir: &Path,
     cfg: &BatchesConfig,
+    limits: &Limits,
 ) -> Result<TaskResult, ServerError> {
     let text = std::fs::read_to_string(spec_path)
         .map_err(|e| ServerError::io(format!("reading --spec {}", spec_path.display()), e))?;
     let spec = BatchSpec::parse(&text)?;
-    let run = run_of_spec(&text, index, cfg.max_runs_per_batch)?;
+    let run = run_of_spec(&text, index, cfg.max_runs_per_batch, limits)?;
     let dir = match library_dir {
         Some(d) => d.to_path_buf(),
         None => library_dir_in_data_dir(data_dir, spec.library.as_deref(), run.task)?,
@@ -1178,11 +1204,13 @@ mod tests {
         .unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(spec.run_count(), 9);
         assert!(matches!(
-            spec.expand(8),
+            spec.expand(8, &Limits::default()),
             Err(ServerError::LimitExceeded { message }) if message.contains("9 runs")
                 && message.contains("batches.max_runs_per_batch")
         ));
-        let runs = spec.expand(9).unwrap_or_else(|e| panic!("{e}"));
+        let runs = spec
+            .expand(9, &Limits::default())
+            .unwrap_or_else(|e| panic!("{e}"));
         let got: Vec<(TaskName, u64, usize)> = runs
             .iter()
             .map(|r| (r.task, r.seed, r.overrides.len()))
@@ -1214,7 +1242,9 @@ mod tests {
 
     #[test]
     fn bad_specs_name_the_field() {
-        let field = |json: &str| match BatchSpec::parse(json).and_then(|s| s.expand(100)) {
+        let field = |json: &str| match BatchSpec::parse(json)
+            .and_then(|s| s.expand(100, &Limits::default()))
+        {
             Err(ServerError::InvalidArgument { field, reason }) => format!("{field}: {reason}"),
             other => panic!("{other:?}"),
         };
@@ -1243,7 +1273,12 @@ mod tests {
             "{e}"
         );
         assert!(matches!(
-            run_of_spec(r#"{"grid": {"tasks": ["free_space"], "seeds": 2}}"#, 2, 10),
+            run_of_spec(
+                r#"{"grid": {"tasks": ["free_space"], "seeds": 2}}"#,
+                2,
+                10,
+                &Limits::default()
+            ),
             Err(ServerError::InvalidArgument { field, .. }) if field == "--index"
         ));
     }

@@ -93,6 +93,43 @@ pub struct Limits {
     pub max_walls: usize,
     /// Most environment steps one EvaluateLibrary call may run (rollouts × steps × behaviours).
     pub max_evaluation_steps: u64,
+    /// Longest name (library, behaviour, batch) a client may give, in bytes.
+    pub max_name_bytes: usize,
+    /// Most hidden layers of a network (TD3 policy and critics, dynamics models).
+    pub max_hidden_layers: usize,
+    /// Widest hidden layer of a network (1024: about 350 MB for a TD3 behaviour at 8 layers).
+    pub max_hidden_width: usize,
+    /// Largest minibatch (`td3.batch_size`, the dynamics `batch_size`).
+    pub max_batch_size: usize,
+    /// Largest replay buffer in transitions (`td3.replay_size`, `dynamics_samples`).
+    pub max_replay_size: usize,
+    /// Most environment steps of a training count (`td3.total_steps` per behaviour,
+    /// `start_steps`, `update_after`, `max_episode_len`, `checkpoint_every`).
+    pub max_train_steps: u64,
+    /// Most TD3 updates run back to back (`td3.update_every`); a cancel waits for them.
+    pub max_update_every: u64,
+    /// Most behaviours in one library.
+    pub max_behaviours: usize,
+    /// Most points of one learning curve (`td3.total_steps / curve_every`).
+    pub max_curve_points: u64,
+    /// Most epochs of dynamics training (TrainDynamics `epochs`).
+    pub max_dynamics_epochs: u64,
+    /// Most sequences the MPC's uniform sampler draws per decision (`mpc_samples`).
+    pub max_mpc_samples: usize,
+    /// Longest MPC horizon H (`horizon`); the exhaustive sampler scores N^H sequences.
+    pub max_mpc_horizon: usize,
+    /// Most environment steps of a task budget or episode (`explore_budget`, `goal_budget`,
+    /// `leg_budget`, `budget`, `episode_steps`, `max_subgoal_steps`).
+    pub max_task_steps: u64,
+    /// Most episodes (or laps) of one task run.
+    pub max_episodes: u64,
+    /// Most goals or waypoints listed for one task run.
+    pub max_goals: usize,
+    /// Most environment steps between two progress reports of a run (`progress_every`),
+    /// which are also its cancellation checks.
+    pub max_progress_every: u64,
+    /// Most nodes a goal leg may aim past its subgoal (`lookahead`).
+    pub max_lookahead: usize,
 }
 
 impl Default for Limits {
@@ -103,6 +140,23 @@ impl Default for Limits {
             max_maze_cells: hrl_sim::MAX_MAZE_CELLS,
             max_walls: 1024,
             max_evaluation_steps: 200_000,
+            max_name_bytes: 256,
+            max_hidden_layers: 8,
+            max_hidden_width: 1024,
+            max_batch_size: 4096,
+            max_replay_size: 2_000_000,
+            max_train_steps: 10_000_000,
+            max_update_every: 1000,
+            max_behaviours: 32,
+            max_curve_points: 100_000,
+            max_dynamics_epochs: 10_000,
+            max_mpc_samples: 4096,
+            max_mpc_horizon: 4,
+            max_task_steps: 10_000_000,
+            max_episodes: 1000,
+            max_goals: 1024,
+            max_progress_every: 1000,
+            max_lookahead: 64,
         }
     }
 }
@@ -128,6 +182,10 @@ pub struct JobsConfig {
     pub keep_checkpoints: bool,
     /// Most EvaluateLibrary calls running at once (each on its own thread); more wait.
     pub max_evaluations: usize,
+    /// A training operation that was running when the server died (crashed, was killed) this
+    /// many times is FAILED at the next start instead of resumed: work that takes the server
+    /// down must not take it down at every start. Clean stops (SIGTERM) do not count.
+    pub max_crashes: u32,
 }
 
 impl Default for JobsConfig {
@@ -139,6 +197,7 @@ impl Default for JobsConfig {
             progress_persist_secs: 5,
             keep_checkpoints: false,
             max_evaluations: 2,
+            max_crashes: 3,
         }
     }
 }
@@ -239,6 +298,16 @@ impl ServerConfig {
             ("server.max_message_bytes", self.server.max_message_bytes),
             ("jobs.max_queued", self.jobs.max_queued),
             ("jobs.max_evaluations", self.jobs.max_evaluations),
+            ("jobs.max_crashes", self.jobs.max_crashes as usize),
+            ("limits.max_name_bytes", self.limits.max_name_bytes),
+            ("limits.max_hidden_layers", self.limits.max_hidden_layers),
+            ("limits.max_hidden_width", self.limits.max_hidden_width),
+            ("limits.max_batch_size", self.limits.max_batch_size),
+            ("limits.max_replay_size", self.limits.max_replay_size),
+            ("limits.max_behaviours", self.limits.max_behaviours),
+            ("limits.max_mpc_samples", self.limits.max_mpc_samples),
+            ("limits.max_mpc_horizon", self.limits.max_mpc_horizon),
+            ("limits.max_goals", self.limits.max_goals),
             (
                 "jobs.chunk_steps",
                 usize::try_from(self.jobs.chunk_steps).unwrap_or(usize::MAX),

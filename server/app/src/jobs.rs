@@ -179,7 +179,8 @@ impl JobManager {
             shared: Arc::clone(&shared),
             workers: Mutex::new(Vec::new()),
         };
-        manager.resume_interrupted()?;
+        let clean = take_clean_stop_marker(&shared.jobs_dir)?;
+        manager.resume_interrupted(clean)?;
         let n = cfg.worker_threads();
         for w in 0..n {
             let shared = Arc::clone(&shared);
@@ -194,8 +195,10 @@ impl JobManager {
     }
 
     /// Re-creates every unfinished operation from its record and queues its behaviours; each
-    /// continues from its last checkpoint when a worker takes it.
-    fn resume_interrupted(&self) -> Result<(), ServerError> {
+    /// continues from its last checkpoint when a worker takes it. After an unclean stop
+    /// (`clean_stop` false) each one's crash count goes up first, and one at
+    /// `jobs.max_crashes` is failed instead.
+    fn resume_interrupted(&self, clean_stop: bool) -> Result<(), ServerError> {
         let s = &self.shared;
         for mut record in s.store.unfinished_operations()? {
             if record.kind != OperationKind::TrainLibrary {
@@ -228,6 +231,24 @@ impl JobManager {
                     continue;
                 }
             };
+            if !clean_stop {
+                record.crash_count += 1;
+            }
+            if record.crash_count >= s.cfg.max_crashes {
+                let msg = format!(
+                    "the server died {} times while this operation ran (jobs.max_crashes = {}); \
+                     failed rather than resumed again in case it is what brings the server \
+                     down: check its spec (network, batch and buffer sizes) before submitting \
+                     it again",
+                    record.crash_count, s.cfg.max_crashes
+                );
+                tracing::error!(op = %record.id, "{msg}");
+                record.state = OpState::Failed;
+                record.error = Some((CODE_INTERNAL, msg));
+                record.updated_ms = now_ms();
+                s.store.put_operation(&record)?;
+                continue;
+            }
             record.resume_count += 1;
             record.notes.push(format!(
                 "server restarted while {}; resuming from the last checkpoints (restart {})",
@@ -456,6 +477,25 @@ impl JobManager {
         if n > 0 {
             tracing::info!(stopped = n, "job workers stopped");
         }
+        let marker = s.jobs_dir.join(CLEAN_STOP_MARKER);
+        if let Err(e) = std::fs::File::create(&marker).and_then(|f| f.sync_all()) {
+            tracing::error!(error = %e, "cannot record the clean stop; the next start counts it as a crash");
+        }
+    }
+}
+
+/// Written in the jobs directory when the workers have stopped cleanly, removed at start: its
+/// absence at start means the last server died with operations possibly running.
+const CLEAN_STOP_MARKER: &str = "stopped-cleanly";
+
+/// Whether the last server stopped cleanly; removes the marker so that this server's own
+/// death is seen by the next.
+fn take_clean_stop_marker(jobs_dir: &Path) -> Result<bool, ServerError> {
+    let marker = jobs_dir.join(CLEAN_STOP_MARKER);
+    match std::fs::remove_file(&marker) {
+        Ok(()) => Ok(true),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(false),
+        Err(e) => Err(ServerError::io(format!("removing {}", marker.display()), e)),
     }
 }
 
@@ -930,6 +970,57 @@ mod tests {
             assert!(Instant::now() < deadline, "operation never finished: {r:?}");
             std::thread::sleep(Duration::from_millis(20));
         }
+    }
+
+    /// An unfinished TrainLibrary operation as a dying server leaves it in the store.
+    fn interrupted_operation(f: &Fixture, spec: &LibrarySpec) -> String {
+        let spec_json = serde_json::to_string(spec).unwrap_or_else(|e| panic!("{e}"));
+        let mut record = OperationRecord::new(
+            new_operation_id(),
+            OperationKind::TrainLibrary,
+            spec_json,
+            initial_progress(spec),
+        );
+        record.state = OpState::Running;
+        f.store
+            .put_operation(&record)
+            .unwrap_or_else(|e| panic!("{e}"));
+        record.id
+    }
+
+    #[test]
+    fn an_operation_the_server_died_under_is_failed_at_max_crashes() {
+        let f = fixture();
+        // A clean stop leaves its marker: the next start does not count a crash.
+        manager(&f, &cfg(1)).shutdown();
+        let id = interrupted_operation(&f, &tiny_spec(150, 50));
+        let crashy = JobsConfig {
+            max_crashes: 1,
+            ..cfg(1)
+        };
+        let m = manager(&f, &crashy);
+        let r = wait_done(&m, &id);
+        assert_eq!(
+            r.state,
+            OpState::Succeeded,
+            "resumed after a clean stop: {r:?}"
+        );
+        assert_eq!((r.resume_count, r.crash_count), (1, 0));
+        // No marker (this manager is never shut down): the start after it counts a crash and,
+        // at jobs.max_crashes, fails the operation instead of resuming it.
+        let id = interrupted_operation(&f, &tiny_spec(150, 50));
+        let m2 = manager(&f, &crashy);
+        let r = m2.get(&id).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(r.state, OpState::Failed, "{r:?}");
+        assert_eq!(r.crash_count, 1);
+        let (code, message) = r.error.unwrap_or_default();
+        assert_eq!(code, CODE_INTERNAL);
+        assert!(
+            message.contains("died 1 times") && message.contains("jobs.max_crashes"),
+            "{message}"
+        );
+        m2.shutdown();
+        m.shutdown();
     }
 
     #[test]

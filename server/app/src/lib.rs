@@ -1,5 +1,6 @@
 //! `hrl-server`: the gRPC service that hosts MuJoCo Ant environments and trains the agent.
 //!
+//! - [`bounds`] — request fields that size memory, time or loops, checked against the limits.
 //! - [`config`] — layered configuration (embedded default, file, `HRL__*` env vars, flags).
 //! - [`telemetry`] — logging.
 //! - [`env_pool`] — live environments, one worker thread each; physics never runs on tokio.
@@ -17,6 +18,7 @@
 pub mod agents;
 pub mod auth;
 pub mod batches;
+pub mod bounds;
 pub mod config;
 pub mod env_pool;
 pub mod error;

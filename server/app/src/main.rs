@@ -160,6 +160,7 @@ fn run_once(
         library_dir,
         &config.server.data_dir,
         &config.batches,
+        &config.limits,
     )
     .and_then(|r| {
         serde_json::to_string(&r)

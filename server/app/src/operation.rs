@@ -193,7 +193,9 @@ impl TrainingProgress {
 
     /// Environment steps to do over all behaviours.
     pub fn total_steps(&self) -> u64 {
-        self.behaviours.iter().map(|b| b.total_steps).sum()
+        self.behaviours
+            .iter()
+            .fold(0, |sum: u64, b| sum.saturating_add(b.total_steps))
     }
 
     /// Updates done over all behaviours.
@@ -233,6 +235,9 @@ pub struct OperationRecord {
     pub updated_ms: i64,
     /// Restarts it was resumed after.
     pub resume_count: u32,
+    /// Of those restarts, the ones after an unclean stop (a crash, kill -9) while it was
+    /// unfinished; at `jobs.max_crashes` it is failed instead of resumed again.
+    pub crash_count: u32,
     /// Notable events, oldest first.
     pub notes: Vec<String>,
 }
@@ -257,6 +262,7 @@ impl OperationRecord {
             created_ms: now,
             updated_ms: now,
             resume_count: 0,
+            crash_count: 0,
             notes: Vec::new(),
         }
     }

@@ -14,6 +14,7 @@ use crate::agents::{
     AgentView, Agents, GraphView, MAX_GOAL_COORD, NavEvent, NavigateParams, dynamics_config,
     graph_config,
 };
+use crate::bounds::Limits;
 use crate::error::ServerError;
 use crate::grpc::blocking;
 use crate::grpc::convert::{self, MAX_ID_BYTES};
@@ -23,12 +24,13 @@ use crate::grpc::status::to_status;
 #[derive(Debug, Clone)]
 pub struct AgentsService {
     agents: Arc<Agents>,
+    limits: Limits,
 }
 
 impl AgentsService {
-    /// Serves `agents`.
-    pub fn new(agents: Arc<Agents>) -> Self {
-        Self { agents }
+    /// Serves `agents`; configs in requests are held to `limits`.
+    pub fn new(agents: Arc<Agents>, limits: Limits) -> Self {
+        Self { agents, limits }
     }
 }
 
@@ -223,7 +225,7 @@ pub type NavigateStream = Pin<Box<dyn Stream<Item = Result<pb::NavigateEvent, St
 
 #[tonic::async_trait]
 impl AgentService for AgentsService {
-    #[tracing::instrument(skip_all, fields(library = %request.get_ref().library_id))]
+    #[tracing::instrument(skip_all, fields(library = ?request.get_ref().library_id))]
     async fn train_dynamics(
         &self,
         request: Request<pb::TrainDynamicsRequest>,
@@ -233,6 +235,9 @@ impl AgentService for AgentsService {
             .map_err(to_status)?
             .to_owned();
         let cfg = dynamics_config(&req.config_json).map_err(to_status)?;
+        self.limits
+            .check_dynamics("config_json", &cfg)
+            .map_err(to_status)?;
         let agents = Arc::clone(&self.agents);
         let record = blocking(move || agents.train_dynamics(&lib, cfg))
             .await
@@ -240,7 +245,7 @@ impl AgentService for AgentsService {
         Ok(Response::new(convert::operation(&record)))
     }
 
-    #[tracing::instrument(skip_all, fields(library = %request.get_ref().library_id, env = %request.get_ref().env_id))]
+    #[tracing::instrument(skip_all, fields(library = ?request.get_ref().library_id, env = ?request.get_ref().env_id))]
     async fn create_agent(
         &self,
         request: Request<pb::CreateAgentRequest>,
@@ -253,6 +258,9 @@ impl AgentService for AgentsService {
             .map_err(to_status)?
             .to_owned();
         let cfg = graph_config(&req.graph_config_json).map_err(to_status)?;
+        self.limits
+            .check_graph("graph_config_json", &cfg)
+            .map_err(to_status)?;
         let agents = Arc::clone(&self.agents);
         let view = blocking(move || agents.create(&lib, &env, cfg))
             .await
@@ -260,7 +268,7 @@ impl AgentService for AgentsService {
         Ok(Response::new(agent(&view)))
     }
 
-    #[tracing::instrument(skip_all, fields(agent = %request.get_ref().id))]
+    #[tracing::instrument(skip_all, fields(agent = ?request.get_ref().id))]
     async fn get_agent(
         &self,
         request: Request<pb::GetAgentRequest>,
@@ -285,7 +293,7 @@ impl AgentService for AgentsService {
         }))
     }
 
-    #[tracing::instrument(skip_all, fields(agent = %request.get_ref().id))]
+    #[tracing::instrument(skip_all, fields(agent = ?request.get_ref().id))]
     async fn delete_agent(
         &self,
         request: Request<pb::DeleteAgentRequest>,
@@ -300,7 +308,7 @@ impl AgentService for AgentsService {
         Ok(Response::new(pb::DeleteAgentResponse {}))
     }
 
-    #[tracing::instrument(skip_all, fields(agent = %request.get_ref().agent_id, env = %request.get_ref().env_id))]
+    #[tracing::instrument(skip_all, fields(agent = ?request.get_ref().agent_id, env = ?request.get_ref().env_id))]
     async fn attach_environment(
         &self,
         request: Request<pb::AttachEnvironmentRequest>,
@@ -319,7 +327,7 @@ impl AgentService for AgentsService {
         Ok(Response::new(agent(&view)))
     }
 
-    #[tracing::instrument(skip_all, fields(agent = %request.get_ref().agent_id, budget = request.get_ref().budget))]
+    #[tracing::instrument(skip_all, fields(agent = ?request.get_ref().agent_id, budget = request.get_ref().budget))]
     async fn explore(
         &self,
         request: Request<pb::ExploreRequest>,
@@ -344,7 +352,7 @@ impl AgentService for AgentsService {
         Ok(Response::new(convert::operation(&record)))
     }
 
-    #[tracing::instrument(skip_all, fields(agent = %request.get_ref().agent_id))]
+    #[tracing::instrument(skip_all, fields(agent = ?request.get_ref().agent_id))]
     async fn get_graph(
         &self,
         request: Request<pb::GetGraphRequest>,
@@ -356,7 +364,7 @@ impl AgentService for AgentsService {
 
     type NavigateStream = NavigateStream;
 
-    #[tracing::instrument(skip_all, fields(agent = %request.get_ref().agent_id))]
+    #[tracing::instrument(skip_all, fields(agent = ?request.get_ref().agent_id))]
     async fn navigate(
         &self,
         request: Request<pb::NavigateRequest>,

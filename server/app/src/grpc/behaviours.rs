@@ -6,6 +6,7 @@ use hrl_proto::v1 as pb;
 use hrl_proto::v1::behaviour_service_server::BehaviourService;
 use tonic::{Request, Response, Status};
 
+use crate::bounds::Limits;
 use crate::grpc::status::to_status;
 use crate::grpc::{blocking, convert};
 use crate::jobs::JobManager;
@@ -16,12 +17,17 @@ use crate::libraries::Libraries;
 pub struct Behaviours {
     jobs: Arc<JobManager>,
     libraries: Arc<Libraries>,
+    limits: Limits,
 }
 
 impl Behaviours {
-    /// Trains through `jobs`, serves libraries from `libraries`.
-    pub fn new(jobs: Arc<JobManager>, libraries: Arc<Libraries>) -> Self {
-        Self { jobs, libraries }
+    /// Trains through `jobs`, serves libraries from `libraries`; specs are held to `limits`.
+    pub fn new(jobs: Arc<JobManager>, libraries: Arc<Libraries>, limits: Limits) -> Self {
+        Self {
+            jobs,
+            libraries,
+            limits,
+        }
     }
 }
 
@@ -34,6 +40,7 @@ impl BehaviourService for Behaviours {
     ) -> Result<Response<pb::Operation>, Status> {
         let spec_json = request.into_inner().spec_json;
         let spec = convert::library_spec(&spec_json).map_err(to_status)?;
+        self.limits.check_library(&spec).map_err(to_status)?;
         let jobs = Arc::clone(&self.jobs);
         let record = blocking(move || jobs.submit_training(spec, spec_json))
             .await
@@ -52,7 +59,7 @@ impl BehaviourService for Behaviours {
         Ok(Response::new(pb::ListLibrariesResponse { libraries }))
     }
 
-    #[tracing::instrument(skip_all, fields(library = %request.get_ref().id))]
+    #[tracing::instrument(skip_all, fields(library = ?request.get_ref().id))]
     async fn get_library(
         &self,
         request: Request<pb::GetLibraryRequest>,
@@ -66,7 +73,7 @@ impl BehaviourService for Behaviours {
         Ok(Response::new(convert::library(&record, manifest)))
     }
 
-    #[tracing::instrument(skip_all, fields(library = %request.get_ref().id))]
+    #[tracing::instrument(skip_all, fields(library = ?request.get_ref().id))]
     async fn delete_library(
         &self,
         request: Request<pb::DeleteLibraryRequest>,
@@ -81,7 +88,7 @@ impl BehaviourService for Behaviours {
         Ok(Response::new(pb::DeleteLibraryResponse {}))
     }
 
-    #[tracing::instrument(skip_all, fields(library = %request.get_ref().id))]
+    #[tracing::instrument(skip_all, fields(library = ?request.get_ref().id))]
     async fn evaluate_library(
         &self,
         request: Request<pb::EvaluateLibraryRequest>,

@@ -43,7 +43,7 @@ impl EnvironmentService for Environments {
         Ok(Response::new(convert::environment(&summary)))
     }
 
-    #[tracing::instrument(skip_all, fields(env = %request.get_ref().id))]
+    #[tracing::instrument(skip_all, fields(env = ?request.get_ref().id))]
     async fn reset_environment(
         &self,
         request: Request<pb::ResetEnvironmentRequest>,
@@ -55,7 +55,7 @@ impl EnvironmentService for Environments {
         Ok(Response::new(convert::environment_state(snap)))
     }
 
-    #[tracing::instrument(skip_all, fields(env = %request.get_ref().id, n = request.get_ref().actions.len()))]
+    #[tracing::instrument(skip_all, fields(env = ?request.get_ref().id, n = request.get_ref().actions.len()))]
     async fn step_environment(
         &self,
         request: Request<pb::StepEnvironmentRequest>,
@@ -82,7 +82,7 @@ impl EnvironmentService for Environments {
         Ok(Response::new(convert::step_response(batch)))
     }
 
-    #[tracing::instrument(skip_all, fields(env = %request.get_ref().id))]
+    #[tracing::instrument(skip_all, fields(env = ?request.get_ref().id))]
     async fn get_environment_state(
         &self,
         request: Request<pb::GetEnvironmentStateRequest>,
@@ -102,7 +102,7 @@ impl EnvironmentService for Environments {
         Ok(Response::new(pb::ListEnvironmentsResponse { environments }))
     }
 
-    #[tracing::instrument(skip_all, fields(env = %request.get_ref().id))]
+    #[tracing::instrument(skip_all, fields(env = ?request.get_ref().id))]
     async fn delete_environment(
         &self,
         request: Request<pb::DeleteEnvironmentRequest>,

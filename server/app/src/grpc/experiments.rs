@@ -228,7 +228,7 @@ impl ExperimentService for Experiments {
         Ok(Response::new(batch(&view)))
     }
 
-    #[tracing::instrument(skip_all, fields(batch = %request.get_ref().id))]
+    #[tracing::instrument(skip_all, fields(batch = ?request.get_ref().id))]
     async fn get_batch(
         &self,
         request: Request<pb::GetBatchRequest>,
@@ -253,7 +253,7 @@ impl ExperimentService for Experiments {
         }))
     }
 
-    #[tracing::instrument(skip_all, fields(batch = %request.get_ref().id))]
+    #[tracing::instrument(skip_all, fields(batch = ?request.get_ref().id))]
     async fn cancel_batch(
         &self,
         request: Request<pb::CancelBatchRequest>,
@@ -268,7 +268,7 @@ impl ExperimentService for Experiments {
 
     type WatchBatchStream = BatchStream;
 
-    #[tracing::instrument(skip_all, fields(batch = %request.get_ref().id))]
+    #[tracing::instrument(skip_all, fields(batch = ?request.get_ref().id))]
     async fn watch_batch(
         &self,
         request: Request<pb::WatchBatchRequest>,
@@ -289,7 +289,7 @@ impl ExperimentService for Experiments {
         )))
     }
 
-    #[tracing::instrument(skip_all, fields(batch = %request.get_ref().id))]
+    #[tracing::instrument(skip_all, fields(batch = ?request.get_ref().id))]
     async fn get_batch_results(
         &self,
         request: Request<pb::GetBatchResultsRequest>,

@@ -106,6 +106,7 @@ fn open_durable(config: &ServerConfig) -> Result<Durable, ServerError> {
     // Batch workers requeue runs a crash left RUNNING (batches.on_restart).
     let batches = Arc::new(BatchManager::start(
         &config.batches,
+        &config.limits,
         Arc::clone(&store),
         Arc::clone(&libraries),
     )?);
@@ -216,20 +217,23 @@ where
     let behaviour_service = BehaviourServiceServer::new(Behaviours::new(
         Arc::clone(&durable.jobs),
         Arc::clone(&durable.libraries),
+        config.limits.clone(),
     ))
     .max_decoding_message_size(max)
     .max_encoding_message_size(max);
-    let agent_service =
-        AgentServiceServer::new(AgentsService::new(Arc::new(crate::agents::Agents::new(
+    let agent_service = AgentServiceServer::new(AgentsService::new(
+        Arc::new(crate::agents::Agents::new(
             Arc::clone(&durable.store),
             Arc::clone(&durable.storage),
             Arc::clone(&durable.libraries),
             Arc::clone(&pool),
             Arc::clone(&durable.jobs),
             config.agents.clone(),
-        ))))
-        .max_decoding_message_size(max)
-        .max_encoding_message_size(max);
+        )),
+        config.limits.clone(),
+    ))
+    .max_decoding_message_size(max)
+    .max_encoding_message_size(max);
     let operation_service =
         OperationServiceServer::new(Operations::new(Arc::clone(&durable.jobs), stop_rx.clone()))
             .max_decoding_message_size(max)

@@ -73,7 +73,7 @@ fn live_stream(
 
 #[tonic::async_trait]
 impl OperationService for Operations {
-    #[tracing::instrument(skip_all, fields(op = %request.get_ref().name))]
+    #[tracing::instrument(skip_all, fields(op = ?request.get_ref().name))]
     async fn get_operation(
         &self,
         request: Request<pb::GetOperationRequest>,
@@ -97,7 +97,7 @@ impl OperationService for Operations {
         Ok(Response::new(pb::ListOperationsResponse { operations }))
     }
 
-    #[tracing::instrument(skip_all, fields(op = %request.get_ref().name))]
+    #[tracing::instrument(skip_all, fields(op = ?request.get_ref().name))]
     async fn cancel_operation(
         &self,
         request: Request<pb::CancelOperationRequest>,
@@ -114,7 +114,7 @@ impl OperationService for Operations {
 
     type WatchOperationStream = OperationStream;
 
-    #[tracing::instrument(skip_all, fields(op = %request.get_ref().name))]
+    #[tracing::instrument(skip_all, fields(op = ?request.get_ref().name))]
     async fn watch_operation(
         &self,
         request: Request<pb::WatchOperationRequest>,

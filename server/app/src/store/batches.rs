@@ -589,7 +589,16 @@ impl Store {
     /// Start-up recovery, in one transaction: unfinished runs of cancelled batches become
     /// CANCELLED; runs left RUNNING (a crash, a `kill -9`, a stop) become QUEUED again when
     /// `requeue`, else FAILED; each batch gets a note. Finished runs are left alone.
-    pub fn recover_batch_runs(&self, requeue: bool, now_ms: i64) -> Result<Recovery, ServerError> {
+    ///
+    /// A run left RUNNING was interrupted by a server that died (a stop requeues its runs), so
+    /// its crash count goes up; at `max_crashes` it is FAILED even when `requeue`, so that a
+    /// run which brings the server down cannot do it again at every start.
+    pub fn recover_batch_runs(
+        &self,
+        requeue: bool,
+        max_crashes: u32,
+        now_ms: i64,
+    ) -> Result<Recovery, ServerError> {
         let mut conn = self.conn();
         let tx = conn.transaction().map_err(db("starting a transaction"))?;
         let cancelled = tx
@@ -600,14 +609,19 @@ impl Store {
                 [now_ms],
             )
             .map_err(db("recovering cancelled batches"))?;
-        let interrupted: Vec<(String, u32, i64)> = {
+        tx.execute(
+            "UPDATE batch_runs SET crashes = crashes + 1 WHERE state = 'RUNNING'",
+            [],
+        )
+        .map_err(db("counting interrupted runs"))?;
+        let interrupted: Vec<(String, u32, i64, i64)> = {
             let mut stmt = tx
                 .prepare(
-                    "SELECT batch_id, run_index, attempts FROM batch_runs WHERE state = \
+                    "SELECT batch_id, run_index, attempts, crashes FROM batch_runs WHERE state = \
                      'RUNNING' ORDER BY batch_id, run_index",
                 )
                 .map_err(db("listing interrupted runs"))?;
-            stmt.query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?)))
+            stmt.query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)))
                 .and_then(Iterator::collect::<rusqlite::Result<Vec<_>>>)
                 .map_err(db("listing interrupted runs"))?
         };
@@ -615,8 +629,22 @@ impl Store {
             cancelled,
             ..Recovery::default()
         };
-        for (batch, index, attempts) in interrupted {
-            if requeue {
+        for (batch, index, attempts, crashes) in interrupted {
+            if crashes >= i64::from(max_crashes) {
+                let reason = format!(
+                    "the server died {crashes} times while this run ran (batches.max_crashes = \
+                     {max_crashes}); failed rather than run again in case it is what brings the \
+                     server down: check its overrides (sizes, budgets) before retrying it"
+                );
+                tx.execute(
+                    "UPDATE batch_runs SET state = 'FAILED', error = ?3, finished_ms = ?4 \
+                     WHERE batch_id = ?1 AND run_index = ?2",
+                    params![batch, index, reason, now_ms],
+                )
+                .map_err(db(format!("failing run {index} of batch {batch}")))?;
+                push_note(&tx, &batch, &format!("run {index}: {reason}"), now_ms)?;
+                recovery.failed.push((batch, index));
+            } else if requeue {
                 tx.execute(
                     "UPDATE batch_runs SET state = 'QUEUED' WHERE batch_id = ?1 AND run_index = ?2",
                     params![batch, index],
@@ -774,7 +802,7 @@ mod tests {
             2,
         ));
         ok(s.claim_run("batch-2", 1, 3));
-        let rec = ok(s.recover_batch_runs(true, 4));
+        let rec = ok(s.recover_batch_runs(true, 3, 4));
         assert_eq!(rec.requeued, vec![("batch-2".to_owned(), 1)]);
         assert_eq!(
             ok(s.queued_runs()),
@@ -782,12 +810,40 @@ mod tests {
         );
         let r = ok(s.claim_run("batch-2", 1, 5)).unwrap_or_else(|| panic!("claim"));
         assert_eq!(r.attempts, 2);
-        let rec = ok(s.recover_batch_runs(false, 6));
+        let rec = ok(s.recover_batch_runs(false, 3, 6));
         assert_eq!(rec.failed.len(), 1);
         let runs = ok(s.batch_runs("batch-2", true));
         assert_eq!(runs[0].state, RunState::Succeeded);
         assert_eq!(runs[1].state, RunState::Failed);
         assert_eq!(runs[2].state, RunState::Queued);
         assert_eq!(ok(s.unfinished_run_count()), 1);
+    }
+
+    #[test]
+    fn a_run_the_server_dies_under_is_failed_at_max_crashes() {
+        let (_d, s) = store();
+        let (b, runs) = batch("batch-3", 2);
+        ok(s.insert_batch(&b, &runs));
+        // A stop requeues without counting; two deaths requeue, the third fails.
+        ok(s.claim_run("batch-3", 0, 1));
+        assert!(ok(s.requeue_run("batch-3", 0, "stopped", 2)));
+        for t in 0..2 {
+            ok(s.claim_run("batch-3", 0, 3 + 2 * t));
+            let rec = ok(s.recover_batch_runs(true, 3, 4 + 2 * t));
+            assert_eq!(rec.requeued, vec![("batch-3".to_owned(), 0)]);
+        }
+        ok(s.claim_run("batch-3", 0, 9));
+        let rec = ok(s.recover_batch_runs(true, 3, 10));
+        assert_eq!(rec.failed, vec![("batch-3".to_owned(), 0)]);
+        assert!(rec.requeued.is_empty());
+        let run = &ok(s.batch_runs("batch-3", false))[0];
+        assert_eq!(run.state, RunState::Failed);
+        assert_eq!(run.attempts, 4, "every start is an attempt");
+        let error = run.error.as_deref().unwrap_or_default();
+        assert!(
+            error.contains("died 3 times") && error.contains("batches.max_crashes"),
+            "{error}"
+        );
+        assert_eq!(ok(s.queued_runs()), vec![("batch-3".into(), 1)]);
     }
 }

@@ -81,6 +81,11 @@ pub const MIGRATIONS: &[&str] = &[
         created_ms    INTEGER NOT NULL,
         updated_ms    INTEGER NOT NULL
     );",
+    // 5: crash counts, so that work that takes the server down is failed instead of resumed
+    // for ever: an operation's resumes after an unclean stop, a run's starts that a dying
+    // server interrupted.
+    "ALTER TABLE operations ADD COLUMN crash_count INTEGER NOT NULL DEFAULT 0;
+    ALTER TABLE batch_runs ADD COLUMN crashes INTEGER NOT NULL DEFAULT 0;",
 ];
 
 /// The schema version this build writes.

@@ -182,10 +182,12 @@ struct OpRow {
     updated_ms: i64,
     resume_count: i64,
     notes_json: String,
+    crash_count: i64,
 }
 
 const OP_COLUMNS: &str = "id, kind, state, spec_json, progress_json, error_code, error_message, \
-                          result, created_ms, updated_ms, resume_count, notes_json";
+                          result, created_ms, updated_ms, resume_count, notes_json, \
+                          crash_count";
 
 impl OpRow {
     fn read(r: &Row<'_>) -> rusqlite::Result<Self> {
@@ -202,6 +204,7 @@ impl OpRow {
             updated_ms: r.get(9)?,
             resume_count: r.get(10)?,
             notes_json: r.get(11)?,
+            crash_count: r.get(12)?,
         })
     }
 
@@ -217,6 +220,7 @@ impl OpRow {
             progress: parse_json::<TrainingProgress>(&self.progress_json, "progress_json")?,
             notes: parse_json(&self.notes_json, "notes_json")?,
             resume_count: u32::try_from(self.resume_count).unwrap_or(u32::MAX),
+            crash_count: u32::try_from(self.crash_count).unwrap_or(u32::MAX),
             id: self.id,
             spec_json: self.spec_json,
             error,
@@ -283,13 +287,13 @@ impl ArtRow {
 fn write_operation(conn: &Connection, op: &OperationRecord) -> Result<(), ServerError> {
     conn.execute(
         "INSERT INTO operations (id, kind, state, spec_json, progress_json, error_code, \
-         error_message, result, created_ms, updated_ms, resume_count, notes_json) \
-         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12) \
+         error_message, result, created_ms, updated_ms, resume_count, notes_json, crash_count) \
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13) \
          ON CONFLICT(id) DO UPDATE SET state = excluded.state, \
          progress_json = excluded.progress_json, error_code = excluded.error_code, \
          error_message = excluded.error_message, result = excluded.result, \
          updated_ms = excluded.updated_ms, resume_count = excluded.resume_count, \
-         notes_json = excluded.notes_json",
+         notes_json = excluded.notes_json, crash_count = excluded.crash_count",
         params![
             op.id,
             op.kind.as_str(),
@@ -303,6 +307,7 @@ fn write_operation(conn: &Connection, op: &OperationRecord) -> Result<(), Server
             op.updated_ms,
             i64::from(op.resume_count),
             json(&op.notes, "notes")?,
+            i64::from(op.crash_count),
         ],
     )
     .map_err(|e| ServerError::db(format!("writing operation {}", op.id), e))?;

@@ -1,0 +1,428 @@
+//! Request bounds: every field of a request that sizes memory, time or a loop is checked
+//! against [`Limits`] when the request arrives, before anything is persisted. A spec that
+//! passes the agent's own range checks can still ask for a 40 GB network or a 4^1000000-way
+//! MPC search; these checks refuse it with RESOURCE_EXHAUSTED, naming the field, its value,
+//! the limit and the config key that sets it.
+
+use hrl_agent::{DynamicsConfig, GraphConfig, LibrarySpec, TaskSpec};
+use serde_json::Value;
+
+pub use crate::config::Limits;
+use crate::error::ServerError;
+
+/// The refusal of one field: `{field}: {what} is {value}, above the limit of {limit} (key)`.
+fn over(
+    field: &str,
+    what: &str,
+    value: impl std::fmt::Display,
+    limit: u64,
+    key: &str,
+) -> ServerError {
+    ServerError::LimitExceeded {
+        message: format!(
+            "{field}: {what} is {value}, above the limit of {limit} (limits.{key}); ask for less"
+        ),
+    }
+}
+
+/// `value <= limit`, or the refusal naming `field` and `limits.{key}`.
+fn at_most(field: &str, value: u64, limit: u64, key: &str) -> Result<(), ServerError> {
+    if value <= limit {
+        Ok(())
+    } else {
+        Err(over(field, "the value", value, limit, key))
+    }
+}
+
+fn len_u64(n: usize) -> u64 {
+    u64::try_from(n).unwrap_or(u64::MAX)
+}
+
+/// How a task config key is bounded: by which limit, or not at all (and why not).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum TaskKey {
+    /// Environment steps (budgets, episode lengths, M).
+    Steps,
+    /// Episodes or laps.
+    Episodes,
+    /// K, the uniform sampler's sequences per decision.
+    MpcSamples,
+    /// H, the MPC horizon.
+    MpcHorizon,
+    /// Steps between progress reports, which are also the cancellation checks.
+    ProgressEvery,
+    /// Nodes a goal leg aims past its subgoal.
+    Lookahead,
+    /// A list of goals or waypoints.
+    Goals,
+    /// Sizes nothing (a gear, a radius, a flag), or is bounded where it is checked (the maze
+    /// map by `limits.max_maze_cells`, the grid by the graph's node cap).
+    Unbounded,
+}
+
+/// Every key of every task's config. [`tests::every_task_key_is_classified`] fails when a task
+/// gains a key that is not listed here, so that nobody adds a loop bound unbounded.
+fn task_key(key: &str) -> Option<TaskKey> {
+    Some(match key {
+        "explore_budget" | "goal_budget" | "leg_budget" | "budget" | "episode_steps"
+        | "max_subgoal_steps" => TaskKey::Steps,
+        "episodes" | "laps" => TaskKey::Episodes,
+        "mpc_samples" => TaskKey::MpcSamples,
+        "horizon" => TaskKey::MpcHorizon,
+        "progress_every" => TaskKey::ProgressEvery,
+        "lookahead" => TaskKey::Lookahead,
+        "goals" | "waypoints" => TaskKey::Goals,
+        "gear"
+        | "goal"
+        | "goal_range"
+        | "reward_radius"
+        | "region"
+        | "threshold"
+        | "sampler"
+        | "spacing"
+        | "unknown_edge_cost"
+        | "turn_cost"
+        | "max_target_attempts"
+        | "return_to_start"
+        | "map"
+        | "scale"
+        | "wall_height" => TaskKey::Unbounded,
+        _ => return None,
+    })
+}
+
+impl Limits {
+    /// A name or id given by a client: at most `max_name_bytes`, no control characters (they
+    /// would reach terminals and log lines raw).
+    pub fn check_name(&self, field: &str, name: &str) -> Result<(), ServerError> {
+        if name.len() > self.max_name_bytes {
+            return Err(over(
+                field,
+                "its length in bytes",
+                name.len(),
+                len_u64(self.max_name_bytes),
+                "max_name_bytes",
+            ));
+        }
+        if let Some(c) = name.chars().find(|c| c.is_control()) {
+            return Err(ServerError::invalid(
+                field,
+                format!(
+                    "contains the control character {:?}; names are printable text",
+                    c.escape_unicode().to_string()
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Hidden layer sizes of a network (`field` is their path).
+    fn check_hidden(&self, field: &str, sizes: &[usize]) -> Result<(), ServerError> {
+        if sizes.len() > self.max_hidden_layers {
+            return Err(over(
+                field,
+                "the number of hidden layers",
+                sizes.len(),
+                len_u64(self.max_hidden_layers),
+                "max_hidden_layers",
+            ));
+        }
+        if let Some(w) = sizes.iter().find(|w| **w > self.max_hidden_width) {
+            return Err(over(
+                field,
+                "a hidden layer's width",
+                w,
+                len_u64(self.max_hidden_width),
+                "max_hidden_width",
+            ));
+        }
+        Ok(())
+    }
+
+    /// A TrainLibrary spec (already range-checked by [`LibrarySpec::validate`]).
+    pub fn check_library(&self, spec: &LibrarySpec) -> Result<(), ServerError> {
+        let f = |name: &str| format!("spec_json.{name}");
+        self.check_name(&f("name"), &spec.name)?;
+        let behaviours = spec.behaviours();
+        at_most(
+            &f("behaviours"),
+            len_u64(behaviours.len()),
+            len_u64(self.max_behaviours),
+            "max_behaviours",
+        )?;
+        for (i, b) in behaviours.iter().enumerate() {
+            self.check_name(&f(&format!("behaviours[{i}].name")), &b.name)?;
+        }
+        let td3 = &spec.td3;
+        self.check_hidden(&f("td3.hidden_sizes"), &td3.hidden_sizes)?;
+        at_most(
+            &f("td3.batch_size"),
+            len_u64(td3.batch_size),
+            len_u64(self.max_batch_size),
+            "max_batch_size",
+        )?;
+        for (name, v) in [
+            ("td3.replay_size", td3.replay_size),
+            ("dynamics_samples", spec.dynamics_samples),
+        ] {
+            at_most(
+                &f(name),
+                len_u64(v),
+                len_u64(self.max_replay_size),
+                "max_replay_size",
+            )?;
+        }
+        for (name, v) in [
+            ("td3.total_steps", td3.total_steps),
+            ("td3.start_steps", td3.start_steps),
+            ("td3.update_after", td3.update_after),
+            ("td3.max_episode_len", td3.max_episode_len),
+            ("checkpoint_every", spec.checkpoint_every),
+        ] {
+            at_most(&f(name), v, self.max_train_steps, "max_train_steps")?;
+        }
+        at_most(
+            &f("td3.update_every"),
+            td3.update_every,
+            self.max_update_every,
+            "max_update_every",
+        )?;
+        let points = td3.total_steps / spec.curve_every.max(1);
+        if points > self.max_curve_points {
+            return Err(over(
+                &f("curve_every"),
+                &format!(
+                    "the number of curve points (td3.total_steps / curve_every = {} / {})",
+                    td3.total_steps, spec.curve_every
+                ),
+                points,
+                self.max_curve_points,
+                "max_curve_points",
+            ));
+        }
+        Ok(())
+    }
+
+    /// TrainDynamics' config (`field` is the request field holding it).
+    pub fn check_dynamics(&self, field: &str, cfg: &DynamicsConfig) -> Result<(), ServerError> {
+        self.check_hidden(&format!("{field}.hidden_sizes"), &cfg.hidden_sizes)?;
+        at_most(
+            &format!("{field}.batch_size"),
+            len_u64(cfg.batch_size),
+            len_u64(self.max_batch_size),
+            "max_batch_size",
+        )?;
+        at_most(
+            &format!("{field}.epochs"),
+            len_u64(cfg.epochs),
+            self.max_dynamics_epochs,
+            "max_dynamics_epochs",
+        )
+    }
+
+    /// CreateAgent's graph config (`field` is the request field holding it).
+    pub fn check_graph(&self, field: &str, cfg: &GraphConfig) -> Result<(), ServerError> {
+        at_most(
+            &format!("{field}.max_subgoal_steps"),
+            cfg.max_subgoal_steps,
+            self.max_task_steps,
+            "max_task_steps",
+        )
+    }
+
+    /// One run of a batch, on its resolved config (defaults with the overrides merged in);
+    /// `origin` says where in the batch spec the run came from.
+    pub fn check_task(&self, origin: &str, spec: &TaskSpec) -> Result<(), ServerError> {
+        let config = spec
+            .config_json()
+            .map_err(|e| ServerError::invalid(origin, e.to_string()))?;
+        let Value::Object(map) = config else {
+            return Ok(());
+        };
+        for (key, value) in &map {
+            let number = || value.as_u64().unwrap_or(0);
+            let at_most = |value: u64, limit: u64, limit_key: &str| {
+                if value <= limit {
+                    Ok(())
+                } else {
+                    Err(over(origin, &format!("`{key}`"), value, limit, limit_key))
+                }
+            };
+            match task_key(key) {
+                Some(TaskKey::Steps) => at_most(number(), self.max_task_steps, "max_task_steps")?,
+                Some(TaskKey::Episodes) => at_most(number(), self.max_episodes, "max_episodes")?,
+                Some(TaskKey::MpcSamples) => {
+                    at_most(number(), len_u64(self.max_mpc_samples), "max_mpc_samples")?
+                }
+                Some(TaskKey::MpcHorizon) => {
+                    at_most(number(), len_u64(self.max_mpc_horizon), "max_mpc_horizon")?
+                }
+                Some(TaskKey::ProgressEvery) => {
+                    at_most(number(), self.max_progress_every, "max_progress_every")?;
+                }
+                Some(TaskKey::Lookahead) => {
+                    at_most(number(), len_u64(self.max_lookahead), "max_lookahead")?;
+                }
+                Some(TaskKey::Goals) => {
+                    let n = value.as_array().map_or(0, Vec::len);
+                    at_most(len_u64(n), len_u64(self.max_goals), "max_goals")?;
+                }
+                Some(TaskKey::Unbounded) => {}
+                None => {
+                    return Err(ServerError::Store(format!(
+                        "task config key `{key}` has no bound (a bug: classify it in \
+                         bounds::task_key)"
+                    )));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use hrl_agent::TaskName;
+
+    use super::*;
+
+    fn limit_message(r: Result<(), ServerError>) -> String {
+        match r {
+            Err(ServerError::LimitExceeded { message }) => message,
+            other => panic!("expected LimitExceeded, got {other:?}"),
+        }
+    }
+
+    /// The task with its defaults (the user-map task needs a map).
+    fn default_run(task: TaskName) -> TaskSpec {
+        let spec = TaskSpec::new(task, 0);
+        if task == TaskName::Maze {
+            return spec.with_override(
+                "map",
+                serde_json::json!(["11111", "1r001", "11101", "1g001", "11111"]),
+            );
+        }
+        spec
+    }
+
+    #[test]
+    fn every_task_key_is_classified() {
+        for task in TaskName::all() {
+            let json = default_run(*task)
+                .config_json()
+                .unwrap_or_else(|e| panic!("{task}: {e}"));
+            let Value::Object(map) = json else {
+                panic!("{task}: config is not an object");
+            };
+            for key in map.keys() {
+                assert!(
+                    task_key(key).is_some(),
+                    "{task}: key `{key}` is unclassified"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn defaults_pass_every_check() {
+        let l = Limits::default();
+        for task in TaskName::all() {
+            l.check_task("run", &default_run(*task))
+                .unwrap_or_else(|e| panic!("{task}: {e}"));
+        }
+        let spec = LibrarySpec {
+            name: "gear150".into(),
+            ..LibrarySpec::default()
+        };
+        l.check_library(&spec).unwrap_or_else(|e| panic!("{e}"));
+        l.check_dynamics("config_json", &DynamicsConfig::default())
+            .unwrap_or_else(|e| panic!("{e}"));
+        l.check_graph("graph_config_json", &GraphConfig::default())
+            .unwrap_or_else(|e| panic!("{e}"));
+    }
+
+    #[test]
+    fn oversized_library_specs_name_field_and_key() {
+        let l = Limits::default();
+        let mut spec = LibrarySpec::default();
+        spec.td3.hidden_sizes = vec![100_000, 100_000];
+        let m = limit_message(l.check_library(&spec));
+        assert!(
+            m.starts_with("spec_json.td3.hidden_sizes:") && m.contains("limits.max_hidden_width"),
+            "{m}"
+        );
+        let mut spec = LibrarySpec::default();
+        spec.td3.total_steps = u64::MAX;
+        let m = limit_message(l.check_library(&spec));
+        assert!(
+            m.contains("td3.total_steps") && m.contains("max_train_steps"),
+            "{m}"
+        );
+        let mut spec = LibrarySpec::default();
+        spec.td3.batch_size = 1_000_000_000;
+        let m = limit_message(l.check_library(&spec));
+        assert!(
+            m.contains("td3.batch_size") && m.contains("max_batch_size"),
+            "{m}"
+        );
+        let mut spec = LibrarySpec::default();
+        spec.curve_every = 1;
+        let m = limit_message(l.check_library(&spec));
+        assert!(
+            m.contains("curve_every") && m.contains("max_curve_points"),
+            "{m}"
+        );
+    }
+
+    #[test]
+    fn names_are_bounded_and_printable() {
+        let l = Limits::default();
+        let m = limit_message(l.check_name("name", &"x".repeat(l.max_name_bytes + 1)));
+        assert!(m.contains("max_name_bytes"), "{m}");
+        for bad in ["a\u{1b}]0;pwned\u{7}", "line\nforged", "nul\0"] {
+            let r = l.check_name("name", bad);
+            assert!(
+                matches!(&r, Err(ServerError::InvalidArgument { field, reason })
+                    if field == "name" && reason.contains("control character")),
+                "{bad:?}: {r:?}"
+            );
+        }
+        assert!(l.check_name("name", "gear150 (ünïcode ok)").is_ok());
+    }
+
+    #[test]
+    fn oversized_task_overrides_are_refused() {
+        let l = Limits::default();
+        let cases = [
+            (
+                "mpc_samples",
+                serde_json::json!(1_u64 << 40),
+                "max_mpc_samples",
+            ),
+            ("horizon", serde_json::json!(1_000_000), "max_mpc_horizon"),
+            ("episodes", serde_json::json!(1_u64 << 40), "max_episodes"),
+            (
+                "explore_budget",
+                serde_json::json!(u64::MAX),
+                "max_task_steps",
+            ),
+            (
+                "progress_every",
+                serde_json::json!(1_000_000),
+                "max_progress_every",
+            ),
+        ];
+        for (key, value, limit) in cases {
+            let spec = TaskSpec::new(TaskName::CrossRandom, 0).with_override(key, value);
+            let m = limit_message(l.check_task("spec_json.runs[0]", &spec));
+            assert!(
+                m.starts_with(&format!("spec_json.runs[0]: `{key}` is")) && m.contains(limit),
+                "{m}"
+            );
+        }
+        let goals = vec![serde_json::json!([1.0, 1.0]); l.max_goals + 1];
+        let spec = TaskSpec::new(TaskName::Waypoints, 0).with_override("waypoints", goals);
+        let m = limit_message(l.check_task("run", &spec));
+        assert!(m.contains("max_goals"), "{m}");
+    }
+}
