@@ -10,7 +10,7 @@ use serde_json::Value;
 pub use crate::config::Limits;
 use crate::error::ServerError;
 
-/// The refusal of one field: `{field}: {what} is {value}, above the limit of {limit} (key)`.
+/// The refusal of one field: `{field}: {what} {value} is above the limit of {limit} (key)`.
 fn over(
     field: &str,
     what: &str,
@@ -20,7 +20,7 @@ fn over(
 ) -> ServerError {
     ServerError::LimitExceeded {
         message: format!(
-            "{field}: {what} is {value}, above the limit of {limit} (limits.{key}); ask for less"
+            "{field}: {what} {value} is above the limit of {limit} (limits.{key}); ask for less"
         ),
     }
 }
@@ -30,7 +30,7 @@ fn at_most(field: &str, value: u64, limit: u64, key: &str) -> Result<(), ServerE
     if value <= limit {
         Ok(())
     } else {
-        Err(over(field, "the value", value, limit, key))
+        Err(over(field, "value", value, limit, key))
     }
 }
 
@@ -98,7 +98,7 @@ impl Limits {
         if name.len() > self.max_name_bytes {
             return Err(over(
                 field,
-                "its length in bytes",
+                "length in bytes",
                 name.len(),
                 len_u64(self.max_name_bytes),
                 "max_name_bytes",
@@ -121,7 +121,7 @@ impl Limits {
         if sizes.len() > self.max_hidden_layers {
             return Err(over(
                 field,
-                "the number of hidden layers",
+                "number of hidden layers",
                 sizes.len(),
                 len_u64(self.max_hidden_layers),
                 "max_hidden_layers",
@@ -130,7 +130,7 @@ impl Limits {
         if let Some(w) = sizes.iter().find(|w| **w > self.max_hidden_width) {
             return Err(over(
                 field,
-                "a hidden layer's width",
+                "hidden layer width",
                 w,
                 len_u64(self.max_hidden_width),
                 "max_hidden_width",
@@ -192,7 +192,7 @@ impl Limits {
             return Err(over(
                 &f("curve_every"),
                 &format!(
-                    "the number of curve points (td3.total_steps / curve_every = {} / {})",
+                    "number of curve points (td3.total_steps / curve_every = {} / {})",
                     td3.total_steps, spec.curve_every
                 ),
                 points,
@@ -245,7 +245,7 @@ impl Limits {
                 if value <= limit {
                     Ok(())
                 } else {
-                    Err(over(origin, &format!("`{key}`"), value, limit, limit_key))
+                    Err(over(origin, &format!("`{key}` ="), value, limit, limit_key))
                 }
             };
             match task_key(key) {
@@ -416,7 +416,7 @@ mod tests {
             let spec = TaskSpec::new(TaskName::CrossRandom, 0).with_override(key, value);
             let m = limit_message(l.check_task("spec_json.runs[0]", &spec));
             assert!(
-                m.starts_with(&format!("spec_json.runs[0]: `{key}` is")) && m.contains(limit),
+                m.starts_with(&format!("spec_json.runs[0]: `{key}` =")) && m.contains(limit),
                 "{m}"
             );
         }
