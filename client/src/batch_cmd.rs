@@ -60,6 +60,11 @@ pub enum BatchCommand {
         #[arg(long)]
         no_wait: bool,
     },
+    /// Delete a finished batch with its runs and results.
+    Delete {
+        /// Batch id (batch-...).
+        id: String,
+    },
 }
 
 /// `hrl experiment ...`.
@@ -568,6 +573,14 @@ pub async fn batch_command(
                 crate::print_json(&batch_json(&b));
             } else {
                 println!("{} {}", b.id, batch_state_name(&b));
+            }
+        }
+        BatchCommand::Delete { id } => {
+            client.delete_batch(&id).await?;
+            if as_json {
+                crate::print_json(&serde_json::json!({ "id": id, "deleted": true }));
+            } else {
+                println!("{id} deleted");
             }
         }
     }

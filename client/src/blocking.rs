@@ -152,6 +152,11 @@ impl BlockingClient {
         self.runtime.block_on(self.inner.list_operations())
     }
 
+    /// See [`Client::delete_operation`].
+    pub fn delete_operation(&self, id: &str) -> Result<(), ClientError> {
+        self.runtime.block_on(self.inner.delete_operation(id))
+    }
+
     /// See [`Client::cancel_operation`].
     pub fn cancel_operation(&self, id: &str) -> Result<pb::Operation, ClientError> {
         self.runtime.block_on(self.inner.cancel_operation(id))

@@ -318,15 +318,35 @@ impl Client {
             .into_inner())
     }
 
-    /// Every operation the server has recorded, oldest first.
+    /// Every operation the server has recorded, oldest first (all pages).
     pub async fn list_operations(&self) -> Result<Vec<pb::Operation>, ClientError> {
-        Ok(self
-            .operations
-            .clone()
-            .list_operations(pb::ListOperationsRequest {})
-            .await?
-            .into_inner()
-            .operations)
+        let mut all = Vec::new();
+        let mut page_token = String::new();
+        loop {
+            let page = self
+                .operations
+                .clone()
+                .list_operations(pb::ListOperationsRequest {
+                    page_size: 0,
+                    page_token,
+                })
+                .await?
+                .into_inner();
+            all.extend(page.operations);
+            if page.next_page_token.is_empty() {
+                return Ok(all);
+            }
+            page_token = page.next_page_token;
+        }
+    }
+
+    /// Forgets a finished operation (what it produced stays).
+    pub async fn delete_operation(&self, id: &str) -> Result<(), ClientError> {
+        let request = pb::DeleteOperationRequest {
+            name: id.to_owned(),
+        };
+        self.operations.clone().delete_operation(request).await?;
+        Ok(())
     }
 
     /// Asks an operation to stop; returns it as it is right after the request (a running one

@@ -47,15 +47,33 @@ impl Client {
             .into_inner())
     }
 
-    /// Every batch, oldest first, with counts (no run lists).
+    /// Every batch, oldest first, with counts (no run lists; all pages).
     pub async fn list_batches(&self) -> Result<Vec<pb::Batch>, ClientError> {
-        Ok(self
-            .experiments
-            .clone()
-            .list_batches(pb::ListBatchesRequest {})
-            .await?
-            .into_inner()
-            .batches)
+        let mut all = Vec::new();
+        let mut page_token = String::new();
+        loop {
+            let page = self
+                .experiments
+                .clone()
+                .list_batches(pb::ListBatchesRequest {
+                    page_size: 0,
+                    page_token,
+                })
+                .await?
+                .into_inner();
+            all.extend(page.batches);
+            if page.next_page_token.is_empty() {
+                return Ok(all);
+            }
+            page_token = page.next_page_token;
+        }
+    }
+
+    /// Deletes a finished batch with its runs and results.
+    pub async fn delete_batch(&self, id: &str) -> Result<(), ClientError> {
+        let request = pb::DeleteBatchRequest { id: id.to_owned() };
+        self.experiments.clone().delete_batch(request).await?;
+        Ok(())
     }
 
     /// Cancels a batch; returns it right after the request (running runs stop at their next
@@ -138,6 +156,11 @@ impl BlockingClient {
     /// See [`Client::list_batches`].
     pub fn list_batches(&self) -> Result<Vec<pb::Batch>, ClientError> {
         self.block_on(self.async_client().list_batches())
+    }
+
+    /// See [`Client::delete_batch`].
+    pub fn delete_batch(&self, id: &str) -> Result<(), ClientError> {
+        self.block_on(self.async_client().delete_batch(id))
     }
 
     /// See [`Client::cancel_batch`].

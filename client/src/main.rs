@@ -181,6 +181,11 @@ enum OpCommand {
         #[arg(long)]
         no_wait: bool,
     },
+    /// Forget a finished operation (what it produced, such as a library, stays).
+    Delete {
+        /// Operation id (op-...).
+        id: String,
+    },
 }
 
 #[derive(Debug, Subcommand)]
@@ -515,6 +520,15 @@ async fn op_command(client: &Client, cmd: OpCommand, as_json: bool) -> anyhow::R
             Ok(ExitCode::SUCCESS)
         }
         OpCommand::Watch { id } => watch_to_end(client, &id, as_json).await,
+        OpCommand::Delete { id } => {
+            client.delete_operation(&id).await?;
+            if as_json {
+                print_json(&serde_json::json!({ "id": id, "deleted": true }));
+            } else {
+                println!("{id} deleted");
+            }
+            Ok(ExitCode::SUCCESS)
+        }
         OpCommand::Cancel { id, no_wait } => {
             let mut op = client.cancel_operation(&id).await?;
             if !no_wait && !op.done {

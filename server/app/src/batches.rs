@@ -994,6 +994,29 @@ impl BatchManager {
         Ok(views)
     }
 
+    /// Deletes a finished batch with its runs and results; an unfinished one is
+    /// FAILED_PRECONDITION. Blocking (SQLite).
+    pub fn delete(&self, id: &str) -> Result<(), ServerError> {
+        let s = &self.shared;
+        let live = lock(&s.live).keys().any(|(batch, _)| batch == id);
+        let deleted = if live {
+            Some(false)
+        } else {
+            s.store.delete_finished_batch(id)?
+        };
+        match deleted {
+            None => Err(not_found(id)),
+            Some(false) => Err(ServerError::precondition(format!(
+                "batch '{id}' has runs queued or running; cancel it first (hrl batch cancel {id})"
+            ))),
+            Some(true) => {
+                lock(&s.watchers).remove(id);
+                tracing::info!(batch = %id, "batch deleted");
+                Ok(())
+            }
+        }
+    }
+
     /// Cancels a batch: queued runs at once, running ones at their next progress report.
     /// A done batch is returned as it is. Blocking (SQLite).
     pub fn cancel(&self, id: &str) -> Result<BatchView, ServerError> {

@@ -394,6 +394,34 @@ impl JobManager {
         Ok(all)
     }
 
+    /// Forgets a finished operation: its record and any kept checkpoints (what it produced
+    /// stays). An unfinished one is FAILED_PRECONDITION. Blocking (SQLite).
+    pub fn delete(&self, id: &str) -> Result<(), ServerError> {
+        let unfinished = || {
+            ServerError::precondition(format!(
+                "operation '{id}' is not finished; cancel it first (hrl op cancel {id})"
+            ))
+        };
+        if self.tracked.get(id).is_some() || self.active(id).is_some() {
+            return Err(unfinished());
+        }
+        match self.shared.store.delete_finished_operation(id)? {
+            None => Err(ServerError::OperationNotFound { id: id.to_owned() }),
+            Some(false) => Err(unfinished()),
+            Some(true) => {
+                // Checkpoints kept by jobs.keep_checkpoints go with the record.
+                let dir = self.shared.jobs_dir.join(id);
+                if let Err(e) = std::fs::remove_dir_all(&dir)
+                    && e.kind() != std::io::ErrorKind::NotFound
+                {
+                    tracing::warn!(op = %id, error = %e, "cannot remove the operation's checkpoints");
+                }
+                tracing::info!(op = %id, "operation deleted");
+                Ok(())
+            }
+        }
+    }
+
     /// Asks an operation to stop. Queued: CANCELLED at once. Running: its workers stop after
     /// their current chunk and the last one marks it CANCELLED. Blocking (SQLite).
     pub fn cancel(&self, id: &str) -> Result<OperationRecord, ServerError> {

@@ -9,6 +9,7 @@
 //! - [`jobs`] — the job manager: training on worker threads, checkpoints, resume on restart.
 //! - [`libraries`] — behaviour libraries: list, inspect, delete, evaluate.
 //! - [`batches`] — experiment batches: task runs on worker threads, results in SQLite.
+//! - [`paging`] — page tokens of the list RPCs.
 //! - [`agents`] — agents: dynamics training, library import, exploration, navigation.
 //! - [`tracked`] — operations run outside the training queue (dynamics, exploration).
 //! - [`grpc`] — services, proto <-> domain conversion, the error -> status mapping, [`serve`].
@@ -27,6 +28,7 @@ pub mod jobs;
 pub mod libraries;
 pub mod metrics;
 pub mod operation;
+pub mod paging;
 pub mod store;
 pub mod telemetry;
 pub mod tls;

@@ -496,6 +496,94 @@ fn cancel_stops_the_running_run_and_the_queued_ones() -> anyhow::Result<()> {
     server.assert_serving()
 }
 
+/// One page of ListBatches through the generated stub.
+fn batch_page(
+    server: &TestServer,
+    page_size: i32,
+    page_token: &str,
+) -> anyhow::Result<proto::ListBatchesResponse> {
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    rt.block_on(async {
+        let mut stub =
+            proto::experiment_service_client::ExperimentServiceClient::connect(server.url())
+                .await?;
+        let request = proto::ListBatchesRequest {
+            page_size,
+            page_token: page_token.to_owned(),
+        };
+        Ok(stub.list_batches(request).await?.into_inner())
+    })
+}
+
+#[test]
+fn listings_page_and_finished_batches_and_operations_can_be_deleted() -> anyhow::Result<()> {
+    let (data, _f) = data_copy()?;
+    let server = server(data.path(), false)?;
+    let client = BlockingClient::connect(&server.url())?;
+    // A batch with a run still going cannot be deleted.
+    let long = json!({ "library": "tiny", "runs": [free_space(0, 1_000_000)] });
+    let long = client.submit_batch(&long.to_string())?.id;
+    let refused = server.hrl(&["batch", "delete", &long])?.failed()?;
+    assert!(
+        refused.stderr.contains("FAILED_PRECONDITION")
+            && refused.stderr.contains("cancel it first"),
+        "{refused}"
+    );
+    client.cancel_batch(&long)?;
+    client.wait_batch(&long, |_| {})?;
+    let mut ids = vec![long];
+    for seed in 1..3 {
+        let spec = json!({ "library": "tiny", "runs": [free_space(seed, 20)] });
+        let id = client.submit_batch(&spec.to_string())?.id;
+        client.wait_batch(&id, |_| {})?;
+        ids.push(id);
+    }
+    // Pages of two: every batch once, oldest first, and no token after the last page.
+    let first = batch_page(&server, 2, "")?;
+    assert_eq!(first.batches.len(), 2);
+    assert!(!first.next_page_token.is_empty());
+    let second = batch_page(&server, 2, &first.next_page_token)?;
+    assert!(second.next_page_token.is_empty(), "{second:?}");
+    let paged: Vec<String> = first
+        .batches
+        .iter()
+        .chain(&second.batches)
+        .map(|b| b.id.clone())
+        .collect();
+    assert_eq!(paged, ids);
+    let bad = batch_page(&server, 2, "not-a-token");
+    assert!(
+        bad.as_ref()
+            .is_err_and(|e| e.to_string().contains("page_token")),
+        "{bad:?}"
+    );
+    // Deleting a finished batch takes its runs and results with it.
+    let out = server
+        .hrl(&["--json", "batch", "delete", &ids[1]])?
+        .ok()?
+        .json()?;
+    assert_eq!(out["deleted"], true, "{out}");
+    let left: Vec<String> = client.list_batches()?.into_iter().map(|b| b.id).collect();
+    assert_eq!(left, vec![ids[0].clone(), ids[2].clone()]);
+    let gone = server.hrl(&["batch", "results", &ids[1]])?.failed()?;
+    assert!(gone.stderr.contains("NOT_FOUND"), "{gone}");
+    // The fixture's finished training operations can be deleted; their libraries stay.
+    let ops = client.list_operations()?;
+    let op = ops
+        .iter()
+        .find(|o| o.done)
+        .ok_or_else(|| anyhow::anyhow!("the fixture has no finished operation: {ops:?}"))?;
+    let libraries = client.list_libraries()?.len();
+    server.hrl(&["op", "delete", &op.id])?.ok()?;
+    assert_eq!(client.list_operations()?.len(), ops.len() - 1);
+    assert_eq!(client.list_libraries()?.len(), libraries);
+    let again = server.hrl(&["op", "delete", &op.id])?.failed()?;
+    assert!(again.stderr.contains("NOT_FOUND"), "{again}");
+    server.assert_serving()
+}
+
 #[test]
 fn kill_9_during_a_batch_requeues_only_the_interrupted_run() -> anyhow::Result<()> {
     let (data, _f) = data_copy()?;

@@ -17,6 +17,7 @@ use crate::error::ServerError;
 use crate::grpc::blocking;
 use crate::grpc::convert::timestamp;
 use crate::grpc::status::to_status;
+use crate::paging;
 use crate::store::batches::{RunCounts, RunState};
 
 /// The ExperimentService implementation.
@@ -244,13 +245,35 @@ impl ExperimentService for Experiments {
     #[tracing::instrument(skip_all)]
     async fn list_batches(
         &self,
-        _request: Request<pb::ListBatchesRequest>,
+        request: Request<pb::ListBatchesRequest>,
     ) -> Result<Response<pb::ListBatchesResponse>, Status> {
+        let req = request.into_inner();
         let m = Arc::clone(&self.batches);
         let views = blocking(move || m.list()).await.map_err(to_status)?;
+        let (views, next_page_token) = paging::page(
+            views,
+            |v| (v.record.created_ms, v.record.id.as_str()),
+            req.page_size,
+            &req.page_token,
+        )
+        .map_err(to_status)?;
         Ok(Response::new(pb::ListBatchesResponse {
             batches: views.iter().map(batch).collect(),
+            next_page_token,
         }))
+    }
+
+    #[tracing::instrument(skip_all, fields(batch = ?request.get_ref().id))]
+    async fn delete_batch(
+        &self,
+        request: Request<pb::DeleteBatchRequest>,
+    ) -> Result<Response<pb::DeleteBatchResponse>, Status> {
+        let id = parse_batch_name(&request.get_ref().id)
+            .map_err(to_status)?
+            .to_owned();
+        let m = Arc::clone(&self.batches);
+        blocking(move || m.delete(&id)).await.map_err(to_status)?;
+        Ok(Response::new(pb::DeleteBatchResponse {}))
     }
 
     #[tracing::instrument(skip_all, fields(batch = ?request.get_ref().id))]

@@ -14,6 +14,7 @@ use crate::grpc::status::to_status;
 use crate::grpc::{blocking, convert};
 use crate::jobs::{JobManager, Watch};
 use crate::operation::{OperationRecord, parse_operation_name};
+use crate::paging;
 
 /// The OperationService implementation.
 #[derive(Debug, Clone)]
@@ -89,12 +90,38 @@ impl OperationService for Operations {
     #[tracing::instrument(skip_all)]
     async fn list_operations(
         &self,
-        _request: Request<pb::ListOperationsRequest>,
+        request: Request<pb::ListOperationsRequest>,
     ) -> Result<Response<pb::ListOperationsResponse>, Status> {
+        let req = request.into_inner();
         let jobs = Arc::clone(&self.jobs);
         let records = blocking(move || jobs.list()).await.map_err(to_status)?;
+        let (records, next_page_token) = paging::page(
+            records,
+            |r| (r.created_ms, r.id.as_str()),
+            req.page_size,
+            &req.page_token,
+        )
+        .map_err(to_status)?;
         let operations = records.iter().map(convert::operation).collect();
-        Ok(Response::new(pb::ListOperationsResponse { operations }))
+        Ok(Response::new(pb::ListOperationsResponse {
+            operations,
+            next_page_token,
+        }))
+    }
+
+    #[tracing::instrument(skip_all, fields(op = ?request.get_ref().name))]
+    async fn delete_operation(
+        &self,
+        request: Request<pb::DeleteOperationRequest>,
+    ) -> Result<Response<pb::DeleteOperationResponse>, Status> {
+        let id = parse_operation_name(&request.get_ref().name)
+            .map_err(to_status)?
+            .to_owned();
+        let jobs = Arc::clone(&self.jobs);
+        blocking(move || jobs.delete(&id))
+            .await
+            .map_err(to_status)?;
+        Ok(Response::new(pb::DeleteOperationResponse {}))
     }
 
     #[tracing::instrument(skip_all, fields(op = ?request.get_ref().name))]

@@ -324,6 +324,38 @@ impl Store {
         row.map(BatchRow::decode).transpose()
     }
 
+    /// Deletes a batch whose runs are all finished, with its runs, in one transaction:
+    /// `Some(true)` when deleted, `Some(false)` when some run is QUEUED or RUNNING, `None`
+    /// when there is no such batch.
+    pub fn delete_finished_batch(&self, id: &str) -> Result<Option<bool>, ServerError> {
+        let mut conn = self.conn();
+        let tx = conn.transaction().map_err(db("starting a transaction"))?;
+        let exists = tx
+            .query_row("SELECT 1 FROM batches WHERE id = ?1", [id], |_| Ok(()))
+            .optional()
+            .map_err(db(format!("reading batch {id}")))?;
+        if exists.is_none() {
+            return Ok(None);
+        }
+        let unfinished: i64 = tx
+            .query_row(
+                "SELECT COUNT(*) FROM batch_runs WHERE batch_id = ?1 AND state IN ('QUEUED', \
+                 'RUNNING')",
+                [id],
+                |r| r.get(0),
+            )
+            .map_err(db(format!("counting the unfinished runs of batch {id}")))?;
+        if unfinished > 0 {
+            return Ok(Some(false));
+        }
+        tx.execute("DELETE FROM batch_runs WHERE batch_id = ?1", [id])
+            .map_err(db(format!("deleting the runs of batch {id}")))?;
+        tx.execute("DELETE FROM batches WHERE id = ?1", [id])
+            .map_err(db(format!("deleting batch {id}")))?;
+        tx.commit().map_err(db(format!("deleting batch {id}")))?;
+        Ok(Some(true))
+    }
+
     /// Every batch, oldest first.
     pub fn list_batches(&self) -> Result<Vec<BatchRecord>, ServerError> {
         let conn = self.conn();

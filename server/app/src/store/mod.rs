@@ -392,6 +392,27 @@ impl Store {
         row.map(OpRow::decode).transpose()
     }
 
+    /// Deletes a finished operation's record: `Ok(true)` when deleted, `Ok(false)` when it
+    /// exists but is unfinished (the check and the delete are one statement).
+    pub fn delete_finished_operation(&self, id: &str) -> Result<Option<bool>, ServerError> {
+        let conn = self.conn();
+        let n = conn
+            .execute(
+                "DELETE FROM operations WHERE id = ?1 AND state IN ('SUCCEEDED', 'FAILED', \
+                 'CANCELLED')",
+                [id],
+            )
+            .map_err(|e| ServerError::db(format!("deleting operation {id}"), e))?;
+        if n > 0 {
+            return Ok(Some(true));
+        }
+        let exists = conn
+            .query_row("SELECT 1 FROM operations WHERE id = ?1", [id], |_| Ok(()))
+            .optional()
+            .map_err(|e| ServerError::db(format!("reading operation {id}"), e))?;
+        Ok(exists.map(|()| false))
+    }
+
     fn query_operations(&self, filter: &str) -> Result<Vec<OperationRecord>, ServerError> {
         let conn = self.conn();
         let mut stmt = conn
