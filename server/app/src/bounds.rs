@@ -365,8 +365,10 @@ mod tests {
             m.contains("td3.batch_size") && m.contains("max_batch_size"),
             "{m}"
         );
-        let mut spec = LibrarySpec::default();
-        spec.curve_every = 1;
+        let spec = LibrarySpec {
+            curve_every: 1,
+            ..LibrarySpec::default()
+        };
         let m = limit_message(l.check_library(&spec));
         assert!(
             m.contains("curve_every") && m.contains("max_curve_points"),
