@@ -44,6 +44,26 @@ pub fn operation_state_name(op: &pb::Operation) -> &'static str {
 }
 
 /// Adds `http://` when the URL has no scheme, so `127.0.0.1:50051` works too.
+/// Every item of a paged list RPC: `fetch` gets a page token ("" first) and returns a page
+/// and the next token ("" after the last page).
+pub(crate) async fn all_pages<T, Fut>(
+    mut fetch: impl FnMut(String) -> Fut,
+) -> Result<Vec<T>, ClientError>
+where
+    Fut: std::future::Future<Output = Result<(Vec<T>, String), ClientError>>,
+{
+    let mut all = Vec::new();
+    let mut token = String::new();
+    loop {
+        let (items, next) = fetch(token).await?;
+        all.extend(items);
+        if next.is_empty() {
+            return Ok(all);
+        }
+        token = next;
+    }
+}
+
 fn normalise_url(url: &str) -> String {
     if url.contains("://") {
         url.to_owned()
@@ -320,24 +340,20 @@ impl Client {
 
     /// Every operation the server has recorded, oldest first (all pages).
     pub async fn list_operations(&self) -> Result<Vec<pb::Operation>, ClientError> {
-        let mut all = Vec::new();
-        let mut page_token = String::new();
-        loop {
-            let page = self
-                .operations
-                .clone()
-                .list_operations(pb::ListOperationsRequest {
-                    page_size: 0,
-                    page_token,
-                })
-                .await?
-                .into_inner();
-            all.extend(page.operations);
-            if page.next_page_token.is_empty() {
-                return Ok(all);
+        all_pages(|page_token| {
+            let mut stub = self.operations.clone();
+            async move {
+                let page = stub
+                    .list_operations(pb::ListOperationsRequest {
+                        page_size: 0,
+                        page_token,
+                    })
+                    .await?
+                    .into_inner();
+                Ok((page.operations, page.next_page_token))
             }
-            page_token = page.next_page_token;
-        }
+        })
+        .await
     }
 
     /// Forgets a finished operation (what it produced stays).

@@ -3,7 +3,7 @@
 use hrl_proto::v1 as pb;
 
 use crate::blocking::BlockingClient;
-use crate::client::Client;
+use crate::client::{Client, all_pages};
 use crate::error::ClientError;
 
 /// The upper-case name of a batch's state without its prefix (`SUCCEEDED`, ...).
@@ -49,24 +49,20 @@ impl Client {
 
     /// Every batch, oldest first, with counts (no run lists; all pages).
     pub async fn list_batches(&self) -> Result<Vec<pb::Batch>, ClientError> {
-        let mut all = Vec::new();
-        let mut page_token = String::new();
-        loop {
-            let page = self
-                .experiments
-                .clone()
-                .list_batches(pb::ListBatchesRequest {
-                    page_size: 0,
-                    page_token,
-                })
-                .await?
-                .into_inner();
-            all.extend(page.batches);
-            if page.next_page_token.is_empty() {
-                return Ok(all);
+        all_pages(|page_token| {
+            let mut stub = self.experiments.clone();
+            async move {
+                let page = stub
+                    .list_batches(pb::ListBatchesRequest {
+                        page_size: 0,
+                        page_token,
+                    })
+                    .await?
+                    .into_inner();
+                Ok((page.batches, page.next_page_token))
             }
-            page_token = page.next_page_token;
-        }
+        })
+        .await
     }
 
     /// Deletes a finished batch with its runs and results.

@@ -201,28 +201,12 @@ impl JobManager {
     fn resume_interrupted(&self, clean_stop: bool) -> Result<(), ServerError> {
         let s = &self.shared;
         for mut record in s.store.unfinished_operations()? {
-            if record.kind != OperationKind::TrainLibrary {
-                // Tracked operations keep no checkpoint (their environment is gone too).
-                let msg = format!(
-                    "interrupted by a server restart while {}; {} operations do not resume, \
-                     start it again",
-                    record.state.as_str(),
-                    record.kind.as_str()
-                );
-                tracing::warn!(op = %record.id, "{msg}");
-                record.state = OpState::Failed;
-                record.error = Some((CODE_INTERNAL, msg));
-                record.updated_ms = now_ms();
-                s.store.put_operation(&record)?;
-                continue;
+            if !clean_stop {
+                record.crash_count += 1;
             }
-            let spec = match serde_json::from_str::<LibrarySpec>(&record.spec_json)
-                .map_err(|e| e.to_string())
-                .and_then(|spec| spec.validate().map(|()| spec).map_err(|e| e.to_string()))
-            {
+            let spec = match resumable_spec(&record, s.cfg.max_crashes) {
                 Ok(spec) => spec,
-                Err(e) => {
-                    let msg = format!("cannot resume after a restart: the stored spec: {e}");
+                Err(msg) => {
                     tracing::error!(op = %record.id, "{msg}");
                     record.state = OpState::Failed;
                     record.error = Some((CODE_INTERNAL, msg));
@@ -231,24 +215,6 @@ impl JobManager {
                     continue;
                 }
             };
-            if !clean_stop {
-                record.crash_count += 1;
-            }
-            if record.crash_count >= s.cfg.max_crashes {
-                let msg = format!(
-                    "the server died {} times while this operation ran (jobs.max_crashes = {}); \
-                     failed rather than resumed again in case it is what brings the server \
-                     down: check its spec (network, batch and buffer sizes) before submitting \
-                     it again",
-                    record.crash_count, s.cfg.max_crashes
-                );
-                tracing::error!(op = %record.id, "{msg}");
-                record.state = OpState::Failed;
-                record.error = Some((CODE_INTERNAL, msg));
-                record.updated_ms = now_ms();
-                s.store.put_operation(&record)?;
-                continue;
-            }
             record.resume_count += 1;
             record.notes.push(format!(
                 "server restarted while {}; resuming from the last checkpoints (restart {})",
@@ -510,6 +476,33 @@ impl JobManager {
             tracing::error!(error = %e, "cannot record the clean stop; the next start counts it as a crash");
         }
     }
+}
+
+/// The spec to resume an unfinished operation with, or why it is failed instead.
+fn resumable_spec(record: &OperationRecord, max_crashes: u32) -> Result<LibrarySpec, String> {
+    if record.kind != OperationKind::TrainLibrary {
+        // Tracked operations keep no checkpoint (their environment is gone too).
+        return Err(format!(
+            "interrupted by a server restart while {}; {} operations do not resume, start it \
+             again",
+            record.state.as_str(),
+            record.kind.as_str()
+        ));
+    }
+    let spec = serde_json::from_str::<LibrarySpec>(&record.spec_json)
+        .map_err(|e| e.to_string())
+        .and_then(|spec| spec.validate().map(|()| spec).map_err(|e| e.to_string()))
+        .map_err(|e| format!("cannot resume after a restart: the stored spec: {e}"))?;
+    if record.crash_count >= max_crashes {
+        return Err(format!(
+            "the server died {} times while this operation ran (jobs.max_crashes = \
+             {max_crashes}); failed rather than resumed again in case it is what brings the \
+             server down: check its spec (network, batch and buffer sizes) before submitting it \
+             again",
+            record.crash_count
+        ));
+    }
+    Ok(spec)
 }
 
 /// Written in the jobs directory when the workers have stopped cleanly, removed at start: its
