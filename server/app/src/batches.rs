@@ -1081,13 +1081,20 @@ impl BatchManager {
         })
     }
 
-    /// Stops the workers: running runs are interrupted and requeued (they run again from the
-    /// start on the next start-up). Blocking: joins the threads.
-    pub fn shutdown(&self) {
+    /// Tells the workers to stop (running runs at their next progress report, requeued)
+    /// without waiting for them; [`BatchManager::shutdown`] then joins them. New submissions
+    /// are refused from here on.
+    pub fn begin_shutdown(&self) {
         let s = &self.shared;
         s.stopping.store(true, Ordering::Release);
         drop(lock(&s.queue));
         s.wake.notify_all();
+    }
+
+    /// Stops the workers: running runs are interrupted and requeued (they run again from the
+    /// start on the next start-up). Blocking: joins the threads.
+    pub fn shutdown(&self) {
+        self.begin_shutdown();
         let handles: Vec<_> = lock(&self.workers).drain(..).collect();
         let n = handles.len();
         for h in handles {

@@ -142,6 +142,8 @@ pub enum StopReason {
     Deadline,
     /// The caller went away (its RPC was cancelled or its deadline fired first).
     Cancelled,
+    /// The server is stopping and its grace period for in-flight calls is over.
+    ShuttingDown,
 }
 
 /// What a worker looks at between actions to stop a batch early.
@@ -151,11 +153,19 @@ struct StopSignal {
     cancelled: Arc<AtomicBool>,
     /// The caller's deadline.
     deadline: Option<Instant>,
+    /// The worker's shutdown flag (set by the worker thread when it takes the command).
+    shutdown: Option<Arc<AtomicBool>>,
 }
 
 impl StopSignal {
     fn check(&self) -> Option<StopReason> {
-        if self.cancelled.load(Ordering::Relaxed) {
+        if self
+            .shutdown
+            .as_ref()
+            .is_some_and(|s| s.load(Ordering::Relaxed))
+        {
+            Some(StopReason::ShuttingDown)
+        } else if self.cancelled.load(Ordering::Relaxed) {
             Some(StopReason::Cancelled)
         } else if self.deadline.is_some_and(|d| Instant::now() >= d) {
             Some(StopReason::Deadline)
@@ -582,6 +592,7 @@ impl EnvPool {
         let stop = StopSignal {
             cancelled: Arc::new(AtomicBool::new(false)),
             deadline,
+            shutdown: None,
         };
         let mut guard = CancelOnDrop {
             flag: Arc::clone(&stop.cancelled),
@@ -612,6 +623,7 @@ impl EnvPool {
                     "environment '{id}': the call was cancelled after {done} of {total} actions"
                 ),
             }),
+            Some(StopReason::ShuttingDown) => Err(ServerError::ShuttingDown),
         }
     }
 
@@ -741,6 +753,11 @@ fn run_worker(mut env: AntEnv, id: &str, rx: &mpsc::Receiver<Command>, published
                 reply,
             } => {
                 let before = env.total_steps();
+                // A batch still running when the grace period ends stops at its next action.
+                let stop = StopSignal {
+                    shutdown: Some(Arc::clone(abort)),
+                    ..stop
+                };
                 let result = step_batch(&mut env, &actions, options, &stop);
                 metrics::add_env_steps(env.total_steps().saturating_sub(before));
                 if let Ok(StepBatch {

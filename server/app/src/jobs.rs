@@ -451,16 +451,24 @@ impl JobManager {
         Ok(Watch::Finished(Box::new(self.get(id)?)))
     }
 
-    /// Stops the workers after their current chunk (each checkpoints what it trained, so the
-    /// operation resumes there on the next start) and joins them. Operations stay QUEUED or
-    /// RUNNING in the store. Blocking.
-    pub fn shutdown(&self) {
+    /// Tells the workers to stop after their current chunk without waiting for them, so that
+    /// they checkpoint while in-flight calls finish; [`JobManager::shutdown`] then joins them.
+    /// New submissions are refused from here on.
+    pub fn begin_shutdown(&self) {
         let s = &self.shared;
         s.stopping.store(true, Ordering::Release);
         self.tracked.cancel_all();
         // Taking the queue lock orders the flag before any worker's next wait.
         drop(lock(&s.queue));
         s.wake.notify_all();
+    }
+
+    /// Stops the workers after their current chunk (each checkpoints what it trained, so the
+    /// operation resumes there on the next start) and joins them. Operations stay QUEUED or
+    /// RUNNING in the store. Blocking.
+    pub fn shutdown(&self) {
+        self.begin_shutdown();
+        let s = &self.shared;
         let handles: Vec<_> = lock(&self.workers).drain(..).collect();
         let n = handles.len();
         for h in handles {

@@ -192,7 +192,35 @@ async fn run(config: ServerConfig) -> Result<(), hrl_server::ServerError> {
         println!("hrl-server listening on {addr}");
     }
     tracing::info!(data_dir = %config.server.data_dir.display(), "hrl-server listening on {addr}");
-    hrl_server::serve(config, listener, hrl_server::shutdown_signal()).await?;
+    let grace = std::time::Duration::from_secs(config.server.shutdown_grace_secs);
+    let shutdown = async move {
+        hrl_server::shutdown_signal().await;
+        exit_after(grace + EXIT_SLACK);
+    };
+    hrl_server::serve(config, listener, shutdown).await?;
     tracing::info!("hrl-server stopped");
     Ok(())
+}
+
+/// How long after the grace period a stop may take before the process exits anyway.
+const EXIT_SLACK: std::time::Duration = std::time::Duration::from_millis(900);
+
+/// The last line of defence behind the graceful stop: whatever is still running `after` the
+/// signal, the process exits 0 then (a stop must never hang). Everything durable is written
+/// temp-then-rename, so what is cut short resumes from its last checkpoint; the next start
+/// counts it as an unclean stop (see `jobs.max_crashes`).
+fn exit_after(after: std::time::Duration) {
+    let spawned = std::thread::Builder::new()
+        .name("hrl-exit-watchdog".into())
+        .spawn(move || {
+            std::thread::sleep(after);
+            tracing::error!(
+                after_ms = after.as_millis() as u64,
+                "the stop took longer than server.shutdown_grace_secs allows; exiting now"
+            );
+            std::process::exit(0);
+        });
+    if let Err(e) = spawned {
+        tracing::error!(error = %e, "cannot start the exit watchdog");
+    }
 }

@@ -655,6 +655,59 @@ fn kill_9_during_a_batch_requeues_only_the_interrupted_run() -> anyhow::Result<(
     second.assert_serving()
 }
 
+/// SIGTERM during a run stops within the grace period and requeues the run without counting
+/// it as a crash; a run the server is killed under `batches.max_crashes` times is FAILED at the
+/// next start instead of requeued (a run that crashed the server must not do it at every start).
+#[test]
+fn sigterm_requeues_a_run_and_a_run_killed_under_twice_is_failed() -> anyhow::Result<()> {
+    let (data, _f) = data_copy()?;
+    let start = || {
+        TestServer::builder()
+            .config(json!({ "server": { "shutdown_grace_secs": 1 },
+                            "batches": { "max_crashes": 2 } }))
+            .data_dir(data.path())
+            .start()
+    };
+    let mut server = start()?;
+    let client = BlockingClient::connect(&server.url())?;
+    let spec = json!({ "library": "tiny", "runs": [free_space(0, 1_000_000)] });
+    let id = client.submit_batch(&spec.to_string())?.id;
+    let progress = |client: &BlockingClient| {
+        wait_until(Duration::from_secs(60), "the run to make progress", || {
+            Ok(running_with_progress(&client.get_batch(&id)?, 0))
+        })
+    };
+    progress(&client)?;
+    drop(client);
+    let (status, took) = server.terminate(Duration::from_secs(30))?;
+    assert!(status.success(), "{status}; log:\n{}", server.log());
+    assert!(
+        took <= Duration::from_secs(2),
+        "took {took:?}; log:\n{}",
+        server.log()
+    );
+    // Two deaths while it runs: the first requeues it, the second reaches max_crashes.
+    for _ in 0..2 {
+        let mut server = start()?;
+        progress(&BlockingClient::connect(&server.url())?)?;
+        assert!(!server.kill_hard()?.success());
+    }
+    let server = start()?;
+    let b = BlockingClient::connect(&server.url())?.get_batch(&id)?;
+    let run = &b.runs[0];
+    assert_eq!(run.state, proto::RunState::Failed as i32, "{b:?}");
+    assert_eq!(
+        run.attempts, 3,
+        "the stop and both deaths were attempts: {b:?}"
+    );
+    assert!(
+        run.error.contains("died 2 times") && run.error.contains("batches.max_crashes"),
+        "{b:?}"
+    );
+    assert!(b.done, "{b:?}");
+    server.assert_serving()
+}
+
 #[test]
 fn python_example_submits_and_prints_results() -> anyhow::Result<()> {
     let python_path = python_bin()?;

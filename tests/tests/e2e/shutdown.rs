@@ -1,5 +1,6 @@
 //! SIGTERM stops the server gracefully: exit code 0, within a few seconds, even with live
-//! environments (whose worker threads must be stopped and joined).
+//! environments (whose worker threads must be stopped and joined), and within
+//! `server.shutdown_grace_secs` + 1 s whatever is still running.
 
 use std::time::Duration;
 
@@ -82,5 +83,71 @@ fn unresponsive_client_is_cut_off_after_the_grace_period() -> anyhow::Result<()>
         server.log()
     );
     drop(client);
+    Ok(())
+}
+
+/// Six StepEnvironment calls of 10,000 actions each (about 10 s each on 2 cores) and a
+/// training job are running at SIGTERM: the calls get the grace period, then stop between two
+/// actions; the job checkpoints during the grace. The process exits 0 within grace + 1 s.
+#[test]
+fn sigterm_with_long_calls_and_training_in_flight_exits_within_the_grace() -> anyhow::Result<()> {
+    let grace = Duration::from_secs(1);
+    let mut server = TestServer::builder()
+        .config(serde_json::json!({ "server": { "shutdown_grace_secs": grace.as_secs() } }))
+        .start()?;
+    let client = BlockingClient::connect(&server.url())?;
+    let spec = serde_json::json!({
+        "name": "long",
+        "td3": { "hidden_sizes": [16, 16], "total_steps": 1_000_000, "start_steps": 100,
+                 "update_after": 100, "batch_size": 16, "replay_size": 10_000 },
+        "checkpoint_every": 1000, "curve_every": 1000
+    });
+    let op = client.train_library(&spec.to_string())?;
+    let mut calls = Vec::new();
+    for seed in 0..6 {
+        let env = client.create_environment(proto::CreateEnvironmentRequest {
+            arena: Some(builtin_arena("cross")),
+            gear: 150,
+            seed,
+            contact_forces: false,
+        })?;
+        let url = server.url();
+        calls.push(std::thread::spawn(move || -> anyhow::Result<()> {
+            let c = BlockingClient::connect(&url)?;
+            // Ends in an error (the server goes away or stops the batch): either is fine.
+            let _ = c.step(&env.id, random_actions(10_000, 8, seed), false, true);
+            Ok(())
+        }));
+    }
+    // The calls and the job are under way.
+    let deadline = std::time::Instant::now() + Duration::from_secs(30);
+    while client
+        .get_operation(&op.id)?
+        .progress
+        .map_or(0, |p| p.env_steps)
+        == 0
+    {
+        anyhow::ensure!(
+            std::time::Instant::now() < deadline,
+            "training never started"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    drop(client);
+    let (status, took) = server.terminate(Duration::from_secs(30))?;
+    assert!(
+        status.success(),
+        "exit status {status}; log:\n{}",
+        server.log()
+    );
+    assert!(
+        took <= grace + Duration::from_secs(1),
+        "took {took:?} to stop with a grace of {grace:?}; log:\n{}",
+        server.log()
+    );
+    for c in calls {
+        c.join()
+            .map_err(|_| anyhow::anyhow!("a step thread panicked"))??;
+    }
     Ok(())
 }

@@ -284,6 +284,7 @@ where
     };
     let watcher = {
         let mut stop_rx = stop_rx.clone();
+        let (jobs, batches) = (Arc::clone(&durable.jobs), Arc::clone(&durable.batches));
         tokio::spawn(async move {
             tokio::select! {
                 () = shutdown => {}
@@ -296,6 +297,10 @@ where
             }
             tracing::info!("shutting down");
             let _ = stop_tx.send(true);
+            // Training and batch runs are not in-flight calls: they stop (checkpointed or
+            // requeued) during the grace period instead of after it.
+            jobs.begin_shutdown();
+            batches.begin_shutdown();
         })
     };
 
