@@ -66,6 +66,18 @@ pub struct ServerSection {
     pub max_message_bytes: usize,
     /// After SIGTERM/SIGINT, seconds to let in-flight calls finish before stopping anyway.
     pub shutdown_grace_secs: u64,
+    /// Most client connections open at once; one more is closed as soon as it is accepted.
+    pub max_connections: usize,
+    /// A connection that sends nothing for this many seconds is closed (0: never). The server
+    /// pings every connection at a third of it, and every live gRPC client answers.
+    pub idle_timeout_secs: u64,
+}
+
+impl ServerSection {
+    /// [`ServerSection::idle_timeout_secs`] as a duration (`None` for 0: never).
+    pub fn idle_timeout(&self) -> Option<std::time::Duration> {
+        (self.idle_timeout_secs > 0).then(|| std::time::Duration::from_secs(self.idle_timeout_secs))
+    }
 }
 
 impl Default for ServerSection {
@@ -75,6 +87,8 @@ impl Default for ServerSection {
             data_dir: PathBuf::from("./data"),
             max_message_bytes: 16 * 1024 * 1024,
             shutdown_grace_secs: 10,
+            max_connections: 512,
+            idle_timeout_secs: 600,
         }
     }
 }
@@ -296,6 +310,7 @@ impl ServerConfig {
             ),
             ("limits.max_maze_cells", self.limits.max_maze_cells),
             ("server.max_message_bytes", self.server.max_message_bytes),
+            ("server.max_connections", self.server.max_connections),
             ("jobs.max_queued", self.jobs.max_queued),
             ("jobs.max_evaluations", self.jobs.max_evaluations),
             ("jobs.max_crashes", self.jobs.max_crashes as usize),

@@ -17,6 +17,7 @@ mod batches;
 mod behaviours;
 mod cli;
 mod client;
+mod connections;
 mod deadlines;
 mod grpcurl;
 mod hostile;

@@ -5,6 +5,7 @@ pub mod behaviours;
 pub mod convert;
 pub mod environments;
 pub mod experiments;
+pub mod incoming;
 pub mod middleware;
 pub mod operations;
 pub mod status;
@@ -21,7 +22,6 @@ use hrl_proto::v1::operation_service_server::OperationServiceServer;
 use tokio::net::TcpListener;
 use tonic::server::NamedService as _;
 use tonic::transport::Server;
-use tonic::transport::server::TcpIncoming;
 use tonic_health::ServingStatus;
 
 use crate::batches::BatchManager;
@@ -145,7 +145,12 @@ where
     let token = crate::auth::resolve(&config.auth)?;
     let tls = crate::tls::server_tls(&config.tls)?;
     let metrics_listener = crate::metrics::bind(&config.metrics).await?;
-    let server_builder = crate::tls::apply(Server::builder(), tls)?;
+    // Keep-alive pings make a live client's connection send something (the ping's ack)
+    // well within the idle timeout, however long its calls and its pauses between them.
+    let server_builder = crate::tls::apply(
+        Server::builder().http2_keepalive_interval(config.server.idle_timeout().map(|t| t / 3)),
+        tls,
+    )?;
     let durable = {
         let config = config.clone();
         blocking(move || open_durable(&config)).await?
@@ -307,7 +312,11 @@ where
     let stopping = |mut rx: tokio::sync::watch::Receiver<bool>| async move {
         let _ = rx.wait_for(|s| *s).await;
     };
-    let incoming = TcpIncoming::from(listener).with_nodelay(Some(true));
+    let limits = incoming::ConnectionLimits {
+        max_connections: config.server.max_connections,
+        idle_timeout: config.server.idle_timeout(),
+    };
+    let incoming = incoming::incoming(listener, limits);
     let graceful = router.serve_with_incoming_shutdown(incoming, stopping(stop_rx.clone()));
     let grace = Duration::from_secs(config.server.shutdown_grace_secs);
     let deadline = async move {
