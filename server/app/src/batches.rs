@@ -669,6 +669,32 @@ impl TaskObserver for RunObserver<'_> {
     }
 }
 
+/// Runs `write` (a store update a run's bookkeeping needs) until it succeeds; a failure (a full
+/// disk, most likely) is logged and tried again, waiting from 1 s doubling to 30 s, so that a
+/// batch never hangs on a write that failed once. Gives up, with the last error, only when the
+/// server stops: the run is then still QUEUED or RUNNING in the store and recovered at start.
+fn retry_write<T>(
+    shared: &Shared,
+    what: &str,
+    mut write: impl FnMut() -> Result<T, ServerError>,
+) -> Result<T, ServerError> {
+    let mut wait = Duration::from_secs(1);
+    loop {
+        match write() {
+            Ok(v) => return Ok(v),
+            Err(e) if shared.stopping.load(Ordering::Acquire) => return Err(e),
+            Err(e) => {
+                tracing::error!(error = %e, retry_in_s = wait.as_secs(), "cannot {what}; trying again");
+                let deadline = Instant::now() + wait;
+                while Instant::now() < deadline && !shared.stopping.load(Ordering::Acquire) {
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+                wait = (wait * 2).min(Duration::from_secs(30));
+            }
+        }
+    }
+}
+
 fn worker_loop(shared: &Shared) {
     // MXCSR is per thread (hrl-agent's threading rules).
     hrl_agent::enable_flush_denormals();
@@ -685,7 +711,10 @@ fn worker_loop(shared: &Shared) {
 /// Claims, runs and records one queued run (a run no longer QUEUED is skipped).
 fn run_queued(shared: &Shared, key: &RunKey) -> Result<(), ServerError> {
     let (batch, index) = (key.0.as_str(), key.1);
-    let Some(run) = shared.store.claim_run(batch, index, now_ms())? else {
+    let Some(run) = retry_write(shared, "claim the run", || {
+        shared.store.claim_run(batch, index, now_ms())
+    })?
+    else {
         return Ok(());
     };
     let cancel = Arc::new(AtomicBool::new(false));
@@ -697,9 +726,12 @@ fn run_queued(shared: &Shared, key: &RunKey) -> Result<(), ServerError> {
         },
     );
     // A cancel that committed before the run was registered above set no flag: look again.
+    // (A store that cannot be read here leaves the flag to a later cancel, which sets it.)
     if shared
         .store
-        .get_batch(batch)?
+        .get_batch(batch)
+        .ok()
+        .flatten()
         .is_some_and(|b| b.cancel_requested)
     {
         cancel.store(true, Ordering::Release);
@@ -740,16 +772,18 @@ fn run_queued(shared: &Shared, key: &RunKey) -> Result<(), ServerError> {
             let json = serde_json::to_string(&result).map_err(|e| {
                 ServerError::Store(format!("serialising run {index}'s result: {e}"))
             })?;
-            shared.store.finish_run(
-                batch,
-                index,
-                RunState::Succeeded,
-                None,
-                Some(&json),
-                result.env_steps,
-                result.wall_secs,
-                now,
-            )?;
+            retry_write(shared, "record the run's end", || {
+                shared.store.finish_run(
+                    batch,
+                    index,
+                    RunState::Succeeded,
+                    None,
+                    Some(&json),
+                    result.env_steps,
+                    result.wall_secs,
+                    now,
+                )
+            })?;
             tracing::info!(
                 env_steps = result.env_steps,
                 wall_secs = result.wall_secs,
@@ -758,42 +792,48 @@ fn run_queued(shared: &Shared, key: &RunKey) -> Result<(), ServerError> {
         }
         // The observer asked the run to stop: whatever error it returned is that stop.
         Err(_) if stopped && cancel.load(Ordering::Acquire) => {
-            shared.store.finish_run(
-                batch,
-                index,
-                RunState::Cancelled,
-                Some("cancelled while running"),
-                None,
-                0,
-                wall,
-                now,
-            )?;
+            retry_write(shared, "record the run's end", || {
+                shared.store.finish_run(
+                    batch,
+                    index,
+                    RunState::Cancelled,
+                    Some("cancelled while running"),
+                    None,
+                    0,
+                    wall,
+                    now,
+                )
+            })?;
             tracing::info!("run cancelled");
         }
         Err(_) if stopped => {
-            shared.store.requeue_run(
-                batch,
-                index,
-                &format!(
-                    "run {index} was interrupted by a server stop; requeued to run again from \
-                     the start"
-                ),
-                now,
-            )?;
+            retry_write(shared, "requeue the run", || {
+                shared.store.requeue_run(
+                    batch,
+                    index,
+                    &format!(
+                        "run {index} was interrupted by a server stop; requeued to run again \
+                         from the start"
+                    ),
+                    now,
+                )
+            })?;
             tracing::info!("run interrupted by the server stopping; requeued");
         }
         Err(e) => {
             let message = e.to_string();
-            shared.store.finish_run(
-                batch,
-                index,
-                RunState::Failed,
-                Some(&message),
-                None,
-                0,
-                wall,
-                now,
-            )?;
+            retry_write(shared, "record the run's end", || {
+                shared.store.finish_run(
+                    batch,
+                    index,
+                    RunState::Failed,
+                    Some(&message),
+                    None,
+                    0,
+                    wall,
+                    now,
+                )
+            })?;
             tracing::warn!(error = %message, "run failed");
         }
     }

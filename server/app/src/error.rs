@@ -159,4 +159,24 @@ impl ServerError {
             source,
         }
     }
+
+    /// Whether the error is the data directory's file system being full (ENOSPC, EDQUOT, or
+    /// SQLite's SQLITE_FULL): work that hit it waits and tries again instead of failing, since
+    /// freeing space is all it takes.
+    pub fn is_disk_full(&self) -> bool {
+        fn io_full(e: &std::io::Error) -> bool {
+            e.kind() == std::io::ErrorKind::StorageFull
+                || e.kind() == std::io::ErrorKind::QuotaExceeded
+                || matches!(e.raw_os_error(), Some(28 | 122))
+        }
+        match self {
+            Self::Io { source, .. } => io_full(source),
+            Self::Agent(AgentError::Io { source, .. }) => io_full(source),
+            Self::Database { source, .. } => matches!(
+                source.sqlite_error_code(),
+                Some(rusqlite::ErrorCode::DiskFull)
+            ),
+            _ => false,
+        }
+    }
 }

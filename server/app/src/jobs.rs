@@ -575,32 +575,110 @@ fn worker_loop(shared: &Shared) {
     }
 }
 
+/// Waits out a full disk before `what` is tried again: from 2 s doubling to 60 s, noted in
+/// the operation. False when the server stops or the operation is cancelled meanwhile.
+fn wait_for_space(
+    shared: &Shared,
+    job: &Job,
+    what: &str,
+    e: &ServerError,
+    wait: &mut Duration,
+) -> bool {
+    let note = format!(
+        "{what} failed, the disk is full ({e}); trying again in {} s, from the last checkpoint",
+        wait.as_secs()
+    );
+    tracing::error!(op = %job.id, "{note}");
+    {
+        let mut st = lock(&job.state);
+        st.record.notes.push(note);
+        st.record.updated_ms = now_ms();
+        job.persist_locked(shared, &mut st);
+        job.tx.send_replace(st.record.clone());
+    }
+    let deadline = Instant::now() + *wait;
+    *wait = (*wait * 2).min(Duration::from_secs(60));
+    while Instant::now() < deadline {
+        if shared.stopping.load(Ordering::Acquire) || job.cancel.load(Ordering::Acquire) {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    true
+}
+
 fn run_unit(shared: &Shared, job: &Arc<Job>, index: usize) {
     if !job.begin_unit(shared, index) {
         return;
     }
     let span = tracing::info_span!("train", op = %job.id, behaviour = index);
     let _entered = span.enter();
-    let outcome =
-        std::panic::catch_unwind(AssertUnwindSafe(|| train_behaviour(shared, job, index)))
-            .unwrap_or_else(|panic| {
-                let what = panic
-                    .downcast_ref::<&str>()
-                    .map(|s| (*s).to_owned())
-                    .or_else(|| panic.downcast_ref::<String>().cloned())
-                    .unwrap_or_else(|| "unknown panic".to_owned());
-                Err(ServerError::io(
-                    "training",
-                    std::io::Error::other(format!("the trainer panicked: {what}")),
-                ))
-            });
+    let mut wait = Duration::from_secs(2);
+    let outcome = loop {
+        let outcome =
+            std::panic::catch_unwind(AssertUnwindSafe(|| train_behaviour(shared, job, index)))
+                .unwrap_or_else(|panic| {
+                    let what = panic
+                        .downcast_ref::<&str>()
+                        .map(|s| (*s).to_owned())
+                        .or_else(|| panic.downcast_ref::<String>().cloned())
+                        .unwrap_or_else(|| "unknown panic".to_owned());
+                    Err(ServerError::io(
+                        "training",
+                        std::io::Error::other(format!("the trainer panicked: {what}")),
+                    ))
+                });
+        // A checkpoint that found the disk full left the previous one in place: train on
+        // from it once there is room, instead of failing (and deleting) the job.
+        match outcome {
+            Err(e) if e.is_disk_full() => {
+                if !wait_for_space(
+                    shared,
+                    job,
+                    &format!("training behaviour {index}"),
+                    &e,
+                    &mut wait,
+                ) {
+                    break if job.cancel.load(Ordering::Acquire) {
+                        Ok(Stop::Cancelled)
+                    } else {
+                        Ok(Stop::ShuttingDown)
+                    };
+                }
+            }
+            other => break other,
+        }
+    };
     match outcome {
         Ok(Stop::Done(trained)) => {
             if let Some(trained) = job.behaviour_done(shared, index, *trained) {
-                let result = finalize(shared, job, trained);
+                let mut wait = Duration::from_secs(2);
+                let result = loop {
+                    match finalize(shared, job, trained.clone()) {
+                        Err(e)
+                            if e.is_disk_full()
+                                && wait_for_space(
+                                    shared,
+                                    job,
+                                    "saving the library",
+                                    &e,
+                                    &mut wait,
+                                ) => {}
+                        other => break other,
+                    }
+                };
                 let mut st = lock(&job.state);
                 match result {
                     Ok(()) => {}
+                    Err(e) if e.is_disk_full() && shared.stopping.load(Ordering::Acquire) => {
+                        // Still RUNNING in the store with every final checkpoint kept: the
+                        // next start saves the library from them.
+                        tracing::warn!("the library was not saved before the stop (disk full)");
+                        return;
+                    }
+                    Err(e) if e.is_disk_full() && job.cancel.load(Ordering::Acquire) => {
+                        job.finish_locked(shared, &mut st, OpState::Cancelled);
+                    }
                     Err(e) => {
                         let msg = format!("saving the library failed: {e}");
                         tracing::error!("{msg}");
@@ -671,8 +749,14 @@ fn finalize(shared: &Shared, job: &Job, trained: Vec<TrainedBehavior>) -> Result
     let id = library_id_for(&job.id);
     let key = library_key(&id);
     let staged = shared.storage.staging_dir(&key)?;
-    library.save(&staged)?;
-    let digest = shared.storage.put_dir(&key, &staged)?;
+    let digest = library
+        .save(&staged)
+        .map_err(ServerError::from)
+        .and_then(|()| shared.storage.put_dir(&key, &staged))
+        .inspect_err(|_| {
+            // A half-written copy would only take more of a disk that may be full already.
+            let _ = std::fs::remove_dir_all(&staged);
+        })?;
     let m = library.manifest();
     let meta = LibraryMeta {
         name: m.name().to_owned(),

@@ -708,6 +708,128 @@ fn sigterm_requeues_a_run_and_a_run_killed_under_twice_is_failed() -> anyhow::Re
     server.assert_serving()
 }
 
+/// A tmpfs mounted on a temporary directory (unmounted on drop), to fill a data dir's file
+/// system for real. Mounting needs root, which CI has.
+struct Tmpfs {
+    dir: tempfile::TempDir,
+}
+
+impl Tmpfs {
+    /// `None` (said loudly) where it cannot be mounted; with `CI=true` that is an error.
+    fn mount(megabytes: u32) -> anyhow::Result<Option<Self>> {
+        let dir = tempfile::Builder::new()
+            .prefix("hrl-e2e-tmpfs-")
+            .tempdir()?;
+        let out = Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={megabytes}m"), "tmpfs"])
+            .arg(dir.path())
+            .output()?;
+        if out.status.success() {
+            return Ok(Some(Self { dir }));
+        }
+        let why = String::from_utf8_lossy(&out.stderr).into_owned();
+        anyhow::ensure!(
+            std::env::var("CI").as_deref() != Ok("true"),
+            "cannot mount a tmpfs (root is needed): {why}"
+        );
+        eprintln!("SKIPPED: the disk-full test needs root to mount a tmpfs: {why}");
+        Ok(None)
+    }
+
+    fn path(&self) -> &Path {
+        self.dir.path()
+    }
+}
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = Command::new("umount")
+            .arg("-l")
+            .arg(self.dir.path())
+            .status();
+    }
+}
+
+/// Writes `path` until the file system is full; returns the bytes written.
+fn fill_disk(path: &Path) -> anyhow::Result<u64> {
+    use std::io::Write as _;
+    let mut f = std::fs::File::create(path)?;
+    let chunk = vec![0u8; 1 << 20];
+    let mut written = 0;
+    loop {
+        match f.write(&chunk) {
+            Ok(0) => break,
+            Ok(n) => written += n as u64,
+            Err(e) if e.raw_os_error() == Some(28) => break,
+            Err(e) => return Err(e.into()),
+        }
+    }
+    let _ = f.sync_all();
+    Ok(written)
+}
+
+/// A full disk during a batch and a training job: new work is RESOURCE_EXHAUSTED, nothing
+/// fails or hangs, and once space is freed every run and the job finish, each run reported once.
+#[test]
+fn a_full_disk_pauses_a_batch_and_a_training_job_until_space_is_freed() -> anyhow::Result<()> {
+    let Some(fs) = Tmpfs::mount(96)? else {
+        return Ok(());
+    };
+    let data = fs.path().join("data");
+    copy_dir(&fixture()?.dir.path().join("data"), &data)?;
+    let server = server(&data, false)?;
+    let client = BlockingClient::connect(&server.url())?;
+    let spec = json!({ "library": "tiny",
+                       "runs": [free_space(0, 4000), free_space(1, 20), free_space(2, 20)] });
+    let id = client.submit_batch(&spec.to_string())?.id;
+    let mut training = library_spec("full");
+    training["behaviours"] = json!([{ "name": "+x", "v": [0.05, 0, 0, 0, 0, 0, 0] }]);
+    training["td3"]["total_steps"] = json!(6000);
+    training["checkpoint_every"] = json!(200);
+    let op = client.train_library(&training.to_string())?.id;
+    wait_until(
+        Duration::from_secs(60),
+        "the run and the job to start",
+        || {
+            let trained = client
+                .get_operation(&op)?
+                .progress
+                .map_or(0, |p| p.env_steps);
+            Ok(running_with_progress(&client.get_batch(&id)?, 0) && trained > 0)
+        },
+    )?;
+    let filler = fs.path().join("filler");
+    fill_disk(&filler)?;
+    let refused = client.submit_batch(&spec.to_string());
+    assert!(
+        refused
+            .as_ref()
+            .is_err_and(|e| e.code() == Some(tonic::Code::ResourceExhausted)),
+        "{refused:?}"
+    );
+    std::thread::sleep(Duration::from_secs(3));
+    server.assert_serving()?;
+    std::fs::remove_file(&filler)?;
+    let done = client.wait_batch(&id, |_| {})?;
+    assert_eq!(done.state, proto::BatchState::Succeeded as i32, "{done:?}");
+    let results = client.batch_results(&id, false)?;
+    let indices: Vec<u32> = results.runs.iter().map(|r| r.index).collect();
+    assert_eq!(indices, [0, 1, 2], "each run reported once");
+    let trained = client.wait_operation(&op, |_| {})?;
+    assert_eq!(
+        trained.state,
+        proto::OperationState::Succeeded as i32,
+        "{trained:?}\nlog:\n{}",
+        server.log()
+    );
+    assert!(
+        trained.notes.iter().any(|n| n.contains("the disk is full")),
+        "the job never met the full disk: {:?}",
+        trained.notes
+    );
+    server.assert_serving()
+}
+
 #[test]
 fn python_example_submits_and_prints_results() -> anyhow::Result<()> {
     let python_path = python_bin()?;

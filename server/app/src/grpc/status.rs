@@ -35,6 +35,10 @@ fn agent_code(agent: &AgentError) -> Code {
 
 /// The gRPC code of an error.
 pub fn code(err: &ServerError) -> Code {
+    // A full disk is a resource the operator can free, whichever layer ran into it.
+    if err.is_disk_full() {
+        return Code::ResourceExhausted;
+    }
     match err {
         ServerError::InvalidArgument { .. } => Code::InvalidArgument,
         ServerError::Sim(sim) => sim_code(sim),
