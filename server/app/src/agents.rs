@@ -68,6 +68,9 @@ pub struct AgentsConfig {
     pub default_navigate_steps: u64,
     /// Most environment steps one Navigate may ask for.
     pub max_navigate_steps: u64,
+    /// An exploration saves the graph it has learnt (and the agent's counters) every this many
+    /// environment steps, so that a crash loses at most that much of it.
+    pub explore_checkpoint_steps: u64,
 }
 
 impl Default for AgentsConfig {
@@ -77,8 +80,16 @@ impl Default for AgentsConfig {
             max_explore_budget: 1_000_000,
             default_navigate_steps: 2_000,
             max_navigate_steps: 100_000,
+            explore_checkpoint_steps: 1000,
         }
     }
+}
+
+/// What a TrainDynamics operation records as its spec (enough to run it again).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct DynamicsSpec {
+    library_id: String,
+    config: DynamicsConfig,
 }
 
 /// Pretrained libraries to import at start-up (config section `libraries`).
@@ -409,13 +420,54 @@ impl Agents {
             ]),
             ..TrainingProgress::default()
         };
-        let spec = json!({ "library_id": library_id, "config": cfg }).to_string();
+        let spec = serde_json::to_string(&DynamicsSpec {
+            library_id: library_id.to_owned(),
+            config: cfg.clone(),
+        })
+        .map_err(|e| ServerError::Store(format!("serialising the dynamics spec: {e}")))?;
         let t = self
             .jobs
             .tracked()
             .start(OperationKind::TrainDynamics, spec, progress)?;
-        lock(&self.training).insert(library_id.to_owned(), t.id().to_owned());
         let record = t.record();
+        self.run_dynamics_thread(t, library_id, cfg)?;
+        Ok(record)
+    }
+
+    /// Starts again, from the beginning and under their own ids, the dynamics trainings a
+    /// restart interrupted (training them again gives the same models: it is seeded). Called
+    /// once at start-up, after the job manager has counted their crashes. Blocking (SQLite).
+    pub fn restart_dynamics(self: &Arc<Self>) -> Result<(), ServerError> {
+        for record in self.store.unfinished_operations()? {
+            if record.kind != OperationKind::TrainDynamics {
+                continue;
+            }
+            let id = record.id.clone();
+            let spec = match serde_json::from_str::<DynamicsSpec>(&record.spec_json) {
+                Ok(spec) => spec,
+                Err(e) => {
+                    let t = self.jobs.tracked().restart(record)?;
+                    t.finish(Outcome::Failed(ServerError::Store(format!(
+                        "cannot restart after a restart: the stored spec: {e}"
+                    ))));
+                    continue;
+                }
+            };
+            let t = self.jobs.tracked().restart(record)?;
+            tracing::info!(op = %id, library = %spec.library_id, "restarting an interrupted dynamics training");
+            self.run_dynamics_thread(t, &spec.library_id, spec.config)?;
+        }
+        Ok(())
+    }
+
+    /// Trains the dynamics of `library_id` for operation `t` on a thread of its own.
+    fn run_dynamics_thread(
+        self: &Arc<Self>,
+        t: Arc<Tracked>,
+        library_id: &str,
+        cfg: DynamicsConfig,
+    ) -> Result<(), ServerError> {
+        lock(&self.training).insert(library_id.to_owned(), t.id().to_owned());
         let this = Arc::clone(self);
         let lib = library_id.to_owned();
         let tt = Arc::clone(&t);
@@ -446,7 +498,7 @@ impl Agents {
             )));
             return Err(e);
         }
-        Ok(record)
+        Ok(())
     }
 
     fn run_train_dynamics(&self, t: &Tracked, id: &str, cfg: &DynamicsConfig) -> Outcome {
@@ -973,6 +1025,24 @@ impl Agents {
         publish(&explorer);
         let mut stop: Option<&'static str> = None;
         let mut error: Option<ServerError> = None;
+        // What the agent's record holds of this exploration: each checkpoint adds what the
+        // exploration did since the one before.
+        let mut saved = (0_u64, 0_u64);
+        let mut checkpoint = |explorer: &Explorer| -> Result<(), ServerError> {
+            let p = explorer.progress();
+            self.persist_after_work(id, explorer.graph(), p.position, |r| {
+                r.explore_steps += p.env_steps - saved.0;
+                r.falls += p.falls - saved.1;
+            })?;
+            saved = (p.env_steps, p.falls);
+            t.update(|r| {
+                r.progress
+                    .counters
+                    .insert("graph_saved_at_step".to_owned(), p.env_steps as f64);
+            });
+            Ok(())
+        };
+        let every = self.cfg.explore_checkpoint_steps.max(1);
         while !explorer.is_done() {
             if t.is_cancelled() {
                 stop = Some("cancelled by request");
@@ -989,14 +1059,16 @@ impl Agents {
             if explorer.steps() % 100 == 0 {
                 publish(&explorer);
             }
+            if explorer.steps() % every == 0
+                && let Err(e) = checkpoint(&explorer)
+            {
+                error = Some(e);
+                break;
+            }
         }
         publish(&explorer);
         let p = explorer.progress();
-        let graph = explorer.graph().clone();
-        let saved = self.persist_after_work(id, &graph, p.position, |r| {
-            r.explore_steps += p.env_steps;
-            r.falls += p.falls;
-        });
+        let saved = checkpoint(&explorer);
         let status = match p.status {
             ExploreStatus::Running => "stopped",
             ExploreStatus::Explored => "explored",

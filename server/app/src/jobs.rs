@@ -204,6 +204,13 @@ impl JobManager {
             if !clean_stop {
                 record.crash_count += 1;
             }
+            if record.kind == OperationKind::TrainDynamics && record.crash_count < s.cfg.max_crashes
+            {
+                // Restarted by the agents (crate::agents::Agents::restart_dynamics), which
+                // start after the job manager.
+                s.store.put_operation(&record)?;
+                continue;
+            }
             let spec = match resumable_spec(&record, s.cfg.max_crashes) {
                 Ok(spec) => spec,
                 Err(msg) => {
@@ -488,8 +495,29 @@ impl JobManager {
 
 /// The spec to resume an unfinished operation with, or why it is failed instead.
 fn resumable_spec(record: &OperationRecord, max_crashes: u32) -> Result<LibrarySpec, String> {
+    if record.crash_count >= max_crashes {
+        return Err(format!(
+            "the server died {} times while this operation ran (jobs.max_crashes = \
+             {max_crashes}); failed rather than resumed again in case it is what brings the \
+             server down: check its spec (network, batch and buffer sizes) before submitting it \
+             again",
+            record.crash_count
+        ));
+    }
+    if record.kind == OperationKind::Explore {
+        // Its environment did not survive the restart; its graph did, up to a checkpoint.
+        let counter = |k: &str| record.progress.counters.get(k).copied().unwrap_or(0.0);
+        return Err(format!(
+            "interrupted by a server restart at step {} of {}; the agent keeps the graph learnt \
+             up to step {} (saved every agents.explore_checkpoint_steps). Environments do not \
+             survive a restart: attach a new one (hrl agent attach AGENT --env ENV) and explore \
+             again to go on",
+            counter("env_steps"),
+            counter("work_total"),
+            counter("graph_saved_at_step"),
+        ));
+    }
     if record.kind != OperationKind::TrainLibrary {
-        // Tracked operations keep no checkpoint (their environment is gone too).
         return Err(format!(
             "interrupted by a server restart while {}; {} operations do not resume, start it \
              again",
@@ -501,15 +529,6 @@ fn resumable_spec(record: &OperationRecord, max_crashes: u32) -> Result<LibraryS
         .map_err(|e| e.to_string())
         .and_then(|spec| spec.validate().map(|()| spec).map_err(|e| e.to_string()))
         .map_err(|e| format!("cannot resume after a restart: the stored spec: {e}"))?;
-    if record.crash_count >= max_crashes {
-        return Err(format!(
-            "the server died {} times while this operation ran (jobs.max_crashes = \
-             {max_crashes}); failed rather than resumed again in case it is what brings the \
-             server down: check its spec (network, batch and buffer sizes) before submitting it \
-             again",
-            record.crash_count
-        ));
-    }
     Ok(spec)
 }
 

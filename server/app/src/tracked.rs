@@ -191,7 +191,27 @@ impl Registry {
         progress: TrainingProgress,
     ) -> Result<Arc<Tracked>, ServerError> {
         let record = OperationRecord::new(new_operation_id(), kind, spec_json, progress);
+        self.register(record)
+    }
+
+    /// Registers an operation a restart interrupted, QUEUED again under its own id, to be run
+    /// from the start. Blocking (SQLite).
+    pub fn restart(&self, mut record: OperationRecord) -> Result<Arc<Tracked>, ServerError> {
+        record.resume_count += 1;
+        record.notes.push(format!(
+            "server restarted while {}; started again from the beginning (restart {})",
+            record.state.as_str(),
+            record.resume_count
+        ));
+        record.state = OpState::Queued;
+        record.error = None;
+        record.updated_ms = now_ms();
+        self.register(record)
+    }
+
+    fn register(&self, record: OperationRecord) -> Result<Arc<Tracked>, ServerError> {
         self.inner.store.put_operation(&record)?;
+        let kind = record.kind;
         let (tx, _) = watch::channel(record.clone());
         let t = Arc::new(Tracked {
             id: record.id.clone(),

@@ -435,6 +435,83 @@ fn copy_dir(from: &std::path::Path, to: &std::path::Path) -> anyhow::Result<()> 
     Ok(())
 }
 
+/// kill -9 during an exploration and during a dynamics training: the exploration is FAILED
+/// with a message that tells what was kept (its graph, up to the last checkpoint, is in the
+/// agent), and the dynamics training runs again under its own id and succeeds.
+#[test]
+fn kill_9_during_exploration_and_dynamics_training() -> anyhow::Result<()> {
+    let data = tempfile::tempdir()?;
+    let extra = json!({ "agents": { "explore_checkpoint_steps": 100 } });
+    let mut first = server(data.path(), extra.clone())?;
+    let client = BlockingClient::connect(&first.url())?;
+    let op = client.wait_operation(&client.train_library(&tiny_spec().to_string())?.id, |_| {})?;
+    succeeded(&op)?;
+    let lib = op.library_id.clone();
+    succeeded(&client.wait_operation(&client.train_dynamics(&lib, TINY_DYNAMICS)?.id, |_| {})?)?;
+    let env = umaze(&client)?;
+    let agent = client.create_agent(&lib, &env.id, "")?.id;
+    let explore = client.explore(&agent, 100_000)?.id;
+    let counter = |op: &proto::Operation, key: &str| {
+        op.progress
+            .as_ref()
+            .and_then(|p| p.counters.get(key).copied())
+            .unwrap_or(0.0)
+    };
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    while counter(&client.get_operation(&explore)?, "graph_saved_at_step") < 200.0 {
+        anyhow::ensure!(std::time::Instant::now() < deadline, "no graph checkpoint");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    drop(client);
+    assert!(!first.kill_hard()?.success());
+
+    let mut second = server(data.path(), extra.clone())?;
+    let client = BlockingClient::connect(&second.url())?;
+    let op = client.get_operation(&explore)?;
+    assert_eq!(op.state, proto::OperationState::Failed as i32, "{op:?}");
+    let message = op
+        .error
+        .as_ref()
+        .map(|e| e.message.clone())
+        .unwrap_or_default();
+    assert!(
+        message.contains("interrupted by a server restart")
+            && message.contains("keeps the graph learnt up to step")
+            && message.contains("hrl agent attach"),
+        "{message}"
+    );
+    let kept = client.get_agent(&agent)?;
+    assert!(kept.explore_steps >= 200, "{kept:?}");
+    assert!(
+        kept.counts.as_ref().is_some_and(|c| c.visited >= 2),
+        "the graph learnt before the kill is kept: {kept:?}"
+    );
+    // A dynamics training long enough to be caught running.
+    let long = r#"{"hidden_sizes": [16, 16], "epochs": 8000, "batch_size": 32}"#;
+    let dynamics = client.train_dynamics(&lib, long)?.id;
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    while client.get_operation(&dynamics)?.state != proto::OperationState::Running as i32 {
+        anyhow::ensure!(std::time::Instant::now() < deadline, "dynamics never ran");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    drop(client);
+    assert!(!second.kill_hard()?.success());
+
+    let third = server(data.path(), extra)?;
+    let client = BlockingClient::connect(&third.url())?;
+    let done = client.wait_operation(&dynamics, |_| {})?;
+    succeeded(&done)?;
+    assert_eq!(done.resume_count, 1, "{done:?}");
+    assert!(
+        done.notes
+            .iter()
+            .any(|n| n.contains("started again from the beginning")),
+        "{:?}",
+        done.notes
+    );
+    third.assert_serving()
+}
+
 #[test]
 fn dropped_navigation_stream_frees_the_environment() -> anyhow::Result<()> {
     let data = tempfile::tempdir()?;

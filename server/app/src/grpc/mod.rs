@@ -226,19 +226,21 @@ where
     ))
     .max_decoding_message_size(max)
     .max_encoding_message_size(max);
-    let agent_service = AgentServiceServer::new(AgentsService::new(
-        Arc::new(crate::agents::Agents::new(
-            Arc::clone(&durable.store),
-            Arc::clone(&durable.storage),
-            Arc::clone(&durable.libraries),
-            Arc::clone(&pool),
-            Arc::clone(&durable.jobs),
-            config.agents.clone(),
-        )),
-        config.limits.clone(),
-    ))
-    .max_decoding_message_size(max)
-    .max_encoding_message_size(max);
+    let agents = Arc::new(crate::agents::Agents::new(
+        Arc::clone(&durable.store),
+        Arc::clone(&durable.storage),
+        Arc::clone(&durable.libraries),
+        Arc::clone(&pool),
+        Arc::clone(&durable.jobs),
+        config.agents.clone(),
+    ));
+    {
+        let agents = Arc::clone(&agents);
+        blocking(move || agents.restart_dynamics()).await?;
+    }
+    let agent_service = AgentServiceServer::new(AgentsService::new(agents, config.limits.clone()))
+        .max_decoding_message_size(max)
+        .max_encoding_message_size(max);
     let operation_service =
         OperationServiceServer::new(Operations::new(Arc::clone(&durable.jobs), stop_rx.clone()))
             .max_decoding_message_size(max)
