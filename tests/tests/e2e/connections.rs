@@ -1,6 +1,7 @@
-//! The accept loop: `server.max_connections` closes one connection too many at once,
-//! `server.idle_timeout_secs` closes connections that send nothing, and a live client (which
-//! answers the server's keep-alive pings) keeps its connection through a long pause.
+//! Resource discipline at the edge: `server.max_connections` closes one connection too many
+//! at once, `server.idle_timeout_secs` closes connections that send nothing while a live client
+//! (which answers the server's keep-alive pings) keeps its connection through a long pause, and
+//! EnvironmentService requests are capped at what they can legitimately need.
 
 use std::io::Read as _;
 use std::net::TcpStream;
@@ -65,5 +66,62 @@ async fn connection_limit_and_idle_timeout() -> anyhow::Result<()> {
     result?;
     tokio::time::sleep(Duration::from_millis(1500)).await;
     client.list_environments().await?;
+    server.assert_serving()
+}
+
+/// Resident memory of a process in KiB (Linux `/proc`).
+fn rss_kib(pid: u32) -> anyhow::Result<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status"))?;
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .ok_or_else(|| anyhow::anyhow!("no VmRSS in /proc/{pid}/status"))
+}
+
+/// A 16 MiB CreateEnvironment of empty wall boxes used to cost 700 MB of memory before
+/// `limits.max_walls` refused it. EnvironmentService requests are capped at what a
+/// StepEnvironment can need, so such a request is refused before it is decoded.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn environment_requests_are_capped_before_they_are_decoded() -> anyhow::Result<()> {
+    use hrl_client::proto;
+    let server = TestServer::start()?;
+    let pid = server
+        .pid()
+        .ok_or_else(|| anyhow::anyhow!("no server pid"))?;
+    let mut stub =
+        proto::environment_service_client::EnvironmentServiceClient::connect(server.url())
+            .await?
+            .max_encoding_message_size(64 << 20);
+    let before = rss_kib(pid)?;
+    for _ in 0..5 {
+        let request = proto::CreateEnvironmentRequest {
+            arena: Some(proto::ArenaSpec {
+                kind: Some(proto::arena_spec::Kind::Walls(proto::WallList {
+                    // Two bytes each: just under server.max_message_bytes (16 MiB).
+                    walls: vec![proto::WallBox::default(); (8 << 20) - 64],
+                    ..proto::WallList::default()
+                })),
+            }),
+            gear: 150,
+            seed: 0,
+            contact_forces: false,
+        };
+        let status = stub
+            .create_environment(request)
+            .await
+            .err()
+            .ok_or_else(|| anyhow::anyhow!("a 16 MiB request was accepted"))?;
+        assert_eq!(status.code(), tonic::Code::ResourceExhausted, "{status:?}");
+        assert!(
+            status.message().contains("limits.max_actions_per_step"),
+            "{status:?}"
+        );
+    }
+    let after = rss_kib(pid)?;
+    assert!(
+        after < before + 100 * 1024,
+        "RSS grew from {before} KiB to {after} KiB over five refused requests"
+    );
     server.assert_serving()
 }

@@ -222,10 +222,21 @@ fn rewrite(response: http::Response<Body>, max_message_bytes: usize) -> http::Re
                 .next()
                 .unwrap_or("?")
                 .to_owned();
+            let limit = msg
+                .split("the limit is: ")
+                .nth(1)
+                .and_then(|rest| rest.split(' ').next())
+                .and_then(|n| n.parse::<usize>().ok())
+                .unwrap_or(max_message_bytes);
+            let key = if limit < max_message_bytes {
+                "EnvironmentService requests: 128 bytes per action of limits.max_actions_per_step, \
+                 at least 1 MiB"
+            } else {
+                "server.max_message_bytes"
+            };
             Status::resource_exhausted(format!(
-                "the request message is {found} bytes, above the limit of {max_message_bytes} \
-                 bytes (server.max_message_bytes); send smaller requests, e.g. split a \
-                 StepEnvironment batch over several calls"
+                "the request message is {found} bytes, above the limit of {limit} bytes ({key}); \
+                 send smaller requests, e.g. split a StepEnvironment batch over several calls"
             ))
         }
         Code::Internal if msg.starts_with(UNDECODABLE) => Status::invalid_argument(format!(
@@ -401,6 +412,18 @@ mod tests {
         let msg = s.map(|s| s.message().to_owned()).unwrap_or_default();
         assert!(
             msg.contains("2000000 bytes") && msg.contains("server.max_message_bytes"),
+            "{msg}"
+        );
+        // Below server.max_message_bytes: the EnvironmentService's own cap.
+        let env = Status::out_of_range(format!(
+            "{TOO_LARGE}2000000 bytes, the limit is: 1280000 bytes"
+        ))
+        .into_http::<Body>();
+        let msg = Status::from_header_map(rewrite(env, 16 << 20).headers())
+            .map(|s| s.message().to_owned())
+            .unwrap_or_default();
+        assert!(
+            msg.contains("limit of 1280000 bytes") && msg.contains("limits.max_actions_per_step"),
             "{msg}"
         );
         let garbled =

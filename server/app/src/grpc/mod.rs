@@ -83,6 +83,16 @@ struct Durable {
     batches: Arc<BatchManager>,
 }
 
+/// The largest EnvironmentService request: what a StepEnvironment of
+/// `limits.max_actions_per_step` actions needs (an action of 8 doubles is about 70 bytes on the
+/// wire), at least 1 MiB (a maze or 1024 walls take far less), at most
+/// `server.max_message_bytes`. Decoding a request costs several times its size in memory (a
+/// 16 MiB list of empty wall boxes took 700 MB), so no call gets more room than it can use.
+pub fn environment_request_bytes(config: &ServerConfig) -> usize {
+    let per_action = 128_usize.saturating_mul(config.limits.max_actions_per_step);
+    per_action.max(1 << 20).min(config.server.max_message_bytes)
+}
+
 /// Opens `<data_dir>/hrl.sqlite`, verifies every artefact (quarantining bad ones) and starts
 /// the job workers, which resume interrupted operations. Blocking.
 fn open_durable(config: &ServerConfig) -> Result<Durable, ServerError> {
@@ -215,7 +225,7 @@ where
         config.limits.clone(),
         max,
     ))
-    .max_decoding_message_size(max)
+    .max_decoding_message_size(environment_request_bytes(&config))
     .max_encoding_message_size(max);
     // `stopping` flips once: on the shutdown signal or when the self check fails.
     let (stop_tx, stop_rx) = tokio::sync::watch::channel(false);
