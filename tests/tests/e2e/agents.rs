@@ -441,7 +441,8 @@ fn copy_dir(from: &std::path::Path, to: &std::path::Path) -> anyhow::Result<()> 
 #[test]
 fn kill_9_during_exploration_and_dynamics_training() -> anyhow::Result<()> {
     let data = tempfile::tempdir()?;
-    let extra = json!({ "agents": { "explore_checkpoint_steps": 100 } });
+    let extra = json!({ "agents": { "explore_checkpoint_steps": 100 },
+                        "server": { "shutdown_grace_secs": 1 } });
     let mut first = server(data.path(), extra.clone())?;
     let client = BlockingClient::connect(&first.url())?;
     let op = client.wait_operation(&client.train_library(&tiny_spec().to_string())?.id, |_| {})?;
@@ -497,7 +498,7 @@ fn kill_9_during_exploration_and_dynamics_training() -> anyhow::Result<()> {
     drop(client);
     assert!(!second.kill_hard()?.success());
 
-    let third = server(data.path(), extra)?;
+    let mut third = server(data.path(), extra)?;
     let client = BlockingClient::connect(&third.url())?;
     let done = client.wait_operation(&dynamics, |_| {})?;
     succeeded(&done)?;
@@ -509,7 +510,27 @@ fn kill_9_during_exploration_and_dynamics_training() -> anyhow::Result<()> {
         "{:?}",
         done.notes
     );
-    third.assert_serving()
+    // The agent goes on exploring in a new environment; SIGTERM then stops it within the
+    // grace period, saving its graph.
+    client.attach_environment(&agent, &umaze(&client)?.id)?;
+    let explore = client.explore(&agent, 100_000)?.id;
+    let deadline = std::time::Instant::now() + Duration::from_secs(60);
+    while counter(&client.get_operation(&explore)?, "env_steps") < 100.0 {
+        anyhow::ensure!(
+            std::time::Instant::now() < deadline,
+            "the exploration never ran"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    drop(client);
+    let (status, took) = third.terminate(Duration::from_secs(30))?;
+    assert!(status.success(), "{status}; log:\n{}", third.log());
+    assert!(
+        took <= Duration::from_secs(2),
+        "took {took:?}; log:\n{}",
+        third.log()
+    );
+    Ok(())
 }
 
 #[test]

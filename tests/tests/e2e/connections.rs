@@ -125,3 +125,76 @@ async fn environment_requests_are_capped_before_they_are_decoded() -> anyhow::Re
     );
     server.assert_serving()
 }
+
+/// CPU time a process has used, in clock ticks (utime + stime of `/proc/PID/stat`).
+fn cpu_ticks(pid: u32) -> anyhow::Result<u64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat"))?;
+    // Fields after the command name, which is in parentheses and may hold spaces.
+    let rest = stat
+        .rsplit_once(')')
+        .map(|(_, r)| r)
+        .ok_or_else(|| anyhow::anyhow!("bad /proc/{pid}/stat"))?;
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    // utime and stime are fields 14 and 15 of stat, 12 and 13 after the name.
+    let tick = |i: usize| -> anyhow::Result<u64> {
+        Ok(fields
+            .get(i)
+            .ok_or_else(|| anyhow::anyhow!("short /proc/{pid}/stat"))?
+            .parse()?)
+    };
+    Ok(tick(11)? + tick(12)?)
+}
+
+/// Sets the soft limit of open files of `pid` (util-linux's prlimit).
+fn set_nofile(pid: u32, soft: u64) -> anyhow::Result<()> {
+    let status = std::process::Command::new("prlimit")
+        .arg(format!("--pid={pid}"))
+        .arg(format!("--nofile={soft}:"))
+        .status()?;
+    anyhow::ensure!(status.success(), "prlimit failed: {status}");
+    Ok(())
+}
+
+/// With its file descriptors used up, the server's accepts fail (EMFILE): it waits between
+/// them instead of spinning a core, and serves again once descriptors are free.
+#[test]
+fn failed_accepts_back_off_instead_of_spinning() -> anyhow::Result<()> {
+    let server = TestServer::start()?;
+    let pid = server
+        .pid()
+        .ok_or_else(|| anyhow::anyhow!("no server pid"))?;
+    let limits = std::fs::read_to_string(format!("/proc/{pid}/limits"))?;
+    let soft: u64 = limits
+        .lines()
+        .find_map(|l| l.strip_prefix("Max open files"))
+        .and_then(|l| l.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .ok_or_else(|| anyhow::anyhow!("no open-files limit in {limits}"))?;
+    let open = std::fs::read_dir(format!("/proc/{pid}/fd"))?.count() as u64;
+    set_nofile(pid, open + 4)?;
+    let addr = server.addr();
+    // The kernel completes these handshakes; the server can take only a few of them.
+    let streams: Vec<TcpStream> = (0..32)
+        .map(|_| TcpStream::connect(&addr))
+        .collect::<Result<_, _>>()?;
+    std::thread::sleep(Duration::from_millis(300));
+    let before = cpu_ticks(pid)?;
+    std::thread::sleep(Duration::from_secs(2));
+    let spent = cpu_ticks(pid)? - before;
+    // A spinning accept loop burns the whole 2 s (about 200 ticks at 100 Hz).
+    assert!(
+        spent < 40,
+        "the server used {spent} ticks of CPU in 2 s while out of file descriptors; log:\n{}",
+        server.log()
+    );
+    assert!(
+        server
+            .log()
+            .contains("accept failed; waiting before the next"),
+        "the accepts never failed, so nothing was tested; log:\n{}",
+        server.log()
+    );
+    drop(streams);
+    set_nofile(pid, soft)?;
+    server.assert_serving()
+}
