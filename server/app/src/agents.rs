@@ -41,7 +41,7 @@ use crate::error::ServerError;
 use crate::jobs::JobManager;
 use crate::libraries::{Libraries, MANIFEST_FILE};
 use crate::operation::{OperationKind, OperationRecord, TrainingProgress, now_ms};
-use crate::store::agents::{AgentRecord, graph_key};
+use crate::store::agents::{AgentRecord, SavedPose, graph_key};
 use crate::store::artefacts::digest_path;
 use crate::store::{
     ArtefactKind, ArtefactRecord, ArtefactState, ArtefactStorage, Digest, FileDigest,
@@ -83,6 +83,17 @@ impl Default for AgentsConfig {
             explore_checkpoint_steps: 1000,
         }
     }
+}
+
+/// Why an exploration stopped when the server did.
+const SHUTTING_DOWN: &str = "the server is shutting down";
+
+/// The part of an exploration one run does: `done` of `budget` steps were done before (by the
+/// run a restart interrupted).
+#[derive(Debug, Clone, Copy)]
+struct ExploreLeg {
+    budget: u64,
+    done: u64,
 }
 
 /// What a TrainDynamics operation records as its spec (enough to run it again).
@@ -504,6 +515,9 @@ impl Agents {
     fn run_train_dynamics(&self, t: &Tracked, id: &str, cfg: &DynamicsConfig) -> Outcome {
         match self.train_dynamics_inner(t, id, cfg) {
             Ok(Some(result)) => Outcome::Succeeded { result },
+            Ok(None) if t.is_stopping() => Outcome::Interrupted {
+                note: "the server stopped; the next start trains the dynamics again".to_owned(),
+            },
             Ok(None) => Outcome::Cancelled {
                 result: None,
                 reason: "cancelled by request; the library's dynamics were left as they were"
@@ -531,7 +545,7 @@ impl Agents {
         let entries = library.manifest().behaviours.clone();
         let mut models = Vec::with_capacity(entries.len());
         for (i, entry) in entries.iter().enumerate() {
-            if t.is_cancelled() {
+            if t.is_cancelled() || t.is_stopping() {
                 return Ok(None);
             }
             let traj = MidTrajectory::from_samples(library.dynamics(i)?)?;
@@ -550,7 +564,7 @@ impl Agents {
             });
         }
         let set = DynamicsSet::new(models)?;
-        if t.is_cancelled() {
+        if t.is_cancelled() || t.is_stopping() {
             return Ok(None);
         }
         let key = library_key(id);
@@ -749,6 +763,7 @@ impl Agents {
         let digest = self.save_graph(&key, &graph)?;
         let now = now_ms();
         let record = AgentRecord {
+            explore_pose: None,
             id: id.clone(),
             library_id: library_id.to_owned(),
             env_id: env_id.to_owned(),
@@ -933,17 +948,6 @@ impl Agents {
         budget: u64,
     ) -> Result<OperationRecord, ServerError> {
         let record = self.record(id)?;
-        let brain = self.load_brain(&record.library_id)?;
-        let graph = self.load_graph(&record)?;
-        let cfg = ExploreConfig {
-            budget,
-            navigation: NavigationConfig {
-                record: false,
-                ..NavigationConfig::default()
-            },
-            ..ExploreConfig::default()
-        };
-        cfg.validate().map_err(|e| config_error(e, "explore"))?;
         let progress = TrainingProgress {
             counters: BTreeMap::from([
                 ("env_steps".to_owned(), 0.0),
@@ -953,12 +957,34 @@ impl Agents {
             ..TrainingProgress::default()
         };
         let spec = json!({ "agent_id": id, "budget": budget }).to_string();
+        self.start_explore(&record, ExploreLeg { budget, done: 0 }, |tracked| {
+            tracked.start(OperationKind::Explore, spec, progress)
+        })
+    }
+
+    /// Claims the agent's environment, registers the operation (`register`) and runs `leg`
+    /// of an exploration on the environment's thread.
+    fn start_explore(
+        self: &Arc<Self>,
+        record: &AgentRecord,
+        leg: ExploreLeg,
+        register: impl FnOnce(&crate::tracked::Registry) -> Result<Arc<Tracked>, ServerError>,
+    ) -> Result<OperationRecord, ServerError> {
+        let id = record.id.as_str();
+        let brain = self.load_brain(&record.library_id)?;
+        let graph = self.load_graph(record)?;
+        let cfg = ExploreConfig {
+            budget: leg.budget - leg.done,
+            navigation: NavigationConfig {
+                record: false,
+                ..NavigationConfig::default()
+            },
+            ..ExploreConfig::default()
+        };
+        cfg.validate().map_err(|e| config_error(e, "explore"))?;
         // The claim first, so that a busy environment is an error before any record exists.
-        let (claim, guard) = self.begin_work(&record, "exploring".to_owned())?;
-        let t = self
-            .jobs
-            .tracked()
-            .start(OperationKind::Explore, spec, progress)?;
+        let (claim, guard) = self.begin_work(record, "exploring".to_owned())?;
+        let t = register(self.jobs.tracked())?;
         let what = format!("exploring (operation {})", t.id());
         lock(&self.working).insert(id.to_owned(), what);
         let op = t.record();
@@ -970,7 +996,7 @@ impl Agents {
             hrl_agent::enable_flush_denormals();
             let span = tracing::info_span!("explore", op = %tt.id(), agent = %agent);
             let _entered = span.enter();
-            let outcome = this.run_explore(env, ctx, &tt, &agent, brain, graph, &cfg);
+            let outcome = this.run_explore(env, ctx, &tt, &agent, brain, graph, &cfg, leg);
             // Free the agent and its environment before watchers hear of the end.
             drop(work);
             ctx.release();
@@ -985,6 +1011,103 @@ impl Agents {
         Ok(op)
     }
 
+    /// Goes on with the explorations a restart interrupted, each under its own id: a new
+    /// environment like the agent's, the ant put back where the last checkpoint saw it, the
+    /// graph as saved then, and the budget that was left. One that cannot go on is FAILED with
+    /// what was kept. Called once at start-up, after the job manager has counted crashes.
+    pub async fn restart_explorations(self: &Arc<Self>) -> Result<(), ServerError> {
+        let this = Arc::clone(self);
+        let ops = crate::grpc::blocking(move || this.store.unfinished_operations()).await?;
+        for op in ops.into_iter().filter(|o| o.kind == OperationKind::Explore) {
+            let id = op.id.clone();
+            if let Err(e) = self.restart_exploration(op.clone()).await {
+                let counter = |k: &str| op.progress.counters.get(k).copied().unwrap_or(0.0);
+                let message = format!(
+                    "interrupted by a server restart at step {} of {} and could not go on ({e}); \
+                     the agent keeps the graph learnt up to step {} (saved every \
+                     agents.explore_checkpoint_steps): attach an environment (hrl agent attach \
+                     AGENT --env ENV) and explore again",
+                    counter("env_steps"),
+                    counter("work_total"),
+                    counter("graph_saved_at_step"),
+                );
+                tracing::warn!(op = %id, "{message}");
+                let this = Arc::clone(self);
+                crate::grpc::blocking(move || {
+                    this.jobs
+                        .tracked()
+                        .restart(op)?
+                        .finish(Outcome::Failed(ServerError::precondition(message)));
+                    Ok(())
+                })
+                .await?;
+            }
+        }
+        Ok(())
+    }
+
+    async fn restart_exploration(self: &Arc<Self>, op: OperationRecord) -> Result<(), ServerError> {
+        #[derive(Deserialize)]
+        struct Spec {
+            agent_id: String,
+            budget: u64,
+        }
+        let spec: Spec = serde_json::from_str(&op.spec_json)
+            .map_err(|e| ServerError::Store(format!("the stored spec: {e}")))?;
+        let this = Arc::clone(self);
+        let agent = spec.agent_id.clone();
+        let mut record = crate::grpc::blocking(move || this.record(&agent)).await?;
+        let pose = record.explore_pose.clone().ok_or_else(|| {
+            ServerError::precondition("no checkpoint of the ant's pose was saved")
+        })?;
+        let done = op
+            .progress
+            .counters
+            .get("graph_saved_at_step")
+            .copied()
+            .unwrap_or(0.0) as u64;
+        let env = self
+            .pool
+            .create(crate::env_pool::EnvSpec {
+                config: pose.env.clone(),
+                arena_name: record.arena_name.clone(),
+            })
+            .await?;
+        let env_id = env.info.id.clone();
+        self.pool
+            .reset(
+                &env_id,
+                Some(crate::env_pool::RawState {
+                    qpos: pose.qpos,
+                    qvel: pose.qvel,
+                }),
+            )
+            .await?;
+        record.env_id = env_id.clone();
+        record.updated_ms = now_ms();
+        let this = Arc::clone(self);
+        crate::grpc::blocking(move || {
+            this.store.put_agent(&record)?;
+            let leg = ExploreLeg {
+                budget: spec.budget,
+                done: done.min(spec.budget),
+            };
+            this.start_explore(&record, leg, |tracked| {
+                let t = tracked.restart(op)?;
+                t.update(|r| {
+                    r.notes.push(format!(
+                        "went on from step {} in a new environment {env_id} with the ant where \
+                         the last checkpoint saw it",
+                        leg.done
+                    ));
+                });
+                Ok(t)
+            })
+            .map(|_| ())
+        })
+        .await
+    }
+
     #[allow(clippy::too_many_arguments)]
     fn run_explore(
         &self,
@@ -995,6 +1118,7 @@ impl Agents {
         brain: Brain,
         graph: GridGraph,
         cfg: &ExploreConfig,
+        leg: ExploreLeg,
     ) -> Outcome {
         let mut explorer = match Explorer::new(env, graph, cfg) {
             Ok(e) => e,
@@ -1004,9 +1128,9 @@ impl Agents {
             let p = e.progress();
             let g = p.graph;
             let counters = BTreeMap::from([
-                ("env_steps".to_owned(), p.env_steps as f64),
-                ("work_done".to_owned(), p.env_steps as f64),
-                ("work_total".to_owned(), cfg.budget as f64),
+                ("env_steps".to_owned(), (leg.done + p.env_steps) as f64),
+                ("work_done".to_owned(), (leg.done + p.env_steps) as f64),
+                ("work_total".to_owned(), leg.budget as f64),
                 ("nodes".to_owned(), g.nodes as f64),
                 ("nodes_visited".to_owned(), g.visited as f64),
                 ("edges_known".to_owned(), (g.feasible + g.blocked) as f64),
@@ -1019,7 +1143,16 @@ impl Agents {
                 ("x".to_owned(), p.position[0]),
                 ("y".to_owned(), p.position[1]),
             ]);
-            t.update(|r| r.progress.counters = counters);
+            t.update(|r| {
+                // Kept across publishes: it is only set by checkpoints.
+                let saved = r.progress.counters.get("graph_saved_at_step").copied();
+                r.progress.counters = counters;
+                if let Some(s) = saved {
+                    r.progress
+                        .counters
+                        .insert("graph_saved_at_step".to_owned(), s);
+                }
+            });
             lock(&self.positions).insert(id.to_owned(), p.position);
         };
         publish(&explorer);
@@ -1027,29 +1160,38 @@ impl Agents {
         let mut error: Option<ServerError> = None;
         // What the agent's record holds of this exploration: each checkpoint adds what the
         // exploration did since the one before.
+        // A checkpoint also saves where the ant is, for a restart to go on from (`going_on`);
+        // the last one clears it.
         let mut saved = (0_u64, 0_u64);
-        let mut checkpoint = |explorer: &Explorer| -> Result<(), ServerError> {
-            let p = explorer.progress();
-            self.persist_after_work(id, explorer.graph(), p.position, |r| {
-                r.explore_steps += p.env_steps - saved.0;
-                r.falls += p.falls - saved.1;
-            })?;
-            saved = (p.env_steps, p.falls);
-            t.update(|r| {
-                r.progress
-                    .counters
-                    .insert("graph_saved_at_step".to_owned(), p.env_steps as f64);
-            });
-            Ok(())
-        };
+        let mut checkpoint =
+            |explorer: &Explorer, env: &AntEnv, going_on: bool| -> Result<(), ServerError> {
+                let p = explorer.progress();
+                self.persist_after_work(id, explorer.graph(), p.position, |r| {
+                    r.explore_steps += p.env_steps - saved.0;
+                    r.falls += p.falls - saved.1;
+                    r.explore_pose = going_on.then(|| SavedPose {
+                        env: env.config().clone(),
+                        qpos: env.qpos().to_vec(),
+                        qvel: env.qvel().to_vec(),
+                    });
+                })?;
+                saved = (p.env_steps, p.falls);
+                t.update(|r| {
+                    r.progress.counters.insert(
+                        "graph_saved_at_step".to_owned(),
+                        (leg.done + p.env_steps) as f64,
+                    );
+                });
+                Ok(())
+            };
         let every = self.cfg.explore_checkpoint_steps.max(1);
         while !explorer.is_done() {
             if t.is_cancelled() {
                 stop = Some("cancelled by request");
                 break;
             }
-            if ctx.stopping() {
-                stop = Some("the server is shutting down");
+            if ctx.stopping() || t.is_stopping() {
+                stop = Some(SHUTTING_DOWN);
                 break;
             }
             if let Err(e) = explorer.step(env, &brain.library, &brain.dynamics) {
@@ -1060,7 +1202,7 @@ impl Agents {
                 publish(&explorer);
             }
             if explorer.steps() % every == 0
-                && let Err(e) = checkpoint(&explorer)
+                && let Err(e) = checkpoint(&explorer, env, true)
             {
                 error = Some(e);
                 break;
@@ -1068,7 +1210,8 @@ impl Agents {
         }
         publish(&explorer);
         let p = explorer.progress();
-        let saved = checkpoint(&explorer);
+        // A stop for shutdown leaves the pose, so that the next start goes on from here.
+        let saved = checkpoint(&explorer, env, stop == Some(SHUTTING_DOWN));
         let status = match p.status {
             ExploreStatus::Running => "stopped",
             ExploreStatus::Explored => "explored",
@@ -1092,6 +1235,13 @@ impl Agents {
         }
         match (error, stop) {
             (Some(e), _) => Outcome::Failed(e),
+            (None, Some(SHUTTING_DOWN)) => Outcome::Interrupted {
+                note: format!(
+                    "the server stopped at step {}; the graph is saved and the next start goes \
+                     on from here",
+                    leg.done + p.env_steps
+                ),
+            },
             (None, Some(why)) => Outcome::Cancelled {
                 result: Some(result),
                 reason: format!("{why}; the graph learnt so far is saved"),

@@ -204,10 +204,10 @@ impl JobManager {
             if !clean_stop {
                 record.crash_count += 1;
             }
-            if record.kind == OperationKind::TrainDynamics && record.crash_count < s.cfg.max_crashes
+            if record.kind != OperationKind::TrainLibrary && record.crash_count < s.cfg.max_crashes
             {
-                // Restarted by the agents (crate::agents::Agents::restart_dynamics), which
-                // start after the job manager.
+                // Dynamics trainings and explorations go on when the agents start, after the
+                // job manager (crate::agents::Agents::restart_dynamics, restart_explorations).
                 s.store.put_operation(&record)?;
                 continue;
             }
@@ -464,7 +464,7 @@ impl JobManager {
     pub fn begin_shutdown(&self) {
         let s = &self.shared;
         s.stopping.store(true, Ordering::Release);
-        self.tracked.cancel_all();
+        self.tracked.stop_all();
         // Taking the queue lock orders the flag before any worker's next wait.
         drop(lock(&s.queue));
         s.wake.notify_all();
@@ -502,19 +502,6 @@ fn resumable_spec(record: &OperationRecord, max_crashes: u32) -> Result<LibraryS
              server down: check its spec (network, batch and buffer sizes) before submitting it \
              again",
             record.crash_count
-        ));
-    }
-    if record.kind == OperationKind::Explore {
-        // Its environment did not survive the restart; its graph did, up to a checkpoint.
-        let counter = |k: &str| record.progress.counters.get(k).copied().unwrap_or(0.0);
-        return Err(format!(
-            "interrupted by a server restart at step {} of {}; the agent keeps the graph learnt \
-             up to step {} (saved every agents.explore_checkpoint_steps). Environments do not \
-             survive a restart: attach a new one (hrl agent attach AGENT --env ENV) and explore \
-             again to go on",
-            counter("env_steps"),
-            counter("work_total"),
-            counter("graph_saved_at_step"),
         ));
     }
     if record.kind != OperationKind::TrainLibrary {

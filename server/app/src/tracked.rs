@@ -42,6 +42,12 @@ pub enum Outcome {
     },
     /// Stopped by an error.
     Failed(ServerError),
+    /// Stopped because the server is stopping: the record stays unfinished (with `note`), so
+    /// that the next start goes on with it.
+    Interrupted {
+        /// What was done and where the next start goes on from.
+        note: String,
+    },
 }
 
 struct Inner {
@@ -81,6 +87,13 @@ impl Tracked {
         self.cancel.load(Ordering::Acquire)
     }
 
+    /// Whether the server is stopping: the work should end with [`Outcome::Interrupted`].
+    pub fn is_stopping(&self) -> bool {
+        self.registry
+            .upgrade()
+            .is_none_or(|r| r.stopping.load(Ordering::Acquire))
+    }
+
     /// The record as it stands.
     pub fn record(&self) -> OperationRecord {
         lock(&self.inner).record.clone()
@@ -116,6 +129,7 @@ impl Tracked {
             return st.record.clone();
         }
         let r = &mut st.record;
+        let interrupted = matches!(outcome, Outcome::Interrupted { .. });
         match outcome {
             Outcome::Succeeded { result } => {
                 r.state = OpState::Succeeded;
@@ -131,9 +145,11 @@ impl Tracked {
                 r.state = OpState::Failed;
                 r.error = Some((crate::grpc::status::code(&e) as i32, e.to_string()));
             }
+            Outcome::Interrupted { note } => r.notes.push(note),
         }
         r.updated_ms = now_ms();
         match r.state {
+            _ if interrupted => tracing::info!(op = %self.id, "operation interrupted by the stop"),
             OpState::Failed => tracing::error!(op = %self.id, error = ?r.error, "operation failed"),
             s => tracing::info!(op = %self.id, state = s.as_str(), "operation finished"),
         }
@@ -157,6 +173,8 @@ struct RegistryInner {
     active: RwLock<HashMap<String, Arc<Tracked>>>,
     store: Arc<Store>,
     persist_every: Duration,
+    /// Set once the server starts stopping ([`Registry::stop_all`]).
+    stopping: AtomicBool,
 }
 
 /// The tracked operations of one server.
@@ -179,6 +197,7 @@ impl Registry {
                 active: RwLock::new(HashMap::new()),
                 store,
                 persist_every,
+                stopping: AtomicBool::new(false),
             }),
         }
     }
@@ -260,19 +279,10 @@ impl Registry {
         self.get(id).map(|t| t.tx.subscribe())
     }
 
-    /// Asks every live operation to stop (server shutdown).
-    pub fn cancel_all(&self) {
-        let all: Vec<Arc<Tracked>> = self
-            .inner
-            .active
-            .read()
-            .unwrap_or_else(PoisonError::into_inner)
-            .values()
-            .cloned()
-            .collect();
-        for t in all {
-            t.cancel.store(true, Ordering::Release);
-        }
+    /// Tells every running operation that the server is stopping: each ends with
+    /// [`Outcome::Interrupted`] at its next check and goes on at the next start.
+    pub fn stop_all(&self) {
+        self.inner.stopping.store(true, Ordering::Release);
     }
 }
 

@@ -435,15 +435,36 @@ fn copy_dir(from: &std::path::Path, to: &std::path::Path) -> anyhow::Result<()> 
     Ok(())
 }
 
-/// kill -9 during an exploration and during a dynamics training: the exploration is FAILED
-/// with a message that tells what was kept (its graph, up to the last checkpoint, is in the
-/// agent), and the dynamics training runs again under its own id and succeeds.
+/// kill -9 and SIGTERM during an exploration, kill -9 during a dynamics training: each goes
+/// on at the next start under its own id. The exploration in a new environment, with the ant
+/// where its last checkpoint saw it and the graph saved then; the dynamics from the beginning.
 #[test]
-fn kill_9_during_exploration_and_dynamics_training() -> anyhow::Result<()> {
+fn explorations_and_dynamics_trainings_go_on_after_kill_9_and_sigterm() -> anyhow::Result<()> {
     let data = tempfile::tempdir()?;
     let extra = json!({ "agents": { "explore_checkpoint_steps": 100 },
                         "server": { "shutdown_grace_secs": 1 } });
-    let mut first = server(data.path(), extra.clone())?;
+    let start = || server(data.path(), extra.clone());
+    let counter = |op: &proto::Operation, key: &str| {
+        op.progress
+            .as_ref()
+            .and_then(|p| p.counters.get(key).copied())
+            .unwrap_or(0.0)
+    };
+    let wait_for = |client: &BlockingClient, op: &str, key: &str, at_least: f64| {
+        let deadline = std::time::Instant::now() + Duration::from_secs(60);
+        loop {
+            let o = client.get_operation(op)?;
+            if counter(&o, key) >= at_least {
+                return anyhow::Ok(o);
+            }
+            anyhow::ensure!(
+                std::time::Instant::now() < deadline,
+                "{key} never reached {at_least}: {o:?}"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    };
+    let mut first = start()?;
     let client = BlockingClient::connect(&first.url())?;
     let op = client.wait_operation(&client.train_library(&tiny_spec().to_string())?.id, |_| {})?;
     succeeded(&op)?;
@@ -452,41 +473,31 @@ fn kill_9_during_exploration_and_dynamics_training() -> anyhow::Result<()> {
     let env = umaze(&client)?;
     let agent = client.create_agent(&lib, &env.id, "")?.id;
     let explore = client.explore(&agent, 100_000)?.id;
-    let counter = |op: &proto::Operation, key: &str| {
-        op.progress
-            .as_ref()
-            .and_then(|p| p.counters.get(key).copied())
-            .unwrap_or(0.0)
-    };
-    let deadline = std::time::Instant::now() + Duration::from_secs(60);
-    while counter(&client.get_operation(&explore)?, "graph_saved_at_step") < 200.0 {
-        anyhow::ensure!(std::time::Instant::now() < deadline, "no graph checkpoint");
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_for(&client, &explore, "graph_saved_at_step", 200.0)?;
     drop(client);
     assert!(!first.kill_hard()?.success());
 
-    let mut second = server(data.path(), extra.clone())?;
+    // kill -9: the exploration goes on from its last checkpoint in a new environment.
+    let mut second = start()?;
     let client = BlockingClient::connect(&second.url())?;
     let op = client.get_operation(&explore)?;
-    assert_eq!(op.state, proto::OperationState::Failed as i32, "{op:?}");
-    let message = op
-        .error
-        .as_ref()
-        .map(|e| e.message.clone())
-        .unwrap_or_default();
+    assert_eq!(op.state, proto::OperationState::Running as i32, "{op:?}");
+    assert_eq!(op.resume_count, 1, "{op:?}");
     assert!(
-        message.contains("interrupted by a server restart")
-            && message.contains("keeps the graph learnt up to step")
-            && message.contains("hrl agent attach"),
-        "{message}"
+        op.notes.iter().any(|n| n.contains("went on from step")),
+        "{:?}",
+        op.notes
     );
-    let kept = client.get_agent(&agent)?;
-    assert!(kept.explore_steps >= 200, "{kept:?}");
-    assert!(
-        kept.counts.as_ref().is_some_and(|c| c.visited >= 2),
-        "the graph learnt before the kill is kept: {kept:?}"
-    );
+    let saved = counter(&op, "graph_saved_at_step");
+    assert!(saved >= 200.0, "{op:?}");
+    let moved = client.get_agent(&agent)?;
+    assert!(moved.env_live && moved.env_id != env.id, "{moved:?}");
+    assert!(moved.explore_steps >= 200, "{moved:?}");
+    wait_for(&client, &explore, "env_steps", saved + 200.0)?;
+    client.cancel_operation(&explore)?;
+    let cancelled = client.wait_operation(&explore, |_| {})?;
+    assert_eq!(cancelled.state, proto::OperationState::Cancelled as i32);
+
     // A dynamics training long enough to be caught running.
     let long = r#"{"hidden_sizes": [16, 16], "epochs": 8000, "batch_size": 32}"#;
     let dynamics = client.train_dynamics(&lib, long)?.id;
@@ -498,7 +509,7 @@ fn kill_9_during_exploration_and_dynamics_training() -> anyhow::Result<()> {
     drop(client);
     assert!(!second.kill_hard()?.success());
 
-    let mut third = server(data.path(), extra)?;
+    let mut third = start()?;
     let client = BlockingClient::connect(&third.url())?;
     let done = client.wait_operation(&dynamics, |_| {})?;
     succeeded(&done)?;
@@ -510,18 +521,11 @@ fn kill_9_during_exploration_and_dynamics_training() -> anyhow::Result<()> {
         "{:?}",
         done.notes
     );
-    // The agent goes on exploring in a new environment; SIGTERM then stops it within the
-    // grace period, saving its graph.
+    // SIGTERM during an exploration: exits within the grace period, and the next start goes
+    // on with it (a clean stop is not counted as a crash).
     client.attach_environment(&agent, &umaze(&client)?.id)?;
     let explore = client.explore(&agent, 100_000)?.id;
-    let deadline = std::time::Instant::now() + Duration::from_secs(60);
-    while counter(&client.get_operation(&explore)?, "env_steps") < 100.0 {
-        anyhow::ensure!(
-            std::time::Instant::now() < deadline,
-            "the exploration never ran"
-        );
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    wait_for(&client, &explore, "env_steps", 100.0)?;
     drop(client);
     let (status, took) = third.terminate(Duration::from_secs(30))?;
     assert!(status.success(), "{status}; log:\n{}", third.log());
@@ -530,7 +534,20 @@ fn kill_9_during_exploration_and_dynamics_training() -> anyhow::Result<()> {
         "took {took:?}; log:\n{}",
         third.log()
     );
-    Ok(())
+    let fourth = start()?;
+    let client = BlockingClient::connect(&fourth.url())?;
+    let op = client.get_operation(&explore)?;
+    assert_eq!(op.state, proto::OperationState::Running as i32, "{op:?}");
+    assert!(
+        op.notes
+            .iter()
+            .any(|n| n.contains("the server stopped at step")),
+        "{:?}",
+        op.notes
+    );
+    client.cancel_operation(&explore)?;
+    client.wait_operation(&explore, |_| {})?;
+    fourth.assert_serving()
 }
 
 #[test]

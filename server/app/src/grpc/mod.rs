@@ -248,6 +248,7 @@ where
         let agents = Arc::clone(&agents);
         blocking(move || agents.restart_dynamics()).await?;
     }
+    agents.restart_explorations().await?;
     let agent_service = AgentServiceServer::new(AgentsService::new(agents, config.limits.clone()))
         .max_decoding_message_size(max)
         .max_encoding_message_size(max);

@@ -50,6 +50,21 @@ pub struct AgentRecord {
     pub created_ms: i64,
     /// Last change, ms since the epoch.
     pub updated_ms: i64,
+    /// Where the ant was at the last checkpoint of an exploration, to go on from after a
+    /// restart (the environment itself does not survive one).
+    #[serde(default)]
+    pub explore_pose: Option<SavedPose>,
+}
+
+/// An environment's config and the ant's state in it, enough to rebuild both.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SavedPose {
+    /// The environment's simulation config (arena, gear, contact forces, ...).
+    pub env: hrl_sim::EnvConfig,
+    /// MuJoCo's generalised positions.
+    pub qpos: Vec<f64>,
+    /// MuJoCo's generalised velocities.
+    pub qvel: Vec<f64>,
 }
 
 impl Store {
@@ -136,6 +151,7 @@ mod tests {
             falls: 1,
             created_ms: 1,
             updated_ms: 2,
+            explore_pose: None,
         };
         store.put_agent(&a)?;
         assert_eq!(store.get_agent("ag-1")?, Some(a.clone()));
