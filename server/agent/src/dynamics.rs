@@ -568,6 +568,19 @@ impl DynamicsModel {
         cfg: &DynamicsConfig,
         seed: u64,
     ) -> Result<Self> {
+        Self::train_until(name, trajectory, cfg, seed, &|| false)
+    }
+
+    /// [`DynamicsModel::train`], asking `stop` before every minibatch update: once it says
+    /// true, training ends with [`AgentError::Cancelled`] (a cancel waits for one update, not
+    /// for every epoch).
+    pub fn train_until(
+        name: &str,
+        trajectory: &MidTrajectory,
+        cfg: &DynamicsConfig,
+        seed: u64,
+        stop: &dyn Fn() -> bool,
+    ) -> Result<Self> {
         cfg.validate()?;
         if trajectory.dim() != MID_DIM {
             return Err(AgentError::BadInput {
@@ -669,6 +682,9 @@ impl DynamicsModel {
             order.shuffle(&mut rng);
             let mut loss_sum = 0.0;
             for chunk in order.chunks(cfg.batch_size) {
+                if stop() {
+                    return Err(AgentError::Cancelled);
+                }
                 let b = chunk.len();
                 bx.clear();
                 by.clear();

@@ -186,6 +186,26 @@ fn pairs_never_cross_a_boundary_in_training() -> Result<()> {
     Ok(())
 }
 
+#[test]
+fn training_stops_at_the_update_after_stop_says_so() -> Result<()> {
+    let traj = synthetic(20, 10, 3, |_| [0.05, 0.0]);
+    let cfg = DynamicsConfig {
+        epochs: 1000,
+        ..small(TranslationFrame::World)
+    };
+    let asked = std::cell::Cell::new(0_u32);
+    let stop = || {
+        asked.set(asked.get() + 1);
+        asked.get() > 5
+    };
+    match DynamicsModel::train_until("const", &traj, &cfg, 0, &stop) {
+        Err(hrl_agent::AgentError::Cancelled) => {}
+        other => panic!("expected Cancelled, got {:?}", other.map(|m| m.report().clone())),
+    }
+    assert_eq!(asked.get(), 6, "stop is asked before every update");
+    Ok(())
+}
+
 fn tiny_set() -> Result<DynamicsSet> {
     let cfg = DynamicsConfig {
         hidden_sizes: vec![16, 16],

@@ -27,9 +27,9 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Instant;
 
 use hrl_agent::{
-    BehaviorLibrary, DynamicsConfig, DynamicsModel, DynamicsSet, ExploreConfig, ExploreStatus,
-    Explorer, FollowConfig, FollowStatus, GraphConfig, GridGraph, LibraryManifest, MidTrajectory,
-    NavigationConfig, NavigationStatus, Navigator, PathFollower, StepRecord,
+    AgentError, BehaviorLibrary, DynamicsConfig, DynamicsModel, DynamicsSet, ExploreConfig,
+    ExploreStatus, Explorer, FollowConfig, FollowStatus, GraphConfig, GridGraph, LibraryManifest,
+    MidTrajectory, NavigationConfig, NavigationStatus, Navigator, PathFollower, StepRecord,
 };
 use hrl_sim::AntEnv;
 use serde::{Deserialize, Serialize};
@@ -549,7 +549,13 @@ impl Agents {
                 return Ok(None);
             }
             let traj = MidTrajectory::from_samples(library.dynamics(i)?)?;
-            let m = DynamicsModel::train(&entry.name, &traj, cfg, cfg.seed.wrapping_add(i as u64))?;
+            let seed = cfg.seed.wrapping_add(i as u64);
+            let stop = || t.is_cancelled() || t.is_stopping();
+            let m = match DynamicsModel::train_until(&entry.name, &traj, cfg, seed, &stop) {
+                Ok(m) => m,
+                Err(AgentError::Cancelled) => return Ok(None),
+                Err(e) => return Err(e.into()),
+            };
             tracing::info!(
                 behaviour = %entry.name,
                 heldout_mean = ?m.report().heldout_xy_error_mean,

@@ -519,6 +519,10 @@ fn resumable_spec(record: &OperationRecord, max_crashes: u32) -> Result<LibraryS
     Ok(spec)
 }
 
+/// Environment steps a training worker takes between two looks at the cancel and stop flags
+/// (at the paper's sizes a step with its share of updates takes about 1 ms).
+const SLICE_STEPS: u64 = 10;
+
 /// Written in the jobs directory when the workers have stopped cleanly, removed at start: its
 /// absence at start means the last server died with operations possibly running.
 const CLEAN_STOP_MARKER: &str = "stopped-cleanly";
@@ -730,8 +734,16 @@ fn train_behaviour(shared: &Shared, job: &Job, index: usize) -> Result<Stop, Ser
         }
         let done = progress.env_steps;
         let n = shared.cfg.chunk_steps.min(every - done % every);
-        let before = progress;
-        progress = t.train_steps(n)?;
+        let before = progress.clone();
+        // The chunk in slices of a few steps, so that a cancel or a stop is seen within
+        // milliseconds rather than at the chunk's end (the same steps, so bit-identical).
+        let end = done + n;
+        while progress.env_steps < end && !t.is_done() {
+            if job.cancel.load(Ordering::Acquire) || shared.stopping.load(Ordering::Acquire) {
+                break;
+            }
+            progress = t.train_steps(SLICE_STEPS.min(end - progress.env_steps))?;
+        }
         let checkpointed = progress.env_steps.is_multiple_of(every) || t.is_done();
         if checkpointed {
             t.checkpoint(&dir)?;
