@@ -198,28 +198,33 @@ fn result_json(r: &proto::NavigationResult) -> Value {
 
 fn print_agent(a: &proto::Agent) {
     let c = a.counts.unwrap_or_default();
-    println!("id        {}", a.id);
-    println!("library   {}", a.library_id);
-    println!(
+    outln!("id        {}", a.id);
+    outln!("library   {}", a.library_id);
+    outln!(
         "env       {} ({}, gear {}){}",
         a.env_id,
         a.arena,
         a.gear,
         if a.env_live { "" } else { " — gone" }
     );
-    println!(
+    outln!(
         "graph     {} of {} nodes visited, {} feasible / {} blocked edges",
-        c.visited, c.nodes, c.feasible, c.blocked
+        c.visited,
+        c.nodes,
+        c.feasible,
+        c.blocked
     );
-    println!(
+    outln!(
         "steps     {} exploring, {} navigating, {} falls",
-        a.explore_steps, a.navigate_steps, a.falls
+        a.explore_steps,
+        a.navigate_steps,
+        a.falls
     );
-    println!("position  ({:.2}, {:.2})", a.x, a.y);
+    outln!("position  ({:.2}, {:.2})", a.x, a.y);
     if !a.busy_with.is_empty() {
-        println!("busy      {}", a.busy_with);
+        outln!("busy      {}", a.busy_with);
     }
-    println!("created   {}", created(a.create_time.as_ref()));
+    outln!("created   {}", created(a.create_time.as_ref()));
 }
 
 /// Runs one `hrl agent` verb.
@@ -239,7 +244,7 @@ pub async fn agent_command(
             if as_json {
                 print_json(&agent_json(&a));
             } else {
-                println!("{}", a.id);
+                outln!("{}", a.id);
             }
         }
         AgentCommand::List => {
@@ -248,7 +253,7 @@ pub async fn agent_command(
                 let list: Vec<Value> = agents.iter().map(agent_json).collect();
                 print_json(&json!({ "agents": list }));
             } else if agents.is_empty() {
-                println!("no agents");
+                outln!("no agents");
             } else {
                 let mut t = Table::new(
                     &[
@@ -280,7 +285,7 @@ pub async fn agent_command(
                         created(a.create_time.as_ref()),
                     ]);
                 }
-                print!("{}", t.render());
+                out!("{}", t.render());
             }
         }
         AgentCommand::Show { id } => {
@@ -296,7 +301,7 @@ pub async fn agent_command(
             if as_json {
                 print_json(&json!({ "deleted": id }));
             } else {
-                println!("deleted {id}");
+                outln!("deleted {id}");
             }
         }
         AgentCommand::Attach { id, env } => {
@@ -304,7 +309,7 @@ pub async fn agent_command(
             if as_json {
                 print_json(&agent_json(&a));
             } else {
-                println!("{} now drives {}", a.id, a.env_id);
+                outln!("{} now drives {}", a.id, a.env_id);
             }
         }
         AgentCommand::TrainDynamics {
@@ -329,16 +334,26 @@ pub async fn agent_command(
                 print_json(&graph_json(&g));
             } else {
                 let c = g.counts.unwrap_or_default();
-                println!(
+                outln!(
                     "graph of {}: {} x {} nodes from ({}, {}) spacing ({}, {})",
-                    g.agent_id, g.columns, g.rows, g.origin_x, g.origin_y, g.spacing_x, g.spacing_y
+                    g.agent_id,
+                    g.columns,
+                    g.rows,
+                    g.origin_x,
+                    g.origin_y,
+                    g.spacing_x,
+                    g.spacing_y
                 );
-                println!(
+                outln!(
                     "{} visited, {} feasible and {} blocked edges, ant at ({:.2}, {:.2})",
-                    c.visited, c.feasible, c.blocked, g.x, g.y
+                    c.visited,
+                    c.feasible,
+                    c.blocked,
+                    g.x,
+                    g.y
                 );
                 if let Some(path) = &svg {
-                    println!("wrote {}", path.display());
+                    outln!("wrote {}", path.display());
                 }
             }
         }
@@ -375,7 +390,7 @@ pub async fn agent_command(
                 for s in &nav.steps {
                     *counts.entry(s.behaviour_name.as_str()).or_default() += 1;
                 }
-                println!(
+                outln!(
                     "{}: {} steps, final distance {:.2} m to ({}, {}), at ({:.2}, {:.2}), {} falls",
                     r.status,
                     r.steps,
@@ -387,17 +402,18 @@ pub async fn agent_command(
                     r.falls
                 );
                 if r.plans > 0 {
-                    println!(
+                    outln!(
                         "{} plan(s), {} edge(s) found blocked",
-                        r.plans, r.blocked_edges
+                        r.plans,
+                        r.blocked_edges
                     );
                 }
                 let used: Vec<String> = counts.iter().map(|(k, v)| format!("{k} {v}")).collect();
                 if !used.is_empty() {
-                    println!("behaviours: {}", used.join(", "));
+                    outln!("behaviours: {}", used.join(", "));
                 }
                 if let Some(path) = &svg {
-                    println!("wrote {}", path.display());
+                    outln!("wrote {}", path.display());
                 }
             }
         }
@@ -421,7 +437,7 @@ async fn started(
     if as_json {
         print_json(&hrl_client::json::operation(op));
     } else {
-        println!("{}", op.id);
+        outln!("{}", op.id);
     }
     Ok(ExitCode::SUCCESS)
 }

@@ -326,18 +326,18 @@ fn write_csv(path: &Path, text: &str) -> anyhow::Result<()> {
 }
 
 fn print_batch(b: &proto::Batch) {
-    println!("batch       {}", b.id);
+    outln!("batch       {}", b.id);
     if !b.display_name.is_empty() {
-        println!(
+        outln!(
             "name        {}",
             crate::table::escape_controls(&b.display_name)
         );
     }
-    println!("state       {}", batch_state_name(b));
-    println!("runs        {}", counts_line(b.counts.as_ref()));
-    println!("progress    {:.1}%", b.fraction * 100.0);
+    outln!("state       {}", batch_state_name(b));
+    outln!("runs        {}", counts_line(b.counts.as_ref()));
+    outln!("progress    {:.1}%", b.fraction * 100.0);
     for n in &b.notes {
-        println!("note        {}", crate::table::escape_controls(n));
+        outln!("note        {}", crate::table::escape_controls(n));
     }
     if b.runs.is_empty() {
         return;
@@ -369,12 +369,12 @@ fn print_batch(b: &proto::Batch) {
             r.error.clone(),
         ]);
     }
-    print!("{}", t.render());
+    out!("{}", t.render());
 }
 
 fn print_results(r: &proto::BatchResults) {
     if let Some(b) = &r.batch {
-        println!(
+        outln!(
             "batch {} {}: {}",
             r.batch_id,
             batch_state_name(b),
@@ -382,7 +382,7 @@ fn print_results(r: &proto::BatchResults) {
         );
     }
     if r.runs.is_empty() {
-        println!("no finished runs yet");
+        outln!("no finished runs yet");
         return;
     }
     let mut t = Table::new(
@@ -408,12 +408,12 @@ fn print_results(r: &proto::BatchResults) {
             format!("{:.4}", s.max),
         ]);
     }
-    print!("{}", t.render());
+    out!("{}", t.render());
     if !r.table_text.trim().is_empty() && r.table_text != t.render() {
-        println!();
-        print!("{}", r.table_text);
+        outln!();
+        out!("{}", r.table_text);
         if !r.table_text.ends_with('\n') {
-            println!();
+            outln!();
         }
     }
 }
@@ -493,7 +493,7 @@ pub async fn batch_command(
             if as_json {
                 crate::print_json(&batch_json(&b));
             } else {
-                println!("{}", b.id);
+                outln!("{}", b.id);
             }
         }
         BatchCommand::Watch { id } => {
@@ -522,7 +522,7 @@ pub async fn batch_command(
                 let list: Vec<Value> = list.iter().map(batch_json).collect();
                 crate::print_json(&json!({ "batches": list }));
             } else if list.is_empty() {
-                println!("no batches");
+                outln!("no batches");
             } else {
                 let mut t = Table::new(
                     &["ID", "NAME", "STATE", "RUNS", "DONE", "FAILED", "CREATED"],
@@ -550,7 +550,7 @@ pub async fn batch_command(
                             .unwrap_or_default(),
                     ]);
                 }
-                print!("{}", t.render());
+                out!("{}", t.render());
             }
         }
         BatchCommand::Show { id } => {
@@ -572,7 +572,7 @@ pub async fn batch_command(
             if as_json {
                 crate::print_json(&batch_json(&b));
             } else {
-                println!("{} {}", b.id, batch_state_name(&b));
+                outln!("{} {}", b.id, batch_state_name(&b));
             }
         }
         BatchCommand::Delete { id } => {
@@ -580,7 +580,7 @@ pub async fn batch_command(
             if as_json {
                 crate::print_json(&serde_json::json!({ "id": id, "deleted": true }));
             } else {
-                println!("{id} deleted");
+                outln!("{id} deleted");
             }
         }
     }

@@ -6,6 +6,8 @@
 // Printing is this binary's job.
 #![allow(clippy::print_stdout)]
 
+#[macro_use]
+mod output;
 mod agent_cmd;
 mod batch_cmd;
 mod progress;
@@ -287,8 +289,22 @@ fn main() -> ExitCode {
             return ExitCode::FAILURE;
         }
     };
+    let as_json = cli.json;
     match runtime.block_on(run(cli)) {
         Ok(code) => code,
+        Err(e) if as_json => {
+            // One JSON document on stderr, so that scripts read errors the way they read output.
+            let code = e
+                .chain()
+                .find_map(|c| c.downcast_ref::<hrl_client::ClientError>())
+                .and_then(hrl_client::ClientError::code)
+                .map(hrl_client::code_name);
+            eprintln!(
+                "{}",
+                serde_json::json!({ "error": { "code": code, "message": format!("{e:#}") } })
+            );
+            ExitCode::FAILURE
+        }
         Err(e) => {
             // ClientError already reads "CODE: message"; context chains add what we were doing.
             eprintln!("error: {e:#}");
@@ -299,7 +315,7 @@ fn main() -> ExitCode {
 
 /// Prints one JSON document (compact: step outputs can be large).
 fn print_json(v: &Value) {
-    println!("{v}");
+    outln!("{v}");
 }
 
 async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
@@ -311,7 +327,7 @@ async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
             if cli.json {
                 print_json(&serde_json::json!({ "service": service, "status": name }));
             } else {
-                println!("{name}");
+                outln!("{name}");
             }
             Ok(if status == ServingStatus::Serving {
                 ExitCode::SUCCESS
@@ -392,7 +408,7 @@ async fn behaviours_command(
             if as_json {
                 print_json(&json::operation(&op));
             } else {
-                println!("{}", op.id);
+                outln!("{}", op.id);
             }
         }
         BehavioursCommand::List => {
@@ -401,7 +417,7 @@ async fn behaviours_command(
                 let list: Vec<Value> = libs.iter().map(json::library).collect();
                 print_json(&serde_json::json!({ "libraries": list }));
             } else if libs.is_empty() {
-                println!("no libraries");
+                outln!("no libraries");
             } else {
                 let mut t = Table::new(
                     &[
@@ -436,7 +452,7 @@ async fn behaviours_command(
                         created(l.create_time.as_ref()),
                     ]);
                 }
-                print!("{}", t.render());
+                out!("{}", t.render());
             }
         }
         BehavioursCommand::Show { id, curves } => {
@@ -465,7 +481,7 @@ async fn behaviours_command(
             if as_json {
                 print_json(&serde_json::json!({ "deleted": id }));
             } else {
-                println!("deleted {id}");
+                outln!("deleted {id}");
             }
         }
     }
@@ -480,7 +496,7 @@ async fn op_command(client: &Client, cmd: OpCommand, as_json: bool) -> anyhow::R
                 let list: Vec<Value> = ops.iter().map(json::operation).collect();
                 print_json(&serde_json::json!({ "operations": list }));
             } else if ops.is_empty() {
-                println!("no operations");
+                outln!("no operations");
             } else {
                 let mut t = Table::new(
                     &["ID", "KIND", "STATE", "STEPS", "CREATED", "RESULT"],
@@ -506,7 +522,7 @@ async fn op_command(client: &Client, cmd: OpCommand, as_json: bool) -> anyhow::R
                         o.result.clone(),
                     ]);
                 }
-                print!("{}", t.render());
+                out!("{}", t.render());
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -525,7 +541,7 @@ async fn op_command(client: &Client, cmd: OpCommand, as_json: bool) -> anyhow::R
             if as_json {
                 print_json(&serde_json::json!({ "id": id, "deleted": true }));
             } else {
-                println!("{id} deleted");
+                outln!("{id} deleted");
             }
             Ok(ExitCode::SUCCESS)
         }
@@ -537,7 +553,7 @@ async fn op_command(client: &Client, cmd: OpCommand, as_json: bool) -> anyhow::R
             if as_json {
                 print_json(&json::operation(&op));
             } else {
-                println!("{} {}", op.id, operation_state_name(&op));
+                outln!("{} {}", op.id, operation_state_name(&op));
             }
             let cancelled = op.state == proto::OperationState::Cancelled as i32;
             if no_wait || cancelled {
@@ -568,22 +584,22 @@ fn opt(v: Option<f64>) -> String {
 }
 
 fn print_operation(op: &proto::Operation) {
-    println!("id        {}", op.id);
-    println!("kind      {}", op.kind);
-    println!("state     {}", operation_state_name(op));
-    println!("created   {}", created(op.create_time.as_ref()));
-    println!("updated   {}", created(op.update_time.as_ref()));
+    outln!("id        {}", op.id);
+    outln!("kind      {}", op.kind);
+    outln!("state     {}", operation_state_name(op));
+    outln!("created   {}", created(op.create_time.as_ref()));
+    outln!("updated   {}", created(op.update_time.as_ref()));
     if !op.library_id.is_empty() {
-        println!("library   {}", op.library_id);
+        outln!("library   {}", op.library_id);
     }
     if let Some(e) = &op.error {
-        println!("error     {} (code {})", e.message, e.code);
+        outln!("error     {} (code {})", e.message, e.code);
     }
     if op.resume_count > 0 {
-        println!("resumed   {} time(s) after a restart", op.resume_count);
+        outln!("resumed   {} time(s) after a restart", op.resume_count);
     }
     if let Some(p) = &op.progress {
-        println!(
+        outln!(
             "steps     {}/{} ({:.1}%)",
             p.env_steps,
             p.total_steps,
@@ -591,17 +607,17 @@ fn print_operation(op: &proto::Operation) {
         );
         if p.behaviours.is_empty() && !p.counters.is_empty() {
             // Operations other than library training (train_dynamics, explore).
-            println!("progress  {}", progress::summary(p));
+            outln!("progress  {}", progress::summary(p));
             if !op.result_json.is_empty() {
-                println!("result    {}", op.result_json);
+                outln!("result    {}", op.result_json);
             }
             for n in &op.notes {
-                println!("note      {}", escape_controls(n));
+                outln!("note      {}", escape_controls(n));
             }
             return;
         }
         if !op.done {
-            println!(
+            outln!(
                 "rate      {:.0} steps/s, {:.0} updates/s, ETA {}",
                 p.env_steps_per_sec,
                 p.updates_per_sec,
@@ -654,27 +670,27 @@ fn print_operation(op: &proto::Operation) {
                 b.checkpoint_step.to_string(),
             ]);
         }
-        print!("{}", t.render());
+        out!("{}", t.render());
     }
     for n in &op.notes {
-        println!("note      {}", escape_controls(n));
+        outln!("note      {}", escape_controls(n));
     }
 }
 
 fn print_library(lib: &proto::Library) {
-    println!("id          {}", lib.id);
-    println!("name        {}", escape_controls(&lib.name));
-    println!("gear        {}", lib.gear);
-    println!("state       {}", json::library_state(lib.state));
+    outln!("id          {}", lib.id);
+    outln!("name        {}", escape_controls(&lib.name));
+    outln!("gear        {}", lib.gear);
+    outln!("state       {}", json::library_state(lib.state));
     if !lib.state_reason.is_empty() {
-        println!("reason      {}", escape_controls(&lib.state_reason));
+        outln!("reason      {}", escape_controls(&lib.state_reason));
     }
-    println!("operation   {}", lib.operation_id);
-    println!("path        {}", lib.path);
-    println!("size        {} bytes", lib.size_bytes);
-    println!("sha256      {}", lib.sha256);
-    println!("created     {}", created(lib.create_time.as_ref()));
-    println!("obs_dim     {}", lib.obs_dim);
+    outln!("operation   {}", lib.operation_id);
+    outln!("path        {}", lib.path);
+    outln!("size        {} bytes", lib.size_bytes);
+    outln!("sha256      {}", lib.sha256);
+    outln!("created     {}", created(lib.create_time.as_ref()));
+    outln!("obs_dim     {}", lib.obs_dim);
     let mut t = Table::new(
         &[
             "BEHAVIOUR",
@@ -707,13 +723,16 @@ fn print_library(lib: &proto::Library) {
             b.updates.to_string(),
         ]);
     }
-    print!("{}", t.render());
+    out!("{}", t.render());
 }
 
 fn print_evaluation(e: &proto::EvaluateLibraryResponse) {
-    println!(
+    outln!(
         "library {}: {} rollouts x {} steps per behaviour (seed {})",
-        e.library_id, e.rollouts, e.steps, e.seed
+        e.library_id,
+        e.rollouts,
+        e.steps,
+        e.seed
     );
     let mut t = Table::new(
         &[
@@ -752,7 +771,7 @@ fn print_evaluation(e: &proto::EvaluateLibraryResponse) {
             format!("{:.3}", b.speed_mean),
         ]);
     }
-    print!("{}", t.render());
+    out!("{}", t.render());
 }
 
 async fn env_command(client: &Client, cmd: EnvCommand, as_json: bool) -> anyhow::Result<()> {
@@ -778,7 +797,7 @@ async fn env_command(client: &Client, cmd: EnvCommand, as_json: bool) -> anyhow:
             if as_json {
                 print_json(&json::environment(&env));
             } else {
-                println!("{}", env.id);
+                outln!("{}", env.id);
             }
         }
         EnvCommand::Reset { id, qpos, qvel } => {
@@ -812,7 +831,7 @@ async fn env_command(client: &Client, cmd: EnvCommand, as_json: bool) -> anyhow:
                 let list: Vec<Value> = envs.iter().map(json::environment).collect();
                 print_json(&serde_json::json!({ "environments": list }));
             } else if envs.is_empty() {
-                println!("no environments");
+                outln!("no environments");
             } else {
                 let mut t = Table::new(
                     &["ID", "ARENA", "GEAR", "SEED", "STEPS", "FALLS"],
@@ -835,7 +854,7 @@ async fn env_command(client: &Client, cmd: EnvCommand, as_json: bool) -> anyhow:
                         e.falls.to_string(),
                     ]);
                 }
-                print!("{}", t.render());
+                out!("{}", t.render());
             }
         }
         EnvCommand::Delete { id } => {
@@ -843,7 +862,7 @@ async fn env_command(client: &Client, cmd: EnvCommand, as_json: bool) -> anyhow:
             if as_json {
                 print_json(&serde_json::json!({ "deleted": id }));
             } else {
-                println!("deleted {id}");
+                outln!("deleted {id}");
             }
         }
         EnvCommand::Arenas => {
@@ -868,7 +887,7 @@ async fn env_command(client: &Client, cmd: EnvCommand, as_json: bool) -> anyhow:
                     };
                     t.row(vec![a.name.clone(), size, a.description.clone()]);
                 }
-                print!("{}", t.render());
+                out!("{}", t.render());
             }
         }
     }
@@ -927,17 +946,17 @@ fn print_state(state: &proto::EnvironmentState, as_json: bool) {
         print_json(&json::environment_state(state));
         return;
     }
-    println!("id     {}", state.id);
-    println!("steps  {}", state.steps);
-    println!("falls  {}", state.falls);
+    outln!("id     {}", state.id);
+    outln!("steps  {}", state.steps);
+    outln!("falls  {}", state.falls);
     if let Some(o) = &state.observation {
-        println!("high   {}", fmt_values(&o.high));
-        println!("mid    {}", fmt_values(&o.mid));
-        println!("low    {}", fmt_values(&o.low));
+        outln!("high   {}", fmt_values(&o.high));
+        outln!("mid    {}", fmt_values(&o.mid));
+        outln!("low    {}", fmt_values(&o.low));
     }
     if let Some(r) = &state.raw {
-        println!("qpos   {}", fmt_values(&r.qpos));
-        println!("qvel   {}", fmt_values(&r.qvel));
+        outln!("qpos   {}", fmt_values(&r.qpos));
+        outln!("qvel   {}", fmt_values(&r.qvel));
     }
 }
 
@@ -968,12 +987,12 @@ fn print_step(resp: &proto::StepEnvironmentResponse, sent: u64, raw: bool) {
             if tr.fell { "yes".into() } else { "".into() },
         ]);
     }
-    print!("{}", t.render());
+    out!("{}", t.render());
     if raw && let Some(r) = resp.transitions.last().and_then(|t| t.raw.as_ref()) {
-        println!("qpos   {}", fmt_values(&r.qpos));
-        println!("qvel   {}", fmt_values(&r.qvel));
+        outln!("qpos   {}", fmt_values(&r.qpos));
+        outln!("qvel   {}", fmt_values(&r.qvel));
     }
-    println!("steps {}  falls {}", resp.steps, resp.falls);
+    outln!("steps {}  falls {}", resp.steps, resp.falls);
 }
 
 #[cfg(test)]

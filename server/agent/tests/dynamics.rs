@@ -200,7 +200,10 @@ fn training_stops_at_the_update_after_stop_says_so() -> Result<()> {
     };
     match DynamicsModel::train_until("const", &traj, &cfg, 0, &stop) {
         Err(hrl_agent::AgentError::Cancelled) => {}
-        other => panic!("expected Cancelled, got {:?}", other.map(|m| m.report().clone())),
+        other => panic!(
+            "expected Cancelled, got {:?}",
+            other.map(|m| m.report().clone())
+        ),
     }
     assert_eq!(asked.get(), 6, "stop is asked before every update");
     Ok(())

@@ -225,3 +225,63 @@ fn errors_exit_non_zero_with_the_grpc_code_on_stderr() -> anyhow::Result<()> {
     assert!(!dead.stderr.contains("panicked"), "{dead}");
     server.assert_serving()
 }
+
+/// A reader that closes the pipe early (`hrl --json ... | head`) ends the CLI quietly with
+/// exit code 0, never a "Broken pipe" panic; under `--json` an error is one JSON document on
+/// stderr with its gRPC code.
+#[test]
+fn closed_pipes_end_quietly_and_json_errors_are_json() -> anyhow::Result<()> {
+    use std::io::Read as _;
+    let server = TestServer::start()?;
+    let dir = tempfile::tempdir()?;
+    let env = server
+        .hrl(&["--json", "env", "create", "--arena", "cross"])?
+        .ok()?
+        .json()?;
+    let id = env["id"].as_str().unwrap_or_default().to_owned();
+    // Far more than a pipe holds (64 KiB), so the CLI is still writing when the reader goes.
+    let actions = write_json(
+        &dir,
+        "a.json",
+        &serde_json::to_value(random_actions(3000, 8, 1))?,
+    )?;
+    let mut child = std::process::Command::new(hrl_tests::cli_bin()?)
+        .args([
+            "--server",
+            &server.url(),
+            "--json",
+            "env",
+            "step",
+            &id,
+            "--actions",
+            &actions,
+        ])
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()?;
+    let mut stdout = child
+        .stdout
+        .take()
+        .ok_or_else(|| anyhow::anyhow!("no stdout"))?;
+    let mut first = [0u8; 16];
+    stdout.read_exact(&mut first)?;
+    drop(stdout);
+    let out = child.wait_with_output()?;
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{:?}: {stderr}", out.status);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+
+    let failed = server
+        .hrl(&["--json", "env", "delete", "env-nope"])?
+        .failed()?;
+    let error: Value = serde_json::from_str(failed.stderr.trim())?;
+    assert_eq!(error["error"]["code"], "NOT_FOUND", "{error}");
+    assert!(
+        error["error"]["message"]
+            .as_str()
+            .is_some_and(|m| m.contains("env-nope")),
+        "{error}"
+    );
+    assert!(failed.stdout.is_empty(), "{failed}");
+    Ok(())
+}
