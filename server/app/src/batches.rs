@@ -752,17 +752,7 @@ fn run_queued(shared: &Shared, key: &RunKey) -> Result<(), ServerError> {
         let dir = shared.libraries.verified_dir(&run.library_id)?;
         execute_run(&spec, &dir, &mut observer)
     }))
-    .unwrap_or_else(|panic| {
-        let what = panic
-            .downcast_ref::<&str>()
-            .map(|s| (*s).to_owned())
-            .or_else(|| panic.downcast_ref::<String>().cloned())
-            .unwrap_or_else(|| "unknown panic".to_owned());
-        Err(ServerError::io(
-            "running a task",
-            std::io::Error::other(format!("the run panicked: {what}")),
-        ))
-    });
+    .unwrap_or_else(|panic| Err(ServerError::panicked("running a task", "the run", &*panic)));
     let stopped = observer.stopped;
     lock(&shared.live).remove(key);
     let wall = started.elapsed().as_secs_f64();

@@ -160,6 +160,20 @@ impl ServerError {
         }
     }
 
+    /// The error of work that panicked: `context` (what was being done), `who` and the
+    /// panic's message ("the run panicked: ...").
+    pub fn panicked(context: &str, who: &str, panic: &(dyn std::any::Any + Send)) -> Self {
+        let what = panic
+            .downcast_ref::<&str>()
+            .map(|s| (*s).to_owned())
+            .or_else(|| panic.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "unknown panic".to_owned());
+        Self::io(
+            context,
+            std::io::Error::other(format!("{who} panicked: {what}")),
+        )
+    }
+
     /// Whether the error is the data directory's file system being full (ENOSPC, EDQUOT, or
     /// SQLite's SQLITE_FULL): work that hit it waits and tries again instead of failing, since
     /// freeing space is all it takes.

@@ -628,15 +628,7 @@ fn run_unit(shared: &Shared, job: &Arc<Job>, index: usize) {
         let outcome =
             std::panic::catch_unwind(AssertUnwindSafe(|| train_behaviour(shared, job, index)))
                 .unwrap_or_else(|panic| {
-                    let what = panic
-                        .downcast_ref::<&str>()
-                        .map(|s| (*s).to_owned())
-                        .or_else(|| panic.downcast_ref::<String>().cloned())
-                        .unwrap_or_else(|| "unknown panic".to_owned());
-                    Err(ServerError::io(
-                        "training",
-                        std::io::Error::other(format!("the trainer panicked: {what}")),
-                    ))
+                    Err(ServerError::panicked("training", "the trainer", &*panic))
                 });
         // A checkpoint that found the disk full left the previous one in place: train on
         // from it once there is room, instead of failing (and deleting) the job.
