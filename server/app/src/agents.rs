@@ -729,6 +729,24 @@ impl Agents {
         }
     }
 
+    /// FAILED_PRECONDITION when an agent other than `except` drives `env_id`: one ant cannot
+    /// be where two agents' graphs and positions say it is.
+    fn check_env_unused(&self, env_id: &str, except: Option<&str>) -> Result<(), ServerError> {
+        let other = self
+            .store
+            .list_agents()?
+            .into_iter()
+            .find(|a| a.env_id == env_id && Some(a.id.as_str()) != except);
+        match other {
+            Some(a) => Err(ServerError::precondition(format!(
+                "environment '{env_id}' is driven by agent '{}'; create another environment for \
+                 this agent (or delete that agent)",
+                a.id
+            ))),
+            None => Ok(()),
+        }
+    }
+
     fn record(&self, id: &str) -> Result<AgentRecord, ServerError> {
         self.store.get_agent(id)?.ok_or_else(|| not_found(id))
     }
@@ -762,6 +780,7 @@ impl Agents {
                 meta.obs_dim
             )));
         }
+        self.check_env_unused(env_id, None)?;
         let graph = GridGraph::for_arena(&info.arena, &graph_cfg)
             .map_err(|e| config_error(e, "graph_config_json"))?;
         let id = new_agent_id();
@@ -802,6 +821,7 @@ impl Agents {
             )));
         }
         let info = self.pool.info(env_id)?;
+        self.check_env_unused(env_id, Some(id))?;
         if info.arena != record.arena || info.gear != record.gear {
             return Err(ServerError::precondition(format!(
                 "environment '{env_id}' ({}, gear {}) is not the agent's arena and gear ({}, \
@@ -1130,9 +1150,19 @@ impl Agents {
             Ok(e) => e,
             Err(e) => return Outcome::Failed(e.into()),
         };
+        let started = std::time::Instant::now();
         let publish = |e: &Explorer| {
             let p = e.progress();
             let g = p.graph;
+            let secs = started.elapsed().as_secs_f64();
+            let rate = if secs > 0.0 {
+                p.env_steps as f64 / secs
+            } else {
+                0.0
+            };
+            // An upper bound: the maze may be explored before the budget is spent.
+            let left = cfg.budget.saturating_sub(p.env_steps) as f64;
+            let eta = (rate > 0.0 && secs >= 1.0).then(|| left / rate);
             let counters = BTreeMap::from([
                 ("env_steps".to_owned(), (leg.done + p.env_steps) as f64),
                 ("work_done".to_owned(), (leg.done + p.env_steps) as f64),
@@ -1150,6 +1180,8 @@ impl Agents {
                 ("y".to_owned(), p.position[1]),
             ]);
             t.update(|r| {
+                r.progress.env_steps_per_sec = rate;
+                r.progress.eta_seconds = eta;
                 // Kept across publishes: it is only set by checkpoints.
                 let saved = r.progress.counters.get("graph_saved_at_step").copied();
                 r.progress.counters = counters;
@@ -1216,6 +1248,18 @@ impl Agents {
         }
         publish(&explorer);
         let p = explorer.progress();
+        if p.status == ExploreStatus::Explored {
+            // Done before the budget ran out: all the work there was is done.
+            t.update(|r| {
+                let total = r
+                    .progress
+                    .counters
+                    .get("work_total")
+                    .copied()
+                    .unwrap_or(0.0);
+                r.progress.counters.insert("work_done".to_owned(), total);
+            });
+        }
         // A stop for shutdown leaves the pose, so that the next start goes on from here.
         let saved = checkpoint(&explorer, env, stop == Some(SHUTTING_DOWN));
         let status = match p.status {

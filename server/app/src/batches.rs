@@ -434,7 +434,7 @@ pub struct MetricSummary {
     pub runs: u32,
     /// Mean.
     pub mean: f64,
-    /// Sample standard deviation (0 for one run).
+    /// Population standard deviation (ddof 0, as the paper table; 0 for one run).
     pub std: f64,
     /// Smallest value.
     pub min: f64,
@@ -454,19 +454,14 @@ pub fn summarise(results: &[TaskResult]) -> Vec<MetricSummary> {
     }
     by.into_iter()
         .map(|((task, metric), vs)| {
-            let n = vs.len() as f64;
-            let mean = vs.iter().sum::<f64>() / n;
-            let var = if vs.len() > 1 {
-                vs.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / (n - 1.0)
-            } else {
-                0.0
-            };
+            // Never empty: each entry holds at least the value that created it.
+            let (mean, std) = hrl_agent::tasks::mean_std(&vs).unwrap_or((0.0, 0.0));
             MetricSummary {
                 task,
                 metric,
                 runs: u32::try_from(vs.len()).unwrap_or(u32::MAX),
                 mean,
-                std: var.sqrt(),
+                std,
                 min: vs.iter().copied().fold(f64::INFINITY, f64::min),
                 max: vs.iter().copied().fold(f64::NEG_INFINITY, f64::max),
             }
@@ -1364,7 +1359,8 @@ mod tests {
             (s[0].runs, s[0].mean, s[0].min, s[0].max),
             (2, 2.0, 1.0, 3.0)
         );
-        assert!((s[0].std - 2f64.sqrt()).abs() < 1e-12);
+        // Population standard deviation (ddof 0), as the paper table's.
+        assert!((s[0].std - 1.0).abs() < 1e-12);
         assert_eq!(summarise(&[r(5.0)])[0].std, 0.0);
     }
 }

@@ -148,6 +148,13 @@ fn dynamics_agents_explore_graph_navigate_restart_import() -> anyhow::Result<()>
     );
     let counts = agent.counts.unwrap_or_default();
     assert!(counts.nodes > 0 && counts.visited == 0, "{counts:?}");
+    // One ant cannot be driven by two agents.
+    let (code, msg) = rpc_code(client.create_agent(&lib, &env.id, ""));
+    assert_eq!(code, tonic::Code::FailedPrecondition, "{msg}");
+    assert!(
+        msg.contains(&format!("is driven by agent '{}'", agent.id)),
+        "{msg}"
+    );
     assert_eq!(client.list_agents()?.len(), 1);
 
     // Explore a little: counters in the operation, the graph saved at the end.
@@ -173,6 +180,10 @@ fn dynamics_agents_explore_graph_navigate_restart_import() -> anyhow::Result<()>
     }
     assert!(p.env_steps > 0 && p.env_steps <= 300, "{p:?}");
     assert_eq!(p.total_steps, 300);
+    assert!(
+        p.env_steps_per_sec > 0.0,
+        "explorations report their speed: {p:?}"
+    );
     assert_eq!(last_steps, p.env_steps as f64);
     let after = client.get_agent(&agent.id)?;
     assert_eq!(after.explore_steps, p.env_steps);

@@ -25,6 +25,7 @@ use crate::planner::{FollowConfig, FollowResult, PathFollower};
 use crate::tasks::registry::{
     Common, Run, TaskName, TaskObserver, TaskResult, graph_task_config, seed_for,
 };
+use crate::tasks::results::mean_std;
 use hrl_sim::{Arena, CROSS_GOALS, MazeMap};
 
 graph_task_config! {
@@ -412,16 +413,6 @@ where
     }
     let (result, graph) = follower.finish();
     Ok((result, graph, stopped))
-}
-
-fn mean_std(v: &[f64]) -> Option<(f64, f64)> {
-    if v.is_empty() {
-        return None;
-    }
-    let n = v.len() as f64;
-    let mean = v.iter().sum::<f64>() / n;
-    let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
-    Some((mean, var.sqrt()))
 }
 
 /// Explore, then goal episodes (see the module docs).

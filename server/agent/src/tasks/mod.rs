@@ -21,6 +21,6 @@ pub use registry::{
     TaskProgress, TaskResult, TaskSpec, run_task, run_task_with,
 };
 pub use results::{
-    ResultsTable, TableRow, curves_csv, curves_svg, mean_curve, paper_value, results_csv,
+    ResultsTable, TableRow, curves_csv, curves_svg, mean_curve, mean_std, paper_value, results_csv,
 };
 pub use waypoints::{PAPER_WAYPOINTS, WaypointsConfig};

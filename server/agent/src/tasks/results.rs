@@ -71,7 +71,9 @@ pub struct ResultsTable {
     pub rows: Vec<TableRow>,
 }
 
-fn mean_std(v: &[f64]) -> Option<(f64, f64)> {
+/// Mean and population standard deviation (ddof 0) of `v`; `None` when it is empty. The one
+/// convention of every table and summary (the paper's table, batch summaries, task metrics).
+pub fn mean_std(v: &[f64]) -> Option<(f64, f64)> {
     if v.is_empty() {
         return None;
     }
