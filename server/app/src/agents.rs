@@ -457,14 +457,17 @@ impl Agents {
             let spec = match serde_json::from_str::<DynamicsSpec>(&record.spec_json) {
                 Ok(spec) => spec,
                 Err(e) => {
-                    let t = self.jobs.tracked().restart(record)?;
+                    let t = self.jobs.tracked().restart(record, "cannot go on")?;
                     t.finish(Outcome::Failed(ServerError::Store(format!(
                         "cannot restart after a restart: the stored spec: {e}"
                     ))));
                     continue;
                 }
             };
-            let t = self.jobs.tracked().restart(record)?;
+            let t = self
+                .jobs
+                .tracked()
+                .restart(record, "started again from the beginning")?;
             tracing::info!(op = %id, library = %spec.library_id, "restarting an interrupted dynamics training");
             self.run_dynamics_thread(t, &spec.library_id, spec.config)?;
         }
@@ -1062,7 +1065,7 @@ impl Agents {
                 crate::grpc::blocking(move || {
                     this.jobs
                         .tracked()
-                        .restart(op)?
+                        .restart(op, "cannot go on")?
                         .finish(Outcome::Failed(ServerError::precondition(message)));
                     Ok(())
                 })
@@ -1118,18 +1121,13 @@ impl Agents {
                 budget: spec.budget,
                 done: done.min(spec.budget),
             };
-            this.start_explore(&record, leg, |tracked| {
-                let t = tracked.restart(op)?;
-                t.update(|r| {
-                    r.notes.push(format!(
-                        "went on from step {} in a new environment {env_id} with the ant where \
-                         the last checkpoint saw it",
-                        leg.done
-                    ));
-                });
-                Ok(t)
-            })
-            .map(|_| ())
+            let how = format!(
+                "went on from step {} in a new environment {env_id}, with the ant where the \
+                 last checkpoint saw it",
+                leg.done
+            );
+            this.start_explore(&record, leg, |tracked| tracked.restart(op, &how))
+                .map(|_| ())
         })
         .await
     }

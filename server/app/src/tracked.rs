@@ -213,12 +213,16 @@ impl Registry {
         self.register(record)
     }
 
-    /// Registers an operation a restart interrupted, QUEUED again under its own id, to be run
-    /// from the start. Blocking (SQLite).
-    pub fn restart(&self, mut record: OperationRecord) -> Result<Arc<Tracked>, ServerError> {
+    /// Registers an operation a restart interrupted, QUEUED again under its own id, with a
+    /// note saying how it goes on (`how`). Blocking (SQLite).
+    pub fn restart(
+        &self,
+        mut record: OperationRecord,
+        how: &str,
+    ) -> Result<Arc<Tracked>, ServerError> {
         record.resume_count += 1;
         record.notes.push(format!(
-            "server restarted while {}; started again from the beginning (restart {})",
+            "server restarted while {}; {how} (restart {})",
             record.state.as_str(),
             record.resume_count
         ));
