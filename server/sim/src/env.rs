@@ -76,6 +76,40 @@ pub struct EnvConfig {
     /// Set a fallen (unhealthy) ant upright in place after the step that made it fall (true).
     /// With false the state is left as it is and [`StepOutcome::fell`] reports it.
     pub recover_falls: bool,
+    /// What counts as a fall ([`HealthRule::Paper`]: Gymnasium's test and upside down).
+    pub health: HealthRule,
+    /// Compute Gymnasium Ant-v5's reward of every step ([`StepOutcome::ant_v5_reward`]); it
+    /// needs MuJoCo's contact forces, which cost a little per step (false).
+    pub ant_v5_reward: bool,
+}
+
+/// What makes the ant unhealthy (a fall).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum HealthRule {
+    /// Gymnasium's test (a finite state, the torso height inside `healthy_z_range`), and also
+    /// the torso upside down: an ant on its back cannot walk (the paper's agent, the default).
+    #[default]
+    Paper,
+    /// Gymnasium Ant-v5's test only, so that episodes end exactly where Ant-v5's do.
+    Gymnasium,
+}
+
+/// Gymnasium Ant-v5's reward of one step and its terms (Gymnasium's `info` keys), computed from
+/// MuJoCo's state as Ant-v5 computes it: the torso body's x velocity over the step, 1 while
+/// healthy (Gymnasium's test), 0.5·|a|² and 5e-4·|clip(cfrc_ext, ±1)|².
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct AntV5Reward {
+    /// `reward_forward + reward_survive + reward_ctrl + reward_contact`.
+    pub reward: f64,
+    /// The torso's x velocity (its body frame's x change over the step, divided by dt).
+    pub reward_forward: f64,
+    /// Minus the control cost.
+    pub reward_ctrl: f64,
+    /// Minus the contact cost.
+    pub reward_contact: f64,
+    /// The healthy reward: 1 while Gymnasium's health test holds, else 0.
+    pub reward_survive: f64,
 }
 
 impl Default for EnvConfig {
@@ -89,6 +123,8 @@ impl Default for EnvConfig {
             healthy_z_range: (0.2, 1.0),
             contact_force_range: (-1.0, 1.0),
             recover_falls: true,
+            health: HealthRule::Paper,
+            ant_v5_reward: false,
         }
     }
 }
@@ -206,6 +242,11 @@ pub struct StepOutcome {
     /// The ant was unhealthy at the end of the physics step (non-finite state, torso height out of
     /// `healthy_z_range`, or upside down). With `recover_falls` it has already been set upright.
     pub fell: bool,
+    /// Gymnasium Ant-v5 would end the episode here: its health test failed at the end of the
+    /// physics step (before any recovery), whatever [`EnvConfig::health`] says.
+    pub terminated: bool,
+    /// Ant-v5's reward of the step, when [`EnvConfig::ant_v5_reward`] is on.
+    pub ant_v5_reward: Option<AntV5Reward>,
 }
 
 /// One MuJoCo Ant with its arena. `Send`: keep one per worker thread.
@@ -403,11 +444,12 @@ impl AntEnv {
             ));
         }
         let bad_before = self.bad_state_warnings();
+        let xy_before = self.torso_xy();
         self.data.ctrl_mut().copy_from_slice(action);
         for _ in 0..FRAME_SKIP {
             self.data.step();
         }
-        if self.cfg.contact_forces {
+        if self.cfg.contact_forces || self.cfg.ant_v5_reward {
             // Gymnasium calls this after every step; cfrc_ext is stale without it.
             self.data.rne_post_constraint();
         }
@@ -416,6 +458,11 @@ impl AntEnv {
         // MuJoCo resets the data (ant back at the origin) when the state blows up; that would be a
         // teleport, so it counts as a fall at the last good position.
         let blew_up = self.bad_state_warnings() != bad_before;
+        let gymnasium_healthy = self.gymnasium_healthy();
+        let ant_v5_reward = self
+            .cfg
+            .ant_v5_reward
+            .then(|| self.ant_v5_reward(xy_before, action, gymnasium_healthy));
         let fell = blew_up || !self.is_healthy();
         if fell {
             self.falls += 1;
@@ -429,7 +476,46 @@ impl AntEnv {
         Ok(StepOutcome {
             observation: self.observation(),
             fell,
+            terminated: !gymnasium_healthy,
+            ant_v5_reward,
         })
+    }
+
+    /// The torso body's frame position (x, y), as Gymnasium reads `data.body("torso").xpos`.
+    fn torso_xy(&self) -> [f64; 2] {
+        let p = self.data.xpos()[1];
+        [p[0], p[1]]
+    }
+
+    /// Ant-v5's `_get_rew` for the step that started at `xy_before` with `action`.
+    fn ant_v5_reward(&self, xy_before: [f64; 2], action: &[f64], healthy: bool) -> AntV5Reward {
+        let reward_forward = (self.torso_xy()[0] - xy_before[0]) / DT;
+        let reward_survive = if healthy { 1.0 } else { 0.0 };
+        let reward_ctrl = -0.5 * action.iter().map(|a| a * a).sum::<f64>();
+        let (lo, hi) = self.cfg.contact_force_range;
+        let contact: f64 = self
+            .data
+            .cfrc_ext()
+            .iter()
+            .flatten()
+            .map(|f| f.clamp(lo, hi).powi(2))
+            .sum();
+        let reward_contact = -5e-4 * contact;
+        AntV5Reward {
+            reward: reward_forward + reward_survive + reward_ctrl + reward_contact,
+            reward_forward,
+            reward_ctrl,
+            reward_contact,
+            reward_survive,
+        }
+    }
+
+    /// Gymnasium Ant-v5's `is_healthy`: a finite state and the torso height inside
+    /// `healthy_z_range`, inclusive.
+    fn gymnasium_healthy(&self) -> bool {
+        let q = self.data.qpos();
+        let (lo, hi) = self.cfg.healthy_z_range;
+        q.iter().chain(self.data.qvel()).all(|v| v.is_finite()) && (lo..=hi).contains(&q[2])
     }
 
     fn bad_state_warnings(&self) -> i64 {
@@ -444,17 +530,17 @@ impl AntEnv {
         .sum()
     }
 
-    /// Gymnasium's health test plus an upside-down test: the state is finite, the torso height is
-    /// within `healthy_z_range` (inclusive), and the torso's z axis points up.
+    /// The configured health test ([`EnvConfig::health`]): Gymnasium's (the state is finite,
+    /// the torso height within `healthy_z_range`, inclusive), and with [`HealthRule::Paper`]
+    /// also the torso's z axis pointing up.
     pub fn is_healthy(&self) -> bool {
+        if !self.gymnasium_healthy() {
+            return false;
+        }
+        if self.cfg.health == HealthRule::Gymnasium {
+            return true;
+        }
         let q = self.data.qpos();
-        if !q.iter().chain(self.data.qvel()).all(|v| v.is_finite()) {
-            return false;
-        }
-        let (lo, hi) = self.cfg.healthy_z_range;
-        if !(lo..=hi).contains(&q[2]) {
-            return false;
-        }
         // z component of the torso's z axis in world frame, for a possibly unnormalised quaternion.
         let (w, x, y, z) = (q[3], q[4], q[5], q[6]);
         let zz = w * w - x * x - y * y + z * z;

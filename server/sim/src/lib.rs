@@ -25,8 +25,9 @@ pub use arena::{
     MAX_MAZE_SIDE, MAX_WALL_HEIGHT, MAX_WALLS, MIN_MAZE_SCALE, MazeMap, MazeMapSpec, WallBox,
 };
 pub use env::{
-    ACTION_DIM, AntEnv, DT, EnvConfig, FRAME_SKIP, INIT_TORSO_Z, MAX_RECOVERY_SHIFT, MAX_STATE_ABS,
-    N_CONTACT, N_CONTACT_BODIES, NQ, NV, Observation, StateLayout, StepOutcome, TIMESTEP,
+    ACTION_DIM, AntEnv, AntV5Reward, DT, EnvConfig, FRAME_SKIP, HealthRule, INIT_TORSO_Z,
+    MAX_RECOVERY_SHIFT, MAX_STATE_ABS, N_CONTACT, N_CONTACT_BODIES, NQ, NV, Observation,
+    StateLayout, StepOutcome, TIMESTEP,
 };
 pub use error::SimError;
 pub use mjcf::{ANT_XML, Gear, ant_xml, arena_xml};

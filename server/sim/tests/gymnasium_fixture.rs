@@ -1,7 +1,7 @@
 //! Replays a trajectory recorded from Gymnasium Ant-v5 (tests/fixtures/make_ant_fixture.py) in our
 //! own model and requires agreement to 1e-9 on every step.
 
-use hrl_sim::{AntEnv, EnvConfig, Gear, NQ, NV};
+use hrl_sim::{AntEnv, EnvConfig, Gear, HealthRule, NQ, NV};
 use serde::Deserialize;
 
 #[derive(Deserialize)]
@@ -18,6 +18,12 @@ struct Fixture {
     upright: Vec<bool>,
     obs0: Vec<f64>,
     obs: Vec<Vec<f64>>,
+    reward: Vec<f64>,
+    reward_forward: Vec<f64>,
+    reward_ctrl: Vec<f64>,
+    reward_contact: Vec<f64>,
+    reward_survive: Vec<f64>,
+    terminated: Vec<bool>,
 }
 
 const TOL: f64 = 1e-9;
@@ -68,6 +74,51 @@ fn replays_gymnasium_ant_v5_to_1e_9() -> anyhow::Result<()> {
     // The ant must actually have moved, or the comparison proves little.
     let last = &fx.qpos[fx.qpos.len() - 1];
     assert!((last[0] - fx.qpos0[0]).hypot(last[1] - fx.qpos0[1]) > 0.1);
+    Ok(())
+}
+
+/// Ant-v5's reward, its four terms and its termination, step for step over the whole run
+/// (through its terminations: the fixture steps the raw physics).
+#[test]
+fn ant_v5_rewards_and_terminations_match_gymnasium() -> anyhow::Result<()> {
+    let fx = load()?;
+    let mut env = AntEnv::new(EnvConfig {
+        recover_falls: false,
+        health: HealthRule::Gymnasium,
+        ant_v5_reward: true,
+        ..EnvConfig::default()
+    })?;
+    env.reset_to(&fx.qpos0, &fx.qvel0)?;
+    let mut worst: f64 = 0.0;
+    for (t, a) in fx.actions.iter().enumerate() {
+        let out = env.step(a)?;
+        let r = out
+            .ant_v5_reward
+            .ok_or_else(|| anyhow::anyhow!("no reward with ant_v5_reward on"))?;
+        let got = [
+            r.reward,
+            r.reward_forward,
+            r.reward_ctrl,
+            r.reward_contact,
+            r.reward_survive,
+        ];
+        let want = [
+            fx.reward[t],
+            fx.reward_forward[t],
+            fx.reward_ctrl[t],
+            fx.reward_contact[t],
+            fx.reward_survive[t],
+        ];
+        let d = max_abs_diff(&got, &want);
+        worst = worst.max(d);
+        assert!(d <= TOL, "step {t}: reward terms {got:?}, Gymnasium {want:?}");
+        assert_eq!(out.terminated, fx.terminated[t], "step {t}: terminated");
+        // Under Gymnasium's health rule a fall is exactly an Ant-v5 termination.
+        assert_eq!(out.fell, fx.terminated[t], "step {t}: fell");
+    }
+    eprintln!("worst reward difference over 1000 steps: {worst:e}");
+    assert!(fx.terminated.iter().any(|t| *t), "the fixture never terminates");
+    assert!(fx.reward_contact.iter().any(|c| *c != 0.0), "no contact cost to compare");
     Ok(())
 }
 

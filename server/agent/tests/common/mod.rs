@@ -91,6 +91,8 @@ impl Environment for PointMass {
         Ok(StepOutcome {
             observation: self.observation(),
             fell: false,
+            terminated: false,
+            ant_v5_reward: None,
         })
     }
 
