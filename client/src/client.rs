@@ -175,6 +175,7 @@ impl Client {
             id: id.to_owned(),
             qpos,
             qvel,
+            ..Default::default()
         };
         Ok(self
             .envs

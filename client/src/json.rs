@@ -68,7 +68,12 @@ pub fn step_response(r: &pb::StepEnvironmentResponse) -> Value {
             let mut v = json!({
                 "observation": t.observation.as_ref().map(observation),
                 "fell": t.fell,
+                "terminated": t.terminated,
+                "reward": t.reward,
             });
+            if let (false, Some(obj)) = (t.reward_terms.is_empty(), v.as_object_mut()) {
+                obj.insert("reward_terms".into(), json!(t.reward_terms));
+            }
             if let (Some(raw_state), Some(obj)) = (&t.raw, v.as_object_mut()) {
                 obj.insert("raw".into(), raw(raw_state));
             }
@@ -290,6 +295,7 @@ mod tests {
                 }),
                 fell: true,
                 raw: None,
+                ..pb::Transition::default()
             }],
             steps: 3,
             falls: 1,

@@ -15,6 +15,7 @@
 //!     gear: 150,
 //!     seed: 1,
 //!     contact_forces: false,
+//!     ..Default::default()
 //! })?;
 //! let out = client.step(&env.id, vec![vec![0.0; 8]; 100], false, true)?;
 //! println!("steps {}", out.steps);

@@ -792,6 +792,7 @@ async fn env_command(client: &Client, cmd: EnvCommand, as_json: bool) -> anyhow:
                     gear: args.gear,
                     seed: args.seed,
                     contact_forces: args.contact_forces,
+                    ..Default::default()
                 })
                 .await?;
             if as_json {

@@ -92,6 +92,7 @@ fn main() -> anyhow::Result<()> {
                 gear: 150,
                 seed: cfg.seed,
                 contact_forces: false,
+                ..Default::default()
             })
             .await?;
         let table = hrl_sim::bench::random_actions(cfg.seed);

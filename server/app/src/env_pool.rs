@@ -42,6 +42,12 @@ pub struct EnvInfo {
     pub seed: u64,
     /// Whether s^l carries contact forces.
     pub contact_forces: bool,
+    /// Falls are recovered in place (else left as they are, Gymnasium's way).
+    pub recover_falls: bool,
+    /// What counts as a fall.
+    pub health: hrl_sim::HealthRule,
+    /// Transitions carry Gymnasium Ant-v5's reward.
+    pub ant_v5_reward: bool,
     /// Names of the s^l, s^m, s^h dimensions.
     pub layout: StateLayout,
     /// Arena reset position (x, y).
@@ -120,6 +126,10 @@ pub struct StepTransition {
     pub fell: bool,
     /// qpos and qvel after the step, when asked for.
     pub raw: Option<RawState>,
+    /// Gymnasium Ant-v5 would end the episode here.
+    pub terminated: bool,
+    /// Ant-v5's reward and its terms, when the environment computes it.
+    pub reward: Option<hrl_sim::AntV5Reward>,
 }
 
 /// The result of a batch of steps.
@@ -205,6 +215,7 @@ type Reply<T> = oneshot::Sender<Result<T, SimError>>;
 enum Command {
     Reset {
         state: Option<RawState>,
+        seed: Option<u64>,
         reply: Reply<EnvSnapshot>,
     },
     Step {
@@ -451,6 +462,9 @@ impl EnvPool {
                         gear: env.config().gear.value(),
                         seed: env.config().seed,
                         contact_forces: env.config().contact_forces,
+                        recover_falls: env.config().recover_falls,
+                        health: env.config().health,
+                        ant_v5_reward: env.config().ant_v5_reward,
                         layout: env.layout().clone(),
                         start: env.config().arena.start(),
                         arena: env.config().arena.clone(),
@@ -565,7 +579,18 @@ impl EnvPool {
         id: &str,
         state: Option<RawState>,
     ) -> Result<EnvSnapshot, ServerError> {
-        self.call(id, |reply| Command::Reset { state, reply }).await
+        self.reset_seeded(id, state, None).await
+    }
+
+    /// Like [`EnvPool::reset`], reseeding the reset noise with `seed` first when given.
+    pub async fn reset_seeded(
+        &self,
+        id: &str,
+        state: Option<RawState>,
+        seed: Option<u64>,
+    ) -> Result<EnvSnapshot, ServerError> {
+        self.call(id, |reply| Command::Reset { state, seed, reply })
+            .await
     }
 
     /// Applies `actions` in order (already validated).
@@ -737,7 +762,10 @@ fn run_worker(mut env: AntEnv, id: &str, rx: &mpsc::Receiver<Command>, published
     } = *published;
     while let Ok(cmd) = rx.recv() {
         match cmd {
-            Command::Reset { state, reply } => {
+            Command::Reset { state, seed, reply } => {
+                if let Some(seed) = seed {
+                    env.reseed(seed);
+                }
                 let result = match state {
                     None => Ok(env.reset()),
                     Some(s) => env.reset_to(&s.qpos, &s.qvel),
@@ -828,6 +856,8 @@ fn step_batch(
             observation: out.observation,
             fell: out.fell,
             raw,
+            terminated: out.terminated,
+            reward: out.ant_v5_reward,
         });
     }
     Ok(StepBatch {

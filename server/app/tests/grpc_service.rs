@@ -32,6 +32,7 @@ fn create(arena: proto::ArenaSpec, gear: u32, seed: u64) -> proto::CreateEnviron
         gear,
         seed,
         contact_forces: false,
+        ..Default::default()
     }
 }
 

@@ -111,14 +111,23 @@ fn ant_v5_rewards_and_terminations_match_gymnasium() -> anyhow::Result<()> {
         ];
         let d = max_abs_diff(&got, &want);
         worst = worst.max(d);
-        assert!(d <= TOL, "step {t}: reward terms {got:?}, Gymnasium {want:?}");
+        assert!(
+            d <= TOL,
+            "step {t}: reward terms {got:?}, Gymnasium {want:?}"
+        );
         assert_eq!(out.terminated, fx.terminated[t], "step {t}: terminated");
         // Under Gymnasium's health rule a fall is exactly an Ant-v5 termination.
         assert_eq!(out.fell, fx.terminated[t], "step {t}: fell");
     }
     eprintln!("worst reward difference over 1000 steps: {worst:e}");
-    assert!(fx.terminated.iter().any(|t| *t), "the fixture never terminates");
-    assert!(fx.reward_contact.iter().any(|c| *c != 0.0), "no contact cost to compare");
+    assert!(
+        fx.terminated.iter().any(|t| *t),
+        "the fixture never terminates"
+    );
+    assert!(
+        fx.reward_contact.iter().any(|c| *c != 0.0),
+        "no contact cost to compare"
+    );
     Ok(())
 }
 

@@ -16,6 +16,7 @@ fn create_request() -> proto::CreateEnvironmentRequest {
         gear: 150,
         seed: 1,
         contact_forces: false,
+        ..Default::default()
     }
 }
 

@@ -72,6 +72,7 @@ fn umaze(client: &BlockingClient) -> anyhow::Result<proto::Environment> {
         gear: 150,
         seed: 3,
         contact_forces: false,
+        ..Default::default()
     })?)
 }
 
@@ -399,6 +400,7 @@ fn dynamics_agents_explore_graph_navigate_restart_import() -> anyhow::Result<()>
         gear: 150,
         seed: 0,
         contact_forces: false,
+        ..Default::default()
     })?;
     let (code, msg) = rpc_code(client.attach_environment(&agent.id, &free.id));
     assert_eq!(code, tonic::Code::FailedPrecondition);

@@ -61,6 +61,7 @@ fn maze_rows(rows: Vec<String>) -> pb::CreateEnvironmentRequest {
         gear: 150,
         seed: 0,
         contact_forces: false,
+        ..Default::default()
     }
 }
 
@@ -178,6 +179,7 @@ async fn walls_negative_size(s: &mut Stub, _env: &str) -> anyhow::Result<()> {
         gear: 150,
         seed: 0,
         contact_forces: false,
+        ..Default::default()
     };
     let r = s.create_environment(req).await;
     expect_status(r, Code::InvalidArgument, &["walls[1]"])
@@ -258,6 +260,7 @@ async fn reset_unknown_id(s: &mut Stub, _env: &str) -> anyhow::Result<()> {
             id: "no-such-env".into(),
             qpos: vec![],
             qvel: vec![],
+            ..Default::default()
         })
         .await;
     expect_status(r, Code::NotFound, &["no-such-env"])
@@ -269,6 +272,7 @@ async fn reset_wrong_length_qpos(s: &mut Stub, env: &str) -> anyhow::Result<()> 
             id: env.to_owned(),
             qpos: vec![0.0; 14],
             qvel: vec![0.0; 14],
+            ..Default::default()
         })
         .await;
     expect_status(r, Code::InvalidArgument, &["qpos", "15"])
@@ -283,6 +287,7 @@ async fn reset_qpos_without_qvel(s: &mut Stub, env: &str) -> anyhow::Result<()> 
             id: env.to_owned(),
             qpos,
             qvel: vec![],
+            ..Default::default()
         })
         .await;
     expect_status(r, Code::InvalidArgument, &["qvel"])
@@ -299,6 +304,7 @@ async fn reset_nan_qvel(s: &mut Stub, env: &str) -> anyhow::Result<()> {
             id: env.to_owned(),
             qpos,
             qvel,
+            ..Default::default()
         })
         .await;
     expect_status(r, Code::InvalidArgument, &["qvel[6]"])
@@ -311,6 +317,7 @@ async fn bad_gear(s: &mut Stub, _env: &str) -> anyhow::Result<()> {
             gear: 77,
             seed: 0,
             contact_forces: false,
+            ..Default::default()
         })
         .await;
     expect_status(r, Code::InvalidArgument, &["gear", "77"])
@@ -323,6 +330,7 @@ async fn unknown_builtin_arena(s: &mut Stub, _env: &str) -> anyhow::Result<()> {
             gear: 150,
             seed: 0,
             contact_forces: false,
+            ..Default::default()
         })
         .await;
     expect_status(r, Code::InvalidArgument, &["arena", "atlantis"])
@@ -335,6 +343,7 @@ async fn missing_arena(s: &mut Stub, _env: &str) -> anyhow::Result<()> {
             gear: 150,
             seed: 0,
             contact_forces: false,
+            ..Default::default()
         })
         .await;
     expect_status(r, Code::InvalidArgument, &["arena"])?;
@@ -345,6 +354,7 @@ async fn missing_arena(s: &mut Stub, _env: &str) -> anyhow::Result<()> {
             gear: 150,
             seed: 0,
             contact_forces: false,
+            ..Default::default()
         })
         .await;
     expect_status(r, Code::InvalidArgument, &["arena"])
@@ -357,6 +367,7 @@ async fn healthy_env(s: &mut Stub) -> anyhow::Result<String> {
         gear: 150,
         seed: 1,
         contact_forces: false,
+        ..Default::default()
     })
     .await?
     .into_inner()
@@ -473,6 +484,7 @@ async fn environment_limit_from_config_file() -> anyhow::Result<()> {
             gear: 150,
             seed: 0,
             contact_forces: false,
+            ..Default::default()
         })
         .await;
     expect_status(r, Code::ResourceExhausted, &["max_environments"])?;

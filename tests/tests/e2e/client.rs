@@ -20,6 +20,7 @@ fn create_request(
         gear,
         seed,
         contact_forces: false,
+        ..Default::default()
     }
 }
 
@@ -219,6 +220,7 @@ async fn async_client_full_lifecycle() -> anyhow::Result<()> {
             gear: 150,
             seed: 0,
             contact_forces: true,
+            ..Default::default()
         })
         .await?;
     let cf_layout = check_layout(&cf, LOW_DIM_CONTACT)?;

@@ -106,6 +106,7 @@ async fn environment_requests_are_capped_before_they_are_decoded() -> anyhow::Re
             gear: 150,
             seed: 0,
             contact_forces: false,
+            ..Default::default()
         };
         let status = stub
             .create_environment(request)

@@ -25,6 +25,7 @@ async fn short_deadline_on_a_huge_batch_stops_it_early() -> anyhow::Result<()> {
             gear: 150,
             seed: 2,
             contact_forces: false,
+            ..Default::default()
         })
         .await?;
 

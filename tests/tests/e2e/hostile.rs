@@ -231,6 +231,7 @@ async fn hostile_corpus_gets_clear_errors_and_the_server_survives() -> anyhow::R
             gear: 150,
             seed: 9,
             contact_forces: false,
+            ..Default::default()
         })
         .await?
         .id;

@@ -59,6 +59,7 @@ async fn one_client(
                     gear: 150,
                     seed,
                     contact_forces: false,
+                    ..Default::default()
                 })
                 .await;
             match r {

@@ -20,6 +20,7 @@ mod client;
 mod connections;
 mod deadlines;
 mod grpcurl;
+mod gymnasium;
 mod hostile;
 mod load;
 mod metrics;

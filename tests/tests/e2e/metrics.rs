@@ -14,6 +14,7 @@ async fn scrape_after_steps_shows_counters_and_latency() -> anyhow::Result<()> {
             gear: 150,
             seed: 1,
             contact_forces: false,
+            ..Default::default()
         })
         .await?;
     for _ in 0..3 {

@@ -17,6 +17,7 @@ fn sigterm_exits_zero_quickly() -> anyhow::Result<()> {
             gear: 150,
             seed,
             contact_forces: false,
+            ..Default::default()
         })?;
         client.step(&env.id, random_actions(10, 8, seed), false, true)?;
     }
@@ -110,6 +111,7 @@ fn sigterm_with_long_calls_and_training_in_flight_exits_within_the_grace() -> an
             gear: 150,
             seed,
             contact_forces: false,
+            ..Default::default()
         })?;
         let url = server.url();
         calls.push(std::thread::spawn(move || -> anyhow::Result<()> {

@@ -4,8 +4,8 @@
 use hrl_agent::{AgentError, BehaviorEvaluation, LibrarySpec};
 use hrl_proto::v1 as pb;
 use hrl_sim::{
-    ACTION_DIM, Arena, BUILTIN_ARENAS, EnvConfig, Gear, MAX_COORD, MAX_WALL_HEIGHT, MazeMap, NQ,
-    NV, Observation, SimError, StateLayout, WallBox,
+    ACTION_DIM, Arena, BUILTIN_ARENAS, EnvConfig, Gear, HealthRule, MAX_COORD, MAX_WALL_HEIGHT,
+    MazeMap, NQ, NV, Observation, SimError, StateLayout, WallBox,
 };
 
 use crate::config::Limits;
@@ -68,16 +68,41 @@ pub fn create_request(
         Gear::try_from(req.gear)?
     };
     let (arena, arena_name) = arena(req.arena, limits)?;
+    let recover_falls = match pb::FallHandling::try_from(req.fall_handling) {
+        Ok(pb::FallHandling::Unspecified | pb::FallHandling::Recover) => true,
+        Ok(pb::FallHandling::Terminate) => false,
+        Err(_) => return Err(unknown_enum("fall_handling", req.fall_handling)),
+    };
+    let health = match pb::HealthRule::try_from(req.health_rule) {
+        Ok(pb::HealthRule::Unspecified | pb::HealthRule::Paper) => HealthRule::Paper,
+        Ok(pb::HealthRule::Gymnasium) => HealthRule::Gymnasium,
+        Err(_) => return Err(unknown_enum("health_rule", req.health_rule)),
+    };
+    let ant_v5_reward = match pb::RewardKind::try_from(req.reward) {
+        Ok(pb::RewardKind::Unspecified | pb::RewardKind::None) => false,
+        Ok(pb::RewardKind::AntV5) => true,
+        Err(_) => return Err(unknown_enum("reward", req.reward)),
+    };
     Ok(EnvSpec {
         config: EnvConfig {
             arena,
             gear,
             seed: req.seed,
             contact_forces: req.contact_forces,
+            recover_falls,
+            health,
+            ant_v5_reward,
             ..EnvConfig::default()
         },
         arena_name,
     })
+}
+
+fn unknown_enum(field: &str, value: i32) -> ServerError {
+    ServerError::invalid(
+        field,
+        format!("{value} is not one of this field's values (see the proto's enum)"),
+    )
 }
 
 /// Names of the built-in arenas, comma-separated, for error messages.
@@ -392,6 +417,34 @@ pub fn environment(s: &EnvSummary) -> pb::Environment {
         start_x: i.start[0],
         start_y: i.start[1],
         contact_forces: i.contact_forces,
+        fall_handling: if i.recover_falls {
+            pb::FallHandling::Recover
+        } else {
+            pb::FallHandling::Terminate
+        } as i32,
+        health_rule: match i.health {
+            HealthRule::Paper => pb::HealthRule::Paper,
+            HealthRule::Gymnasium => pb::HealthRule::Gymnasium,
+        } as i32,
+        reward: if i.ant_v5_reward {
+            pb::RewardKind::AntV5
+        } else {
+            pb::RewardKind::None
+        } as i32,
+        dt: hrl_sim::DT,
+        // Gymnasium Ant-v5's spaces: a float64 observation, unbounded; float32 controls in [-1, 1].
+        observation_space: Some(pb::Space {
+            shape: vec![i.layout.low.len() as u32],
+            low: vec![f64::NEG_INFINITY; i.layout.low.len()],
+            high: vec![f64::INFINITY; i.layout.low.len()],
+            dtype: "float64".to_owned(),
+        }),
+        action_space: Some(pb::Space {
+            shape: vec![ACTION_DIM as u32],
+            low: vec![-1.0; ACTION_DIM],
+            high: vec![1.0; ACTION_DIM],
+            dtype: "float32".to_owned(),
+        }),
     }
 }
 
@@ -439,6 +492,22 @@ pub fn step_response(b: StepBatch) -> pb::StepEnvironmentResponse {
                     qpos: r.qpos,
                     qvel: r.qvel,
                 }),
+                reward: t.reward.map_or(0.0, |r| r.reward),
+                terminated: t.terminated,
+                reward_terms: t
+                    .reward
+                    .map(|r| {
+                        [
+                            ("reward_forward", r.reward_forward),
+                            ("reward_ctrl", r.reward_ctrl),
+                            ("reward_contact", r.reward_contact),
+                            ("reward_survive", r.reward_survive),
+                        ]
+                        .into_iter()
+                        .map(|(k, v)| (k.to_owned(), v))
+                        .collect()
+                    })
+                    .unwrap_or_default(),
             })
             .collect(),
         steps: b.counters.steps,
@@ -833,6 +902,7 @@ mod tests {
             gear,
             seed: 0,
             contact_forces: false,
+            ..Default::default()
         };
         let m = msg(create_request(req(None, 150), &limits()));
         assert!(
@@ -869,6 +939,7 @@ mod tests {
                 gear: 0,
                 seed: 9,
                 contact_forces: true,
+                ..Default::default()
             },
             &limits(),
         );

@@ -51,7 +51,11 @@ impl EnvironmentService for Environments {
         let req = request.into_inner();
         let id = convert::env_id(&req.id).map_err(to_status)?;
         let state = convert::reset_state(req.qpos, req.qvel).map_err(to_status)?;
-        let snap = self.pool.reset(id, state).await.map_err(to_status)?;
+        let snap = self
+            .pool
+            .reset_seeded(id, state, req.seed)
+            .await
+            .map_err(to_status)?;
         Ok(Response::new(convert::environment_state(snap)))
     }
 

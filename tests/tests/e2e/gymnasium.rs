@@ -1,0 +1,170 @@
+//! Gymnasium's semantics over the environment service: an environment created with
+//! `FALL_HANDLING_TERMINATE`, `HEALTH_RULE_GYMNASIUM` and `REWARD_KIND_ANT_V5` gives, step for
+//! step, Gymnasium Ant-v5's observations, rewards (with their terms) and terminations, replayed
+//! from the fixture `server/sim/tests/fixtures/make_ant_fixture.py` recorded; its description
+//! carries dt and the spaces; a seeded reset repeats.
+
+use hrl_client::proto;
+use hrl_tests::{TestServer, repo_root};
+use proto::environment_service_client::EnvironmentServiceClient;
+use serde_json::Value;
+
+/// The fixture's recording, the parts this test replays.
+struct Fixture {
+    qpos0: Vec<f64>,
+    qvel0: Vec<f64>,
+    actions: Vec<Vec<f64>>,
+    obs: Vec<Vec<f64>>,
+    reward: Vec<f64>,
+    reward_forward: Vec<f64>,
+    terminated: Vec<bool>,
+}
+
+fn floats(v: &Value) -> Vec<f64> {
+    v.as_array()
+        .map(|a| a.iter().filter_map(Value::as_f64).collect())
+        .unwrap_or_default()
+}
+
+fn rows(v: &Value) -> Vec<Vec<f64>> {
+    v.as_array()
+        .map(|a| a.iter().map(floats).collect())
+        .unwrap_or_default()
+}
+
+fn load() -> anyhow::Result<Fixture> {
+    let path = repo_root().join("server/sim/tests/fixtures/ant_v5_fixture.json");
+    let v: Value = serde_json::from_str(&std::fs::read_to_string(path)?)?;
+    Ok(Fixture {
+        qpos0: floats(&v["qpos0"]),
+        qvel0: floats(&v["qvel0"]),
+        actions: rows(&v["actions"]),
+        obs: rows(&v["obs"]),
+        reward: floats(&v["reward"]),
+        reward_forward: floats(&v["reward_forward"]),
+        terminated: v["terminated"]
+            .as_array()
+            .map(|a| a.iter().map(|b| b.as_bool().unwrap_or(false)).collect())
+            .unwrap_or_default(),
+    })
+}
+
+fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
+    assert_eq!(a.len(), b.len());
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn gymnasium_ant_v5_over_the_service() -> anyhow::Result<()> {
+    let fx = load()?;
+    assert_eq!(fx.actions.len(), 1000);
+    assert_eq!(fx.reward.len(), 1000);
+    let server = TestServer::start()?;
+    let mut stub = EnvironmentServiceClient::connect(server.url()).await?;
+    let env = stub
+        .create_environment(proto::CreateEnvironmentRequest {
+            arena: Some(hrl_client::builtin_arena("free")),
+            gear: 150,
+            seed: 0,
+            contact_forces: true,
+            fall_handling: proto::FallHandling::Terminate as i32,
+            health_rule: proto::HealthRule::Gymnasium as i32,
+            reward: proto::RewardKind::AntV5 as i32,
+        })
+        .await?
+        .into_inner();
+    assert_eq!(env.dt, 0.05);
+    assert_eq!(env.reward, proto::RewardKind::AntV5 as i32);
+    assert_eq!(env.fall_handling, proto::FallHandling::Terminate as i32);
+    let obs_space = env.observation_space.clone().unwrap_or_default();
+    assert_eq!(
+        (obs_space.shape, obs_space.dtype.as_str()),
+        (vec![105], "float64")
+    );
+    let act_space = env.action_space.clone().unwrap_or_default();
+    assert_eq!(
+        (act_space.shape, act_space.dtype.as_str()),
+        (vec![8], "float32")
+    );
+    assert!(act_space.low.iter().all(|v| *v == -1.0) && act_space.high.iter().all(|v| *v == 1.0));
+
+    stub.reset_environment(proto::ResetEnvironmentRequest {
+        id: env.id.clone(),
+        qpos: fx.qpos0.clone(),
+        qvel: fx.qvel0.clone(),
+        seed: None,
+    })
+    .await?;
+    let actions: Vec<proto::Action> = fx
+        .actions
+        .iter()
+        .map(|a| proto::Action { values: a.clone() })
+        .collect();
+    let out = stub
+        .step_environment(proto::StepEnvironmentRequest {
+            id: env.id.clone(),
+            actions,
+            include_raw: false,
+            last_only: false,
+        })
+        .await?
+        .into_inner();
+    assert_eq!(out.transitions.len(), fx.actions.len());
+    let (mut worst_reward, mut worst_obs) = (0.0_f64, 0.0_f64);
+    for (t, tr) in out.transitions.iter().enumerate() {
+        worst_reward = worst_reward
+            .max((tr.reward - fx.reward[t]).abs())
+            .max((tr.reward_terms["reward_forward"] - fx.reward_forward[t]).abs());
+        assert_eq!(tr.terminated, fx.terminated[t], "step {t}");
+        // Terminate: a fall is reported, never recovered.
+        assert_eq!(tr.fell, fx.terminated[t], "step {t}");
+        if let Some(want) = fx.obs.get(t) {
+            let low = &tr
+                .observation
+                .as_ref()
+                .map(|o| o.low.clone())
+                .unwrap_or_default();
+            worst_obs = worst_obs.max(max_abs_diff(low, want));
+        }
+    }
+    eprintln!(
+        "worst differences over 1000 steps: reward {worst_reward:e}, observation {worst_obs:e}"
+    );
+    assert!(
+        worst_reward <= 1e-9,
+        "worst reward difference {worst_reward:e}"
+    );
+    assert!(
+        worst_obs <= 1e-9,
+        "worst observation difference {worst_obs:e}"
+    );
+    assert!(
+        fx.terminated.iter().any(|t| *t),
+        "nothing terminated: nothing tested"
+    );
+
+    // A seeded reset repeats; another seed differs.
+    let reset = |seed: u64| {
+        let mut stub = stub.clone();
+        let id = env.id.clone();
+        async move {
+            let s = stub
+                .reset_environment(proto::ResetEnvironmentRequest {
+                    id,
+                    qpos: vec![],
+                    qvel: vec![],
+                    seed: Some(seed),
+                })
+                .await?
+                .into_inner();
+            anyhow::Ok(s.observation.unwrap_or_default().low)
+        }
+    };
+    let (a, b, c) = (reset(7).await?, reset(7).await?, reset(8).await?);
+    assert_eq!(a, b, "the same seed gives the same reset");
+    assert_ne!(a, c, "another seed gives another reset");
+    server.assert_serving()
+}
