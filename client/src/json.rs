@@ -30,7 +30,19 @@ pub fn environment(e: &pb::Environment) -> Value {
         "falls": e.falls,
         "start": [e.start_x, e.start_y],
         "contact_forces": e.contact_forces,
+        "fall_handling": pb::FallHandling::try_from(e.fall_handling)
+            .map_or("unknown", |f| f.as_str_name()),
+        "health_rule": pb::HealthRule::try_from(e.health_rule).map_or("unknown", |h| h.as_str_name()),
+        "reward": pb::RewardKind::try_from(e.reward).map_or("unknown", |r| r.as_str_name()),
+        "dt": e.dt,
+        "observation_space": e.observation_space.as_ref().map(space),
+        "action_space": e.action_space.as_ref().map(space),
     })
+}
+
+/// A Gymnasium Box space (bounds left out: they are ±inf or ±1 per element).
+fn space(s: &pb::Space) -> Value {
+    json!({ "shape": s.shape, "dtype": s.dtype })
 }
 
 /// An observation (s^l, s^m, s^h).

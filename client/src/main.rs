@@ -264,6 +264,11 @@ struct CreateArgs {
     /// Append contact forces to s^l.
     #[arg(long)]
     contact_forces: bool,
+    /// Gymnasium Ant-v5's semantics: falls end the episode instead of being recovered, Ant-v5's
+    /// health test, and its reward on every transition (add --contact-forces for its 105-value
+    /// observation).
+    #[arg(long)]
+    gymnasium: bool,
 }
 
 #[derive(Debug, Args)]
@@ -792,7 +797,21 @@ async fn env_command(client: &Client, cmd: EnvCommand, as_json: bool) -> anyhow:
                     gear: args.gear,
                     seed: args.seed,
                     contact_forces: args.contact_forces,
-                    ..Default::default()
+                    fall_handling: if args.gymnasium {
+                        proto::FallHandling::Terminate as i32
+                    } else {
+                        0
+                    },
+                    health_rule: if args.gymnasium {
+                        proto::HealthRule::Gymnasium as i32
+                    } else {
+                        0
+                    },
+                    reward: if args.gymnasium {
+                        proto::RewardKind::AntV5 as i32
+                    } else {
+                        0
+                    },
                 })
                 .await?;
             if as_json {

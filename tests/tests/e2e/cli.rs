@@ -271,6 +271,44 @@ fn closed_pipes_end_quietly_and_json_errors_are_json() -> anyhow::Result<()> {
     assert!(out.status.success(), "{:?}: {stderr}", out.status);
     assert!(!stderr.contains("panicked"), "{stderr}");
 
+    // `--gymnasium`: Ant-v5's semantics, described and carried by every transition.
+    let gym = server
+        .hrl(&[
+            "--json",
+            "env",
+            "create",
+            "--arena",
+            "free",
+            "--gymnasium",
+            "--contact-forces",
+        ])?
+        .ok()?
+        .json()?;
+    assert_eq!(gym["reward"], "REWARD_KIND_ANT_V5", "{gym}");
+    assert_eq!(gym["fall_handling"], "FALL_HANDLING_TERMINATE", "{gym}");
+    assert_eq!(gym["dt"], 0.05, "{gym}");
+    assert_eq!(
+        gym["observation_space"]["shape"],
+        serde_json::json!([105]),
+        "{gym}"
+    );
+    let gym_id = gym["id"].as_str().unwrap_or_default().to_owned();
+    let few = write_json(
+        &dir,
+        "few.json",
+        &serde_json::to_value(random_actions(3, 8, 2))?,
+    )?;
+    let stepped = server
+        .hrl(&["--json", "env", "step", &gym_id, "--actions", &few])?
+        .ok()?
+        .json()?;
+    let t0 = &stepped["transitions"][0];
+    assert!(
+        t0["reward"].is_number() && t0["terminated"] == false,
+        "{t0}"
+    );
+    assert!(t0["reward_terms"]["reward_survive"] == 1.0, "{t0}");
+
     let failed = server
         .hrl(&["--json", "env", "delete", "env-nope"])?
         .failed()?;
