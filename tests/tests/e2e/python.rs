@@ -99,3 +99,71 @@ fn python_example_reports_grpc_errors() -> anyhow::Result<()> {
     assert!(out.stderr.contains("arena"), "{out}");
     Ok(())
 }
+
+/// The Python package (`python/`): its generated code is what `proto/` generates now, and
+/// `python/tests/test_remote_ant.py` passes against this server: Gymnasium's env checker,
+/// `hrl/RemoteAnt-v0` equal to a local `gymnasium.make("Ant-v5")` (same seeds and actions, two
+/// runs of 1200 steps through terminations and truncations), errors that say what to fix.
+#[test]
+fn python_package_is_fresh_and_remote_ant_equals_ant_v5() -> anyhow::Result<()> {
+    let repo = repo_root();
+    let gen_dir = tempfile::Builder::new()
+        .prefix("hrl-e2e-pyfresh-")
+        .tempdir()?;
+    let mut generate = Command::new(repo.join("examples/python/generate_client.sh"));
+    generate.arg(gen_dir.path()).env("PYTHON", python_bin()?);
+    run(generate, None, COMMAND_TIMEOUT)?.ok()?;
+    for entry in std::fs::read_dir(gen_dir.path().join("hrl/v1"))? {
+        let path = entry?.path();
+        let name = path.file_name().unwrap_or_default();
+        let committed = repo.join("python/hrl/v1").join(name);
+        assert!(
+            std::fs::read(&committed).ok() == Some(std::fs::read(&path)?),
+            "python/hrl/v1/{} is stale: regenerate it with examples/python/generate_client.sh \
+             python",
+            name.to_string_lossy()
+        );
+    }
+
+    let server = TestServer::start()?;
+    let script = repo.join("python/tests/test_remote_ant.py");
+    let addr = server.addr();
+    let python_path = repo.join("python");
+    let out = python(
+        &[script.as_os_str(), OsStr::new(&addr)],
+        &repo,
+        &[("PYTHONPATH", python_path.as_os_str())],
+    )?
+    .ok()?;
+    let summary: serde_json::Value = serde_json::from_str(
+        out.stdout
+            .lines()
+            .last()
+            .ok_or_else(|| anyhow::anyhow!("no output: {out}"))?,
+    )?;
+    let worst = |k: &str| summary[k].as_f64().unwrap_or(f64::INFINITY);
+    assert!(worst("worst_obs") <= 1e-9, "{summary}");
+    assert!(worst("worst_reward") <= 1e-9, "{summary}");
+    let ends: u64 = summary["runs"]
+        .as_array()
+        .map(|r| r.iter().filter_map(|r| r["episode_ends"].as_u64()).sum())
+        .unwrap_or(0);
+    assert!(
+        ends > 0,
+        "no episode ended, so terminations went untested: {summary}"
+    );
+    let errors = &summary["errors"];
+    assert!(
+        errors["wrong_shape"]
+            .as_str()
+            .is_some_and(|m| m.contains("expected (8,)")),
+        "{summary}"
+    );
+    assert!(
+        errors["dead_server"]
+            .as_str()
+            .is_some_and(|m| m.contains("is the server running")),
+        "{summary}"
+    );
+    server.assert_serving()
+}

@@ -1,0 +1,120 @@
+"""``RemoteAnt``: Gymnasium Ant-v5 run by hrl-server, step for step equal to a local Ant-v5.
+
+The server steps its MuJoCo Ant (the same model and integrator as Ant-v5) with Gymnasium's
+semantics: falls end the episode (``FALL_HANDLING_TERMINATE``), Ant-v5's health test
+(``HEALTH_RULE_GYMNASIUM``) and reward (``REWARD_KIND_ANT_V5``), contact forces in the
+observation (105 values). Resets draw Ant-v5's noise here, with this env's ``np_random``, and
+send the exact state, so the same seed gives the same episode as ``gymnasium.make("Ant-v5")``.
+"""
+
+from __future__ import annotations
+
+import grpc
+import numpy as np
+import gymnasium
+from gymnasium import spaces
+
+from hrl.v1 import environment_pb2 as pb
+from hrl.v1 import environment_pb2_grpc as pb_grpc
+
+# Ant-v5's reset_noise_scale, and the model's initial qpos / qvel (torso at 0.75 m, upright,
+# joints at 0; at rest).
+RESET_NOISE_SCALE = 0.1
+INIT_QPOS = np.array([0.0, 0.0, 0.75, 1.0] + [0.0] * 11)
+INIT_QVEL = np.zeros(14)
+# s^l's first 27 values are qpos[2:] and qvel; the contact forces follow.
+N_POS_VEL = 27
+
+
+class RemoteAnt(gymnasium.Env):
+    """Gymnasium Ant-v5 on an hrl-server (``address``: ``HOST:PORT``)."""
+
+    metadata = {"render_modes": []}
+
+    def __init__(self, address: str = "127.0.0.1:50051", arena: str = "free", timeout: float = 30.0):
+        self._channel = grpc.insecure_channel(address)
+        self._stub = pb_grpc.EnvironmentServiceStub(self._channel)
+        self._timeout = timeout
+        try:
+            env = self._stub.CreateEnvironment(
+                pb.CreateEnvironmentRequest(
+                    arena=pb.ArenaSpec(builtin=arena),
+                    gear=150,
+                    contact_forces=True,
+                    fall_handling=pb.FALL_HANDLING_TERMINATE,
+                    health_rule=pb.HEALTH_RULE_GYMNASIUM,
+                    reward=pb.REWARD_KIND_ANT_V5,
+                ),
+                timeout=timeout,
+            )
+        except grpc.RpcError as e:
+            self._channel.close()
+            raise ConnectionError(
+                f"cannot create an environment on hrl-server at {address}: {e.code().name}: "
+                f"{e.details()} (is the server running? `hrl-server --listen {address}`)"
+            ) from e
+        self.id = env.id
+        self.dt = env.dt
+        obs, act = env.observation_space, env.action_space
+        self.observation_space = spaces.Box(
+            np.array(obs.low), np.array(obs.high), shape=tuple(obs.shape), dtype=np.dtype(obs.dtype)
+        )
+        self.action_space = spaces.Box(
+            np.array(act.low), np.array(act.high), shape=tuple(act.shape), dtype=np.dtype(act.dtype)
+        )
+
+    def _call(self, method, request):
+        try:
+            return method(request, timeout=self._timeout)
+        except grpc.RpcError as e:
+            if e.code() == grpc.StatusCode.INVALID_ARGUMENT:
+                raise ValueError(e.details()) from e
+            raise RuntimeError(f"hrl-server: {e.code().name}: {e.details()}") from e
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        # Ant-v5's reset_model: uniform qpos noise, normal qvel noise, from np_random.
+        s = RESET_NOISE_SCALE
+        qpos = INIT_QPOS + self.np_random.uniform(low=-s, high=s, size=INIT_QPOS.shape)
+        qvel = INIT_QVEL + s * self.np_random.standard_normal(INIT_QVEL.shape)
+        state = self._call(
+            self._stub.ResetEnvironment,
+            pb.ResetEnvironmentRequest(id=self.id, qpos=qpos.tolist(), qvel=qvel.tolist()),
+        )
+        obs = np.array(state.observation.low, dtype=np.float64)
+        # Gymnasium has not run mj_rnePostConstraint at reset: its contact forces read 0 there.
+        obs[N_POS_VEL:] = 0.0
+        return obs, {}
+
+    def step(self, action):
+        a = np.asarray(action, dtype=np.float64)
+        if a.shape != self.action_space.shape:
+            raise ValueError(f"action has shape {a.shape}, expected {self.action_space.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError(f"action has a non-finite value: {a.tolist()}")
+        out = self._call(
+            self._stub.StepEnvironment,
+            pb.StepEnvironmentRequest(id=self.id, actions=[pb.Action(values=a.tolist())]),
+        )
+        t = out.transitions[0]
+        obs = np.array(t.observation.low, dtype=np.float64)
+        info = dict(t.reward_terms)
+        # The server's terms are float64. Ant-v5 takes the control cost in the action's own
+        # dtype (float32 for its action space) and sums in this order: done the same way here,
+        # the reward is Ant-v5's to the last bit.
+        ctrl_cost = 0.5 * np.sum(np.square(action))
+        contact_cost = np.float64(-info["reward_contact"])
+        forward, survive = np.float64(info["reward_forward"]), np.float64(info["reward_survive"])
+        reward = (forward + survive) - (ctrl_cost + contact_cost)
+        info["reward_ctrl"] = -float(ctrl_cost)
+        return obs, float(reward), bool(t.terminated), False, info
+
+    def close(self):
+        if getattr(self, "_channel", None) is None:
+            return
+        try:
+            self._stub.DeleteEnvironment(pb.DeleteEnvironmentRequest(id=self.id), timeout=self._timeout)
+        except grpc.RpcError:
+            pass  # the server may be gone already
+        self._channel.close()
+        self._channel = None

@@ -1,0 +1,87 @@
+"""RemoteAnt against a running hrl-server: Gymnasium's env checker, equality with a local
+Ant-v5 (same seeds, same actions: observations, rewards, terminated, truncated), and errors
+that say what to fix. Prints one JSON summary line; exits non-zero on a failure.
+
+Usage: python python/tests/test_remote_ant.py HOST:PORT   (with python/ on sys.path or hrl installed)
+"""
+
+import json
+import sys
+import warnings
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.utils.env_checker import check_env
+
+import hrl  # noqa: F401  (registers hrl/RemoteAnt-v0)
+from hrl.gym import RemoteAnt
+
+
+def compare(address: str, seed: int, steps: int) -> dict:
+    local = gym.make("Ant-v5")
+    remote = gym.make("hrl/RemoteAnt-v0", address=address)
+    rng = np.random.default_rng(seed)
+    worst = {"obs": 0.0, "reward": 0.0}
+    ends = 0
+    obs_l, _ = local.reset(seed=seed)
+    obs_r, _ = remote.reset(seed=seed)
+    worst["obs"] = max(worst["obs"], float(np.max(np.abs(obs_l - obs_r))))
+    for t in range(steps):
+        action = rng.uniform(-1.0, 1.0, size=8).astype(np.float32)
+        obs_l, rew_l, term_l, trunc_l, _ = local.step(action)
+        obs_r, rew_r, term_r, trunc_r, _ = remote.step(action)
+        worst["obs"] = max(worst["obs"], float(np.max(np.abs(obs_l - obs_r))))
+        worst["reward"] = max(worst["reward"], abs(rew_l - rew_r))
+        assert (term_l, trunc_l) == (term_r, trunc_r), (
+            f"seed {seed} step {t}: local terminated/truncated {(term_l, trunc_l)}, "
+            f"remote {(term_r, trunc_r)}"
+        )
+        if term_l or trunc_l:
+            ends += 1
+            obs_l, _ = local.reset()
+            obs_r, _ = remote.reset()
+            worst["obs"] = max(worst["obs"], float(np.max(np.abs(obs_l - obs_r))))
+    local.close()
+    remote.close()
+    return {"seed": seed, "steps": steps, "episode_ends": ends, **worst}
+
+
+def errors(address: str) -> dict:
+    env = RemoteAnt(address=address)
+    env.reset(seed=0)
+    said = {}
+    for name, action in [("wrong_shape", np.zeros(7)), ("nan", np.full(8, np.nan))]:
+        try:
+            env.step(action)
+            raise AssertionError(f"{name}: no error")
+        except ValueError as e:
+            said[name] = str(e)
+    env.close()
+    try:
+        RemoteAnt(address="127.0.0.1:1", timeout=2.0)
+        raise AssertionError("dead server: no error")
+    except ConnectionError as e:
+        said["dead_server"] = str(e)
+    return said
+
+
+def main() -> None:
+    address = sys.argv[1]
+    env = gym.make("hrl/RemoteAnt-v0", address=address)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped)
+    env.close()
+    runs = [compare(address, seed, 1200) for seed in (0, 1)]
+    summary = {
+        "check_env_warnings": [str(w.message) for w in caught],
+        "runs": runs,
+        "worst_obs": max(r["obs"] for r in runs),
+        "worst_reward": max(r["reward"] for r in runs),
+        "errors": errors(address),
+    }
+    print(json.dumps(summary))
+
+
+if __name__ == "__main__":
+    main()
