@@ -9,6 +9,8 @@ send the exact state, so the same seed gives the same episode as ``gymnasium.mak
 
 from __future__ import annotations
 
+import queue
+
 import grpc
 import numpy as np
 import gymnasium
@@ -55,6 +57,9 @@ class RemoteAnt(gymnasium.Env):
             ) from e
         self.id = env.id
         self.dt = env.dt
+        # Steps go through one long-lived StepStream call, opened at the first step.
+        self._requests: queue.SimpleQueue | None = None
+        self._responses = None
         obs, act = env.observation_space, env.action_space
         self.observation_space = spaces.Box(
             np.array(obs.low), np.array(obs.high), shape=tuple(obs.shape), dtype=np.dtype(obs.dtype)
@@ -70,6 +75,31 @@ class RemoteAnt(gymnasium.Env):
             if e.code() == grpc.StatusCode.INVALID_ARGUMENT:
                 raise ValueError(e.details()) from e
             raise RuntimeError(f"hrl-server: {e.code().name}: {e.details()}") from e
+
+    def _stream_step(self, request):
+        if self._responses is None:
+            requests = queue.SimpleQueue()
+
+            def messages():
+                while (m := requests.get()) is not None:
+                    yield m
+
+            self._requests, self._responses = requests, self._stub.StepStream(messages())
+        self._requests.put(request)
+        try:
+            return next(self._responses).transition
+        except grpc.RpcError as e:
+            self._end_stream()
+            if e.code() == grpc.StatusCode.INVALID_ARGUMENT:
+                raise ValueError(e.details()) from e
+            raise RuntimeError(f"hrl-server: {e.code().name}: {e.details()}") from e
+
+    def _end_stream(self):
+        if self._requests is not None:
+            self._requests.put(None)
+        if self._responses is not None:
+            self._responses.cancel()
+        self._requests, self._responses = None, None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
@@ -92,11 +122,7 @@ class RemoteAnt(gymnasium.Env):
             raise ValueError(f"action has shape {a.shape}, expected {self.action_space.shape}")
         if not np.all(np.isfinite(a)):
             raise ValueError(f"action has a non-finite value: {a.tolist()}")
-        out = self._call(
-            self._stub.StepEnvironment,
-            pb.StepEnvironmentRequest(id=self.id, actions=[pb.Action(values=a.tolist())]),
-        )
-        t = out.transitions[0]
+        t = self._stream_step(pb.StepStreamRequest(id=self.id, action=pb.Action(values=a.tolist())))
         obs = np.array(t.observation.low, dtype=np.float64)
         info = dict(t.reward_terms)
         # The server's terms are float64. Ant-v5 takes the control cost in the action's own
@@ -112,6 +138,7 @@ class RemoteAnt(gymnasium.Env):
     def close(self):
         if getattr(self, "_channel", None) is None:
             return
+        self._end_stream()
         try:
             self._stub.DeleteEnvironment(pb.DeleteEnvironmentRequest(id=self.id), timeout=self._timeout)
         except grpc.RpcError:

@@ -53,6 +53,11 @@ class EnvironmentServiceStub:
                 request_serializer=hrl_dot_v1_dot_environment__pb2.StepEnvironmentRequest.SerializeToString,
                 response_deserializer=hrl_dot_v1_dot_environment__pb2.StepEnvironmentResponse.FromString,
                 _registered_method=True)
+        self.StepStream = channel.stream_stream(
+                '/hrl.v1.EnvironmentService/StepStream',
+                request_serializer=hrl_dot_v1_dot_environment__pb2.StepStreamRequest.SerializeToString,
+                response_deserializer=hrl_dot_v1_dot_environment__pb2.StepStreamResponse.FromString,
+                _registered_method=True)
         self.GetEnvironmentState = channel.unary_unary(
                 '/hrl.v1.EnvironmentService/GetEnvironmentState',
                 request_serializer=hrl_dot_v1_dot_environment__pb2.GetEnvironmentStateRequest.SerializeToString,
@@ -103,6 +108,15 @@ class EnvironmentServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def StepStream(self, request_iterator, context):
+        """One long-lived call for a single-step loop (dm_env_rpc's way): the first message names
+        the environment, each message carries one action, and one transition comes back for each,
+        in order. It ends when the client closes its side; an error ends it with that status.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
     def GetEnvironmentState(self, request, context):
         """The current observation (and raw state) without stepping.
         """
@@ -148,6 +162,11 @@ def add_EnvironmentServiceServicer_to_server(servicer, server):
                     servicer.StepEnvironment,
                     request_deserializer=hrl_dot_v1_dot_environment__pb2.StepEnvironmentRequest.FromString,
                     response_serializer=hrl_dot_v1_dot_environment__pb2.StepEnvironmentResponse.SerializeToString,
+            ),
+            'StepStream': grpc.stream_stream_rpc_method_handler(
+                    servicer.StepStream,
+                    request_deserializer=hrl_dot_v1_dot_environment__pb2.StepStreamRequest.FromString,
+                    response_serializer=hrl_dot_v1_dot_environment__pb2.StepStreamResponse.SerializeToString,
             ),
             'GetEnvironmentState': grpc.unary_unary_rpc_method_handler(
                     servicer.GetEnvironmentState,
@@ -255,6 +274,33 @@ class EnvironmentService:
             '/hrl.v1.EnvironmentService/StepEnvironment',
             hrl_dot_v1_dot_environment__pb2.StepEnvironmentRequest.SerializeToString,
             hrl_dot_v1_dot_environment__pb2.StepEnvironmentResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def StepStream(request_iterator,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.stream_stream(
+            request_iterator,
+            target,
+            '/hrl.v1.EnvironmentService/StepStream',
+            hrl_dot_v1_dot_environment__pb2.StepStreamRequest.SerializeToString,
+            hrl_dot_v1_dot_environment__pb2.StepStreamResponse.FromString,
             options,
             channel_credentials,
             insecure,

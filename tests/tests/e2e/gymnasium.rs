@@ -168,3 +168,58 @@ async fn gymnasium_ant_v5_over_the_service() -> anyhow::Result<()> {
     assert_ne!(a, c, "another seed gives another reset");
     server.assert_serving()
 }
+
+/// StepStream: one transition per action, in order; an unknown id or a second id on one stream
+/// ends it with a status that says so.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn step_stream_steps_in_order_and_refuses_what_it_cannot_do() -> anyhow::Result<()> {
+    let server = TestServer::start()?;
+    let mut stub = EnvironmentServiceClient::connect(server.url()).await?;
+    let create = || proto::CreateEnvironmentRequest {
+        arena: Some(hrl_client::builtin_arena("free")),
+        gear: 150,
+        ..Default::default()
+    };
+    let id = stub.create_environment(create()).await?.into_inner().id;
+    let other = stub.create_environment(create()).await?.into_inner().id;
+    let step = |id: &str| proto::StepStreamRequest {
+        id: id.to_owned(),
+        action: Some(proto::Action {
+            values: vec![0.1; 8],
+        }),
+        include_raw: false,
+    };
+    let requests = vec![step(&id), step(""), step(&id)];
+    let mut out = stub
+        .step_stream(tokio_stream::iter(requests))
+        .await?
+        .into_inner();
+    let mut steps = Vec::new();
+    while let Some(r) = out.message().await? {
+        assert!(r.transition.is_some(), "{r:?}");
+        steps.push(r.episode_steps);
+    }
+    assert_eq!(steps.len(), 3);
+    assert!(steps.windows(2).all(|w| w[1] == w[0] + 1), "{steps:?}");
+
+    let mut out = stub
+        .step_stream(tokio_stream::iter(vec![step("env-nope")]))
+        .await?
+        .into_inner();
+    let err = out.message().await.err();
+    assert_eq!(err.map(|s| s.code()), Some(tonic::Code::NotFound));
+
+    let mut out = stub
+        .step_stream(tokio_stream::iter(vec![step(&id), step(&other)]))
+        .await?
+        .into_inner();
+    assert!(out.message().await?.is_some());
+    let err = out.message().await.err();
+    assert!(
+        err.as_ref()
+            .is_some_and(|s| s.code() == tonic::Code::InvalidArgument
+                && s.message().contains("open another stream")),
+        "{err:?}"
+    );
+    server.assert_serving()
+}

@@ -11,6 +11,7 @@ use hrl_sim::{
 use crate::config::Limits;
 use crate::env_pool::{
     Action, Counters, EnvSnapshot, EnvSpec, EnvSummary, RawState, StepBatch, StepOptions,
+    StepTransition,
 };
 use crate::error::ServerError;
 use crate::libraries::{self, EvalParams};
@@ -482,38 +483,39 @@ pub fn environment_state(s: EnvSnapshot) -> pb::EnvironmentState {
 /// The StepEnvironment response (moves every vector).
 pub fn step_response(b: StepBatch) -> pb::StepEnvironmentResponse {
     pb::StepEnvironmentResponse {
-        transitions: b
-            .transitions
-            .into_iter()
-            .map(|t| pb::Transition {
-                observation: Some(observation(t.observation)),
-                fell: t.fell,
-                raw: t.raw.map(|r| pb::RawState {
-                    qpos: r.qpos,
-                    qvel: r.qvel,
-                }),
-                reward: t.reward.map_or(0.0, |r| r.reward),
-                terminated: t.terminated,
-                reward_terms: t
-                    .reward
-                    .map(|r| {
-                        [
-                            ("reward_forward", r.reward_forward),
-                            ("reward_ctrl", r.reward_ctrl),
-                            ("reward_contact", r.reward_contact),
-                            ("reward_survive", r.reward_survive),
-                        ]
-                        .into_iter()
-                        .map(|(k, v)| (k.to_owned(), v))
-                        .collect()
-                    })
-                    .unwrap_or_default(),
-            })
-            .collect(),
+        transitions: b.transitions.into_iter().map(transition).collect(),
         steps: b.counters.steps,
         falls: b.counters.falls,
         episode_steps: b.counters.episode_steps,
         episode_falls: b.counters.episode_falls,
+    }
+}
+
+/// One transition (moves the vectors).
+pub fn transition(t: StepTransition) -> pb::Transition {
+    pb::Transition {
+        observation: Some(observation(t.observation)),
+        fell: t.fell,
+        raw: t.raw.map(|r| pb::RawState {
+            qpos: r.qpos,
+            qvel: r.qvel,
+        }),
+        reward: t.reward.map_or(0.0, |r| r.reward),
+        terminated: t.terminated,
+        reward_terms: t
+            .reward
+            .map(|r| {
+                [
+                    ("reward_forward", r.reward_forward),
+                    ("reward_ctrl", r.reward_ctrl),
+                    ("reward_contact", r.reward_contact),
+                    ("reward_survive", r.reward_survive),
+                ]
+                .into_iter()
+                .map(|(k, v)| (k.to_owned(), v))
+                .collect()
+            })
+            .unwrap_or_default(),
     }
 }
 

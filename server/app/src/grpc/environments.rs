@@ -1,10 +1,13 @@
 //! `hrl.v1.EnvironmentService`: thin handlers (validate → convert → domain → convert back).
 
+use std::pin::Pin;
 use std::sync::Arc;
 
+use futures::{Stream, StreamExt as _};
 use hrl_proto::v1 as pb;
 use hrl_proto::v1::environment_service_server::EnvironmentService;
-use tonic::{Request, Response, Status};
+use tokio_stream::wrappers::ReceiverStream;
+use tonic::{Request, Response, Status, Streaming};
 
 use crate::config::Limits;
 use crate::env_pool::{EnvPool, StepOptions};
@@ -30,8 +33,68 @@ impl Environments {
     }
 }
 
+/// The stream StepStream returns.
+pub type StepStream = Pin<Box<dyn Stream<Item = Result<pb::StepStreamResponse, Status>> + Send>>;
+
 #[tonic::async_trait]
 impl EnvironmentService for Environments {
+    type StepStreamStream = StepStream;
+
+    #[tracing::instrument(skip_all)]
+    async fn step_stream(
+        &self,
+        request: Request<Streaming<pb::StepStreamRequest>>,
+    ) -> Result<Response<StepStream>, Status> {
+        let mut inbound = request.into_inner();
+        let (pool, limits) = (Arc::clone(&self.pool), self.limits.clone());
+        // One response in flight at a time is all a single-step loop needs; a reader that
+        // stops reading stops the stepping.
+        let (tx, rx) = tokio::sync::mpsc::channel(1);
+        tokio::spawn(async move {
+            let mut id: Option<String> = None;
+            while let Some(message) = inbound.next().await {
+                let Ok(message) = message else {
+                    break; // the client went away
+                };
+                let reply = async {
+                    let env = match &id {
+                        None => convert::env_id(&message.id)?.to_owned(),
+                        Some(env) if message.id.is_empty() || message.id == *env => env.clone(),
+                        Some(env) => {
+                            return Err(crate::ServerError::invalid(
+                                "id",
+                                format!(
+                                    "this stream steps '{env}'; open another stream for '{}'",
+                                    message.id
+                                ),
+                            ));
+                        }
+                    };
+                    id = Some(env.clone());
+                    let action = message.action.unwrap_or_default();
+                    let actions = convert::actions(&[action], &limits)?;
+                    let options = StepOptions {
+                        include_raw: message.include_raw,
+                        last_only: false,
+                    };
+                    let mut batch = pool.step(&env, actions, options).await?;
+                    let episode_steps = batch.counters.episode_steps;
+                    let transition = batch.transitions.pop().map(convert::transition);
+                    Ok(pb::StepStreamResponse {
+                        transition,
+                        episode_steps,
+                    })
+                }
+                .await
+                .map_err(to_status);
+                let failed = reply.is_err();
+                if tx.send(reply).await.is_err() || failed {
+                    break;
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
     #[tracing::instrument(skip_all)]
     async fn create_environment(
         &self,
