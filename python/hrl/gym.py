@@ -14,6 +14,7 @@ import queue
 import grpc
 import numpy as np
 import gymnasium
+import gymnasium.vector
 from gymnasium import spaces
 
 from hrl.v1 import environment_pb2 as pb
@@ -26,6 +27,31 @@ INIT_QPOS = np.array([0.0, 0.0, 0.75, 1.0] + [0.0] * 11)
 INIT_QVEL = np.zeros(14)
 # s^l's first 27 values are qpos[2:] and qvel; the contact forces follow.
 N_POS_VEL = 27
+
+
+def checked_action(env: "RemoteAnt", action) -> np.ndarray:
+    """`action` as float64 values, or a ValueError saying what is wrong with it."""
+    a = np.asarray(action, dtype=np.float64)
+    if a.shape != env.action_space.shape:
+        raise ValueError(f"action has shape {a.shape}, expected {env.action_space.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"action has a non-finite value: {a.tolist()}")
+    return a
+
+
+def step_result(t, action):
+    """Gymnasium's step tuple (without truncation) from a server transition for `action`."""
+    obs = np.array(t.observation.low, dtype=np.float64)
+    info = dict(t.reward_terms)
+    # The server's terms are float64. Ant-v5 takes the control cost in the action's own dtype
+    # (float32 for its action space) and sums in this order: done the same way here, the
+    # reward is Ant-v5's to the last bit.
+    ctrl_cost = 0.5 * np.sum(np.square(action))
+    contact_cost = np.float64(-info["reward_contact"])
+    forward, survive = np.float64(info["reward_forward"]), np.float64(info["reward_survive"])
+    reward = (forward + survive) - (ctrl_cost + contact_cost)
+    info["reward_ctrl"] = -float(ctrl_cost)
+    return obs, float(reward), bool(t.terminated), False, info
 
 
 class RemoteAnt(gymnasium.Env):
@@ -117,23 +143,9 @@ class RemoteAnt(gymnasium.Env):
         return obs, {}
 
     def step(self, action):
-        a = np.asarray(action, dtype=np.float64)
-        if a.shape != self.action_space.shape:
-            raise ValueError(f"action has shape {a.shape}, expected {self.action_space.shape}")
-        if not np.all(np.isfinite(a)):
-            raise ValueError(f"action has a non-finite value: {a.tolist()}")
+        a = checked_action(self, action)
         t = self._stream_step(pb.StepStreamRequest(id=self.id, action=pb.Action(values=a.tolist())))
-        obs = np.array(t.observation.low, dtype=np.float64)
-        info = dict(t.reward_terms)
-        # The server's terms are float64. Ant-v5 takes the control cost in the action's own
-        # dtype (float32 for its action space) and sums in this order: done the same way here,
-        # the reward is Ant-v5's to the last bit.
-        ctrl_cost = 0.5 * np.sum(np.square(action))
-        contact_cost = np.float64(-info["reward_contact"])
-        forward, survive = np.float64(info["reward_forward"]), np.float64(info["reward_survive"])
-        reward = (forward + survive) - (ctrl_cost + contact_cost)
-        info["reward_ctrl"] = -float(ctrl_cost)
-        return obs, float(reward), bool(t.terminated), False, info
+        return step_result(t, action)
 
     def close(self):
         if getattr(self, "_channel", None) is None:
@@ -145,3 +157,70 @@ class RemoteAnt(gymnasium.Env):
             pass  # the server may be gone already
         self._channel.close()
         self._channel = None
+
+
+class RemoteAntVector(gymnasium.vector.VectorEnv):
+    """``num_envs`` RemoteAnts stepped by one StepEnvironments call (in parallel on the
+    server), with ``gymnasium.vector.SyncVectorEnv``'s semantics: next-step autoreset, sub-env
+    ``i`` seeded ``seed + i``, each truncated after ``max_episode_steps``."""
+
+    metadata = {"autoreset_mode": gymnasium.vector.AutoresetMode.NEXT_STEP}
+
+    def __init__(self, num_envs: int = 2, address: str = "127.0.0.1:50051",
+                 max_episode_steps: int = 1000, timeout: float = 30.0):
+        self.envs = [RemoteAnt(address=address, timeout=timeout) for _ in range(num_envs)]
+        self.num_envs = num_envs
+        self.single_observation_space = self.envs[0].observation_space
+        self.single_action_space = self.envs[0].action_space
+        self.observation_space = gymnasium.vector.utils.batch_space(self.single_observation_space, num_envs)
+        self.action_space = gymnasium.vector.utils.batch_space(self.single_action_space, num_envs)
+        self._stub = self.envs[0]._stub
+        self._timeout = timeout
+        self._limit = max_episode_steps
+        self._elapsed = np.zeros(num_envs, dtype=np.int64)
+        self._autoreset = np.zeros(num_envs, dtype=np.bool_)
+
+    def reset(self, *, seed=None, options=None):
+        seeds = [None] * self.num_envs if seed is None else [seed + i for i in range(self.num_envs)]
+        obs = np.stack([env.reset(seed=s)[0] for env, s in zip(self.envs, seeds)])
+        self._elapsed[:] = 0
+        self._autoreset[:] = False
+        return obs, {}
+
+    def step(self, actions):
+        actions = np.asarray(actions)
+        stepping = [i for i in range(self.num_envs) if not self._autoreset[i]]
+        request = pb.StepEnvironmentsRequest(steps=[
+            pb.EnvironmentAction(
+                id=self.envs[i].id,
+                action=pb.Action(values=checked_action(self.envs[i], actions[i]).tolist()),
+            )
+            for i in stepping
+        ])
+        transitions = []
+        if stepping:
+            try:
+                transitions = self._stub.StepEnvironments(request, timeout=self._timeout).transitions
+            except grpc.RpcError as e:
+                if e.code() == grpc.StatusCode.INVALID_ARGUMENT:
+                    raise ValueError(e.details()) from e
+                raise RuntimeError(f"hrl-server: {e.code().name}: {e.details()}") from e
+        obs = np.zeros((self.num_envs,) + self.single_observation_space.shape)
+        rewards = np.zeros(self.num_envs)
+        terminated = np.zeros(self.num_envs, dtype=np.bool_)
+        truncated = np.zeros(self.num_envs, dtype=np.bool_)
+        results = dict(zip(stepping, transitions))
+        for i in range(self.num_envs):
+            if self._autoreset[i]:
+                obs[i], _ = self.envs[i].reset()
+                self._elapsed[i] = 0
+            else:
+                obs[i], rewards[i], terminated[i], _, _ = step_result(results[i], actions[i])
+                self._elapsed[i] += 1
+                truncated[i] = self._elapsed[i] >= self._limit
+        self._autoreset = terminated | truncated
+        return obs, rewards, terminated, truncated, {}
+
+    def close_extras(self, **kwargs):
+        for env in self.envs:
+            env.close()

@@ -14,7 +14,7 @@ import numpy as np
 from gymnasium.utils.env_checker import check_env
 
 import hrl  # noqa: F401  (registers hrl/RemoteAnt-v0)
-from hrl.gym import RemoteAnt
+from hrl.gym import RemoteAnt, RemoteAntVector
 
 
 def compare(address: str, seed: int, steps: int) -> dict:
@@ -41,6 +41,29 @@ def compare(address: str, seed: int, steps: int) -> dict:
             obs_l, _ = local.reset()
             obs_r, _ = remote.reset()
             worst["obs"] = max(worst["obs"], float(np.max(np.abs(obs_l - obs_r))))
+    local.close()
+    remote.close()
+    return {"seed": seed, "steps": steps, "episode_ends": ends, **worst}
+
+
+def compare_vector(address: str, seed: int, steps: int) -> dict:
+    local = gym.vector.SyncVectorEnv([lambda: gym.make("Ant-v5") for _ in range(2)])
+    remote = RemoteAntVector(num_envs=2, address=address)
+    rng = np.random.default_rng(seed)
+    obs_l, _ = local.reset(seed=seed)
+    obs_r, _ = remote.reset(seed=seed)
+    worst = {"obs": float(np.max(np.abs(obs_l - obs_r))), "reward": 0.0}
+    ends = 0
+    for t in range(steps):
+        actions = rng.uniform(-1.0, 1.0, size=(2, 8)).astype(np.float32)
+        obs_l, rew_l, term_l, trunc_l, _ = local.step(actions)
+        obs_r, rew_r, term_r, trunc_r, _ = remote.step(actions)
+        worst["obs"] = max(worst["obs"], float(np.max(np.abs(obs_l - obs_r))))
+        worst["reward"] = max(worst["reward"], float(np.max(np.abs(rew_l - rew_r))))
+        assert (term_l == term_r).all() and (trunc_l == trunc_r).all(), (
+            f"vector step {t}: local {term_l, trunc_l}, remote {term_r, trunc_r}"
+        )
+        ends += int(np.sum(term_l | trunc_l))
     local.close()
     remote.close()
     return {"seed": seed, "steps": steps, "episode_ends": ends, **worst}
@@ -78,6 +101,7 @@ def main() -> None:
         "runs": runs,
         "worst_obs": max(r["obs"] for r in runs),
         "worst_reward": max(r["reward"] for r in runs),
+        "vector": compare_vector(address, 3, 1200),
         "errors": errors(address),
     }
     print(json.dumps(summary))

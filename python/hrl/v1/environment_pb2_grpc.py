@@ -58,6 +58,11 @@ class EnvironmentServiceStub:
                 request_serializer=hrl_dot_v1_dot_environment__pb2.StepStreamRequest.SerializeToString,
                 response_deserializer=hrl_dot_v1_dot_environment__pb2.StepStreamResponse.FromString,
                 _registered_method=True)
+        self.StepEnvironments = channel.unary_unary(
+                '/hrl.v1.EnvironmentService/StepEnvironments',
+                request_serializer=hrl_dot_v1_dot_environment__pb2.StepEnvironmentsRequest.SerializeToString,
+                response_deserializer=hrl_dot_v1_dot_environment__pb2.StepEnvironmentsResponse.FromString,
+                _registered_method=True)
         self.GetEnvironmentState = channel.unary_unary(
                 '/hrl.v1.EnvironmentService/GetEnvironmentState',
                 request_serializer=hrl_dot_v1_dot_environment__pb2.GetEnvironmentStateRequest.SerializeToString,
@@ -117,6 +122,15 @@ class EnvironmentServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def StepEnvironments(self, request, context):
+        """Steps several environments by one action each, in parallel (each on its own worker
+        thread): a vectorised step. Transitions come back in the request's order. An unknown or
+        repeated id, or a bad action, refuses the whole call before anything steps.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
     def GetEnvironmentState(self, request, context):
         """The current observation (and raw state) without stepping.
         """
@@ -167,6 +181,11 @@ def add_EnvironmentServiceServicer_to_server(servicer, server):
                     servicer.StepStream,
                     request_deserializer=hrl_dot_v1_dot_environment__pb2.StepStreamRequest.FromString,
                     response_serializer=hrl_dot_v1_dot_environment__pb2.StepStreamResponse.SerializeToString,
+            ),
+            'StepEnvironments': grpc.unary_unary_rpc_method_handler(
+                    servicer.StepEnvironments,
+                    request_deserializer=hrl_dot_v1_dot_environment__pb2.StepEnvironmentsRequest.FromString,
+                    response_serializer=hrl_dot_v1_dot_environment__pb2.StepEnvironmentsResponse.SerializeToString,
             ),
             'GetEnvironmentState': grpc.unary_unary_rpc_method_handler(
                     servicer.GetEnvironmentState,
@@ -301,6 +320,33 @@ class EnvironmentService:
             '/hrl.v1.EnvironmentService/StepStream',
             hrl_dot_v1_dot_environment__pb2.StepStreamRequest.SerializeToString,
             hrl_dot_v1_dot_environment__pb2.StepStreamResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def StepEnvironments(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hrl.v1.EnvironmentService/StepEnvironments',
+            hrl_dot_v1_dot_environment__pb2.StepEnvironmentsRequest.SerializeToString,
+            hrl_dot_v1_dot_environment__pb2.StepEnvironmentsResponse.FromString,
             options,
             channel_credentials,
             insecure,

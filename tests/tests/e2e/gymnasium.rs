@@ -223,3 +223,66 @@ async fn step_stream_steps_in_order_and_refuses_what_it_cannot_do() -> anyhow::R
     );
     server.assert_serving()
 }
+
+/// StepEnvironments: one transition per environment in the request's order; an environment
+/// listed twice or an unknown one is refused.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn step_environments_steps_each_once_in_order() -> anyhow::Result<()> {
+    let server = TestServer::start()?;
+    let mut stub = EnvironmentServiceClient::connect(server.url()).await?;
+    let mut ids = Vec::new();
+    for seed in 0..2 {
+        let env = proto::CreateEnvironmentRequest {
+            arena: Some(hrl_client::builtin_arena("free")),
+            gear: 150,
+            seed,
+            ..Default::default()
+        };
+        ids.push(stub.create_environment(env).await?.into_inner().id);
+    }
+    let step = |id: &str, v: f64| proto::EnvironmentAction {
+        id: id.to_owned(),
+        action: Some(proto::Action { values: vec![v; 8] }),
+    };
+    let request = |steps| proto::StepEnvironmentsRequest {
+        steps,
+        include_raw: true,
+    };
+    let out = stub
+        .step_environments(request(vec![step(&ids[1], 0.5), step(&ids[0], -0.5)]))
+        .await?
+        .into_inner();
+    assert_eq!(out.transitions.len(), 2);
+    // Each environment moved once, and the answers are in the request's order.
+    for (t, id) in out.transitions.iter().zip([&ids[1], &ids[0]]) {
+        let state = stub
+            .get_environment_state(proto::GetEnvironmentStateRequest { id: id.clone() })
+            .await?
+            .into_inner();
+        assert_eq!(state.episode_steps, 1);
+        let raw = t.raw.clone().unwrap_or_default();
+        assert_eq!(raw.qpos, state.raw.unwrap_or_default().qpos);
+    }
+    let twice = stub
+        .step_environments(request(vec![step(&ids[0], 0.1), step(&ids[0], 0.1)]))
+        .await
+        .err();
+    assert!(
+        twice
+            .as_ref()
+            .is_some_and(|s| s.code() == tonic::Code::InvalidArgument
+                && s.message().contains("listed twice")),
+        "{twice:?}"
+    );
+    let unknown = stub
+        .step_environments(request(vec![step(&ids[0], 0.1), step("env-nope", 0.1)]))
+        .await
+        .err();
+    assert_eq!(unknown.map(|s| s.code()), Some(tonic::Code::NotFound));
+    let state = stub
+        .get_environment_state(proto::GetEnvironmentStateRequest { id: ids[0].clone() })
+        .await?
+        .into_inner();
+    assert_eq!(state.episode_steps, 1, "a refused call stepped nothing");
+    server.assert_serving()
+}

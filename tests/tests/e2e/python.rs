@@ -103,7 +103,8 @@ fn python_example_reports_grpc_errors() -> anyhow::Result<()> {
 /// The Python package (`python/`): its generated code is what `proto/` generates now, and
 /// `python/tests/test_remote_ant.py` passes against this server: Gymnasium's env checker,
 /// `hrl/RemoteAnt-v0` equal to a local `gymnasium.make("Ant-v5")` (same seeds and actions, two
-/// runs of 1200 steps through terminations and truncations), errors that say what to fix.
+/// runs of 1200 steps through terminations and truncations), `RemoteAntVector` equal to a
+/// `SyncVectorEnv` of two, errors that say what to fix.
 #[test]
 fn python_package_is_fresh_and_remote_ant_equals_ant_v5() -> anyhow::Result<()> {
     let repo = repo_root();
@@ -151,6 +152,20 @@ fn python_package_is_fresh_and_remote_ant_equals_ant_v5() -> anyhow::Result<()> 
     assert!(
         ends > 0,
         "no episode ended, so terminations went untested: {summary}"
+    );
+    // RemoteAntVector against gymnasium.vector.SyncVectorEnv of two Ant-v5.
+    let vector = &summary["vector"];
+    assert!(
+        vector["obs"].as_f64().is_some_and(|d| d <= 1e-9),
+        "{summary}"
+    );
+    assert!(
+        vector["reward"].as_f64().is_some_and(|d| d <= 1e-9),
+        "{summary}"
+    );
+    assert!(
+        vector["episode_ends"].as_u64().is_some_and(|n| n > 0),
+        "{summary}"
     );
     let errors = &summary["errors"];
     assert!(

@@ -491,6 +491,59 @@ pub fn step_response(b: StepBatch) -> pb::StepEnvironmentResponse {
     }
 }
 
+/// A vectorised step's (environment, action) pairs: at most `limits.max_environments`, each
+/// environment once, every action valid.
+pub fn vector_steps(
+    steps: &[pb::EnvironmentAction],
+    limits: &Limits,
+) -> Result<Vec<(String, Action)>, ServerError> {
+    if steps.is_empty() {
+        return Err(ServerError::invalid(
+            "steps",
+            "is empty; give one {id, action} per environment",
+        ));
+    }
+    if steps.len() > limits.max_environments {
+        return Err(ServerError::LimitExceeded {
+            message: format!(
+                "steps: {} environments, above the limit of {} (limits.max_environments)",
+                steps.len(),
+                limits.max_environments
+            ),
+        });
+    }
+    let mut out: Vec<(String, Action)> = Vec::with_capacity(steps.len());
+    for (i, s) in steps.iter().enumerate() {
+        let id = env_id(&s.id).map_err(|e| prefix_field(e, &format!("steps[{i}].")))?;
+        if out.iter().any(|(seen, _)| seen == id) {
+            return Err(ServerError::invalid(
+                format!("steps[{i}].id"),
+                format!("environment '{id}' is listed twice; step it once per call"),
+            ));
+        }
+        let action = actions(
+            std::slice::from_ref(&s.action.clone().unwrap_or_default()),
+            limits,
+        )
+        .map_err(|e| prefix_field(e, &format!("steps[{i}].")))?
+        .pop()
+        .ok_or_else(|| ServerError::invalid(format!("steps[{i}].action"), "is missing"))?;
+        out.push((id.to_owned(), action));
+    }
+    Ok(out)
+}
+
+/// `prefix` in front of an invalid-argument error's field path.
+fn prefix_field(e: ServerError, prefix: &str) -> ServerError {
+    match e {
+        ServerError::InvalidArgument { field, reason } => ServerError::InvalidArgument {
+            field: format!("{prefix}{field}"),
+            reason,
+        },
+        other => other,
+    }
+}
+
 /// One transition (moves the vectors).
 pub fn transition(t: StepTransition) -> pb::Transition {
     pb::Transition {

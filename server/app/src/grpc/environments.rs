@@ -40,6 +40,34 @@ pub type StepStream = Pin<Box<dyn Stream<Item = Result<pb::StepStreamResponse, S
 impl EnvironmentService for Environments {
     type StepStreamStream = StepStream;
 
+    #[tracing::instrument(skip_all, fields(n = request.get_ref().steps.len()))]
+    async fn step_environments(
+        &self,
+        request: Request<pb::StepEnvironmentsRequest>,
+    ) -> Result<Response<pb::StepEnvironmentsResponse>, Status> {
+        let req = request.into_inner();
+        let steps = convert::vector_steps(&req.steps, &self.limits).map_err(to_status)?;
+        // Every environment exists, or nothing steps.
+        for (id, _) in &steps {
+            self.pool.info(id).map_err(to_status)?;
+        }
+        let options = StepOptions {
+            include_raw: req.include_raw,
+            last_only: false,
+        };
+        let batches =
+            futures::future::try_join_all(steps.into_iter().map(|(id, action)| async move {
+                self.pool.step(&id, vec![action], options).await
+            }))
+            .await
+            .map_err(to_status)?;
+        let transitions = batches
+            .into_iter()
+            .filter_map(|mut b| b.transitions.pop().map(convert::transition))
+            .collect();
+        Ok(Response::new(pb::StepEnvironmentsResponse { transitions }))
+    }
+
     #[tracing::instrument(skip_all)]
     async fn step_stream(
         &self,
