@@ -1180,14 +1180,8 @@ impl Agents {
             t.update(|r| {
                 r.progress.env_steps_per_sec = rate;
                 r.progress.eta_seconds = eta;
-                // Kept across publishes: it is only set by checkpoints.
-                let saved = r.progress.counters.get("graph_saved_at_step").copied();
-                r.progress.counters = counters;
-                if let Some(s) = saved {
-                    r.progress
-                        .counters
-                        .insert("graph_saved_at_step".to_owned(), s);
-                }
+                // Merged, not replaced: checkpoints set graph_saved_at_step.
+                r.progress.counters.extend(counters);
             });
             lock(&self.positions).insert(id.to_owned(), p.position);
         };

@@ -34,7 +34,7 @@ use hrl_agent::{BehaviorLibrary, DynamicsSet};
 use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
 
-use crate::bounds::Limits;
+use crate::config::Limits;
 use crate::error::ServerError;
 use crate::libraries::{Libraries, meta};
 use crate::operation::now_ms;

@@ -7,7 +7,7 @@
 use hrl_agent::{DynamicsConfig, GraphConfig, LibrarySpec, TaskSpec};
 use serde_json::Value;
 
-pub use crate::config::Limits;
+use crate::config::Limits;
 use crate::error::ServerError;
 
 /// The refusal of one field: `{field}: {what} {value} is above the limit of {limit} (key)`.

@@ -493,7 +493,8 @@ impl JobManager {
     }
 }
 
-/// The spec to resume an unfinished operation with, or why it is failed instead.
+/// The spec to resume an unfinished TrainLibrary operation with, or why it is failed instead
+/// (the other kinds are left to the agents unless they reached `max_crashes`).
 fn resumable_spec(record: &OperationRecord, max_crashes: u32) -> Result<LibrarySpec, String> {
     if record.crash_count >= max_crashes {
         return Err(format!(
@@ -504,19 +505,10 @@ fn resumable_spec(record: &OperationRecord, max_crashes: u32) -> Result<LibraryS
             record.crash_count
         ));
     }
-    if record.kind != OperationKind::TrainLibrary {
-        return Err(format!(
-            "interrupted by a server restart while {}; {} operations do not resume, start it \
-             again",
-            record.state.as_str(),
-            record.kind.as_str()
-        ));
-    }
-    let spec = serde_json::from_str::<LibrarySpec>(&record.spec_json)
+    serde_json::from_str::<LibrarySpec>(&record.spec_json)
         .map_err(|e| e.to_string())
         .and_then(|spec| spec.validate().map(|()| spec).map_err(|e| e.to_string()))
-        .map_err(|e| format!("cannot resume after a restart: the stored spec: {e}"))?;
-    Ok(spec)
+        .map_err(|e| format!("cannot resume after a restart: the stored spec: {e}"))
 }
 
 /// Environment steps a training worker takes between two looks at the cancel and stop flags

@@ -6,7 +6,7 @@ use hrl_proto::v1 as pb;
 use hrl_proto::v1::behaviour_service_server::BehaviourService;
 use tonic::{Request, Response, Status};
 
-use crate::bounds::Limits;
+use crate::config::Limits;
 use crate::grpc::status::to_status;
 use crate::grpc::{blocking, convert};
 use crate::jobs::JobManager;
