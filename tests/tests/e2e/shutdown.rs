@@ -142,6 +142,7 @@ fn sigterm_with_long_calls_and_training_in_flight_exits_within_the_grace() -> an
         "exit status {status}; log:\n{}",
         server.log()
     );
+    eprintln!("stopped {took:?} after SIGTERM (grace {grace:?})");
     assert!(
         took <= grace + Duration::from_secs(1),
         "took {took:?} to stop with a grace of {grace:?}; log:\n{}",
