@@ -5,8 +5,8 @@ use std::path::Path;
 
 use anyhow::Result;
 use hrl_agent::{
-    BehaviorLibrary, BehaviorSpec, BehaviorTrainer, LibrarySpec, MID_DIM, RewardKind, Td3,
-    Td3Config, TrainedBehavior, evaluate,
+    BehaviourLibrary, BehaviourSpec, BehaviourTrainer, LibrarySpec, MID_DIM, RewardKind, Td3,
+    Td3Config, TrainedBehaviour, evaluate,
 };
 
 fn tiny_spec() -> LibrarySpec {
@@ -51,7 +51,7 @@ fn bits(v: &[f64]) -> Vec<u64> {
 }
 
 /// Everything observable about a trainer's state, for bit-exact comparisons.
-fn snapshot(t: &BehaviorTrainer) -> impl PartialEq + std::fmt::Debug {
+fn snapshot(t: &BehaviourTrainer) -> impl PartialEq + std::fmt::Debug {
     let mut replay = t.replay().clone();
     let batch = replay.sample(64).expect("sample");
     let p = t.progress();
@@ -78,8 +78,8 @@ fn snapshot(t: &BehaviorTrainer) -> impl PartialEq + std::fmt::Debug {
 #[test]
 fn training_is_seeded_and_records_a_curve() -> Result<()> {
     let spec = tiny_spec();
-    let mut a = BehaviorTrainer::new(&spec, 0)?;
-    let mut b = BehaviorTrainer::new(&spec, 0)?;
+    let mut a = BehaviourTrainer::new(&spec, 0)?;
+    let mut b = BehaviourTrainer::new(&spec, 0)?;
     let pa = a.train_steps(10_000)?;
     b.train_steps(600)?;
     assert!(a.is_done());
@@ -107,7 +107,7 @@ fn training_is_seeded_and_records_a_curve() -> Result<()> {
         vec![200, 300, 400, 500, 600]
     );
     // Another behaviour of the same library trains differently.
-    let mut c = BehaviorTrainer::new(&spec, 1)?;
+    let mut c = BehaviourTrainer::new(&spec, 1)?;
     c.train_steps(600)?;
     assert_ne!(td3_bits(a.td3()), td3_bits(c.td3()));
 
@@ -140,20 +140,20 @@ fn checkpoint_and_resume_continue_bit_exactly() -> Result<()> {
     let spec = tiny_spec();
     let root = tempfile::tempdir()?;
     let dir = root.path().join("behaviour-0");
-    let mut straight = BehaviorTrainer::new(&spec, 0)?;
+    let mut straight = BehaviourTrainer::new(&spec, 0)?;
     straight.train_steps(600)?;
 
     // Stop mid-episode, off the update schedule, checkpoint twice (the second replaces the
     // first), resume in a new trainer.
-    let mut first = BehaviorTrainer::new(&spec, 0)?;
+    let mut first = BehaviourTrainer::new(&spec, 0)?;
     first.train_steps(200)?;
     first.checkpoint(&dir)?;
     first.train_steps(133)?;
-    assert!(!BehaviorTrainer::checkpoint_exists(
+    assert!(!BehaviourTrainer::checkpoint_exists(
         &root.path().join("nothing")
     ));
     first.checkpoint(&dir)?;
-    assert!(BehaviorTrainer::checkpoint_exists(&dir));
+    assert!(BehaviourTrainer::checkpoint_exists(&dir));
     let mut files: Vec<String> = std::fs::read_dir(&dir)?
         .map(|e| Ok(e?.file_name().to_string_lossy().into_owned()))
         .collect::<Result<_>>()?;
@@ -172,7 +172,7 @@ fn checkpoint_and_resume_continue_bit_exactly() -> Result<()> {
         1,
         "staging directories left behind"
     );
-    let mut resumed = BehaviorTrainer::resume(&spec, 0, &dir)?;
+    let mut resumed = BehaviourTrainer::resume(&spec, 0, &dir)?;
     assert_eq!(snapshot(&resumed), snapshot(&first));
     drop(first);
     resumed.train_steps(600)?;
@@ -182,16 +182,16 @@ fn checkpoint_and_resume_continue_bit_exactly() -> Result<()> {
     // A spec that trains differently is refused, naming the field; a longer run is accepted.
     let mut other = tiny_spec();
     other.td3.batch_size = 16;
-    let err = BehaviorTrainer::resume(&other, 0, &dir).expect_err("batch size changed");
+    let err = BehaviourTrainer::resume(&other, 0, &dir).expect_err("batch size changed");
     assert!(err.to_string().contains("batch_size"), "{err}");
     let mut other = tiny_spec();
     other.gear = 30;
-    let err = BehaviorTrainer::resume(&other, 0, &dir).expect_err("gear changed");
+    let err = BehaviourTrainer::resume(&other, 0, &dir).expect_err("gear changed");
     assert!(err.to_string().contains("gear"), "{err}");
-    assert!(BehaviorTrainer::resume(&spec, 1, &dir).is_err());
+    assert!(BehaviourTrainer::resume(&spec, 1, &dir).is_err());
     let mut longer = tiny_spec();
     longer.td3.total_steps = 700;
-    let mut t = BehaviorTrainer::resume(&longer, 0, &dir)?;
+    let mut t = BehaviourTrainer::resume(&longer, 0, &dir)?;
     assert_eq!(t.train_steps(10_000)?.env_steps, 700);
     Ok(())
 }
@@ -200,11 +200,11 @@ fn two_behaviour_spec() -> LibrarySpec {
     let mut spec = tiny_spec();
     spec.td3.total_steps = 300;
     spec.behaviours = vec![
-        BehaviorSpec {
+        BehaviourSpec {
             name: "+x".into(),
             v: vec![0.05, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
         },
-        BehaviorSpec {
+        BehaviourSpec {
             name: "diag".into(),
             v: vec![-0.03, 0.03, 0.0, 0.0, 0.0, 0.0, 0.0],
         },
@@ -212,17 +212,17 @@ fn two_behaviour_spec() -> LibrarySpec {
     spec
 }
 
-fn train_all(spec: &LibrarySpec) -> Result<Vec<TrainedBehavior>> {
+fn train_all(spec: &LibrarySpec) -> Result<Vec<TrainedBehaviour>> {
     (0..spec.behaviours().len())
         .map(|i| {
-            let mut t = BehaviorTrainer::new(spec, i)?;
+            let mut t = BehaviourTrainer::new(spec, i)?;
             t.train_steps(u64::MAX)?;
             Ok(t.finish()?)
         })
         .collect()
 }
 
-fn act_bits(lib: &BehaviorLibrary, b: usize) -> Vec<u64> {
+fn act_bits(lib: &BehaviourLibrary, b: usize) -> Vec<u64> {
     let low: Vec<f64> = (0..lib.obs_dim())
         .map(|i| (i as f64 * 0.37).sin())
         .collect();
@@ -233,12 +233,12 @@ fn act_bits(lib: &BehaviorLibrary, b: usize) -> Vec<u64> {
 fn library_saves_and_loads_bit_exactly() -> Result<()> {
     let spec = two_behaviour_spec();
     let trained = train_all(&spec)?;
-    let lib = BehaviorLibrary::from_trained(&spec, trained.clone())?;
+    let lib = BehaviourLibrary::from_trained(&spec, trained.clone())?;
     let root = tempfile::tempdir()?;
     let dir = root.path().join("lib");
     lib.save(&dir)?;
     lib.save(&dir)?; // replacing an existing library works
-    let back = BehaviorLibrary::load(&dir)?;
+    let back = BehaviourLibrary::load(&dir)?;
     assert_eq!(back.manifest(), lib.manifest());
     let m = back.manifest();
     assert_eq!(
@@ -256,7 +256,7 @@ fn library_saves_and_loads_bit_exactly() -> Result<()> {
     }
     assert_ne!(act_bits(&lib, 0), act_bits(&lib, 1));
     // The library's act is exactly the trainer's actor.
-    let mut t = BehaviorTrainer::new(&spec, 0)?;
+    let mut t = BehaviourTrainer::new(&spec, 0)?;
     t.train_steps(u64::MAX)?;
     let low: Vec<f64> = (0..27).map(|i| (i as f64 * 0.37).sin()).collect();
     let obs: Vec<f32> = low.iter().map(|&x| x as f32).collect();
@@ -275,8 +275,8 @@ fn library_saves_and_loads_bit_exactly() -> Result<()> {
             .to_string()
             .contains("low")
     );
-    assert!(BehaviorLibrary::load(&root.path().join("missing")).is_err());
-    assert!(BehaviorLibrary::from_trained(&spec, trained[..1].to_vec()).is_err());
+    assert!(BehaviourLibrary::load(&root.path().join("missing")).is_err());
+    assert!(BehaviourLibrary::from_trained(&spec, trained[..1].to_vec()).is_err());
     let files = std::fs::read_dir(&dir)?.count();
     assert_eq!(files, 3);
     corrupt_manifest_is_refused(&dir)?;
@@ -290,7 +290,7 @@ fn corrupt_manifest_is_refused(dir: &Path) -> Result<()> {
         &path,
         text.replace("\"format_version\": 1", "\"format_version\": 99"),
     )?;
-    let err = BehaviorLibrary::load(dir).expect_err("future format");
+    let err = BehaviourLibrary::load(dir).expect_err("future format");
     assert!(err.to_string().contains("format_version"), "{err}");
     Ok(())
 }
@@ -298,7 +298,7 @@ fn corrupt_manifest_is_refused(dir: &Path) -> Result<()> {
 #[test]
 fn evaluation_runs_on_a_tiny_library() -> Result<()> {
     let spec = two_behaviour_spec();
-    let lib = BehaviorLibrary::from_trained(&spec, train_all(&spec)?)?;
+    let lib = BehaviourLibrary::from_trained(&spec, train_all(&spec)?)?;
     let evals = evaluate(&lib, 2, 40, 3)?;
     assert_eq!(evals.len(), 2);
     for (e, b) in evals.iter().zip(spec.behaviours()) {
@@ -378,5 +378,5 @@ fn shipped_configs_parse_and_validate() -> Result<()> {
 #[test]
 fn trainer_is_send() {
     fn check<T: Send>() {}
-    check::<BehaviorTrainer>();
+    check::<BehaviourTrainer>();
 }

@@ -1,7 +1,7 @@
 //! Behaviour dynamics: learning known maps, segment handling, save/load, config errors.
 
 use anyhow::{Result, ensure};
-use hrl_agent::dynamics::MID_DIM;
+use hrl_agent::MID_DIM;
 use hrl_agent::{
     AgentError, DynamicsConfig, DynamicsModel, DynamicsSamples, DynamicsSet, MidTrajectory,
     MidTransition, TranslationFrame,

@@ -1,7 +1,7 @@
 //! MPC over behaviour sequences with hand-made and small trained dynamics models.
 
 use anyhow::{Result, ensure};
-use hrl_agent::dynamics::MID_DIM;
+use hrl_agent::MID_DIM;
 use hrl_agent::{
     AgentError, DynamicsConfig, DynamicsModel, DynamicsSet, MidTrajectory, Mpc, MpcConfig, Sampler,
 };

@@ -5,7 +5,7 @@ mod common;
 
 use anyhow::{Result, ensure};
 use common::{Compass, PointMass, Sinusoids, constant_models};
-use hrl_agent::dynamics::MID_DIM;
+use hrl_agent::MID_DIM;
 use hrl_agent::{
     AgentError, DynamicsConfig, DynamicsModel, DynamicsSet, Environment, FreeSpaceConfig,
     NavigationConfig, NavigationStatus, Navigator, free_space, go_to, record_behaviour,

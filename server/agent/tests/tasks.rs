@@ -473,7 +473,7 @@ fn the_pretrained_library_explores_a_u_maze_and_reaches_its_goal() -> Result<()>
     // reached from the start twice, within small budgets.
     let lib_dir =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/libraries/gear150");
-    let library = hrl_agent::BehaviorLibrary::load(&lib_dir)?;
+    let library = hrl_agent::BehaviourLibrary::load(&lib_dir)?;
     let dynamics = DynamicsSet::load(lib_dir.join("dynamics"))?;
     let spec = TaskSpec::new(TaskName::Maze, 3)
         .with_override("map", json!(["11111", "1r001", "11101", "1g001", "11111"]))

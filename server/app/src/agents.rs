@@ -27,7 +27,7 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Instant;
 
 use hrl_agent::{
-    AgentError, BehaviorLibrary, DynamicsConfig, DynamicsModel, DynamicsSet, ExploreConfig,
+    AgentError, BehaviourLibrary, DynamicsConfig, DynamicsModel, DynamicsSet, ExploreConfig,
     ExploreStatus, Explorer, FollowConfig, FollowStatus, GraphConfig, GridGraph, LibraryManifest,
     MidTrajectory, NavigationConfig, NavigationStatus, Navigator, PathFollower, StepRecord,
 };
@@ -202,7 +202,7 @@ pub fn graph_config(text: &str) -> Result<GraphConfig, ServerError> {
 
 /// A behaviour library with its dynamics, loaded for driving.
 struct Brain {
-    library: BehaviorLibrary,
+    library: BehaviourLibrary,
     dynamics: DynamicsSet,
 }
 
@@ -543,7 +543,7 @@ impl Agents {
                 .library_io
                 .read()
                 .unwrap_or_else(PoisonError::into_inner);
-            BehaviorLibrary::load(&self.libraries.verified_dir(id)?)?
+            BehaviourLibrary::load(&self.libraries.verified_dir(id)?)?
         };
         let entries = library.manifest().behaviours.clone();
         let mut models = Vec::with_capacity(entries.len());
@@ -704,7 +704,7 @@ impl Agents {
             return Err(Self::no_dynamics(library_id));
         }
         let dir = self.libraries.verified_dir(library_id)?;
-        let library = BehaviorLibrary::load(&dir)?;
+        let library = BehaviourLibrary::load(&dir)?;
         let dynamics = DynamicsSet::load(dir.join(DYNAMICS_DIR))?;
         if dynamics.len() != library.len() {
             return Err(ServerError::precondition(format!(
@@ -1538,7 +1538,7 @@ pub fn picture(
     trajectory: &[[f64; 2]],
     goals: &[[f64; 2]],
 ) -> String {
-    hrl_agent::svg::render_svg(&hrl_agent::svg::Picture {
+    hrl_agent::render_svg(&hrl_agent::Picture {
         walls: record.arena.walls(),
         graph: Some(graph),
         trajectory,
@@ -1630,7 +1630,7 @@ fn import_one(
     let staged = storage.staging_dir(&key)?;
     copy_tree(src, &staged)?;
     // Verified like any artefact: it must load (its own format checks), dynamics too.
-    let library = BehaviorLibrary::load(&staged)?;
+    let library = BehaviourLibrary::load(&staged)?;
     let dyn_dir = staged.join(DYNAMICS_DIR);
     if dyn_dir.exists() {
         let d = DynamicsSet::load(&dyn_dir)?;

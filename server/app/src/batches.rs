@@ -30,7 +30,7 @@ use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
 use hrl_agent::tasks::{ResultsTable, TaskName, TaskObserver, TaskProgress, TaskResult, TaskSpec};
-use hrl_agent::{BehaviorLibrary, DynamicsSet};
+use hrl_agent::{BehaviourLibrary, DynamicsSet};
 use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
 
@@ -328,7 +328,7 @@ pub fn execute_run(
             library_dir.display()
         )));
     }
-    let library = BehaviorLibrary::load(library_dir)?;
+    let library = BehaviourLibrary::load(library_dir)?;
     let dynamics = DynamicsSet::load(&dynamics_dir)?;
     Ok(hrl_agent::tasks::run_task(
         spec, &library, &dynamics, observer,

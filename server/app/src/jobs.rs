@@ -1,7 +1,7 @@
 //! The job manager: long-running operations on a pool of worker threads (never the RPC
 //! runtime).
 //!
-//! A TrainLibrary operation is one [`BehaviorTrainer`] per behaviour. Each behaviour is a
+//! A TrainLibrary operation is one [`BehaviourTrainer`] per behaviour. Each behaviour is a
 //! unit of work in one FIFO queue shared by all operations; a worker thread takes a unit and
 //! trains that behaviour to the end in chunks of `train_steps(n)` (n ≤ `jobs.chunk_steps`,
 //! and chunks end on checkpoint boundaries), then takes the next. So at most `jobs.workers`
@@ -28,7 +28,7 @@ use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError, RwLock};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use hrl_agent::{BehaviorLibrary, BehaviorTrainer, LibrarySpec, TrainProgress, TrainedBehavior};
+use hrl_agent::{BehaviourLibrary, BehaviourTrainer, LibrarySpec, TrainProgress, TrainedBehaviour};
 use tokio::sync::watch;
 
 use crate::config::JobsConfig;
@@ -77,7 +77,7 @@ struct Job {
 
 struct JobState {
     record: OperationRecord,
-    trained: Vec<Option<TrainedBehavior>>,
+    trained: Vec<Option<TrainedBehaviour>>,
     /// Units a worker is on now.
     running: usize,
     /// No unit may start any more (finishing, or done).
@@ -94,7 +94,7 @@ struct JobState {
 
 /// How a worker left a behaviour.
 enum Stop {
-    Done(Box<TrainedBehavior>),
+    Done(Box<TrainedBehaviour>),
     Cancelled,
     ShuttingDown,
 }
@@ -693,11 +693,11 @@ fn run_unit(shared: &Shared, job: &Arc<Job>, index: usize) {
 /// Trains behaviour `index` of `job` to its end, or until cancel or shutdown.
 fn train_behaviour(shared: &Shared, job: &Job, index: usize) -> Result<Stop, ServerError> {
     let dir = shared.checkpoint_dir(&job.id, index);
-    let resumed = BehaviorTrainer::checkpoint_exists(&dir);
+    let resumed = BehaviourTrainer::checkpoint_exists(&dir);
     let mut t = if resumed {
-        BehaviorTrainer::resume(&job.spec, index, &dir)?
+        BehaviourTrainer::resume(&job.spec, index, &dir)?
     } else {
-        BehaviorTrainer::new(&job.spec, index)?
+        BehaviourTrainer::new(&job.spec, index)?
     };
     let every = job.spec.checkpoint_every;
     let mut progress = t.progress();
@@ -746,8 +746,8 @@ fn train_behaviour(shared: &Shared, job: &Job, index: usize) -> Result<Stop, Ser
 }
 
 /// Saves the library of a fully trained job and records it with the SUCCEEDED operation.
-fn finalize(shared: &Shared, job: &Job, trained: Vec<TrainedBehavior>) -> Result<(), ServerError> {
-    let library = BehaviorLibrary::from_trained(&job.spec, trained)?;
+fn finalize(shared: &Shared, job: &Job, trained: Vec<TrainedBehaviour>) -> Result<(), ServerError> {
+    let library = BehaviourLibrary::from_trained(&job.spec, trained)?;
     let id = library_id_for(&job.id);
     let key = library_key(&id);
     let staged = shared.storage.staging_dir(&key)?;
@@ -957,8 +957,8 @@ impl Job {
         &self,
         shared: &Shared,
         index: usize,
-        trained: TrainedBehavior,
-    ) -> Option<Vec<TrainedBehavior>> {
+        trained: TrainedBehaviour,
+    ) -> Option<Vec<TrainedBehaviour>> {
         let mut st = lock(&self.state);
         st.running -= 1;
         st.record.progress.behaviours[index].state = BehaviourState::Done;
@@ -1176,7 +1176,7 @@ mod tests {
             "{art:?}"
         );
         assert!(
-            BehaviorLibrary::load(&f.dir.path().join(&art.path)).is_ok(),
+            BehaviourLibrary::load(&f.dir.path().join(&art.path)).is_ok(),
             "the saved library loads"
         );
         // The job is retired (checkpoints deleted) right after its final snapshot.
@@ -1276,7 +1276,7 @@ mod tests {
             .unwrap_or_default()
             .unwrap_or_else(|| panic!("no library"));
         let lib =
-            BehaviorLibrary::load(&f.dir.path().join(&lib.path)).unwrap_or_else(|e| panic!("{e}"));
+            BehaviourLibrary::load(&f.dir.path().join(&lib.path)).unwrap_or_else(|e| panic!("{e}"));
         for b in &lib.manifest().behaviours {
             assert_eq!(b.env_steps, 600);
         }

@@ -8,7 +8,7 @@
 use std::path::PathBuf;
 use std::sync::Arc;
 
-use hrl_agent::{BehaviorEvaluation, BehaviorLibrary};
+use hrl_agent::{BehaviourEvaluation, BehaviourLibrary};
 use tokio::sync::{Semaphore, oneshot};
 
 use crate::error::ServerError;
@@ -163,7 +163,7 @@ impl Libraries {
         self: &Arc<Self>,
         id: &str,
         params: EvalParams,
-    ) -> Result<Vec<BehaviorEvaluation>, ServerError> {
+    ) -> Result<Vec<BehaviourEvaluation>, ServerError> {
         let record = {
             let this = Arc::clone(self);
             let id = id.to_owned();
@@ -196,7 +196,7 @@ impl Libraries {
                 hrl_agent::enable_flush_denormals();
                 let _permit = permit;
                 let result = this.verified_dir(&id).and_then(|dir| {
-                    let lib = BehaviorLibrary::load(&dir)?;
+                    let lib = BehaviourLibrary::load(&dir)?;
                     Ok(hrl_agent::evaluate(
                         &lib,
                         params.rollouts,

@@ -29,7 +29,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use clap::Parser;
 use hrl_agent::{
-    BehaviorLibrary, DynamicsConfig, DynamicsSet, Picture, ResultsTable, TaskName, TaskProgress,
+    BehaviourLibrary, DynamicsConfig, DynamicsSet, Picture, ResultsTable, TaskName, TaskProgress,
     TaskResult, TaskSpec, curves_csv, curves_svg, enable_flush_denormals, render_svg, results_csv,
     run_task,
 };
@@ -100,7 +100,7 @@ fn task_keys(task: TaskName) -> BTreeSet<String> {
         .unwrap_or_default()
 }
 
-fn load_dynamics(library_dir: &Path, library: &BehaviorLibrary) -> Result<DynamicsSet> {
+fn load_dynamics(library_dir: &Path, library: &BehaviourLibrary) -> Result<DynamicsSet> {
     let dir = library_dir.join("dynamics");
     if dir.join("manifest.json").exists() {
         let d = DynamicsSet::load(&dir).with_context(|| format!("loading {}", dir.display()))?;
@@ -202,7 +202,7 @@ fn main() -> Result<()> {
     common::init_tracing();
     let args = Args::parse();
     let overrides = parse_overrides(&args.overrides)?;
-    let library = BehaviorLibrary::load(&args.library)
+    let library = BehaviourLibrary::load(&args.library)
         .with_context(|| format!("loading library {}", args.library.display()))?;
     let gear = library.manifest().gear();
 

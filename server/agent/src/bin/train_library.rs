@@ -24,10 +24,10 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use hrl_agent::curves::{episodes_csv, losses_csv, returns_svg};
+use hrl_agent::drawing::curves::{episodes_csv, losses_csv, returns_svg};
 use hrl_agent::{
-    BehaviorEvaluation, BehaviorLibrary, BehaviorTrainer, DynamicsConfig, DynamicsSet,
-    LearningCurve, LibrarySpec, TrainedBehavior, enable_flush_denormals, evaluate,
+    BehaviourEvaluation, BehaviourLibrary, BehaviourTrainer, DynamicsConfig, DynamicsSet,
+    LearningCurve, LibrarySpec, TrainedBehaviour, enable_flush_denormals, evaluate,
 };
 
 // Each TD3 update allocates a few hundred kB of activations; glibc malloc serves them with page
@@ -116,12 +116,12 @@ fn train_one(
     dir: &Path,
     log_every: u64,
     abort: &AtomicBool,
-) -> Result<Option<TrainedBehavior>> {
-    let mut t = if BehaviorTrainer::checkpoint_exists(dir) {
-        BehaviorTrainer::resume(spec, index, dir)
+) -> Result<Option<TrainedBehaviour>> {
+    let mut t = if BehaviourTrainer::checkpoint_exists(dir) {
+        BehaviourTrainer::resume(spec, index, dir)
             .with_context(|| format!("resuming from {}", dir.display()))?
     } else {
-        BehaviorTrainer::new(spec, index)?
+        BehaviourTrainer::new(spec, index)?
     };
     let name = t.behaviour().name.clone();
     let every = spec.checkpoint_every;
@@ -164,7 +164,7 @@ fn train_one(
 }
 
 #[allow(clippy::print_stdout)]
-fn print_table(lib: &BehaviorLibrary, evals: &[BehaviorEvaluation]) {
+fn print_table(lib: &BehaviourLibrary, evals: &[BehaviourEvaluation]) {
     let m = lib.manifest();
     println!(
         "library {} (gear {}), {} rollouts x {} steps ({:.1} s) per behaviour:",
@@ -200,7 +200,7 @@ fn print_table(lib: &BehaviorLibrary, evals: &[BehaviorEvaluation]) {
     }
 }
 
-fn write_outputs(out: &Path, lib: &BehaviorLibrary) -> Result<()> {
+fn write_outputs(out: &Path, lib: &BehaviourLibrary) -> Result<()> {
     let m = lib.manifest();
     let curves: Vec<(&str, &LearningCurve)> = m
         .behaviours
@@ -245,7 +245,7 @@ fn main() -> Result<()> {
     let started = Instant::now();
     let next = Arc::new(AtomicUsize::new(0));
     let abort = Arc::new(AtomicBool::new(false));
-    let results: Arc<Mutex<Vec<Option<TrainedBehavior>>>> = Arc::new(Mutex::new(vec![None; n]));
+    let results: Arc<Mutex<Vec<Option<TrainedBehaviour>>>> = Arc::new(Mutex::new(vec![None; n]));
     let handles: Vec<_> = (0..threads)
         .map(|w| {
             let (spec, next, abort, results, root) = (
@@ -300,13 +300,13 @@ fn main() -> Result<()> {
             failures.join("; ")
         );
     }
-    let trained: Vec<TrainedBehavior> =
+    let trained: Vec<TrainedBehaviour> =
         std::mem::take(&mut *results.lock().map_err(|_| anyhow::anyhow!("lock"))?)
             .into_iter()
             .enumerate()
             .map(|(i, t)| t.with_context(|| format!("behaviour {i} has no result")))
             .collect::<Result<_>>()?;
-    let lib = BehaviorLibrary::from_trained(&spec, trained)?;
+    let lib = BehaviourLibrary::from_trained(&spec, trained)?;
     lib.save(&args.out)?;
     write_outputs(&args.out, &lib)?;
     tracing::info!(out = %args.out.display(), wall = fmt_duration(started.elapsed().as_secs_f64()), "library saved");

@@ -9,10 +9,10 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::dynamics::DynamicsSet;
-use crate::environment::{BehaviourPolicies, Environment};
 use crate::error::{AgentError, Result};
-use crate::navigation::{NavigationConfig, Navigator, StepRecord};
+use crate::mid::dynamics::DynamicsSet;
+use crate::mid::environment::{BehaviourPolicies, Environment};
+use crate::mid::navigation::{NavigationConfig, Navigator, StepRecord};
 
 /// The free-space task; defaults are the paper's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -3,9 +3,9 @@
 //! user map — explored reward-free and then navigated to goals drawn by seed
 //! ([`RandomGoalConfig`], [`MazeConfig`]).
 //!
-//! Every phase runs from where the last one left the ant: exploration ([`Explorer`]) from the
+//! Every phase runs from where the last one left the ant: exploration ([`Explorer`](crate::Explorer)) from the
 //! start, then each goal episode plans on the learnt graph and follows the plan with
-//! Algorithm 1 ([`PathFollower`]) from where the ant stands. With `return_to_start` (default)
+//! Algorithm 1 ([`PathFollower`](crate::PathFollower)) from where the ant stands. With `return_to_start` (default)
 //! the ant first walks back to the start node, also with Algorithm 1, so that every goal
 //! episode starts where the paper's do (its episodes reset the ant to the start; ours never
 //! teleport it); those steps are reported as `return_steps`, not as goal steps.
@@ -16,16 +16,15 @@ use std::time::Instant;
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-use crate::dynamics::DynamicsSet;
-use crate::environment::{BehaviourPolicies, Environment};
 use crate::error::{AgentError, Result};
-use crate::explore::{ExploreConfig, ExploreStatus, Explorer};
-use crate::graph::GridGraph;
-use crate::planner::{FollowConfig, FollowResult, PathFollower};
+use crate::mid::dynamics::DynamicsSet;
+use crate::mid::environment::{BehaviourPolicies, Environment};
 use crate::tasks::registry::{
-    Common, Run, TaskName, TaskObserver, TaskResult, graph_task_config, seed_for,
+    Common, TaskName, TaskObserver, TaskResult, graph_task_config, seed_for,
 };
 use crate::tasks::results::mean_std;
+use crate::tasks::run::{Run, explore_phase, follow_phase, graph_counters, position};
+use crate::top::graph::GridGraph;
 use hrl_sim::{Arena, CROSS_GOALS, MazeMap};
 
 graph_task_config! {
@@ -301,118 +300,6 @@ impl GoalTask {
             free_area_m2,
         })
     }
-}
-
-/// The agent's x-y.
-pub(crate) fn position<E: Environment + ?Sized>(env: &E) -> [f64; 2] {
-    let o = env.observation();
-    [
-        o.mid.first().copied().unwrap_or(f64::NAN),
-        o.mid.get(1).copied().unwrap_or(f64::NAN),
-    ]
-}
-
-fn graph_counters(run: &mut Run<'_>, graph: &GridGraph) {
-    let c = graph.counts();
-    run.set("nodes_visited", c.visited as f64);
-    run.set("edges_feasible", c.feasible as f64);
-    run.set("edges_blocked", c.blocked as f64);
-    run.set("edges_known", (c.feasible + c.blocked) as f64);
-}
-
-/// How an exploration phase ended.
-pub(crate) struct Explored {
-    pub(crate) graph: GridGraph,
-    pub(crate) steps: u64,
-    pub(crate) complete: bool,
-}
-
-/// Explores from where the agent stands; after every step `watch` sees the position and may
-/// stop the phase (a reward fired). The fraction estimate runs from `f0` to `f1` with the
-/// share of visited nodes among visited plus frontier nodes.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn explore_phase<E, P>(
-    env: &mut E,
-    policies: &P,
-    dynamics: &DynamicsSet,
-    graph: GridGraph,
-    cfg: ExploreConfig,
-    run: &mut Run<'_>,
-    (f0, f1): (f64, f64),
-    watch: &mut dyn FnMut(&mut Run<'_>, [f64; 2]) -> bool,
-) -> Result<Explored>
-where
-    E: Environment + ?Sized,
-    P: BehaviourPolicies + ?Sized,
-{
-    run.phase("explore", position(env))?;
-    let mut explorer = Explorer::new(env, graph, &cfg)?;
-    let mut stopped = false;
-    while !explorer.is_done() {
-        let s = explorer.step(env, policies, dynamics)?;
-        let due = run.step(&s.record);
-        if watch(run, [s.record.position[0], s.record.position[1]]) {
-            stopped = true;
-        }
-        if due || stopped || explorer.is_done() {
-            let p = explorer.progress();
-            graph_counters(run, explorer.graph());
-            run.set("frontier", p.frontier as f64);
-            let known = (p.graph.visited + p.frontier).max(1) as f64;
-            run.set_fraction(f0 + (f1 - f0) * p.graph.visited as f64 / known);
-            run.report()?;
-        }
-        if stopped {
-            break;
-        }
-    }
-    let status = explorer.status();
-    let steps = explorer.steps();
-    let graph = explorer.finish().graph;
-    tracing::debug!(steps, ?status, stopped, "exploration phase over");
-    Ok(Explored {
-        graph,
-        steps,
-        complete: status == ExploreStatus::Explored,
-    })
-}
-
-/// Follows the graph from where the agent stands to the node nearest `goal` (Algorithm 1);
-/// `watch` may stop the leg after any step. Returns the follower's result, the updated graph
-/// and whether `watch` stopped it.
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn follow_phase<E, P>(
-    env: &mut E,
-    policies: &P,
-    dynamics: &DynamicsSet,
-    graph: GridGraph,
-    goal: [f64; 2],
-    cfg: FollowConfig,
-    run: &mut Run<'_>,
-    watch: &mut dyn FnMut(&mut Run<'_>, [f64; 2]) -> bool,
-) -> Result<(FollowResult, GridGraph, bool)>
-where
-    E: Environment + ?Sized,
-    P: BehaviourPolicies + ?Sized,
-{
-    let mut follower = PathFollower::new(env, graph, goal, &cfg)?;
-    let mut stopped = false;
-    while !follower.is_done() {
-        let s = follower.step(env, policies, dynamics)?;
-        let due = run.step(&s.record);
-        if watch(run, [s.record.position[0], s.record.position[1]]) {
-            stopped = true;
-        }
-        if due {
-            graph_counters(run, follower.graph());
-            run.report()?;
-        }
-        if stopped {
-            break;
-        }
-    }
-    let (result, graph) = follower.finish();
-    Ok((result, graph, stopped))
 }
 
 /// Explore, then goal episodes (see the module docs).

@@ -13,6 +13,7 @@ pub mod free_space;
 pub mod maze;
 pub mod registry;
 pub mod results;
+pub(crate) mod run;
 pub mod waypoints;
 
 pub use maze::{CrossFixedConfig, MazeConfig, RandomGoalConfig};

@@ -2,7 +2,7 @@
 //! overrides), what a run reports while it goes ([`TaskProgress`] to a [`TaskObserver`], which
 //! can cancel it) and what it returns ([`TaskResult`]).
 //!
-//! [`run_task`] runs a spec on the real MuJoCo Ant with a trained [`BehaviorLibrary`];
+//! [`run_task`] runs a spec on the real MuJoCo Ant with a trained [`BehaviourLibrary`];
 //! [`run_task_with`] runs it in any [`Environment`] with any [`BehaviourPolicies`] (the tests'
 //! point mass). The ant is never reset or teleported during a maze or waypoint task: every
 //! phase starts where the last one ended, and falls are recovered in place by the environment
@@ -18,18 +18,19 @@ use hrl_sim::{AntEnv, Arena, EnvConfig, Gear};
 use serde::{Deserialize, Serialize};
 use serde_json::{Map, Value};
 
-use crate::dynamics::DynamicsSet;
-use crate::environment::{BehaviourPolicies, Environment};
 use crate::error::{AgentError, Result};
-use crate::explore::ExploreConfig;
-use crate::graph::{GraphConfig, GridBounds, GridGraph};
-use crate::library::BehaviorLibrary;
-use crate::mpc::{MpcConfig, Sampler};
-use crate::navigation::{NavigationConfig, StepRecord};
-use crate::planner::FollowConfig;
+use crate::low::library::BehaviourLibrary;
+use crate::mid::dynamics::DynamicsSet;
+use crate::mid::environment::{BehaviourPolicies, Environment};
+use crate::mid::mpc::{MpcConfig, Sampler};
+use crate::mid::navigation::NavigationConfig;
 use crate::tasks::free_space::{FreeSpaceConfig, free_space_observed};
 use crate::tasks::maze::{CrossFixedConfig, MazeConfig, RandomGoalConfig};
+use crate::tasks::run::Run;
 use crate::tasks::waypoints::WaypointsConfig;
+use crate::top::explore::ExploreConfig;
+use crate::top::graph::{GraphConfig, GridBounds, GridGraph};
+use crate::top::planner::FollowConfig;
 
 /// The experiments of the paper's section 5 (DESIGN.md §3), plus `maze` for any user map.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize, Deserialize)]
@@ -451,7 +452,7 @@ macro_rules! graph_task_config {
             /// T: a subgoal (and a goal node) counts as reached closer than this (paper: 0.5).
             pub threshold: f64,
             /// How the MPC picks candidate behaviour sequences (paper: uniform; or exhaustive).
-            pub sampler: $crate::mpc::Sampler,
+            pub sampler: $crate::mid::mpc::Sampler,
             /// H: behaviours per MPC candidate sequence (paper: 2).
             pub horizon: usize,
             /// K: sequences the uniform sampler draws per decision (paper: 16).
@@ -499,13 +500,13 @@ macro_rules! graph_task_config {
                     spacing: 1.0,
                     max_subgoal_steps: 100,
                     threshold: 0.5,
-                    sampler: $crate::mpc::Sampler::Uniform,
+                    sampler: $crate::mid::mpc::Sampler::Uniform,
                     horizon: 2,
                     mpc_samples: 16,
                     progress_every: $crate::tasks::registry::PROGRESS_EVERY,
                     unknown_edge_cost: Some(1.5),
-                    turn_cost: $crate::planner::TURN_COST,
-                    lookahead: $crate::planner::LOOKAHEAD,
+                    turn_cost: $crate::top::planner::TURN_COST,
+                    lookahead: $crate::top::planner::LOOKAHEAD,
                     max_target_attempts: 6,
                 }
             }
@@ -681,139 +682,6 @@ pub struct TaskResult {
 /// Most trajectory points a result keeps; longer phases are thinned evenly.
 pub const MAX_TRAJECTORY_POINTS: usize = 4000;
 
-/// Bookkeeping shared by the tasks: step and fall counts, progress reports and cancellation,
-/// the curve and the (thinned) trajectory of the current phase.
-pub(crate) struct Run<'o> {
-    observer: &'o mut dyn TaskObserver,
-    every: u64,
-    next_report: u64,
-    pub(crate) env_steps: u64,
-    pub(crate) falls: u64,
-    phase: String,
-    fraction: f64,
-    pub(crate) counters: BTreeMap<String, f64>,
-    pub(crate) curve: Vec<CurvePoint>,
-    trajectory: Vec<[f64; 2]>,
-    stride: u64,
-    phase_steps: u64,
-}
-
-impl<'o> Run<'o> {
-    pub(crate) fn new(observer: &'o mut dyn TaskObserver, every: u64) -> Self {
-        Self {
-            observer,
-            every: every.max(1),
-            next_report: every.max(1),
-            env_steps: 0,
-            falls: 0,
-            phase: "start".into(),
-            fraction: 0.0,
-            counters: BTreeMap::new(),
-            curve: Vec::new(),
-            trajectory: Vec::new(),
-            stride: 1,
-            phase_steps: 0,
-        }
-    }
-
-    /// Starts a phase: a new trajectory beginning at `position`, and a report.
-    pub(crate) fn phase(&mut self, name: &str, position: [f64; 2]) -> Result<()> {
-        self.phase = name.to_owned();
-        self.trajectory.clear();
-        self.trajectory.push(position);
-        self.stride = 1;
-        self.phase_steps = 0;
-        self.report()
-    }
-
-    /// Raises the completion estimate (it never goes back).
-    pub(crate) fn set_fraction(&mut self, f: f64) {
-        if f.is_finite() {
-            self.fraction = self.fraction.max(f.clamp(0.0, 1.0));
-        }
-    }
-
-    pub(crate) fn set(&mut self, counter: &str, value: f64) {
-        self.counters.insert(counter.to_owned(), value);
-    }
-
-    /// Books one environment step; `true` when a report is due (call [`Self::report`] after
-    /// updating the counters).
-    pub(crate) fn step(&mut self, record: &StepRecord) -> bool {
-        self.env_steps += 1;
-        self.phase_steps += 1;
-        if record.fell {
-            self.falls += 1;
-        }
-        if self.phase_steps.is_multiple_of(self.stride) {
-            self.trajectory
-                .push([record.position[0], record.position[1]]);
-            if self.trajectory.len() >= MAX_TRAJECTORY_POINTS {
-                // Keep every other point and double the stride: the phase stays evenly sampled.
-                let mut i = 0;
-                self.trajectory.retain(|_| {
-                    i += 1;
-                    i % 2 == 1
-                });
-                self.stride *= 2;
-            }
-        }
-        self.env_steps >= self.next_report
-    }
-
-    /// Sends a report; `Err(Cancelled)` when the observer says stop.
-    pub(crate) fn report(&mut self) -> Result<()> {
-        while self.next_report <= self.env_steps {
-            self.next_report += self.every;
-        }
-        self.counters.insert("falls".into(), self.falls as f64);
-        let p = TaskProgress {
-            env_steps: self.env_steps,
-            phase: self.phase.clone(),
-            fraction: self.fraction,
-            counters: self.counters.clone(),
-        };
-        if self.observer.progress(&p) {
-            Ok(())
-        } else {
-            tracing::info!(env_steps = self.env_steps, phase = %self.phase, "task cancelled");
-            Err(AgentError::Cancelled)
-        }
-    }
-
-    pub(crate) fn point(&mut self, value: f64) {
-        self.curve.push(CurvePoint {
-            env_steps: self.env_steps,
-            value,
-        });
-    }
-
-    /// The result, with the final report (fraction 1).
-    pub(crate) fn finish(
-        mut self,
-        task: TaskName,
-        seed: u64,
-        metrics: BTreeMap<String, f64>,
-        graph: Option<GridGraph>,
-        started: Instant,
-    ) -> Result<TaskResult> {
-        self.phase = "done".into();
-        self.fraction = 1.0;
-        self.report()?;
-        Ok(TaskResult {
-            task,
-            seed,
-            metrics,
-            curve: self.curve,
-            graph,
-            trajectory: self.trajectory,
-            env_steps: self.env_steps,
-            falls: self.falls,
-            wall_secs: started.elapsed().as_secs_f64(),
-        })
-    }
-}
-
 /// Runs `spec` on the real MuJoCo Ant with `library`'s policies and their `dynamics`.
 ///
 /// The ant is built for the task's arena and gear (the library must have been trained at that
@@ -821,7 +689,7 @@ impl<'o> Run<'o> {
 /// recovery in place. See [`run_task_with`].
 pub fn run_task(
     spec: &TaskSpec,
-    library: &BehaviorLibrary,
+    library: &BehaviourLibrary,
     dynamics: &DynamicsSet,
     observer: &mut dyn TaskObserver,
 ) -> Result<TaskResult> {

@@ -10,8 +10,8 @@ use std::fmt::Write;
 
 use serde::{Deserialize, Serialize};
 
-use crate::curves::csv_field;
-use crate::svg::line_chart_svg;
+use crate::drawing::curves::csv_field;
+use crate::drawing::svg::line_chart_svg;
 use crate::tasks::registry::{TaskName, TaskResult};
 
 /// The paper's numbers (mean, std over 10 runs) for a task's metric, where it reports one.
@@ -444,6 +444,6 @@ mod tests {
         );
         let svg = curves_svg(TaskName::CrossFixed, &[a, b]);
         assert_eq!(svg.matches("<polyline").count(), 3);
-        crate::svg::check_tags(&svg).expect("well formed");
+        crate::drawing::svg::check_tags(&svg).expect("well formed");
     }
 }

@@ -16,15 +16,14 @@
 use std::collections::{BTreeMap, HashSet};
 use std::time::Instant;
 
-use crate::dynamics::DynamicsSet;
-use crate::environment::{BehaviourPolicies, Environment};
 use crate::error::{AgentError, Result};
-use crate::graph::{GridBounds, GridGraph, NodeId};
-use crate::planner::{FollowStatus, shortest_paths};
-use crate::tasks::maze::{explore_phase, follow_phase, position};
-use crate::tasks::registry::{
-    Run, TaskName, TaskObserver, TaskResult, graph_task_config, seed_for,
-};
+use crate::mid::dynamics::DynamicsSet;
+use crate::mid::environment::{BehaviourPolicies, Environment};
+use crate::tasks::registry::{TaskName, TaskObserver, TaskResult, graph_task_config, seed_for};
+use crate::tasks::run::{Run, explore_phase, follow_phase, position};
+use crate::top::graph::{GridBounds, GridGraph, NodeId};
+use crate::top::paths::shortest_paths;
+use crate::top::planner::FollowStatus;
 
 /// The paper's waypoints, in order.
 pub const PAPER_WAYPOINTS: [[f64; 2]; 5] =

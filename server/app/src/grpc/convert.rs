@@ -1,7 +1,7 @@
 //! proto <-> domain conversion and request validation, as free functions (the orphan rule
 //! forbids `TryFrom` between two foreign types). Every error names the request field.
 
-use hrl_agent::{AgentError, BehaviorEvaluation, LibrarySpec};
+use hrl_agent::{AgentError, BehaviourEvaluation, LibrarySpec};
 use hrl_proto::v1 as pb;
 use hrl_sim::{
     ACTION_DIM, Arena, BUILTIN_ARENAS, EnvConfig, Gear, HealthRule, MAX_COORD, MAX_WALL_HEIGHT,
@@ -844,7 +844,7 @@ pub fn library(r: &ArtefactRecord, manifest_json: Option<String>) -> pb::Library
 pub fn evaluation(
     library_id: &str,
     params: EvalParams,
-    evals: Vec<BehaviorEvaluation>,
+    evals: Vec<BehaviourEvaluation>,
 ) -> pb::EvaluateLibraryResponse {
     pb::EvaluateLibraryResponse {
         library_id: library_id.to_owned(),

@@ -5,8 +5,8 @@ use std::fmt::Write;
 
 use hrl_sim::WallBox;
 
-use crate::curves::{COLOURS, fmt_tick, tick_step, xml_escape};
-use crate::graph::{EdgeState, GridGraph};
+use crate::drawing::curves::{COLOURS, fmt_tick, tick_step, xml_escape};
+use crate::top::graph::{EdgeState, GridGraph};
 
 /// What [`render_svg`] draws, in arena coordinates (metres, y up).
 #[derive(Debug, Clone)]
@@ -369,7 +369,7 @@ pub(crate) fn check_tags(svg: &str) -> Result<Vec<String>, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::graph::{GraphConfig, NodeId};
+    use crate::top::graph::{GraphConfig, NodeId};
     use hrl_sim::Arena;
 
     fn attr(tag_line: &str, name: &str) -> f64 {

@@ -8,7 +8,7 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
 use crate::error::{AgentError, Result, check_len};
-use crate::io::{Checkpoint, RngState, write_safetensors};
+use crate::persist::{Data, TensorFile, replace_file, rng_from_meta, rng_to_meta, tensor_bytes};
 
 /// A minibatch of transitions, row-major.
 #[derive(Debug, Clone, Default, PartialEq)]
@@ -204,39 +204,40 @@ impl ReplayBuffer {
         meta.insert("act_dim".to_string(), self.act_dim.to_string());
         meta.insert("capacity".to_string(), self.capacity.to_string());
         meta.insert("next".to_string(), self.next.to_string());
-        RngState::of(&self.rng).insert(&mut meta, "rng");
+        rng_to_meta(&self.rng, &mut meta, "rng");
         let tensors = vec![
             (
                 "obs".to_string(),
                 vec![n, self.obs_dim],
-                self.obs.as_slice(),
+                Data::F32(&self.obs),
             ),
             (
                 "act".to_string(),
                 vec![n, self.act_dim],
-                self.act.as_slice(),
+                Data::F32(&self.act),
             ),
-            ("rew".to_string(), vec![n], self.rew.as_slice()),
+            ("rew".to_string(), vec![n], Data::F32(&self.rew)),
             (
                 "next_obs".to_string(),
                 vec![n, self.obs_dim],
-                self.next_obs.as_slice(),
+                Data::F32(&self.next_obs),
             ),
-            ("done".to_string(), vec![n], self.done.as_slice()),
+            ("done".to_string(), vec![n], Data::F32(&self.done)),
         ];
-        write_safetensors(path.as_ref(), &tensors, meta)
+        let path = path.as_ref();
+        replace_file(path, &tensor_bytes(path, &tensors, meta)?)
     }
 
     /// Reads a buffer written by [`ReplayBuffer::save`]; sampling continues exactly where the
     /// saved buffer would have.
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
-        let ck = Checkpoint::read(path.as_ref())?;
+        let ck = TensorFile::read(path.as_ref())?;
         ck.expect_format(FORMAT)?;
-        let obs_dim = ck.meta_usize("obs_dim")?;
-        let act_dim = ck.meta_usize("act_dim")?;
-        let capacity = ck.meta_usize("capacity")?;
-        let next = ck.meta_usize("next")?;
-        let rew = ck.tensor("rew", None)?;
+        let obs_dim = ck.meta_parse("obs_dim")?;
+        let act_dim = ck.meta_parse("act_dim")?;
+        let capacity = ck.meta_parse("capacity")?;
+        let next = ck.meta_parse("next")?;
+        let rew = ck.f32_data("rew", None)?;
         let n = rew.len();
         if n > capacity || next >= capacity.max(1) {
             return Err(ck.error(format!(
@@ -247,13 +248,13 @@ impl ReplayBuffer {
             obs_dim,
             act_dim,
             capacity,
-            obs: ck.tensor("obs", Some(&[n, obs_dim]))?,
-            act: ck.tensor("act", Some(&[n, act_dim]))?,
+            obs: ck.f32_data("obs", Some(&[n, obs_dim]))?,
+            act: ck.f32_data("act", Some(&[n, act_dim]))?,
             rew,
-            next_obs: ck.tensor("next_obs", Some(&[n, obs_dim]))?,
-            done: ck.tensor("done", Some(&[n]))?,
+            next_obs: ck.f32_data("next_obs", Some(&[n, obs_dim]))?,
+            done: ck.f32_data("done", Some(&[n]))?,
             next,
-            rng: RngState::read(&ck, "rng")?.restore(),
+            rng: rng_from_meta(ck.meta(), "rng").map_err(|e| ck.error(e))?,
         })
     }
 }

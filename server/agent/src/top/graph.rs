@@ -12,18 +12,17 @@
 //! - The graph is data: [`GridGraph`] serialises to JSON (with a `format_version`), saves
 //!   atomically and loads back exactly; deserialising validates every index.
 //!
-//! [`mod@crate::explore`] grows the graph; [`crate::planner`] plans on its feasible edges.
+//! [`mod@crate::top::explore`] grows the graph; [`crate::top::planner`] plans on its feasible edges.
 
 use std::collections::HashSet;
 use std::fs;
 use std::path::Path;
-use std::sync::atomic::{AtomicU64, Ordering};
 
 use hrl_sim::Arena;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{AgentError, Result};
-use crate::store::{io_err, write_synced};
+use crate::persist::{io_err, replace_file};
 
 /// Version of the JSON form of a [`GridGraph`]; bumped on any incompatible change.
 pub const GRAPH_FORMAT_VERSION: u32 = 1;
@@ -761,7 +760,7 @@ impl GridGraph {
         let path = path.as_ref();
         let mut text = self.to_json()?;
         text.push('\n');
-        atomic_write(path, text.as_bytes())
+        replace_file(path, text.as_bytes())
     }
 
     /// Reads a graph written by [`save`](Self::save).
@@ -777,37 +776,6 @@ impl GridGraph {
             reason: e.to_string(),
         })
     }
-}
-
-static TMP_COUNTER: AtomicU64 = AtomicU64::new(0);
-
-fn atomic_write(path: &Path, bytes: &[u8]) -> Result<()> {
-    let name = path
-        .file_name()
-        .ok_or_else(|| io_err(path, std::io::Error::other("path has no file name")))?;
-    let mut tmp_name = std::ffi::OsString::from(".");
-    tmp_name.push(name);
-    tmp_name.push(format!(
-        ".tmp-{}-{}",
-        std::process::id(),
-        TMP_COUNTER.fetch_add(1, Ordering::Relaxed)
-    ));
-    let tmp = path.with_file_name(tmp_name);
-    let result = write_synced(&tmp, bytes).and_then(|()| {
-        fs::rename(&tmp, path).map_err(|e| io_err(path, e))?;
-        let dir = match path.parent() {
-            Some(d) if !d.as_os_str().is_empty() => d,
-            _ => Path::new("."),
-        };
-        // Makes the rename itself durable.
-        fs::File::open(dir)
-            .and_then(|d| d.sync_all())
-            .map_err(|e| io_err(dir, e))
-    });
-    if result.is_err() {
-        let _ = fs::remove_file(&tmp);
-    }
-    result
 }
 
 /// The wire and file form of a [`GridGraph`]: the grid, the visited nodes and the known edges.

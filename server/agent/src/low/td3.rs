@@ -9,13 +9,13 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 
-use crate::adam::Adam;
-use crate::config::Td3Config;
 use crate::error::{AgentError, Result, check_len};
-use crate::io::{Checkpoint, RngState, write_safetensors};
-use crate::mlp::{Groups, Head, Mlp};
-use crate::replay::Batch;
-use crate::tensor::{Kernel, from_vec, read, to_vec, vectorized, write};
+use crate::low::adam::Adam;
+use crate::low::mlp::{Groups, Head, Mlp};
+use crate::low::replay::Batch;
+use crate::low::td3_config::Td3Config;
+use crate::low::tensor::{Kernel, from_vec, read, to_vec, vectorized, write};
+use crate::persist::{Data, TensorFile, replace_file, rng_from_meta, rng_to_meta, tensor_bytes};
 
 /// What one [`Td3::update`] measured.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -444,11 +444,11 @@ impl Td3 {
             .iter()
             .map(|n| self.tensor_shape(n))
             .collect::<Result<Vec<_>>>()?;
-        let tensors: Vec<(String, Vec<usize>, &[f32])> = names
+        let tensors: Vec<(String, Vec<usize>, Data<'_>)> = names
             .into_iter()
             .zip(shapes)
             .zip(&data)
-            .map(|((n, s), d)| (n, s, d.as_slice()))
+            .map(|((n, s), d)| (n, s, Data::F32(d)))
             .collect();
         let mut meta = HashMap::new();
         let config = serde_json::to_string(&self.cfg)
@@ -467,31 +467,32 @@ impl Td3 {
             "critic_adam_step".to_string(),
             self.critic_opt.step.to_string(),
         );
-        RngState::of(&self.noise_rng).insert(&mut meta, "noise_rng");
-        write_safetensors(path.as_ref(), &tensors, meta)
+        rng_to_meta(&self.noise_rng, &mut meta, "noise_rng");
+        let path = path.as_ref();
+        replace_file(path, &tensor_bytes(path, &tensors, meta)?)
     }
 
     /// Reads a learner written by [`Td3::save`].
     pub fn load(path: impl AsRef<Path>) -> Result<Self> {
-        let ck = Checkpoint::read(path.as_ref())?;
+        let ck = TensorFile::read(path.as_ref())?;
         ck.expect_format(FORMAT)?;
-        let cfg: Td3Config = serde_json::from_str(ck.meta("config")?)
+        let cfg: Td3Config = serde_json::from_str(ck.meta_str("config")?)
             .map_err(|e| ck.error(format!("metadata `config`: {e}")))?;
         let mut td3 = Self::new(
-            ck.meta_usize("obs_dim")?,
-            ck.meta_usize("act_dim")?,
+            ck.meta_parse("obs_dim")?,
+            ck.meta_parse("act_dim")?,
             &cfg,
             ck.meta_parse("seed")?,
         )?;
         for name in td3.tensor_names() {
             let shape = td3.tensor_shape(&name)?;
-            let data = ck.tensor(&name, Some(&shape))?;
+            let data = ck.f32_data(&name, Some(&shape))?;
             td3.set_tensor(&name, &data)?;
         }
         td3.updates = ck.meta_parse("updates")?;
         td3.actor_opt.step = ck.meta_parse("actor_adam_step")?;
         td3.critic_opt.step = ck.meta_parse("critic_adam_step")?;
-        td3.noise_rng = RngState::read(&ck, "noise_rng")?.restore();
+        td3.noise_rng = rng_from_meta(ck.meta(), "noise_rng").map_err(|e| ck.error(e))?;
         Ok(td3)
     }
 }
@@ -499,7 +500,7 @@ impl Td3 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::replay::ReplayBuffer;
+    use crate::low::replay::ReplayBuffer;
 
     fn small() -> Td3Config {
         Td3Config {

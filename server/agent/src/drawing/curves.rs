@@ -2,7 +2,7 @@
 
 use std::fmt::Write;
 
-use crate::behavior::LearningCurve;
+use crate::low::behaviour::LearningCurve;
 
 /// `behaviour,name,env_step,return,length,terminated`, one row per episode.
 pub fn episodes_csv(curves: &[(&str, &LearningCurve)]) -> String {
@@ -122,7 +122,7 @@ pub fn returns_svg(title: &str, curves: &[(&str, &LearningCurve)], window: usize
         .map(|(name, _)| (*name).to_string())
         .zip(series)
         .collect();
-    crate::svg::line_chart_svg(
+    crate::drawing::svg::line_chart_svg(
         title,
         "environment steps",
         &format!("episode return (mean of {window})"),
@@ -133,7 +133,7 @@ pub fn returns_svg(title: &str, curves: &[(&str, &LearningCurve)], window: usize
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::behavior::{EpisodeRecord, LossRecord};
+    use crate::low::behaviour::{EpisodeRecord, LossRecord};
 
     fn curve() -> LearningCurve {
         LearningCurve {

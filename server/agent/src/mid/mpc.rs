@@ -15,8 +15,8 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::dynamics::{DynamicsSet, MID_DIM};
 use crate::error::{AgentError, Result};
+use crate::mid::dynamics::{DynamicsSet, MID_DIM};
 
 /// Largest number of sequences an exhaustive decision may enumerate.
 pub const MAX_EXHAUSTIVE_SEQUENCES: usize = 1 << 16;

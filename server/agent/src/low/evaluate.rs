@@ -16,9 +16,9 @@
 use hrl_sim::{AntEnv, DT};
 use serde::{Deserialize, Serialize};
 
-use crate::behavior::derive_seed;
 use crate::error::{AgentError, Result};
-use crate::library::BehaviorLibrary;
+use crate::low::behaviour::derive_seed;
+use crate::low::library::BehaviourLibrary;
 
 /// What one rollout did.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -37,7 +37,7 @@ pub struct RolloutMetrics {
 
 /// One behaviour's evaluation over all its rollouts.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct BehaviorEvaluation {
+pub struct BehaviourEvaluation {
     /// Behaviour name.
     pub name: String,
     /// Mean progress along v̂, metres.
@@ -130,7 +130,7 @@ pub fn summarise(
     v: &[f64],
     steps: usize,
     per_rollout: Vec<RolloutMetrics>,
-) -> BehaviorEvaluation {
+) -> BehaviourEvaluation {
     let n = per_rollout.len().max(1) as f64;
     let mean = |f: &dyn Fn(&RolloutMetrics) -> f64| per_rollout.iter().map(f).sum::<f64>() / n;
     let progress_mean = mean(&|r| r.progress);
@@ -143,7 +143,7 @@ pub fn summarise(
     } else {
         0.0
     };
-    BehaviorEvaluation {
+    BehaviourEvaluation {
         name: name.to_string(),
         progress_mean,
         progress_std,
@@ -163,11 +163,11 @@ pub fn summarise(
 /// at the origin (rollout `r` starts from the same state for every behaviour), policy
 /// deterministic, falls recovered in place. Deterministic for a given `seed`.
 pub fn evaluate(
-    lib: &BehaviorLibrary,
+    lib: &BehaviourLibrary,
     rollouts: usize,
     steps: usize,
     seed: u64,
-) -> Result<Vec<BehaviorEvaluation>> {
+) -> Result<Vec<BehaviourEvaluation>> {
     for (field, v) in [("rollouts", rollouts), ("steps", steps)] {
         if v == 0 {
             return Err(AgentError::BadInput {

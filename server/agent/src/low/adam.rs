@@ -1,8 +1,8 @@
 //! Adam, as PyTorch's `torch.optim.Adam` computes it (single-tensor path, weight_decay 0).
 
 use crate::error::Result;
-use crate::mlp::{Grads, Mlp};
-use crate::tensor::{Kernel, read, vectorized, write};
+use crate::low::mlp::{Grads, Mlp};
+use crate::low::tensor::{Kernel, read, vectorized, write};
 
 /// Adam state for every parameter of one [`Mlp`]: first and second moments and the step count.
 #[derive(Debug, Clone)]

@@ -10,7 +10,7 @@ use candle_core::Tensor;
 use rand::Rng;
 
 use crate::error::Result;
-use crate::tensor::{Kernel, from_vec, read, read2, vectorized, write};
+use crate::low::tensor::{Kernel, from_vec, read, read2, vectorized, write};
 
 /// What follows the last linear layer.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -554,7 +554,7 @@ impl Kernel for OuterReluBackward<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::tensor::to_vec;
+    use crate::low::tensor::to_vec;
     use rand::SeedableRng;
     use rand_chacha::ChaCha8Rng;
 

@@ -8,10 +8,10 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::dynamics::DynamicsSet;
-use crate::environment::{BehaviourPolicies, Environment};
 use crate::error::{AgentError, Result};
-use crate::mpc::{Mpc, MpcConfig};
+use crate::mid::dynamics::DynamicsSet;
+use crate::mid::environment::{BehaviourPolicies, Environment};
+use crate::mid::mpc::{Mpc, MpcConfig};
 
 /// Navigation settings; defaults are the paper's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -1,11 +1,11 @@
 //! The behaviour library's training (paper §2.2): one TD3 learner per behaviour, rewarded for
 //! changing the external state s^m by a fixed vector v per environment step.
 //!
-//! - [`LibrarySpec`] / [`BehaviorSpec`] — what to train (`configs/behaviours-gear*.json`).
+//! - [`LibrarySpec`] / [`BehaviourSpec`] — what to train (`configs/behaviours-gear*.json`).
 //! - [`behaviour_reward`] — `R_v = 1 - ||(s^m_{t+1} - s^m_t) - v||_1`.
-//! - [`BehaviorTrainer`] — the TD3 loop of Spinning Up for one behaviour, resumable bit-exactly
-//!   from [`BehaviorTrainer::checkpoint`].
-//! - [`TrainedBehavior`] — its actor, learning curve and the s^m samples for the dynamics models.
+//! - [`BehaviourTrainer`] — the TD3 loop of Spinning Up for one behaviour, resumable bit-exactly
+//!   from [`BehaviourTrainer::checkpoint`].
+//! - [`TrainedBehaviour`] — its actor, learning curve and the s^m samples for the dynamics models.
 
 use std::time::Instant;
 
@@ -15,10 +15,10 @@ use rand_chacha::ChaCha8Rng;
 use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
-use crate::config::Td3Config;
 use crate::error::{AgentError, Result};
-use crate::replay::{Batch, ReplayBuffer};
-use crate::td3::Td3;
+use crate::low::replay::{Batch, ReplayBuffer};
+use crate::low::td3::Td3;
+use crate::low::td3_config::Td3Config;
 
 /// Width of s^m: torso x, y, z, qw, qx, qy, qz.
 pub const MID_DIM: usize = 7;
@@ -26,7 +26,7 @@ pub const MID_DIM: usize = 7;
 /// One behaviour: the desired per-step change of s^m.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct BehaviorSpec {
+pub struct BehaviourSpec {
     /// A short unique name (e.g. `+x`).
     pub name: String,
     /// Desired change of s^m per environment step (7 values: x y z qw qx qy qz; metres and
@@ -50,7 +50,7 @@ pub struct LibrarySpec {
     /// speed and penalises going faster, so it is a speed cap, not a difficulty knob.
     pub speed: f64,
     /// The behaviours; empty means the paper's four: +x, -x, +y, -y at `speed`.
-    pub behaviours: Vec<BehaviorSpec>,
+    pub behaviours: Vec<BehaviourSpec>,
     /// Include Gymnasium's 78 clipped contact forces in s^l (105 dims instead of 27).
     pub contact_forces: bool,
     /// TD3 hyperparameters and schedule (paper table; `total_steps` 400K per behaviour).
@@ -292,7 +292,7 @@ impl LibrarySpec {
 
     /// The behaviours to train: `behaviours`, or when empty the four cardinal directions
     /// `+x, -x, +y, -y` at `speed` metres per step.
-    pub fn behaviours(&self) -> Vec<BehaviorSpec> {
+    pub fn behaviours(&self) -> Vec<BehaviourSpec> {
         if !self.behaviours.is_empty() {
             return self.behaviours.clone();
         }
@@ -304,7 +304,7 @@ impl LibrarySpec {
             ("-y", 0.0, -s),
         ]
         .into_iter()
-        .map(|(name, x, y)| BehaviorSpec {
+        .map(|(name, x, y)| BehaviourSpec {
             name: name.into(),
             v: vec![x, y, 0.0, 0.0, 0.0, 0.0, 0.0],
         })
@@ -575,7 +575,7 @@ impl DynamicsRing {
     }
 }
 
-/// Where a [`BehaviorTrainer`] stands.
+/// Where a [`BehaviourTrainer`] stands.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TrainProgress {
     /// Environment steps done.
@@ -616,11 +616,11 @@ pub struct ActorTensor {
 
 /// A behaviour after training: what the library and the dynamics models need.
 #[derive(Debug, Clone, PartialEq)]
-pub struct TrainedBehavior {
+pub struct TrainedBehaviour {
     /// Index in the library.
     pub index: usize,
     /// Name and v.
-    pub spec: BehaviorSpec,
+    pub spec: BehaviourSpec,
     /// The behaviour's own seed (derived from the library seed and the index).
     pub seed: u64,
     /// s^l width the actor takes.
@@ -749,10 +749,10 @@ struct Timing {
 /// Observations are s^l in f32; the reward is [`behaviour_reward`] on s^m. Owns its [`AntEnv`]
 /// (free arena, fall recovery off), [`Td3`], [`ReplayBuffer`] and exploration RNG; `Send`, so
 /// each can run on its own thread. The same spec and index give bit-identical training.
-pub struct BehaviorTrainer {
+pub struct BehaviourTrainer {
     pub(crate) spec: LibrarySpec,
     pub(crate) index: usize,
-    pub(crate) behaviour: BehaviorSpec,
+    pub(crate) behaviour: BehaviourSpec,
     pub(crate) seeds: Seeds,
     pub(crate) env: AntEnv,
     pub(crate) td3: Td3,
@@ -769,9 +769,9 @@ pub struct BehaviorTrainer {
     timing: Timing,
 }
 
-impl std::fmt::Debug for BehaviorTrainer {
+impl std::fmt::Debug for BehaviourTrainer {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("BehaviorTrainer")
+        f.debug_struct("BehaviourTrainer")
             .field("library", &self.spec.name)
             .field("index", &self.index)
             .field("behaviour", &self.behaviour.name)
@@ -793,7 +793,7 @@ fn to_f32(v: &[f64]) -> Vec<f32> {
     v.iter().map(|&x| x as f32).collect()
 }
 
-impl BehaviorTrainer {
+impl BehaviourTrainer {
     /// A fresh trainer for behaviour `index` of `spec` (errors: invalid spec, index out of range).
     pub fn new(spec: &LibrarySpec, index: usize) -> Result<Self> {
         let (behaviour, seeds, env) = Self::prepare(spec, index)?;
@@ -810,7 +810,7 @@ impl BehaviorTrainer {
     pub(crate) fn prepare(
         spec: &LibrarySpec,
         index: usize,
-    ) -> Result<(BehaviorSpec, Seeds, AntEnv)> {
+    ) -> Result<(BehaviourSpec, Seeds, AntEnv)> {
         spec.validate()?;
         let behaviours = spec.behaviours();
         let behaviour = behaviours
@@ -830,7 +830,7 @@ impl BehaviorTrainer {
     pub(crate) fn assemble(
         spec: &LibrarySpec,
         index: usize,
-        behaviour: BehaviorSpec,
+        behaviour: BehaviourSpec,
         seeds: Seeds,
         env: AntEnv,
         td3: Td3,
@@ -1010,7 +1010,7 @@ impl BehaviorTrainer {
         s.window = LossWindow::default();
     }
 
-    /// Where training stands; the rates are those of the last [`BehaviorTrainer::train_steps`].
+    /// Where training stands; the rates are those of the last [`BehaviourTrainer::train_steps`].
     pub fn progress(&self) -> TrainProgress {
         let s = &self.state;
         TrainProgress {
@@ -1039,7 +1039,7 @@ impl BehaviorTrainer {
     }
 
     /// The behaviour being trained.
-    pub fn behaviour(&self) -> &BehaviorSpec {
+    pub fn behaviour(&self) -> &BehaviourSpec {
         &self.behaviour
     }
 
@@ -1070,7 +1070,7 @@ impl BehaviorTrainer {
 
     /// The trained behaviour: actor weights, curve (the open loss window closed) and the kept
     /// s^m samples. Works before `total_steps` too (e.g. a cancelled job keeps what it has).
-    pub fn finish(mut self) -> Result<TrainedBehavior> {
+    pub fn finish(mut self) -> Result<TrainedBehaviour> {
         if !self.is_done() {
             tracing::warn!(
                 behaviour = %self.behaviour.name,
@@ -1095,7 +1095,7 @@ impl BehaviorTrainer {
                 });
             }
         }
-        Ok(TrainedBehavior {
+        Ok(TrainedBehaviour {
             index: self.index,
             spec: self.behaviour.clone(),
             seed: self.seeds.behaviour,
@@ -1197,7 +1197,7 @@ mod tests {
     #[test]
     fn progress_reward_needs_an_xy_direction() {
         let spec = LibrarySpec {
-            behaviours: vec![BehaviorSpec {
+            behaviours: vec![BehaviourSpec {
                 name: "up".into(),
                 v: vec![0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.0],
             }],
@@ -1253,7 +1253,7 @@ mod tests {
             ),
             (
                 LibrarySpec {
-                    behaviours: vec![BehaviorSpec {
+                    behaviours: vec![BehaviourSpec {
                         name: "a".into(),
                         v: vec![0.1; 3],
                     }],
@@ -1264,11 +1264,11 @@ mod tests {
             (
                 LibrarySpec {
                     behaviours: vec![
-                        BehaviorSpec {
+                        BehaviourSpec {
                             name: "a".into(),
                             v: vec![0.1; 7],
                         },
-                        BehaviorSpec {
+                        BehaviourSpec {
                             name: "a".into(),
                             v: vec![0.2; 7],
                         },

@@ -7,10 +7,10 @@
 
 use hrl_sim::{AntEnv, INIT_TORSO_Z, NQ, NV, Observation, StepOutcome};
 
-use crate::dynamics::MidTrajectory;
 use crate::error::{AgentError, Result};
-use crate::library::BehaviorLibrary;
-use crate::td3::Td3;
+use crate::low::library::BehaviourLibrary;
+use crate::low::td3::Td3;
+use crate::mid::dynamics::MidTrajectory;
 
 /// Something the agent can act in: the split state of [`hrl_sim::Observation`] and one control
 /// step at a time.
@@ -65,13 +65,13 @@ pub trait BehaviourPolicies {
 }
 
 /// A trained library's deterministic policies.
-impl BehaviourPolicies for BehaviorLibrary {
+impl BehaviourPolicies for BehaviourLibrary {
     fn len(&self) -> usize {
-        BehaviorLibrary::len(self)
+        BehaviourLibrary::len(self)
     }
 
     fn act(&self, behaviour: usize, low: &[f64]) -> Result<Vec<f64>> {
-        BehaviorLibrary::act(self, behaviour, low)
+        BehaviourLibrary::act(self, behaviour, low)
     }
 }
 

@@ -16,7 +16,7 @@
 //! is marked visited and a move to a neighbouring node marks that edge feasible (also when it
 //! happens incidentally, off the planned path). A subgoal not reached within M steps marks the
 //! edge it was attempted along blocked (a pinned agent is first stepped free, see
-//! [`crate::planner`]). After a leg ends (target reached, edge blocked, or the
+//! [`crate::top::planner`]). After a leg ends (target reached, edge blocked, or the
 //! agent left the path) the next target is chosen from where the agent is. A target whose legs
 //! ended `max_target_attempts` times without reaching it is given up (ours: a node on a wall's
 //! face can be approached from several sides and over edges an incidental move re-opened, so
@@ -26,12 +26,13 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::dynamics::DynamicsSet;
-use crate::environment::{BehaviourPolicies, Environment};
 use crate::error::{AgentError, Result};
-use crate::graph::{GraphChange, GraphCounts, GridGraph, NodeId};
-use crate::navigation::NavigationConfig;
-use crate::planner::{GraphStep, SubgoalRule, WalkEvent, Walker, planning_node, shortest_paths};
+use crate::mid::dynamics::DynamicsSet;
+use crate::mid::environment::{BehaviourPolicies, Environment};
+use crate::mid::navigation::NavigationConfig;
+use crate::top::graph::{GraphChange, GraphCounts, GridGraph, NodeId};
+use crate::top::paths::shortest_paths;
+use crate::top::walker::{GraphStep, SubgoalRule, WalkEvent, Walker, planning_node};
 
 /// Exploration settings; M and T come from the graph's [`crate::GraphConfig`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -127,7 +128,7 @@ pub fn closest_frontier_excluding(
     for a in graph.nodes() {
         let Some(da) = sp.distance(a) else { continue };
         for b in graph.neighbours(a) {
-            if graph.edge_state(a, b) != Some(crate::graph::EdgeState::Unknown)
+            if graph.edge_state(a, b) != Some(crate::top::graph::EdgeState::Unknown)
                 || sp.distance(b).is_some()
                 || skip(b)
             {

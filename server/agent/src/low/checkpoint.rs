@@ -1,4 +1,4 @@
-//! Checkpoint and resume of a [`BehaviorTrainer`], bit-exact.
+//! Checkpoint and resume of a [`BehaviourTrainer`], bit-exact.
 //!
 //! A checkpoint is a directory, replaced atomically as a whole (see `store`):
 //!
@@ -23,17 +23,17 @@ use std::path::Path;
 use hrl_sim::{ACTION_DIM, NQ, NV};
 use serde::{Deserialize, Serialize};
 
-use crate::behavior::{
-    BehaviorSpec, BehaviorTrainer, DynamicsRing, DynamicsSamples, EpisodeLog, LibrarySpec, MID_DIM,
-    Seeds, TrainerState,
-};
 use crate::error::{AgentError, Result};
-use crate::replay::ReplayBuffer;
-use crate::store::{
+use crate::low::behaviour::{
+    BehaviourSpec, BehaviourTrainer, DynamicsRing, DynamicsSamples, EpisodeLog, LibrarySpec,
+    MID_DIM, Seeds, TrainerState,
+};
+use crate::low::replay::ReplayBuffer;
+use crate::low::td3::Td3;
+use crate::persist::{
     Data, Staging, TensorFile, read_json, rng_from_meta, rng_to_meta, settle, write_json,
     write_tensors,
 };
-use crate::td3::Td3;
 
 /// Format tag of `checkpoint.json`.
 pub const CHECKPOINT_FORMAT: &str = "hrl-agent/behaviour-checkpoint-v1";
@@ -47,7 +47,7 @@ const TRAINER_FILE: &str = "trainer.safetensors";
 struct CheckpointManifest {
     format: String,
     index: usize,
-    behaviour: BehaviorSpec,
+    behaviour: BehaviourSpec,
     spec: LibrarySpec,
     seeds: Seeds,
     state: TrainerState,
@@ -119,7 +119,7 @@ fn check_compatible(saved: &LibrarySpec, spec: &LibrarySpec, index: usize) -> Re
             ),
         );
     }
-    let strip = |s: &LibrarySpec| crate::config::Td3Config {
+    let strip = |s: &LibrarySpec| crate::low::td3_config::Td3Config {
         total_steps: 0,
         ..s.td3.clone()
     };
@@ -173,7 +173,7 @@ fn bools(v: &[bool]) -> Vec<u8> {
     v.iter().map(|&b| u8::from(b)).collect()
 }
 
-impl BehaviorTrainer {
+impl BehaviourTrainer {
     /// Writes everything needed to continue bit-identically into `dir`, atomically: the files
     /// go to a staging directory beside it, are fsynced, and replace `dir` in one rename.
     /// `dir` is created if missing; its previous contents are deleted.
@@ -285,7 +285,7 @@ impl BehaviorTrainer {
             )));
         }
         let tf = TensorFile::read(&dir.join(TRAINER_FILE))?;
-        let meta = tf.meta()?;
+        let meta = tf.meta();
         if meta.get("format").map(String::as_str) != Some(CHECKPOINT_FORMAT) {
             return Err(tf.error(format!("metadata `format` is not {CHECKPOINT_FORMAT:?}")));
         }

@@ -8,8 +8,8 @@
 //! | `library.safetensors` | the actor of each behaviour `i`: `b{i}.actor.l{l}.weight` `(in, out)` and `b{i}.actor.l{l}.bias` `(out,)`, f32; `y = x @ W + b`, ReLU between layers, `action_limit * tanh` at the end |
 //! | `dynamics.safetensors` | per behaviour the last training transitions' s^m: `b{i}.mid`, `b{i}.next_mid` `(n, 7)` f32, `b{i}.terminated`, `b{i}.episode_end` `(n,)` u8, `b{i}.episode`, `b{i}.env_step` `(n,)` u64 |
 //!
-//! [`BehaviorLibrary::save`] writes them into a staging directory and swaps it in atomically;
-//! [`BehaviorLibrary::load`] restores every weight, sample and curve value bit for bit.
+//! [`BehaviourLibrary::save`] writes them into a staging directory and swaps it in atomically;
+//! [`BehaviourLibrary::load`] restores every weight, sample and curve value bit for bit.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -17,13 +17,13 @@ use std::path::Path;
 use hrl_sim::{ACTION_DIM, StateLayout};
 use serde::{Deserialize, Serialize};
 
-use crate::behavior::{
-    ActorTensor, BehaviorSpec, DynamicsSamples, LearningCurve, LibrarySpec, MID_DIM,
-    TrainedBehavior,
-};
 use crate::error::{AgentError, Result, check_len};
-use crate::store::{Data, Staging, TensorFile, read_json, settle, write_json, write_tensors};
-use crate::td3::Td3;
+use crate::low::behaviour::{
+    ActorTensor, BehaviourSpec, DynamicsSamples, LearningCurve, LibrarySpec, MID_DIM,
+    TrainedBehaviour,
+};
+use crate::low::td3::Td3;
+use crate::persist::{Data, Staging, TensorFile, read_json, settle, write_json, write_tensors};
 
 /// `format` of a library manifest.
 pub const LIBRARY_FORMAT: &str = "hrl-agent/behaviour-library";
@@ -93,10 +93,10 @@ impl LibraryManifest {
     }
 
     /// The behaviours' names and v vectors.
-    pub fn behaviour_specs(&self) -> Vec<BehaviorSpec> {
+    pub fn behaviour_specs(&self) -> Vec<BehaviourSpec> {
         self.behaviours
             .iter()
-            .map(|b| BehaviorSpec {
+            .map(|b| BehaviourSpec {
                 name: b.name.clone(),
                 v: b.v.clone(),
             })
@@ -104,7 +104,7 @@ impl LibraryManifest {
     }
 }
 
-/// A deterministic policy: the trained actor inside a [`Td3`], so that [`BehaviorLibrary::act`]
+/// A deterministic policy: the trained actor inside a [`Td3`], so that [`BehaviourLibrary::act`]
 /// runs exactly the arithmetic `Td3::act` ran during training.
 struct Policy {
     td3: Td3,
@@ -112,15 +112,15 @@ struct Policy {
 
 /// N trained policies with their manifest and dynamics samples. `Send + Sync`: share it behind
 /// an `Arc`.
-pub struct BehaviorLibrary {
+pub struct BehaviourLibrary {
     manifest: LibraryManifest,
     policies: Vec<Policy>,
     dynamics: Vec<DynamicsSamples>,
 }
 
-impl std::fmt::Debug for BehaviorLibrary {
+impl std::fmt::Debug for BehaviourLibrary {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("BehaviorLibrary")
+        f.debug_struct("BehaviourLibrary")
             .field("name", &self.manifest.spec.name)
             .field("behaviours", &self.manifest.behaviours.len())
             .finish_non_exhaustive()
@@ -227,9 +227,9 @@ impl Policy {
     }
 }
 
-impl BehaviorLibrary {
+impl BehaviourLibrary {
     /// Assembles a library from `spec`'s behaviours, trained in index order.
-    pub fn from_trained(spec: &LibrarySpec, trained: Vec<TrainedBehavior>) -> Result<Self> {
+    pub fn from_trained(spec: &LibrarySpec, trained: Vec<TrainedBehaviour>) -> Result<Self> {
         spec.validate()?;
         let specs = spec.behaviours();
         check_len("trained", specs.len(), trained.len())?;
@@ -397,7 +397,7 @@ impl BehaviorLibrary {
         staging.commit()
     }
 
-    /// Reads a library written by [`BehaviorLibrary::save`].
+    /// Reads a library written by [`BehaviourLibrary::save`].
     pub fn load(dir: &Path) -> Result<Self> {
         settle(dir)?;
         let manifest: LibraryManifest = read_json(&dir.join(MANIFEST))?;
@@ -494,6 +494,6 @@ mod tests {
     #[test]
     fn library_is_send_and_sync() {
         fn check<T: Send + Sync>() {}
-        check::<BehaviorLibrary>();
+        check::<BehaviourLibrary>();
     }
 }

@@ -1,0 +1,20 @@
+//! Low level (paper §2.2): the behaviour library and how it is learnt.
+//!
+//! - [`behaviour`] — what to train ([`LibrarySpec`](crate::LibrarySpec)), the rewards, and the
+//!   TD3 loop of one behaviour ([`BehaviourTrainer`](crate::BehaviourTrainer)).
+//! - [`td3`], `mlp`, `adam`, `replay`, `tensor` — TD3 itself: networks with a hand-written
+//!   backward pass over candle matmuls, Adam, the replay buffer.
+//! - [`checkpoint`] — a trainer saved and resumed bit-exactly.
+//! - [`library`] — the trained policies with their manifest; [`evaluate`] measures them.
+
+pub(crate) mod adam;
+pub mod behaviour;
+pub mod checkpoint;
+pub mod evaluate;
+pub(crate) mod fpu;
+pub mod library;
+pub(crate) mod mlp;
+pub(crate) mod replay;
+pub mod td3;
+pub(crate) mod td3_config;
+pub(crate) mod tensor;
