@@ -289,7 +289,7 @@ impl BehaviourTrainer {
         if meta.get("format").map(String::as_str) != Some(CHECKPOINT_FORMAT) {
             return Err(tf.error(format!("metadata `format` is not {CHECKPOINT_FORMAT:?}")));
         }
-        let rng = rng_from_meta(&meta, "explore_rng").map_err(|r| tf.error(r))?;
+        let rng = rng_from_meta(meta, "explore_rng").map_err(|r| tf.error(r))?;
         let mut t = Self::assemble(spec, index, behaviour, seeds, env, td3, replay, rng);
         let state = man.state;
         let (_, actions) = tf.f32("episode.actions", None)?;
