@@ -40,6 +40,7 @@ use crate::env_pool::{EnvPool, RunContext};
 use crate::error::ServerError;
 use crate::jobs::JobManager;
 use crate::libraries::{Libraries, MANIFEST_FILE};
+use crate::operation::Outcome;
 use crate::operation::{OperationKind, OperationRecord, TrainingProgress, now_ms};
 use crate::store::agents::{AgentRecord, SavedPose, graph_key};
 use crate::store::artefacts::digest_path;
@@ -47,7 +48,7 @@ use crate::store::{
     ArtefactKind, ArtefactRecord, ArtefactState, ArtefactStorage, Digest, FileDigest,
     LibraryBehaviourMeta, LibraryMeta, Store, library_key,
 };
-use crate::tracked::{Outcome, Tracked};
+use crate::tracked::Tracked;
 
 /// Directory of a library's dynamics models, inside the library's directory.
 pub const DYNAMICS_DIR: &str = "dynamics";
@@ -458,7 +459,7 @@ impl Agents {
                 Ok(spec) => spec,
                 Err(e) => {
                     let t = self.jobs.tracked().restart(record, "cannot go on")?;
-                    t.finish(Outcome::Failed(ServerError::Store(format!(
+                    t.finish(Outcome::failed(ServerError::Store(format!(
                         "cannot restart after a restart: the stored spec: {e}"
                     ))));
                     continue;
@@ -495,7 +496,7 @@ impl Agents {
                     this.run_train_dynamics(&tt, &lib, &cfg)
                 }))
                 .unwrap_or_else(|_| {
-                    Outcome::Failed(ServerError::io(
+                    Outcome::failed(ServerError::io(
                         "training dynamics",
                         std::io::Error::other("the trainer panicked"),
                     ))
@@ -506,7 +507,7 @@ impl Agents {
         if let Err(e) = spawned {
             lock(&self.training).remove(library_id);
             let e = ServerError::io("spawning a dynamics training thread", e);
-            t.finish(Outcome::Failed(ServerError::io(
+            t.finish(Outcome::failed(ServerError::io(
                 "spawning a dynamics training thread",
                 std::io::Error::other(e.to_string()),
             )));
@@ -526,7 +527,7 @@ impl Agents {
                 reason: "cancelled by request; the library's dynamics were left as they were"
                     .to_owned(),
             },
-            Err(e) => Outcome::Failed(e),
+            Err(e) => Outcome::failed(e),
         }
     }
 
@@ -1032,7 +1033,7 @@ impl Agents {
             tt.finish(outcome);
         });
         if let Err(e) = claim.run(job) {
-            t.finish(Outcome::Failed(ServerError::WorkerStopped {
+            t.finish(Outcome::failed(ServerError::WorkerStopped {
                 id: record.env_id.clone(),
             }));
             return Err(e);
@@ -1046,7 +1047,7 @@ impl Agents {
     /// what was kept. Called once at start-up, after the job manager has counted crashes.
     pub async fn restart_explorations(self: &Arc<Self>) -> Result<(), ServerError> {
         let this = Arc::clone(self);
-        let ops = crate::grpc::blocking(move || this.store.unfinished_operations()).await?;
+        let ops = crate::runtime::blocking(move || this.store.unfinished_operations()).await?;
         for op in ops.into_iter().filter(|o| o.kind == OperationKind::Explore) {
             let id = op.id.clone();
             if let Err(e) = self.restart_exploration(op.clone()).await {
@@ -1062,11 +1063,11 @@ impl Agents {
                 );
                 tracing::warn!(op = %id, "{message}");
                 let this = Arc::clone(self);
-                crate::grpc::blocking(move || {
+                crate::runtime::blocking(move || {
                     this.jobs
                         .tracked()
                         .restart(op, "cannot go on")?
-                        .finish(Outcome::Failed(ServerError::precondition(message)));
+                        .finish(Outcome::failed(ServerError::precondition(message)));
                     Ok(())
                 })
                 .await?;
@@ -1085,7 +1086,7 @@ impl Agents {
             .map_err(|e| ServerError::Store(format!("the stored spec: {e}")))?;
         let this = Arc::clone(self);
         let agent = spec.agent_id.clone();
-        let mut record = crate::grpc::blocking(move || this.record(&agent)).await?;
+        let mut record = crate::runtime::blocking(move || this.record(&agent)).await?;
         let pose = record.explore_pose.clone().ok_or_else(|| {
             ServerError::precondition("no checkpoint of the ant's pose was saved")
         })?;
@@ -1115,7 +1116,7 @@ impl Agents {
         record.env_id = env_id.clone();
         record.updated_ms = now_ms();
         let this = Arc::clone(self);
-        crate::grpc::blocking(move || {
+        crate::runtime::blocking(move || {
             this.store.put_agent(&record)?;
             let leg = ExploreLeg {
                 budget: spec.budget,
@@ -1146,7 +1147,7 @@ impl Agents {
     ) -> Outcome {
         let mut explorer = match Explorer::new(env, graph, cfg) {
             Ok(e) => e,
-            Err(e) => return Outcome::Failed(e.into()),
+            Err(e) => return Outcome::failed(e),
         };
         let started = std::time::Instant::now();
         let publish = |e: &Explorer| {
@@ -1273,10 +1274,10 @@ impl Agents {
         })
         .to_string();
         if let Err(e) = saved {
-            return Outcome::Failed(e);
+            return Outcome::failed(e);
         }
         match (error, stop) {
-            (Some(e), _) => Outcome::Failed(e),
+            (Some(e), _) => Outcome::failed(e),
             (None, Some(SHUTTING_DOWN)) => Outcome::Interrupted {
                 note: format!(
                     "the server stopped at step {}; the graph is saved and the next start goes \
@@ -1299,7 +1300,7 @@ impl Agents {
         let (view, graph) = {
             let this = Arc::clone(self);
             let id = id.to_owned();
-            crate::grpc::blocking(move || {
+            crate::runtime::blocking(move || {
                 let view = this.get(&id)?;
                 let graph = this.load_graph(&view.record)?;
                 Ok((view, graph))

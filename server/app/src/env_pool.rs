@@ -683,11 +683,10 @@ impl EnvPool {
         metrics::environments_closed(1);
         if let Some(handle) = worker.stop() {
             let id = id.to_owned();
-            tokio::task::spawn_blocking(move || join_worker(&id, handle))
-                .await
-                .map_err(|e| {
-                    ServerError::io("joining a worker thread", std::io::Error::other(e))
-                })?;
+            crate::runtime::blocking_quiet("joining a worker thread", move || {
+                join_worker(&id, handle);
+            })
+            .await;
         }
         tracing::info!(env = id, "environment deleted");
         Ok(())

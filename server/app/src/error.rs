@@ -1,8 +1,9 @@
-//! The one error type of `hrl-server`. Its mapping to gRPC status codes lives in
-//! `grpc/status.rs` (one exhaustive `match`).
+//! The one error type of `hrl-server`, and its one exhaustive mapping to gRPC status codes
+//! ([`ServerError::code`]); `grpc/status.rs` turns it into a `tonic::Status`.
 
 use hrl_agent::AgentError;
 use hrl_sim::SimError;
+use tonic::Code;
 
 /// Everything that can go wrong in the server, from bad requests to start-up failures.
 #[derive(Debug, thiserror::Error)]
@@ -191,6 +192,67 @@ impl ServerError {
                 Some(rusqlite::ErrorCode::DiskFull)
             ),
             _ => false,
+        }
+    }
+}
+
+fn sim_code(sim: &SimError) -> Code {
+    match sim {
+        SimError::InvalidArgument { .. } | SimError::UnknownArena { .. } => Code::InvalidArgument,
+        // Inputs are validated before MuJoCo sees them, so a compile failure is our bug.
+        SimError::ModelCompile(_) => Code::Internal,
+    }
+}
+
+fn agent_code(agent: &AgentError) -> Code {
+    match agent {
+        // Requests are validated before the agent sees them; these reach a client only from
+        // a spec or argument the server passed through unchanged.
+        AgentError::InvalidConfig { .. } | AgentError::BadInput { .. } => Code::InvalidArgument,
+        AgentError::Sim(sim) => sim_code(sim),
+        // A run stopped because its observer (a cancel request) said so.
+        AgentError::Cancelled => Code::Cancelled,
+        // A library or checkpoint file that does not parse is corrupt data.
+        AgentError::Checkpoint { .. } | AgentError::Safetensors(_) => Code::DataLoss,
+        AgentError::EmptyReplay
+        | AgentError::Io { .. }
+        | AgentError::Candle(_)
+        | AgentError::Diverged { .. }
+        | AgentError::InvalidState(_) => Code::Internal,
+    }
+}
+
+impl ServerError {
+    /// The gRPC code of this error: the one mapping, exhaustive on purpose (a new variant does
+    /// not compile until someone decides its code). Operations record it with their error.
+    pub fn code(&self) -> Code {
+        // A full disk is a resource the operator can free, whichever layer ran into it.
+        if self.is_disk_full() {
+            return Code::ResourceExhausted;
+        }
+        match self {
+            ServerError::InvalidArgument { .. } => Code::InvalidArgument,
+            ServerError::Sim(sim) => sim_code(sim),
+            ServerError::Agent(agent) => agent_code(agent),
+            ServerError::EnvironmentNotFound { .. }
+            | ServerError::OperationNotFound { .. }
+            | ServerError::LibraryNotFound { .. }
+            | ServerError::BatchNotFound { .. }
+            | ServerError::AgentNotFound { .. } => Code::NotFound,
+            ServerError::FailedPrecondition { .. } => Code::FailedPrecondition,
+            ServerError::DataLoss { .. } => Code::DataLoss,
+            ServerError::LimitExceeded { .. } => Code::ResourceExhausted,
+            ServerError::DeadlineExceeded { .. } => Code::DeadlineExceeded,
+            ServerError::CallCancelled { .. } => Code::Cancelled,
+            // UNAVAILABLE tells clients to retry elsewhere or later, which is right while stopping.
+            ServerError::ShuttingDown => Code::Unavailable,
+            ServerError::WorkerStopped { .. }
+            | ServerError::Database { .. }
+            | ServerError::Store(_)
+            | ServerError::Config(_)
+            | ServerError::Io { .. }
+            | ServerError::Transport(_)
+            | ServerError::Startup(_) => Code::Internal,
         }
     }
 }

@@ -34,8 +34,8 @@ use tokio::sync::watch;
 use crate::config::JobsConfig;
 use crate::error::ServerError;
 use crate::operation::{
-    BehaviourProgress, BehaviourState, OpState, OperationKind, OperationRecord, TrainingProgress,
-    library_id_for, new_operation_id, now_ms,
+    BehaviourProgress, BehaviourState, OpState, OperationKind, OperationRecord, Outcome,
+    TrainingProgress, library_id_for, new_operation_id, now_ms,
 };
 use crate::store::{
     ArtefactKind, ArtefactRecord, ArtefactState, ArtefactStorage, LibraryBehaviourMeta,
@@ -44,11 +44,6 @@ use crate::store::{
 
 /// Directory (under the data dir) holding each operation's checkpoints.
 pub const JOBS_DIR: &str = "jobs";
-
-/// gRPC code recorded for a cancelled operation (CANCELLED).
-const CODE_CANCELLED: i32 = 1;
-/// gRPC code recorded for a failed operation (INTERNAL).
-const CODE_INTERNAL: i32 = 13;
 
 /// What a watcher gets: a live channel, or the final record of a finished operation.
 #[derive(Debug)]
@@ -82,8 +77,9 @@ struct JobState {
     running: usize,
     /// No unit may start any more (finishing, or done).
     finished: bool,
-    /// The first behaviour failure, which ends the operation as FAILED.
-    failure: Option<String>,
+    /// The first behaviour failure (its gRPC code and message), which ends the operation as
+    /// FAILED.
+    failure: Option<(tonic::Code, String)>,
     last_persist: Instant,
     /// When the first unit started in this process, and what was trained here since: the
     /// wall-clock rates and the ETA.
@@ -215,9 +211,10 @@ impl JobManager {
                 Ok(spec) => spec,
                 Err(msg) => {
                     tracing::error!(op = %record.id, "{msg}");
-                    record.state = OpState::Failed;
-                    record.error = Some((CODE_INTERNAL, msg));
-                    record.updated_ms = now_ms();
+                    record.finish(Outcome::Failed {
+                        code: tonic::Code::Internal,
+                        message: msg,
+                    });
                     s.store.put_operation(&record)?;
                     continue;
                 }
@@ -436,7 +433,7 @@ impl JobManager {
             st.record.notes.push("cancellation requested".to_owned());
         }
         if st.running == 0 {
-            job.finish_locked(&self.shared, &mut st, OpState::Cancelled);
+            job.finish_locked(&self.shared, &mut st);
             let record = st.record.clone();
             drop(st);
             self.shared.retire(&job);
@@ -671,13 +668,13 @@ fn run_unit(shared: &Shared, job: &Arc<Job>, index: usize) {
                         return;
                     }
                     Err(e) if e.is_disk_full() && job.cancel.load(Ordering::Acquire) => {
-                        job.finish_locked(shared, &mut st, OpState::Cancelled);
+                        job.finish_locked(shared, &mut st);
                     }
                     Err(e) => {
                         let msg = format!("saving the library failed: {e}");
                         tracing::error!("{msg}");
-                        st.failure = Some(msg);
-                        job.finish_locked(shared, &mut st, OpState::Failed);
+                        st.failure = Some((e.code(), msg));
+                        job.finish_locked(shared, &mut st);
                     }
                 }
                 drop(st);
@@ -791,9 +788,7 @@ fn finalize(shared: &Shared, job: &Job, trained: Vec<TrainedBehaviour>) -> Resul
     };
     let mut st = lock(&job.state);
     let mut record = st.record.clone();
-    record.state = OpState::Succeeded;
-    record.result = Some(id.clone());
-    record.progress.eta_seconds = Some(0.0);
+    record.finish(Outcome::Succeeded { result: id.clone() });
     record.notes.push(format!(
         "library {id} saved ({} bytes, sha256 {})",
         artefact.digest.size, artefact.digest.sha256
@@ -917,38 +912,25 @@ impl Job {
         }
     }
 
-    /// Marks the operation done, stores and publishes it. The caller then retires the job.
-    fn finish_locked(&self, shared: &Shared, st: &mut JobState, state: OpState) {
+    /// Marks the operation done (FAILED with the first failure if there was one, else
+    /// CANCELLED), stores and publishes it. The caller then retires the job.
+    fn finish_locked(&self, shared: &Shared, st: &mut JobState) {
         st.finished = true;
-        let state = if st.failure.is_some() {
-            OpState::Failed
-        } else {
-            state
+        let outcome = match st.failure.take() {
+            Some((code, message)) => Outcome::Failed { code, message },
+            None => Outcome::Cancelled {
+                result: None,
+                reason: "cancelled by request".to_owned(),
+            },
         };
-        st.record.state = state;
-        st.record.error = match state {
-            OpState::Failed => Some((
-                CODE_INTERNAL,
-                st.failure.clone().unwrap_or_else(|| "failed".to_owned()),
-            )),
-            OpState::Cancelled => Some((CODE_CANCELLED, "cancelled by request".to_owned())),
-            _ => None,
-        };
-        st.record.progress.eta_seconds = None;
+        st.record.finish(outcome);
         for b in &mut st.record.progress.behaviours {
             if b.state == BehaviourState::Training {
                 b.state = BehaviourState::Pending;
             }
         }
-        st.record.updated_ms = now_ms();
         self.persist_locked(shared, st);
         self.tx.send_replace(st.record.clone());
-        match state {
-            OpState::Failed => {
-                tracing::error!(op = %self.id, error = ?st.record.error, "operation failed")
-            }
-            _ => tracing::info!(op = %self.id, state = state.as_str(), "operation finished"),
-        }
     }
 
     /// A behaviour finished training. Returns every trained behaviour when it was the last,
@@ -965,7 +947,7 @@ impl Job {
         st.trained[index] = Some(trained);
         if self.cancel.load(Ordering::Acquire) {
             if st.running == 0 && !st.finished {
-                self.finish_locked(shared, &mut st, OpState::Cancelled);
+                self.finish_locked(shared, &mut st);
                 drop(st);
                 shared.retire(self);
             }
@@ -989,13 +971,13 @@ impl Job {
             let name = st.record.progress.behaviours[index].name.clone();
             tracing::error!(error = %e, "training behaviour {index} ({name}) failed");
             if st.failure.is_none() {
-                st.failure = Some(format!("behaviour {index} ({name}): {e}"));
+                st.failure = Some((e.code(), format!("behaviour {index} ({name}): {e}")));
             }
             // Stop the other behaviours: the library cannot be completed.
             self.cancel.store(true, Ordering::Release);
         }
         if st.running == 0 && !st.finished {
-            self.finish_locked(shared, &mut st, OpState::Cancelled);
+            self.finish_locked(shared, &mut st);
             drop(st);
             shared.retire(self);
         }
@@ -1129,7 +1111,7 @@ mod tests {
         assert_eq!(r.state, OpState::Failed, "{r:?}");
         assert_eq!(r.crash_count, 1);
         let (code, message) = r.error.unwrap_or_default();
-        assert_eq!(code, CODE_INTERNAL);
+        assert_eq!(code, tonic::Code::Internal as i32);
         assert!(
             message.contains("died 1 times") && message.contains("jobs.max_crashes"),
             "{message}"
@@ -1213,7 +1195,10 @@ mod tests {
         }
         let cb = m.cancel(&b.id).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(cb.state, OpState::Cancelled, "queued → cancelled at once");
-        assert_eq!(cb.error.as_ref().map(|e| e.0), Some(CODE_CANCELLED));
+        assert_eq!(
+            cb.error.as_ref().map(|e| e.0),
+            Some(tonic::Code::Cancelled as i32)
+        );
         let started = Instant::now();
         let ca = m.cancel(&a.id).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(ca.state, OpState::Running, "running: stops after its chunk");

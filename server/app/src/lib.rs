@@ -10,9 +10,13 @@
 //! - [`libraries`] — behaviour libraries: list, inspect, delete, evaluate.
 //! - [`batches`] — experiment batches: task runs on worker threads, results in SQLite.
 //! - [`paging`] — page tokens of the list RPCs.
+//! - [`runtime`] — the one way off the async runtime ([`runtime::blocking`]).
 //! - [`agents`] — agents: dynamics training, library import, exploration, navigation.
 //! - [`tracked`] — operations run outside the training queue (dynamics, exploration).
-//! - [`grpc`] — services, proto <-> domain conversion, the error -> status mapping, [`serve`].
+//! - [`core`] — the domain ([`core::Core`]: store, environments, jobs, libraries, batches,
+//!   agents), opened and shut down outside the gRPC layer.
+//! - [`grpc`] — services, proto <-> domain conversion, `Status` from errors; [`serve`] puts
+//!   the core and the services together (the composition root).
 //! - [`auth`], [`tls`], [`metrics`] — bearer tokens, TLS, the Prometheus endpoint.
 //! - [`ServerHandle`] — an in-process server on a background task, for tests and benchmarks.
 
@@ -21,6 +25,7 @@ pub mod auth;
 pub mod batches;
 pub mod bounds;
 pub mod config;
+pub mod core;
 pub mod env_pool;
 pub mod error;
 pub mod grpc;
@@ -29,6 +34,8 @@ pub mod libraries;
 pub mod metrics;
 pub mod operation;
 pub mod paging;
+pub mod runtime;
+mod server;
 pub mod store;
 pub mod telemetry;
 pub mod tls;
@@ -42,8 +49,8 @@ pub use config::ServerConfig;
 pub use error::ServerError;
 pub use grpc::{
     AGENT_SERVICE, BEHAVIOUR_SERVICE, ENVIRONMENT_SERVICE, EXPERIMENT_SERVICE, OPERATION_SERVICE,
-    serve,
 };
+pub use server::{serve, serve_with_ready};
 
 /// Binds the configured listen address (`HOST:PORT`, port 0 for any free port).
 pub async fn bind(listen: &str) -> Result<TcpListener, ServerError> {
@@ -91,6 +98,7 @@ pub async fn shutdown_signal() {
 #[derive(Debug)]
 pub struct ServerHandle {
     addr: SocketAddr,
+    ready: tokio::sync::watch::Receiver<bool>,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     task: tokio::task::JoinHandle<Result<(), ServerError>>,
 }
@@ -101,14 +109,32 @@ impl ServerHandle {
         let listener = bind(&config.server.listen).await?;
         let addr = local_addr(&listener)?;
         let (tx, rx) = tokio::sync::oneshot::channel::<()>();
-        let task = tokio::spawn(serve(config, listener, async move {
-            let _ = rx.await;
-        }));
+        let (ready_tx, ready) = tokio::sync::watch::channel(false);
+        let task = tokio::spawn(serve_with_ready(
+            config,
+            listener,
+            async move {
+                let _ = rx.await;
+            },
+            ready_tx,
+        ));
         Ok(Self {
             addr,
+            ready,
             stop: Some(tx),
             task,
         })
+    }
+
+    /// Waits until health reports SERVING (the self check passed); an error if the server
+    /// stopped first.
+    pub async fn ready(&mut self) -> Result<(), ServerError> {
+        if self.ready.wait_for(|r| *r).await.is_ok() {
+            return Ok(());
+        }
+        Err(ServerError::Startup(
+            "the server stopped before it was ready".to_owned(),
+        ))
     }
 
     /// The bound address.

@@ -167,7 +167,7 @@ impl Libraries {
         let record = {
             let this = Arc::clone(self);
             let id = id.to_owned();
-            crate::grpc::blocking(move || this.record(&id)).await?
+            crate::runtime::blocking(move || this.record(&id)).await?
         };
         let behaviours = meta(&record).behaviours.len().max(1) as u64;
         let steps = (params.rollouts as u64)

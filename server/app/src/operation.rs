@@ -5,6 +5,47 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::ServerError;
 
+/// How an operation ended, or that the server stopped under it.
+#[derive(Debug)]
+pub enum Outcome {
+    /// Done; `result` is what `OperationRecord.result` holds (a library id, a JSON document).
+    Succeeded {
+        /// The result.
+        result: String,
+    },
+    /// Stopped by a cancel request (or the server stopping); `result` holds what was done.
+    Cancelled {
+        /// What was done before it stopped, when there is something to say.
+        result: Option<String>,
+        /// Why it stopped.
+        reason: String,
+    },
+    /// Stopped by an error, recorded with its gRPC code.
+    Failed {
+        /// [`ServerError::code`] of the error.
+        code: tonic::Code,
+        /// What went wrong.
+        message: String,
+    },
+    /// Stopped because the server is stopping: the record stays unfinished (with `note`), so
+    /// that the next start goes on with it.
+    Interrupted {
+        /// What was done and where the next start goes on from.
+        note: String,
+    },
+}
+
+impl Outcome {
+    /// Failed with `error`'s code and message.
+    pub fn failed(error: impl Into<ServerError>) -> Self {
+        let error = error.into();
+        Self::Failed {
+            code: error.code(),
+            message: error.to_string(),
+        }
+    }
+}
+
 /// Prefix of operation ids.
 pub const OPERATION_ID_PREFIX: &str = "op-";
 /// Prefix of library ids.
@@ -243,6 +284,43 @@ pub struct OperationRecord {
 }
 
 impl OperationRecord {
+    /// Applies how the operation ended (state, result, error with its gRPC code, ETA), stamps
+    /// it and logs it. The one way every kind of operation finishes; the caller persists and
+    /// publishes the record.
+    pub fn finish(&mut self, outcome: Outcome) {
+        self.progress.eta_seconds = None;
+        match outcome {
+            Outcome::Succeeded { result } => {
+                self.state = OpState::Succeeded;
+                self.result = Some(result);
+                self.progress.eta_seconds = Some(0.0);
+            }
+            Outcome::Cancelled { result, reason } => {
+                self.state = OpState::Cancelled;
+                self.result = result;
+                self.error = Some((tonic::Code::Cancelled as i32, reason));
+            }
+            Outcome::Failed { code, message } => {
+                self.state = OpState::Failed;
+                self.error = Some((code as i32, message));
+            }
+            Outcome::Interrupted { note } => {
+                self.notes.push(note);
+                tracing::info!(op = %self.id, "operation interrupted by the stop");
+            }
+        }
+        self.updated_ms = now_ms();
+        match self.state {
+            OpState::Failed => {
+                tracing::error!(op = %self.id, error = ?self.error, "operation failed")
+            }
+            s if s.is_done() => {
+                tracing::info!(op = %self.id, state = s.as_str(), "operation finished")
+            }
+            _ => {}
+        }
+    }
+
     /// A new QUEUED operation.
     pub fn new(
         id: String,

@@ -18,37 +18,9 @@ use tokio::sync::watch;
 
 use crate::error::ServerError;
 use crate::operation::{
-    OpState, OperationKind, OperationRecord, TrainingProgress, new_operation_id, now_ms,
+    OpState, OperationKind, OperationRecord, Outcome, TrainingProgress, new_operation_id, now_ms,
 };
 use crate::store::Store;
-
-/// gRPC code recorded for a cancelled operation (CANCELLED).
-const CODE_CANCELLED: i32 = 1;
-
-/// How a tracked operation ended.
-#[derive(Debug)]
-pub enum Outcome {
-    /// Done; `result` is what `OperationRecord.result` holds (a JSON document).
-    Succeeded {
-        /// The result document.
-        result: String,
-    },
-    /// Stopped by a cancel request (or the server stopping); `result` holds what was done.
-    Cancelled {
-        /// What was done before it stopped, when there is something to say.
-        result: Option<String>,
-        /// Why it stopped.
-        reason: String,
-    },
-    /// Stopped by an error.
-    Failed(ServerError),
-    /// Stopped because the server is stopping: the record stays unfinished (with `note`), so
-    /// that the next start goes on with it.
-    Interrupted {
-        /// What was done and where the next start goes on from.
-        note: String,
-    },
-}
 
 struct Inner {
     record: OperationRecord,
@@ -129,30 +101,7 @@ impl Tracked {
             return st.record.clone();
         }
         let r = &mut st.record;
-        let interrupted = matches!(outcome, Outcome::Interrupted { .. });
-        match outcome {
-            Outcome::Succeeded { result } => {
-                r.state = OpState::Succeeded;
-                r.result = Some(result);
-                r.progress.eta_seconds = Some(0.0);
-            }
-            Outcome::Cancelled { result, reason } => {
-                r.state = OpState::Cancelled;
-                r.result = result;
-                r.error = Some((CODE_CANCELLED, reason));
-            }
-            Outcome::Failed(e) => {
-                r.state = OpState::Failed;
-                r.error = Some((crate::grpc::status::code(&e) as i32, e.to_string()));
-            }
-            Outcome::Interrupted { note } => r.notes.push(note),
-        }
-        r.updated_ms = now_ms();
-        match r.state {
-            _ if interrupted => tracing::info!(op = %self.id, "operation interrupted by the stop"),
-            OpState::Failed => tracing::error!(op = %self.id, error = ?r.error, "operation failed"),
-            s => tracing::info!(op = %self.id, state = s.as_str(), "operation finished"),
-        }
+        r.finish(outcome);
         if let Err(e) = self.store.put_operation(r) {
             tracing::error!(op = %self.id, error = %e, "cannot record the final state");
         }

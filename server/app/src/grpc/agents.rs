@@ -16,9 +16,9 @@ use crate::agents::{
 };
 use crate::config::Limits;
 use crate::error::ServerError;
-use crate::grpc::blocking;
-use crate::grpc::convert::{self, MAX_ID_BYTES};
-use crate::grpc::status::to_status;
+use crate::grpc::convert::environments::MAX_ID_BYTES;
+use crate::grpc::convert::{self, operations};
+use crate::runtime::blocking;
 
 /// The AgentService implementation.
 #[derive(Debug, Clone)]
@@ -231,18 +231,12 @@ impl AgentService for AgentsService {
         request: Request<pb::TrainDynamicsRequest>,
     ) -> Result<Response<pb::Operation>, Status> {
         let req = request.into_inner();
-        let lib = id_field("library_id", &req.library_id, LIBRARY_ID)
-            .map_err(to_status)?
-            .to_owned();
-        let cfg = dynamics_config(&req.config_json).map_err(to_status)?;
-        self.limits
-            .check_dynamics("config_json", &cfg)
-            .map_err(to_status)?;
+        let lib = id_field("library_id", &req.library_id, LIBRARY_ID)?.to_owned();
+        let cfg = dynamics_config(&req.config_json)?;
+        self.limits.check_dynamics("config_json", &cfg)?;
         let agents = Arc::clone(&self.agents);
-        let record = blocking(move || agents.train_dynamics(&lib, cfg))
-            .await
-            .map_err(to_status)?;
-        Ok(Response::new(convert::operation(&record)))
+        let record = blocking(move || agents.train_dynamics(&lib, cfg)).await?;
+        Ok(Response::new(operations::operation(&record)))
     }
 
     #[tracing::instrument(skip_all, fields(library = ?request.get_ref().library_id, env = ?request.get_ref().env_id))]
@@ -251,20 +245,12 @@ impl AgentService for AgentsService {
         request: Request<pb::CreateAgentRequest>,
     ) -> Result<Response<pb::Agent>, Status> {
         let req = request.into_inner();
-        let lib = id_field("library_id", &req.library_id, LIBRARY_ID)
-            .map_err(to_status)?
-            .to_owned();
-        let env = id_field("env_id", &req.env_id, ENV_ID)
-            .map_err(to_status)?
-            .to_owned();
-        let cfg = graph_config(&req.graph_config_json).map_err(to_status)?;
-        self.limits
-            .check_graph("graph_config_json", &cfg)
-            .map_err(to_status)?;
+        let lib = id_field("library_id", &req.library_id, LIBRARY_ID)?.to_owned();
+        let env = id_field("env_id", &req.env_id, ENV_ID)?.to_owned();
+        let cfg = graph_config(&req.graph_config_json)?;
+        self.limits.check_graph("graph_config_json", &cfg)?;
         let agents = Arc::clone(&self.agents);
-        let view = blocking(move || agents.create(&lib, &env, cfg))
-            .await
-            .map_err(to_status)?;
+        let view = blocking(move || agents.create(&lib, &env, cfg)).await?;
         Ok(Response::new(agent(&view)))
     }
 
@@ -273,11 +259,9 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::GetAgentRequest>,
     ) -> Result<Response<pb::Agent>, Status> {
-        let id = id_field("id", &request.get_ref().id, AGENT_ID)
-            .map_err(to_status)?
-            .to_owned();
+        let id = id_field("id", &request.get_ref().id, AGENT_ID)?.to_owned();
         let agents = Arc::clone(&self.agents);
-        let view = blocking(move || agents.get(&id)).await.map_err(to_status)?;
+        let view = blocking(move || agents.get(&id)).await?;
         Ok(Response::new(agent(&view)))
     }
 
@@ -287,7 +271,7 @@ impl AgentService for AgentsService {
         _request: Request<pb::ListAgentsRequest>,
     ) -> Result<Response<pb::ListAgentsResponse>, Status> {
         let agents = Arc::clone(&self.agents);
-        let views = blocking(move || agents.list()).await.map_err(to_status)?;
+        let views = blocking(move || agents.list()).await?;
         Ok(Response::new(pb::ListAgentsResponse {
             agents: views.iter().map(agent).collect(),
         }))
@@ -298,13 +282,9 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::DeleteAgentRequest>,
     ) -> Result<Response<pb::DeleteAgentResponse>, Status> {
-        let id = id_field("id", &request.get_ref().id, AGENT_ID)
-            .map_err(to_status)?
-            .to_owned();
+        let id = id_field("id", &request.get_ref().id, AGENT_ID)?.to_owned();
         let agents = Arc::clone(&self.agents);
-        blocking(move || agents.delete(&id))
-            .await
-            .map_err(to_status)?;
+        blocking(move || agents.delete(&id)).await?;
         Ok(Response::new(pb::DeleteAgentResponse {}))
     }
 
@@ -314,16 +294,10 @@ impl AgentService for AgentsService {
         request: Request<pb::AttachEnvironmentRequest>,
     ) -> Result<Response<pb::Agent>, Status> {
         let req = request.into_inner();
-        let id = id_field("agent_id", &req.agent_id, AGENT_ID)
-            .map_err(to_status)?
-            .to_owned();
-        let env = id_field("env_id", &req.env_id, ENV_ID)
-            .map_err(to_status)?
-            .to_owned();
+        let id = id_field("agent_id", &req.agent_id, AGENT_ID)?.to_owned();
+        let env = id_field("env_id", &req.env_id, ENV_ID)?.to_owned();
         let agents = Arc::clone(&self.agents);
-        let view = blocking(move || agents.attach(&id, &env))
-            .await
-            .map_err(to_status)?;
+        let view = blocking(move || agents.attach(&id, &env)).await?;
         Ok(Response::new(agent(&view)))
     }
 
@@ -333,9 +307,7 @@ impl AgentService for AgentsService {
         request: Request<pb::ExploreRequest>,
     ) -> Result<Response<pb::Operation>, Status> {
         let req = request.into_inner();
-        let id = id_field("agent_id", &req.agent_id, AGENT_ID)
-            .map_err(to_status)?
-            .to_owned();
+        let id = id_field("agent_id", &req.agent_id, AGENT_ID)?.to_owned();
         let cfg = self.agents.config();
         let budget = steps(
             "budget",
@@ -343,13 +315,10 @@ impl AgentService for AgentsService {
             cfg.default_explore_budget,
             cfg.max_explore_budget,
             "agents.max_explore_budget",
-        )
-        .map_err(to_status)?;
+        )?;
         let agents = Arc::clone(&self.agents);
-        let record = blocking(move || agents.explore(&id, budget))
-            .await
-            .map_err(to_status)?;
-        Ok(Response::new(convert::operation(&record)))
+        let record = blocking(move || agents.explore(&id, budget)).await?;
+        Ok(Response::new(operations::operation(&record)))
     }
 
     #[tracing::instrument(skip_all, fields(agent = ?request.get_ref().agent_id))]
@@ -357,8 +326,8 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::GetGraphRequest>,
     ) -> Result<Response<pb::Graph>, Status> {
-        let id = id_field("agent_id", &request.get_ref().agent_id, AGENT_ID).map_err(to_status)?;
-        let view = self.agents.graph(id).await.map_err(to_status)?;
+        let id = id_field("agent_id", &request.get_ref().agent_id, AGENT_ID)?;
+        let view = self.agents.graph(id).await?;
         Ok(Response::new(graph(&view)))
     }
 
@@ -372,12 +341,10 @@ impl AgentService for AgentsService {
         // The work stops at the client's deadline (and when the stream is dropped).
         let deadline = crate::grpc::middleware::deadline(&request);
         let req = request.into_inner();
-        let id = id_field("agent_id", &req.agent_id, AGENT_ID)
-            .map_err(to_status)?
-            .to_owned();
+        let id = id_field("agent_id", &req.agent_id, AGENT_ID)?.to_owned();
         let goal = [
-            goal_coord("goal_x", req.goal_x).map_err(to_status)?,
-            goal_coord("goal_y", req.goal_y).map_err(to_status)?,
+            goal_coord("goal_x", req.goal_x)?,
+            goal_coord("goal_y", req.goal_y)?,
         ];
         let cfg = self.agents.config();
         let max_steps = steps(
@@ -386,8 +353,7 @@ impl AgentService for AgentsService {
             cfg.default_navigate_steps,
             cfg.max_navigate_steps,
             "agents.max_navigate_steps",
-        )
-        .map_err(to_status)?;
+        )?;
         let params = NavigateParams {
             goal,
             max_steps,
@@ -395,13 +361,11 @@ impl AgentService for AgentsService {
             deadline,
         };
         let agents = Arc::clone(&self.agents);
-        let rx = blocking(move || agents.navigate(&id, params))
-            .await
-            .map_err(to_status)?;
+        let rx = blocking(move || agents.navigate(&id, params)).await?;
         // Dropping the stream (caller gone) drops `rx`, which stops the work at its next step.
         let stream = futures::stream::unfold(rx, |mut rx| async move {
             let event = rx.recv().await?;
-            Some((event.map(nav_event).map_err(to_status), rx))
+            Some((event.map(nav_event).map_err(Status::from), rx))
         });
         Ok(Response::new(Box::pin(stream)))
     }

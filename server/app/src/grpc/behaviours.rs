@@ -7,10 +7,10 @@ use hrl_proto::v1::behaviour_service_server::BehaviourService;
 use tonic::{Request, Response, Status};
 
 use crate::config::Limits;
-use crate::grpc::status::to_status;
-use crate::grpc::{blocking, convert};
+use crate::grpc::convert::operations as convert;
 use crate::jobs::JobManager;
 use crate::libraries::Libraries;
+use crate::runtime::blocking;
 
 /// The BehaviourService implementation.
 #[derive(Debug, Clone)]
@@ -39,12 +39,10 @@ impl BehaviourService for Behaviours {
         request: Request<pb::TrainLibraryRequest>,
     ) -> Result<Response<pb::Operation>, Status> {
         let spec_json = request.into_inner().spec_json;
-        let spec = convert::library_spec(&spec_json).map_err(to_status)?;
-        self.limits.check_library(&spec).map_err(to_status)?;
+        let spec = convert::library_spec(&spec_json)?;
+        self.limits.check_library(&spec)?;
         let jobs = Arc::clone(&self.jobs);
-        let record = blocking(move || jobs.submit_training(spec, spec_json))
-            .await
-            .map_err(to_status)?;
+        let record = blocking(move || jobs.submit_training(spec, spec_json)).await?;
         Ok(Response::new(convert::operation(&record)))
     }
 
@@ -54,7 +52,7 @@ impl BehaviourService for Behaviours {
         _request: Request<pb::ListLibrariesRequest>,
     ) -> Result<Response<pb::ListLibrariesResponse>, Status> {
         let libs = Arc::clone(&self.libraries);
-        let records = blocking(move || libs.list()).await.map_err(to_status)?;
+        let records = blocking(move || libs.list()).await?;
         let libraries = records.iter().map(|r| convert::library(r, None)).collect();
         Ok(Response::new(pb::ListLibrariesResponse { libraries }))
     }
@@ -65,11 +63,9 @@ impl BehaviourService for Behaviours {
         request: Request<pb::GetLibraryRequest>,
     ) -> Result<Response<pb::Library>, Status> {
         let req = request.into_inner();
-        let id = convert::library_id(&req.id).map_err(to_status)?.to_owned();
+        let id = convert::library_id(&req.id)?.to_owned();
         let libs = Arc::clone(&self.libraries);
-        let (record, manifest) = blocking(move || libs.get(&id, req.include_curves))
-            .await
-            .map_err(to_status)?;
+        let (record, manifest) = blocking(move || libs.get(&id, req.include_curves)).await?;
         Ok(Response::new(convert::library(&record, manifest)))
     }
 
@@ -78,13 +74,9 @@ impl BehaviourService for Behaviours {
         &self,
         request: Request<pb::DeleteLibraryRequest>,
     ) -> Result<Response<pb::DeleteLibraryResponse>, Status> {
-        let id = convert::library_id(&request.get_ref().id)
-            .map_err(to_status)?
-            .to_owned();
+        let id = convert::library_id(&request.get_ref().id)?.to_owned();
         let libs = Arc::clone(&self.libraries);
-        blocking(move || libs.delete(&id))
-            .await
-            .map_err(to_status)?;
+        blocking(move || libs.delete(&id)).await?;
         Ok(Response::new(pb::DeleteLibraryResponse {}))
     }
 
@@ -94,13 +86,9 @@ impl BehaviourService for Behaviours {
         request: Request<pb::EvaluateLibraryRequest>,
     ) -> Result<Response<pb::EvaluateLibraryResponse>, Status> {
         let req = request.into_inner();
-        let id = convert::library_id(&req.id).map_err(to_status)?;
+        let id = convert::library_id(&req.id)?;
         let params = convert::eval_params(&req);
-        let evals = self
-            .libraries
-            .evaluate(id, params)
-            .await
-            .map_err(to_status)?;
+        let evals = self.libraries.evaluate(id, params).await?;
         Ok(Response::new(convert::evaluation(id, params, evals)))
     }
 }

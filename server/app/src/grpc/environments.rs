@@ -11,8 +11,8 @@ use tonic::{Request, Response, Status, Streaming};
 
 use crate::config::Limits;
 use crate::env_pool::{EnvPool, StepOptions};
-use crate::grpc::status::to_status;
-use crate::grpc::{convert, middleware};
+use crate::grpc::convert::environments as convert;
+use crate::grpc::middleware;
 
 /// The EnvironmentService implementation over an [`EnvPool`].
 #[derive(Debug, Clone)]
@@ -46,10 +46,10 @@ impl EnvironmentService for Environments {
         request: Request<pb::StepEnvironmentsRequest>,
     ) -> Result<Response<pb::StepEnvironmentsResponse>, Status> {
         let req = request.into_inner();
-        let steps = convert::vector_steps(&req.steps, &self.limits).map_err(to_status)?;
+        let steps = convert::vector_steps(&req.steps, &self.limits)?;
         // Every environment exists, or nothing steps.
         for (id, _) in &steps {
-            self.pool.info(id).map_err(to_status)?;
+            self.pool.info(id)?;
         }
         let options = StepOptions {
             include_raw: req.include_raw,
@@ -59,8 +59,7 @@ impl EnvironmentService for Environments {
             futures::future::try_join_all(steps.into_iter().map(|(id, action)| async move {
                 self.pool.step(&id, vec![action], options).await
             }))
-            .await
-            .map_err(to_status)?;
+            .await?;
         let transitions = batches
             .into_iter()
             .filter_map(|mut b| b.transitions.pop().map(convert::transition))
@@ -114,7 +113,7 @@ impl EnvironmentService for Environments {
                     })
                 }
                 .await
-                .map_err(to_status);
+                .map_err(Status::from);
                 let failed = reply.is_err();
                 if tx.send(reply).await.is_err() || failed {
                     break;
@@ -128,9 +127,8 @@ impl EnvironmentService for Environments {
         &self,
         request: Request<pb::CreateEnvironmentRequest>,
     ) -> Result<Response<pb::Environment>, Status> {
-        let spec =
-            convert::create_request(request.into_inner(), &self.limits).map_err(to_status)?;
-        let summary = self.pool.create(spec).await.map_err(to_status)?;
+        let spec = convert::create_request(request.into_inner(), &self.limits)?;
+        let summary = self.pool.create(spec).await?;
         Ok(Response::new(convert::environment(&summary)))
     }
 
@@ -140,13 +138,9 @@ impl EnvironmentService for Environments {
         request: Request<pb::ResetEnvironmentRequest>,
     ) -> Result<Response<pb::EnvironmentState>, Status> {
         let req = request.into_inner();
-        let id = convert::env_id(&req.id).map_err(to_status)?;
-        let state = convert::reset_state(req.qpos, req.qvel).map_err(to_status)?;
-        let snap = self
-            .pool
-            .reset_seeded(id, state, req.seed)
-            .await
-            .map_err(to_status)?;
+        let id = convert::env_id(&req.id)?;
+        let state = convert::reset_state(req.qpos, req.qvel)?;
+        let snap = self.pool.reset_seeded(id, state, req.seed).await?;
         Ok(Response::new(convert::environment_state(snap)))
     }
 
@@ -159,21 +153,16 @@ impl EnvironmentService for Environments {
         // dropped), so an abandoned huge batch does not keep the environment busy.
         let deadline = middleware::deadline(&request);
         let req = request.into_inner();
-        let id = convert::env_id(&req.id).map_err(to_status)?;
+        let id = convert::env_id(&req.id)?;
         // Whole batch validated before any step runs.
-        let actions = convert::actions(&req.actions, &self.limits).map_err(to_status)?;
+        let actions = convert::actions(&req.actions, &self.limits)?;
         let options = StepOptions {
             include_raw: req.include_raw,
             last_only: req.last_only,
         };
-        let info = self.pool.info(id).map_err(to_status)?;
-        convert::check_response_size(&info.layout, actions.len(), options, self.max_message_bytes)
-            .map_err(to_status)?;
-        let batch = self
-            .pool
-            .step_until(id, actions, options, deadline)
-            .await
-            .map_err(to_status)?;
+        let info = self.pool.info(id)?;
+        convert::check_response_size(&info.layout, actions.len(), options, self.max_message_bytes)?;
+        let batch = self.pool.step_until(id, actions, options, deadline).await?;
         Ok(Response::new(convert::step_response(batch)))
     }
 
@@ -183,8 +172,8 @@ impl EnvironmentService for Environments {
         request: Request<pb::GetEnvironmentStateRequest>,
     ) -> Result<Response<pb::EnvironmentState>, Status> {
         let req = request.into_inner();
-        let id = convert::env_id(&req.id).map_err(to_status)?;
-        let snap = self.pool.state(id).await.map_err(to_status)?;
+        let id = convert::env_id(&req.id)?;
+        let snap = self.pool.state(id).await?;
         Ok(Response::new(convert::environment_state(snap)))
     }
 
@@ -203,8 +192,8 @@ impl EnvironmentService for Environments {
         request: Request<pb::DeleteEnvironmentRequest>,
     ) -> Result<Response<pb::DeleteEnvironmentResponse>, Status> {
         let req = request.into_inner();
-        let id = convert::env_id(&req.id).map_err(to_status)?;
-        self.pool.delete(id).await.map_err(to_status)?;
+        let id = convert::env_id(&req.id)?;
+        self.pool.delete(id).await?;
         Ok(Response::new(pb::DeleteEnvironmentResponse {}))
     }
 
@@ -213,7 +202,7 @@ impl EnvironmentService for Environments {
         &self,
         _request: Request<pb::ListArenasRequest>,
     ) -> Result<Response<pb::ListArenasResponse>, Status> {
-        let arenas = convert::builtin_arenas().map_err(to_status)?;
+        let arenas = convert::builtin_arenas()?;
         Ok(Response::new(pb::ListArenasResponse { arenas }))
     }
 }

@@ -14,10 +14,9 @@ use crate::batches::{
     BatchManager, BatchResults, BatchState, BatchView, MetricSummary, RunView, parse_batch_name,
 };
 use crate::error::ServerError;
-use crate::grpc::blocking;
 use crate::grpc::convert::timestamp;
-use crate::grpc::status::to_status;
 use crate::paging;
+use crate::runtime::blocking;
 use crate::store::batches::{RunCounts, RunState};
 
 /// The ExperimentService implementation.
@@ -206,7 +205,7 @@ fn live_stream(
                     let done = view.done();
                     Some((Ok(batch(&view)), (batches, id, rx, stopping, false, done)))
                 }
-                Err(e) => Some((Err(to_status(e)), (batches, id, rx, stopping, false, true))),
+                Err(e) => Some((Err(e.into()), (batches, id, rx, stopping, false, true))),
             }
         },
     );
@@ -222,9 +221,7 @@ impl ExperimentService for Experiments {
     ) -> Result<Response<pb::Batch>, Status> {
         let spec_json = request.into_inner().spec_json;
         let m = Arc::clone(&self.batches);
-        let view = blocking(move || m.submit(spec_json))
-            .await
-            .map_err(to_status)?;
+        let view = blocking(move || m.submit(spec_json)).await?;
         tracing::info!(batch = %view.record.id, runs = view.total(), "batch submitted");
         Ok(Response::new(batch(&view)))
     }
@@ -234,11 +231,9 @@ impl ExperimentService for Experiments {
         &self,
         request: Request<pb::GetBatchRequest>,
     ) -> Result<Response<pb::Batch>, Status> {
-        let id = parse_batch_name(&request.get_ref().id)
-            .map_err(to_status)?
-            .to_owned();
+        let id = parse_batch_name(&request.get_ref().id)?.to_owned();
         let m = Arc::clone(&self.batches);
-        let view = blocking(move || m.get(&id)).await.map_err(to_status)?;
+        let view = blocking(move || m.get(&id)).await?;
         Ok(Response::new(batch(&view)))
     }
 
@@ -249,14 +244,13 @@ impl ExperimentService for Experiments {
     ) -> Result<Response<pb::ListBatchesResponse>, Status> {
         let req = request.into_inner();
         let m = Arc::clone(&self.batches);
-        let views = blocking(move || m.list()).await.map_err(to_status)?;
+        let views = blocking(move || m.list()).await?;
         let (views, next_page_token) = paging::page(
             views,
             |v| (v.record.created_ms, v.record.id.as_str()),
             req.page_size,
             &req.page_token,
-        )
-        .map_err(to_status)?;
+        )?;
         Ok(Response::new(pb::ListBatchesResponse {
             batches: views.iter().map(batch).collect(),
             next_page_token,
@@ -268,11 +262,9 @@ impl ExperimentService for Experiments {
         &self,
         request: Request<pb::DeleteBatchRequest>,
     ) -> Result<Response<pb::DeleteBatchResponse>, Status> {
-        let id = parse_batch_name(&request.get_ref().id)
-            .map_err(to_status)?
-            .to_owned();
+        let id = parse_batch_name(&request.get_ref().id)?.to_owned();
         let m = Arc::clone(&self.batches);
-        blocking(move || m.delete(&id)).await.map_err(to_status)?;
+        blocking(move || m.delete(&id)).await?;
         Ok(Response::new(pb::DeleteBatchResponse {}))
     }
 
@@ -281,11 +273,9 @@ impl ExperimentService for Experiments {
         &self,
         request: Request<pb::CancelBatchRequest>,
     ) -> Result<Response<pb::Batch>, Status> {
-        let id = parse_batch_name(&request.get_ref().id)
-            .map_err(to_status)?
-            .to_owned();
+        let id = parse_batch_name(&request.get_ref().id)?.to_owned();
         let m = Arc::clone(&self.batches);
-        let view = blocking(move || m.cancel(&id)).await.map_err(to_status)?;
+        let view = blocking(move || m.cancel(&id)).await?;
         Ok(Response::new(batch(&view)))
     }
 
@@ -296,14 +286,12 @@ impl ExperimentService for Experiments {
         &self,
         request: Request<pb::WatchBatchRequest>,
     ) -> Result<Response<Self::WatchBatchStream>, Status> {
-        let id = parse_batch_name(&request.get_ref().id)
-            .map_err(to_status)?
-            .to_owned();
+        let id = parse_batch_name(&request.get_ref().id)?.to_owned();
         if *self.stopping.borrow() {
-            return Err(to_status(ServerError::ShuttingDown));
+            return Err(ServerError::ShuttingDown.into());
         }
         let (m, i) = (Arc::clone(&self.batches), id.clone());
-        let rx = blocking(move || m.watch(&i)).await.map_err(to_status)?;
+        let rx = blocking(move || m.watch(&i)).await?;
         Ok(Response::new(live_stream(
             Arc::clone(&self.batches),
             id,
@@ -318,9 +306,9 @@ impl ExperimentService for Experiments {
         request: Request<pb::GetBatchResultsRequest>,
     ) -> Result<Response<pb::BatchResults>, Status> {
         let req = request.into_inner();
-        let id = parse_batch_name(&req.id).map_err(to_status)?.to_owned();
+        let id = parse_batch_name(&req.id)?.to_owned();
         let m = Arc::clone(&self.batches);
-        let r = blocking(move || m.results(&id)).await.map_err(to_status)?;
+        let r = blocking(move || m.results(&id)).await?;
         Ok(Response::new(results(&r, req.include_result_json)))
     }
 }

@@ -10,11 +10,11 @@ use tokio::sync::watch;
 use tonic::{Request, Response, Status};
 
 use crate::error::ServerError;
-use crate::grpc::status::to_status;
-use crate::grpc::{blocking, convert};
+use crate::grpc::convert::operations as convert;
 use crate::jobs::{JobManager, Watch};
 use crate::operation::{OperationRecord, parse_operation_name};
 use crate::paging;
+use crate::runtime::blocking;
 
 /// The OperationService implementation.
 #[derive(Debug, Clone)]
@@ -79,11 +79,9 @@ impl OperationService for Operations {
         &self,
         request: Request<pb::GetOperationRequest>,
     ) -> Result<Response<pb::Operation>, Status> {
-        let id = parse_operation_name(&request.get_ref().name)
-            .map_err(to_status)?
-            .to_owned();
+        let id = parse_operation_name(&request.get_ref().name)?.to_owned();
         let jobs = Arc::clone(&self.jobs);
-        let record = blocking(move || jobs.get(&id)).await.map_err(to_status)?;
+        let record = blocking(move || jobs.get(&id)).await?;
         Ok(Response::new(convert::operation(&record)))
     }
 
@@ -94,14 +92,13 @@ impl OperationService for Operations {
     ) -> Result<Response<pb::ListOperationsResponse>, Status> {
         let req = request.into_inner();
         let jobs = Arc::clone(&self.jobs);
-        let records = blocking(move || jobs.list()).await.map_err(to_status)?;
+        let records = blocking(move || jobs.list()).await?;
         let (records, next_page_token) = paging::page(
             records,
             |r| (r.created_ms, r.id.as_str()),
             req.page_size,
             &req.page_token,
-        )
-        .map_err(to_status)?;
+        )?;
         let operations = records.iter().map(convert::operation).collect();
         Ok(Response::new(pb::ListOperationsResponse {
             operations,
@@ -114,13 +111,9 @@ impl OperationService for Operations {
         &self,
         request: Request<pb::DeleteOperationRequest>,
     ) -> Result<Response<pb::DeleteOperationResponse>, Status> {
-        let id = parse_operation_name(&request.get_ref().name)
-            .map_err(to_status)?
-            .to_owned();
+        let id = parse_operation_name(&request.get_ref().name)?.to_owned();
         let jobs = Arc::clone(&self.jobs);
-        blocking(move || jobs.delete(&id))
-            .await
-            .map_err(to_status)?;
+        blocking(move || jobs.delete(&id)).await?;
         Ok(Response::new(pb::DeleteOperationResponse {}))
     }
 
@@ -129,13 +122,9 @@ impl OperationService for Operations {
         &self,
         request: Request<pb::CancelOperationRequest>,
     ) -> Result<Response<pb::Operation>, Status> {
-        let id = parse_operation_name(&request.get_ref().name)
-            .map_err(to_status)?
-            .to_owned();
+        let id = parse_operation_name(&request.get_ref().name)?.to_owned();
         let jobs = Arc::clone(&self.jobs);
-        let record = blocking(move || jobs.cancel(&id))
-            .await
-            .map_err(to_status)?;
+        let record = blocking(move || jobs.cancel(&id)).await?;
         Ok(Response::new(convert::operation(&record)))
     }
 
@@ -146,14 +135,12 @@ impl OperationService for Operations {
         &self,
         request: Request<pb::WatchOperationRequest>,
     ) -> Result<Response<Self::WatchOperationStream>, Status> {
-        let id = parse_operation_name(&request.get_ref().name)
-            .map_err(to_status)?
-            .to_owned();
+        let id = parse_operation_name(&request.get_ref().name)?.to_owned();
         if *self.stopping.borrow() {
-            return Err(to_status(ServerError::ShuttingDown));
+            return Err(ServerError::ShuttingDown.into());
         }
         let jobs = Arc::clone(&self.jobs);
-        let stream = match blocking(move || jobs.watch(&id)).await.map_err(to_status)? {
+        let stream = match blocking(move || jobs.watch(&id)).await? {
             Watch::Live(rx) => live_stream(rx, self.stopping.clone()),
             Watch::Finished(record) => {
                 let op = convert::operation(&record);

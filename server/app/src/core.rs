@@ -1,0 +1,166 @@
+//! The server's domain, opened and shut down outside the gRPC layer.
+//!
+//! [`Core`] owns everything that outlives a request: the store and artefact storage, the
+//! environment pool, the job manager (and its tracked operations), the libraries, the batch
+//! manager and the agents. [`Core::open`] brings them up in dependency order and resumes what
+//! a previous server left unfinished; [`Core::begin_shutdown`] tells long work to stop at the
+//! signal and [`Core::shutdown`] stops and joins every worker. The gRPC services are thin
+//! views over it.
+
+use std::sync::Arc;
+
+use crate::agents::{Agents, import_libraries};
+use crate::batches::BatchManager;
+use crate::config::ServerConfig;
+use crate::env_pool::EnvPool;
+use crate::error::ServerError;
+use crate::jobs::JobManager;
+use crate::libraries::Libraries;
+use crate::operation::OpState;
+use crate::runtime::{blocking, blocking_quiet};
+use crate::store::{ArtefactStorage, DATABASE_FILE, LocalDirStorage, Store, verify_artefacts};
+
+/// Everything the services call into.
+pub struct Core {
+    /// SQLite records.
+    pub store: Arc<Store>,
+    /// Artefact files (libraries, graphs) with their checksums.
+    pub storage: Arc<dyn ArtefactStorage>,
+    /// Live environments, one worker thread each.
+    pub pool: Arc<EnvPool>,
+    /// Training jobs and the tracked operations.
+    pub jobs: Arc<JobManager>,
+    /// Behaviour libraries.
+    pub libraries: Arc<Libraries>,
+    /// Experiment batches.
+    pub batches: Arc<BatchManager>,
+    /// Agents: dynamics, exploration, navigation.
+    pub agents: Arc<Agents>,
+}
+
+impl std::fmt::Debug for Core {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Core").finish_non_exhaustive()
+    }
+}
+
+impl Core {
+    /// Creates the data directory, opens and migrates `<data_dir>/hrl.sqlite`, verifies every
+    /// artefact (quarantining bad ones), imports `libraries.import_dirs`, starts the job and
+    /// batch workers (resuming interrupted training and requeueing batch runs), and restarts
+    /// interrupted dynamics trainings and explorations.
+    pub async fn open(config: &ServerConfig) -> Result<Self, ServerError> {
+        let data_dir = config.server.data_dir.clone();
+        tokio::fs::create_dir_all(&data_dir)
+            .await
+            .map_err(|e| ServerError::io(format!("creating data dir {}", data_dir.display()), e))?;
+        let core = {
+            let config = config.clone();
+            blocking(move || Self::open_blocking(&config)).await?
+        };
+        {
+            let agents = Arc::clone(&core.agents);
+            blocking(move || agents.restart_dynamics()).await?;
+        }
+        core.agents.restart_explorations().await?;
+        core.register_metrics();
+        Ok(core)
+    }
+
+    fn open_blocking(config: &ServerConfig) -> Result<Self, ServerError> {
+        let data_dir = &config.server.data_dir;
+        let store = Arc::new(Store::open(&data_dir.join(DATABASE_FILE))?);
+        let storage: Arc<dyn ArtefactStorage> = Arc::new(LocalDirStorage::new(data_dir)?);
+        verify_artefacts(&store, storage.as_ref())?;
+        import_libraries(&store, storage.as_ref(), &config.libraries.import_dirs)?;
+        let jobs = Arc::new(JobManager::start(
+            &config.jobs,
+            Arc::clone(&store),
+            Arc::clone(&storage),
+            data_dir,
+        )?);
+        let libraries = Arc::new(Libraries::new(
+            Arc::clone(&store),
+            Arc::clone(&storage),
+            config.jobs.max_evaluations,
+            config.limits.max_evaluation_steps,
+        ));
+        // Batch workers requeue runs a crash left RUNNING (batches.on_restart).
+        let batches = Arc::new(BatchManager::start(
+            &config.batches,
+            &config.limits,
+            Arc::clone(&store),
+            Arc::clone(&libraries),
+        )?);
+        let pool = Arc::new(EnvPool::new(config.limits.max_environments));
+        let agents = Arc::new(Agents::new(
+            Arc::clone(&store),
+            Arc::clone(&storage),
+            Arc::clone(&libraries),
+            Arc::clone(&pool),
+            Arc::clone(&jobs),
+            config.agents.clone(),
+        ));
+        Ok(Self {
+            store,
+            storage,
+            pool,
+            jobs,
+            libraries,
+            batches,
+            agents,
+        })
+    }
+
+    /// `hrl_jobs{state}` and `hrl_batch_runs{state}` are counted from the store at every
+    /// scrape.
+    fn register_metrics(&self) {
+        let jobs = Arc::downgrade(&self.jobs);
+        crate::metrics::set_jobs_source(move || {
+            let ops = jobs.upgrade()?.list().ok()?;
+            let mut counts: std::collections::BTreeMap<String, u64> = [
+                OpState::Queued,
+                OpState::Running,
+                OpState::Succeeded,
+                OpState::Failed,
+                OpState::Cancelled,
+            ]
+            .iter()
+            .map(|s| (s.as_str().to_ascii_lowercase(), 0))
+            .collect();
+            for op in ops {
+                *counts
+                    .entry(op.state.as_str().to_ascii_lowercase())
+                    .or_default() += 1;
+            }
+            Some(counts.into_iter().collect())
+        });
+        let batches = Arc::downgrade(&self.batches);
+        crate::metrics::set_batch_runs_source(move || {
+            let counts = batches.upgrade()?.run_state_counts().ok()?;
+            Some(
+                counts
+                    .into_iter()
+                    .map(|(s, n)| (s.as_str().to_ascii_lowercase(), n))
+                    .collect(),
+            )
+        });
+    }
+
+    /// The stop has begun: training and batch runs are not in-flight calls, so they start
+    /// stopping (checkpointed or requeued) now, during the grace period, not after it.
+    pub fn begin_shutdown(&self) {
+        self.jobs.begin_shutdown();
+        self.batches.begin_shutdown();
+    }
+
+    /// Stops every environment, job and batch worker and waits for them.
+    pub async fn shutdown(&self) {
+        let pool = Arc::clone(&self.pool);
+        blocking_quiet("stopping environment workers", move || pool.shutdown()).await;
+        let jobs = Arc::clone(&self.jobs);
+        blocking_quiet("stopping job workers", move || jobs.shutdown()).await;
+        let batches = Arc::clone(&self.batches);
+        blocking_quiet("stopping batch workers", move || batches.shutdown()).await;
+    }
+}
