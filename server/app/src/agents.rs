@@ -486,31 +486,27 @@ impl Agents {
         let this = Arc::clone(self);
         let lib = library_id.to_owned();
         let tt = Arc::clone(&t);
-        let spawned = std::thread::Builder::new()
-            .name(format!("hrl-dyn-{lib}"))
-            .spawn(move || {
-                hrl_agent::enable_flush_denormals();
-                let span = tracing::info_span!("train_dynamics", op = %tt.id(), library = %lib);
-                let _entered = span.enter();
-                let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                    this.run_train_dynamics(&tt, &lib, &cfg)
-                }))
-                .unwrap_or_else(|_| {
-                    Outcome::failed(ServerError::io(
-                        "training dynamics",
-                        std::io::Error::other("the trainer panicked"),
-                    ))
-                });
-                tt.finish(outcome);
-                lock(&this.training).remove(&lib);
+        let spawned = crate::workers::spawn_worker(format!("hrl-dyn-{lib}"), move || {
+            let span = tracing::info_span!("train_dynamics", op = %tt.id(), library = %lib);
+            let _entered = span.enter();
+            let outcome = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                this.run_train_dynamics(&tt, &lib, &cfg)
+            }))
+            .unwrap_or_else(|_| {
+                Outcome::failed(ServerError::io(
+                    "training dynamics",
+                    std::io::Error::other("the trainer panicked"),
+                ))
             });
+            tt.finish(outcome);
+            lock(&this.training).remove(&lib);
+        });
         if let Err(e) = spawned {
             lock(&self.training).remove(library_id);
-            let e = ServerError::io("spawning a dynamics training thread", e);
-            t.finish(Outcome::failed(ServerError::io(
-                "spawning a dynamics training thread",
-                std::io::Error::other(e.to_string()),
-            )));
+            t.finish(Outcome::Failed {
+                code: e.code(),
+                message: e.to_string(),
+            });
             return Err(e);
         }
         Ok(())

@@ -21,12 +21,11 @@
 //! Cancelling a batch cancels its queued runs at once and stops its running ones at their next
 //! progress report; runs that finished keep their results.
 
-use std::collections::{BTreeMap, HashMap, VecDeque};
+use std::collections::{BTreeMap, HashMap};
 use std::panic::AssertUnwindSafe;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError};
-use std::thread::JoinHandle;
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
 use std::time::{Duration, Instant};
 
 use hrl_agent::tasks::{ResultsTable, TaskName, TaskObserver, TaskProgress, TaskResult, TaskSpec};
@@ -40,6 +39,7 @@ use crate::libraries::{Libraries, meta};
 use crate::operation::now_ms;
 use crate::store::batches::{BatchRecord, RunCounts, RunRecord, RunState};
 use crate::store::{ArtefactState, Store};
+use crate::workers::{WorkQueue, WorkerPool};
 
 /// Prefix of batch ids.
 pub const BATCH_ID_PREFIX: &str = "batch-";
@@ -499,9 +499,7 @@ struct Shared {
     libraries: Arc<Libraries>,
     cfg: BatchesConfig,
     limits: Limits,
-    queue: Mutex<VecDeque<RunKey>>,
-    wake: Condvar,
-    stopping: AtomicBool,
+    queue: WorkQueue<RunKey>,
     live: Mutex<HashMap<RunKey, LiveRun>>,
     /// One change counter per watched batch; watchers rebuild their snapshot on a change.
     watchers: Mutex<HashMap<String, watch::Sender<u64>>>,
@@ -537,19 +535,6 @@ impl Shared {
             } else {
                 tx.send_modify(|n| *n = n.wrapping_add(1));
             }
-        }
-    }
-
-    fn next_run(&self) -> Option<RunKey> {
-        let mut q = lock(&self.queue);
-        loop {
-            if self.stopping.load(Ordering::Acquire) {
-                return None;
-            }
-            if let Some(k) = q.pop_front() {
-                return Some(k);
-            }
-            q = self.wake.wait(q).unwrap_or_else(PoisonError::into_inner);
         }
     }
 
@@ -657,8 +642,7 @@ impl TaskObserver for RunObserver<'_> {
             self.last_notify = Some(Instant::now());
             self.shared.notify(&self.key.0);
         }
-        let go_on =
-            !self.cancel.load(Ordering::Acquire) && !self.shared.stopping.load(Ordering::Acquire);
+        let go_on = !self.cancel.load(Ordering::Acquire) && !self.shared.queue.is_stopping();
         self.stopped |= !go_on;
         go_on
     }
@@ -677,11 +661,11 @@ fn retry_write<T>(
     loop {
         match write() {
             Ok(v) => return Ok(v),
-            Err(e) if shared.stopping.load(Ordering::Acquire) => return Err(e),
+            Err(e) if shared.queue.is_stopping() => return Err(e),
             Err(e) => {
                 tracing::error!(error = %e, retry_in_s = wait.as_secs(), "cannot {what}; trying again");
                 let deadline = Instant::now() + wait;
-                while Instant::now() < deadline && !shared.stopping.load(Ordering::Acquire) {
+                while Instant::now() < deadline && !shared.queue.is_stopping() {
                     std::thread::sleep(Duration::from_millis(50));
                 }
                 wait = (wait * 2).min(Duration::from_secs(30));
@@ -690,17 +674,13 @@ fn retry_write<T>(
     }
 }
 
-fn worker_loop(shared: &Shared) {
-    // MXCSR is per thread (hrl-agent's threading rules).
-    hrl_agent::enable_flush_denormals();
-    while let Some(key) = shared.next_run() {
-        let span = tracing::info_span!("batch_run", batch = %key.0, run = key.1);
-        let _entered = span.enter();
-        if let Err(e) = run_queued(shared, &key) {
-            tracing::error!(error = %e, "batch run bookkeeping failed");
-        }
-        shared.notify(&key.0);
+fn run_one(shared: &Shared, key: RunKey) {
+    let span = tracing::info_span!("batch_run", batch = %key.0, run = key.1);
+    let _entered = span.enter();
+    if let Err(e) = run_queued(shared, &key) {
+        tracing::error!(error = %e, "batch run bookkeeping failed");
     }
+    shared.notify(&key.0);
 }
 
 /// Claims, runs and records one queued run (a run no longer QUEUED is skipped).
@@ -828,7 +808,7 @@ fn run_queued(shared: &Shared, key: &RunKey) -> Result<(), ServerError> {
 /// Batches: records in SQLite, queued runs on worker threads.
 pub struct BatchManager {
     shared: Arc<Shared>,
-    workers: Mutex<Vec<JoinHandle<()>>>,
+    workers: WorkerPool,
 }
 
 impl std::fmt::Debug for BatchManager {
@@ -866,36 +846,25 @@ impl BatchManager {
             libraries,
             cfg: cfg.clone(),
             limits: limits.clone(),
-            queue: Mutex::new(queued.into_iter().collect()),
-            wake: Condvar::new(),
-            stopping: AtomicBool::new(false),
+            queue: WorkQueue::new(queued),
             live: Mutex::new(HashMap::new()),
             watchers: Mutex::new(HashMap::new()),
         });
-        let manager = Self {
-            shared: Arc::clone(&shared),
-            workers: Mutex::new(Vec::new()),
-        };
-        for w in 0..cfg.max_concurrent_runs {
-            let shared = Arc::clone(&shared);
-            let handle = std::thread::Builder::new()
-                .name(format!("hrl-batch-{w}"))
-                .spawn(move || worker_loop(&shared))
-                .map_err(|e| ServerError::io("spawning a batch worker thread", e))?;
-            lock(&manager.workers).push(handle);
-        }
-        tracing::info!(
-            workers = cfg.max_concurrent_runs,
-            queued = lock(&shared.queue).len(),
-            "batch workers started"
-        );
-        Ok(manager)
+        tracing::info!(queued = shared.queue.len(), "batch runs queued");
+        let workers = WorkerPool::start(
+            "batch",
+            cfg.max_concurrent_runs,
+            &shared,
+            |s| &s.queue,
+            run_one,
+        )?;
+        Ok(Self { shared, workers })
     }
 
     /// Validates, records and queues a batch; returns it QUEUED. Blocking (SQLite).
     pub fn submit(&self, spec_json: String) -> Result<BatchView, ServerError> {
         let s = &self.shared;
-        if s.stopping.load(Ordering::Acquire) {
+        if s.queue.is_stopping() {
             return Err(ServerError::ShuttingDown);
         }
         let spec = BatchSpec::parse(&spec_json)?;
@@ -960,11 +929,8 @@ impl BatchManager {
         // The snapshot first: the caller gets the batch as submitted (QUEUED), not whatever a
         // worker made of it a moment later.
         let view = s.view(record);
-        {
-            let mut q = lock(&s.queue);
-            q.extend(records.iter().map(|r| (id.clone(), r.index)));
-        }
-        s.wake.notify_all();
+        s.queue
+            .extend(records.iter().map(|r| (id.clone(), r.index)));
         view
     }
 
@@ -1110,26 +1076,14 @@ impl BatchManager {
     /// without waiting for them; [`BatchManager::shutdown`] then joins them. New submissions
     /// are refused from here on.
     pub fn begin_shutdown(&self) {
-        let s = &self.shared;
-        s.stopping.store(true, Ordering::Release);
-        drop(lock(&s.queue));
-        s.wake.notify_all();
+        self.shared.queue.stop();
     }
 
     /// Stops the workers: running runs are interrupted and requeued (they run again from the
     /// start on the next start-up). Blocking: joins the threads.
     pub fn shutdown(&self) {
         self.begin_shutdown();
-        let handles: Vec<_> = lock(&self.workers).drain(..).collect();
-        let n = handles.len();
-        for h in handles {
-            if h.join().is_err() {
-                tracing::error!("a batch worker thread had panicked");
-            }
-        }
-        if n > 0 {
-            tracing::info!(stopped = n, "batch workers stopped");
-        }
+        self.workers.join();
     }
 
     /// Runs per state over all batches (the metrics endpoint's count query). Blocking.
@@ -1154,9 +1108,7 @@ pub fn library_dir_in_data_dir(
         libraries: Arc::clone(&libraries),
         cfg: BatchesConfig::default(),
         limits: Limits::default(),
-        queue: Mutex::new(VecDeque::new()),
-        wake: Condvar::new(),
-        stopping: AtomicBool::new(false),
+        queue: WorkQueue::new([]),
         live: Mutex::new(HashMap::new()),
         watchers: Mutex::new(HashMap::new()),
     };

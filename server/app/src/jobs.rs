@@ -20,12 +20,11 @@
 //! `kill -9`, or a stop) are resumed at start-up; every behaviour continues from its last
 //! checkpoint (one that finished resumes as done), so the step counts stay exact.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::HashMap;
 use std::panic::AssertUnwindSafe;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Condvar, Mutex, MutexGuard, PoisonError, RwLock};
-use std::thread::JoinHandle;
+use std::sync::{Arc, Mutex, MutexGuard, PoisonError, RwLock};
 use std::time::{Duration, Instant};
 
 use hrl_agent::{BehaviourLibrary, BehaviourTrainer, LibrarySpec, TrainProgress, TrainedBehaviour};
@@ -41,6 +40,7 @@ use crate::store::{
     ArtefactKind, ArtefactRecord, ArtefactState, ArtefactStorage, LibraryBehaviourMeta,
     LibraryMeta, Store, library_key,
 };
+use crate::workers::{WorkQueue, WorkerPool};
 
 /// Directory (under the data dir) holding each operation's checkpoints.
 pub const JOBS_DIR: &str = "jobs";
@@ -100,10 +100,8 @@ struct Shared {
     storage: Arc<dyn ArtefactStorage>,
     jobs_dir: PathBuf,
     cfg: JobsConfig,
-    queue: Mutex<VecDeque<Unit>>,
-    wake: Condvar,
+    queue: WorkQueue<Unit>,
     active: RwLock<HashMap<String, Arc<Job>>>,
-    stopping: AtomicBool,
 }
 
 fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
@@ -113,7 +111,7 @@ fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
 /// Queued and running operations and the worker threads that run them.
 pub struct JobManager {
     shared: Arc<Shared>,
-    workers: Mutex<Vec<JoinHandle<()>>>,
+    workers: WorkerPool,
     /// Operations run outside the training queue (train_dynamics, explore).
     tracked: crate::tracked::Registry,
 }
@@ -162,31 +160,26 @@ impl JobManager {
             storage,
             jobs_dir,
             cfg: cfg.clone(),
-            queue: Mutex::new(VecDeque::new()),
-            wake: Condvar::new(),
+            queue: WorkQueue::new([]),
             active: RwLock::new(HashMap::new()),
-            stopping: AtomicBool::new(false),
         });
-        let manager = Self {
+        let mut manager = Self {
             tracked: crate::tracked::Registry::new(
                 Arc::clone(&shared.store),
                 Duration::from_secs(cfg.progress_persist_secs),
             ),
             shared: Arc::clone(&shared),
-            workers: Mutex::new(Vec::new()),
+            workers: WorkerPool::empty("job"),
         };
         let clean = take_clean_stop_marker(&shared.jobs_dir)?;
         manager.resume_interrupted(clean)?;
-        let n = cfg.worker_threads();
-        for w in 0..n {
-            let shared = Arc::clone(&shared);
-            let handle = std::thread::Builder::new()
-                .name(format!("hrl-job-{w}"))
-                .spawn(move || worker_loop(&shared))
-                .map_err(|e| ServerError::io("spawning a job worker thread", e))?;
-            lock(&manager.workers).push(handle);
-        }
-        tracing::info!(workers = n, "job workers started");
+        manager.workers = WorkerPool::start(
+            "job",
+            cfg.worker_threads(),
+            &shared,
+            |s| &s.queue,
+            |s, unit| run_unit(s, &unit.job, unit.index),
+        )?;
         Ok(manager)
     }
 
@@ -268,16 +261,10 @@ impl JobManager {
             .write()
             .unwrap_or_else(PoisonError::into_inner)
             .insert(job.id.clone(), Arc::clone(&job));
-        {
-            let mut q = lock(&s.queue);
-            for index in 0..n {
-                q.push_back(Unit {
-                    job: Arc::clone(&job),
-                    index,
-                });
-            }
-        }
-        s.wake.notify_all();
+        s.queue.extend((0..n).map(|index| Unit {
+            job: Arc::clone(&job),
+            index,
+        }));
         record
     }
 
@@ -289,7 +276,7 @@ impl JobManager {
         spec_json: String,
     ) -> Result<OperationRecord, ServerError> {
         let s = &self.shared;
-        if s.stopping.load(Ordering::Acquire) {
+        if s.queue.is_stopping() {
             return Err(ServerError::ShuttingDown);
         }
         let active = s
@@ -459,12 +446,8 @@ impl JobManager {
     /// they checkpoint while in-flight calls finish; [`JobManager::shutdown`] then joins them.
     /// New submissions are refused from here on.
     pub fn begin_shutdown(&self) {
-        let s = &self.shared;
-        s.stopping.store(true, Ordering::Release);
+        self.shared.queue.stop();
         self.tracked.stop_all();
-        // Taking the queue lock orders the flag before any worker's next wait.
-        drop(lock(&s.queue));
-        s.wake.notify_all();
     }
 
     /// Stops the workers after their current chunk (each checkpoints what it trained, so the
@@ -473,16 +456,7 @@ impl JobManager {
     pub fn shutdown(&self) {
         self.begin_shutdown();
         let s = &self.shared;
-        let handles: Vec<_> = lock(&self.workers).drain(..).collect();
-        let n = handles.len();
-        for h in handles {
-            if h.join().is_err() {
-                tracing::error!("a job worker thread had panicked");
-            }
-        }
-        if n > 0 {
-            tracing::info!(stopped = n, "job workers stopped");
-        }
+        self.workers.join();
         let marker = s.jobs_dir.join(CLEAN_STOP_MARKER);
         if let Err(e) = std::fs::File::create(&marker).and_then(|f| f.sync_all()) {
             tracing::error!(error = %e, "cannot record the clean stop; the next start counts it as a crash");
@@ -532,19 +506,6 @@ impl Shared {
         self.jobs_dir.join(op).join(format!("behaviour-{index}"))
     }
 
-    fn next_unit(&self) -> Option<Unit> {
-        let mut q = lock(&self.queue);
-        loop {
-            if self.stopping.load(Ordering::Acquire) {
-                return None;
-            }
-            if let Some(u) = q.pop_front() {
-                return Some(u);
-            }
-            q = self.wake.wait(q).unwrap_or_else(PoisonError::into_inner);
-        }
-    }
-
     /// Forgets a finished operation and deletes its checkpoints (unless configured to keep
     /// them). Call with no lock held, after the final record was stored and published.
     fn retire(&self, job: &Job) {
@@ -563,14 +524,6 @@ impl Shared {
                 tracing::warn!(op = %job.id, dir = %dir.display(), error = %e, "cannot delete checkpoints");
             }
         }
-    }
-}
-
-fn worker_loop(shared: &Shared) {
-    // MXCSR is per thread (hrl-agent's threading rules).
-    hrl_agent::enable_flush_denormals();
-    while let Some(unit) = shared.next_unit() {
-        run_unit(shared, &unit.job, unit.index);
     }
 }
 
@@ -598,7 +551,7 @@ fn wait_for_space(
     let deadline = Instant::now() + *wait;
     *wait = (*wait * 2).min(Duration::from_secs(60));
     while Instant::now() < deadline {
-        if shared.stopping.load(Ordering::Acquire) || job.cancel.load(Ordering::Acquire) {
+        if shared.queue.is_stopping() || job.cancel.load(Ordering::Acquire) {
             return false;
         }
         std::thread::sleep(Duration::from_millis(50));
@@ -661,7 +614,7 @@ fn run_unit(shared: &Shared, job: &Arc<Job>, index: usize) {
                 let mut st = lock(&job.state);
                 match result {
                     Ok(()) => {}
-                    Err(e) if e.is_disk_full() && shared.stopping.load(Ordering::Acquire) => {
+                    Err(e) if e.is_disk_full() && shared.queue.is_stopping() => {
                         // Still RUNNING in the store with every final checkpoint kept: the
                         // next start saves the library from them.
                         tracing::warn!("the library was not saved before the stop (disk full)");
@@ -704,7 +657,7 @@ fn train_behaviour(shared: &Shared, job: &Job, index: usize) -> Result<Stop, Ser
         if job.cancel.load(Ordering::Acquire) {
             return Ok(Stop::Cancelled);
         }
-        if shared.stopping.load(Ordering::Acquire) {
+        if shared.queue.is_stopping() {
             if progress.env_steps > checkpoint_step {
                 t.checkpoint(&dir)?;
                 checkpoint_step = progress.env_steps;
@@ -720,7 +673,7 @@ fn train_behaviour(shared: &Shared, job: &Job, index: usize) -> Result<Stop, Ser
         // milliseconds rather than at the chunk's end (the same steps, so bit-identical).
         let end = done + n;
         while progress.env_steps < end && !t.is_done() {
-            if job.cancel.load(Ordering::Acquire) || shared.stopping.load(Ordering::Acquire) {
+            if job.cancel.load(Ordering::Acquire) || shared.queue.is_stopping() {
                 break;
             }
             progress = t.train_steps(SLICE_STEPS.min(end - progress.env_steps))?;

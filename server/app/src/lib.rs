@@ -13,6 +13,7 @@
 //! - [`runtime`] — the one way off the async runtime ([`runtime::blocking`]).
 //! - [`agents`] — agents: dynamics training, library import, exploration, navigation.
 //! - [`tracked`] — operations run outside the training queue (dynamics, exploration).
+//! - [`workers`] — the one worker pool: named threads over a FIFO queue.
 //! - [`core`] — the domain ([`core::Core`]: store, environments, jobs, libraries, batches,
 //!   agents), opened and shut down outside the gRPC layer.
 //! - [`grpc`] — services, proto <-> domain conversion, `Status` from errors; [`serve`] puts
@@ -40,6 +41,7 @@ pub mod store;
 pub mod telemetry;
 pub mod tls;
 pub mod tracked;
+pub mod workers;
 
 use std::net::SocketAddr;
 

@@ -190,24 +190,20 @@ impl Libraries {
         let (tx, rx) = oneshot::channel();
         let this = Arc::clone(self);
         let id = id.to_owned();
-        std::thread::Builder::new()
-            .name(format!("hrl-eval-{id}"))
-            .spawn(move || {
-                hrl_agent::enable_flush_denormals();
-                let _permit = permit;
-                let result = this.verified_dir(&id).and_then(|dir| {
-                    let lib = BehaviourLibrary::load(&dir)?;
-                    Ok(hrl_agent::evaluate(
-                        &lib,
-                        params.rollouts,
-                        params.steps,
-                        params.seed,
-                    )?)
-                });
-                // The caller may have gone (cancelled RPC); the result is dropped then.
-                let _ = tx.send(result);
-            })
-            .map_err(|e| ServerError::io("spawning an evaluation thread", e))?;
+        crate::workers::spawn_worker(format!("hrl-eval-{id}"), move || {
+            let _permit = permit;
+            let result = this.verified_dir(&id).and_then(|dir| {
+                let lib = BehaviourLibrary::load(&dir)?;
+                Ok(hrl_agent::evaluate(
+                    &lib,
+                    params.rollouts,
+                    params.steps,
+                    params.seed,
+                )?)
+            });
+            // The caller may have gone (cancelled RPC); the result is dropped then.
+            let _ = tx.send(result);
+        })?;
         rx.await.map_err(|_| {
             ServerError::io(
                 "evaluating a library",

@@ -1,10 +1,8 @@
 //! `hrl.v1.ExperimentService`: thin handlers over the [`BatchManager`] (validate → convert →
 //! domain → convert back), and the batch ↔ proto conversions.
 
-use std::pin::Pin;
 use std::sync::Arc;
 
-use futures::Stream;
 use hrl_proto::v1 as pb;
 use hrl_proto::v1::experiment_service_server::ExperimentService;
 use tokio::sync::watch;
@@ -15,6 +13,7 @@ use crate::batches::{
 };
 use crate::error::ServerError;
 use crate::grpc::convert::timestamp;
+use crate::grpc::watch_stream::{WatchStream, watch_stream};
 use crate::paging;
 use crate::runtime::blocking;
 use crate::store::batches::{RunCounts, RunState};
@@ -166,51 +165,7 @@ pub fn results(r: &BatchResults, with_json: bool) -> pb::BatchResults {
 }
 
 /// The stream WatchBatch returns.
-pub type BatchStream = Pin<Box<dyn Stream<Item = Result<pb::Batch, Status>> + Send>>;
-
-/// Snapshots of batch `id` (rebuilt on every change) until one is done, or the server stops.
-fn live_stream(
-    batches: Arc<BatchManager>,
-    id: String,
-    rx: watch::Receiver<u64>,
-    stopping: watch::Receiver<bool>,
-) -> BatchStream {
-    // State: (manager, id, change counter, stop signal, first item pending, ended).
-    let stream = futures::stream::unfold(
-        (batches, id, rx, stopping, true, false),
-        |(batches, id, mut rx, mut stopping, first, ended)| async move {
-            if ended {
-                return None;
-            }
-            if !first {
-                let stopped = tokio::select! {
-                    changed = rx.changed() => {
-                        changed.ok()?;
-                        false
-                    }
-                    _ = stopping.wait_for(|s| *s) => true,
-                };
-                if stopped {
-                    let status = Status::unavailable(
-                        "the server is shutting down; the batch's interrupted runs are requeued \
-                         when it starts again, watch it then",
-                    );
-                    return Some((Err(status), (batches, id, rx, stopping, false, true)));
-                }
-            }
-            rx.borrow_and_update();
-            let (m, i) = (Arc::clone(&batches), id.clone());
-            match blocking(move || m.get(&i)).await {
-                Ok(view) => {
-                    let done = view.done();
-                    Some((Ok(batch(&view)), (batches, id, rx, stopping, false, done)))
-                }
-                Err(e) => Some((Err(e.into()), (batches, id, rx, stopping, false, true))),
-            }
-        },
-    );
-    Box::pin(stream)
-}
+pub type BatchStream = WatchStream<pb::Batch>;
 
 #[tonic::async_trait]
 impl ExperimentService for Experiments {
@@ -292,11 +247,20 @@ impl ExperimentService for Experiments {
         }
         let (m, i) = (Arc::clone(&self.batches), id.clone());
         let rx = blocking(move || m.watch(&i)).await?;
-        Ok(Response::new(live_stream(
-            Arc::clone(&self.batches),
-            id,
+        let batches = Arc::clone(&self.batches);
+        Ok(Response::new(watch_stream(
             rx,
             self.stopping.clone(),
+            "the server is shutting down; the batch's interrupted runs are requeued when it \
+             starts again, watch it then",
+            move |_changes: u64| {
+                // The channel only counts changes: each snapshot is read from the store.
+                let (m, i) = (Arc::clone(&batches), id.clone());
+                async move {
+                    let view = blocking(move || m.get(&i)).await?;
+                    Ok((batch(&view), view.done()))
+                }
+            },
         )))
     }
 

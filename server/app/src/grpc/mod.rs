@@ -10,6 +10,7 @@ pub mod incoming;
 pub mod middleware;
 pub mod operations;
 pub mod status;
+pub mod watch_stream;
 
 use std::sync::{Arc, Mutex, PoisonError};
 use std::time::Duration;

@@ -1,9 +1,7 @@
 //! `hrl.v1.OperationService`: thin handlers over the [`JobManager`].
 
-use std::pin::Pin;
 use std::sync::Arc;
 
-use futures::Stream;
 use hrl_proto::v1 as pb;
 use hrl_proto::v1::operation_service_server::OperationService;
 use tokio::sync::watch;
@@ -11,6 +9,7 @@ use tonic::{Request, Response, Status};
 
 use crate::error::ServerError;
 use crate::grpc::convert::operations as convert;
+use crate::grpc::watch_stream::{WatchStream, watch_stream};
 use crate::jobs::{JobManager, Watch};
 use crate::operation::{OperationRecord, parse_operation_name};
 use crate::paging;
@@ -33,44 +32,7 @@ impl Operations {
 }
 
 /// The stream WatchOperation returns.
-pub type OperationStream = Pin<Box<dyn Stream<Item = Result<pb::Operation, Status>> + Send>>;
-
-/// Snapshots from `rx` until one is done (inclusive), or until the server stops.
-fn live_stream(
-    rx: watch::Receiver<OperationRecord>,
-    stopping: watch::Receiver<bool>,
-) -> OperationStream {
-    // State: (receiver, stop signal, first item pending, ended).
-    let stream = futures::stream::unfold(
-        (rx, stopping, true, false),
-        |(mut rx, mut stopping, first, ended)| async move {
-            if ended {
-                return None;
-            }
-            if !first {
-                let stopped = tokio::select! {
-                    changed = rx.changed() => {
-                        // The job is gone after its final snapshot, which was already sent.
-                        changed.ok()?;
-                        false
-                    }
-                    _ = stopping.wait_for(|s| *s) => true,
-                };
-                if stopped {
-                    let status = Status::unavailable(
-                        "the server is shutting down; the operation resumes when it starts \
-                         again, watch it then",
-                    );
-                    return Some((Err(status), (rx, stopping, false, true)));
-                }
-            }
-            let record = rx.borrow_and_update().clone();
-            let done = record.state.is_done();
-            Some((Ok(convert::operation(&record)), (rx, stopping, false, done)))
-        },
-    );
-    Box::pin(stream)
-}
+pub type OperationStream = WatchStream<pb::Operation>;
 
 #[tonic::async_trait]
 impl OperationService for Operations {
@@ -141,7 +103,15 @@ impl OperationService for Operations {
         }
         let jobs = Arc::clone(&self.jobs);
         let stream = match blocking(move || jobs.watch(&id)).await? {
-            Watch::Live(rx) => live_stream(rx, self.stopping.clone()),
+            Watch::Live(rx) => watch_stream(
+                rx,
+                self.stopping.clone(),
+                "the server is shutting down; the operation resumes when it starts again, watch \
+                 it then",
+                |record: OperationRecord| async move {
+                    Ok((convert::operation(&record), record.state.is_done()))
+                },
+            ),
             Watch::Finished(record) => {
                 let op = convert::operation(&record);
                 Box::pin(futures::stream::once(async move { Ok(op) })) as OperationStream
