@@ -37,8 +37,7 @@ use crate::operation::{
     TrainingProgress, library_id_for, new_operation_id, now_ms,
 };
 use crate::store::{
-    ArtefactKind, ArtefactRecord, ArtefactState, ArtefactStorage, LibraryBehaviourMeta,
-    LibraryMeta, Store, library_key,
+    ArtefactKind, ArtefactRecord, ArtefactState, ArtefactStorage, LibraryMeta, Store, library_key,
 };
 use crate::workers::{WorkQueue, WorkerPool};
 
@@ -709,24 +708,7 @@ fn finalize(shared: &Shared, job: &Job, trained: Vec<TrainedBehaviour>) -> Resul
             // A half-written copy would only take more of a disk that may be full already.
             let _ = std::fs::remove_dir_all(&staged);
         })?;
-    let m = library.manifest();
-    let meta = LibraryMeta {
-        name: m.name().to_owned(),
-        gear: m.gear(),
-        obs_dim: m.obs_dim,
-        behaviours: m
-            .behaviours
-            .iter()
-            .map(|b| LibraryBehaviourMeta {
-                name: b.name.clone(),
-                v: b.v.clone(),
-                env_steps: b.env_steps,
-                episodes: b.episodes,
-                falls: b.falls,
-                updates: b.updates,
-            })
-            .collect(),
-    };
+    let meta = LibraryMeta::from(library.manifest());
     let artefact = ArtefactRecord {
         id: id.clone(),
         kind: ArtefactKind::Library,

@@ -107,6 +107,28 @@ pub struct LibraryMeta {
     pub behaviours: Vec<LibraryBehaviourMeta>,
 }
 
+impl From<&hrl_agent::LibraryManifest> for LibraryMeta {
+    fn from(m: &hrl_agent::LibraryManifest) -> Self {
+        Self {
+            name: m.name().to_owned(),
+            gear: m.gear(),
+            obs_dim: m.obs_dim,
+            behaviours: m
+                .behaviours
+                .iter()
+                .map(|b| LibraryBehaviourMeta {
+                    name: b.name.clone(),
+                    v: b.v.clone(),
+                    env_steps: b.env_steps,
+                    episodes: b.episodes,
+                    falls: b.falls,
+                    updates: b.updates,
+                })
+                .collect(),
+        }
+    }
+}
+
 /// One behaviour in [`LibraryMeta`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default)]

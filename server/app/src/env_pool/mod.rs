@@ -8,7 +8,6 @@ use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex, PoisonError, RwLock};
-use std::thread::JoinHandle;
 use std::time::Instant;
 
 use hrl_sim::{ACTION_DIM, AntEnv, Arena, EnvConfig, Observation, SimError, StateLayout};
@@ -16,6 +15,14 @@ use tokio::sync::oneshot;
 
 use crate::error::ServerError;
 use crate::metrics;
+
+mod claim;
+mod worker;
+
+pub use claim::{EnvClaim, RunContext, RunJob};
+use worker::{
+    CancelOnDrop, Command, Published, Reply, StopSignal, Worker, join_worker, run_worker,
+};
 
 /// One validated control vector.
 pub type Action = [f64; ACTION_DIM];
@@ -156,50 +163,6 @@ pub enum StopReason {
     ShuttingDown,
 }
 
-/// What a worker looks at between actions to stop a batch early.
-#[derive(Debug, Clone, Default)]
-struct StopSignal {
-    /// Set when the caller's future is dropped.
-    cancelled: Arc<AtomicBool>,
-    /// The caller's deadline.
-    deadline: Option<Instant>,
-    /// The worker's shutdown flag (set by the worker thread when it takes the command).
-    shutdown: Option<Arc<AtomicBool>>,
-}
-
-impl StopSignal {
-    fn check(&self) -> Option<StopReason> {
-        if self
-            .shutdown
-            .as_ref()
-            .is_some_and(|s| s.load(Ordering::Relaxed))
-        {
-            Some(StopReason::ShuttingDown)
-        } else if self.cancelled.load(Ordering::Relaxed) {
-            Some(StopReason::Cancelled)
-        } else if self.deadline.is_some_and(|d| Instant::now() >= d) {
-            Some(StopReason::Deadline)
-        } else {
-            None
-        }
-    }
-}
-
-/// Sets the flag when dropped while armed: an RPC future dropped mid-await (client gone,
-/// deadline passed) thereby tells its worker to stop instead of finishing work nobody wants.
-struct CancelOnDrop {
-    flag: Arc<AtomicBool>,
-    armed: bool,
-}
-
-impl Drop for CancelOnDrop {
-    fn drop(&mut self) {
-        if self.armed {
-            self.flag.store(true, Ordering::Relaxed);
-        }
-    }
-}
-
 /// How to report a batch.
 #[derive(Debug, Clone, Copy, Default)]
 pub struct StepOptions {
@@ -207,148 +170,6 @@ pub struct StepOptions {
     pub include_raw: bool,
     /// Report only the last transition.
     pub last_only: bool,
-}
-
-type Reply<T> = oneshot::Sender<Result<T, SimError>>;
-
-/// Messages to a worker thread.
-enum Command {
-    Reset {
-        state: Option<RawState>,
-        seed: Option<u64>,
-        reply: Reply<EnvSnapshot>,
-    },
-    Step {
-        actions: Vec<Action>,
-        options: StepOptions,
-        stop: StopSignal,
-        reply: Reply<StepBatch>,
-    },
-    State {
-        reply: Reply<EnvSnapshot>,
-    },
-    /// Agent work that drives the environment itself (see [`EnvPool::claim`]).
-    Run {
-        job: RunJob,
-    },
-    Stop,
-}
-
-/// What agent work running on an environment's worker thread can look at.
-#[derive(Debug, Clone)]
-pub struct RunContext {
-    stop: Arc<AtomicBool>,
-    busy: Arc<Mutex<Option<String>>>,
-}
-
-impl RunContext {
-    /// Whether the pool is shutting down: the work should stop at its next step.
-    pub fn stopping(&self) -> bool {
-        self.stop.load(Ordering::Acquire)
-    }
-
-    /// Releases the claim before the job returns, for work that is done with the environment
-    /// and is about to report its end: a caller acting on that report finds the environment
-    /// free. The job must not touch the environment after this.
-    pub fn release(&self) {
-        *self.busy.lock().unwrap_or_else(PoisonError::into_inner) = None;
-    }
-}
-
-/// Agent work run on an environment's worker thread with the environment itself, so that an
-/// exploration or a navigation steps MuJoCo without a channel round trip per step. It reports
-/// through channels of its own.
-pub type RunJob = Box<dyn FnOnce(&mut AntEnv, &RunContext) + Send>;
-
-/// An environment reserved for one piece of agent work: while held (and while the work runs),
-/// every other call on the environment is FAILED_PRECONDITION naming the holder. Dropping an
-/// unused claim releases it.
-pub struct EnvClaim {
-    worker: Arc<Worker>,
-    armed: bool,
-}
-
-impl std::fmt::Debug for EnvClaim {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("EnvClaim")
-            .field("env", &self.worker.info.id)
-            .finish_non_exhaustive()
-    }
-}
-
-impl EnvClaim {
-    /// The claimed environment's description.
-    pub fn info(&self) -> &Arc<EnvInfo> {
-        &self.worker.info
-    }
-
-    /// Queues `job` on the environment's worker thread; the claim is released when the job
-    /// returns (or panics).
-    pub fn run(mut self, job: RunJob) -> Result<(), ServerError> {
-        self.worker
-            .tx
-            .send(Command::Run { job })
-            .map_err(|_| ServerError::WorkerStopped {
-                id: self.worker.info.id.clone(),
-            })?;
-        self.armed = false;
-        Ok(())
-    }
-}
-
-impl Drop for EnvClaim {
-    fn drop(&mut self) {
-        if self.armed {
-            *self
-                .worker
-                .busy
-                .lock()
-                .unwrap_or_else(PoisonError::into_inner) = None;
-        }
-    }
-}
-
-/// A handle on one worker thread.
-struct Worker {
-    info: Arc<EnvInfo>,
-    tx: mpsc::Sender<Command>,
-    /// Creation totals, published by the worker after every command so that listing never
-    /// waits behind a long batch.
-    steps: Arc<AtomicU64>,
-    falls: Arc<AtomicU64>,
-    /// Who holds the environment for agent work (None: free for plain calls).
-    busy: Arc<Mutex<Option<String>>>,
-    /// Set at shutdown so that running agent work stops at its next step.
-    abort: Arc<AtomicBool>,
-    thread: Mutex<Option<JoinHandle<()>>>,
-}
-
-impl Worker {
-    /// Asks the thread to stop after the commands already queued, and hands back its handle.
-    fn stop(&self) -> Option<JoinHandle<()>> {
-        self.abort.store(true, Ordering::Release);
-        // A send error means the thread is already gone; joining still reaps it.
-        let _ = self.tx.send(Command::Stop);
-        self.thread
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner)
-            .take()
-    }
-
-    fn summary(&self) -> EnvSummary {
-        EnvSummary {
-            info: Arc::clone(&self.info),
-            steps: self.steps.load(Ordering::Relaxed),
-            falls: self.falls.load(Ordering::Relaxed),
-        }
-    }
-}
-
-/// Joins a worker thread, logging (not propagating) a panic: the env is gone either way.
-fn join_worker(id: &str, handle: JoinHandle<()>) {
-    if handle.join().is_err() {
-        tracing::error!(env = id, "environment worker thread had panicked");
-    }
 }
 
 /// All live environments.
@@ -730,141 +551,6 @@ fn busy_error(worker: &Worker) -> Result<(), ServerError> {
         Some(h) => Err(busy_message(&worker.info.id, h)),
         None => Ok(()),
     }
-}
-
-/// What a worker publishes for readers on other threads.
-#[derive(Clone, Copy)]
-struct Published<'a> {
-    steps: &'a AtomicU64,
-    falls: &'a AtomicU64,
-    busy: &'a Arc<Mutex<Option<String>>>,
-    abort: &'a Arc<AtomicBool>,
-}
-
-fn snapshot(env: &AntEnv, observation: Observation, id: &str) -> EnvSnapshot {
-    EnvSnapshot {
-        id: id.to_owned(),
-        observation,
-        qpos: env.qpos().to_vec(),
-        qvel: env.qvel().to_vec(),
-        counters: Counters::of(env),
-    }
-}
-
-/// The worker loop: serve commands until `Stop` or until every sender is gone.
-fn run_worker(mut env: AntEnv, id: &str, rx: &mpsc::Receiver<Command>, published: &Published<'_>) {
-    let Published {
-        steps,
-        falls,
-        busy,
-        abort,
-    } = *published;
-    while let Ok(cmd) = rx.recv() {
-        match cmd {
-            Command::Reset { state, seed, reply } => {
-                if let Some(seed) = seed {
-                    env.reseed(seed);
-                }
-                let result = match state {
-                    None => Ok(env.reset()),
-                    Some(s) => env.reset_to(&s.qpos, &s.qvel),
-                }
-                .map(|obs| snapshot(&env, obs, id));
-                // The caller may have gone (cancelled RPC); the reset happened regardless.
-                let _ = reply.send(result);
-            }
-            Command::Step {
-                actions,
-                options,
-                stop,
-                reply,
-            } => {
-                let before = env.total_steps();
-                // A batch still running when the grace period ends stops at its next action.
-                let stop = StopSignal {
-                    shutdown: Some(Arc::clone(abort)),
-                    ..stop
-                };
-                let result = step_batch(&mut env, &actions, options, &stop);
-                metrics::add_env_steps(env.total_steps().saturating_sub(before));
-                if let Ok(StepBatch {
-                    stopped: Some(why),
-                    done,
-                    ..
-                }) = &result
-                {
-                    tracing::info!(reason = ?why, done, total = actions.len(), "step batch stopped early");
-                }
-                steps.store(env.total_steps(), Ordering::Relaxed);
-                falls.store(env.total_falls(), Ordering::Relaxed);
-                let _ = reply.send(result);
-            }
-            Command::State { reply } => {
-                let obs = env.observation();
-                let _ = reply.send(Ok(snapshot(&env, obs, id)));
-            }
-            Command::Run { job } => {
-                let before = env.total_steps();
-                let ctx = RunContext {
-                    stop: Arc::clone(abort),
-                    busy: Arc::clone(busy),
-                };
-                let ran = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                    job(&mut env, &ctx);
-                }));
-                if ran.is_err() {
-                    tracing::error!("agent work panicked on this environment's worker");
-                }
-                metrics::add_env_steps(env.total_steps().saturating_sub(before));
-                steps.store(env.total_steps(), Ordering::Relaxed);
-                falls.store(env.total_falls(), Ordering::Relaxed);
-                *busy.lock().unwrap_or_else(PoisonError::into_inner) = None;
-            }
-            Command::Stop => break,
-        }
-    }
-}
-
-fn step_batch(
-    env: &mut AntEnv,
-    actions: &[Action],
-    options: StepOptions,
-    stop: &StopSignal,
-) -> Result<StepBatch, SimError> {
-    let n = actions.len();
-    let mut transitions = Vec::with_capacity(if options.last_only { 1 } else { n });
-    for (i, a) in actions.iter().enumerate() {
-        // Checked before every action: an atomic load and a clock read, ~1% of a step.
-        if let Some(why) = stop.check() {
-            return Ok(StepBatch {
-                transitions,
-                counters: Counters::of(env),
-                done: i,
-                stopped: Some(why),
-            });
-        }
-        let out = env.step(a)?;
-        if options.last_only && i + 1 < n {
-            continue;
-        }
-        let raw = options.include_raw.then(|| RawState {
-            qpos: env.qpos().to_vec(),
-            qvel: env.qvel().to_vec(),
-        });
-        transitions.push(StepTransition {
-            observation: out.observation,
-            fell: out.fell,
-            raw,
-            terminated: out.terminated,
-            reward: out.ant_v5_reward,
-        });
-    }
-    Ok(StepBatch {
-        transitions,
-        counters: Counters::of(env),
-        done: n,
-        stopped: None,
-    })
 }
 
 /// Builds one Ant and steps it once: proves MuJoCo loads and the model compiles, so the server

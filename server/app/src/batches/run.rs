@@ -1,0 +1,128 @@
+//! One run, self-contained: the seam that `hrl-server run --spec FILE --index N` and the
+//! queue share (DESIGN §7).
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use hrl_agent::tasks::{TaskName, TaskObserver, TaskProgress, TaskResult, TaskSpec};
+use hrl_agent::{BehaviourLibrary, DynamicsSet};
+
+use crate::config::Limits;
+use crate::error::ServerError;
+use crate::libraries::Libraries;
+use crate::store::Store;
+use crate::workers::WorkQueue;
+
+use super::{BatchSpec, BatchesConfig, DYNAMICS_DIR, Shared};
+
+/// Parses a batch spec file's text and returns its run `index` (for `hrl-server run`).
+pub fn run_of_spec(
+    json: &str,
+    index: usize,
+    max_runs: usize,
+    limits: &Limits,
+) -> Result<TaskSpec, ServerError> {
+    let spec = BatchSpec::parse(json)?;
+    let runs = spec.expand(max_runs, limits)?;
+    let n = runs.len();
+    runs.into_iter().nth(index).ok_or_else(|| {
+        ServerError::invalid(
+            "--index",
+            format!("{index} is out of range: the batch has {n} runs (indices 0..{n})"),
+        )
+    })
+}
+
+/// Runs one task against the library in `library_dir` and the dynamics models in its
+/// `dynamics/` directory. The single code path of the batch queue and `hrl-server run`.
+/// Blocking and CPU-bound: call it on a worker thread.
+pub fn execute_run(
+    spec: &TaskSpec,
+    library_dir: &Path,
+    observer: &mut dyn TaskObserver,
+) -> Result<TaskResult, ServerError> {
+    let dynamics_dir = library_dir.join(DYNAMICS_DIR);
+    if !dynamics_dir.is_dir() {
+        return Err(ServerError::precondition(format!(
+            "the library at {} has no {DYNAMICS_DIR}/ directory (its mid-level dynamics \
+             models); train them first (hrl agent train-dynamics LIBRARY, or the train-library \
+             binary, which writes them) and submit again",
+            library_dir.display()
+        )));
+    }
+    let library = BehaviourLibrary::load(library_dir)?;
+    let dynamics = DynamicsSet::load(&dynamics_dir)?;
+    Ok(hrl_agent::tasks::run_task(
+        spec, &library, &dynamics, observer,
+    )?)
+}
+
+/// The library directory `hrl-server run` uses without `--library-dir`: the spec's library
+/// (or the newest usable one with the task's gear) in `data_dir`, checksums verified.
+pub fn library_dir_in_data_dir(
+    data_dir: &Path,
+    wanted: Option<&str>,
+    task: TaskName,
+) -> Result<PathBuf, ServerError> {
+    let store = Arc::new(Store::open(&data_dir.join(crate::store::DATABASE_FILE))?);
+    let storage: Arc<dyn crate::store::ArtefactStorage> =
+        Arc::new(crate::store::LocalDirStorage::new(data_dir)?);
+    let libraries = Arc::new(Libraries::new(store.clone(), storage, 1, 1));
+    let shared = Shared {
+        store,
+        libraries: Arc::clone(&libraries),
+        cfg: BatchesConfig::default(),
+        limits: Limits::default(),
+        queue: WorkQueue::new([]),
+        live: Mutex::new(HashMap::new()),
+        watchers: Mutex::new(HashMap::new()),
+    };
+    let id = shared.resolve_library(wanted, task)?;
+    libraries.verified_dir(&id)
+}
+
+/// Observer of `hrl-server run`: logs progress now and then, never stops the run.
+#[derive(Debug, Default)]
+pub struct LogObserver {
+    last: Option<Instant>,
+}
+
+impl TaskObserver for LogObserver {
+    fn progress(&mut self, p: &TaskProgress) -> bool {
+        if self
+            .last
+            .is_none_or(|t| t.elapsed() >= Duration::from_secs(5))
+        {
+            self.last = Some(Instant::now());
+            tracing::info!(env_steps = p.env_steps, phase = %p.phase, fraction = p.fraction, "progress");
+        }
+        true
+    }
+}
+
+/// `hrl-server run --spec FILE --index N [--library-dir DIR]`: run `index` of the batch spec in
+/// `spec_path`, once, with [`execute_run`] (the queue's code path). Without `library_dir` the
+/// spec's library is looked up in `data_dir`.
+pub fn run_once(
+    spec_path: &Path,
+    index: usize,
+    library_dir: Option<&Path>,
+    data_dir: &Path,
+    cfg: &BatchesConfig,
+    limits: &Limits,
+) -> Result<TaskResult, ServerError> {
+    let text = std::fs::read_to_string(spec_path)
+        .map_err(|e| ServerError::io(format!("reading --spec {}", spec_path.display()), e))?;
+    let spec = BatchSpec::parse(&text)?;
+    let run = run_of_spec(&text, index, cfg.max_runs_per_batch, limits)?;
+    let dir = match library_dir {
+        Some(d) => d.to_path_buf(),
+        None => library_dir_in_data_dir(data_dir, spec.library.as_deref(), run.task)?,
+    };
+    let span = tracing::info_span!("batch_run", spec = %spec_path.display(), run = index);
+    let _entered = span.enter();
+    tracing::info!(task = run.task.as_str(), seed = run.seed, library = %dir.display(), "run started");
+    execute_run(&run, &dir, &mut LogObserver::default())
+}

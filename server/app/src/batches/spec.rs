@@ -1,0 +1,285 @@
+//! What a client submits: explicit runs and/or a grid of tasks x overrides x seeds, expanded
+//! into checked task specs.
+
+use hrl_agent::tasks::{TaskName, TaskSpec};
+use serde::{Deserialize, Serialize};
+
+use crate::config::Limits;
+use crate::error::ServerError;
+
+/// Seeds of a grid: a count N (seeds 0..N) or an explicit list.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Seeds {
+    /// Seeds 0, 1, ..., N-1.
+    Count(u64),
+    /// These seeds, in order.
+    List(Vec<u64>),
+}
+
+impl Default for Seeds {
+    fn default() -> Self {
+        Self::Count(1)
+    }
+}
+
+impl Seeds {
+    fn len(&self) -> u64 {
+        match self {
+            Self::Count(n) => *n,
+            Self::List(l) => l.len() as u64,
+        }
+    }
+
+    fn iter(&self) -> Box<dyn Iterator<Item = u64> + '_> {
+        match self {
+            Self::Count(n) => Box::new(0..*n),
+            Self::List(l) => Box::new(l.iter().copied()),
+        }
+    }
+}
+
+/// A grid of runs: every task × overrides × seed.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GridSpec {
+    /// Task names (`free_space`, `waypoints`, `cross_fixed`, `cross_random`, `skull_random`,
+    /// `complex`, `maze`).
+    pub tasks: Vec<TaskName>,
+    /// A count N (seeds 0..N) or a list of seeds (default: 1, i.e. seed 0).
+    #[serde(default)]
+    pub seeds: Seeds,
+    /// Override sets, each merged over the task's default config; every set makes its own
+    /// runs. Empty (the default) means one run set with no overrides.
+    #[serde(default)]
+    pub overrides: Vec<serde_json::Map<String, serde_json::Value>>,
+}
+
+/// A batch as submitted (SubmitBatch's `spec_json`, `hrl batch submit FILE`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields)]
+pub struct BatchSpec {
+    /// A name for people (listed with the batch).
+    #[serde(default)]
+    pub name: String,
+    /// The library every run uses: an id (`lib-...`) or a library name (the newest usable one
+    /// of that name). Absent: each run uses the newest usable library with its task's gear.
+    #[serde(default)]
+    pub library: Option<String>,
+    /// Explicit runs (first in the batch's run order).
+    #[serde(default)]
+    pub runs: Vec<TaskSpec>,
+    /// A grid expanded after `runs`: task-major, then override set, then seed.
+    #[serde(default)]
+    pub grid: Option<GridSpec>,
+}
+
+/// Where an expanded run came from, for error messages.
+fn origin(spec: &BatchSpec, index: usize) -> String {
+    if index < spec.runs.len() {
+        return format!("spec_json.runs[{index}]");
+    }
+    let Some(grid) = &spec.grid else {
+        return format!("run {index}");
+    };
+    let k = (index - spec.runs.len()) as u64;
+    let seeds = grid.seeds.len().max(1);
+    let sets = grid.overrides.len().max(1) as u64;
+    let task = k / (seeds * sets);
+    let set = k / seeds % sets;
+    let mut at = format!("spec_json.grid (run {index}: tasks[{task}]");
+    if !grid.overrides.is_empty() {
+        at.push_str(&format!(", overrides[{set}]"));
+    }
+    at.push_str(&format!(", seeds[{}])", k % seeds));
+    at
+}
+
+impl BatchSpec {
+    /// Parses a spec; a bad one is INVALID_ARGUMENT naming the field's path
+    /// (`spec_json.runs[2].task: unknown variant ...`).
+    pub fn parse(json: &str) -> Result<Self, ServerError> {
+        if json.trim().is_empty() {
+            return Err(ServerError::invalid(
+                "spec_json",
+                "is empty; send a batch spec such as {\"grid\": {\"tasks\": [\"free_space\"], \
+                 \"seeds\": 3}}",
+            ));
+        }
+        let de = &mut serde_json::Deserializer::from_str(json);
+        serde_path_to_error::deserialize::<_, Self>(de).map_err(|e| {
+            let path = e.path().to_string();
+            let field = if path == "." || path.is_empty() {
+                "spec_json".to_owned()
+            } else {
+                format!("spec_json.{path}")
+            };
+            let mut reason = e.into_inner().to_string();
+            if field.ends_with(".seeds") {
+                reason = format!(
+                    "{reason}; seeds is a count N (seeds 0..N) or a list of seeds, e.g. 5 or \
+                     [0, 7, 42]"
+                );
+            }
+            ServerError::invalid(field, reason)
+        })
+    }
+
+    /// The number of runs the spec expands to (computed, not expanded).
+    pub fn run_count(&self) -> u64 {
+        let grid = self.grid.as_ref().map_or(0, |g| {
+            (g.tasks.len() as u64)
+                .saturating_mul(g.overrides.len().max(1) as u64)
+                .saturating_mul(g.seeds.len())
+        });
+        (self.runs.len() as u64).saturating_add(grid)
+    }
+
+    /// Every run in order: `runs`, then the grid (task-major, then override set, then seed).
+    /// More than `max_runs` is LIMIT_EXCEEDED (checked before expanding); no runs, or a run
+    /// that does not validate, is INVALID_ARGUMENT naming the run and the field.
+    /// Each run's sizes and the batch's names are checked against `limits`.
+    pub fn expand(&self, max_runs: usize, limits: &Limits) -> Result<Vec<TaskSpec>, ServerError> {
+        limits.check_name("spec_json.name", &self.name)?;
+        if let Some(library) = &self.library {
+            limits.check_name("spec_json.library", library)?;
+        }
+        let n = self.run_count();
+        if n > max_runs as u64 {
+            return Err(ServerError::LimitExceeded {
+                message: format!(
+                    "the batch expands to {n} runs, above the limit of {max_runs} \
+                     (batches.max_runs_per_batch); split it into smaller batches"
+                ),
+            });
+        }
+        if n == 0 {
+            return Err(ServerError::invalid(
+                "spec_json",
+                "the batch has no runs: give \"runs\" (a list of {\"task\", \"seed\", \
+                 \"overrides\"}) or a \"grid\" with at least one task and one seed",
+            ));
+        }
+        let mut out = self.runs.clone();
+        if let Some(grid) = &self.grid {
+            let none = [serde_json::Map::new()];
+            let sets: &[serde_json::Map<String, serde_json::Value>] = if grid.overrides.is_empty() {
+                &none
+            } else {
+                &grid.overrides
+            };
+            for task in &grid.tasks {
+                for set in sets {
+                    for seed in grid.seeds.iter() {
+                        out.push(TaskSpec {
+                            task: *task,
+                            seed,
+                            overrides: set.clone(),
+                        });
+                    }
+                }
+            }
+        }
+        for (i, run) in out.iter().enumerate() {
+            run.validate()
+                .map_err(|e| ServerError::invalid(origin(self, i), e.to_string()))?;
+            limits.check_task(&origin(self, i), run)?;
+        }
+        Ok(out)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::batches::run_of_spec;
+
+    #[test]
+    fn grid_expands_in_order_with_limits() {
+        let spec = BatchSpec::parse(
+            r#"{"name": "g", "runs": [{"task": "free_space", "seed": 9}],
+                "grid": {"tasks": ["free_space", "waypoints"], "seeds": [3, 4],
+                         "overrides": [{}, {"gear": 150}]}}"#,
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(spec.run_count(), 9);
+        assert!(matches!(
+            spec.expand(8, &Limits::default()),
+            Err(ServerError::LimitExceeded { message }) if message.contains("9 runs")
+                && message.contains("batches.max_runs_per_batch")
+        ));
+        let runs = spec
+            .expand(9, &Limits::default())
+            .unwrap_or_else(|e| panic!("{e}"));
+        let got: Vec<(TaskName, u64, usize)> = runs
+            .iter()
+            .map(|r| (r.task, r.seed, r.overrides.len()))
+            .collect();
+        use TaskName::{FreeSpace, Waypoints};
+        assert_eq!(
+            got,
+            [
+                (FreeSpace, 9, 0),
+                (FreeSpace, 3, 0),
+                (FreeSpace, 4, 0),
+                (FreeSpace, 3, 1),
+                (FreeSpace, 4, 1),
+                (Waypoints, 3, 0),
+                (Waypoints, 4, 0),
+                (Waypoints, 3, 1),
+                (Waypoints, 4, 1),
+            ]
+        );
+        assert_eq!(origin(&spec, 0), "spec_json.runs[0]");
+        assert_eq!(
+            origin(&spec, 4),
+            "spec_json.grid (run 4: tasks[0], overrides[1], seeds[1])"
+        );
+        let n =
+            BatchSpec::parse(r#"{"grid": {"tasks": ["maze"], "seeds": 4}}"#).map(|s| s.run_count());
+        assert_eq!(n.ok(), Some(4));
+    }
+
+    #[test]
+    fn bad_specs_name_the_field() {
+        let field = |json: &str| match BatchSpec::parse(json)
+            .and_then(|s| s.expand(100, &Limits::default()))
+        {
+            Err(ServerError::InvalidArgument { field, reason }) => format!("{field}: {reason}"),
+            other => panic!("{other:?}"),
+        };
+        let e =
+            field(r#"{"runs": [{"task": "free_space", "seed": 0}, {"task": "nope", "seed": 1}]}"#);
+        assert!(
+            e.starts_with("spec_json.runs[1].task: unknown variant `nope`"),
+            "{e}"
+        );
+        let e = field(r#"{"grid": {"tasks": ["free_space"]}, "colour": 1}"#);
+        assert!(e.contains("colour"), "{e}");
+        let e = field(r#"{"grid": {"tasks": ["free_space"], "seeds": "x"}}"#);
+        assert!(
+            e.starts_with("spec_json.grid.seeds") && e.contains("count N"),
+            "{e}"
+        );
+        let e = field(r#"{"name": "empty"}"#);
+        assert!(e.contains("no runs"), "{e}");
+        let e = field("");
+        assert!(e.starts_with("spec_json: is empty"), "{e}");
+        let e = field(
+            r#"{"runs": [{"task": "free_space", "seed": 0, "overrides": {"no_such_key": 1}}]}"#,
+        );
+        assert!(
+            e.starts_with("spec_json.runs[0]:") && e.contains("no_such_key"),
+            "{e}"
+        );
+        assert!(matches!(
+            run_of_spec(
+                r#"{"grid": {"tasks": ["free_space"], "seeds": 2}}"#,
+                2,
+                10,
+                &Limits::default()
+            ),
+            Err(ServerError::InvalidArgument { field, .. }) if field == "--index"
+        ));
+    }
+}
