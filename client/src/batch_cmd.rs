@@ -11,11 +11,12 @@ use std::process::ExitCode;
 
 use anyhow::{Context as _, bail};
 use clap::{Args, Subcommand};
-use hrl_client::{Client, batch_state_name, json, proto, run_state_name};
-use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+use hrl_client::{Client, batch_state_name, json, proto};
 use serde_json::{Map, Value, json};
 
-use crate::table::{Align, Table};
+use crate::input::write_output;
+use crate::progress::BatchBar;
+use crate::render::{Line, List, Report, counts_line, show};
 
 /// `hrl batch ...`.
 #[derive(Debug, Subcommand)]
@@ -142,174 +143,7 @@ pub fn experiment_spec(args: &ExperimentRunArgs) -> anyhow::Result<Value> {
     Ok(spec)
 }
 
-fn counts_json(c: Option<&proto::RunCounts>) -> Value {
-    let c = c.copied().unwrap_or_default();
-    json!({
-        "queued": c.queued,
-        "running": c.running,
-        "succeeded": c.succeeded,
-        "failed": c.failed,
-        "cancelled": c.cancelled,
-        "total": c.total,
-    })
-}
-
-/// A batch as JSON; `state` is `QUEUED`, `RUNNING`, `SUCCEEDED`, `FAILED` or `CANCELLED`.
-pub fn batch_json(b: &proto::Batch) -> Value {
-    json!({
-        "id": b.id,
-        "name": b.name,
-        "display_name": b.display_name,
-        "state": batch_state_name(b),
-        "done": b.done,
-        "counts": counts_json(b.counts.as_ref()),
-        "fraction": b.fraction,
-        "cancel_requested": b.cancel_requested,
-        "create_time": json::timestamp(b.create_time.as_ref()),
-        "update_time": json::timestamp(b.update_time.as_ref()),
-        "notes": b.notes,
-        "spec_json": b.spec_json,
-        "runs": b.runs.iter().map(|r| json!({
-            "index": r.index,
-            "task": r.task,
-            "seed": r.seed,
-            "overrides": serde_json::from_str::<Value>(&r.overrides_json).unwrap_or(Value::Null),
-            "library_id": r.library_id,
-            "state": run_state_name(r.state),
-            "fraction": r.fraction,
-            "phase": r.phase,
-            "env_steps": r.env_steps,
-            "counters": r.counters,
-            "error": r.error,
-            "attempts": r.attempts,
-            "start_time": json::timestamp(r.start_time.as_ref()),
-            "finish_time": json::timestamp(r.finish_time.as_ref()),
-            "wall_secs": r.wall_secs,
-        })).collect::<Vec<_>>(),
-    })
-}
-
-/// Batch results as JSON.
-pub fn results_json(r: &proto::BatchResults) -> Value {
-    json!({
-        "batch_id": r.batch_id,
-        "batch": r.batch.as_ref().map(batch_json),
-        "runs": r.runs.iter().map(|x| json!({
-            "index": x.index,
-            "task": x.task,
-            "seed": x.seed,
-            "metrics": x.metrics,
-            "env_steps": x.env_steps,
-            "falls": x.falls,
-            "wall_secs": x.wall_secs,
-        })).collect::<Vec<_>>(),
-        "summary": r.summary.iter().map(|s| json!({
-            "task": s.task,
-            "metric": s.metric,
-            "runs": s.runs,
-            "mean": s.mean,
-            "std": s.std,
-            "min": s.min,
-            "max": s.max,
-        })).collect::<Vec<_>>(),
-        "table_text": r.table_text,
-        "table_csv": r.table_csv,
-        "runs_csv": r.runs_csv,
-    })
-}
-
-fn counts_line(c: Option<&proto::RunCounts>) -> String {
-    let c = c.copied().unwrap_or_default();
-    format!(
-        "{}/{} done: {} succeeded, {} failed, {} cancelled; {} running, {} queued",
-        c.succeeded + c.failed + c.cancelled,
-        c.total,
-        c.succeeded,
-        c.failed,
-        c.cancelled,
-        c.running,
-        c.queued
-    )
-}
-
-/// indicatif bars fed with batch snapshots: one for the whole batch (runs' completion), one per
-/// running run. Drawn on stderr, and only when it is a terminal.
-pub struct BatchBar {
-    multi: MultiProgress,
-    total: Option<ProgressBar>,
-    runs: Vec<(u32, ProgressBar)>,
-}
-
-fn style(template: &str) -> ProgressStyle {
-    ProgressStyle::with_template(template)
-        .unwrap_or_else(|_| ProgressStyle::default_bar())
-        .progress_chars("=> ")
-}
-
-/// Bar resolution: positions are fractions × this.
-const STEPS: u64 = 1000;
-
-impl BatchBar {
-    /// No bars until the first snapshot.
-    pub fn new() -> Self {
-        Self {
-            multi: MultiProgress::with_draw_target(ProgressDrawTarget::stderr()),
-            total: None,
-            runs: Vec::new(),
-        }
-    }
-
-    /// Shows a snapshot.
-    pub fn update(&mut self, b: &proto::Batch) {
-        let total = self.total.get_or_insert_with(|| {
-            let bar = self.multi.add(ProgressBar::new(STEPS));
-            bar.set_style(style("{prefix:<9} [{bar:30}] {percent:>3}% {wide_msg}"));
-            bar
-        });
-        total.set_prefix(batch_state_name(b));
-        total.set_position((b.fraction.clamp(0.0, 1.0) * STEPS as f64) as u64);
-        total.set_message(counts_line(b.counts.as_ref()));
-        let running: Vec<&proto::BatchRun> = b
-            .runs
-            .iter()
-            .filter(|r| r.state == proto::RunState::Running as i32)
-            .collect();
-        // Bars of runs that stopped running go.
-        self.runs.retain(|(i, bar)| {
-            let keep = running.iter().any(|r| r.index == *i);
-            if !keep {
-                bar.finish_and_clear();
-            }
-            keep
-        });
-        for r in running {
-            let bar = match self.runs.iter().find(|(i, _)| *i == r.index) {
-                Some((_, bar)) => bar.clone(),
-                None => {
-                    let bar = self.multi.add(ProgressBar::new(STEPS));
-                    bar.set_style(style("  {prefix:<24} [{bar:30}] {percent:>3}% {wide_msg}"));
-                    bar.set_prefix(format!("#{} {} seed {}", r.index, r.task, r.seed));
-                    self.runs.push((r.index, bar.clone()));
-                    bar
-                }
-            };
-            bar.set_position((r.fraction.clamp(0.0, 1.0) * STEPS as f64) as u64);
-            bar.set_message(format!("{} {} steps", r.phase, r.env_steps));
-        }
-    }
-
-    /// Leaves the final state on screen.
-    pub fn finish(&mut self, b: &proto::Batch) {
-        self.update(b);
-        for (_, bar) in self.runs.drain(..) {
-            bar.finish_and_clear();
-        }
-        if let Some(t) = &self.total {
-            t.abandon();
-        }
-    }
-}
-
+/// The batch spec (`-` reads stdin).
 fn read_file(source: &str) -> anyhow::Result<String> {
     if source == "-" {
         let mut s = String::new();
@@ -318,103 +152,6 @@ fn read_file(source: &str) -> anyhow::Result<String> {
         Ok(s)
     } else {
         std::fs::read_to_string(source).with_context(|| format!("{source}: cannot read"))
-    }
-}
-
-fn write_csv(path: &Path, text: &str) -> anyhow::Result<()> {
-    std::fs::write(path, text).with_context(|| format!("--csv {}: cannot write", path.display()))
-}
-
-fn print_batch(b: &proto::Batch) {
-    outln!("batch       {}", b.id);
-    if !b.display_name.is_empty() {
-        outln!(
-            "name        {}",
-            crate::table::escape_controls(&b.display_name)
-        );
-    }
-    outln!("state       {}", batch_state_name(b));
-    outln!("runs        {}", counts_line(b.counts.as_ref()));
-    outln!("progress    {:.1}%", b.fraction * 100.0);
-    for n in &b.notes {
-        outln!("note        {}", crate::table::escape_controls(n));
-    }
-    if b.runs.is_empty() {
-        return;
-    }
-    let mut t = Table::new(
-        &[
-            "RUN", "TASK", "SEED", "STATE", "DONE", "STEPS", "ATTEMPTS", "LIBRARY", "ERROR",
-        ],
-        &[
-            Align::Right,
-            Align::Left,
-            Align::Right,
-            Align::Left,
-            Align::Right,
-            Align::Right,
-            Align::Right,
-        ],
-    );
-    for r in &b.runs {
-        t.row(vec![
-            r.index.to_string(),
-            r.task.clone(),
-            r.seed.to_string(),
-            run_state_name(r.state).to_owned(),
-            format!("{:.0}%", r.fraction * 100.0),
-            r.env_steps.to_string(),
-            r.attempts.to_string(),
-            r.library_id.clone(),
-            r.error.clone(),
-        ]);
-    }
-    out!("{}", t.render());
-}
-
-fn print_results(r: &proto::BatchResults) {
-    if let Some(b) = &r.batch {
-        outln!(
-            "batch {} {}: {}",
-            r.batch_id,
-            batch_state_name(b),
-            counts_line(b.counts.as_ref())
-        );
-    }
-    if r.runs.is_empty() {
-        outln!("no finished runs yet");
-        return;
-    }
-    let mut t = Table::new(
-        &["TASK", "METRIC", "RUNS", "MEAN", "STD", "MIN", "MAX"],
-        &[
-            Align::Left,
-            Align::Left,
-            Align::Right,
-            Align::Right,
-            Align::Right,
-            Align::Right,
-            Align::Right,
-        ],
-    );
-    for s in &r.summary {
-        t.row(vec![
-            s.task.clone(),
-            s.metric.clone(),
-            s.runs.to_string(),
-            format!("{:.4}", s.mean),
-            format!("{:.4}", s.std),
-            format!("{:.4}", s.min),
-            format!("{:.4}", s.max),
-        ]);
-    }
-    out!("{}", t.render());
-    if !r.table_text.trim().is_empty() && r.table_text != t.render() {
-        outln!();
-        out!("{}", r.table_text);
-        if !r.table_text.ends_with('\n') {
-            outln!();
-        }
     }
 }
 
@@ -429,46 +166,46 @@ async fn watch(client: &Client, id: &str) -> anyhow::Result<proto::Batch> {
     Ok(b)
 }
 
+/// Success only when every run SUCCEEDED; else says which runs failed, on stderr.
 fn exit_for(b: &proto::Batch) -> ExitCode {
     if b.state == proto::BatchState::Succeeded as i32 {
-        ExitCode::SUCCESS
-    } else {
-        eprintln!(
-            "error: batch {} {}: {}",
-            b.id,
-            batch_state_name(b),
-            counts_line(b.counts.as_ref())
-        );
-        for r in &b.runs {
-            if r.state == proto::RunState::Failed as i32 {
-                eprintln!(
-                    "  run {} ({} seed {}): {}",
-                    r.index, r.task, r.seed, r.error
-                );
-            }
-        }
-        ExitCode::FAILURE
+        return ExitCode::SUCCESS;
     }
+    eprintln!(
+        "error: batch {} {}: {}",
+        b.id,
+        batch_state_name(b),
+        counts_line(b.counts.as_ref())
+    );
+    for r in &b.runs {
+        if r.state == proto::RunState::Failed as i32 {
+            eprintln!(
+                "  run {} ({} seed {}): {}",
+                r.index, r.task, r.seed, r.error
+            );
+        }
+    }
+    ExitCode::FAILURE
 }
 
-/// Watches a batch, then prints (or, with `--json`, emits) its final state and results.
+/// Watches a batch, then shows its results (with `--json`, also its final state).
 async fn watch_and_report(
     client: &Client,
     id: &str,
     csv: Option<&Path>,
     as_json: bool,
 ) -> anyhow::Result<ExitCode> {
-    let b = watch(client, id).await?;
-    let r = client.batch_results(id, false).await?;
+    let batch = watch(client, id).await?;
+    let results = client.batch_results(id, false).await?;
     if let Some(path) = csv {
-        write_csv(path, &r.runs_csv)?;
+        write_output("--csv", path, &results.runs_csv)?;
     }
-    if as_json {
-        crate::print_json(&json!({ "batch": batch_json(&b), "results": results_json(&r) }));
-    } else {
-        print_results(&r);
-    }
-    Ok(exit_for(&b))
+    let report = Report {
+        batch: &batch,
+        results: &results,
+    };
+    show(&report, as_json);
+    Ok(exit_for(&batch))
 }
 
 /// Runs `hrl batch ...`.
@@ -490,77 +227,22 @@ pub async fn batch_command(
                 }
                 return watch_and_report(client, &b.id, None, as_json).await;
             }
-            if as_json {
-                crate::print_json(&batch_json(&b));
-            } else {
-                outln!("{}", b.id);
-            }
+            show(&Line(b.id.clone(), json::batch(&b)), as_json);
         }
         BatchCommand::Watch { id } => {
             let b = watch(client, &id).await?;
-            if as_json {
-                crate::print_json(&batch_json(&b));
-            } else {
-                print_batch(&b);
-            }
+            show(&b, as_json);
             return Ok(exit_for(&b));
         }
         BatchCommand::Results { id, csv } => {
             let r = client.batch_results(&id, false).await?;
             if let Some(path) = &csv {
-                write_csv(path, &r.runs_csv)?;
+                write_output("--csv", path, &r.runs_csv)?;
             }
-            if as_json {
-                crate::print_json(&results_json(&r));
-            } else {
-                print_results(&r);
-            }
+            show(&r, as_json);
         }
-        BatchCommand::List => {
-            let list = client.list_batches().await?;
-            if as_json {
-                let list: Vec<Value> = list.iter().map(batch_json).collect();
-                crate::print_json(&json!({ "batches": list }));
-            } else if list.is_empty() {
-                outln!("no batches");
-            } else {
-                let mut t = Table::new(
-                    &["ID", "NAME", "STATE", "RUNS", "DONE", "FAILED", "CREATED"],
-                    &[
-                        Align::Left,
-                        Align::Left,
-                        Align::Left,
-                        Align::Right,
-                        Align::Right,
-                        Align::Right,
-                    ],
-                );
-                for b in &list {
-                    let c = b.counts.unwrap_or_default();
-                    t.row(vec![
-                        b.id.clone(),
-                        b.display_name.clone(),
-                        batch_state_name(b).to_owned(),
-                        c.total.to_string(),
-                        format!("{:.0}%", b.fraction * 100.0),
-                        c.failed.to_string(),
-                        b.create_time
-                            .as_ref()
-                            .map(json::rfc3339)
-                            .unwrap_or_default(),
-                    ]);
-                }
-                out!("{}", t.render());
-            }
-        }
-        BatchCommand::Show { id } => {
-            let b = client.get_batch(&id).await?;
-            if as_json {
-                crate::print_json(&batch_json(&b));
-            } else {
-                print_batch(&b);
-            }
-        }
+        BatchCommand::List => show(&List(&client.list_batches().await?), as_json),
+        BatchCommand::Show { id } => show(&client.get_batch(&id).await?, as_json),
         BatchCommand::Cancel { id, no_wait } => {
             let mut b = client.cancel_batch(&id).await?;
             if !no_wait && !b.done {
@@ -569,19 +251,13 @@ pub async fn batch_command(
                     .await
                     .with_context(|| format!("waiting for batch {id} to stop"))?;
             }
-            if as_json {
-                crate::print_json(&batch_json(&b));
-            } else {
-                outln!("{} {}", b.id, batch_state_name(&b));
-            }
+            let text = format!("{} {}", b.id, batch_state_name(&b));
+            show(&Line(text, json::batch(&b)), as_json);
         }
         BatchCommand::Delete { id } => {
             client.delete_batch(&id).await?;
-            if as_json {
-                crate::print_json(&serde_json::json!({ "id": id, "deleted": true }));
-            } else {
-                outln!("{id} deleted");
-            }
+            let deleted = json!({ "id": id, "deleted": true });
+            show(&Line(format!("{id} deleted"), deleted), as_json);
         }
     }
     Ok(ExitCode::SUCCESS)

@@ -158,7 +158,8 @@ fn short(name: &'static str, prefix: &str) -> &'static str {
     name.strip_prefix(prefix).unwrap_or(name)
 }
 
-fn behaviour_state(v: i32) -> &'static str {
+/// A behaviour's training state name (`PENDING`, `TRAINING`, ...).
+pub fn behaviour_state(v: i32) -> &'static str {
     short(
         pb::BehaviourTrainingState::try_from(v)
             .unwrap_or(pb::BehaviourTrainingState::Unspecified)
@@ -292,6 +293,179 @@ pub fn evaluation(r: &pb::EvaluateLibraryResponse) -> Value {
     })
 }
 
+/// A graph node's state name (`UNVISITED`, `VISITED`, ...).
+pub fn node_state(v: i32) -> &'static str {
+    short(
+        pb::NodeState::try_from(v)
+            .unwrap_or(pb::NodeState::Unspecified)
+            .as_str_name(),
+        "NODE_STATE_",
+    )
+}
+
+/// A graph edge's state name (`UNKNOWN`, `FEASIBLE`, `BLOCKED`).
+pub fn edge_state(v: i32) -> &'static str {
+    short(
+        pb::EdgeState::try_from(v)
+            .unwrap_or(pb::EdgeState::Unspecified)
+            .as_str_name(),
+        "EDGE_STATE_",
+    )
+}
+
+fn graph_counts(c: Option<&pb::GraphCounts>) -> Value {
+    let c = c.copied().unwrap_or_default();
+    json!({
+        "nodes": c.nodes, "visited": c.visited, "edges": c.edges,
+        "feasible": c.feasible, "blocked": c.blocked, "unknown": c.unknown,
+    })
+}
+
+/// An agent.
+pub fn agent(a: &pb::Agent) -> Value {
+    json!({
+        "id": a.id,
+        "library_id": a.library_id,
+        "env_id": a.env_id,
+        "env_live": a.env_live,
+        "arena": a.arena,
+        "gear": a.gear,
+        "graph_config": serde_json::from_str::<Value>(&a.graph_config_json).unwrap_or(Value::Null),
+        "counts": graph_counts(a.counts.as_ref()),
+        "explore_steps": a.explore_steps,
+        "navigate_steps": a.navigate_steps,
+        "falls": a.falls,
+        "position": [a.x, a.y],
+        "busy_with": a.busy_with,
+        "create_time": timestamp(a.create_time.as_ref()),
+        "update_time": timestamp(a.update_time.as_ref()),
+    })
+}
+
+fn graph_node(n: Option<&pb::GraphNode>) -> Value {
+    n.map_or(
+        Value::Null,
+        |n| json!({ "ix": n.ix, "iy": n.iy, "x": n.x, "y": n.y, "state": node_state(n.state) }),
+    )
+}
+
+/// An agent's graph, without its SVG picture (`svg_bytes` says how large it is).
+pub fn graph(g: &pb::Graph) -> Value {
+    json!({
+        "agent_id": g.agent_id,
+        "origin": [g.origin_x, g.origin_y],
+        "spacing": [g.spacing_x, g.spacing_y],
+        "shape": [g.columns, g.rows],
+        "counts": graph_counts(g.counts.as_ref()),
+        "nodes": g.nodes.iter().map(|n| graph_node(Some(n))).collect::<Vec<_>>(),
+        "edges": g.edges.iter().map(|e| json!({
+            "a": graph_node(e.a.as_ref()), "b": graph_node(e.b.as_ref()), "state": edge_state(e.state),
+        })).collect::<Vec<_>>(),
+        "position": [g.x, g.y],
+        "position_node": graph_node(g.position_node.as_ref()),
+        "svg_bytes": g.svg.len(),
+    })
+}
+
+/// A navigation: every step, then the result (without its SVG picture).
+pub fn navigation(n: &crate::Navigation) -> Value {
+    let r = &n.result;
+    let steps: Vec<Value> = n
+        .steps
+        .iter()
+        .map(|s| {
+            json!({
+                "step": s.step, "x": s.x, "y": s.y, "behaviour": s.behaviour,
+                "behaviour_name": s.behaviour_name, "predicted": [s.predicted_dx, s.predicted_dy],
+                "actual": [s.dx, s.dy], "fell": s.fell, "distance": s.distance,
+            })
+        })
+        .collect();
+    let result = json!({
+        "status": r.status, "reached": r.reached, "steps": r.steps, "falls": r.falls,
+        "final_distance": r.final_distance, "final_position": [r.final_x, r.final_y],
+        "goal": [r.goal_x, r.goal_y], "plans": r.plans, "blocked_edges": r.blocked_edges,
+    });
+    json!({ "steps": steps, "result": result })
+}
+
+fn run_counts(c: Option<&pb::RunCounts>) -> Value {
+    let c = c.copied().unwrap_or_default();
+    json!({
+        "queued": c.queued,
+        "running": c.running,
+        "succeeded": c.succeeded,
+        "failed": c.failed,
+        "cancelled": c.cancelled,
+        "total": c.total,
+    })
+}
+
+/// A batch with its runs; `state` is `QUEUED`, `RUNNING`, `SUCCEEDED`, `FAILED` or
+/// `CANCELLED`.
+pub fn batch(b: &pb::Batch) -> Value {
+    json!({
+        "id": b.id,
+        "name": b.name,
+        "display_name": b.display_name,
+        "state": crate::experiments::batch_state_name(b),
+        "done": b.done,
+        "counts": run_counts(b.counts.as_ref()),
+        "fraction": b.fraction,
+        "cancel_requested": b.cancel_requested,
+        "create_time": timestamp(b.create_time.as_ref()),
+        "update_time": timestamp(b.update_time.as_ref()),
+        "notes": b.notes,
+        "spec_json": b.spec_json,
+        "runs": b.runs.iter().map(|r| json!({
+            "index": r.index,
+            "task": r.task,
+            "seed": r.seed,
+            "overrides": serde_json::from_str::<Value>(&r.overrides_json).unwrap_or(Value::Null),
+            "library_id": r.library_id,
+            "state": crate::experiments::run_state_name(r.state),
+            "fraction": r.fraction,
+            "phase": r.phase,
+            "env_steps": r.env_steps,
+            "counters": r.counters,
+            "error": r.error,
+            "attempts": r.attempts,
+            "start_time": timestamp(r.start_time.as_ref()),
+            "finish_time": timestamp(r.finish_time.as_ref()),
+            "wall_secs": r.wall_secs,
+        })).collect::<Vec<_>>(),
+    })
+}
+
+/// A batch's results: its finished runs, per task and metric summaries, and the paper table.
+pub fn batch_results(r: &pb::BatchResults) -> Value {
+    json!({
+        "batch_id": r.batch_id,
+        "batch": r.batch.as_ref().map(batch),
+        "runs": r.runs.iter().map(|x| json!({
+            "index": x.index,
+            "task": x.task,
+            "seed": x.seed,
+            "metrics": x.metrics,
+            "env_steps": x.env_steps,
+            "falls": x.falls,
+            "wall_secs": x.wall_secs,
+        })).collect::<Vec<_>>(),
+        "summary": r.summary.iter().map(|s| json!({
+            "task": s.task,
+            "metric": s.metric,
+            "runs": s.runs,
+            "mean": s.mean,
+            "std": s.std,
+            "min": s.min,
+            "max": s.max,
+        })).collect::<Vec<_>>(),
+        "table_text": r.table_text,
+        "table_csv": r.table_csv,
+        "runs_csv": r.runs_csv,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -347,5 +521,8 @@ mod tests {
             library_state(pb::LibraryState::Quarantined as i32),
             "QUARANTINED"
         );
+        assert_eq!(node_state(pb::NodeState::Visited as i32), "VISITED");
+        assert_eq!(edge_state(pb::EdgeState::Blocked as i32), "BLOCKED");
+        assert_eq!(edge_state(-1), "UNSPECIFIED");
     }
 }

@@ -1,9 +1,12 @@
-//! The progress bars of `--watch` (on stderr, so `--json` output stays clean): environment
-//! steps of all behaviours against their total with the server's rates and ETA, and one bar
-//! per behaviour with its latest episode returns and losses.
+//! The progress bars of `--watch` (on stderr, so `--json` output stays clean). Operations:
+//! environment steps of all behaviours against their total with the server's rates and ETA,
+//! and one bar per behaviour with its latest episode returns and losses. Batches: the runs'
+//! completion, and one bar per running run.
 
-use hrl_client::proto;
+use hrl_client::{batch_state_name, proto};
 use indicatif::{MultiProgress, ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+use crate::render::{counts_line, or_dash};
 
 /// Formats an ETA in seconds as `H:MM:SS` (`?` while unknown).
 pub fn fmt_eta(secs: Option<f64>) -> String {
@@ -14,10 +17,6 @@ pub fn fmt_eta(secs: Option<f64>) -> String {
         }
         _ => "?".to_owned(),
     }
-}
-
-fn short(v: Option<f64>) -> String {
-    v.map_or_else(|| "-".to_owned(), |v| format!("{v:.2}"))
 }
 
 /// The summary line: rates and ETA over all behaviours.
@@ -46,9 +45,9 @@ pub fn summary(p: &proto::TrainingProgress) -> String {
 pub fn behaviour_line(b: &proto::BehaviourProgress) -> String {
     format!(
         "R={} Lq={} Lpi={} {:.0} steps/s",
-        short(b.mean_return_10.or(b.last_episode_return)),
-        short(b.critic_loss),
-        short(b.actor_loss),
+        or_dash(b.mean_return_10.or(b.last_episode_return), 2),
+        or_dash(b.critic_loss, 2),
+        or_dash(b.actor_loss, 2),
         b.env_steps_per_sec
     )
 }
@@ -107,6 +106,78 @@ impl OperationBar {
         self.update(op);
         for bar in self.total.iter().chain(&self.behaviours) {
             bar.abandon();
+        }
+    }
+}
+
+/// indicatif bars fed with batch snapshots: one for the whole batch (runs' completion), one per
+/// running run. Drawn on stderr, and only when it is a terminal.
+pub struct BatchBar {
+    multi: MultiProgress,
+    total: Option<ProgressBar>,
+    runs: Vec<(u32, ProgressBar)>,
+}
+
+/// Bar resolution: positions are fractions × this.
+const STEPS: u64 = 1000;
+
+impl BatchBar {
+    /// No bars until the first snapshot.
+    pub fn new() -> Self {
+        Self {
+            multi: MultiProgress::with_draw_target(ProgressDrawTarget::stderr()),
+            total: None,
+            runs: Vec::new(),
+        }
+    }
+
+    /// Shows a snapshot.
+    pub fn update(&mut self, b: &proto::Batch) {
+        let total = self.total.get_or_insert_with(|| {
+            let bar = self.multi.add(ProgressBar::new(STEPS));
+            bar.set_style(style("{prefix:<9} [{bar:30}] {percent:>3}% {wide_msg}"));
+            bar
+        });
+        total.set_prefix(batch_state_name(b));
+        total.set_position((b.fraction.clamp(0.0, 1.0) * STEPS as f64) as u64);
+        total.set_message(counts_line(b.counts.as_ref()));
+        let running: Vec<&proto::BatchRun> = b
+            .runs
+            .iter()
+            .filter(|r| r.state == proto::RunState::Running as i32)
+            .collect();
+        // Bars of runs that stopped running go.
+        self.runs.retain(|(i, bar)| {
+            let keep = running.iter().any(|r| r.index == *i);
+            if !keep {
+                bar.finish_and_clear();
+            }
+            keep
+        });
+        for r in running {
+            let bar = match self.runs.iter().find(|(i, _)| *i == r.index) {
+                Some((_, bar)) => bar.clone(),
+                None => {
+                    let bar = self.multi.add(ProgressBar::new(STEPS));
+                    bar.set_style(style("  {prefix:<24} [{bar:30}] {percent:>3}% {wide_msg}"));
+                    bar.set_prefix(format!("#{} {} seed {}", r.index, r.task, r.seed));
+                    self.runs.push((r.index, bar.clone()));
+                    bar
+                }
+            };
+            bar.set_position((r.fraction.clamp(0.0, 1.0) * STEPS as f64) as u64);
+            bar.set_message(format!("{} {} steps", r.phase, r.env_steps));
+        }
+    }
+
+    /// Leaves the final state on screen.
+    pub fn finish(&mut self, b: &proto::Batch) {
+        self.update(b);
+        for (_, bar) in self.runs.drain(..) {
+            bar.finish_and_clear();
+        }
+        if let Some(t) = &self.total {
+            t.abandon();
         }
     }
 }

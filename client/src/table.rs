@@ -16,17 +16,22 @@ pub struct Table {
 }
 
 impl Table {
-    /// A table with these column headers and alignments (`align` shorter than `header` means
-    /// the rest are left-aligned).
-    pub fn new(header: &[&str], align: &[Align]) -> Self {
-        let align = (0..header.len())
-            .map(|i| align.get(i).copied().unwrap_or(Align::Left))
-            .collect();
+    /// A table with these columns: header and alignment of each.
+    pub fn new(columns: &[(&str, Align)]) -> Self {
         Self {
-            header: header.iter().map(|s| (*s).to_owned()).collect(),
-            align,
+            header: columns.iter().map(|(h, _)| (*h).to_owned()).collect(),
+            align: columns.iter().map(|(_, a)| *a).collect(),
             rows: Vec::new(),
         }
+    }
+
+    /// A table of `rows`, each turned into its cells by `cells`.
+    pub fn of<T>(columns: &[(&str, Align)], rows: &[T], cells: impl Fn(&T) -> Vec<String>) -> Self {
+        let mut t = Self::new(columns);
+        for r in rows {
+            t.row(cells(r));
+        }
+        t
     }
 
     /// Appends one row; missing cells print empty, extra cells are dropped. Control
@@ -35,6 +40,11 @@ impl Table {
     pub fn row(&mut self, cells: Vec<String>) {
         self.rows
             .push(cells.into_iter().map(|c| escape_controls(&c)).collect());
+    }
+
+    /// Writes the table to stdout.
+    pub fn print(&self) {
+        out!("{}", self.render());
     }
 
     /// The table as text, one line per row, each ending with a newline.
@@ -102,7 +112,7 @@ mod tests {
 
     #[test]
     fn pads_columns() {
-        let mut t = Table::new(&["ID", "N"], &[Align::Left, Align::Right]);
+        let mut t = Table::new(&[("ID", Align::Left), ("N", Align::Right)]);
         t.row(vec!["abc".into(), "1".into()]);
         t.row(vec!["d".into(), "100".into()]);
         assert_eq!(t.render(), "ID     N\nabc    1\nd    100\n");
@@ -110,7 +120,7 @@ mod tests {
 
     #[test]
     fn control_characters_print_escaped() {
-        let mut t = Table::new(&["NAME"], &[]);
+        let mut t = Table::new(&[("NAME", Align::Left)]);
         t.row(vec!["evil\u{1b}]0;owned\u{7}\nforged".into()]);
         let out = t.render();
         assert_eq!(out, "NAME\nevil\\u{1b}]0;owned\\u{7}\\nforged\n");
