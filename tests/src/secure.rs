@@ -101,13 +101,45 @@ pub fn http_get(port: u16, path: &str) -> anyhow::Result<(u16, String)> {
     Ok((status, body.to_owned()))
 }
 
-/// The value of the first sample in Prometheus text `text` whose name-and-labels part equals
-/// `series` exactly (e.g. `hrl_env_steps_total{source="rpc"}`).
+/// The value of the first sample in Prometheus text `text` whose name and labels equal
+/// `series` (e.g. `hrl_env_steps_total{source="rpc"}`); the order of the labels does not
+/// matter, as in Prometheus.
 pub fn sample(text: &str, series: &str) -> Option<f64> {
+    let wanted = series_key(series)?;
     text.lines().filter(|l| !l.starts_with('#')).find_map(|l| {
         let (name, value) = l.rsplit_once(' ')?;
-        (name == series).then(|| value.parse().ok())?
+        (series_key(name)? == wanted).then(|| value.parse().ok())?
     })
+}
+
+/// `name{a="x",b="y"}` as the name and its `a="x"` pairs, sorted.
+fn series_key(series: &str) -> Option<(String, Vec<String>)> {
+    let Some((name, labels)) = series.split_once('{') else {
+        return Some((series.to_owned(), Vec::new()));
+    };
+    let labels = labels.strip_suffix('}')?;
+    let mut pairs = Vec::new();
+    let (mut pair, mut quoted, mut escaped) = (String::new(), false, false);
+    for c in labels.chars() {
+        match c {
+            ',' if !quoted => pairs.push(std::mem::take(&mut pair)),
+            _ => {
+                pair.push(c);
+                if escaped {
+                    escaped = false;
+                } else if c == '\\' {
+                    escaped = true;
+                } else if c == '"' {
+                    quoted = !quoted;
+                }
+            }
+        }
+    }
+    if !pair.is_empty() {
+        pairs.push(pair);
+    }
+    pairs.sort();
+    Some((name.to_owned(), pairs))
 }
 
 #[cfg(test)]
@@ -120,6 +152,9 @@ mod tests {
         assert_eq!(sample(text, "hrl_a{s=\"1\"}"), Some(3.0));
         assert_eq!(sample(text, "hrl_b"), Some(2.5));
         assert_eq!(sample(text, "hrl_c"), None);
+        let two = "m{code=\"OK\",method=\"a,b\"} 7\n";
+        assert_eq!(sample(two, "m{method=\"a,b\",code=\"OK\"}"), Some(7.0));
+        assert_eq!(sample(two, "m{method=\"a\",code=\"OK\"}"), None);
         assert_eq!(
             parse_port_after(
                 "INFO x: hrl-server metrics listening on 127.0.0.1:9464",

@@ -1,6 +1,5 @@
-//! Prometheus metrics: a process-wide registry (a few atomics and fixed-bucket histograms)
-//! rendered in the Prometheus text exposition format 0.0.4, served by a tiny HTTP/1.1
-//! endpoint at `GET /metrics`.
+//! Prometheus metrics: a process-wide registry of the `prometheus` crate, rendered in the text
+//! exposition format 0.0.4 and served by a tiny HTTP/1.1 endpoint at `GET /metrics`.
 //!
 //! The endpoint is off unless `metrics.listen` is set (`HRL__METRICS__LISTEN=127.0.0.1:9464`;
 //! 9464 is the port OpenTelemetry's Prometheus exporter uses). It has no authentication and no
@@ -22,19 +21,21 @@
 //!
 //! The registry is process-wide (several in-process servers, as in tests, share it): the job
 //! manager and the environment pool report through the free functions [`record_updates`],
-//! [`record_training_steps`], [`set_jobs`], [`job_transition`], [`add_env_steps`], ...
+//! [`record_training_steps`], [`add_env_steps`], [`environment_opened`], ...
 
-use std::collections::{BTreeMap, HashMap, VecDeque};
+use std::collections::{HashSet, VecDeque};
 use std::convert::Infallible;
-use std::fmt::Write as _;
 use std::net::SocketAddr;
-use std::sync::atomic::{AtomicI64, AtomicU64, Ordering};
 use std::sync::{Arc, LazyLock, Mutex, PoisonError};
 use std::time::{Duration, Instant};
 
 pub use hrl_proto::code_name;
 use http_body_util::Full;
 use hyper::body::Bytes;
+use prometheus::{
+    Encoder as _, GaugeVec, HistogramOpts, HistogramVec, IntCounter, IntCounterVec, IntGauge,
+    IntGaugeVec, Opts, Registry, TextEncoder,
+};
 use serde::{Deserialize, Serialize};
 use tokio::net::TcpListener;
 use tokio::sync::watch;
@@ -66,26 +67,6 @@ pub const MAX_METHODS: usize = 128;
 
 /// How far back `hrl_env_steps_per_second` looks.
 const RATE_WINDOW: Duration = Duration::from_secs(10);
-
-#[derive(Debug, Clone, Default)]
-struct Histogram {
-    /// Per-bucket (not cumulative) counts; the last is `+Inf`.
-    buckets: [u64; LATENCY_BUCKETS.len() + 1],
-    sum: f64,
-    count: u64,
-}
-
-impl Histogram {
-    fn observe(&mut self, secs: f64) {
-        let i = LATENCY_BUCKETS
-            .iter()
-            .position(|le| secs <= *le)
-            .unwrap_or(LATENCY_BUCKETS.len());
-        self.buckets[i] += 1;
-        self.sum += secs;
-        self.count += 1;
-    }
-}
 
 #[derive(Debug, Default)]
 struct RateWindow {
@@ -120,34 +101,116 @@ impl RateWindow {
     }
 }
 
-#[derive(Debug, Default)]
-struct Registry {
-    env_steps_rpc: AtomicU64,
-    env_steps_training: AtomicU64,
-    td3_updates: AtomicU64,
-    environments: AtomicI64,
-    in_flight: AtomicI64,
-    jobs: Mutex<BTreeMap<String, i64>>,
-    batch_runs: Mutex<BTreeMap<String, u64>>,
-    rpc: Mutex<HashMap<(String, Code), Histogram>>,
+/// The server's metrics, registered once in their own [`Registry`].
+struct Metrics {
+    registry: Registry,
+    env_steps: IntCounterVec,
+    env_steps_rate: GaugeVec,
+    td3_updates: IntCounter,
+    jobs: IntGaugeVec,
+    batch_runs: IntGaugeVec,
+    environments: IntGauge,
+    in_flight: IntGauge,
+    rpc: HistogramVec,
+    /// `method` label values given out so far (at most [`MAX_METHODS`]).
+    methods: Mutex<HashSet<String>>,
     rates: Mutex<RateWindow>,
 }
 
-static REGISTRY: LazyLock<Registry> = LazyLock::new(Registry::default);
+impl Metrics {
+    fn new() -> prometheus::Result<Self> {
+        let registry = Registry::new();
+        let env_steps = IntCounterVec::new(
+            Opts::new(
+                "hrl_env_steps_total",
+                "Environment steps run (source=rpc: StepEnvironment calls; source=training: training jobs).",
+            ),
+            &["source"],
+        )?;
+        let env_steps_rate = GaugeVec::new(
+            Opts::new(
+                "hrl_env_steps_per_second",
+                "Environment steps per second over the last ~10 s (prefer rate(hrl_env_steps_total)).",
+            ),
+            &["source"],
+        )?;
+        let td3_updates = IntCounter::new(
+            "hrl_td3_updates_total",
+            "TD3 gradient updates run by training jobs.",
+        )?;
+        let jobs = IntGaugeVec::new(Opts::new("hrl_jobs", "Jobs by state."), &["state"])?;
+        let batch_runs = IntGaugeVec::new(
+            Opts::new("hrl_batch_runs", "Experiment batch runs by state."),
+            &["state"],
+        )?;
+        let environments = IntGauge::new("hrl_environments", "Live environments.")?;
+        let in_flight = IntGauge::new(
+            "hrl_rpcs_in_flight",
+            "RPCs started and not yet finished (streams count until they end).",
+        )?;
+        let rpc = HistogramVec::new(
+            HistogramOpts::new(
+                "hrl_rpc_duration_seconds",
+                "gRPC call latency from request headers to the last response byte, by method and status code.",
+            )
+            .buckets(LATENCY_BUCKETS.to_vec()),
+            &["method", "code"],
+        )?;
+        let build_info = IntGaugeVec::new(
+            Opts::new("hrl_build_info", "The running hrl-server version."),
+            &["version"],
+        )?;
+        build_info
+            .with_label_values(&[env!("CARGO_PKG_VERSION")])
+            .set(1);
+        for source in ["rpc", "training"] {
+            env_steps.with_label_values(&[source]);
+            env_steps_rate.with_label_values(&[source]);
+        }
+        registry.register(Box::new(env_steps.clone()))?;
+        registry.register(Box::new(env_steps_rate.clone()))?;
+        registry.register(Box::new(td3_updates.clone()))?;
+        registry.register(Box::new(jobs.clone()))?;
+        registry.register(Box::new(batch_runs.clone()))?;
+        registry.register(Box::new(environments.clone()))?;
+        registry.register(Box::new(in_flight.clone()))?;
+        registry.register(Box::new(rpc.clone()))?;
+        registry.register(Box::new(build_info))?;
+        Ok(Self {
+            registry,
+            env_steps,
+            env_steps_rate,
+            td3_updates,
+            jobs,
+            batch_runs,
+            environments,
+            in_flight,
+            rpc,
+            methods: Mutex::new(HashSet::new()),
+            rates: Mutex::new(RateWindow::default()),
+        })
+    }
+}
+
+static METRICS: LazyLock<Metrics> = LazyLock::new(|| {
+    // Fixed names and label sets: registration fails only on a programming error, which the
+    // unit tests catch.
+    Metrics::new().unwrap_or_else(|e| panic!("registering the server's metrics: {e}"))
+});
 
 /// Counts jobs by state on demand (the job manager registers one; see [`set_jobs_source`]).
-type JobsSource = Arc<dyn Fn() -> Option<Vec<(String, u64)>> + Send + Sync>;
+type CountsSource = Arc<dyn Fn() -> Option<Vec<(String, u64)>> + Send + Sync>;
 
-static JOBS_SOURCE: Mutex<Option<JobsSource>> = Mutex::new(None);
+static JOBS_SOURCE: Mutex<Option<CountsSource>> = Mutex::new(None);
 
 /// Registers a function that counts jobs by state; it runs (on the blocking pool) at every
-/// scrape and its counts replace those given to [`set_jobs`]. `None` from it keeps the last
-/// counts. The last registration wins (one per process in practice).
+/// scrape. `None` from it keeps the last counts. The last registration wins (one per process
+/// in practice).
 pub fn set_jobs_source(source: impl Fn() -> Option<Vec<(String, u64)>> + Send + Sync + 'static) {
     *JOBS_SOURCE.lock().unwrap_or_else(PoisonError::into_inner) = Some(Arc::new(source));
 }
 
-static BATCH_RUNS_SOURCE: Mutex<Option<JobsSource>> = Mutex::new(None);
+static BATCH_RUNS_SOURCE: Mutex<Option<CountsSource>> = Mutex::new(None);
 
 /// Registers a function that counts experiment batch runs by state (`queued`, `running`, ...);
 /// it runs (on the blocking pool) at every scrape. The last registration wins.
@@ -159,88 +222,55 @@ pub fn set_batch_runs_source(
         .unwrap_or_else(PoisonError::into_inner) = Some(Arc::new(source));
 }
 
-/// Runs the registered batch-runs source, if any, and stores its counts.
-async fn refresh_batch_runs() {
-    let source = BATCH_RUNS_SOURCE
-        .lock()
-        .unwrap_or_else(PoisonError::into_inner)
-        .clone();
-    let Some(source) = source else { return };
-    if let Ok(Some(counts)) = tokio::task::spawn_blocking(move || source()).await {
-        let mut runs = REGISTRY
-            .batch_runs
-            .lock()
-            .unwrap_or_else(PoisonError::into_inner);
-        for (state, n) in counts {
-            runs.insert(state, n);
-        }
-    }
-}
-
-/// Runs the registered jobs source, if any, and stores its counts.
-async fn refresh_jobs() {
-    let source = JOBS_SOURCE
+/// Runs a registered counts source, if any, and sets `gauges` from it.
+async fn refresh(source: &Mutex<Option<CountsSource>>, gauges: &IntGaugeVec) {
+    let source = source
         .lock()
         .unwrap_or_else(PoisonError::into_inner)
         .clone();
     let Some(source) = source else { return };
     if let Ok(Some(counts)) = tokio::task::spawn_blocking(move || source()).await {
         for (state, n) in counts {
-            set_jobs(&state, n);
+            gauges
+                .with_label_values(&[&state])
+                .set(i64::try_from(n).unwrap_or(i64::MAX));
         }
     }
 }
 
 /// Counts `n` environment steps run for StepEnvironment calls.
 pub fn add_env_steps(n: u64) {
-    REGISTRY.env_steps_rpc.fetch_add(n, Ordering::Relaxed);
+    METRICS.env_steps.with_label_values(&["rpc"]).inc_by(n);
 }
 
 /// Counts `n` environment steps run by training jobs (hook for the job manager).
 pub fn record_training_steps(n: u64) {
-    REGISTRY.env_steps_training.fetch_add(n, Ordering::Relaxed);
+    METRICS.env_steps.with_label_values(&["training"]).inc_by(n);
 }
 
 /// Counts `n` TD3 gradient updates (hook for the job manager).
 pub fn record_updates(n: u64) {
-    REGISTRY.td3_updates.fetch_add(n, Ordering::Relaxed);
-}
-
-/// Sets the number of jobs in `state` (e.g. `queued`, `running`; hook for the job manager).
-pub fn set_jobs(state: &str, count: u64) {
-    let mut jobs = REGISTRY.jobs.lock().unwrap_or_else(PoisonError::into_inner);
-    jobs.insert(state.to_owned(), i64::try_from(count).unwrap_or(i64::MAX));
-}
-
-/// Moves one job from state `from` to state `to` (`None`: the job is new / is forgotten);
-/// for a job manager that tracks transitions rather than counts.
-pub fn job_transition(from: Option<&str>, to: Option<&str>) {
-    let mut jobs = REGISTRY.jobs.lock().unwrap_or_else(PoisonError::into_inner);
-    if let Some(f) = from {
-        *jobs.entry(f.to_owned()).or_insert(0) -= 1;
-    }
-    if let Some(t) = to {
-        *jobs.entry(t.to_owned()).or_insert(0) += 1;
-    }
+    METRICS.td3_updates.inc_by(n);
 }
 
 /// One more live environment.
 pub fn environment_opened() {
-    REGISTRY.environments.fetch_add(1, Ordering::Relaxed);
+    METRICS.environments.inc();
 }
 
 /// `n` fewer live environments.
 pub fn environments_closed(n: usize) {
-    REGISTRY
+    METRICS
         .environments
-        .fetch_sub(i64::try_from(n).unwrap_or(i64::MAX), Ordering::Relaxed);
+        .sub(i64::try_from(n).unwrap_or(i64::MAX));
 }
 
 /// Total environment steps counted so far, (rpc, training).
 pub fn env_steps() -> (u64, u64) {
+    let m = &*METRICS;
     (
-        REGISTRY.env_steps_rpc.load(Ordering::Relaxed),
-        REGISTRY.env_steps_training.load(Ordering::Relaxed),
+        m.env_steps.with_label_values(&["rpc"]).get(),
+        m.env_steps.with_label_values(&["training"]).get(),
     )
 }
 
@@ -258,7 +288,7 @@ pub struct RpcTimer {
 impl RpcTimer {
     /// Starts timing a call to `path` (`/package.Service/Method`).
     pub fn start(path: &str) -> Self {
-        REGISTRY.in_flight.fetch_add(1, Ordering::Relaxed);
+        METRICS.in_flight.inc();
         Self {
             method: path.trim_start_matches('/').to_owned(),
             started: Instant::now(),
@@ -283,24 +313,25 @@ impl RpcTimer {
             return;
         }
         self.done = true;
-        REGISTRY.in_flight.fetch_sub(1, Ordering::Relaxed);
+        let m = &*METRICS;
+        m.in_flight.dec();
         let code = self.code.unwrap_or(Code::Cancelled);
         let secs = self.started.elapsed().as_secs_f64();
-        let mut rpc = REGISTRY.rpc.lock().unwrap_or_else(PoisonError::into_inner);
-        let known = rpc.keys().any(|(m, _)| *m == self.method);
-        let distinct = || {
-            let mut methods: Vec<&String> = rpc.keys().map(|(m, _)| m).collect();
-            methods.sort();
-            methods.dedup();
-            methods.len()
+        let method = {
+            let mut methods = m.methods.lock().unwrap_or_else(PoisonError::into_inner);
+            // Unknown paths answer UNIMPLEMENTED: they never get a label of their own.
+            if methods.contains(&self.method)
+                || (code != Code::Unimplemented && methods.len() < MAX_METHODS)
+            {
+                methods.insert(self.method.clone());
+                std::mem::take(&mut self.method)
+            } else {
+                "other".to_owned()
+            }
         };
-        // Unknown paths answer UNIMPLEMENTED: they never get a label of their own.
-        let method = if known || (code != Code::Unimplemented && distinct() < MAX_METHODS) {
-            std::mem::take(&mut self.method)
-        } else {
-            "other".to_owned()
-        };
-        rpc.entry((method, code)).or_default().observe(secs);
+        m.rpc
+            .with_label_values(&[method.as_str(), code_name(code)])
+            .observe(secs);
     }
 }
 
@@ -310,173 +341,23 @@ impl Drop for RpcTimer {
     }
 }
 
-/// Escapes a label value for the text format (backslash, double quote, newline).
-fn escape(v: &str) -> String {
-    v.replace('\\', "\\\\")
-        .replace('"', "\\\"")
-        .replace('\n', "\\n")
-}
-
-fn header(out: &mut String, name: &str, kind: &str, help: &str) {
-    let _ = writeln!(out, "# HELP {name} {help}");
-    let _ = writeln!(out, "# TYPE {name} {kind}");
-}
-
-/// Formats a float the way Prometheus parses it (`+Inf`, no exponent surprises).
-fn float(v: f64) -> String {
-    if v.is_infinite() {
-        if v > 0.0 { "+Inf" } else { "-Inf" }.to_owned()
-    } else {
-        format!("{v}")
-    }
-}
-
 /// The whole registry in the Prometheus text exposition format 0.0.4.
 pub fn render() -> String {
-    let r = &*REGISTRY;
-    let mut out = String::with_capacity(4096);
-    header(
-        &mut out,
-        "hrl_env_steps_total",
-        "counter",
-        "Environment steps run (source=rpc: StepEnvironment calls; source=training: training jobs).",
-    );
-    let (rpc, training) = env_steps();
-    let _ = writeln!(out, "hrl_env_steps_total{{source=\"rpc\"}} {rpc}");
-    let _ = writeln!(out, "hrl_env_steps_total{{source=\"training\"}} {training}");
-
-    header(
-        &mut out,
-        "hrl_env_steps_per_second",
-        "gauge",
-        "Environment steps per second over the last ~10 s (prefer rate(hrl_env_steps_total)).",
-    );
-    let (rpc_rate, training_rate) = r
+    let m = &*METRICS;
+    let (rpc_rate, training_rate) = m
         .rates
         .lock()
         .unwrap_or_else(PoisonError::into_inner)
         .rates();
-    let _ = writeln!(
-        out,
-        "hrl_env_steps_per_second{{source=\"rpc\"}} {}",
-        float(rpc_rate)
-    );
-    let _ = writeln!(
-        out,
-        "hrl_env_steps_per_second{{source=\"training\"}} {}",
-        float(training_rate)
-    );
-
-    header(
-        &mut out,
-        "hrl_td3_updates_total",
-        "counter",
-        "TD3 gradient updates run by training jobs.",
-    );
-    let _ = writeln!(
-        out,
-        "hrl_td3_updates_total {}",
-        r.td3_updates.load(Ordering::Relaxed)
-    );
-
-    header(&mut out, "hrl_jobs", "gauge", "Jobs by state.");
-    for (state, n) in r.jobs.lock().unwrap_or_else(PoisonError::into_inner).iter() {
-        let _ = writeln!(
-            out,
-            "hrl_jobs{{state=\"{}\"}} {}",
-            escape(state),
-            (*n).max(0)
-        );
+    m.env_steps_rate.with_label_values(&["rpc"]).set(rpc_rate);
+    m.env_steps_rate
+        .with_label_values(&["training"])
+        .set(training_rate);
+    let mut out = Vec::with_capacity(4096);
+    if let Err(e) = TextEncoder::new().encode(&m.registry.gather(), &mut out) {
+        tracing::error!(error = %e, "cannot encode the metrics");
     }
-
-    header(
-        &mut out,
-        "hrl_batch_runs",
-        "gauge",
-        "Experiment batch runs by state.",
-    );
-    for (state, n) in r
-        .batch_runs
-        .lock()
-        .unwrap_or_else(PoisonError::into_inner)
-        .iter()
-    {
-        let _ = writeln!(out, "hrl_batch_runs{{state=\"{}\"}} {n}", escape(state));
-    }
-
-    header(&mut out, "hrl_environments", "gauge", "Live environments.");
-    let _ = writeln!(
-        out,
-        "hrl_environments {}",
-        r.environments.load(Ordering::Relaxed).max(0)
-    );
-
-    header(
-        &mut out,
-        "hrl_rpcs_in_flight",
-        "gauge",
-        "RPCs started and not yet finished (streams count until they end).",
-    );
-    let _ = writeln!(
-        out,
-        "hrl_rpcs_in_flight {}",
-        r.in_flight.load(Ordering::Relaxed).max(0)
-    );
-
-    header(
-        &mut out,
-        "hrl_rpc_duration_seconds",
-        "histogram",
-        "gRPC call latency from request headers to the last response byte, by method and status code.",
-    );
-    let rpc = r.rpc.lock().unwrap_or_else(PoisonError::into_inner);
-    let mut keys: Vec<&(String, Code)> = rpc.keys().collect();
-    keys.sort_by(|a, b| {
-        a.0.cmp(&b.0)
-            .then_with(|| code_name(a.1).cmp(code_name(b.1)))
-    });
-    for key in keys {
-        let Some(h) = rpc.get(key) else { continue };
-        let labels = format!(
-            "method=\"{}\",code=\"{}\"",
-            escape(&key.0),
-            code_name(key.1)
-        );
-        let mut cumulative = 0;
-        for (i, n) in h.buckets.iter().enumerate() {
-            cumulative += n;
-            let le = LATENCY_BUCKETS.get(i).copied().unwrap_or(f64::INFINITY);
-            let _ = writeln!(
-                out,
-                "hrl_rpc_duration_seconds_bucket{{{labels},le=\"{}\"}} {cumulative}",
-                float(le)
-            );
-        }
-        let _ = writeln!(
-            out,
-            "hrl_rpc_duration_seconds_sum{{{labels}}} {}",
-            float(h.sum)
-        );
-        let _ = writeln!(
-            out,
-            "hrl_rpc_duration_seconds_count{{{labels}}} {}",
-            h.count
-        );
-    }
-    drop(rpc);
-
-    header(
-        &mut out,
-        "hrl_build_info",
-        "gauge",
-        "The running hrl-server version.",
-    );
-    let _ = writeln!(
-        out,
-        "hrl_build_info{{version=\"{}\"}} 1",
-        env!("CARGO_PKG_VERSION")
-    );
-    out
+    String::from_utf8(out).unwrap_or_default()
 }
 
 /// The running metrics endpoint; dropping it stops it.
@@ -538,7 +419,7 @@ async fn run(listener: TcpListener, mut stop: watch::Receiver<bool>) {
             () = &mut stopped => break,
             _ = tick.tick() => {
                 let (rpc, training) = env_steps();
-                REGISTRY
+                METRICS
                     .rates
                     .lock()
                     .unwrap_or_else(PoisonError::into_inner)
@@ -564,8 +445,8 @@ async fn serve_connection(stream: tokio::net::TcpStream) {
     let io = hyper_util::rt::TokioIo::new(stream);
     let service = hyper::service::service_fn(|req| async move {
         if req.uri().path() == "/metrics" {
-            refresh_jobs().await;
-            refresh_batch_runs().await;
+            refresh(&JOBS_SOURCE, &METRICS.jobs).await;
+            refresh(&BATCH_RUNS_SOURCE, &METRICS.batch_runs).await;
         }
         Ok::<_, Infallible>(respond(&req))
     });
@@ -631,17 +512,12 @@ mod tests {
         t.set_code(Code::InvalidArgument);
         t.finish();
         let text = render();
-        let line = |le: &str| {
-            format!(
-                "hrl_rpc_duration_seconds_bucket{{method=\"test.metrics.Svc/Histogram\",code=\"INVALID_ARGUMENT\",le=\"{le}\"}} 1"
-            )
-        };
+        let labels = "code=\"INVALID_ARGUMENT\",method=\"test.metrics.Svc/Histogram\"";
+        let line = |le: &str| format!("hrl_rpc_duration_seconds_bucket{{{labels},le=\"{le}\"}} 1");
         // A call of well under a second lands in every bucket from 1 s up, and +Inf.
         assert!(text.contains(&line("1")), "{text}");
         assert!(text.contains(&line("+Inf")), "{text}");
-        assert!(text.contains(
-            "hrl_rpc_duration_seconds_count{method=\"test.metrics.Svc/Histogram\",code=\"INVALID_ARGUMENT\"} 1"
-        ));
+        assert!(text.contains(&format!("hrl_rpc_duration_seconds_count{{{labels}}} 1")));
         assert!(text.contains("# TYPE hrl_rpc_duration_seconds histogram"));
     }
 
@@ -649,36 +525,53 @@ mod tests {
     fn dropped_timer_counts_as_cancelled() {
         drop(RpcTimer::start("/test.metrics.Svc/Dropped"));
         assert!(render().contains(
-            "hrl_rpc_duration_seconds_count{method=\"test.metrics.Svc/Dropped\",code=\"CANCELLED\"} 1"
+            "hrl_rpc_duration_seconds_count{code=\"CANCELLED\",method=\"test.metrics.Svc/Dropped\"} 1"
         ));
     }
 
     #[test]
-    fn counters_and_job_hooks() {
+    fn unknown_paths_get_no_label_of_their_own() {
+        let mut t = RpcTimer::start("/no.such.Svc/Method");
+        t.set_code(Code::Unimplemented);
+        t.finish();
+        let text = render();
+        assert!(!text.contains("no.such.Svc"), "{text}");
+        assert!(
+            text.contains("code=\"UNIMPLEMENTED\",method=\"other\""),
+            "{text}"
+        );
+    }
+
+    #[tokio::test]
+    async fn counters_and_state_sources() {
         let before = env_steps();
         add_env_steps(5);
         record_training_steps(7);
         let after = env_steps();
         assert!(after.0 >= before.0 + 5 && after.1 >= before.1 + 7);
         record_updates(3);
-        job_transition(None, Some("test_state_a"));
-        job_transition(None, Some("test_state_a"));
-        job_transition(Some("test_state_a"), Some("test_state_b"));
-        set_jobs("test_state_c", 4);
+        let source: Mutex<Option<CountsSource>> = Mutex::new(Some(Arc::new(|| {
+            Some(vec![
+                ("test_state_a".to_owned(), 4),
+                ("test_state_b".to_owned(), 0),
+            ])
+        })));
+        refresh(&source, &METRICS.jobs).await;
         let text = render();
         assert!(
-            text.contains("hrl_jobs{state=\"test_state_a\"} 1"),
+            text.contains("hrl_jobs{state=\"test_state_a\"} 4"),
             "{text}"
         );
         assert!(
-            text.contains("hrl_jobs{state=\"test_state_b\"} 1"),
-            "{text}"
-        );
-        assert!(
-            text.contains("hrl_jobs{state=\"test_state_c\"} 4"),
+            text.contains("hrl_jobs{state=\"test_state_b\"} 0"),
             "{text}"
         );
         assert!(text.contains("# TYPE hrl_td3_updates_total counter"));
+        assert!(text.contains("# TYPE hrl_env_steps_total counter"));
+        assert!(text.contains(&format!(
+            "hrl_build_info{{version=\"{}\"}} 1",
+            env!("CARGO_PKG_VERSION")
+        )));
     }
 
     #[test]
@@ -695,8 +588,11 @@ mod tests {
     }
 
     #[test]
-    fn escaping_and_paths() {
-        assert_eq!(escape("a\"b\\c\nd"), "a\\\"b\\\\c\\nd");
+    fn label_values_are_escaped_and_paths_answer() {
+        let mut t = RpcTimer::start("/test.metrics.Svc/Quote\"d");
+        t.set_code(Code::Ok);
+        t.finish();
+        assert!(render().contains("method=\"test.metrics.Svc/Quote\\\"d\""));
         let get = |path: &str| {
             http::Request::get(path)
                 .body(())

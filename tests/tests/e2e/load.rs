@@ -181,9 +181,11 @@ async fn thirty_two_clients_against_a_cap_of_sixteen() -> anyhow::Result<()> {
     let succeeded = hrl_tests::sample(&metrics, "hrl_jobs{state=\"succeeded\"}");
     anyhow::ensure!(succeeded == Some(1.0), "jobs {succeeded:?}:\n{metrics}");
     anyhow::ensure!(
-        metrics.contains(
+        hrl_tests::sample(
+            &metrics,
             "hrl_rpc_duration_seconds_count{method=\"hrl.v1.EnvironmentService/CreateEnvironment\",code=\"RESOURCE_EXHAUSTED\"}"
-        ),
+        )
+        .is_some_and(|n| n > 0.0),
         "{metrics}"
     );
     server.assert_serving()

@@ -49,7 +49,13 @@ async fn scrape_after_steps_shows_counters_and_latency() -> anyhow::Result<()> {
     let not_found = "method=\"hrl.v1.EnvironmentService/GetEnvironmentState\",code=\"NOT_FOUND\"";
     anyhow::ensure!(get(&format!("hrl_rpc_duration_seconds_count{{{not_found}}}"))? == 1.0);
     // The harness's health probes are timed too.
-    anyhow::ensure!(text.contains("method=\"grpc.health.v1.Health/Check\",code=\"OK\""));
+    anyhow::ensure!(
+        sample(
+            &text,
+            "hrl_rpc_duration_seconds_count{method=\"grpc.health.v1.Health/Check\",code=\"OK\"}"
+        )
+        .is_some_and(|n| n > 0.0)
+    );
     for name in [
         "# TYPE hrl_env_steps_total counter",
         "# TYPE hrl_rpc_duration_seconds histogram",
