@@ -14,7 +14,7 @@
 use std::time::Instant;
 
 use anyhow::{Context as _, bail};
-use hrl_client::{Client, ServingStatus, builtin_arena, proto, step_request};
+use hrl_client::{Client, builtin_arena, proto, step_request};
 use hrl_server::{ServerConfig, ServerHandle};
 use hrl_sim::EnvConfig;
 
@@ -77,15 +77,11 @@ fn main() -> anyhow::Result<()> {
         let mut config = ServerConfig::default();
         config.server.listen = "127.0.0.1:0".to_owned();
         config.server.data_dir = dir.path().to_path_buf();
-        let server = ServerHandle::spawn(config).await?;
+        let mut server = ServerHandle::spawn(config).await?;
+        tokio::time::timeout(std::time::Duration::from_secs(30), server.ready())
+            .await
+            .map_err(|_| anyhow::anyhow!("server not SERVING after 30 s"))??;
         let client = Client::connect(&server.url()).await?;
-        let t0 = Instant::now();
-        while client.health("").await? != ServingStatus::Serving {
-            if t0.elapsed().as_secs() > 30 {
-                bail!("server not SERVING after 30 s");
-            }
-            tokio::time::sleep(std::time::Duration::from_millis(20)).await;
-        }
         let env = client
             .create_environment(proto::CreateEnvironmentRequest {
                 arena: Some(builtin_arena("free")),

@@ -15,15 +15,14 @@ async fn start(
     config.server.data_dir = dir.path().join("data");
     config.limits.max_environments = max_environments;
     config.limits.max_actions_per_step = 50;
-    let server = ServerHandle::spawn(config).await?;
+    let mut server = ServerHandle::spawn(config).await?;
+    tokio::time::timeout(Duration::from_secs(60), server.ready()).await??;
     let client = Client::connect(&server.url()).await?;
-    for _ in 0..500 {
-        if client.health("").await? == ServingStatus::Serving {
-            return Ok((server, client, dir));
-        }
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
-    anyhow::bail!("server never became SERVING")
+    anyhow::ensure!(
+        client.health("").await? == ServingStatus::Serving,
+        "ready, but health does not say SERVING"
+    );
+    Ok((server, client, dir))
 }
 
 fn create(arena: proto::ArenaSpec, gear: u32, seed: u64) -> proto::CreateEnvironmentRequest {
