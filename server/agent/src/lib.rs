@@ -30,6 +30,7 @@ mod error;
 pub mod low;
 pub mod mid;
 mod persist;
+mod seeds;
 pub mod tasks;
 pub mod top;
 

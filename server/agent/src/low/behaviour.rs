@@ -19,6 +19,7 @@ use crate::error::{AgentError, Result};
 use crate::low::replay::{Batch, ReplayBuffer};
 use crate::low::td3::Td3;
 use crate::low::td3_config::Td3Config;
+use crate::seeds::derive_seed;
 
 /// Width of s^m: torso x, y, z, qw, qx, qy, qz.
 pub const MID_DIM: usize = 7;
@@ -346,19 +347,6 @@ pub fn weighted_behaviour_reward(mid: &[f64], next_mid: &[f64], v: &[f64], w: &[
         .map(|(((a, b), v), w)| w * ((b - a) - v).abs())
         .sum();
     1.0 - l1
-}
-
-/// SplitMix64 finaliser: decorrelates derived seeds.
-fn splitmix(mut z: u64) -> u64 {
-    z = z.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
-
-/// A seed derived from `base` and `tag`; different tags give unrelated streams.
-pub(crate) fn derive_seed(base: u64, tag: u64) -> u64 {
-    splitmix(base ^ splitmix(tag.wrapping_add(0x5EED)))
 }
 
 /// One finished training episode.

@@ -19,9 +19,8 @@ use rand_chacha::ChaCha8Rng;
 use crate::error::{AgentError, Result};
 use crate::mid::dynamics::DynamicsSet;
 use crate::mid::environment::{BehaviourPolicies, Environment};
-use crate::tasks::registry::{
-    Common, TaskName, TaskObserver, TaskResult, graph_task_config, seed_for,
-};
+use crate::seeds::seed_for;
+use crate::tasks::registry::{Common, TaskName, TaskObserver, TaskResult, graph_task_config};
 use crate::tasks::results::mean_std;
 use crate::tasks::run::{Run, explore_phase, follow_phase, graph_counters, position};
 use crate::top::graph::GridGraph;

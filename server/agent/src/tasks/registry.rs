@@ -24,6 +24,7 @@ use crate::mid::dynamics::DynamicsSet;
 use crate::mid::environment::{BehaviourPolicies, Environment};
 use crate::mid::mpc::{MpcConfig, Sampler};
 use crate::mid::navigation::NavigationConfig;
+use crate::seeds::seed_for;
 use crate::tasks::free_space::{FreeSpaceConfig, free_space_observed};
 use crate::tasks::maze::{CrossFixedConfig, MazeConfig, RandomGoalConfig};
 use crate::tasks::run::Run;
@@ -606,17 +607,6 @@ impl FreeSpaceTaskConfig {
             },
         }
     }
-}
-
-/// A seed for stream `stream` of run seed `seed` (splitmix64), so the MPC sampler, the goal
-/// draws and the environment never share a stream.
-pub(crate) fn seed_for(seed: u64, stream: u64) -> u64 {
-    let mut z = seed
-        .wrapping_add(stream.wrapping_mul(0x9E37_79B9_7F4A_7C15))
-        .wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
 }
 
 /// Progress every few hundred environment steps.
