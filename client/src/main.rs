@@ -194,15 +194,17 @@ mod tests {
         let cli = cli.unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(cli.timeout, Some(2.5));
         // The CA file is read when connecting: a missing one names the flag.
-        let err = cli
-            .connect_options()
-            .err()
-            .map(|e| e.to_string())
-            .unwrap_or_default();
-        assert!(err.contains("--ca-file"), "{err}");
-        let cli = Cli::try_parse_from(["hrl", "--timeout", "-1", "env", "list"]);
-        let err = cli.map(|c| c.connect_options().is_err());
-        assert!(err.unwrap_or(true), "a negative --timeout is refused");
+        let Err(err) = cli.connect_options() else {
+            panic!("a missing --ca-file was accepted");
+        };
+        assert!(err.to_string().contains("--ca-file"), "{err}");
+        // `--timeout -1` reads as an unknown flag; `--timeout=-1` reaches the check.
+        let cli = Cli::try_parse_from(["hrl", "--timeout=-1", "env", "list"]);
+        let cli = cli.unwrap_or_else(|e| panic!("{e}"));
+        let Err(err) = cli.connect_options() else {
+            panic!("a negative --timeout was accepted");
+        };
+        assert!(err.to_string().contains("--timeout"), "{err}");
     }
 
     #[test]

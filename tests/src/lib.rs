@@ -278,6 +278,15 @@ impl TestServerBuilder {
     pub fn start(self) -> anyhow::Result<TestServer> {
         TestServer::start_with(self)
     }
+
+    /// Spawns a server that must refuse to start; returns why it refused (the error chain),
+    /// or an error if it started.
+    pub fn start_failure(self) -> anyhow::Result<String> {
+        match TestServer::start_with(self) {
+            Ok(_) => anyhow::bail!("the server started, but it should have refused to"),
+            Err(e) => Ok(format!("{e:#}")),
+        }
+    }
 }
 
 /// A data directory: the server's own temporary one, or one the test passed in.

@@ -66,11 +66,12 @@ fn grid_layout_follows_the_arena_and_has_a_node_on_the_start() -> Result<()> {
     assert_eq!(g.position(g.nearest_node(start)), start);
     assert_eq!(g.origin(), [-11.5, -13.0]);
     assert_eq!(g.shape(), [24, 27]);
-    if let Arena::Maze(m) = &complex {
-        for p in m.free_positions() {
-            ensure!(g.covers(p), "free cell centre {p:?} outside the grid");
-            assert_eq!(g.position(g.nearest_node(p)), p);
-        }
+    let Arena::Maze(m) = &complex else {
+        anyhow::bail!("the complex arena is not a maze: {complex:?}");
+    };
+    for p in m.free_positions() {
+        ensure!(g.covers(p), "free cell centre {p:?} outside the grid");
+        assert_eq!(g.position(g.nearest_node(p)), p);
     }
 
     // Nearest node: rounding inside, clamping outside.

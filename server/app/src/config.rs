@@ -405,9 +405,9 @@ mod tests {
     fn file_layer_overrides_and_rejects_unknown_keys() {
         let c = from_json(r#"{"limits": {"max_environments": 3}}"#);
         assert_eq!(c.map(|c| c.limits.max_environments), Ok(3));
-        let err = from_json(r#"{"limits": {"max_envs": 3}}"#)
-            .err()
-            .unwrap_or_default();
+        let Err(err) = from_json(r#"{"limits": {"max_envs": 3}}"#) else {
+            panic!("an unknown key was accepted");
+        };
         assert!(err.contains("max_envs"), "{err}");
     }
 

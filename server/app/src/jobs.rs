@@ -1092,10 +1092,9 @@ mod tests {
             art.digest.size > 0 && art.digest.files.len() == 3,
             "{art:?}"
         );
-        assert!(
-            BehaviourLibrary::load(&f.dir.path().join(&art.path)).is_ok(),
-            "the saved library loads"
-        );
+        if let Err(e) = BehaviourLibrary::load(&f.dir.path().join(&art.path)) {
+            panic!("the saved library does not load: {e}");
+        }
         // The job is retired (checkpoints deleted) right after its final snapshot.
         let ckpts = f.dir.path().join(JOBS_DIR).join(&r.id);
         let deadline = Instant::now() + Duration::from_secs(10);
@@ -1141,7 +1140,11 @@ mod tests {
         assert_eq!(done.state, OpState::Cancelled);
         assert!(started.elapsed() < Duration::from_secs(10));
         assert!(done.result.is_none());
-        assert!(f.store.list_artefacts(None).unwrap_or_default().is_empty());
+        let artefacts = f
+            .store
+            .list_artefacts(None)
+            .unwrap_or_else(|e| panic!("listing artefacts: {e}"));
+        assert!(artefacts.is_empty(), "artefacts left: {artefacts:?}");
         // Cancelling again is a no-op; unknown ids are NOT_FOUND.
         assert_eq!(
             m.cancel(&a.id).map(|r| r.state).ok(),

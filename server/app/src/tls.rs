@@ -106,21 +106,21 @@ mod tests {
             cert_file: Some("c.pem".into()),
             key_file: None,
         };
-        let e = half
-            .validate()
-            .err()
-            .map(|e| e.to_string())
-            .unwrap_or_default();
-        assert!(e.contains("tls.key_file"), "{e}");
+        let Err(e) = half.validate() else {
+            panic!("a certificate without a key was accepted");
+        };
+        assert!(e.to_string().contains("tls.key_file"), "{e}");
         let missing = TlsConfig {
             cert_file: Some("/nonexistent/c.pem".into()),
             key_file: Some("/nonexistent/k.pem".into()),
         };
-        let e = server_tls(&missing)
-            .err()
-            .map(|e| e.to_string())
-            .unwrap_or_default();
-        assert!(e.contains("tls.cert_file /nonexistent/c.pem"), "{e}");
+        let Err(e) = server_tls(&missing) else {
+            panic!("missing certificate files were accepted");
+        };
+        assert!(
+            e.to_string().contains("tls.cert_file /nonexistent/c.pem"),
+            "{e}"
+        );
     }
 
     #[test]
@@ -141,12 +141,12 @@ mod tests {
             cert_file: Some(c.clone()),
             key_file: Some(c),
         };
-        let e = server_tls(&swapped)
-            .and_then(|t| apply(tonic::transport::Server::builder(), t))
-            .err()
-            .map(|e| e.to_string())
-            .unwrap_or_default();
-        assert!(e.contains("tls.key_file"), "{e}");
+        let Err(e) =
+            server_tls(&swapped).and_then(|t| apply(tonic::transport::Server::builder(), t))
+        else {
+            panic!("a certificate given as the key was accepted");
+        };
+        assert!(e.to_string().contains("tls.key_file"), "{e}");
         Ok(())
     }
 }

@@ -2,6 +2,7 @@
 
 use std::time::Duration;
 
+use anyhow::Context as _;
 use hrl_client::{Client, ClientError, ServingStatus, builtin_arena, maze_arena, proto};
 use hrl_server::{ServerConfig, ServerHandle};
 use tonic::Code;
@@ -45,7 +46,11 @@ fn code_and_message<T: std::fmt::Debug>(r: Result<T, ClientError>) -> (Code, Str
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn environment_lifecycle_and_errors() -> anyhow::Result<()> {
     let (server, client, dir) = start(2).await?;
-    assert!(dir.path().join("data").is_dir(), "data dir is created");
+    assert!(
+        dir.path().join("data").is_dir(),
+        "data dir {} was not created",
+        dir.path().join("data").display()
+    );
     assert_eq!(
         client.health(hrl_server::ENVIRONMENT_SERVICE).await?,
         ServingStatus::Serving
@@ -95,8 +100,12 @@ async fn environment_lifecycle_and_errors() -> anyhow::Result<()> {
     assert_eq!(b.steps, 30);
     // env has been reset twice with seed 3 (creation + now), other once: different draws,
     // but both start at the cross start (0, 0) within the reset noise.
-    let hb = b.observation.clone().unwrap_or_default().high;
-    let ha = a.observation.clone().unwrap_or_default().high;
+    let hb = b
+        .observation
+        .context("the reset state has no observation")?
+        .high;
+    let ha = a.observation.context("the state has no observation")?.high;
+    assert_eq!((ha.len(), hb.len()), (2, 2), "s^h is x, y");
     assert!(
         ha.iter().chain(&hb).all(|v| v.abs() <= 0.1),
         "{ha:?} {hb:?}"
@@ -260,6 +269,17 @@ async fn shutdown_stops_workers_and_refuses_calls() -> anyhow::Result<()> {
         .step(&env.id, vec![vec![0.0; 8]; 10], false, true)
         .await?;
     server.shutdown().await?;
-    assert!(client.list_environments().await.is_err(), "server is gone");
+    let after = client.list_environments().await;
+    assert!(
+        matches!(
+            after,
+            Err(ClientError::Connect { .. })
+                | Err(ClientError::Rpc {
+                    code: Code::Unavailable,
+                    ..
+                })
+        ),
+        "a call after the shutdown got {after:?}, not UNAVAILABLE or a refused connection"
+    );
     Ok(())
 }

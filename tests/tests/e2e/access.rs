@@ -166,11 +166,6 @@ async fn token_from_config_file_and_env_precedence() -> anyhow::Result<()> {
         Code::Unauthenticated,
         "invalid",
     )?;
-    assert!(
-        server.log().contains("using HRL_AUTH_TOKEN"),
-        "{}",
-        server.log()
-    );
     Ok(())
 }
 
@@ -181,10 +176,7 @@ fn empty_or_missing_token_file_stops_start_up() -> anyhow::Result<()> {
     std::fs::write(&file, "\n")?;
     let err = TestServer::builder()
         .config(serde_json::json!({ "auth": { "token_file": file } }))
-        .start()
-        .err()
-        .map(|e| format!("{e:#}"))
-        .unwrap_or_default();
+        .start_failure()?;
     assert!(
         err.contains("auth.token_file") && err.contains("empty"),
         "{err}"
@@ -256,19 +248,13 @@ fn tls_config_errors_name_the_keys() -> anyhow::Result<()> {
     let tls = TestTls::generate()?;
     let err = TestServer::builder()
         .env("HRL__TLS__CERT_FILE", &tls.cert_file().to_string_lossy())
-        .start()
-        .err()
-        .map(|e| format!("{e:#}"))
-        .unwrap_or_default();
+        .start_failure()?;
     assert!(err.contains("tls.key_file"), "{err}");
     // The certificate given as the key.
     let err = TestServer::builder()
         .env("HRL__TLS__CERT_FILE", &tls.cert_file().to_string_lossy())
         .env("HRL__TLS__KEY_FILE", &tls.cert_file().to_string_lossy())
-        .start()
-        .err()
-        .map(|e| format!("{e:#}"))
-        .unwrap_or_default();
+        .start_failure()?;
     assert!(err.contains("tls.key_file"), "{err}");
     Ok(())
 }

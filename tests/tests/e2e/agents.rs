@@ -8,6 +8,7 @@
 
 use std::time::Duration;
 
+use anyhow::Context as _;
 use hrl_client::{BlockingClient, ClientError, builtin_arena, proto};
 use hrl_tests::TestServer;
 use serde_json::{Value, json};
@@ -288,15 +289,22 @@ fn dynamics_agents_explore_graph_navigate_restart_import() -> anyhow::Result<()>
         );
         assert!(s.x.is_finite() && s.predicted_dx.is_finite() && s.dx.is_finite());
     }
-    let last = nav.steps.last().cloned().unwrap_or_default();
+    let last = nav
+        .steps
+        .last()
+        .context("the navigation streamed no steps")?;
     assert!((last.x - r.final_x).abs() < 1e-9 && (last.y - r.final_y).abs() < 1e-9);
-    // On the graph, to the node the ant stands on: reached at once.
+    // On the graph, to the node the ant stands on. The test library barely walks, so the
+    // leg ends there or out of budget, never blocked or failed.
     let here = client.get_graph(&agent.id)?;
-    let node = here.position_node.unwrap_or_default();
+    let node = here
+        .position_node
+        .context("the graph has no node under the ant")?;
     let nav = client.navigate(navigate(&agent.id, [node.x, node.y], 50, false), |_| {})?;
     assert!(
-        nav.result.status == "reached" || nav.result.status == "budget_exhausted",
-        "{:?}",
+        (nav.result.status == "reached" || nav.result.status == "budget_exhausted")
+            && nav.result.steps <= 50,
+        "navigating to the node under the ant: {:?}",
         nav.result
     );
 
@@ -584,8 +592,9 @@ fn dropped_navigation_stream_frees_the_environment() -> anyhow::Result<()> {
             .await?;
         let mut n = 0;
         while n < 5 {
-            if stream.message().await?.is_some() {
-                n += 1;
+            match stream.message().await? {
+                Some(_) => n += 1,
+                None => anyhow::bail!("the navigation stream ended after {n} events"),
             }
         }
         anyhow::Ok(n)

@@ -384,7 +384,8 @@ async fn still_works(server: &TestServer, s: &mut Stub, env: &str) -> anyhow::Re
         .into_inner();
     anyhow::ensure!(
         resp.transitions.len() == 1,
-        "last_only gives one transition"
+        "a last_only step returned {} transitions, not 1",
+        resp.transitions.len()
     );
     Ok(())
 }

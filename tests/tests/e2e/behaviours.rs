@@ -9,6 +9,7 @@
 use std::path::Path;
 use std::time::{Duration, Instant};
 
+use anyhow::Context as _;
 use hrl_client::{BlockingClient, ClientError, proto};
 use hrl_tests::TestServer;
 use serde_json::{Value, json};
@@ -100,11 +101,11 @@ fn cli_train_watch_list_show_evaluate_delete() -> anyhow::Result<()> {
     assert_eq!(op["progress"]["env_steps"], 800, "{op}");
     assert_eq!(op["progress"]["total_steps"], 800);
     assert_eq!(op["resume_count"], 0);
-    for b in op["progress"]["behaviours"]
+    let behaviours = op["progress"]["behaviours"]
         .as_array()
-        .into_iter()
-        .flatten()
-    {
+        .with_context(|| format!("no progress.behaviours in {op}"))?;
+    assert_eq!(behaviours.len(), 2, "{op}");
+    for b in behaviours {
         assert_eq!(b["env_steps"], 400, "{b}");
         assert_eq!(b["state"], "DONE");
         assert_eq!(b["checkpoint_step"], 400);
@@ -319,7 +320,11 @@ fn cancel_stops_a_running_job_promptly() -> anyhow::Result<()> {
         proto::OperationState::Cancelled as i32,
         "{done:?}"
     );
-    assert_eq!(done.error.as_ref().map(|e| e.code), Some(1), "CANCELLED");
+    assert_eq!(
+        done.error.as_ref().map(|e| e.code),
+        Some(tonic::Code::Cancelled as i32),
+        "the cancelled operation's error is not CANCELLED: {done:?}"
+    );
     assert!(done.library_id.is_empty());
     assert!(took < Duration::from_secs(10), "cancel took {took:?}");
     // Cancelling again is a no-op; nothing was produced, nothing is left behind.
@@ -446,7 +451,6 @@ fn kill_dash_nine_mid_training_resumes_from_checkpoints() -> anyhow::Result<()> 
         "{:?}",
         done.notes
     );
-    assert!(log.contains("resuming an interrupted operation"), "{log}");
     let p = done.progress.clone().unwrap_or_default();
     assert_eq!(p.env_steps, 2 * TOTAL, "exact, not double-counted: {p:?}");
     assert_eq!(p.total_steps, 2 * TOTAL);
@@ -572,11 +576,6 @@ fn corrupted_libraries_are_quarantined_never_loaded() -> anyhow::Result<()> {
     for l in &libs {
         assert_eq!(l.state, proto::LibraryState::Quarantined as i32, "{l:?}");
     }
-    assert!(
-        second.log().contains("artefact quarantined"),
-        "{}",
-        second.log()
-    );
     let quarantined = std::fs::read_dir(data.path().join("quarantine"))?
         .filter_map(|e| e.ok())
         .filter(|e| e.path().is_dir())

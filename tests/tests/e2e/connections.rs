@@ -3,7 +3,7 @@
 //! (which answers the server's keep-alive pings) keeps its connection through a long pause, and
 //! EnvironmentService requests are capped at what they can legitimately need.
 
-use std::io::Read as _;
+use std::io::{Read as _, Write as _};
 use std::net::TcpStream;
 use std::time::{Duration, Instant};
 
@@ -34,6 +34,23 @@ fn closed_within(stream: &mut TcpStream, within: Duration) -> anyhow::Result<Opt
     }
 }
 
+/// Waits until the server serves `s`: sends the HTTP/2 client preface and reads the server's
+/// SETTINGS frame, which only a connection the accept loop took gets.
+fn served(s: &mut TcpStream) -> anyhow::Result<()> {
+    // The preface, then an empty SETTINGS frame (length 0, type 4, no flags, stream 0).
+    s.write_all(b"PRI * HTTP/2.0\r\n\r\nSM\r\n\r\n\0\0\0\x04\0\0\0\0\0")?;
+    s.set_read_timeout(Some(Duration::from_secs(10)))?;
+    let mut header = [0_u8; 9];
+    s.read_exact(&mut header)?;
+    anyhow::ensure!(
+        header[3] == 4,
+        "the server's first frame is of type {}, not SETTINGS",
+        header[3]
+    );
+    s.set_read_timeout(None)?;
+    Ok(())
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn connection_limit_and_idle_timeout() -> anyhow::Result<()> {
     let server = TestServer::builder()
@@ -49,7 +66,9 @@ async fn connection_limit_and_idle_timeout() -> anyhow::Result<()> {
         let mut idle: Vec<TcpStream> = (0..2)
             .map(|_| TcpStream::connect(&addr))
             .collect::<Result<_, _>>()?;
-        std::thread::sleep(Duration::from_millis(200));
+        for s in &mut idle {
+            served(s)?;
+        }
         let mut extra = TcpStream::connect(&addr)?;
         let closed = closed_within(&mut extra, Duration::from_millis(800))?;
         anyhow::ensure!(closed.is_some(), "a connection above the limit stayed open");
@@ -178,7 +197,19 @@ fn failed_accepts_back_off_instead_of_spinning() -> anyhow::Result<()> {
     let streams: Vec<TcpStream> = (0..32)
         .map(|_| TcpStream::connect(&addr))
         .collect::<Result<_, _>>()?;
-    std::thread::sleep(Duration::from_millis(300));
+    // Measure from the first failed accept on (the log is the only place that says so).
+    let deadline = Instant::now() + Duration::from_secs(10);
+    while !server
+        .log()
+        .contains("accept failed; waiting before the next")
+    {
+        anyhow::ensure!(
+            Instant::now() < deadline,
+            "the accepts never failed, so nothing would be tested; log:\n{}",
+            server.log()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
     let before = cpu_ticks(pid)?;
     std::thread::sleep(Duration::from_secs(2));
     let spent = cpu_ticks(pid)? - before;
@@ -186,13 +217,6 @@ fn failed_accepts_back_off_instead_of_spinning() -> anyhow::Result<()> {
     assert!(
         spent < 40,
         "the server used {spent} ticks of CPU in 2 s while out of file descriptors; log:\n{}",
-        server.log()
-    );
-    assert!(
-        server
-            .log()
-            .contains("accept failed; waiting before the next"),
-        "the accepts never failed, so nothing was tested; log:\n{}",
         server.log()
     );
     drop(streams);

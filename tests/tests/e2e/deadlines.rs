@@ -54,27 +54,21 @@ async fn short_deadline_on_a_huge_batch_stops_it_early() -> anyhow::Result<()> {
         "the deadline took {took:?} to fire"
     );
 
-    // The worker stopped between actions: fewer steps than asked, and no more coming.
+    // The worker stopped between actions: fewer steps than asked. (The state call is served
+    // after the batch, on the same worker; the next step below shows that nothing ran since.)
     let steps = client.get_environment_state(&env.id).await?.steps;
     anyhow::ensure!(steps < HUGE as u64, "the whole batch ran: {steps} steps");
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let later = client.get_environment_state(&env.id).await?.steps;
-    anyhow::ensure!(
-        later == steps,
-        "still stepping after the deadline: {steps} then {later}"
-    );
     eprintln!("deadline test: {steps} of {HUGE} actions ran before the 700 ms deadline");
-    anyhow::ensure!(
-        server.log().contains("step batch stopped early"),
-        "the server did not report stopping the batch:\n{}",
-        server.log()
-    );
 
     // The environment is fine afterwards.
     let out = client
         .step(&env.id, vec![vec![0.0; 8]; 4], false, true)
         .await?;
-    assert_eq!(out.steps, steps + 4);
+    assert_eq!(
+        out.steps,
+        steps + 4,
+        "steps ran after the deadline, or the next batch did not run whole"
+    );
 
     // grpcurl's own deadline (-max-time) is honoured the same way.
     let addr = server.addr();

@@ -4,6 +4,7 @@
 //! from the fixture `server/sim/tests/fixtures/make_ant_fixture.py` recorded; its description
 //! carries dt and the spaces; a seeded reset repeats.
 
+use anyhow::Context as _;
 use hrl_client::proto;
 use hrl_tests::{TestServer, repo_root};
 use proto::environment_service_client::EnvironmentServiceClient;
@@ -89,7 +90,8 @@ async fn gymnasium_ant_v5_over_the_service() -> anyhow::Result<()> {
         (act_space.shape, act_space.dtype.as_str()),
         (vec![8], "float32")
     );
-    assert!(act_space.low.iter().all(|v| *v == -1.0) && act_space.high.iter().all(|v| *v == 1.0));
+    assert_eq!(act_space.low, vec![-1.0; 8]);
+    assert_eq!(act_space.high, vec![1.0; 8]);
 
     stub.reset_environment(proto::ResetEnvironmentRequest {
         id: env.id.clone(),
@@ -113,7 +115,20 @@ async fn gymnasium_ant_v5_over_the_service() -> anyhow::Result<()> {
         .await?
         .into_inner();
     assert_eq!(out.transitions.len(), fx.actions.len());
-    let (mut worst_reward, mut worst_obs) = (0.0_f64, 0.0_f64);
+    // The fixture records every step's reward and termination, and the first observations.
+    anyhow::ensure!(
+        fx.reward.len() == fx.actions.len()
+            && fx.reward_forward.len() == fx.actions.len()
+            && fx.terminated.len() == fx.actions.len()
+            && !fx.obs.is_empty(),
+        "fixture incomplete: {} actions, {} rewards, {} forward rewards, {} terminated, {} observations",
+        fx.actions.len(),
+        fx.reward.len(),
+        fx.reward_forward.len(),
+        fx.terminated.len(),
+        fx.obs.len()
+    );
+    let (mut worst_reward, mut worst_obs, mut obs_compared) = (0.0_f64, 0.0_f64, 0);
     for (t, tr) in out.transitions.iter().enumerate() {
         worst_reward = worst_reward
             .max((tr.reward - fx.reward[t]).abs())
@@ -125,13 +140,22 @@ async fn gymnasium_ant_v5_over_the_service() -> anyhow::Result<()> {
             let low = &tr
                 .observation
                 .as_ref()
-                .map(|o| o.low.clone())
-                .unwrap_or_default();
+                .with_context(|| format!("step {t} has no observation"))?
+                .low;
+            anyhow::ensure!(
+                low.len() == want.len(),
+                "step {t}: s^l has {} values, Ant-v5's observation {}",
+                low.len(),
+                want.len()
+            );
             worst_obs = worst_obs.max(max_abs_diff(low, want));
+            obs_compared += 1;
         }
     }
     eprintln!(
-        "worst differences over 1000 steps: reward {worst_reward:e}, observation {worst_obs:e}"
+        "worst differences: reward over {} steps {worst_reward:e}, observation over the first \
+         {obs_compared} {worst_obs:e}",
+        out.transitions.len()
     );
     assert!(
         worst_reward <= 1e-9,
@@ -260,8 +284,12 @@ async fn step_environments_steps_each_once_in_order() -> anyhow::Result<()> {
             .await?
             .into_inner();
         assert_eq!(state.episode_steps, 1);
-        let raw = t.raw.clone().unwrap_or_default();
-        assert_eq!(raw.qpos, state.raw.unwrap_or_default().qpos);
+        let raw = t.raw.as_ref().context("no raw state despite include_raw")?;
+        let now = state
+            .raw
+            .context("the environment's state has no raw state")?;
+        assert_eq!(raw.qpos.len(), 15);
+        assert_eq!(raw.qpos, now.qpos);
     }
     let twice = stub
         .step_environments(request(vec![step(&ids[0], 0.1), step(&ids[0], 0.1)]))

@@ -114,11 +114,21 @@ fn sigterm_with_long_calls_and_training_in_flight_exits_within_the_grace() -> an
             ..Default::default()
         })?;
         let url = server.url();
-        calls.push(std::thread::spawn(move || -> anyhow::Result<()> {
+        // Whether the call was cut by the stop; a call that finished first must be whole.
+        calls.push(std::thread::spawn(move || -> anyhow::Result<bool> {
             let c = BlockingClient::connect(&url)?;
-            // Ends in an error (the server goes away or stops the batch): either is fine.
-            let _ = c.step(&env.id, random_actions(10_000, 8, seed), false, true);
-            Ok(())
+            match c.step(&env.id, random_actions(10_000, 8, seed), false, true) {
+                Ok(r) => {
+                    anyhow::ensure!(
+                        r.episode_steps == 10_000,
+                        "a call answered OK after {} of its 10000 steps",
+                        r.episode_steps
+                    );
+                    Ok(false)
+                }
+                // The server stopped the batch (UNAVAILABLE) or went away (transport error).
+                Err(_) => Ok(true),
+            }
         }));
     }
     // The calls and the job are under way.
@@ -148,9 +158,14 @@ fn sigterm_with_long_calls_and_training_in_flight_exits_within_the_grace() -> an
         "took {took:?} to stop with a grace of {grace:?}; log:\n{}",
         server.log()
     );
+    let mut cut = 0;
     for c in calls {
-        c.join()
-            .map_err(|_| anyhow::anyhow!("a step thread panicked"))??;
+        cut += usize::from(
+            c.join()
+                .map_err(|_| anyhow::anyhow!("a step thread panicked"))??,
+        );
     }
+    // Otherwise the stop was not tested under load.
+    anyhow::ensure!(cut > 0, "every step call had finished before SIGTERM");
     Ok(())
 }

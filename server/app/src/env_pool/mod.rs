@@ -665,7 +665,13 @@ mod tests {
             other => panic!("expected DeadlineExceeded, got {other:?}"),
         };
         assert!(msg.contains(&format!("of {N} actions")), "{msg}");
-        let after_deadline = pool.state(&id).await.map(|s| s.counters.steps).unwrap_or(0);
+        async fn steps(pool: &EnvPool, id: &str) -> u64 {
+            pool.state(id)
+                .await
+                .map(|s| s.counters.steps)
+                .unwrap_or_else(|e| panic!("reading the state: {e}"))
+        }
+        let after_deadline = steps(&pool, &id).await;
         assert!(
             after_deadline > 0 && after_deadline < N as u64,
             "{after_deadline}"
@@ -677,14 +683,16 @@ mod tests {
             let (pool, id) = (Arc::clone(&pool), id.clone());
             tokio::spawn(async move { pool.step(&id, vec![[0.0; ACTION_DIM]; N], opts).await })
         };
+        // The worker answers nothing while it steps, so there is no "under way" to wait for:
+        // abort it ~100 ms into the batch (far from its end: MuJoCo runs under 1M steps/s).
         tokio::time::sleep(std::time::Duration::from_millis(100)).await;
         task.abort();
         let started = Instant::now();
-        let after_cancel = pool.state(&id).await.map(|s| s.counters.steps).unwrap_or(0);
-        // ~100 ms of stepping, far from the whole batch (MuJoCo runs well under 1M steps/s).
+        let after_cancel = steps(&pool, &id).await;
         assert!(
-            after_cancel - after_deadline < N as u64 / 2,
-            "the cancelled batch stopped early: {after_deadline} then {after_cancel}"
+            after_cancel > after_deadline && after_cancel - after_deadline < N as u64 / 2,
+            "the aborted batch did not stop early: {after_deadline} steps before it, \
+             {after_cancel} after"
         );
         assert!(started.elapsed() < std::time::Duration::from_secs(2));
         pool.shutdown();
@@ -709,12 +717,16 @@ mod tests {
             "{again:?}"
         );
         let (tx, rx) = std::sync::mpsc::channel();
+        let (started_tx, started_rx) = std::sync::mpsc::channel();
         claim
             .run(Box::new(move |env: &mut AntEnv, ctx: &RunContext| {
                 let mut n = 0u64;
                 while !ctx.stopping() && n < 10_000_000 {
                     let _ = env.step(&[0.0; ACTION_DIM]);
                     n += 1;
+                    if n == 1 {
+                        let _ = started_tx.send(());
+                    }
                 }
                 let _ = tx.send(n);
             }))
@@ -731,23 +743,29 @@ mod tests {
             pool.delete(&id).await,
             Err(ServerError::FailedPrecondition { .. })
         ));
-        std::thread::sleep(std::time::Duration::from_millis(50));
+        started_rx
+            .recv_timeout(std::time::Duration::from_secs(10))
+            .unwrap_or_else(|e| panic!("the claimed run never stepped: {e}"));
         let started = Instant::now();
         let pool = Arc::new(pool);
         let p2 = Arc::clone(&pool);
         tokio::task::spawn_blocking(move || p2.shutdown())
             .await
             .unwrap_or_else(|e| panic!("{e}"));
-        let n = rx.recv().unwrap_or(0);
+        let n = rx
+            .recv()
+            .unwrap_or_else(|e| panic!("the claimed run ended without a count: {e}"));
         assert!(
             n > 0 && n < 10_000_000,
-            "stopped early by the shutdown: {n}"
+            "the shutdown did not stop the claimed run early: {n} steps"
         );
         assert!(started.elapsed() < std::time::Duration::from_secs(5));
     }
 
     #[test]
     fn self_check_passes() {
-        assert!(self_check().is_ok());
+        if let Err(e) = self_check() {
+            panic!("self check failed: {e}");
+        }
     }
 }
