@@ -48,6 +48,7 @@ pub use low::library::{
     BehaviourEntry, BehaviourLibrary, LIBRARY_FORMAT, LIBRARY_FORMAT_VERSION, LibraryManifest,
 };
 pub use low::replay::{Batch, ReplayBuffer};
+pub use persist::write_atomic;
 pub use low::td3::{Td3, UpdateStats};
 pub use low::td3_config::Td3Config;
 pub use mid::dynamics::{

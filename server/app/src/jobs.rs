@@ -457,7 +457,7 @@ impl JobManager {
         let s = &self.shared;
         self.workers.join();
         let marker = s.jobs_dir.join(CLEAN_STOP_MARKER);
-        if let Err(e) = std::fs::File::create(&marker).and_then(|f| f.sync_all()) {
+        if let Err(e) = hrl_agent::write_atomic(&marker, b"") {
             tracing::error!(error = %e, "cannot record the clean stop; the next start counts it as a crash");
         }
     }

@@ -9,7 +9,7 @@
 //! (or a restart after a crash) sees the old state or the new one, never half a file.
 
 use std::fs;
-use std::io::{Read as _, Write as _};
+use std::io::Read as _;
 use std::path::{Component, Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
@@ -368,26 +368,8 @@ impl ArtefactStorage for LocalDirStorage {
             .parent()
             .ok_or_else(|| ServerError::Store(format!("artefact key {key:?} has no parent")))?;
         fs::create_dir_all(parent).map_err(io(format!("creating {}", parent.display())))?;
-        let name = target
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .unwrap_or_default();
-        let tmp = parent.join(format!(".{name}.tmp-{}", random_suffix()));
-        let written = (|| {
-            let mut f = fs::File::create(&tmp)?;
-            f.write_all(bytes)?;
-            f.sync_all()
-        })();
-        if let Err(e) = written {
-            let _ = fs::remove_file(&tmp);
-            return Err(ServerError::io(format!("writing {}", tmp.display()), e));
-        }
-        fs::rename(&tmp, &target).map_err(io(format!(
-            "moving {} to {}",
-            tmp.display(),
-            target.display()
-        )))?;
-        sync_dir(parent)?;
+        hrl_agent::write_atomic(&target, bytes)
+            .map_err(io(format!("writing {}", target.display())))?;
         digest_path(&target)?
             .ok_or_else(|| ServerError::Store(format!("{} vanished", target.display())))
     }
@@ -416,7 +398,7 @@ impl ArtefactStorage for LocalDirStorage {
         )))?;
         let note = dir.join(format!("{name}.reason.txt"));
         let text = format!("artefact {key}\n{reason}\n");
-        if let Err(e) = fs::write(&note, text) {
+        if let Err(e) = hrl_agent::write_atomic(&note, text.as_bytes()) {
             tracing::warn!(path = %note.display(), error = %e, "cannot write the quarantine note");
         }
         if let Some(parent) = path.parent() {
