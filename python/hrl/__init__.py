@@ -7,9 +7,20 @@ server environment; importing ``hrl`` registers it as ``hrl/RemoteAnt-v0``::
     import gymnasium as gym
     import hrl  # noqa: F401  (registers hrl/RemoteAnt-v0)
     env = gym.make("hrl/RemoteAnt-v0", address="127.0.0.1:50051")
+
+``hrl.client.Client`` is a small typed client over every service (environments, libraries,
+operations, batches, agents); failed calls raise ``hrl.client.HrlError`` subclasses::
+
+    from hrl import Client
+    with Client("127.0.0.1:50051") as c:
+        print([lib.id for lib in c.list_libraries()])
 """
 
 import gymnasium
+
+from hrl.client import Client, HrlError
+
+__all__ = ["Client", "HrlError"]
 
 gymnasium.register(
     id="hrl/RemoteAnt-v0",

@@ -182,3 +182,123 @@ fn python_package_is_fresh_and_remote_ant_equals_ant_v5() -> anyhow::Result<()> 
     );
     server.assert_serving()
 }
+
+/// `hrl.client.Client` (`python/tests/test_client.py`) against a server that imported the
+/// pretrained libraries: gear150 listed, an environment created, stepped and deleted, typed
+/// errors (`NotFound` naming the id, `InvalidArgument`, `Unavailable`, `Unauthenticated`
+/// against a second server that requires a token), an agent on gear150 in the cross arena
+/// exploring 300 steps followed with `watch()` to the end, a short navigation stream, and a
+/// one-run `free_space` batch watched to the end with its results.
+#[test]
+fn python_typed_client_drives_agents_and_batches() -> anyhow::Result<()> {
+    let repo = repo_root();
+    // The server runs in its data dir, so the import directory is given absolute.
+    let server = TestServer::builder()
+        .config(serde_json::json!({
+            "libraries": { "import_dirs": [repo.join("assets/libraries")] }
+        }))
+        .start()?;
+    let token = "py-client-token";
+    let guarded = TestServer::builder().auth_token(token).start()?;
+    let script = repo.join("python/tests/test_client.py");
+    let (addr, guarded_addr) = (server.addr(), guarded.addr());
+    let python_path = repo.join("python");
+    let out = python(
+        &[
+            script.as_os_str(),
+            OsStr::new(&addr),
+            OsStr::new("--auth"),
+            OsStr::new(&guarded_addr),
+            OsStr::new(token),
+        ],
+        &repo,
+        &[("PYTHONPATH", python_path.as_os_str())],
+    )?
+    .ok()?;
+    let summary: serde_json::Value = serde_json::from_str(
+        out.stdout
+            .lines()
+            .last()
+            .ok_or_else(|| anyhow::anyhow!("no output: {out}"))?,
+    )?;
+    let text = |v: &serde_json::Value, needles: &[&str]| {
+        v.as_str()
+            .is_some_and(|s| needles.iter().all(|n| s.contains(n)))
+    };
+    assert!(
+        summary["libraries"]
+            .as_array()
+            .is_some_and(|l| l.iter().any(|id| id == "gear150")),
+        "{summary}"
+    );
+    let env = &summary["environment"];
+    assert_eq!(env["transitions"], 5, "{summary}");
+    assert_eq!(env["deleted"], true, "{summary}");
+    assert!(
+        text(
+            &env["invalid_argument"],
+            &["INVALID_ARGUMENT", "expected 8"]
+        ),
+        "{summary}"
+    );
+    assert!(
+        text(&summary["not_found"], &["NOT_FOUND", "env-doesnotexist"]),
+        "{summary}"
+    );
+    assert!(
+        text(&summary["watch_unknown"], &["NOT_FOUND", "op-doesnotexist"]),
+        "{summary}"
+    );
+    let agent = &summary["agent"];
+    assert_eq!(agent["agent_arena"], "cross", "{summary}");
+    assert!(
+        agent["snapshots"].as_u64().is_some_and(|n| n >= 3),
+        "watch() yielded several snapshots: {summary}"
+    );
+    assert_eq!(agent["last_done"], true, "{summary}");
+    assert_eq!(
+        agent["last_state"], "OPERATION_STATE_SUCCEEDED",
+        "{summary}"
+    );
+    assert_eq!(agent["result"]["env_steps"], 300, "{summary}");
+    assert!(
+        agent["visited"].as_u64().is_some_and(|n| n > 1),
+        "{summary}"
+    );
+    assert_eq!(agent["svg"], true, "{summary}");
+    assert_eq!(
+        agent["navigate_steps"], agent["navigate_result_steps"],
+        "{summary}"
+    );
+    assert!(
+        agent["navigate_steps"]
+            .as_u64()
+            .is_some_and(|n| (1..=40).contains(&n)),
+        "{summary}"
+    );
+    let batch = &summary["batch"];
+    assert_eq!(batch["last_done"], true, "{summary}");
+    assert_eq!(batch["state"], "BATCH_STATE_SUCCEEDED", "{summary}");
+    assert_eq!(batch["runs"], 1, "{summary}");
+    assert_eq!(batch["env_steps"], 20, "{summary}");
+    assert_eq!(batch["normalised_distance_finite"], true, "{summary}");
+    assert!(
+        text(&batch["bad_spec"], &["INVALID_ARGUMENT", "runz"]),
+        "{summary}"
+    );
+    assert!(text(&summary["unavailable"], &["UNAVAILABLE"]), "{summary}");
+    let auth = &summary["auth"];
+    assert!(
+        text(&auth["missing"], &["UNAUTHENTICATED", "authorization"]),
+        "{summary}"
+    );
+    assert!(text(&auth["wrong"], &["UNAUTHENTICATED"]), "{summary}");
+    assert_eq!(auth["right_lists"], 0, "{summary}");
+
+    // The script cleaned up after itself, and the servers are fine.
+    let client = hrl_client::BlockingClient::connect(&server.url())?;
+    assert!(client.list_environments()?.is_empty());
+    assert!(client.list_agents()?.is_empty());
+    guarded.assert_serving()?;
+    server.assert_serving()
+}
