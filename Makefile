@@ -5,7 +5,7 @@ CARGO ?= cargo
 PYTHON ?= python3
 DIST ?= dist
 
-.PHONY: all mujoco test-venv build release demo test lint bench clean-data
+.PHONY: all mujoco test-venv build release image-test demo test lint bench clean-data
 
 all: build
 
@@ -32,10 +32,15 @@ release: mujoco
 demo: build
 	./scripts/demo.sh target/debug
 
-## The whole test suite, end-to-end tests included.
+## The container image, built from `make release`'s dist/ and tested with podman.
+image-test: release test-venv
+	PYTHON=$(CURDIR)/.venv-test/bin/python ./scripts/image-test.sh $(DIST)
+
+## The whole test suite, end-to-end tests and the image test included.
 test: mujoco test-venv build
 	$(CARGO) fmt --all -- --check
 	$(CARGO) test --workspace --no-fail-fast
+	$(MAKE) image-test
 
 ## Lints as CI would want them (not part of `make test`: clippy re-checks every dependency).
 lint:

@@ -27,6 +27,8 @@ requirements=(
   "gymnasium[mujoco]==1.4.0"
   "mujoco==3.17.0"
   "numpy==2.4.6"
+  # The image test parses deploy/compose.yaml.
+  "PyYAML==6.0.2"
 )
 
 stamp="$venv/.hrl-test-requirements"
@@ -38,7 +40,7 @@ find_grpcurl() {
 }
 
 check() {
-  "$venv/bin/python" -c 'import grpc, grpc_tools.protoc, google.protobuf, gymnasium, mujoco, imageio' \
+  "$venv/bin/python" -c 'import grpc, grpc_tools.protoc, google.protobuf, gymnasium, mujoco, imageio, yaml' \
     2>/dev/null || return 1
   local g
   g="$(find_grpcurl)" || return 1
