@@ -48,7 +48,6 @@ pub use low::library::{
     BehaviourEntry, BehaviourLibrary, LIBRARY_FORMAT, LIBRARY_FORMAT_VERSION, LibraryManifest,
 };
 pub use low::replay::{Batch, ReplayBuffer};
-pub use persist::write_atomic;
 pub use low::td3::{Td3, UpdateStats};
 pub use low::td3_config::Td3Config;
 pub use mid::dynamics::{
@@ -60,6 +59,7 @@ pub use mid::mpc::{Mpc, MpcConfig, MpcDecision, Sampler};
 pub use mid::navigation::{
     NavigationConfig, NavigationResult, NavigationStatus, Navigator, StepRecord, go_to,
 };
+pub use persist::write_atomic;
 pub use tasks::free_space::{
     FreeSpaceConfig, FreeSpaceEpisode, FreeSpaceEvent, FreeSpaceResult, free_space,
     free_space_observed,
