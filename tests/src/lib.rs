@@ -904,6 +904,56 @@ pub fn python(args: &[&OsStr], cwd: &Path, env: &[(&str, &OsStr)]) -> anyhow::Re
     run(cmd, None, COMMAND_TIMEOUT)
 }
 
+/// Polls `cond` every 10 ms until it holds; an error naming `what` after `timeout`.
+pub fn wait_until(
+    timeout: Duration,
+    what: &str,
+    mut cond: impl FnMut() -> anyhow::Result<bool>,
+) -> anyhow::Result<()> {
+    let deadline = Instant::now() + timeout;
+    while !cond()? {
+        if Instant::now() > deadline {
+            bail!("timed out after {timeout:?} waiting for {what}");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    Ok(())
+}
+
+/// A library spec that trains in a test: `behaviours` of `+x`, `-x`, `+y`, `-y` (2 or 4), TD3
+/// with two hidden layers of 16, `total_steps` per behaviour, a checkpoint every
+/// `checkpoint_every` steps and `dynamics_samples` s^m samples kept for the dynamics models.
+pub fn tiny_library_spec(
+    name: &str,
+    behaviours: usize,
+    total_steps: u64,
+    checkpoint_every: u64,
+    dynamics_samples: u64,
+) -> serde_json::Value {
+    let all = [
+        serde_json::json!({ "name": "+x", "v": [0.05, 0, 0, 0, 0, 0, 0] }),
+        serde_json::json!({ "name": "-x", "v": [-0.05, 0, 0, 0, 0, 0, 0] }),
+        serde_json::json!({ "name": "+y", "v": [0, 0.05, 0, 0, 0, 0, 0] }),
+        serde_json::json!({ "name": "-y", "v": [0, -0.05, 0, 0, 0, 0, 0] }),
+    ];
+    serde_json::json!({
+        "name": name,
+        "behaviours": all[..behaviours.min(all.len())],
+        "td3": {
+            "hidden_sizes": [16, 16],
+            "total_steps": total_steps,
+            "start_steps": 100,
+            "update_after": 100,
+            "update_every": 50,
+            "batch_size": 32,
+            "replay_size": 10000
+        },
+        "checkpoint_every": checkpoint_every,
+        "dynamics_samples": dynamics_samples,
+        "curve_every": 100
+    })
+}
+
 /// `count` action vectors of `dim` values uniform in [-1, 1], reproducible from `seed`.
 pub fn random_actions(count: usize, dim: usize, seed: u64) -> Vec<Vec<f64>> {
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);

@@ -13,29 +13,6 @@ use hrl_client::{BlockingClient, ClientError, builtin_arena, proto};
 use hrl_tests::TestServer;
 use serde_json::{Value, json};
 
-/// Two behaviours (+x, -x) of 400 steps each, keeping dynamics samples.
-fn tiny_spec() -> Value {
-    json!({
-        "name": "tiny",
-        "behaviours": [
-            { "name": "+x", "v": [0.05, 0, 0, 0, 0, 0, 0] },
-            { "name": "-x", "v": [-0.05, 0, 0, 0, 0, 0, 0] }
-        ],
-        "td3": {
-            "hidden_sizes": [16, 16],
-            "total_steps": 400,
-            "start_steps": 100,
-            "update_after": 100,
-            "update_every": 50,
-            "batch_size": 32,
-            "replay_size": 10000
-        },
-        "checkpoint_every": 400,
-        "dynamics_samples": 200,
-        "curve_every": 100
-    })
-}
-
 /// A dynamics config that trains in a blink.
 const TINY_DYNAMICS: &str = r#"{"hidden_sizes": [16, 16], "epochs": 3, "batch_size": 32}"#;
 
@@ -94,7 +71,8 @@ fn dynamics_agents_explore_graph_navigate_restart_import() -> anyhow::Result<()>
     let client = BlockingClient::connect(&first.url())?;
 
     // A library, then an agent on it before it has dynamics: refused, saying what to do.
-    let op = client.train_library(&tiny_spec().to_string())?;
+    let op = client
+        .train_library(&hrl_tests::tiny_library_spec("tiny", 2, 400, 400, 200).to_string())?;
     let op = client.wait_operation(&op.id, |_| {})?;
     succeeded(&op)?;
     let lib = op.library_id.clone();
@@ -487,7 +465,12 @@ fn explorations_and_dynamics_trainings_go_on_after_kill_9_and_sigterm() -> anyho
     };
     let mut first = start()?;
     let client = BlockingClient::connect(&first.url())?;
-    let op = client.wait_operation(&client.train_library(&tiny_spec().to_string())?.id, |_| {})?;
+    let op = client.wait_operation(
+        &client
+            .train_library(&hrl_tests::tiny_library_spec("tiny", 2, 400, 400, 200).to_string())?
+            .id,
+        |_| {},
+    )?;
     succeeded(&op)?;
     let lib = op.library_id.clone();
     succeeded(&client.wait_operation(&client.train_dynamics(&lib, TINY_DYNAMICS)?.id, |_| {})?)?;
@@ -576,7 +559,8 @@ fn dropped_navigation_stream_frees_the_environment() -> anyhow::Result<()> {
     let data = tempfile::tempdir()?;
     let server = server(data.path(), json!({}))?;
     let client = BlockingClient::connect(&server.url())?;
-    let op = client.train_library(&tiny_spec().to_string())?;
+    let op = client
+        .train_library(&hrl_tests::tiny_library_spec("tiny", 2, 400, 400, 200).to_string())?;
     let op = client.wait_operation(&op.id, |_| {})?;
     succeeded(&op)?;
     let lib = op.library_id.clone();

@@ -27,30 +27,6 @@ struct Fixture {
     without: String,
 }
 
-fn library_spec(name: &str) -> Value {
-    json!({
-        "name": name,
-        "behaviours": [
-            { "name": "+x", "v": [0.05, 0, 0, 0, 0, 0, 0] },
-            { "name": "-x", "v": [-0.05, 0, 0, 0, 0, 0, 0] },
-            { "name": "+y", "v": [0, 0.05, 0, 0, 0, 0, 0] },
-            { "name": "-y", "v": [0, -0.05, 0, 0, 0, 0, 0] }
-        ],
-        "td3": {
-            "hidden_sizes": [16, 16],
-            "total_steps": 300,
-            "start_steps": 100,
-            "update_after": 100,
-            "update_every": 50,
-            "batch_size": 32,
-            "replay_size": 10000
-        },
-        "checkpoint_every": 300,
-        "dynamics_samples": 200,
-        "curve_every": 100
-    })
-}
-
 fn str_of(v: &Value, key: &str) -> anyhow::Result<String> {
     v[key]
         .as_str()
@@ -60,7 +36,10 @@ fn str_of(v: &Value, key: &str) -> anyhow::Result<String> {
 
 fn train_library(server: &TestServer, dir: &Path, name: &str) -> anyhow::Result<String> {
     let spec = dir.join(format!("{name}.json"));
-    std::fs::write(&spec, library_spec(name).to_string())?;
+    std::fs::write(
+        &spec,
+        hrl_tests::tiny_library_spec(name, 4, 300, 300, 200).to_string(),
+    )?;
     let spec = spec.to_string_lossy().into_owned();
     let op = server
         .hrl(&["--json", "behaviours", "train", "--spec", &spec, "--watch"])?
@@ -165,21 +144,6 @@ fn metrics_of(run: &Value) -> BTreeMap<String, f64> {
                 .collect()
         })
         .unwrap_or_default()
-}
-
-fn wait_until(
-    timeout: Duration,
-    what: &str,
-    mut cond: impl FnMut() -> anyhow::Result<bool>,
-) -> anyhow::Result<()> {
-    let deadline = Instant::now() + timeout;
-    while !cond()? {
-        if Instant::now() > deadline {
-            anyhow::bail!("timed out after {timeout:?} waiting for {what}");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    Ok(())
 }
 
 fn running_with_progress(b: &proto::Batch, index: u32) -> bool {
@@ -462,7 +426,7 @@ fn cancel_stops_the_running_run_and_the_queued_ones() -> anyhow::Result<()> {
     let id = str_of(&b, "id")?;
     assert_eq!(b["state"], "QUEUED", "{b}");
     let client = BlockingClient::connect(&server.url())?;
-    wait_until(Duration::from_secs(30), "run 0 to make progress", || {
+    hrl_tests::wait_until(Duration::from_secs(30), "run 0 to make progress", || {
         Ok(running_with_progress(&client.get_batch(&id)?, 0))
     })?;
     let started = Instant::now();
@@ -605,7 +569,7 @@ fn kill_9_during_a_batch_requeues_only_the_interrupted_run() -> anyhow::Result<(
         .json()?;
     let id = str_of(&b, "id")?;
     let client = BlockingClient::connect(&first.url())?;
-    wait_until(Duration::from_secs(60), "run 2 to make progress", || {
+    hrl_tests::wait_until(Duration::from_secs(60), "run 2 to make progress", || {
         Ok(running_with_progress(&client.get_batch(&id)?, 2))
     })?;
     let before = client.batch_results(&id, true)?;
@@ -674,7 +638,7 @@ fn sigterm_requeues_a_run_and_a_run_killed_under_twice_is_failed() -> anyhow::Re
     let spec = json!({ "library": "tiny", "runs": [free_space(0, 1_000_000)] });
     let id = client.submit_batch(&spec.to_string())?.id;
     let progress = |client: &BlockingClient| {
-        wait_until(Duration::from_secs(60), "the run to make progress", || {
+        hrl_tests::wait_until(Duration::from_secs(60), "the run to make progress", || {
             Ok(running_with_progress(&client.get_batch(&id)?, 0))
         })
     };
@@ -783,12 +747,12 @@ fn a_full_disk_pauses_a_batch_and_a_training_job_until_space_is_freed() -> anyho
     let spec = json!({ "library": "tiny",
                        "runs": [free_space(0, 4000), free_space(1, 20), free_space(2, 20)] });
     let id = client.submit_batch(&spec.to_string())?.id;
-    let mut training = library_spec("full");
+    let mut training = hrl_tests::tiny_library_spec("full", 4, 300, 300, 200);
     training["behaviours"] = json!([{ "name": "+x", "v": [0.05, 0, 0, 0, 0, 0, 0] }]);
     training["td3"]["total_steps"] = json!(6000);
     training["checkpoint_every"] = json!(200);
     let op = client.train_library(&training.to_string())?.id;
-    wait_until(
+    hrl_tests::wait_until(
         Duration::from_secs(60),
         "the run and the job to start",
         || {
@@ -808,7 +772,7 @@ fn a_full_disk_pauses_a_batch_and_a_training_job_until_space_is_freed() -> anyho
             .is_err_and(|e| e.code() == Some(tonic::Code::ResourceExhausted)),
         "{refused:?}"
     );
-    wait_until(
+    hrl_tests::wait_until(
         Duration::from_secs(60),
         "the job to meet the full disk",
         || {

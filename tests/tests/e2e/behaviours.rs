@@ -14,30 +14,7 @@ use hrl_client::{BlockingClient, ClientError, proto};
 use hrl_tests::TestServer;
 use serde_json::{Value, json};
 
-/// A library spec of two behaviours (+x, -x) training `total_steps` each.
-fn tiny_spec(total_steps: u64, checkpoint_every: u64) -> Value {
-    json!({
-        "name": "tiny",
-        "behaviours": [
-            { "name": "+x", "v": [0.05, 0, 0, 0, 0, 0, 0] },
-            { "name": "-x", "v": [-0.05, 0, 0, 0, 0, 0, 0] }
-        ],
-        "td3": {
-            "hidden_sizes": [16, 16],
-            "total_steps": total_steps,
-            "start_steps": 100,
-            "update_after": 100,
-            "update_every": 50,
-            "batch_size": 32,
-            "replay_size": 10000
-        },
-        "checkpoint_every": checkpoint_every,
-        "dynamics_samples": 100,
-        "curve_every": 100
-    })
-}
-
-/// TD3 updates a behaviour of [`tiny_spec`] does in `total` steps: `update_every` of them at
+/// TD3 updates a behaviour of [`hrl_tests::tiny_library_spec`] does in `total` steps: `update_every` of them at
 /// every step t < total with t >= update_after and t a multiple of update_every.
 fn expected_updates(total: u64) -> u64 {
     (0..total).filter(|t| *t >= 100 && t % 50 == 0).count() as u64 * 50
@@ -70,27 +47,14 @@ fn rpc_code<T: std::fmt::Debug>(r: Result<T, ClientError>) -> (tonic::Code, Stri
     }
 }
 
-/// Polls `cond` every 10 ms until it holds or `timeout` passes.
-fn wait_until(
-    timeout: Duration,
-    what: &str,
-    mut cond: impl FnMut() -> anyhow::Result<bool>,
-) -> anyhow::Result<()> {
-    let deadline = Instant::now() + timeout;
-    while !cond()? {
-        if Instant::now() > deadline {
-            anyhow::bail!("timed out after {timeout:?} waiting for {what}");
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    Ok(())
-}
-
 #[test]
 fn cli_train_watch_list_show_evaluate_delete() -> anyhow::Result<()> {
     let server = server(None)?;
     let dir = tempfile::tempdir()?;
-    let spec = write_spec(&dir, &tiny_spec(400, 100))?;
+    let spec = write_spec(
+        &dir,
+        &hrl_tests::tiny_library_spec("tiny", 2, 400, 100, 100),
+    )?;
 
     let op = server
         .hrl(&["--json", "behaviours", "train", "--spec", &spec, "--watch"])?
@@ -122,7 +86,7 @@ fn cli_train_watch_list_show_evaluate_delete() -> anyhow::Result<()> {
     assert_eq!(op["result"], format!("libraries/{lib}"));
     // The checkpoints go once the library is saved.
     assert!(server.data_dir().join("libraries").join(&lib).is_dir());
-    wait_until(Duration::from_secs(5), "checkpoints to be removed", || {
+    hrl_tests::wait_until(Duration::from_secs(5), "checkpoints to be removed", || {
         Ok(!server.data_dir().join("jobs").join(&op_id).exists())
     })?;
 
@@ -305,9 +269,11 @@ fn bad_requests_name_the_field() -> anyhow::Result<()> {
 fn cancel_stops_a_running_job_promptly() -> anyhow::Result<()> {
     let server = server(None)?;
     let client = BlockingClient::connect(&server.url())?;
-    let op = client.train_library(&tiny_spec(1_000_000, 100_000).to_string())?;
+    let op = client.train_library(
+        &hrl_tests::tiny_library_spec("tiny", 2, 1_000_000, 100_000, 100).to_string(),
+    )?;
     assert_eq!(op.state, proto::OperationState::Queued as i32);
-    wait_until(Duration::from_secs(30), "training to start", || {
+    hrl_tests::wait_until(Duration::from_secs(30), "training to start", || {
         let op = client.get_operation(&op.id)?;
         Ok(op.progress.is_some_and(|p| p.env_steps > 0))
     })?;
@@ -333,7 +299,7 @@ fn cancel_stops_a_running_job_promptly() -> anyhow::Result<()> {
         proto::OperationState::Cancelled as i32
     );
     assert!(client.list_libraries()?.is_empty());
-    wait_until(Duration::from_secs(5), "checkpoints to be removed", || {
+    hrl_tests::wait_until(Duration::from_secs(5), "checkpoints to be removed", || {
         Ok(!server.data_dir().join("jobs").join(&op.id).exists())
     })?;
     Ok(())
@@ -360,7 +326,9 @@ fn grpcurl_trains_and_watches_through_reflection() -> anyhow::Result<()> {
         "{described}"
     );
 
-    let body = json!({ "spec_json": tiny_spec(200, 100).to_string() }).to_string();
+    let body =
+        json!({ "spec_json": hrl_tests::tiny_library_spec("tiny", 2, 200, 100, 100).to_string() })
+            .to_string();
     let op: Value = server
         .grpcurl(&["-d", &body, &addr, "hrl.v1.BehaviourService/TrainLibrary"])?
         .ok()?
@@ -416,14 +384,15 @@ fn kill_dash_nine_mid_training_resumes_from_checkpoints() -> anyhow::Result<()> 
         .tempdir()?;
     let mut first = server(Some(data.path()))?;
     let client = BlockingClient::connect(&first.url())?;
-    let op = client.train_library(&tiny_spec(TOTAL, EVERY).to_string())?;
+    let op = client
+        .train_library(&hrl_tests::tiny_library_spec("tiny", 2, TOTAL, EVERY, 100).to_string())?;
     let checkpoint = data
         .path()
         .join("jobs")
         .join(&op.id)
         .join("behaviour-0")
         .join("checkpoint.json");
-    wait_until(Duration::from_secs(60), "the first checkpoint", || {
+    hrl_tests::wait_until(Duration::from_secs(60), "the first checkpoint", || {
         Ok(checkpoint.is_file())
     })?;
     let before = client.get_operation(&op.id)?;
@@ -481,7 +450,8 @@ fn kill_dash_nine_mid_training_resumes_from_checkpoints() -> anyhow::Result<()> 
     }
     // Training is deterministic and resume is exact: the same spec trained without a crash
     // gives the same learning curves (every episode's return, every loss point).
-    let again = client.train_library(&tiny_spec(TOTAL, EVERY).to_string())?;
+    let again = client
+        .train_library(&hrl_tests::tiny_library_spec("tiny", 2, TOTAL, EVERY, 100).to_string())?;
     let again = client.wait_operation(&again.id, |_| {})?;
     assert_eq!(again.state, proto::OperationState::Succeeded as i32);
     let curves = |id: &str| -> anyhow::Result<Value> {
@@ -527,7 +497,8 @@ fn corrupted_libraries_are_quarantined_never_loaded() -> anyhow::Result<()> {
     let mut first = server(Some(data.path()))?;
     let client = BlockingClient::connect(&first.url())?;
     let train = || -> anyhow::Result<String> {
-        let op = client.train_library(&tiny_spec(200, 100).to_string())?;
+        let op = client
+            .train_library(&hrl_tests::tiny_library_spec("tiny", 2, 200, 100, 100).to_string())?;
         let done = client.wait_operation(&op.id, |_| {})?;
         assert_eq!(
             done.state,

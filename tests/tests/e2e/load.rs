@@ -18,29 +18,6 @@ const ROUNDS: usize = 3;
 const BATCHES: usize = 3;
 const BATCH: usize = 40;
 
-/// A two-behaviour library trained for a few hundred steps (hidden [16, 16]).
-fn tiny_spec() -> serde_json::Value {
-    json!({
-        "name": "load-test",
-        "behaviours": [
-            { "name": "+x", "v": [0.05, 0, 0, 0, 0, 0, 0] },
-            { "name": "-x", "v": [-0.05, 0, 0, 0, 0, 0, 0] }
-        ],
-        "td3": {
-            "hidden_sizes": [16, 16],
-            "total_steps": 300,
-            "start_steps": 100,
-            "update_after": 100,
-            "update_every": 50,
-            "batch_size": 32,
-            "replay_size": 10000
-        },
-        "checkpoint_every": 100,
-        "dynamics_samples": 100,
-        "curve_every": 100
-    })
-}
-
 /// One client's work; returns how many creates were refused for the cap.
 async fn one_client(
     url: String,
@@ -109,7 +86,9 @@ async fn thirty_two_clients_against_a_cap_of_sixteen() -> anyhow::Result<()> {
     let started = Instant::now();
 
     // A tiny training job runs alongside the load.
-    let op = control.train_library(&tiny_spec().to_string()).await?;
+    let op = control
+        .train_library(&hrl_tests::tiny_library_spec("load-test", 2, 300, 100, 100).to_string())
+        .await?;
 
     let barrier = Arc::new(tokio::sync::Barrier::new(CLIENTS));
     let refused = Arc::new(AtomicUsize::new(0));

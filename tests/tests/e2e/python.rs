@@ -100,6 +100,20 @@ fn python_example_reports_grpc_errors() -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Runs a script of the Python package (`python/` on the path) and parses the JSON summary it
+/// prints as its last line.
+fn python_summary(args: &[&OsStr]) -> anyhow::Result<serde_json::Value> {
+    let repo = repo_root();
+    let python_path = repo.join("python");
+    let out = python(args, &repo, &[("PYTHONPATH", python_path.as_os_str())])?.ok()?;
+    let last = out
+        .stdout
+        .lines()
+        .last()
+        .ok_or_else(|| anyhow::anyhow!("no output: {out}"))?;
+    Ok(serde_json::from_str(last)?)
+}
+
 /// The Python package (`python/`): its generated code is what `proto/` generates now, and
 /// `python/tests/test_remote_ant.py` passes against this server: Gymnasium's env checker,
 /// `hrl/RemoteAnt-v0` equal to a local `gymnasium.make("Ant-v5")` (same seeds and actions, two
@@ -129,19 +143,7 @@ fn python_package_is_fresh_and_remote_ant_equals_ant_v5() -> anyhow::Result<()> 
     let server = TestServer::start()?;
     let script = repo.join("python/tests/test_remote_ant.py");
     let addr = server.addr();
-    let python_path = repo.join("python");
-    let out = python(
-        &[script.as_os_str(), OsStr::new(&addr)],
-        &repo,
-        &[("PYTHONPATH", python_path.as_os_str())],
-    )?
-    .ok()?;
-    let summary: serde_json::Value = serde_json::from_str(
-        out.stdout
-            .lines()
-            .last()
-            .ok_or_else(|| anyhow::anyhow!("no output: {out}"))?,
-    )?;
+    let summary = python_summary(&[script.as_os_str(), OsStr::new(&addr)])?;
     let worst = |k: &str| summary[k].as_f64().unwrap_or(f64::INFINITY);
     assert!(worst("worst_obs") <= 1e-9, "{summary}");
     assert!(worst("worst_reward") <= 1e-9, "{summary}");
@@ -202,25 +204,13 @@ fn python_typed_client_drives_agents_and_batches() -> anyhow::Result<()> {
     let guarded = TestServer::builder().auth_token(token).start()?;
     let script = repo.join("python/tests/test_client.py");
     let (addr, guarded_addr) = (server.addr(), guarded.addr());
-    let python_path = repo.join("python");
-    let out = python(
-        &[
-            script.as_os_str(),
-            OsStr::new(&addr),
-            OsStr::new("--auth"),
-            OsStr::new(&guarded_addr),
-            OsStr::new(token),
-        ],
-        &repo,
-        &[("PYTHONPATH", python_path.as_os_str())],
-    )?
-    .ok()?;
-    let summary: serde_json::Value = serde_json::from_str(
-        out.stdout
-            .lines()
-            .last()
-            .ok_or_else(|| anyhow::anyhow!("no output: {out}"))?,
-    )?;
+    let summary = python_summary(&[
+        script.as_os_str(),
+        OsStr::new(&addr),
+        OsStr::new("--auth"),
+        OsStr::new(&guarded_addr),
+        OsStr::new(token),
+    ])?;
     let text = |v: &serde_json::Value, needles: &[&str]| {
         v.as_str()
             .is_some_and(|s| needles.iter().all(|n| s.contains(n)))

@@ -7,6 +7,22 @@ use std::time::Duration;
 use hrl_client::{BlockingClient, Client, builtin_arena, proto};
 use hrl_tests::{TestServer, random_actions};
 
+/// Sends SIGTERM and requires exit status 0 in less than `limit`.
+fn stops_within(server: &mut TestServer, limit: Duration) -> anyhow::Result<()> {
+    let (status, took) = server.terminate(Duration::from_secs(15))?;
+    anyhow::ensure!(
+        status.success(),
+        "exit status {status}; log:\n{}",
+        server.log()
+    );
+    anyhow::ensure!(
+        took < limit,
+        "took {took:?} to stop (limit {limit:?}); log:\n{}",
+        server.log()
+    );
+    Ok(())
+}
+
 #[test]
 fn sigterm_exits_zero_quickly() -> anyhow::Result<()> {
     let mut server = TestServer::start()?;
@@ -47,17 +63,7 @@ fn sigterm_with_an_open_idle_connection() -> anyhow::Result<()> {
         .build()?;
     let client = runtime.block_on(Client::connect(&server.url()))?;
     runtime.block_on(client.list_environments())?;
-    let (status, took) = server.terminate(Duration::from_secs(15))?;
-    assert!(
-        status.success(),
-        "exit status {status}; log:\n{}",
-        server.log()
-    );
-    assert!(
-        took < Duration::from_secs(5),
-        "took {took:?} to stop; log:\n{}",
-        server.log()
-    );
+    stops_within(&mut server, Duration::from_secs(5))?;
     drop(client);
     Ok(())
 }
@@ -72,17 +78,7 @@ fn unresponsive_client_is_cut_off_after_the_grace_period() -> anyhow::Result<()>
         .start()?;
     let client = BlockingClient::connect(&server.url())?;
     client.list_environments()?;
-    let (status, took) = server.terminate(Duration::from_secs(15))?;
-    assert!(
-        status.success(),
-        "exit status {status}; log:\n{}",
-        server.log()
-    );
-    assert!(
-        took < Duration::from_secs(4),
-        "took {took:?} to stop; log:\n{}",
-        server.log()
-    );
+    stops_within(&mut server, Duration::from_secs(4))?;
     drop(client);
     Ok(())
 }
