@@ -36,7 +36,7 @@ fn write(args: std::fmt::Arguments<'_>, newline: bool) {
     }
 }
 
-/// `println!` for the CLI: see [`line`].
+/// `println!` for the CLI: see [`line()`].
 macro_rules! outln {
     () => {
         $crate::output::line(format_args!(""))

@@ -1,6 +1,6 @@
 //! Live environments, each on its own OS thread.
 //!
-//! A worker thread owns one [`AntEnv`] and serves [`Command`]s from a channel in order, so
+//! A worker thread owns one [`AntEnv`] and serves `Command`s from a channel in order, so
 //! physics never runs on the tokio runtime and calls on one environment are serialised without
 //! locks. Handlers send a command and await a tokio oneshot reply.
 
