@@ -1,8 +1,8 @@
 //! The server's domain, opened and shut down outside the gRPC layer.
 //!
-//! [`Core`] owns everything that outlives a request: the store and artefact storage, the
-//! environment pool, the job manager (and its tracked operations), the libraries, the batch
-//! manager and the agents. [`Core::open`] brings them up in dependency order and resumes what
+//! [`Core`] owns everything that outlives a request: the environment pool, the job manager
+//! (and its tracked operations), the libraries, the batch manager and the agents, which share
+//! the store and the artefact storage. [`Core::open`] brings them up in dependency order and resumes what
 //! a previous server left unfinished; [`Core::begin_shutdown`] tells long work to stop at the
 //! signal and [`Core::shutdown`] stops and joins every worker. The gRPC services are thin
 //! views over it.
@@ -22,10 +22,6 @@ use crate::store::{ArtefactStorage, DATABASE_FILE, LocalDirStorage, Store, verif
 
 /// Everything the services call into.
 pub struct Core {
-    /// SQLite records.
-    pub store: Arc<Store>,
-    /// Artefact files (libraries, graphs) with their checksums.
-    pub storage: Arc<dyn ArtefactStorage>,
     /// Live environments, one worker thread each.
     pub pool: Arc<EnvPool>,
     /// Training jobs and the tracked operations.
@@ -94,16 +90,14 @@ impl Core {
         )?);
         let pool = Arc::new(EnvPool::new(config.limits.max_environments));
         let agents = Arc::new(Agents::new(
-            Arc::clone(&store),
-            Arc::clone(&storage),
+            store,
+            storage,
             Arc::clone(&libraries),
             Arc::clone(&pool),
             Arc::clone(&jobs),
             config.agents.clone(),
         ));
         Ok(Self {
-            store,
-            storage,
             pool,
             jobs,
             libraries,

@@ -229,7 +229,7 @@ async fn refresh(source: &Mutex<Option<CountsSource>>, gauges: &IntGaugeVec) {
         .unwrap_or_else(PoisonError::into_inner)
         .clone();
     let Some(source) = source else { return };
-    if let Ok(Some(counts)) = tokio::task::spawn_blocking(move || source()).await {
+    if let Ok(Some(counts)) = crate::runtime::blocking(move || Ok(source())).await {
         for (state, n) in counts {
             gauges
                 .with_label_values(&[&state])
