@@ -319,6 +319,8 @@ pub struct TestServer {
     tls: Option<Arc<TestTls>>,
     token: Option<String>,
     metrics_port: Option<u16>,
+    // The threads copying stdout and stderr into `log`; they end at EOF.
+    log_readers: Vec<std::thread::JoinHandle<()>>,
 }
 
 impl TestServer {
@@ -390,13 +392,12 @@ impl TestServer {
 
         let log = Arc::new(Mutex::new(String::new()));
         let (port_tx, port_rx) = mpsc::channel::<u16>();
-        let stdout = child.stdout.take();
-        let stderr = child.stderr.take();
-        if let Some(out) = stdout {
-            spawn_log_reader(out, Arc::clone(&log), port_tx.clone());
+        let mut log_readers = Vec::new();
+        if let Some(out) = child.stdout.take() {
+            log_readers.push(spawn_log_reader(out, Arc::clone(&log), port_tx.clone()));
         }
-        if let Some(err) = stderr {
-            spawn_log_reader(err, Arc::clone(&log), port_tx);
+        if let Some(err) = child.stderr.take() {
+            log_readers.push(spawn_log_reader(err, Arc::clone(&log), port_tx));
         }
 
         let mut server = Self {
@@ -408,6 +409,7 @@ impl TestServer {
             tls: opts.tls.clone(),
             token: opts.token.clone(),
             metrics_port: None,
+            log_readers,
         };
         let deadline = Instant::now() + START_TIMEOUT;
         server.port = server.wait_for_port(&port_rx, deadline)?;
@@ -416,6 +418,16 @@ impl TestServer {
             server.metrics_port = Some(server.wait_for_log_port(METRICS_MARKER, deadline)?);
         }
         Ok(server)
+    }
+
+    /// The whole output of a server that has exited: the reader threads may still be copying
+    /// its last lines (often the error that made it exit), so this waits for them to reach EOF.
+    fn log_after_exit(&mut self) -> String {
+        let deadline = Instant::now() + Duration::from_secs(5);
+        while self.log_readers.iter().any(|r| !r.is_finished()) && Instant::now() < deadline {
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        self.log()
     }
 
     fn exited(&mut self) -> Option<ExitStatus> {
@@ -442,7 +454,7 @@ impl TestServer {
                 bail!(
                     "hrl-server exited ({status}) before printing '{LISTENING_MARKER}HOST:PORT'; \
                      its output:\n{}",
-                    self.log()
+                    self.log_after_exit()
                 );
             }
             if Instant::now() > deadline {
@@ -475,7 +487,7 @@ impl TestServer {
                 bail!(
                     "hrl-server exited ({status}) before reporting SERVING (last check: {last}); \
                      its output:\n{}",
-                    self.log()
+                    self.log_after_exit()
                 );
             }
             if Instant::now() + backoff > deadline {
@@ -626,7 +638,7 @@ impl TestServer {
         if let Some(status) = child.try_wait()? {
             bail!(
                 "hrl-server had already exited ({status}) before SIGTERM; its output:\n{}",
-                self.log()
+                self.log_after_exit()
             );
         }
         let sent = Instant::now();
@@ -748,7 +760,7 @@ fn spawn_log_reader<R: Read + Send + 'static>(
     pipe: R,
     log: Arc<Mutex<String>>,
     port_tx: mpsc::Sender<u16>,
-) {
+) -> std::thread::JoinHandle<()> {
     std::thread::spawn(move || {
         let reader = BufReader::new(pipe);
         for line in reader.lines() {
@@ -761,7 +773,7 @@ fn spawn_log_reader<R: Read + Send + 'static>(
                 l.push('\n');
             }
         }
-    });
+    })
 }
 
 /// The port from a line containing `hrl-server listening on HOST:PORT` (possibly inside a log
