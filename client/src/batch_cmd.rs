@@ -61,6 +61,15 @@ pub enum BatchCommand {
         #[arg(long)]
         no_wait: bool,
     },
+    /// Queue the batch's failed runs again (on the batch's backend) and, unless --no-wait,
+    /// wait until the batch is done.
+    Retry {
+        /// Batch id (batch-...).
+        id: String,
+        /// Return right after the request instead of waiting for the runs.
+        #[arg(long)]
+        no_wait: bool,
+    },
     /// Delete a finished batch with its runs and results.
     Delete {
         /// Batch id (batch-...).
@@ -250,6 +259,17 @@ pub async fn batch_command(
                     .wait_batch(&id, |_| {})
                     .await
                     .with_context(|| format!("waiting for batch {id} to stop"))?;
+            }
+            let text = format!("{} {}", b.id, batch_state_name(&b));
+            show(&Line(text, json::batch(&b)), as_json);
+        }
+        BatchCommand::Retry { id, no_wait } => {
+            let mut b = client.retry_batch(&id).await?;
+            if !no_wait && !b.done {
+                b = client
+                    .wait_batch(&id, |_| {})
+                    .await
+                    .with_context(|| format!("waiting for batch {id}"))?;
             }
             let text = format!("{} {}", b.id, batch_state_name(&b));
             show(&Line(text, json::batch(&b)), as_json);

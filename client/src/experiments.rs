@@ -84,6 +84,17 @@ impl Client {
             .into_inner())
     }
 
+    /// Queues the batch's FAILED runs again on its backend; returns the batch right after.
+    pub async fn retry_batch(&self, id: &str) -> Result<pb::Batch, ClientError> {
+        let request = pb::RetryBatchRequest { id: id.to_owned() };
+        Ok(self
+            .experiments
+            .clone()
+            .retry_batch(request)
+            .await?
+            .into_inner())
+    }
+
     /// The raw WatchBatch stream: snapshots until one has `done` set.
     pub async fn watch_batch(&self, id: &str) -> Result<tonic::Streaming<pb::Batch>, ClientError> {
         let request = pb::WatchBatchRequest { id: id.to_owned() };
@@ -162,6 +173,11 @@ impl BlockingClient {
     /// See [`Client::cancel_batch`].
     pub fn cancel_batch(&self, id: &str) -> Result<pb::Batch, ClientError> {
         self.block_on(self.async_client().cancel_batch(id))
+    }
+
+    /// See [`Client::retry_batch`].
+    pub fn retry_batch(&self, id: &str) -> Result<pb::Batch, ClientError> {
+        self.block_on(self.async_client().retry_batch(id))
     }
 
     /// See [`Client::wait_batch`]: blocks until the batch is done.

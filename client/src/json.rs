@@ -399,6 +399,7 @@ pub fn batch(b: &pb::Batch) -> Value {
         "counts": run_counts(b.counts.as_ref()),
         "fraction": b.fraction,
         "cancel_requested": b.cancel_requested,
+        "backend": b.backend,
         "create_time": timestamp(b.create_time.as_ref()),
         "update_time": timestamp(b.update_time.as_ref()),
         "notes": b.notes,
@@ -419,6 +420,7 @@ pub fn batch(b: &pb::Batch) -> Value {
             "start_time": timestamp(r.start_time.as_ref()),
             "finish_time": timestamp(r.finish_time.as_ref()),
             "wall_secs": r.wall_secs,
+            "backend_job": r.backend_job,
         })).collect::<Vec<_>>(),
     })
 }

@@ -247,6 +247,10 @@ class Client:
         """Cancels a batch (finished runs keep their results)."""
         return self._call(self.experiments.CancelBatch, ex.CancelBatchRequest(id=_id(batch)))
 
+    def retry_batch(self, batch: str | ex.Batch) -> ex.Batch:
+        """Queues the batch's failed runs again on its backend (the others keep their results)."""
+        return self._call(self.experiments.RetryBatch, ex.RetryBatchRequest(id=_id(batch)))
+
     def delete_batch(self, batch: str | ex.Batch) -> None:
         """Deletes a finished batch with its runs and results."""
         self._call(self.experiments.DeleteBatch, ex.DeleteBatchRequest(id=_id(batch)))

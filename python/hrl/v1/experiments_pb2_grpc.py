@@ -69,6 +69,11 @@ class ExperimentServiceStub:
                 request_serializer=hrl_dot_v1_dot_experiments__pb2.DeleteBatchRequest.SerializeToString,
                 response_deserializer=hrl_dot_v1_dot_experiments__pb2.DeleteBatchResponse.FromString,
                 _registered_method=True)
+        self.RetryBatch = channel.unary_unary(
+                '/hrl.v1.ExperimentService/RetryBatch',
+                request_serializer=hrl_dot_v1_dot_experiments__pb2.RetryBatchRequest.SerializeToString,
+                response_deserializer=hrl_dot_v1_dot_experiments__pb2.Batch.FromString,
+                _registered_method=True)
 
 
 class ExperimentServiceServicer:
@@ -129,6 +134,15 @@ class ExperimentServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def RetryBatch(self, request, context):
+        """Queues the batch's FAILED runs again on the batch's backend (their errors are cleared,
+        their attempt counts go on); the other runs keep their states and results. A batch with no
+        failed run is returned as it is.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_ExperimentServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -166,6 +180,11 @@ def add_ExperimentServiceServicer_to_server(servicer, server):
                     servicer.DeleteBatch,
                     request_deserializer=hrl_dot_v1_dot_experiments__pb2.DeleteBatchRequest.FromString,
                     response_serializer=hrl_dot_v1_dot_experiments__pb2.DeleteBatchResponse.SerializeToString,
+            ),
+            'RetryBatch': grpc.unary_unary_rpc_method_handler(
+                    servicer.RetryBatch,
+                    request_deserializer=hrl_dot_v1_dot_experiments__pb2.RetryBatchRequest.FromString,
+                    response_serializer=hrl_dot_v1_dot_experiments__pb2.Batch.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -357,6 +376,33 @@ class ExperimentService:
             '/hrl.v1.ExperimentService/DeleteBatch',
             hrl_dot_v1_dot_experiments__pb2.DeleteBatchRequest.SerializeToString,
             hrl_dot_v1_dot_experiments__pb2.DeleteBatchResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def RetryBatch(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hrl.v1.ExperimentService/RetryBatch',
+            hrl_dot_v1_dot_experiments__pb2.RetryBatchRequest.SerializeToString,
+            hrl_dot_v1_dot_experiments__pb2.Batch.FromString,
             options,
             channel_credentials,
             insecure,

@@ -111,6 +111,14 @@ pub enum ServerError {
     /// The configuration could not be read or is invalid.
     #[error("configuration: {0}")]
     Config(String),
+    /// A cluster engine's command (sbatch, squeue, scancel) could not be run or refused.
+    #[error("{engine}: {message}")]
+    Cluster {
+        /// The command (`sbatch`, ...).
+        engine: String,
+        /// What it said, or why it could not be run.
+        message: String,
+    },
     /// An operating-system call failed (binding the listener, spawning a thread, ...).
     #[error("{context}: {source}")]
     Io {
@@ -244,8 +252,9 @@ impl ServerError {
             ServerError::LimitExceeded { .. } => Code::ResourceExhausted,
             ServerError::DeadlineExceeded { .. } => Code::DeadlineExceeded,
             ServerError::CallCancelled { .. } => Code::Cancelled,
-            // UNAVAILABLE tells clients to retry elsewhere or later, which is right while stopping.
-            ServerError::ShuttingDown => Code::Unavailable,
+            // UNAVAILABLE tells clients to retry elsewhere or later, which is right while stopping
+            // and while the cluster's controller does not answer.
+            ServerError::ShuttingDown | ServerError::Cluster { .. } => Code::Unavailable,
             ServerError::WorkerStopped { .. }
             | ServerError::Database { .. }
             | ServerError::Store(_)

@@ -1,5 +1,5 @@
 //! `hrl-server [--config FILE] [--listen HOST:PORT] [--data-dir DIR]`
-//! `hrl-server run --spec FILE --index N [--library-dir DIR]`
+//! `hrl-server run --spec FILE --index N [--library-dir DIR] [--out FILE]`
 //!
 //! Thin: configuration → bind → announce → serve until SIGINT/SIGTERM → drain; or, with `run`,
 //! execute one run of a batch spec and print its result (the queue's code path, DESIGN §7).
@@ -50,6 +50,10 @@ enum Command {
         /// up in the data dir.
         #[arg(long, value_name = "DIR")]
         library_dir: Option<PathBuf>,
+        /// Also write the outcome, `{"result": ...}` or `{"error": {"code", "message"}}`, to
+        /// FILE (temp file, then rename): how a cluster task hands its run back.
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
     },
 }
 
@@ -122,9 +126,10 @@ fn main() -> ExitCode {
         spec,
         index,
         library_dir,
+        out,
     }) = &args.command
     {
-        return run_once(&config, spec, *index, library_dir.as_deref());
+        return run_once(&config, spec, *index, library_dir.as_deref(), out.as_deref());
     }
     let runtime = match tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -147,12 +152,13 @@ fn main() -> ExitCode {
     }
 }
 
-/// `hrl-server run`: one run, its TaskResult JSON on stdout.
+/// `hrl-server run`: one run, its TaskResult JSON on stdout (and its outcome in `out`).
 fn run_once(
     config: &ServerConfig,
     spec: &std::path::Path,
     index: usize,
     library_dir: Option<&std::path::Path>,
+    out: Option<&std::path::Path>,
 ) -> ExitCode {
     let result = hrl_server::batches::run_once(
         spec,
@@ -161,8 +167,16 @@ fn run_once(
         &config.server.data_dir,
         &config.batches,
         &config.limits,
-    )
-    .and_then(|r| {
+    );
+    if let Some(path) = out {
+        let outcome = hrl_server::batches::RunOutcome::of(&result);
+        if let Err(e) = outcome.write(path) {
+            tracing::error!(error = %e, "cannot write the run's outcome");
+            eprintln!("hrl-server run: {e}");
+            return ExitCode::FAILURE;
+        }
+    }
+    let result = result.and_then(|r| {
         serde_json::to_string(&r)
             .map_err(|e| hrl_server::ServerError::Store(format!("serialising the result: {e}")))
     });

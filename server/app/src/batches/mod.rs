@@ -35,15 +35,21 @@ use crate::config::Limits;
 use crate::error::ServerError;
 use crate::libraries::{Libraries, meta};
 use crate::operation::now_ms;
-use crate::store::batches::{BatchRecord, RunCounts, RunRecord, RunState};
+use crate::store::batches::{Backend, BatchRecord, RunCounts, RunRecord, RunState};
 use crate::store::{ArtefactState, Store};
 use crate::workers::{WorkQueue, WorkerPool};
 
 mod run;
+mod slurm;
 mod spec;
 mod view;
 
-pub use run::{LogObserver, execute_run, library_dir_in_data_dir, run_of_spec, run_once};
+pub use slurm::SlurmConfig;
+use slurm::SlurmBackend;
+
+pub use run::{
+    LogObserver, RunOutcome, execute_run, library_dir_in_data_dir, run_of_spec, run_once,
+};
 pub use spec::{BatchSpec, GridSpec, Seeds};
 pub use view::{
     BatchResults, BatchState, BatchView, MetricSummary, RunView, batch_state, summarise,
@@ -87,6 +93,11 @@ pub struct BatchesConfig {
     /// A run the server died under this many times is FAILED at the next start instead of
     /// requeued (a run that crashes the server must not crash it at every start).
     pub max_crashes: u32,
+    /// Where runs execute unless a batch spec says otherwise (`"backend"`): `local` (the
+    /// server's worker threads) or `slurm` (a job array; see `batches.slurm`).
+    pub backend: Backend,
+    /// The Slurm backend's settings.
+    pub slurm: SlurmConfig,
 }
 
 impl Default for BatchesConfig {
@@ -98,6 +109,8 @@ impl Default for BatchesConfig {
             on_restart: OnRestart::Requeue,
             progress_interval_ms: 250,
             max_crashes: 3,
+            backend: Backend::Local,
+            slurm: SlurmConfig::default(),
         }
     }
 }
@@ -115,7 +128,14 @@ impl BatchesConfig {
                 return Err(ServerError::Config(format!("{key} must be at least 1")));
             }
         }
-        Ok(())
+        if self.backend == Backend::Slurm && self.slurm.shared_dir.is_none() {
+            return Err(ServerError::Config(
+                "batches.backend is \"slurm\" but batches.slurm.shared_dir is not set: name the \
+                 directory every node of the cluster shares"
+                    .into(),
+            ));
+        }
+        self.slurm.validate()
     }
 }
 
@@ -128,6 +148,8 @@ struct LiveRun {
 type RunKey = (String, u32);
 
 struct Shared {
+    /// The Slurm backend, when `batches.slurm.shared_dir` is set.
+    slurm: Option<SlurmBackend>,
     store: Arc<Store>,
     libraries: Arc<Libraries>,
     cfg: BatchesConfig,
@@ -159,6 +181,17 @@ pub fn parse_batch_name(name: &str) -> Result<&str, ServerError> {
 }
 
 impl Shared {
+    /// Hands QUEUED runs to their backend: the worker threads' queue, or a wake-up of the
+    /// Slurm coordinator, which submits them.
+    fn enqueue(&self, backend: Backend, batch: &str, indices: impl Iterator<Item = u32>) {
+        match (backend, &self.slurm) {
+            (Backend::Slurm, Some(slurm)) => slurm.wake(),
+            // A Slurm batch on a server without the Slurm backend waits for one.
+            (Backend::Slurm, None) => {}
+            (Backend::Local, _) => self.queue.extend(indices.map(|i| (batch.to_owned(), i))),
+        }
+    }
+
     /// Tells the watchers of `batch` that something changed; forgets counters nobody watches.
     fn notify(&self, batch: &str) {
         let mut w = lock(&self.watchers);
@@ -438,10 +471,12 @@ fn run_queued(shared: &Shared, key: &RunKey) -> Result<(), ServerError> {
     Ok(())
 }
 
-/// Batches: records in SQLite, queued runs on worker threads.
+/// Batches: records in SQLite, queued runs on worker threads or on a Slurm cluster.
 pub struct BatchManager {
     shared: Arc<Shared>,
     workers: WorkerPool,
+    /// The Slurm coordinator's thread.
+    slurm_thread: Mutex<Option<std::thread::JoinHandle<()>>>,
 }
 
 impl std::fmt::Debug for BatchManager {
@@ -474,7 +509,9 @@ impl BatchManager {
             tracing::warn!(batch = %batch, run, "a run interrupted by a restart is marked FAILED (batches.on_restart = fail, or batches.max_crashes reached)");
         }
         let queued = store.queued_runs()?;
+        let slurm = SlurmBackend::new(&cfg.slurm, cfg.max_concurrent_runs, cfg.max_runs_per_batch)?;
         let shared = Arc::new(Shared {
+            slurm,
             store,
             libraries,
             cfg: cfg.clone(),
@@ -491,7 +528,26 @@ impl BatchManager {
             |s| &s.queue,
             run_one,
         )?;
-        Ok(Self { shared, workers })
+        let slurm_thread = match &shared.slurm {
+            None => None,
+            Some(_) => {
+                let s = Arc::clone(&shared);
+                let spawned = std::thread::Builder::new()
+                    .name("hrl-slurm".into())
+                    .spawn(move || {
+                        if let Some(slurm) = &s.slurm {
+                            slurm.coordinate(&s);
+                        }
+                    })
+                    .map_err(|e| ServerError::io("starting the slurm coordinator thread", e))?;
+                Some(spawned)
+            }
+        };
+        Ok(Self {
+            shared,
+            workers,
+            slurm_thread: Mutex::new(slurm_thread),
+        })
     }
 
     /// Validates, records and queues a batch; returns it QUEUED. Blocking (SQLite).
@@ -501,6 +557,14 @@ impl BatchManager {
             return Err(ServerError::ShuttingDown);
         }
         let spec = BatchSpec::parse(&spec_json)?;
+        let backend = spec.backend.unwrap_or(s.cfg.backend);
+        if backend == Backend::Slurm && s.slurm.is_none() {
+            return Err(ServerError::precondition(
+                "this batch asks for the slurm backend, but the server has no \
+                 batches.slurm.shared_dir (the directory every node shares): set it in the \
+                 server's config, or submit with \"backend\": \"local\"",
+            ));
+        }
         let runs = spec.expand(s.cfg.max_runs_per_batch, &s.limits)?;
         let unfinished = s.store.unfinished_run_count()?;
         if unfinished + runs.len() as u64 > s.cfg.max_unfinished_runs as u64 {
@@ -545,12 +609,14 @@ impl BatchManager {
                 wall_secs: 0.0,
                 started_ms: None,
                 finished_ms: None,
+                backend_job: None,
             });
         }
         let now = now_ms();
         let record = BatchRecord {
             id: id.clone(),
             name: spec.name.clone(),
+            backend,
             spec_json,
             cancel_requested: false,
             created_ms: now,
@@ -558,12 +624,11 @@ impl BatchManager {
             notes: Vec::new(),
         };
         s.store.insert_batch(&record, &records)?;
-        tracing::info!(batch = %id, name = %spec.name, runs = records.len(), "batch queued");
+        tracing::info!(batch = %id, name = %spec.name, runs = records.len(), backend = backend.as_str(), "batch queued");
         // The snapshot first: the caller gets the batch as submitted (QUEUED), not whatever a
         // worker made of it a moment later.
         let view = s.view(record);
-        s.queue
-            .extend(records.iter().map(|r| (id.clone(), r.index)));
+        s.enqueue(backend, &id, records.iter().map(|r| r.index));
         view
     }
 
@@ -645,10 +710,33 @@ impl BatchManager {
     /// A done batch is returned as it is. Blocking (SQLite).
     pub fn cancel(&self, id: &str) -> Result<BatchView, ServerError> {
         let s = &self.shared;
+        // The Slurm jobs of the runs not done yet, read before the cancel marks them.
+        let jobs: Vec<String> = match &s.slurm {
+            Some(_) => s
+                .store
+                .batch_runs(id, false)?
+                .into_iter()
+                .filter(|r| !r.state.is_done())
+                .filter_map(|r| r.backend_job)
+                .collect::<std::collections::BTreeSet<_>>()
+                .into_iter()
+                .collect(),
+            None => Vec::new(),
+        };
         let cancelled = s
             .store
             .cancel_batch(id, now_ms())?
             .ok_or_else(|| not_found(id))?;
+        if let Some(slurm) = &s.slurm
+            && !jobs.is_empty()
+        {
+            // A failure here is retried by the coordinator, which cancels the jobs of a
+            // cancelled batch that are still queued or running.
+            if let Err(e) = slurm.cancel(&jobs) {
+                tracing::warn!(batch = %id, error = %e, "scancel failed; the coordinator tries again");
+            }
+            slurm.wake();
+        }
         let mut running = 0;
         for ((batch, _), l) in lock(&s.live).iter() {
             if batch == id {
@@ -657,6 +745,24 @@ impl BatchManager {
             }
         }
         tracing::info!(batch = %id, queued_cancelled = cancelled, running, "batch cancel requested");
+        s.notify(id);
+        self.get(id)
+    }
+
+    /// Queues the batch's FAILED runs again, on the batch's backend (`hrl batch retry`); the
+    /// other runs keep their states and results. Blocking (SQLite).
+    pub fn retry(&self, id: &str) -> Result<BatchView, ServerError> {
+        let s = &self.shared;
+        if s.queue.is_stopping() {
+            return Err(ServerError::ShuttingDown);
+        }
+        let record = s.store.get_batch(id)?.ok_or_else(|| not_found(id))?;
+        let indices = s
+            .store
+            .retry_failed_runs(id, now_ms())?
+            .ok_or_else(|| not_found(id))?;
+        tracing::info!(batch = %id, runs = indices.len(), "failed runs queued again");
+        s.enqueue(record.backend, id, indices.into_iter());
         s.notify(id);
         self.get(id)
     }
@@ -710,6 +816,9 @@ impl BatchManager {
     /// are refused from here on.
     pub fn begin_shutdown(&self) {
         self.shared.queue.stop();
+        if let Some(slurm) = &self.shared.slurm {
+            slurm.wake();
+        }
     }
 
     /// Stops the workers: running runs are interrupted and requeued (they run again from the
@@ -717,6 +826,11 @@ impl BatchManager {
     pub fn shutdown(&self) {
         self.begin_shutdown();
         self.workers.join();
+        if let Some(t) = lock(&self.slurm_thread).take()
+            && t.join().is_err()
+        {
+            tracing::error!("the slurm coordinator thread panicked");
+        }
     }
 
     /// Runs per state over all batches (the metrics endpoint's count query). Blocking.

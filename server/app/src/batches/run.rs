@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 
 use hrl_agent::tasks::{TaskName, TaskObserver, TaskProgress, TaskResult, TaskSpec};
 use hrl_agent::{BehaviourLibrary, DynamicsSet};
+use serde::{Deserialize, Serialize};
 
 use crate::config::Limits;
 use crate::error::ServerError;
@@ -71,6 +72,7 @@ pub fn library_dir_in_data_dir(
         Arc::new(crate::store::LocalDirStorage::new(data_dir)?);
     let libraries = Arc::new(Libraries::new(store.clone(), storage, 1, 1));
     let shared = Shared {
+        slurm: None,
         store,
         libraries: Arc::clone(&libraries),
         cfg: BatchesConfig::default(),
@@ -81,6 +83,56 @@ pub fn library_dir_in_data_dir(
     };
     let id = shared.resolve_library(wanted, task)?;
     libraries.verified_dir(&id)
+}
+
+/// What `hrl-server run --out FILE` writes (temp file, then rename): the run's result, or why
+/// it failed. A cluster backend ingests it exactly as the queue records a local run's end.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RunOutcome {
+    /// The run finished: `{"result": TaskResult}`.
+    Result(TaskResult),
+    /// The run failed: `{"error": {"code": "INVALID_ARGUMENT", "message": "..."}}`.
+    Error {
+        /// The gRPC code the error maps to, by name.
+        code: String,
+        /// What went wrong.
+        message: String,
+    },
+}
+
+impl RunOutcome {
+    /// The outcome of a run that ended with `result`.
+    pub fn of(result: &Result<TaskResult, ServerError>) -> Self {
+        match result {
+            Ok(r) => Self::Result(r.clone()),
+            Err(e) => Self::Error {
+                code: format!("{:?}", e.code()),
+                message: e.to_string(),
+            },
+        }
+    }
+
+    /// Writes it to `path` atomically.
+    pub fn write(&self, path: &Path) -> Result<(), ServerError> {
+        let json = serde_json::to_vec(self)
+            .map_err(|e| ServerError::Store(format!("serialising the run's outcome: {e}")))?;
+        hrl_agent::write_atomic(path, &json)
+            .map_err(|e| ServerError::io(format!("writing --out {}", path.display()), e))
+    }
+
+    /// Reads the outcome at `path`; `None` when there is none (yet).
+    pub fn read(path: &Path) -> Result<Option<Self>, ServerError> {
+        match std::fs::read(path) {
+            Ok(bytes) => serde_json::from_slice(&bytes).map(Some).map_err(|e| {
+                ServerError::DataLoss {
+                    message: format!("{} is not a run outcome document: {e}", path.display()),
+                }
+            }),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+            Err(e) => Err(ServerError::io(format!("reading {}", path.display()), e)),
+        }
+    }
 }
 
 /// Observer of `hrl-server run`: logs progress now and then, never stops the run.

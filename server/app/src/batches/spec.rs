@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::config::Limits;
 use crate::error::ServerError;
+use crate::store::batches::Backend;
 
 /// Seeds of a grid: a count N (seeds 0..N) or an explicit list.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -72,6 +73,10 @@ pub struct BatchSpec {
     /// A grid expanded after `runs`: task-major, then override set, then seed.
     #[serde(default)]
     pub grid: Option<GridSpec>,
+    /// Where the runs execute: `local` (the server's threads) or `slurm` (a job array).
+    /// Absent: `batches.backend`.
+    #[serde(default)]
+    pub backend: Option<Backend>,
 }
 
 /// Where an expanded run came from, for error messages.

@@ -99,6 +99,7 @@ fn run(r: &RunView) -> pb::BatchRun {
         start_time: rec.started_ms.map(timestamp),
         finish_time: rec.finished_ms.map(timestamp),
         wall_secs: rec.wall_secs,
+        backend_job: rec.backend_job.clone().unwrap_or_default(),
     }
 }
 
@@ -119,6 +120,7 @@ pub fn batch(v: &BatchView) -> pb::Batch {
         update_time: Some(timestamp(v.record.updated_ms)),
         notes: v.record.notes.clone(),
         cancel_requested: v.record.cancel_requested,
+        backend: v.record.backend.as_str().to_owned(),
     }
 }
 
@@ -231,6 +233,17 @@ impl ExperimentService for Experiments {
         let id = parse_batch_name(&request.get_ref().id)?.to_owned();
         let m = Arc::clone(&self.batches);
         let view = blocking(move || m.cancel(&id)).await?;
+        Ok(Response::new(batch(&view)))
+    }
+
+    #[tracing::instrument(skip_all, fields(batch = ?request.get_ref().id))]
+    async fn retry_batch(
+        &self,
+        request: Request<pb::RetryBatchRequest>,
+    ) -> Result<Response<pb::Batch>, Status> {
+        let id = parse_batch_name(&request.get_ref().id)?.to_owned();
+        let m = Arc::clone(&self.batches);
+        let view = blocking(move || m.retry(&id)).await?;
         Ok(Response::new(batch(&view)))
     }
 

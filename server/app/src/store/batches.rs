@@ -67,6 +67,42 @@ impl RunState {
     }
 }
 
+/// Where a batch's runs execute.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Backend {
+    /// The server's own worker threads (`batches.max_concurrent_runs` at once).
+    #[default]
+    Local,
+    /// One Slurm job array per batch (`batches.slurm`), results through a shared directory.
+    Slurm,
+}
+
+impl Backend {
+    /// Every backend.
+    pub const ALL: [Backend; 2] = [Self::Local, Self::Slurm];
+
+    /// The name in configs, specs and SQLite (`local`, `slurm`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Local => "local",
+            Self::Slurm => "slurm",
+        }
+    }
+
+    /// Parses a stored name.
+    pub fn parse(s: &str) -> Result<Self, ServerError> {
+        Self::ALL
+            .into_iter()
+            .find(|b| b.as_str() == s)
+            .ok_or_else(|| {
+                ServerError::Store(format!(
+                    "batch backend {s:?} in the database is not one this server knows"
+                ))
+            })
+    }
+}
+
 /// One row of `batches`.
 #[derive(Debug, Clone, PartialEq)]
 pub struct BatchRecord {
@@ -74,6 +110,8 @@ pub struct BatchRecord {
     pub id: String,
     /// The spec's name.
     pub name: String,
+    /// Where its runs execute.
+    pub backend: Backend,
     /// The spec as submitted.
     pub spec_json: String,
     /// CancelBatch was called.
@@ -117,6 +155,8 @@ pub struct RunRecord {
     pub started_ms: Option<i64>,
     /// When it finished, ms since the epoch.
     pub finished_ms: Option<i64>,
+    /// Its job on the backend's engine (the Slurm array job id), once submitted there.
+    pub backend_job: Option<String>,
 }
 
 /// Runs per state (every state present, 0 when none).
@@ -138,7 +178,7 @@ fn empty_counts() -> RunCounts {
 }
 
 const BATCH_COLUMNS: &str =
-    "id, name, spec_json, cancel_requested, created_ms, updated_ms, notes_json";
+    "id, name, spec_json, cancel_requested, created_ms, updated_ms, notes_json, backend";
 
 struct BatchRow {
     id: String,
@@ -148,6 +188,7 @@ struct BatchRow {
     created_ms: i64,
     updated_ms: i64,
     notes_json: String,
+    backend: String,
 }
 
 impl BatchRow {
@@ -160,12 +201,14 @@ impl BatchRow {
             created_ms: r.get(4)?,
             updated_ms: r.get(5)?,
             notes_json: r.get(6)?,
+            backend: r.get(7)?,
         })
     }
 
     fn decode(self) -> Result<BatchRecord, ServerError> {
         Ok(BatchRecord {
             notes: parse_json(&self.notes_json, "batches.notes_json")?,
+            backend: Backend::parse(&self.backend)?,
             id: self.id,
             name: self.name,
             spec_json: self.spec_json,
@@ -178,11 +221,12 @@ impl BatchRow {
 
 /// Columns of a run without its result (`NULL` in the result's place).
 const RUN_COLUMNS: &str = "batch_id, run_index, task, seed, spec_json, library_id, state, \
-                           attempts, error, NULL, env_steps, wall_secs, started_ms, finished_ms";
+                           attempts, error, NULL, env_steps, wall_secs, started_ms, finished_ms, \
+                           backend_job";
 /// The same with the result.
 const RUN_COLUMNS_WITH_RESULT: &str = "batch_id, run_index, task, seed, spec_json, library_id, \
                                        state, attempts, error, result_json, env_steps, \
-                                       wall_secs, started_ms, finished_ms";
+                                       wall_secs, started_ms, finished_ms, backend_job";
 
 struct RunRow {
     batch_id: String,
@@ -199,6 +243,7 @@ struct RunRow {
     wall_secs: f64,
     started_ms: Option<i64>,
     finished_ms: Option<i64>,
+    backend_job: Option<String>,
 }
 
 impl RunRow {
@@ -218,6 +263,7 @@ impl RunRow {
             wall_secs: r.get(11)?,
             started_ms: r.get(12)?,
             finished_ms: r.get(13)?,
+            backend_job: r.get(14)?,
         })
     }
 
@@ -240,6 +286,7 @@ impl RunRow {
             wall_secs: self.wall_secs,
             started_ms: self.started_ms,
             finished_ms: self.finished_ms,
+            backend_job: self.backend_job,
         })
     }
 }
@@ -264,6 +311,9 @@ fn push_note(
     Ok(())
 }
 
+/// SQL condition: the `batch_runs` row belongs to a `local` batch.
+const LOCAL_RUN: &str = "batch_id IN (SELECT id FROM batches WHERE backend = 'local')";
+
 impl Store {
     /// Records a new batch and all its runs (QUEUED) in one transaction.
     pub fn insert_batch(&self, batch: &BatchRecord, runs: &[RunRecord]) -> Result<(), ServerError> {
@@ -271,7 +321,7 @@ impl Store {
         let tx = conn.transaction().map_err(db("starting a transaction"))?;
         tx.execute(
             "INSERT INTO batches (id, name, spec_json, cancel_requested, created_ms, updated_ms, \
-             notes_json) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7)",
+             notes_json, backend) VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8)",
             params![
                 batch.id,
                 batch.name,
@@ -280,6 +330,7 @@ impl Store {
                 batch.created_ms,
                 batch.updated_ms,
                 super::json(&batch.notes, "notes")?,
+                batch.backend.as_str(),
             ],
         )
         .map_err(db(format!("writing batch {}", batch.id)))?;
@@ -451,13 +502,14 @@ impl Store {
         Ok(out)
     }
 
-    /// Every QUEUED run as (batch, index), oldest batch first, in index order.
+    /// Every QUEUED run of a `local` batch as (batch, index), oldest batch first, in index
+    /// order (what the worker threads run).
     pub fn queued_runs(&self) -> Result<Vec<(String, u32)>, ServerError> {
         let conn = self.conn();
         let mut stmt = conn
             .prepare(
                 "SELECT r.batch_id, r.run_index FROM batch_runs r JOIN batches b \
-                 ON b.id = r.batch_id WHERE r.state = 'QUEUED' \
+                 ON b.id = r.batch_id WHERE r.state = 'QUEUED' AND b.backend = 'local' \
                  ORDER BY b.created_ms, b.id, r.run_index",
             )
             .map_err(db("listing queued runs"))?;
@@ -641,17 +693,19 @@ impl Store {
                 [now_ms],
             )
             .map_err(db("recovering cancelled batches"))?;
+        // Runs on another engine were not interrupted: they go on there, and the backend
+        // re-attaches to them by their job id.
         tx.execute(
-            "UPDATE batch_runs SET crashes = crashes + 1 WHERE state = 'RUNNING'",
+            &format!("UPDATE batch_runs SET crashes = crashes + 1 WHERE state = 'RUNNING' AND {LOCAL_RUN}"),
             [],
         )
         .map_err(db("counting interrupted runs"))?;
         let interrupted: Vec<(String, u32, i64, i64)> = {
             let mut stmt = tx
-                .prepare(
+                .prepare(&format!(
                     "SELECT batch_id, run_index, attempts, crashes FROM batch_runs WHERE state = \
-                     'RUNNING' ORDER BY batch_id, run_index",
-                )
+                     'RUNNING' AND {LOCAL_RUN} ORDER BY batch_id, run_index"
+                ))
                 .map_err(db("listing interrupted runs"))?;
             stmt.query_map([], |r| Ok((r.get(0)?, r.get(1)?, r.get(2)?, r.get(3)?)))
                 .and_then(Iterator::collect::<rusqlite::Result<Vec<_>>>)
@@ -713,6 +767,117 @@ impl Store {
         Ok(recovery)
     }
 
+    /// The QUEUED and RUNNING runs of every batch on `backend`, oldest batch first, in index
+    /// order, with the cancel flag of their batch.
+    pub fn active_runs_on(&self, backend: Backend) -> Result<Vec<(RunRecord, bool)>, ServerError> {
+        let conn = self.conn();
+        let columns = RUN_COLUMNS
+            .split(", ")
+            .map(|c| if c == "NULL" { c.to_owned() } else { format!("r.{c}") })
+            .collect::<Vec<_>>()
+            .join(", ");
+        let mut stmt = conn
+            .prepare(&format!(
+                "SELECT {columns}, b.cancel_requested FROM batch_runs r JOIN batches b \
+                 ON b.id = r.batch_id WHERE r.state IN ('QUEUED', 'RUNNING') AND b.backend = ?1 \
+                 ORDER BY b.created_ms, b.id, r.run_index"
+            ))
+            .map_err(db("listing active runs"))?;
+        let rows = stmt
+            .query_map([backend.as_str()], |r| Ok((RunRow::read(r)?, r.get::<_, bool>(15)?)))
+            .and_then(Iterator::collect::<rusqlite::Result<Vec<_>>>)
+            .map_err(db("listing active runs"))?;
+        rows.into_iter()
+            .map(|(row, cancel)| Ok((row.decode()?, cancel)))
+            .collect()
+    }
+
+    /// Records `job` as the backend job of the QUEUED runs `indices` of batch `id` (those no
+    /// longer QUEUED, cancelled meanwhile, are left alone). One transaction.
+    pub fn set_backend_job(&self, id: &str, indices: &[u32], job: &str) -> Result<(), ServerError> {
+        let mut conn = self.conn();
+        let tx = conn.transaction().map_err(db("starting a transaction"))?;
+        {
+            let mut stmt = tx
+                .prepare(
+                    "UPDATE batch_runs SET backend_job = ?3 WHERE batch_id = ?1 AND run_index = ?2 \
+                     AND state = 'QUEUED'",
+                )
+                .map_err(db("recording a backend job"))?;
+            for &i in indices {
+                stmt.execute(params![id, i, job])
+                    .map_err(db(format!("recording job {job} for run {i} of batch {id}")))?;
+            }
+        }
+        tx.commit()
+            .map_err(db(format!("recording job {job} for batch {id}")))
+    }
+
+    /// Every job id recorded for a run of batch `id` (any state).
+    pub fn backend_jobs(&self, id: &str) -> Result<Vec<String>, ServerError> {
+        let conn = self.conn();
+        let mut stmt = conn
+            .prepare(
+                "SELECT DISTINCT backend_job FROM batch_runs WHERE batch_id = ?1 \
+                 AND backend_job IS NOT NULL ORDER BY backend_job",
+            )
+            .map_err(db(format!("reading the jobs of batch {id}")))?;
+        let rows = stmt
+            .query_map([id], |r| r.get(0))
+            .and_then(Iterator::collect::<rusqlite::Result<Vec<String>>>)
+            .map_err(db(format!("reading the jobs of batch {id}")))?;
+        Ok(rows)
+    }
+
+    /// Queues the FAILED runs of batch `id` again (no result, no error, no job, crash count
+    /// reset; the attempt count goes on), clears the batch's cancel flag and notes the retry, in
+    /// one transaction. Returns the indices queued (`None`: no such batch).
+    pub fn retry_failed_runs(&self, id: &str, now_ms: i64) -> Result<Option<Vec<u32>>, ServerError> {
+        let mut conn = self.conn();
+        let tx = conn.transaction().map_err(db("starting a transaction"))?;
+        let exists = tx
+            .query_row("SELECT 1 FROM batches WHERE id = ?1", [id], |_| Ok(()))
+            .optional()
+            .map_err(db(format!("reading batch {id}")))?;
+        if exists.is_none() {
+            return Ok(None);
+        }
+        let indices: Vec<u32> = {
+            let mut stmt = tx
+                .prepare(
+                    "SELECT run_index FROM batch_runs WHERE batch_id = ?1 AND state = 'FAILED' \
+                     ORDER BY run_index",
+                )
+                .map_err(db(format!("reading the failed runs of batch {id}")))?;
+            stmt.query_map([id], |r| r.get(0))
+                .and_then(Iterator::collect::<rusqlite::Result<Vec<_>>>)
+                .map_err(db(format!("reading the failed runs of batch {id}")))?
+        };
+        if !indices.is_empty() {
+            tx.execute(
+                "UPDATE batch_runs SET state = 'QUEUED', error = NULL, result_json = NULL, \
+                 env_steps = 0, wall_secs = 0, finished_ms = NULL, backend_job = NULL, \
+                 crashes = 0 WHERE batch_id = ?1 AND state = 'FAILED'",
+                [id],
+            )
+            .map_err(db(format!("requeueing the failed runs of batch {id}")))?;
+            tx.execute(
+                "UPDATE batches SET cancel_requested = 0 WHERE id = ?1",
+                [id],
+            )
+            .map_err(db(format!("retrying batch {id}")))?;
+            let list: Vec<String> = indices.iter().map(u32::to_string).collect();
+            push_note(
+                &tx,
+                id,
+                &format!("retry: the failed runs {} queued again", list.join(", ")),
+                now_ms,
+            )?;
+        }
+        tx.commit().map_err(db(format!("retrying batch {id}")))?;
+        Ok(Some(indices))
+    }
+
     /// Runs queued or running over all batches (the queue limit).
     pub fn unfinished_run_count(&self) -> Result<u64, ServerError> {
         let n: i64 = self
@@ -739,9 +904,14 @@ mod tests {
     }
 
     fn batch(id: &str, n: u32) -> (BatchRecord, Vec<RunRecord>) {
+        batch_on(id, n, Backend::Local)
+    }
+
+    fn batch_on(id: &str, n: u32, backend: Backend) -> (BatchRecord, Vec<RunRecord>) {
         let b = BatchRecord {
             id: id.into(),
             name: "t".into(),
+            backend,
             spec_json: "{}".into(),
             cancel_requested: false,
             created_ms: 1,
@@ -764,6 +934,7 @@ mod tests {
                 wall_secs: 0.0,
                 started_ms: None,
                 finished_ms: None,
+                backend_job: None,
             })
             .collect();
         (b, runs)
@@ -877,5 +1048,61 @@ mod tests {
             "{error}"
         );
         assert_eq!(ok(s.queued_runs()), vec![("batch-3".into(), 1)]);
+    }
+
+    #[test]
+    fn slurm_runs_stay_off_the_local_queue_and_survive_recovery() {
+        let (_d, s) = store();
+        let (b, runs) = batch_on("batch-s", 3, Backend::Slurm);
+        ok(s.insert_batch(&b, &runs));
+        let (b, runs) = batch("batch-l", 1);
+        ok(s.insert_batch(&b, &runs));
+        assert_eq!(ok(s.queued_runs()), vec![("batch-l".to_owned(), 0)]);
+        ok(s.set_backend_job("batch-s", &[0, 1, 2], "42"));
+        assert!(ok(s.claim_run("batch-s", 1, 2)).is_some());
+        assert!(ok(s.claim_run("batch-l", 0, 2)).is_some());
+        let recovery = ok(s.recover_batch_runs(true, 3, 3));
+        // The local run was interrupted; the Slurm one goes on in Slurm.
+        assert_eq!(recovery.requeued, vec![("batch-l".to_owned(), 0)]);
+        let active = ok(s.active_runs_on(Backend::Slurm));
+        let states: Vec<_> = active
+            .iter()
+            .map(|(r, cancel)| (r.index, r.state, r.backend_job.as_deref(), *cancel))
+            .collect();
+        assert_eq!(
+            states,
+            vec![
+                (0, RunState::Queued, Some("42"), false),
+                (1, RunState::Running, Some("42"), false),
+                (2, RunState::Queued, Some("42"), false),
+            ]
+        );
+        assert_eq!(ok(s.get_batch("batch-s")).map(|b| b.backend), Some(Backend::Slurm));
+    }
+
+    #[test]
+    fn retry_requeues_only_failed_runs_without_their_job() {
+        let (_d, s) = store();
+        let (b, runs) = batch_on("batch-r", 3, Backend::Slurm);
+        ok(s.insert_batch(&b, &runs));
+        ok(s.set_backend_job("batch-r", &[0, 1, 2], "7"));
+        for i in 0..3 {
+            assert!(ok(s.claim_run("batch-r", i, 1)).is_some());
+        }
+        assert!(ok(s.finish_run("batch-r", 0, RunState::Succeeded, None, Some("{}"), 5, 1.0, 2)));
+        assert!(ok(s.finish_run("batch-r", 1, RunState::Failed, Some("OOM"), None, 0, 1.0, 2)));
+        assert!(ok(s.finish_run("batch-r", 2, RunState::Cancelled, Some("x"), None, 0, 1.0, 2)));
+        assert_eq!(ok(s.retry_failed_runs("batch-r", 3)), Some(vec![1]));
+        let runs = ok(s.batch_runs("batch-r", true));
+        assert_eq!(runs[0].state, RunState::Succeeded);
+        assert_eq!(runs[0].result_json.as_deref(), Some("{}"));
+        assert_eq!(runs[1].state, RunState::Queued);
+        assert_eq!((runs[1].error.as_deref(), runs[1].backend_job.as_deref()), (None, None));
+        assert_eq!(runs[1].attempts, 1);
+        assert_eq!(runs[2].state, RunState::Cancelled);
+        assert_eq!(ok(s.backend_jobs("batch-r")), vec!["7".to_owned()]);
+        // Nothing failed any more: a second retry queues nothing.
+        assert_eq!(ok(s.retry_failed_runs("batch-r", 4)), Some(vec![]));
+        assert_eq!(ok(s.retry_failed_runs("batch-nope", 4)), None);
     }
 }

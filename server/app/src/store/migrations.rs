@@ -86,6 +86,11 @@ pub const MIGRATIONS: &[&str] = &[
     // server interrupted.
     "ALTER TABLE operations ADD COLUMN crash_count INTEGER NOT NULL DEFAULT 0;
     ALTER TABLE batch_runs ADD COLUMN crashes INTEGER NOT NULL DEFAULT 0;",
+    // 6: where a batch's runs execute (`local` threads or a `slurm` job array), and each run's
+    // job on that engine (the Slurm array job id), kept so that a restarted server re-attaches
+    // to the job instead of running the run again.
+    "ALTER TABLE batches ADD COLUMN backend TEXT NOT NULL DEFAULT 'local';
+    ALTER TABLE batch_runs ADD COLUMN backend_job TEXT;",
 ];
 
 /// The schema version this build writes.

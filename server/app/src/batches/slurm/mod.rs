@@ -1,0 +1,590 @@
+//! The Slurm backend (DESIGN §7): a batch's runs become one job array per library, each array
+//! task running `hrl-server run --spec … --index $SLURM_ARRAY_TASK_ID --out …` on a node; the
+//! server stays the coordinator. It submits with `sbatch`, follows with `squeue`, cancels with
+//! `scancel`, and ingests each task's outcome document from the shared directory into SQLite
+//! through the same guarded updates as a local run, so a run is reported exactly once.
+//!
+//! Everything a node needs is in `batches.slurm.shared_dir` (the cluster's shared file system):
+//!
+//! ```text
+//! libraries/<sha256>/            a library with its dynamics/, copied once, by content
+//! batches/<batch>/spec.json      the batch spec as submitted
+//! batches/<batch>/run.sh         the array task's script
+//! batches/<batch>/logs/<i>.log   run i's stdout and stderr
+//! batches/<batch>/results/<i>.json   run i's outcome (RunOutcome, temp file then rename)
+//! ```
+//!
+//! Restart safety: the array job id of every submitted run is in SQLite before the coordinator
+//! moves on, and the start-up recovery leaves Slurm runs alone, so a restarted server simply
+//! follows its jobs again and ingests what finished meanwhile. Should it die between `sbatch`
+//! and recording the id, the job is found by its name (`hrl-<batch>`) and cancelled before
+//! the runs are submitted again, so that no run executes twice.
+
+use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
+use std::ffi::OsString;
+use std::path::{Path, PathBuf};
+use std::sync::{Condvar, Mutex};
+use std::time::Duration;
+
+use serde::{Deserialize, Serialize};
+
+use super::{RunKey, RunOutcome, Shared, lock};
+use crate::error::ServerError;
+use crate::operation::now_ms;
+use crate::store::batches::{Backend, RunRecord, RunState};
+use crate::store::{ArtefactStorage, LocalDirStorage};
+
+mod cli;
+
+use cli::{SlurmCli, StateClass, TaskState, index_list};
+
+/// How many polls in a row a submitted run may be unknown to Slurm (or COMPLETED without an
+/// outcome document, which a shared file system can show late) before it is FAILED.
+const MISSING_POLLS: u32 = 3;
+
+/// `batches.slurm`: how batches with `backend = "slurm"` are submitted.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SlurmConfig {
+    /// A directory every node sees at the same path (the cluster's shared file system) for the
+    /// libraries, specs, scripts, logs and results of the runs. Required for the slurm backend.
+    pub shared_dir: Option<PathBuf>,
+    /// `--partition` (absent: the cluster's default partition).
+    pub partition: Option<String>,
+    /// `--account` (absent: the user's default account).
+    pub account: Option<String>,
+    /// `--time` per run, in Slurm's formats ("30", "2:00:00", "1-00:00:00"); absent: the
+    /// partition's default.
+    pub time_limit: Option<String>,
+    /// `--mem` per run ("4G"); absent: the partition's default.
+    pub mem_per_run: Option<String>,
+    /// `--cpus-per-task` (a run is single-threaded: 1).
+    pub cpus_per_task: u32,
+    /// The `%N` of `--array`: most runs of one array at once; absent:
+    /// `batches.max_concurrent_runs`.
+    pub max_concurrent_runs: Option<usize>,
+    /// More `sbatch` arguments, as given (e.g. `["--qos=short", "--requeue"]`).
+    pub extra_args: Vec<String>,
+    /// `hrl-server` on the nodes (libmujoco beside it); absent: this server's own executable,
+    /// right where the nodes share its file system.
+    pub server_path: Option<PathBuf>,
+    /// Directory of `sbatch`, `squeue` and `scancel`; absent: the PATH.
+    pub bin_dir: Option<PathBuf>,
+    /// Milliseconds between two looks at the jobs.
+    pub poll_interval_ms: u64,
+}
+
+impl Default for SlurmConfig {
+    fn default() -> Self {
+        Self {
+            shared_dir: None,
+            partition: None,
+            account: None,
+            time_limit: None,
+            mem_per_run: None,
+            cpus_per_task: 1,
+            max_concurrent_runs: None,
+            extra_args: Vec::new(),
+            server_path: None,
+            bin_dir: None,
+            poll_interval_ms: 2000,
+        }
+    }
+}
+
+impl SlurmConfig {
+    /// Checks what serde cannot; the message names the key.
+    pub fn validate(&self) -> Result<(), ServerError> {
+        if self.cpus_per_task == 0 {
+            return Err(ServerError::Config(
+                "batches.slurm.cpus_per_task must be at least 1".into(),
+            ));
+        }
+        if self.max_concurrent_runs == Some(0) {
+            return Err(ServerError::Config(
+                "batches.slurm.max_concurrent_runs must be at least 1 (or absent)".into(),
+            ));
+        }
+        if self.poll_interval_ms == 0 {
+            return Err(ServerError::Config(
+                "batches.slurm.poll_interval_ms must be at least 1".into(),
+            ));
+        }
+        if let Some(d) = &self.shared_dir
+            && !d.is_absolute()
+        {
+            return Err(ServerError::Config(format!(
+                "batches.slurm.shared_dir must be an absolute path (the nodes resolve it), not \
+                 {}",
+                d.display()
+            )));
+        }
+        Ok(())
+    }
+}
+
+/// Single-quotes `s` for `sh`.
+fn sh_quote(s: &str) -> String {
+    format!("'{}'", s.replace('\'', r"'\''"))
+}
+
+/// Copies the directory tree `from` into the existing directory `to`.
+fn copy_tree(from: &Path, to: &Path) -> Result<(), ServerError> {
+    let entries = std::fs::read_dir(from)
+        .map_err(|e| ServerError::io(format!("reading {}", from.display()), e))?;
+    for entry in entries {
+        let entry = entry.map_err(|e| ServerError::io(format!("reading {}", from.display()), e))?;
+        let (src, dst) = (entry.path(), to.join(entry.file_name()));
+        if src.is_dir() {
+            std::fs::create_dir_all(&dst)
+                .map_err(|e| ServerError::io(format!("creating {}", dst.display()), e))?;
+            copy_tree(&src, &dst)?;
+        } else {
+            std::fs::copy(&src, &dst).map_err(|e| {
+                ServerError::io(format!("copying {} to {}", src.display(), dst.display()), e)
+            })?;
+        }
+    }
+    Ok(())
+}
+
+/// The end of a run's log, for its error: the last few non-empty lines.
+fn log_tail(path: &Path) -> Option<String> {
+    let text = std::fs::read_to_string(path).ok()?;
+    let lines: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
+    let tail = lines[lines.len().saturating_sub(3)..].join(" | ");
+    let tail: String = tail.chars().rev().take(600).collect::<Vec<_>>().into_iter().rev().collect();
+    (!tail.is_empty()).then_some(tail)
+}
+
+/// The Slurm side of the batch manager: the shared directory, the commands, and what the
+/// coordinator remembers between polls.
+#[derive(Debug)]
+pub(super) struct SlurmBackend {
+    cfg: SlurmConfig,
+    cli: SlurmCli,
+    shared_dir: PathBuf,
+    storage: LocalDirStorage,
+    server_path: PathBuf,
+    throttle: usize,
+    max_runs_per_batch: usize,
+    /// Libraries (by sha256) known to be in the shared directory already.
+    staged: Mutex<HashSet<String>>,
+    /// Polls in a row each run was unknown to Slurm (or COMPLETED without an outcome).
+    missing: Mutex<HashMap<RunKey, u32>>,
+    /// Set to wake the coordinator before its poll interval is up.
+    wake: (Mutex<bool>, Condvar),
+}
+
+impl SlurmBackend {
+    /// The backend for `cfg`, or `None` when `cfg.shared_dir` is not set (then batches cannot
+    /// use Slurm, and say so). Creates the shared directory.
+    pub(super) fn new(
+        cfg: &SlurmConfig,
+        default_throttle: usize,
+        max_runs_per_batch: usize,
+    ) -> Result<Option<Self>, ServerError> {
+        cfg.validate()?;
+        let Some(shared_dir) = cfg.shared_dir.clone() else {
+            return Ok(None);
+        };
+        let server_path = match &cfg.server_path {
+            Some(p) => p.clone(),
+            None => std::env::current_exe()
+                .map_err(|e| ServerError::io("finding this server's executable", e))?,
+        };
+        Ok(Some(Self {
+            cli: SlurmCli::new(cfg.bin_dir.as_deref()),
+            storage: LocalDirStorage::new(&shared_dir)?,
+            shared_dir,
+            server_path,
+            throttle: cfg.max_concurrent_runs.unwrap_or(default_throttle),
+            max_runs_per_batch,
+            staged: Mutex::new(HashSet::new()),
+            missing: Mutex::new(HashMap::new()),
+            wake: (Mutex::new(false), Condvar::new()),
+            cfg: cfg.clone(),
+        }))
+    }
+
+    /// Makes the coordinator look at the jobs now (a submit, cancel, retry or stop).
+    pub(super) fn wake(&self) {
+        *lock(&self.wake.0) = true;
+        self.wake.1.notify_all();
+    }
+
+    /// Waits until woken or the poll interval is up.
+    fn sleep(&self) {
+        let mut woken = lock(&self.wake.0);
+        if !*woken {
+            woken = self
+                .wake
+                .1
+                .wait_timeout(woken, Duration::from_millis(self.cfg.poll_interval_ms))
+                .map(|(g, _)| g)
+                .unwrap_or_else(|e| e.into_inner().0);
+        }
+        *woken = false;
+    }
+
+    fn batch_dir(&self, batch: &str) -> PathBuf {
+        self.shared_dir.join("batches").join(batch)
+    }
+
+    fn outcome_path(&self, batch: &str, index: u32) -> PathBuf {
+        self.batch_dir(batch)
+            .join("results")
+            .join(format!("{index}.json"))
+    }
+
+    fn job_name(batch: &str) -> String {
+        format!("hrl-{batch}")
+    }
+
+    /// `scancel` for the jobs of a batch being cancelled.
+    pub(super) fn cancel(&self, jobs: &[String]) -> Result<(), ServerError> {
+        self.cli.cancel(jobs)
+    }
+
+    /// The coordinator: polls until the server stops.
+    pub(super) fn coordinate(&self, shared: &Shared) {
+        tracing::info!(shared_dir = %self.shared_dir.display(), "slurm backend started");
+        while !shared.queue.is_stopping() {
+            if let Err(e) = self.poll(shared) {
+                tracing::warn!(error = %e, "slurm backend: this poll failed; trying again");
+            }
+            self.sleep();
+        }
+    }
+
+    /// One look: submits the runs not yet submitted, then follows every submitted one.
+    fn poll(&self, shared: &Shared) -> Result<(), ServerError> {
+        let active = shared.store.active_runs_on(Backend::Slurm)?;
+        if active.is_empty() {
+            lock(&self.missing).clear();
+            return Ok(());
+        }
+        let tasks = self.cli.tasks();
+        let mut groups: BTreeMap<(&str, &str), Vec<u32>> = BTreeMap::new();
+        for (r, cancelled) in &active {
+            if r.backend_job.is_none() && r.state == RunState::Queued && !cancelled {
+                groups
+                    .entry((r.batch_id.as_str(), r.library_id.as_str()))
+                    .or_default()
+                    .push(r.index);
+            }
+        }
+        for ((batch, library), indices) in groups {
+            let span = tracing::info_span!("slurm_submit", batch = %batch, runs = indices.len());
+            let _entered = span.enter();
+            let known = tasks.as_ref().ok();
+            match self.submit(shared, batch, library, &indices, known) {
+                Ok(job) => tracing::info!(job = %job, "submitted the runs as a job array"),
+                Err(e) if SlurmCli::is_transient(&e) => {
+                    tracing::warn!(error = %e, "cannot submit now; trying again at the next poll");
+                }
+                Err(e) => {
+                    tracing::warn!(error = %e, "submitting failed; the runs fail");
+                    let message = format!("could not be submitted to Slurm: {e}");
+                    for &i in &indices {
+                        self.end_run(shared, batch, i, RunState::Queued, RunState::Failed, &message, None)?;
+                    }
+                }
+            }
+            shared.notify(batch);
+        }
+        let tasks = tasks?;
+        let mut to_cancel = BTreeSet::new();
+        let mut seen = HashSet::new();
+        for (run, cancelled) in &active {
+            let Some(job) = run.backend_job.as_deref() else {
+                continue;
+            };
+            let key = (run.batch_id.clone(), run.index);
+            let task = tasks.get(&(job.to_owned(), run.index));
+            if *cancelled && task.is_some_and(|t| matches!(t.class(), StateClass::Queued | StateClass::Running)) {
+                to_cancel.insert(job.to_owned());
+            }
+            seen.insert(key.clone());
+            if self.follow(shared, run, *cancelled, job, task)? {
+                lock(&self.missing).remove(&key);
+                shared.notify(&run.batch_id);
+            }
+        }
+        lock(&self.missing).retain(|k, _| seen.contains(k));
+        if !to_cancel.is_empty() {
+            let jobs: Vec<String> = to_cancel.into_iter().collect();
+            if let Err(e) = self.cli.cancel(&jobs) {
+                tracing::warn!(error = %e, jobs = ?jobs, "scancel of a cancelled batch's jobs failed; trying again at the next poll");
+            }
+        }
+        Ok(())
+    }
+
+    /// Moves one submitted run on by its outcome document or Slurm's word; `true` when its
+    /// state changed.
+    fn follow(
+        &self,
+        shared: &Shared,
+        run: &RunRecord,
+        cancelled: bool,
+        job: &str,
+        task: Option<&TaskState>,
+    ) -> Result<bool, ServerError> {
+        let (batch, index) = (run.batch_id.as_str(), run.index);
+        let path = self.outcome_path(batch, index);
+        let outcome = RunOutcome::read(&path).unwrap_or_else(|e| {
+            Some(RunOutcome::Error {
+                code: "DataLoss".into(),
+                message: e.to_string(),
+            })
+        });
+        match outcome {
+            Some(RunOutcome::Result(result)) => {
+                let json = serde_json::to_string(&result).map_err(|e| {
+                    ServerError::Store(format!("serialising run {index}'s result: {e}"))
+                })?;
+                if run.state == RunState::Queued
+                    && shared.store.claim_run(batch, index, now_ms())?.is_none()
+                {
+                    return Ok(true);
+                }
+                shared.store.finish_run(
+                    batch,
+                    index,
+                    RunState::Succeeded,
+                    None,
+                    Some(&json),
+                    result.env_steps,
+                    result.wall_secs,
+                    now_ms(),
+                )?;
+                tracing::info!(batch = %batch, run = index, job = %job, env_steps = result.env_steps, "run succeeded on slurm");
+                return Ok(true);
+            }
+            Some(RunOutcome::Error { message, .. }) => {
+                self.end_run(shared, batch, index, run.state, RunState::Failed, &message, None)?;
+                return Ok(true);
+            }
+            None => {}
+        }
+        let task_id = format!("{job}_{index}");
+        let log = self.batch_dir(batch).join("logs").join(format!("{index}.log"));
+        match task.map(TaskState::class) {
+            Some(StateClass::Queued) if run.state == RunState::Running => {
+                let state = task.map_or("", |t| t.state.as_str());
+                shared.store.requeue_run(
+                    batch,
+                    index,
+                    &format!("run {index}: Slurm put task {task_id} back in its queue ({state}); it runs again from the start"),
+                    now_ms(),
+                )?;
+                Ok(true)
+            }
+            Some(StateClass::Queued) => Ok(false),
+            Some(StateClass::Running) if run.state == RunState::Queued => {
+                Ok(shared.store.claim_run(batch, index, now_ms())?.is_some())
+            }
+            Some(StateClass::Running) => Ok(false),
+            Some(StateClass::Cancelled) => {
+                let why = if cancelled {
+                    "cancelled while running".to_owned()
+                } else {
+                    format!("Slurm task {task_id} was cancelled outside hrl (scancel)")
+                };
+                self.end_run(shared, batch, index, run.state, RunState::Cancelled, &why, None)?;
+                Ok(true)
+            }
+            Some(StateClass::Failed) => {
+                let state = task.map(TaskState::describe).unwrap_or_default();
+                let why = format!("Slurm task {task_id} ended {state}");
+                self.end_run(shared, batch, index, run.state, RunState::Failed, &why, log_tail(&log))?;
+                Ok(true)
+            }
+            Some(StateClass::Completed) | None => {
+                let polls = {
+                    let mut missing = lock(&self.missing);
+                    let n = missing.entry((batch.to_owned(), index)).or_insert(0);
+                    *n += 1;
+                    *n
+                };
+                if polls < MISSING_POLLS {
+                    return Ok(false);
+                }
+                let why = match task {
+                    Some(_) => format!(
+                        "Slurm task {task_id} COMPLETED but wrote no outcome to {}",
+                        path.display()
+                    ),
+                    None => format!(
+                        "Slurm no longer knows task {task_id} (it ended longer ago than the \
+                         cluster's MinJobAge, or the controller lost it) and it wrote no outcome \
+                         to {}",
+                        path.display()
+                    ),
+                };
+                self.end_run(shared, batch, index, run.state, RunState::Failed, &why, log_tail(&log))?;
+                Ok(true)
+            }
+        }
+    }
+
+    /// Ends a run that is `from` (QUEUED runs are claimed first, so that the guarded update
+    /// applies), with `error` and the end of its log.
+    #[allow(clippy::too_many_arguments)]
+    fn end_run(
+        &self,
+        shared: &Shared,
+        batch: &str,
+        index: u32,
+        from: RunState,
+        to: RunState,
+        error: &str,
+        log: Option<String>,
+    ) -> Result<(), ServerError> {
+        if from == RunState::Queued && shared.store.claim_run(batch, index, now_ms())?.is_none() {
+            return Ok(());
+        }
+        let error = match log {
+            Some(tail) => format!("{error}; its log ends: {tail}"),
+            None => error.to_owned(),
+        };
+        shared
+            .store
+            .finish_run(batch, index, to, Some(&error), None, 0, 0.0, now_ms())?;
+        tracing::warn!(batch = %batch, run = index, state = to.as_str(), error = %error, "slurm run ended without a result");
+        Ok(())
+    }
+
+    /// Stages what the runs need in the shared directory and submits them as one array;
+    /// returns the job id (recorded for the runs before this returns).
+    fn submit(
+        &self,
+        shared: &Shared,
+        batch: &str,
+        library: &str,
+        indices: &[u32],
+        tasks: Option<&HashMap<(String, u32), TaskState>>,
+    ) -> Result<String, ServerError> {
+        let dir = self.batch_dir(batch);
+        for sub in ["results", "logs"] {
+            let d = dir.join(sub);
+            std::fs::create_dir_all(&d)
+                .map_err(|e| ServerError::io(format!("creating {}", d.display()), e))?;
+        }
+        let record = shared
+            .store
+            .get_batch(batch)?
+            .ok_or_else(|| ServerError::BatchNotFound { id: batch.to_owned() })?;
+        let spec = dir.join("spec.json");
+        let write = |path: &Path, bytes: &[u8]| {
+            hrl_agent::write_atomic(path, bytes)
+                .map_err(|e| ServerError::io(format!("writing {}", path.display()), e))
+        };
+        write(&spec, record.spec_json.as_bytes())?;
+        let library_dir = self.stage_library(shared, library)?;
+        let results = dir.join("results");
+        let script = format!(
+            "#!/bin/sh\n\
+             # hrl batch {batch}: Slurm array task N runs run N of the batch (DESIGN §7).\n\
+             # $1: the library directory, in the shared directory.\n\
+             export HRL__BATCHES__MAX_RUNS_PER_BATCH={max}\n\
+             exec {server} run --spec {spec} --index \"$SLURM_ARRAY_TASK_ID\" \
+             --library-dir \"$1\" --out {results}/\"$SLURM_ARRAY_TASK_ID\".json\n",
+            max = self.max_runs_per_batch,
+            server = sh_quote(&self.server_path.to_string_lossy()),
+            spec = sh_quote(&spec.to_string_lossy()),
+            results = sh_quote(&results.to_string_lossy()),
+        );
+        let script_path = dir.join("run.sh");
+        write(&script_path, script.as_bytes())?;
+
+        // A job of this batch that SQLite does not know was submitted by a server that died
+        // before recording its id: cancel it, or its runs would execute twice.
+        let name = Self::job_name(batch);
+        if let Some(tasks) = tasks {
+            let known: HashSet<String> = shared.store.backend_jobs(batch)?.into_iter().collect();
+            let orphans: Vec<String> = tasks
+                .iter()
+                .filter(|((job, _), t)| {
+                    t.name == name
+                        && !known.contains(job)
+                        && matches!(t.class(), StateClass::Queued | StateClass::Running)
+                })
+                .map(|((job, _), _)| job.clone())
+                .collect::<BTreeSet<_>>()
+                .into_iter()
+                .collect();
+            if !orphans.is_empty() {
+                tracing::warn!(jobs = ?orphans, "cancelling jobs of this batch that were submitted but never recorded (a crash)");
+                self.cli.cancel(&orphans)?;
+            }
+        }
+        // An outcome of an earlier attempt (a retry) must not count for this one.
+        for &i in indices {
+            let p = self.outcome_path(batch, i);
+            match std::fs::remove_file(&p) {
+                Ok(()) => {}
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(e) => return Err(ServerError::io(format!("removing {}", p.display()), e)),
+            }
+        }
+
+        let c = &self.cfg;
+        let mut args: Vec<OsString> = vec![
+            format!("--job-name={name}").into(),
+            format!("--array={}", index_list(indices, self.throttle)).into(),
+            format!("--output={}", dir.join("logs").join("%a.log").display()).into(),
+            format!("--chdir={}", dir.display()).into(),
+            format!("--cpus-per-task={}", c.cpus_per_task).into(),
+        ];
+        for (flag, value) in [
+            ("--partition", &c.partition),
+            ("--account", &c.account),
+            ("--time", &c.time_limit),
+            ("--mem", &c.mem_per_run),
+        ] {
+            if let Some(v) = value {
+                args.push(format!("{flag}={v}").into());
+            }
+        }
+        args.extend(c.extra_args.iter().map(OsString::from));
+        args.push(script_path.into());
+        args.push(library_dir.into());
+        let job = self.cli.submit(&args)?;
+        shared.store.set_backend_job(batch, indices, &job)?;
+        Ok(job)
+    }
+
+    /// The library's directory in the shared directory, copied there (and checked against
+    /// its recorded sha256) the first time a batch needs it.
+    fn stage_library(&self, shared: &Shared, id: &str) -> Result<PathBuf, ServerError> {
+        let record = shared
+            .store
+            .get_artefact(id)?
+            .ok_or_else(|| ServerError::LibraryNotFound { id: id.to_owned() })?;
+        let sha = record.digest.sha256.clone();
+        let key = format!("libraries/{sha}");
+        if lock(&self.staged).contains(&sha) {
+            return self.storage.local_path(&key);
+        }
+        let present = self.storage.digest(&key)?.is_some_and(|d| d.sha256 == sha);
+        if !present {
+            let source = shared.libraries.verified_dir(id)?;
+            let staged = self.storage.staging_dir(&key)?;
+            copy_tree(&source, &staged)?;
+            let copied = self.storage.put_dir(&key, &staged)?;
+            if copied.sha256 != sha {
+                return Err(ServerError::DataLoss {
+                    message: format!(
+                        "library '{id}' copied to the shared directory has sha256 {}, not {sha}",
+                        copied.sha256
+                    ),
+                });
+            }
+            tracing::info!(library = %id, sha256 = %sha, "library copied to the shared directory");
+        }
+        lock(&self.staged).insert(sha);
+        self.storage.local_path(&key)
+    }
+}
