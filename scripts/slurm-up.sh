@@ -5,16 +5,25 @@
 #
 #   scripts/slurm-up.sh DIR      # then: export SLURM_CONF=DIR/slurm.conf
 #
-# Prints the SLURM_CONF path on success. Fails (exit 1, with the daemons' log tails) if the
-# node does not come up idle within 30 s.
+# Installs slurm-wlm and munge with apt-get when they are missing (as root). Prints the
+# SLURM_CONF path on success. Exit 3: Slurm is not installed and cannot be (no root or no
+# apt-get); exit 1: it did not come up (the daemons' log tails are printed).
+# SLURM_TEST_PORTS=P puts slurmctld on port P and slurmd on P+1 (default 16817).
 set -euo pipefail
 
 d=${1:?usage: scripts/slurm-up.sh DIR}
 mkdir -p "$d"
 d=$(cd "$d" && pwd)
-for bin in munged slurmctld slurmd sinfo; do
-    command -v "$bin" >/dev/null || { echo "slurm-up: $bin not found (apt-get install slurm-wlm munge)" >&2; exit 1; }
-done
+if ! command -v slurmctld >/dev/null || ! command -v munged >/dev/null; then
+    if [ "$(id -u)" = 0 ] && command -v apt-get >/dev/null; then
+        echo "slurm-up: installing slurm-wlm and munge" >&2
+        apt-get update -qq >&2
+        DEBIAN_FRONTEND=noninteractive apt-get install -y -qq slurm-wlm munge >/dev/null
+    else
+        echo "slurm-up: slurm-wlm and munge are not installed and cannot be (needs root and apt-get)" >&2
+        exit 3
+    fi
+fi
 
 mkdir -p "$d/munge" "$d/state" "$d/spool" "$d/log"
 chmod 0755 "$d/munge"

@@ -23,9 +23,11 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, anyhow, bail};
 use rand::{Rng, SeedableRng};
 pub use secure::{METRICS_MARKER, TestTls, http_get, parse_port_after, sample};
+pub use slurm::SlurmCluster;
 use tonic_health::pb::health_check_response::ServingStatus;
 
 mod secure;
+mod slurm;
 
 /// The service name the server's health service reports for environments.
 pub const ENVIRONMENT_SERVICE: &str = "hrl.v1.EnvironmentService";

@@ -129,7 +129,13 @@ fn main() -> ExitCode {
         out,
     }) = &args.command
     {
-        return run_once(&config, spec, *index, library_dir.as_deref(), out.as_deref());
+        return run_once(
+            &config,
+            spec,
+            *index,
+            library_dir.as_deref(),
+            out.as_deref(),
+        );
     }
     let runtime = match tokio::runtime::Builder::new_multi_thread()
         .enable_all()

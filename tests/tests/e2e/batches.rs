@@ -21,13 +21,13 @@ use hrl_tests::{COMMAND_TIMEOUT, TestServer, python, python_bin, repo_root, run,
 use serde_json::{Value, json};
 
 /// The fixture: a data dir holding `with` (a library with `dynamics/`) and `without` (none).
-struct Fixture {
+pub(crate) struct Fixture {
     dir: tempfile::TempDir,
     with: String,
     without: String,
 }
 
-fn str_of(v: &Value, key: &str) -> anyhow::Result<String> {
+pub(crate) fn str_of(v: &Value, key: &str) -> anyhow::Result<String> {
     v[key]
         .as_str()
         .map(str::to_owned)
@@ -104,7 +104,7 @@ fn copy_dir(from: &Path, to: &Path) -> anyhow::Result<()> {
 }
 
 /// A fresh copy of the fixture's data dir (the caller keeps the TempDir alive).
-fn data_copy() -> anyhow::Result<(tempfile::TempDir, &'static Fixture)> {
+pub(crate) fn data_copy() -> anyhow::Result<(tempfile::TempDir, &'static Fixture)> {
     let f = fixture()?;
     let dir = tempfile::Builder::new()
         .prefix("hrl-e2e-batches-data-")
@@ -124,12 +124,12 @@ fn server(data: &Path, metrics: bool) -> anyhow::Result<TestServer> {
 }
 
 /// Free space, one episode of `steps` control steps.
-fn free_space(seed: u64, steps: u64) -> Value {
+pub(crate) fn free_space(seed: u64, steps: u64) -> Value {
     json!({ "task": "free_space", "seed": seed,
             "overrides": { "episodes": 1, "episode_steps": steps } })
 }
 
-fn write(dir: &Path, name: &str, v: &Value) -> anyhow::Result<String> {
+pub(crate) fn write(dir: &Path, name: &str, v: &Value) -> anyhow::Result<String> {
     let p = dir.join(name);
     std::fs::write(&p, serde_json::to_vec_pretty(v)?)?;
     Ok(p.to_string_lossy().into_owned())

@@ -26,3 +26,4 @@ mod load;
 mod metrics;
 mod python;
 mod shutdown;
+mod slurm;

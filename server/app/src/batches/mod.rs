@@ -44,8 +44,8 @@ mod slurm;
 mod spec;
 mod view;
 
-pub use slurm::SlurmConfig;
 use slurm::SlurmBackend;
+pub use slurm::SlurmConfig;
 
 pub use run::{
     LogObserver, RunOutcome, execute_run, library_dir_in_data_dir, run_of_spec, run_once,

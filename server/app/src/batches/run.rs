@@ -124,11 +124,13 @@ impl RunOutcome {
     /// Reads the outcome at `path`; `None` when there is none (yet).
     pub fn read(path: &Path) -> Result<Option<Self>, ServerError> {
         match std::fs::read(path) {
-            Ok(bytes) => serde_json::from_slice(&bytes).map(Some).map_err(|e| {
-                ServerError::DataLoss {
-                    message: format!("{} is not a run outcome document: {e}", path.display()),
-                }
-            }),
+            Ok(bytes) => {
+                serde_json::from_slice(&bytes)
+                    .map(Some)
+                    .map_err(|e| ServerError::DataLoss {
+                        message: format!("{} is not a run outcome document: {e}", path.display()),
+                    })
+            }
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
             Err(e) => Err(ServerError::io(format!("reading {}", path.display()), e)),
         }

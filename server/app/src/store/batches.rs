@@ -773,7 +773,13 @@ impl Store {
         let conn = self.conn();
         let columns = RUN_COLUMNS
             .split(", ")
-            .map(|c| if c == "NULL" { c.to_owned() } else { format!("r.{c}") })
+            .map(|c| {
+                if c == "NULL" {
+                    c.to_owned()
+                } else {
+                    format!("r.{c}")
+                }
+            })
             .collect::<Vec<_>>()
             .join(", ");
         let mut stmt = conn
@@ -784,7 +790,9 @@ impl Store {
             ))
             .map_err(db("listing active runs"))?;
         let rows = stmt
-            .query_map([backend.as_str()], |r| Ok((RunRow::read(r)?, r.get::<_, bool>(15)?)))
+            .query_map([backend.as_str()], |r| {
+                Ok((RunRow::read(r)?, r.get::<_, bool>(15)?))
+            })
             .and_then(Iterator::collect::<rusqlite::Result<Vec<_>>>)
             .map_err(db("listing active runs"))?;
         rows.into_iter()
@@ -832,7 +840,11 @@ impl Store {
     /// Queues the FAILED runs of batch `id` again (no result, no error, no job, crash count
     /// reset; the attempt count goes on), clears the batch's cancel flag and notes the retry, in
     /// one transaction. Returns the indices queued (`None`: no such batch).
-    pub fn retry_failed_runs(&self, id: &str, now_ms: i64) -> Result<Option<Vec<u32>>, ServerError> {
+    pub fn retry_failed_runs(
+        &self,
+        id: &str,
+        now_ms: i64,
+    ) -> Result<Option<Vec<u32>>, ServerError> {
         let mut conn = self.conn();
         let tx = conn.transaction().map_err(db("starting a transaction"))?;
         let exists = tx
@@ -1077,7 +1089,10 @@ mod tests {
                 (2, RunState::Queued, Some("42"), false),
             ]
         );
-        assert_eq!(ok(s.get_batch("batch-s")).map(|b| b.backend), Some(Backend::Slurm));
+        assert_eq!(
+            ok(s.get_batch("batch-s")).map(|b| b.backend),
+            Some(Backend::Slurm)
+        );
     }
 
     #[test]
@@ -1089,15 +1104,45 @@ mod tests {
         for i in 0..3 {
             assert!(ok(s.claim_run("batch-r", i, 1)).is_some());
         }
-        assert!(ok(s.finish_run("batch-r", 0, RunState::Succeeded, None, Some("{}"), 5, 1.0, 2)));
-        assert!(ok(s.finish_run("batch-r", 1, RunState::Failed, Some("OOM"), None, 0, 1.0, 2)));
-        assert!(ok(s.finish_run("batch-r", 2, RunState::Cancelled, Some("x"), None, 0, 1.0, 2)));
+        assert!(ok(s.finish_run(
+            "batch-r",
+            0,
+            RunState::Succeeded,
+            None,
+            Some("{}"),
+            5,
+            1.0,
+            2
+        )));
+        assert!(ok(s.finish_run(
+            "batch-r",
+            1,
+            RunState::Failed,
+            Some("OOM"),
+            None,
+            0,
+            1.0,
+            2
+        )));
+        assert!(ok(s.finish_run(
+            "batch-r",
+            2,
+            RunState::Cancelled,
+            Some("x"),
+            None,
+            0,
+            1.0,
+            2
+        )));
         assert_eq!(ok(s.retry_failed_runs("batch-r", 3)), Some(vec![1]));
         let runs = ok(s.batch_runs("batch-r", true));
         assert_eq!(runs[0].state, RunState::Succeeded);
         assert_eq!(runs[0].result_json.as_deref(), Some("{}"));
         assert_eq!(runs[1].state, RunState::Queued);
-        assert_eq!((runs[1].error.as_deref(), runs[1].backend_job.as_deref()), (None, None));
+        assert_eq!(
+            (runs[1].error.as_deref(), runs[1].backend_job.as_deref()),
+            (None, None)
+        );
         assert_eq!(runs[1].attempts, 1);
         assert_eq!(runs[2].state, RunState::Cancelled);
         assert_eq!(ok(s.backend_jobs("batch-r")), vec!["7".to_owned()]);

@@ -164,11 +164,9 @@ fn exit_status(v: Option<&Value>) -> (Option<i64>, Option<i64>) {
         },
         Some(Value::Object(o)) => {
             let code = o.get("return_code").and_then(number);
-            let signal = o.get("signal").and_then(|s| {
-                s.get("id")
-                    .or_else(|| s.get("signal_id"))
-                    .and_then(number)
-            });
+            let signal = o
+                .get("signal")
+                .and_then(|s| s.get("id").or_else(|| s.get("signal_id")).and_then(number));
             (code, signal)
         }
         _ => (None, None),
@@ -303,9 +301,15 @@ impl SlurmCli {
             return false;
         };
         let m = message.to_ascii_lowercase();
-        ["unable to contact", "timed out", "try again", "connection refused", "temporarily"]
-            .iter()
-            .any(|s| m.contains(s))
+        [
+            "unable to contact",
+            "timed out",
+            "try again",
+            "connection refused",
+            "temporarily",
+        ]
+        .iter()
+        .any(|s| m.contains(s))
     }
 }
 
@@ -357,7 +361,10 @@ mod tests {
         assert_eq!(t[&("1".into(), 0)].class(), StateClass::Completed);
         let failed = &t[&("1".into(), 3)];
         assert_eq!(failed.class(), StateClass::Failed);
-        assert_eq!(failed.describe(), "FAILED (reason NonZeroExitCode, exit code 4)");
+        assert_eq!(
+            failed.describe(),
+            "FAILED (reason NonZeroExitCode, exit code 4)"
+        );
         for i in [4, 5] {
             assert_eq!(t[&("1".into(), i)].class(), StateClass::Queued);
         }
@@ -368,7 +375,10 @@ mod tests {
         let t = parse_squeue(SQUEUE_23_11).unwrap_or_else(|e| panic!("{e}"));
         let oom = &t[&("11".into(), 2)];
         assert_eq!(oom.class(), StateClass::Failed);
-        assert_eq!(oom.describe(), "OUT_OF_MEMORY (reason OutOfMemory, signal 9)");
+        assert_eq!(
+            oom.describe(),
+            "OUT_OF_MEMORY (reason OutOfMemory, signal 9)"
+        );
         assert_eq!(t[&("11".into(), 3)].class(), StateClass::Queued);
         assert_eq!(t[&("11".into(), 5)].name, "hrl-c");
         assert_eq!(t.len(), 3);

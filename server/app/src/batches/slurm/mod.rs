@@ -153,7 +153,14 @@ fn log_tail(path: &Path) -> Option<String> {
     let text = std::fs::read_to_string(path).ok()?;
     let lines: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
     let tail = lines[lines.len().saturating_sub(3)..].join(" | ");
-    let tail: String = tail.chars().rev().take(600).collect::<Vec<_>>().into_iter().rev().collect();
+    let tail: String = tail
+        .chars()
+        .rev()
+        .take(600)
+        .collect::<Vec<_>>()
+        .into_iter()
+        .rev()
+        .collect();
     (!tail.is_empty()).then_some(tail)
 }
 
@@ -287,7 +294,15 @@ impl SlurmBackend {
                     tracing::warn!(error = %e, "submitting failed; the runs fail");
                     let message = format!("could not be submitted to Slurm: {e}");
                     for &i in &indices {
-                        self.end_run(shared, batch, i, RunState::Queued, RunState::Failed, &message, None)?;
+                        self.end_run(
+                            shared,
+                            batch,
+                            i,
+                            RunState::Queued,
+                            RunState::Failed,
+                            &message,
+                            None,
+                        )?;
                     }
                 }
             }
@@ -302,7 +317,10 @@ impl SlurmBackend {
             };
             let key = (run.batch_id.clone(), run.index);
             let task = tasks.get(&(job.to_owned(), run.index));
-            if *cancelled && task.is_some_and(|t| matches!(t.class(), StateClass::Queued | StateClass::Running)) {
+            if *cancelled
+                && task
+                    .is_some_and(|t| matches!(t.class(), StateClass::Queued | StateClass::Running))
+            {
                 to_cancel.insert(job.to_owned());
             }
             seen.insert(key.clone());
@@ -363,13 +381,24 @@ impl SlurmBackend {
                 return Ok(true);
             }
             Some(RunOutcome::Error { message, .. }) => {
-                self.end_run(shared, batch, index, run.state, RunState::Failed, &message, None)?;
+                self.end_run(
+                    shared,
+                    batch,
+                    index,
+                    run.state,
+                    RunState::Failed,
+                    &message,
+                    None,
+                )?;
                 return Ok(true);
             }
             None => {}
         }
         let task_id = format!("{job}_{index}");
-        let log = self.batch_dir(batch).join("logs").join(format!("{index}.log"));
+        let log = self
+            .batch_dir(batch)
+            .join("logs")
+            .join(format!("{index}.log"));
         match task.map(TaskState::class) {
             Some(StateClass::Queued) if run.state == RunState::Running => {
                 let state = task.map_or("", |t| t.state.as_str());
@@ -392,13 +421,29 @@ impl SlurmBackend {
                 } else {
                     format!("Slurm task {task_id} was cancelled outside hrl (scancel)")
                 };
-                self.end_run(shared, batch, index, run.state, RunState::Cancelled, &why, None)?;
+                self.end_run(
+                    shared,
+                    batch,
+                    index,
+                    run.state,
+                    RunState::Cancelled,
+                    &why,
+                    None,
+                )?;
                 Ok(true)
             }
             Some(StateClass::Failed) => {
                 let state = task.map(TaskState::describe).unwrap_or_default();
                 let why = format!("Slurm task {task_id} ended {state}");
-                self.end_run(shared, batch, index, run.state, RunState::Failed, &why, log_tail(&log))?;
+                self.end_run(
+                    shared,
+                    batch,
+                    index,
+                    run.state,
+                    RunState::Failed,
+                    &why,
+                    log_tail(&log),
+                )?;
                 Ok(true)
             }
             Some(StateClass::Completed) | None => {
@@ -423,7 +468,15 @@ impl SlurmBackend {
                         path.display()
                     ),
                 };
-                self.end_run(shared, batch, index, run.state, RunState::Failed, &why, log_tail(&log))?;
+                self.end_run(
+                    shared,
+                    batch,
+                    index,
+                    run.state,
+                    RunState::Failed,
+                    &why,
+                    log_tail(&log),
+                )?;
                 Ok(true)
             }
         }
@@ -475,7 +528,9 @@ impl SlurmBackend {
         let record = shared
             .store
             .get_batch(batch)?
-            .ok_or_else(|| ServerError::BatchNotFound { id: batch.to_owned() })?;
+            .ok_or_else(|| ServerError::BatchNotFound {
+                id: batch.to_owned(),
+            })?;
         let spec = dir.join("spec.json");
         let write = |path: &Path, bytes: &[u8]| {
             hrl_agent::write_atomic(path, bytes)

@@ -1,0 +1,292 @@
+//! Batches on a real single-node Slurm cluster (Debian's slurm-wlm and munge, brought up by
+//! `scripts/slurm-up.sh`, stopped by pid at the end): the same 12 runs on Slurm and on the local
+//! backend give the same results, number for number; a cancel reaches Slurm (scancel); a task
+//! killed mid-run fails with Slurm's reason and `hrl batch retry` runs only it again; a server
+//! killed with `kill -9` while array tasks run re-attaches to its job after the restart. In
+//! every case each run is reported exactly once and Slurm ran it exactly once per attempt.
+//!
+//! Without Slurm (and no root or apt-get to install it) the test says SKIPPED; with `CI=true`
+//! that is a failure.
+
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use hrl_client::{BlockingClient, proto};
+use hrl_tests::{SlurmCluster, TestServer};
+use serde_json::{Value, json};
+
+use crate::batches::{data_copy, free_space, str_of, write};
+
+/// A server whose batches can go to `cluster`, with the array throttle `throttle`.
+fn slurm_server(
+    data: &Path,
+    cluster: &SlurmCluster,
+    throttle: usize,
+) -> anyhow::Result<TestServer> {
+    let shared = cluster.dir("shared")?;
+    TestServer::builder()
+        .config(json!({ "batches": {
+            "max_concurrent_runs": 2,
+            "max_runs_per_batch": 50,
+            "slurm": { "shared_dir": shared, "poll_interval_ms": 200,
+                       "max_concurrent_runs": throttle } } }))
+        .env("SLURM_CONF", &cluster.conf().to_string_lossy())
+        .data_dir(data)
+        .start()
+}
+
+/// Polls the batch until it is done (at most `timeout`).
+fn wait_done(client: &BlockingClient, id: &str, timeout: Duration) -> anyhow::Result<proto::Batch> {
+    let deadline = Instant::now() + timeout;
+    loop {
+        let b = client.get_batch(id)?;
+        if b.done {
+            return Ok(b);
+        }
+        anyhow::ensure!(
+            Instant::now() < deadline,
+            "batch {id} not done within {timeout:?}: {b:?}"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn submit(server: &TestServer, dir: &Path, name: &str, spec: &Value) -> anyhow::Result<String> {
+    let file = write(dir, &format!("{name}.json"), spec)?;
+    let b = server
+        .hrl(&["--json", "batch", "submit", &file])?
+        .ok()?
+        .json()?;
+    str_of(&b, "id")
+}
+
+/// The single Slurm job of a batch (every run of one attempt is in one array).
+fn only_job(b: &proto::Batch) -> anyhow::Result<String> {
+    let mut jobs: Vec<&str> = b.runs.iter().map(|r| r.backend_job.as_str()).collect();
+    jobs.sort_unstable();
+    jobs.dedup();
+    anyhow::ensure!(
+        jobs.len() == 1 && !jobs[0].is_empty(),
+        "one job per batch expected: {b:?}"
+    );
+    Ok(jobs[0].to_owned())
+}
+
+/// A run's stored TaskResult without its wall time (the only field two runs may differ in).
+fn result_without_wall(r: &proto::RunResult) -> anyhow::Result<Value> {
+    let mut v: Value = serde_json::from_str(&r.result_json)?;
+    if let Some(o) = v.as_object_mut() {
+        o.remove("wall_secs");
+    }
+    Ok(v)
+}
+
+#[test]
+fn batches_on_a_slurm_cluster() -> anyhow::Result<()> {
+    let Some(cluster) = SlurmCluster::start()? else {
+        return Ok(());
+    };
+    let (data, _f) = data_copy()?;
+    let work = tempfile::tempdir()?;
+    let mut server = slurm_server(data.path(), &cluster, 2)?;
+    let client = BlockingClient::connect(&server.url())?;
+
+    // 1. Twelve runs on Slurm equal the same twelve on the local backend, number for number.
+    let runs: Vec<Value> = (0..12).map(|s| free_space(s, 20)).collect();
+    let local = submit(
+        &server,
+        work.path(),
+        "local",
+        &json!({ "name": "eq-local", "library": "tiny", "runs": runs }),
+    )?;
+    let on_slurm = submit(
+        &server,
+        work.path(),
+        "slurm",
+        &json!({ "name": "eq-slurm", "library": "tiny", "runs": runs,
+                                   "backend": "slurm" }),
+    )?;
+    let l = wait_done(&client, &local, Duration::from_secs(120))?;
+    let s = wait_done(&client, &on_slurm, Duration::from_secs(120))?;
+    assert_eq!(l.backend, "local");
+    assert_eq!(s.backend, "slurm");
+    assert_eq!(s.state, proto::BatchState::Succeeded as i32, "{s:?}");
+    assert_eq!(l.state, proto::BatchState::Succeeded as i32, "{l:?}");
+    let job = only_job(&s)?;
+    let tasks = cluster.tasks_of(&job)?;
+    assert_eq!(
+        tasks,
+        (0..12)
+            .map(|i| (i, "COMPLETED".to_owned()))
+            .collect::<Vec<_>>(),
+        "Slurm ran each run once"
+    );
+    let (lr, sr) = (
+        client.batch_results(&local, true)?,
+        client.batch_results(&on_slurm, true)?,
+    );
+    assert_eq!(sr.runs.len(), 12, "{sr:?}");
+    for (a, b) in lr.runs.iter().zip(&sr.runs) {
+        assert_eq!(a.index, b.index);
+        assert_eq!(
+            result_without_wall(a)?,
+            result_without_wall(b)?,
+            "run {}",
+            a.index
+        );
+    }
+    assert_eq!(lr.table_text, sr.table_text);
+
+    // 2. Cancel: the long run and the queued ones end CANCELLED, in hrl and in Slurm.
+    let id = submit(
+        &server,
+        work.path(),
+        "cancel",
+        &json!({ "name": "cancel", "library": "tiny", "backend": "slurm",
+                             "runs": [free_space(0, 1_000_000), free_space(1, 1_000_000),
+                                      free_space(2, 20), free_space(3, 20)] }),
+    )?;
+    hrl_tests::wait_until(
+        Duration::from_secs(60),
+        "runs 0 and 1 to run on Slurm",
+        || {
+            let b = client.get_batch(&id)?;
+            Ok(b.runs
+                .iter()
+                .take(2)
+                .all(|r| r.state == proto::RunState::Running as i32))
+        },
+    )?;
+    let job = only_job(&client.get_batch(&id)?)?;
+    let b = client.cancel_batch(&id)?;
+    assert!(b.cancel_requested);
+    let done = wait_done(&client, &id, Duration::from_secs(60))?;
+    assert_eq!(done.state, proto::BatchState::Cancelled as i32, "{done:?}");
+    assert_eq!(
+        done.counts.as_ref().map(|c| c.cancelled),
+        Some(4),
+        "{done:?}"
+    );
+    assert_eq!(done.runs[0].error, "cancelled while running", "{done:?}");
+    let mut last = Vec::new();
+    let cancelled = hrl_tests::wait_until(Duration::from_secs(30), "Slurm to cancel", || {
+        last = cluster.tasks_of(&job)?;
+        Ok(last.iter().all(|(_, st)| st == "CANCELLED"))
+    });
+    assert!(cancelled.is_ok(), "job {job}'s tasks: {last:?}");
+    assert!(client.batch_results(&id, false)?.runs.is_empty());
+
+    // 3. A task killed mid-run fails with Slurm's reason; retry runs only it, once more.
+    let id = submit(
+        &server,
+        work.path(),
+        "kill-task",
+        &json!({ "name": "kill-task", "library": "tiny", "backend": "slurm",
+                             "runs": [free_space(0, 20), free_space(1, 3000), free_space(2, 20)] }),
+    )?;
+    let pattern = format!("batches/{id}/spec.json --index 1 ");
+    hrl_tests::wait_until(
+        Duration::from_secs(60),
+        "run 1's process on the node",
+        || {
+            Ok(Command::new("pgrep")
+                .args(["-f", &pattern])
+                .output()?
+                .status
+                .success())
+        },
+    )?;
+    let killed = Command::new("pkill")
+        .args(["-9", "-f", &pattern])
+        .status()?;
+    assert!(killed.success(), "pkill found run 1");
+    let done = wait_done(&client, &id, Duration::from_secs(60))?;
+    assert_eq!(done.state, proto::BatchState::Failed as i32, "{done:?}");
+    let failed = &done.runs[1];
+    assert_eq!(failed.state, proto::RunState::Failed as i32, "{done:?}");
+    assert!(
+        failed.error.contains("Slurm task") && failed.error.contains("FAILED"),
+        "the error names the Slurm task and its state: {}",
+        failed.error
+    );
+    eprintln!("slurm e2e: run 1 killed with SIGKILL → {}", failed.error);
+    let first_job = only_job(&done)?;
+    let retried = server
+        .hrl(&["--json", "batch", "retry", &id])?
+        .ok()?
+        .json()?;
+    assert_eq!(retried["state"], "SUCCEEDED", "{retried}");
+    let done = client.get_batch(&id)?;
+    let attempts: Vec<u32> = done.runs.iter().map(|r| r.attempts).collect();
+    assert_eq!(attempts, [1, 2, 1], "only run 1 ran again: {done:?}");
+    assert_ne!(
+        done.runs[1].backend_job, first_job,
+        "the retry is a new job"
+    );
+    assert_eq!(
+        cluster.tasks_of(&done.runs[1].backend_job)?,
+        vec![(1, "COMPLETED".to_owned())]
+    );
+    assert_eq!(client.batch_results(&id, false)?.runs.len(), 3);
+
+    // 4. kill -9 of the server while array tasks run: after the restart it re-attaches to the
+    //    same job, ingests what finished meanwhile, and nothing runs twice.
+    let id = submit(
+        &server,
+        work.path(),
+        "kill-server",
+        &json!({ "name": "kill-server", "library": "tiny", "backend": "slurm",
+                             "runs": (0..5).map(|s| free_space(s, 1500)).collect::<Vec<_>>() }),
+    )?;
+    drop(client);
+    let client = BlockingClient::connect(&server.url())?;
+    hrl_tests::wait_until(Duration::from_secs(60), "a run to finish on Slurm", || {
+        let b = client.get_batch(&id)?;
+        Ok(b.counts.as_ref().is_some_and(|c| c.succeeded >= 1))
+    })?;
+    let before = client.get_batch(&id)?;
+    anyhow::ensure!(
+        !before.done,
+        "the batch finished before the kill: make its runs longer"
+    );
+    let job = only_job(&before)?;
+    drop(client);
+    server.kill_hard()?;
+    std::thread::sleep(Duration::from_secs(2));
+    let server = slurm_server(data.path(), &cluster, 2)?;
+    let client = BlockingClient::connect(&server.url())?;
+    let done = wait_done(&client, &id, Duration::from_secs(120))?;
+    assert_eq!(
+        done.state,
+        proto::BatchState::Succeeded as i32,
+        "{done:?}\n{}",
+        server.log()
+    );
+    assert_eq!(
+        only_job(&done)?,
+        job,
+        "the restarted server followed the same job"
+    );
+    let attempts: Vec<u32> = done.runs.iter().map(|r| r.attempts).collect();
+    assert_eq!(attempts, [1; 5], "{done:?}");
+    assert_eq!(
+        cluster.tasks_of(&job)?,
+        (0..5)
+            .map(|i| (i, "COMPLETED".to_owned()))
+            .collect::<Vec<_>>()
+    );
+    eprintln!(
+        "slurm e2e: kill -9 with {} of 5 runs succeeded; after the restart: {:?}, attempts \
+         {attempts:?}, job {job} tasks {:?}",
+        before.counts.as_ref().map_or(0, |c| c.succeeded),
+        done.counts,
+        cluster.tasks_of(&job)?
+    );
+    let results = client.batch_results(&id, false)?;
+    assert_eq!(
+        results.runs.iter().map(|r| r.index).collect::<Vec<_>>(),
+        [0, 1, 2, 3, 4]
+    );
+    server.assert_serving()
+}
