@@ -54,6 +54,9 @@ SelectTypeParameters=CR_CPU
 AccountingStorageType=accounting_storage/none
 JobAcctGatherType=jobacct_gather/none
 MinJobAge=600
+# Start a batch job as soon as a CPU frees up (the default lets the scheduler wait up to 3 s,
+# which is most of a short run's time: see notes/SESSION-7.md).
+SchedulerParameters=batch_sched_delay=0
 ReturnToService=2
 MpiDefault=none
 MailProg=/bin/true

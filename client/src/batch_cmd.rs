@@ -70,6 +70,26 @@ pub enum BatchCommand {
         #[arg(long)]
         no_wait: bool,
     },
+    /// Export a batch, or a spec file, as a Kubernetes Indexed Job: the server uploads the spec
+    /// and its library to batches.kubernetes.store; the Job (JSON, which kubectl reads as it
+    /// reads YAML) goes to --out, or to stdout.
+    Export {
+        /// Batch id (batch-...); or give --spec.
+        #[arg(required_unless_present = "spec")]
+        id: Option<String>,
+        /// A batch spec file to export without submitting it (`-` reads stdin).
+        #[arg(long, value_name = "FILE", conflicts_with = "id")]
+        spec: Option<String>,
+        /// The format: a Kubernetes Indexed Job (the only one so far).
+        #[arg(long, required = true)]
+        kubernetes: bool,
+        /// The image the pods run (default: batches.kubernetes.image).
+        #[arg(long)]
+        image: Option<String>,
+        /// Write the Job to FILE instead of stdout.
+        #[arg(long, value_name = "FILE")]
+        out: Option<PathBuf>,
+    },
     /// Delete a finished batch with its runs and results.
     Delete {
         /// Batch id (batch-...).
@@ -273,6 +293,44 @@ pub async fn batch_command(
             }
             let text = format!("{} {}", b.id, batch_state_name(&b));
             show(&Line(text, json::batch(&b)), as_json);
+        }
+        BatchCommand::Export {
+            id,
+            spec,
+            kubernetes: _,
+            image,
+            out,
+        } => {
+            let source = match (id, spec) {
+                (_, Some(file)) => proto::export_batch_request::Source::SpecJson(read_file(&file)?),
+                (Some(id), None) => proto::export_batch_request::Source::Id(id),
+                (None, None) => bail!("give a batch id or --spec FILE"),
+            };
+            let e = client
+                .export_batch(source, image.unwrap_or_default())
+                .await?;
+            let summary = json!({
+                "runs": e.runs, "spec_url": e.spec_url, "library_url": e.library_url,
+                "results_url": e.results_url,
+            });
+            match &out {
+                Some(path) => {
+                    write_output("--out", path, &e.manifest_json)?;
+                    let text = format!(
+                        "{}: an Indexed Job of {} runs; outcomes in {}/<index>.json",
+                        path.display(),
+                        e.runs,
+                        e.results_url
+                    );
+                    show(&Line(text, summary), as_json);
+                }
+                None => {
+                    #[allow(clippy::print_stdout)]
+                    {
+                        println!("{}", e.manifest_json);
+                    }
+                }
+            }
         }
         BatchCommand::Delete { id } => {
             client.delete_batch(&id).await?;

@@ -95,6 +95,24 @@ impl Client {
             .into_inner())
     }
 
+    /// Exports a batch or a spec as a Kubernetes Indexed Job (see ExportBatch in the proto).
+    pub async fn export_batch(
+        &self,
+        source: pb::export_batch_request::Source,
+        image: String,
+    ) -> Result<pb::ExportBatchResponse, ClientError> {
+        let request = pb::ExportBatchRequest {
+            source: Some(source),
+            image,
+        };
+        Ok(self
+            .experiments
+            .clone()
+            .export_batch(request)
+            .await?
+            .into_inner())
+    }
+
     /// The raw WatchBatch stream: snapshots until one has `done` set.
     pub async fn watch_batch(&self, id: &str) -> Result<tonic::Streaming<pb::Batch>, ClientError> {
         let request = pb::WatchBatchRequest { id: id.to_owned() };

@@ -74,6 +74,11 @@ class ExperimentServiceStub:
                 request_serializer=hrl_dot_v1_dot_experiments__pb2.RetryBatchRequest.SerializeToString,
                 response_deserializer=hrl_dot_v1_dot_experiments__pb2.Batch.FromString,
                 _registered_method=True)
+        self.ExportBatch = channel.unary_unary(
+                '/hrl.v1.ExperimentService/ExportBatch',
+                request_serializer=hrl_dot_v1_dot_experiments__pb2.ExportBatchRequest.SerializeToString,
+                response_deserializer=hrl_dot_v1_dot_experiments__pb2.ExportBatchResponse.FromString,
+                _registered_method=True)
 
 
 class ExperimentServiceServicer:
@@ -143,6 +148,16 @@ class ExperimentServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def ExportBatch(self, request, context):
+        """Exports a submitted batch (or a spec) as one Kubernetes Indexed Job (JSON): uploads the
+        spec and its library to batches.kubernetes.store (s3://bucket/prefix) and returns the Job,
+        whose pod N runs `hrl-server run --index N` and writes its outcome to the store. Without a
+        store it is FAILED_PRECONDITION; runs that use more than one library are too.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_ExperimentServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -185,6 +200,11 @@ def add_ExperimentServiceServicer_to_server(servicer, server):
                     servicer.RetryBatch,
                     request_deserializer=hrl_dot_v1_dot_experiments__pb2.RetryBatchRequest.FromString,
                     response_serializer=hrl_dot_v1_dot_experiments__pb2.Batch.SerializeToString,
+            ),
+            'ExportBatch': grpc.unary_unary_rpc_method_handler(
+                    servicer.ExportBatch,
+                    request_deserializer=hrl_dot_v1_dot_experiments__pb2.ExportBatchRequest.FromString,
+                    response_serializer=hrl_dot_v1_dot_experiments__pb2.ExportBatchResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -403,6 +423,33 @@ class ExperimentService:
             '/hrl.v1.ExperimentService/RetryBatch',
             hrl_dot_v1_dot_experiments__pb2.RetryBatchRequest.SerializeToString,
             hrl_dot_v1_dot_experiments__pb2.Batch.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ExportBatch(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hrl.v1.ExperimentService/ExportBatch',
+            hrl_dot_v1_dot_experiments__pb2.ExportBatchRequest.SerializeToString,
+            hrl_dot_v1_dot_experiments__pb2.ExportBatchResponse.FromString,
             options,
             channel_credentials,
             insecure,

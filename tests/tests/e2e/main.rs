@@ -22,6 +22,7 @@ mod deadlines;
 mod grpcurl;
 mod gymnasium;
 mod hostile;
+mod kubernetes;
 mod load;
 mod metrics;
 mod python;

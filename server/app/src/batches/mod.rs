@@ -39,11 +39,13 @@ use crate::store::batches::{Backend, BatchRecord, RunCounts, RunRecord, RunState
 use crate::store::{ArtefactState, Store};
 use crate::workers::{WorkQueue, WorkerPool};
 
+mod kubernetes;
 mod run;
 mod slurm;
 mod spec;
 mod view;
 
+pub use kubernetes::{ExportLayout, INDEX_ENV, KubernetesConfig};
 use slurm::SlurmBackend;
 pub use slurm::SlurmConfig;
 
@@ -98,6 +100,8 @@ pub struct BatchesConfig {
     pub backend: Backend,
     /// The Slurm backend's settings.
     pub slurm: SlurmConfig,
+    /// How batches are exported as Kubernetes Indexed Jobs.
+    pub kubernetes: KubernetesConfig,
 }
 
 impl Default for BatchesConfig {
@@ -111,6 +115,7 @@ impl Default for BatchesConfig {
             max_crashes: 3,
             backend: Backend::Local,
             slurm: SlurmConfig::default(),
+            kubernetes: KubernetesConfig::default(),
         }
     }
 }
@@ -137,6 +142,26 @@ impl BatchesConfig {
         }
         self.slurm.validate()
     }
+}
+
+/// What to export: a submitted batch, or a spec that was never submitted.
+#[derive(Debug, Clone)]
+pub enum ExportSource {
+    /// A batch id.
+    Batch(String),
+    /// A batch spec, JSON.
+    Spec(String),
+}
+
+/// A batch exported as a Kubernetes Job.
+#[derive(Debug, Clone)]
+pub struct KubernetesExport {
+    /// The Job, JSON (which `kubectl apply -f` and every YAML tool read).
+    pub manifest_json: String,
+    /// How many runs (indices) it has.
+    pub runs: u32,
+    /// Where the spec, the library and the outcomes are.
+    pub layout: ExportLayout,
 }
 
 /// The latest progress of a running run and its stop flag.
@@ -765,6 +790,91 @@ impl BatchManager {
         s.enqueue(record.backend, id, indices.into_iter());
         s.notify(id);
         self.get(id)
+    }
+
+    /// Exports a batch or a spec as one Kubernetes Indexed Job: uploads the spec and its
+    /// library to `batches.kubernetes.store` and returns the Job. Blocking (SQLite, hashing,
+    /// uploads).
+    pub fn export_kubernetes(
+        &self,
+        source: ExportSource,
+        image: Option<String>,
+    ) -> Result<KubernetesExport, ServerError> {
+        let s = &self.shared;
+        let k = &s.cfg.kubernetes;
+        let store = k.store.as_deref().ok_or_else(|| {
+            ServerError::precondition(
+                "batches.kubernetes.store is not set: name the s3://bucket/prefix the pods read \
+                 the spec and the library from and write their outcomes to",
+            )
+        })?;
+        let store = crate::store::s3::S3Url::parse(store).ok_or_else(|| {
+            ServerError::Config(format!(
+                "batches.kubernetes.store must be an s3:// URL, not {store:?}"
+            ))
+        })??;
+        let (name, spec_json, libraries, runs) = match source {
+            ExportSource::Batch(id) => {
+                let record = s.store.get_batch(&id)?.ok_or_else(|| not_found(&id))?;
+                let runs = s.store.batch_runs(&id, false)?;
+                let libraries: std::collections::BTreeSet<String> =
+                    runs.iter().map(|r| r.library_id.clone()).collect();
+                (id, record.spec_json, libraries, runs.len())
+            }
+            ExportSource::Spec(text) => {
+                let spec = BatchSpec::parse(&text)?;
+                let runs = spec.expand(s.cfg.max_runs_per_batch, &s.limits)?;
+                let mut libraries = std::collections::BTreeSet::new();
+                for run in &runs {
+                    libraries.insert(s.resolve_library(spec.library.as_deref(), run.task)?);
+                }
+                let digest = crate::store::artefacts::sha256_hex(text.as_bytes());
+                (
+                    format!("spec-{}", &digest[..12]),
+                    text,
+                    libraries,
+                    runs.len(),
+                )
+            }
+        };
+        let library = match libraries.len() {
+            1 => libraries.into_iter().next().unwrap_or_default(),
+            n => {
+                return Err(ServerError::precondition(format!(
+                    "the runs use {n} libraries; one Job runs one library: export one spec per \
+                     library (or gear), or name one in the spec's \"library\""
+                )));
+            }
+        };
+        let record =
+            s.store
+                .get_artefact(&library)?
+                .ok_or_else(|| ServerError::LibraryNotFound {
+                    id: library.clone(),
+                })?;
+        let layout = ExportLayout::new(&store, &name, &record.digest.sha256);
+        let dir = s.libraries.verified_dir(&library)?;
+        let bucket = crate::store::s3::S3Bucket::from_env(&store.bucket)?;
+        bucket.upload_dir(&layout.library.key, &dir)?;
+        bucket.put(&layout.spec.key, spec_json.into_bytes())?;
+        let mut cfg = k.clone();
+        if let Some(image) = image.filter(|i| !i.is_empty()) {
+            cfg.image = image;
+        }
+        let runs = u32::try_from(runs).unwrap_or(u32::MAX);
+        let parallelism = k
+            .parallelism
+            .unwrap_or(u32::try_from(s.cfg.max_concurrent_runs).unwrap_or(u32::MAX));
+        let job =
+            kubernetes::indexed_job(&cfg, &layout, runs, parallelism, s.cfg.max_runs_per_batch)?;
+        let manifest_json = serde_json::to_string_pretty(&job)
+            .map_err(|e| ServerError::Store(format!("serialising the Job: {e}")))?;
+        tracing::info!(name = %name, runs, library = %library, store = %store, "exported as a Kubernetes Indexed Job");
+        Ok(KubernetesExport {
+            manifest_json,
+            runs,
+            layout,
+        })
     }
 
     /// A change counter for `id`: it moves whenever a run of the batch changes state or

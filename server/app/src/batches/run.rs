@@ -14,6 +14,7 @@ use crate::config::Limits;
 use crate::error::ServerError;
 use crate::libraries::Libraries;
 use crate::store::Store;
+use crate::store::s3::{S3Bucket, S3Url};
 use crate::workers::WorkQueue;
 
 use super::{BatchSpec, BatchesConfig, DYNAMICS_DIR, Shared};
@@ -113,12 +114,19 @@ impl RunOutcome {
         }
     }
 
-    /// Writes it to `path` atomically.
+    /// Writes it to `path` atomically: a file (temp file, then rename) or an `s3://` object
+    /// (one PUT).
     pub fn write(&self, path: &Path) -> Result<(), ServerError> {
         let json = serde_json::to_vec(self)
             .map_err(|e| ServerError::Store(format!("serialising the run's outcome: {e}")))?;
-        hrl_agent::write_atomic(path, &json)
-            .map_err(|e| ServerError::io(format!("writing --out {}", path.display()), e))
+        match s3_url(path) {
+            Some(url) => {
+                let url = url?;
+                S3Bucket::from_env(&url.bucket)?.put(&url.key, json)
+            }
+            None => hrl_agent::write_atomic(path, &json)
+                .map_err(|e| ServerError::io(format!("writing --out {}", path.display()), e)),
+        }
     }
 
     /// Reads the outcome at `path`; `None` when there is none (yet).
@@ -135,6 +143,61 @@ impl RunOutcome {
             Err(e) => Err(ServerError::io(format!("reading {}", path.display()), e)),
         }
     }
+}
+
+/// `path` as an `s3://` URL, if it is one.
+fn s3_url(path: &Path) -> Option<Result<S3Url, ServerError>> {
+    path.to_str().and_then(S3Url::parse)
+}
+
+/// The text of `--spec`: a file or an `s3://` object.
+fn read_spec(path: &Path) -> Result<String, ServerError> {
+    let bytes = match s3_url(path) {
+        Some(url) => {
+            let url = url?;
+            S3Bucket::from_env(&url.bucket)?
+                .get(&url.key)?
+                .ok_or_else(|| ServerError::invalid("--spec", format!("{url} does not exist")))?
+        }
+        None => std::fs::read(path)
+            .map_err(|e| ServerError::io(format!("reading --spec {}", path.display()), e))?,
+    };
+    String::from_utf8(bytes)
+        .map_err(|_| ServerError::invalid("--spec", format!("{} is not UTF-8", path.display())))
+}
+
+/// A local directory for `--library-dir`: the directory itself, or an `s3://` upload downloaded
+/// (and verified) into `<tmp>/hrl-libraries/<sha256>` once. A key ending in a sha256 (as the
+/// exports write them) must hold exactly that content.
+fn library_input(path: &Path) -> Result<PathBuf, ServerError> {
+    let Some(url) = s3_url(path) else {
+        return Ok(path.to_path_buf());
+    };
+    let url = url?;
+    let last = url.key.rsplit('/').next().unwrap_or_default();
+    let expect = (last.len() == 64 && last.bytes().all(|b| b.is_ascii_hexdigit())).then_some(last);
+    let bucket = S3Bucket::from_env(&url.bucket)?;
+    let sha = match expect {
+        Some(sha) => sha.to_owned(),
+        None => {
+            bucket
+                .digest(&url.key)?
+                .ok_or_else(|| {
+                    ServerError::invalid("--library-dir", format!("{url} holds no upload"))
+                })?
+                .sha256
+        }
+    };
+    let cache = std::env::temp_dir().join("hrl-libraries");
+    std::fs::create_dir_all(&cache)
+        .map_err(|e| ServerError::io(format!("creating {}", cache.display()), e))?;
+    let dir = cache.join(&sha);
+    if crate::store::artefacts::digest_path(&dir)?.is_some_and(|d| d.sha256 == sha) {
+        return Ok(dir);
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+    bucket.download_dir(&url.key, &dir, Some(&sha))?;
+    Ok(dir)
 }
 
 /// Observer of `hrl-server run`: logs progress now and then, never stops the run.
@@ -167,12 +230,11 @@ pub fn run_once(
     cfg: &BatchesConfig,
     limits: &Limits,
 ) -> Result<TaskResult, ServerError> {
-    let text = std::fs::read_to_string(spec_path)
-        .map_err(|e| ServerError::io(format!("reading --spec {}", spec_path.display()), e))?;
+    let text = read_spec(spec_path)?;
     let spec = BatchSpec::parse(&text)?;
     let run = run_of_spec(&text, index, cfg.max_runs_per_batch, limits)?;
     let dir = match library_dir {
-        Some(d) => d.to_path_buf(),
+        Some(d) => library_input(d)?,
         None => library_dir_in_data_dir(data_dir, spec.library.as_deref(), run.task)?,
     };
     let span = tracing::info_span!("batch_run", spec = %spec_path.display(), run = index);

@@ -9,7 +9,8 @@ use tokio::sync::watch;
 use tonic::{Request, Response, Status};
 
 use crate::batches::{
-    BatchManager, BatchResults, BatchState, BatchView, MetricSummary, RunView, parse_batch_name,
+    BatchManager, BatchResults, BatchState, BatchView, ExportSource, MetricSummary, RunView,
+    parse_batch_name,
 };
 use crate::error::ServerError;
 use crate::grpc::convert::timestamp;
@@ -245,6 +246,36 @@ impl ExperimentService for Experiments {
         let m = Arc::clone(&self.batches);
         let view = blocking(move || m.retry(&id)).await?;
         Ok(Response::new(batch(&view)))
+    }
+
+    #[tracing::instrument(skip_all)]
+    async fn export_batch(
+        &self,
+        request: Request<pb::ExportBatchRequest>,
+    ) -> Result<Response<pb::ExportBatchResponse>, Status> {
+        let pb::ExportBatchRequest { source, image } = request.into_inner();
+        let source = match source {
+            Some(pb::export_batch_request::Source::Id(id)) => {
+                ExportSource::Batch(parse_batch_name(&id)?.to_owned())
+            }
+            Some(pb::export_batch_request::Source::SpecJson(spec)) => ExportSource::Spec(spec),
+            None => {
+                return Err(ServerError::invalid(
+                    "source",
+                    "is empty; send the batch's id or a spec_json to export",
+                )
+                .into());
+            }
+        };
+        let m = Arc::clone(&self.batches);
+        let export = blocking(move || m.export_kubernetes(source, Some(image))).await?;
+        Ok(Response::new(pb::ExportBatchResponse {
+            manifest_json: export.manifest_json,
+            runs: export.runs,
+            spec_url: export.layout.spec.to_string(),
+            library_url: export.layout.library.to_string(),
+            results_url: export.layout.results.to_string(),
+        }))
     }
 
     type WatchBatchStream = BatchStream;
