@@ -92,7 +92,7 @@ pub fn library_dir_in_data_dir(
 #[serde(rename_all = "snake_case")]
 pub enum RunOutcome {
     /// The run finished: `{"result": TaskResult}`.
-    Result(TaskResult),
+    Result(Box<TaskResult>),
     /// The run failed: `{"error": {"code": "INVALID_ARGUMENT", "message": "..."}}`.
     Error {
         /// The gRPC code the error maps to, by name.
@@ -106,7 +106,7 @@ impl RunOutcome {
     /// The outcome of a run that ended with `result`.
     pub fn of(result: &Result<TaskResult, ServerError>) -> Self {
         match result {
-            Ok(r) => Self::Result(r.clone()),
+            Ok(r) => Self::Result(Box::new(r.clone())),
             Err(e) => Self::Error {
                 code: format!("{:?}", e.code()),
                 message: e.to_string(),

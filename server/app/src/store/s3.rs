@@ -240,7 +240,7 @@ impl S3Bucket {
         if let Err(e) = std::fs::rename(&partial, into) {
             let _ = std::fs::remove_dir_all(&partial);
             // Another download of the same content won the race: its copy is as good.
-            if !digest_path(into)?.is_some_and(|d| d.sha256 == digest.sha256) {
+            if digest_path(into)?.is_none_or(|d| d.sha256 != digest.sha256) {
                 return Err(ServerError::io(
                     format!("moving {} to {}", partial.display(), into.display()),
                     e,
