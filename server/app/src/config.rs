@@ -62,6 +62,10 @@ pub struct ServerSection {
     pub listen: String,
     /// Directory for everything the server persists (created at start-up if missing).
     pub data_dir: PathBuf,
+    /// Where artefacts (libraries, agents' graphs) live: absent, the data directory;
+    /// `s3://bucket/prefix`, an S3-compatible store (AWS_* variables), with verified local
+    /// copies kept in the data directory.
+    pub artefact_store: Option<String>,
     /// Largest gRPC message the server accepts or sends, in bytes (requests and responses).
     pub max_message_bytes: usize,
     /// After SIGTERM/SIGINT, seconds to let in-flight calls finish before stopping anyway.
@@ -85,6 +89,7 @@ impl Default for ServerSection {
         Self {
             listen: "127.0.0.1:50051".to_owned(),
             data_dir: PathBuf::from("./data"),
+            artefact_store: None,
             max_message_bytes: 16 * 1024 * 1024,
             shutdown_grace_secs: 10,
             max_connections: 512,

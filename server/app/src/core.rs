@@ -18,6 +18,7 @@ use crate::jobs::JobManager;
 use crate::libraries::Libraries;
 use crate::operation::OpState;
 use crate::runtime::{blocking, blocking_quiet};
+use crate::store::s3::{S3Storage, S3Url};
 use crate::store::{ArtefactStorage, DATABASE_FILE, LocalDirStorage, Store, verify_artefacts};
 
 /// Everything the services call into.
@@ -66,7 +67,18 @@ impl Core {
     fn open_blocking(config: &ServerConfig) -> Result<Self, ServerError> {
         let data_dir = &config.server.data_dir;
         let store = Arc::new(Store::open(&data_dir.join(DATABASE_FILE))?);
-        let storage: Arc<dyn ArtefactStorage> = Arc::new(LocalDirStorage::new(data_dir)?);
+        let storage: Arc<dyn ArtefactStorage> = match &config.server.artefact_store {
+            None => Arc::new(LocalDirStorage::new(data_dir)?),
+            Some(url) => {
+                let url = S3Url::parse(url).ok_or_else(|| {
+                    ServerError::Config(format!(
+                        "server.artefact_store must be an s3://bucket/prefix URL (or absent: the \
+                         data directory), not {url:?}"
+                    ))
+                })??;
+                Arc::new(S3Storage::new(&url, data_dir)?)
+            }
+        };
         verify_artefacts(&store, storage.as_ref())?;
         import_libraries(&store, storage.as_ref(), &config.libraries.import_dirs)?;
         let jobs = Arc::new(JobManager::start(

@@ -247,3 +247,102 @@ fn a_batch_exported_as_an_indexed_job_runs_through_s3() -> anyhow::Result<()> {
     );
     Ok(())
 }
+
+/// A server whose artefacts live in the store (`server.artefact_store`).
+fn s3_artefact_server(s3: &S3Server, data: &Path) -> anyhow::Result<TestServer> {
+    let mut builder = TestServer::builder()
+        .config(
+            json!({ "server": { "artefact_store": format!("s3://{BUCKET}/art") },
+                        "libraries": { "import_dirs": [] }, "jobs": { "workers": 2 } }),
+        )
+        .data_dir(data);
+    for (k, v) in s3.env() {
+        builder = builder.env(k, &v);
+    }
+    builder.start()
+}
+
+/// With `server.artefact_store` in S3, a trained library is in the store: a server whose local
+/// copies are gone downloads and checks it, and one whose store object was changed refuses it.
+#[test]
+fn artefacts_in_s3_outlive_the_local_copies() -> anyhow::Result<()> {
+    let s3 = S3Server::start()?;
+    let data = tempfile::tempdir()?;
+    let work = tempfile::tempdir()?;
+    let mut first = s3_artefact_server(&s3, data.path())?;
+    let spec = work.path().join("lib.json");
+    std::fs::write(
+        &spec,
+        hrl_tests::tiny_library_spec("s3lib", 2, 200, 200, 100).to_string(),
+    )?;
+    let op = first
+        .hrl(&[
+            "--json",
+            "behaviours",
+            "train",
+            "--spec",
+            &spec.to_string_lossy(),
+            "--watch",
+        ])?
+        .ok()?
+        .json()?;
+    let id = str_of(&op, "library_id")?;
+    let digest = s3.json(&format!("art/libraries/{id}/DIGEST.json"))?;
+    assert!(
+        digest["files"].as_array().is_some_and(|f| !f.is_empty()),
+        "{digest}"
+    );
+    first.terminate(Duration::from_secs(30))?;
+
+    // The local copy is lost: the next server downloads it (verified) when it is used.
+    let cached = data.path().join("libraries").join(&id);
+    std::fs::remove_dir_all(&cached)?;
+    let mut second = s3_artefact_server(&s3, data.path())?;
+    let shown = second
+        .hrl(&["--json", "behaviours", "show", &id])?
+        .ok()?
+        .json()?;
+    assert_eq!(shown["state"], "OK", "{shown}");
+    second
+        .hrl(&[
+            "--json",
+            "behaviours",
+            "evaluate",
+            &id,
+            "--rollouts",
+            "1",
+            "--steps",
+            "20",
+        ])?
+        .ok()?;
+    assert!(
+        cached.join("manifest.json").is_file(),
+        "downloaded into the data dir"
+    );
+    second.terminate(Duration::from_secs(30))?;
+
+    // A changed object in the store is refused (and the local copy no longer matches).
+    std::fs::remove_dir_all(&cached)?;
+    s3.python(&format!(
+        "s3.put_object(Bucket={BUCKET:?}, Key={:?}, Body=b'{{}}')",
+        format!("art/libraries/{id}/manifest.json")
+    ))?;
+    let third = s3_artefact_server(&s3, data.path())?;
+    let refused = third
+        .hrl(&[
+            "--json",
+            "behaviours",
+            "evaluate",
+            &id,
+            "--rollouts",
+            "1",
+            "--steps",
+            "20",
+        ])?
+        .failed()?;
+    assert!(
+        refused.stderr.contains("DATA_LOSS") && refused.stderr.contains("sha256"),
+        "{refused}"
+    );
+    third.assert_serving()
+}

@@ -26,6 +26,27 @@ use object_store::path::Path as ObjectPath;
 /// The object, last in a directory's upload, that commits it.
 pub const DIGEST_OBJECT: &str = "DIGEST.json";
 
+/// The object holding a single-file artefact (its digest's one file has the empty path).
+const FILE_OBJECT: &str = "FILE";
+
+/// The object of file `path` (relative, `""` for a single-file artefact) of upload `key`.
+fn object_of(key: &str, path: &str) -> String {
+    if path.is_empty() {
+        format!("{key}/{FILE_OBJECT}")
+    } else {
+        format!("{key}/{path}")
+    }
+}
+
+/// The local file of `path` in the artefact at `root`.
+fn local_of(root: &Path, path: &str) -> PathBuf {
+    if path.is_empty() {
+        root.to_path_buf()
+    } else {
+        root.join(path)
+    }
+}
+
 /// An `s3://bucket/key` location.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct S3Url {
@@ -92,7 +113,17 @@ fn s3_error(what: String) -> impl FnOnce(object_store::Error) -> ServerError {
 pub struct S3Bucket {
     store: Arc<dyn ObjectStore>,
     bucket: String,
-    runtime: tokio::runtime::Runtime,
+    /// Always `Some` until dropped (dropping a runtime on an async task would panic, so
+    /// [`Drop`] shuts it down in the background instead).
+    runtime: Option<tokio::runtime::Runtime>,
+}
+
+impl Drop for S3Bucket {
+    fn drop(&mut self) {
+        if let Some(rt) = self.runtime.take() {
+            rt.shutdown_background();
+        }
+    }
 }
 
 impl S3Bucket {
@@ -111,8 +142,16 @@ impl S3Bucket {
         Ok(Self {
             store: Arc::new(store),
             bucket: bucket.to_owned(),
-            runtime,
+            runtime: Some(runtime),
         })
+    }
+
+    fn block_on<F: std::future::Future>(&self, future: F) -> Result<F::Output, ServerError> {
+        let rt = self
+            .runtime
+            .as_ref()
+            .ok_or_else(|| ServerError::Store("the S3 client was shut down".into()))?;
+        Ok(rt.block_on(future))
     }
 
     fn url(&self, key: &str) -> String {
@@ -122,8 +161,7 @@ impl S3Bucket {
     /// Writes one object (all or nothing).
     pub fn put(&self, key: &str, bytes: Vec<u8>) -> Result<(), ServerError> {
         let path = ObjectPath::from(key);
-        self.runtime
-            .block_on(self.store.put(&path, bytes.into()))
+        self.block_on(self.store.put(&path, bytes.into()))?
             .map(drop)
             .map_err(s3_error(format!("writing {}", self.url(key))))
     }
@@ -132,7 +170,7 @@ impl S3Bucket {
     pub fn get(&self, key: &str) -> Result<Option<Vec<u8>>, ServerError> {
         let path = ObjectPath::from(key);
         let what = format!("reading {}", self.url(key));
-        self.runtime.block_on(async {
+        self.block_on(async {
             match self.store.get(&path).await {
                 Ok(r) => r
                     .bytes()
@@ -142,7 +180,7 @@ impl S3Bucket {
                 Err(object_store::Error::NotFound { .. }) => Ok(None),
                 Err(e) => Err(s3_error(what)(e)),
             }
-        })
+        })?
     }
 
     /// Uploads the directory `dir` under `key/`, its digest last; returns the digest. An
@@ -157,10 +195,10 @@ impl S3Bucket {
             return Ok(digest);
         }
         for f in &digest.files {
-            let path = dir.join(&f.path);
+            let path = local_of(dir, &f.path);
             let bytes = std::fs::read(&path)
                 .map_err(|e| ServerError::io(format!("reading {}", path.display()), e))?;
-            self.put(&format!("{key}/{}", f.path), bytes)?;
+            self.put(&object_of(key, &f.path), bytes)?;
         }
         let json = serde_json::to_vec(&digest)
             .map_err(|e| ServerError::Store(format!("serialising a digest: {e}")))?;
@@ -210,9 +248,10 @@ impl S3Bucket {
         // One partial directory per process: two downloads of the same library may race.
         let partial = PathBuf::from(format!("{}.partial-{}", into.display(), std::process::id()));
         let _ = std::fs::remove_dir_all(&partial);
+        let _ = std::fs::remove_file(&partial);
         for f in &digest.files {
             let bytes =
-                self.get(&format!("{key}/{}", f.path))?
+                self.get(&object_of(key, &f.path))?
                     .ok_or_else(|| ServerError::DataLoss {
                         message: format!("{}/{} is missing", self.url(key), f.path),
                     })?;
@@ -229,7 +268,7 @@ impl S3Bucket {
                     ),
                 });
             }
-            let path = partial.join(&f.path);
+            let path = local_of(&partial, &f.path);
             if let Some(parent) = path.parent() {
                 std::fs::create_dir_all(parent)
                     .map_err(|e| ServerError::io(format!("creating {}", parent.display()), e))?;
@@ -239,6 +278,7 @@ impl S3Bucket {
         }
         if let Err(e) = std::fs::rename(&partial, into) {
             let _ = std::fs::remove_dir_all(&partial);
+            let _ = std::fs::remove_file(&partial);
             // Another download of the same content won the race: its copy is as good.
             if digest_path(into)?.is_none_or(|d| d.sha256 != digest.sha256) {
                 return Err(ServerError::io(
@@ -248,6 +288,148 @@ impl S3Bucket {
             }
         }
         Ok(digest)
+    }
+
+    /// Deletes one object (a missing one is no error).
+    pub fn delete(&self, key: &str) -> Result<(), ServerError> {
+        let path = ObjectPath::from(key);
+        match self.block_on(self.store.delete(&path))? {
+            Ok(()) | Err(object_store::Error::NotFound { .. }) => Ok(()),
+            Err(e) => Err(s3_error(format!("deleting {}", self.url(key)))(e)),
+        }
+    }
+
+    /// The "directories" directly under `prefix/` (their full keys).
+    pub fn list_dirs(&self, prefix: &str) -> Result<Vec<String>, ServerError> {
+        let path = ObjectPath::from(prefix);
+        let listed = self
+            .block_on(self.store.list_with_delimiter(Some(&path)))?
+            .map_err(s3_error(format!("listing {}", self.url(prefix))))?;
+        let mut out: Vec<String> = listed
+            .common_prefixes
+            .into_iter()
+            .map(|p| p.to_string())
+            .collect();
+        out.sort();
+        Ok(out)
+    }
+}
+
+/// [`ArtefactStorage`](super::ArtefactStorage) in an S3-compatible store
+/// (`server.artefact_store = "s3://bucket/prefix"`): artefact `key` is the upload
+/// `<prefix>/<key>/`, committed by its `DIGEST.json`. Reads go through a local copy in the
+/// cache (the data directory), downloaded and checked file by file when it does not match the
+/// store's digest; writes are staged in the cache, uploaded, then kept as the cached copy.
+#[derive(Debug)]
+pub struct S3Storage {
+    bucket: S3Bucket,
+    root: S3Url,
+    cache: super::LocalDirStorage,
+}
+
+impl S3Storage {
+    /// The store at `url`, with its local copies under `cache`.
+    pub fn new(url: &S3Url, cache: &Path) -> Result<Self, ServerError> {
+        Ok(Self {
+            bucket: S3Bucket::from_env(&url.bucket)?,
+            root: url.clone(),
+            cache: super::LocalDirStorage::new(cache)?,
+        })
+    }
+
+    fn key(&self, key: &str) -> Result<String, ServerError> {
+        super::artefacts::check_key(key)?;
+        Ok(self.root.join(key).key)
+    }
+}
+
+impl super::ArtefactStorage for S3Storage {
+    fn staging_dir(&self, key: &str) -> Result<PathBuf, ServerError> {
+        self.cache.staging_dir(key)
+    }
+
+    fn put_dir(&self, key: &str, staged: &Path) -> Result<Digest, ServerError> {
+        let uploaded = self.bucket.upload_dir(&self.key(key)?, staged)?;
+        let cached = self.cache.put_dir(key, staged)?;
+        if cached.sha256 != uploaded.sha256 {
+            return Err(ServerError::Store(format!(
+                "artefact {key} changed while it was uploaded"
+            )));
+        }
+        Ok(uploaded)
+    }
+
+    fn put_file(&self, key: &str, bytes: &[u8]) -> Result<Digest, ServerError> {
+        self.cache.put_file(key, bytes)?;
+        self.bucket
+            .upload_dir(&self.key(key)?, &self.cache.local_path(key)?)
+    }
+
+    fn local_path(&self, key: &str) -> Result<PathBuf, ServerError> {
+        let local = self.cache.local_path(key)?;
+        let Some(remote) = self.digest(key)? else {
+            return Ok(local);
+        };
+        if self
+            .cache
+            .digest(key)?
+            .is_some_and(|d| d.sha256 == remote.sha256)
+        {
+            return Ok(local);
+        }
+        let staged = self.cache.staging_dir(key)?;
+        std::fs::remove_dir(&staged)
+            .map_err(|e| ServerError::io(format!("preparing {}", staged.display()), e))?;
+        self.bucket
+            .download_dir(&self.key(key)?, &staged, Some(&remote.sha256))?;
+        self.cache.put_dir(key, &staged)?;
+        tracing::info!(artefact = key, store = %self.root, "artefact downloaded into the cache");
+        Ok(local)
+    }
+
+    fn digest(&self, key: &str) -> Result<Option<Digest>, ServerError> {
+        self.bucket.digest(&self.key(key)?)
+    }
+
+    fn quarantine(&self, key: &str, reason: &str) -> Result<Option<String>, ServerError> {
+        let k = self.key(key)?;
+        self.cache.quarantine(key, reason)?;
+        if self.bucket.digest(&k)?.is_none() {
+            return Ok(None);
+        }
+        // Uncommitted (its digest gone), it is never loaded again; the files stay to look at.
+        self.bucket
+            .put(&format!("{k}/QUARANTINED.txt"), reason.as_bytes().to_vec())?;
+        self.bucket.delete(&format!("{k}/{DIGEST_OBJECT}"))?;
+        Ok(Some(format!("{} (uncommitted)", self.root.join(key))))
+    }
+
+    fn delete(&self, key: &str) -> Result<bool, ServerError> {
+        let k = self.key(key)?;
+        let Some(digest) = self.bucket.digest(&k)? else {
+            return self.cache.delete(key);
+        };
+        // The commit first, so that a delete cut short leaves an uncommitted upload.
+        self.bucket.delete(&format!("{k}/{DIGEST_OBJECT}"))?;
+        for f in &digest.files {
+            self.bucket.delete(&object_of(&k, &f.path))?;
+        }
+        self.cache.delete(key)?;
+        Ok(true)
+    }
+
+    fn list(&self, prefix: &str) -> Result<Vec<String>, ServerError> {
+        let root = self.key(prefix)?;
+        Ok(self
+            .bucket
+            .list_dirs(&root)?
+            .into_iter()
+            .filter_map(|k| k.rsplit('/').next().map(|name| format!("{prefix}/{name}")))
+            .collect())
+    }
+
+    fn clean_staging(&self) -> Result<(), ServerError> {
+        self.cache.clean_staging()
     }
 }
 
