@@ -148,6 +148,14 @@ fn copy_tree(from: &Path, to: &Path) -> Result<(), ServerError> {
     Ok(())
 }
 
+/// `error`, with the end of the run's log at `log` when it has one.
+fn with_log(error: String, log: &Path) -> String {
+    match log_tail(log) {
+        Some(tail) => format!("{error}; its log ends: {tail}"),
+        None => error,
+    }
+}
+
 /// The end of a run's log, for its error: the last few non-empty lines.
 fn log_tail(path: &Path) -> Option<String> {
     let text = std::fs::read_to_string(path).ok()?;
@@ -272,16 +280,17 @@ impl SlurmBackend {
             return Ok(());
         }
         let tasks = self.cli.tasks();
-        let mut groups: BTreeMap<(&str, &str), Vec<u32>> = BTreeMap::new();
+        let mut groups: BTreeMap<(&str, &str), Vec<&RunRecord>> = BTreeMap::new();
         for (r, cancelled) in &active {
             if r.backend_job.is_none() && r.state == RunState::Queued && !cancelled {
                 groups
                     .entry((r.batch_id.as_str(), r.library_id.as_str()))
                     .or_default()
-                    .push(r.index);
+                    .push(r);
             }
         }
-        for ((batch, library), indices) in groups {
+        for ((batch, library), runs) in groups {
+            let indices: Vec<u32> = runs.iter().map(|r| r.index).collect();
             let span = tracing::info_span!("slurm_submit", batch = %batch, runs = indices.len());
             let _entered = span.enter();
             let known = tasks.as_ref().ok();
@@ -293,16 +302,8 @@ impl SlurmBackend {
                 Err(e) => {
                     tracing::warn!(error = %e, "submitting failed; the runs fail");
                     let message = format!("could not be submitted to Slurm: {e}");
-                    for &i in &indices {
-                        self.end_run(
-                            shared,
-                            batch,
-                            i,
-                            RunState::Queued,
-                            RunState::Failed,
-                            &message,
-                            None,
-                        )?;
+                    for run in runs {
+                        self.end_run(shared, run, RunState::Failed, &message)?;
                     }
                 }
             }
@@ -381,15 +382,7 @@ impl SlurmBackend {
                 return Ok(true);
             }
             Some(RunOutcome::Error { message, .. }) => {
-                self.end_run(
-                    shared,
-                    batch,
-                    index,
-                    run.state,
-                    RunState::Failed,
-                    &message,
-                    None,
-                )?;
+                self.end_run(shared, run, RunState::Failed, &message)?;
                 return Ok(true);
             }
             None => {}
@@ -421,29 +414,13 @@ impl SlurmBackend {
                 } else {
                     format!("Slurm task {task_id} was cancelled outside hrl (scancel)")
                 };
-                self.end_run(
-                    shared,
-                    batch,
-                    index,
-                    run.state,
-                    RunState::Cancelled,
-                    &why,
-                    None,
-                )?;
+                self.end_run(shared, run, RunState::Cancelled, &why)?;
                 Ok(true)
             }
             Some(StateClass::Failed) => {
                 let state = task.map(TaskState::describe).unwrap_or_default();
                 let why = format!("Slurm task {task_id} ended {state}");
-                self.end_run(
-                    shared,
-                    batch,
-                    index,
-                    run.state,
-                    RunState::Failed,
-                    &why,
-                    log_tail(&log),
-                )?;
+                self.end_run(shared, run, RunState::Failed, &with_log(why, &log))?;
                 Ok(true)
             }
             Some(StateClass::Completed) | None => {
@@ -468,43 +445,30 @@ impl SlurmBackend {
                         path.display()
                     ),
                 };
-                self.end_run(
-                    shared,
-                    batch,
-                    index,
-                    run.state,
-                    RunState::Failed,
-                    &why,
-                    log_tail(&log),
-                )?;
+                self.end_run(shared, run, RunState::Failed, &with_log(why, &log))?;
                 Ok(true)
             }
         }
     }
 
-    /// Ends a run that is `from` (QUEUED runs are claimed first, so that the guarded update
-    /// applies), with `error` and the end of its log.
-    #[allow(clippy::too_many_arguments)]
+    /// Ends `run` in state `to` with `error` (a QUEUED run is claimed first, so that the
+    /// guarded update applies).
     fn end_run(
         &self,
         shared: &Shared,
-        batch: &str,
-        index: u32,
-        from: RunState,
+        run: &RunRecord,
         to: RunState,
         error: &str,
-        log: Option<String>,
     ) -> Result<(), ServerError> {
-        if from == RunState::Queued && shared.store.claim_run(batch, index, now_ms())?.is_none() {
+        let (batch, index) = (run.batch_id.as_str(), run.index);
+        if run.state == RunState::Queued
+            && shared.store.claim_run(batch, index, now_ms())?.is_none()
+        {
             return Ok(());
         }
-        let error = match log {
-            Some(tail) => format!("{error}; its log ends: {tail}"),
-            None => error.to_owned(),
-        };
         shared
             .store
-            .finish_run(batch, index, to, Some(&error), None, 0, 0.0, now_ms())?;
+            .finish_run(batch, index, to, Some(error), None, 0, 0.0, now_ms())?;
         tracing::warn!(batch = %batch, run = index, state = to.as_str(), error = %error, "slurm run ended without a result");
         Ok(())
     }
