@@ -54,6 +54,9 @@ enum Command {
         /// FILE (temp file, then rename): how a cluster task hands its run back.
         #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
+        /// Write the run's latest progress (JSON) to FILE every second, for a coordinator.
+        #[arg(long, value_name = "FILE")]
+        progress: Option<PathBuf>,
     },
 }
 
@@ -127,15 +130,15 @@ fn main() -> ExitCode {
         index,
         library_dir,
         out,
+        progress,
     }) = &args.command
     {
-        return run_once(
-            &config,
-            spec,
-            *index,
-            library_dir.as_deref(),
-            out.as_deref(),
-        );
+        let files = RunFiles {
+            library_dir: library_dir.as_deref(),
+            out: out.as_deref(),
+            progress: progress.as_deref(),
+        };
+        return run_once(&config, spec, *index, &files);
     }
     let runtime = match tokio::runtime::Builder::new_multi_thread()
         .enable_all()
@@ -158,23 +161,30 @@ fn main() -> ExitCode {
     }
 }
 
+/// The optional paths of `hrl-server run`.
+struct RunFiles<'a> {
+    library_dir: Option<&'a std::path::Path>,
+    out: Option<&'a std::path::Path>,
+    progress: Option<&'a std::path::Path>,
+}
+
 /// `hrl-server run`: one run, its TaskResult JSON on stdout (and its outcome in `out`).
 fn run_once(
     config: &ServerConfig,
     spec: &std::path::Path,
     index: usize,
-    library_dir: Option<&std::path::Path>,
-    out: Option<&std::path::Path>,
+    files: &RunFiles<'_>,
 ) -> ExitCode {
     let result = hrl_server::batches::run_once(
         spec,
         index,
-        library_dir,
+        files.library_dir,
+        files.progress,
         &config.server.data_dir,
         &config.batches,
         &config.limits,
     );
-    if let Some(path) = out {
+    if let Some(path) = files.out {
         let outcome = hrl_server::batches::RunOutcome::of(&result);
         if let Err(e) = outcome.write(path) {
             tracing::error!(error = %e, "cannot write the run's outcome");

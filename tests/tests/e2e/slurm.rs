@@ -2,7 +2,8 @@
 //! `scripts/slurm-up.sh`, stopped by pid at the end): the same 12 runs on Slurm and on the local
 //! backend give the same results, number for number; a cancel reaches Slurm (scancel); a task
 //! killed mid-run fails with Slurm's reason and `hrl batch retry` runs only it again; a server
-//! killed with `kill -9` while array tasks run re-attaches to its job after the restart. In
+//! killed with `kill -9` while array tasks run re-attaches to its job after the restart; a
+//! running task's progress (`hrl-server run --progress`) shows in GetBatch. In
 //! every case each run is reported exactly once and Slurm ran it exactly once per attempt.
 //!
 //! Without Slurm (and no root or apt-get to install it) the test says SKIPPED; with `CI=true`
@@ -149,13 +150,12 @@ fn batches_on_a_slurm_cluster() -> anyhow::Result<()> {
     )?;
     hrl_tests::wait_until(
         Duration::from_secs(60),
-        "runs 0 and 1 to run on Slurm",
+        "runs 0 and 1 to run on Slurm and report progress from the node",
         || {
             let b = client.get_batch(&id)?;
-            Ok(b.runs
-                .iter()
-                .take(2)
-                .all(|r| r.state == proto::RunState::Running as i32))
+            Ok(b.runs.iter().take(2).all(|r| {
+                r.state == proto::RunState::Running as i32 && r.env_steps > 0 && r.fraction > 0.0
+            }))
         },
     )?;
     let job = only_job(&client.get_batch(&id)?)?;

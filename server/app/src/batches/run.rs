@@ -200,32 +200,56 @@ fn library_input(path: &Path) -> Result<PathBuf, ServerError> {
     Ok(dir)
 }
 
-/// Observer of `hrl-server run`: logs progress now and then, never stops the run.
+/// Observer of `hrl-server run`: logs progress every 5 s and, given a file, writes the latest
+/// [`TaskProgress`] there (temp file, then rename) every second, where a cluster backend's
+/// coordinator reads it; never stops the run.
 #[derive(Debug, Default)]
 pub struct LogObserver {
-    last: Option<Instant>,
+    last_log: Option<Instant>,
+    last_write: Option<Instant>,
+    progress_file: Option<PathBuf>,
+}
+
+impl LogObserver {
+    /// An observer that also writes its progress to `file`.
+    pub fn writing_to(file: Option<&Path>) -> Self {
+        Self {
+            progress_file: file.map(Path::to_path_buf),
+            ..Self::default()
+        }
+    }
 }
 
 impl TaskObserver for LogObserver {
     fn progress(&mut self, p: &TaskProgress) -> bool {
-        if self
-            .last
-            .is_none_or(|t| t.elapsed() >= Duration::from_secs(5))
-        {
-            self.last = Some(Instant::now());
+        let due = |t: Option<Instant>, every| t.is_none_or(|t| t.elapsed() >= every);
+        if due(self.last_log, Duration::from_secs(5)) {
+            self.last_log = Some(Instant::now());
             tracing::info!(env_steps = p.env_steps, phase = %p.phase, fraction = p.fraction, "progress");
+        }
+        if let Some(file) = &self.progress_file
+            && due(self.last_write, Duration::from_secs(1))
+        {
+            self.last_write = Some(Instant::now());
+            let written = serde_json::to_vec(p)
+                .map_err(std::io::Error::other)
+                .and_then(|json| hrl_agent::write_atomic(file, &json));
+            if let Err(e) = written {
+                tracing::warn!(file = %file.display(), error = %e, "cannot write the progress file");
+            }
         }
         true
     }
 }
 
-/// `hrl-server run --spec FILE --index N [--library-dir DIR]`: run `index` of the batch spec in
-/// `spec_path`, once, with [`execute_run`] (the queue's code path). Without `library_dir` the
-/// spec's library is looked up in `data_dir`.
+/// `hrl-server run --spec FILE --index N [--library-dir DIR] [--progress FILE]`: run `index`
+/// of the batch spec in `spec_path`, once, with [`execute_run`] (the queue's code path).
+/// Without `library_dir` the spec's library is looked up in `data_dir`.
 pub fn run_once(
     spec_path: &Path,
     index: usize,
     library_dir: Option<&Path>,
+    progress_file: Option<&Path>,
     data_dir: &Path,
     cfg: &BatchesConfig,
     limits: &Limits,
@@ -240,5 +264,5 @@ pub fn run_once(
     let span = tracing::info_span!("batch_run", spec = %spec_path.display(), run = index);
     let _entered = span.enter();
     tracing::info!(task = run.task.as_str(), seed = run.seed, library = %dir.display(), "run started");
-    execute_run(&run, &dir, &mut LogObserver::default())
+    execute_run(&run, &dir, &mut LogObserver::writing_to(progress_file))
 }

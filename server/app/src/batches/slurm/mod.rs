@@ -23,12 +23,14 @@
 use std::collections::{BTreeMap, BTreeSet, HashMap, HashSet};
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
-use std::sync::{Condvar, Mutex};
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Condvar, Mutex};
 use std::time::Duration;
 
+use hrl_agent::tasks::TaskProgress;
 use serde::{Deserialize, Serialize};
 
-use super::{RunKey, RunOutcome, Shared, lock};
+use super::{LiveRun, RunKey, RunOutcome, Shared, lock};
 use crate::error::ServerError;
 use crate::operation::now_ms;
 use crate::store::batches::{Backend, RunRecord, RunState};
@@ -252,6 +254,33 @@ impl SlurmBackend {
             .join(format!("{index}.json"))
     }
 
+    fn progress_path(&self, batch: &str, index: u32) -> PathBuf {
+        self.batch_dir(batch)
+            .join("progress")
+            .join(format!("{index}.json"))
+    }
+
+    /// Shows a running run's latest progress file (`hrl-server run --progress`) in GetBatch
+    /// and WatchBatch, as a local run's observer does; `true` when it moved.
+    fn show_progress(&self, shared: &Shared, batch: &str, index: u32) -> bool {
+        let Some(progress) = std::fs::read(self.progress_path(batch, index))
+            .ok()
+            .and_then(|b| serde_json::from_slice::<TaskProgress>(&b).ok())
+        else {
+            return false;
+        };
+        let mut live = lock(&shared.live);
+        let entry = live
+            .entry((batch.to_owned(), index))
+            .or_insert_with(|| LiveRun {
+                progress: None,
+                cancel: Arc::new(AtomicBool::new(false)),
+            });
+        let moved = entry.progress.as_ref() != Some(&progress);
+        entry.progress = Some(progress);
+        moved
+    }
+
     fn job_name(batch: &str) -> String {
         format!("hrl-{batch}")
     }
@@ -378,6 +407,7 @@ impl SlurmBackend {
                     result.wall_secs,
                     now_ms(),
                 )?;
+                lock(&shared.live).remove(&(batch.to_owned(), index));
                 tracing::info!(batch = %batch, run = index, job = %job, env_steps = result.env_steps, "run succeeded on slurm");
                 return Ok(true);
             }
@@ -401,13 +431,15 @@ impl SlurmBackend {
                     &format!("run {index}: Slurm put task {task_id} back in its queue ({state}); it runs again from the start"),
                     now_ms(),
                 )?;
+                lock(&shared.live).remove(&(batch.to_owned(), index));
                 Ok(true)
             }
             Some(StateClass::Queued) => Ok(false),
-            Some(StateClass::Running) if run.state == RunState::Queued => {
-                Ok(shared.store.claim_run(batch, index, now_ms())?.is_some())
+            Some(StateClass::Running) => {
+                let claimed = run.state == RunState::Queued
+                    && shared.store.claim_run(batch, index, now_ms())?.is_some();
+                Ok(self.show_progress(shared, batch, index) || claimed)
             }
-            Some(StateClass::Running) => Ok(false),
             Some(StateClass::Cancelled) => {
                 let why = if cancelled {
                     "cancelled while running".to_owned()
@@ -469,6 +501,7 @@ impl SlurmBackend {
         shared
             .store
             .finish_run(batch, index, to, Some(error), None, 0, 0.0, now_ms())?;
+        lock(&shared.live).remove(&(batch.to_owned(), index));
         tracing::warn!(batch = %batch, run = index, state = to.as_str(), error = %error, "slurm run ended without a result");
         Ok(())
     }
@@ -484,7 +517,7 @@ impl SlurmBackend {
         tasks: Option<&HashMap<(String, u32), TaskState>>,
     ) -> Result<String, ServerError> {
         let dir = self.batch_dir(batch);
-        for sub in ["results", "logs"] {
+        for sub in ["results", "logs", "progress"] {
             let d = dir.join(sub);
             std::fs::create_dir_all(&d)
                 .map_err(|e| ServerError::io(format!("creating {}", d.display()), e))?;
@@ -509,7 +542,9 @@ impl SlurmBackend {
              # $1: the library directory, in the shared directory.\n\
              export HRL__BATCHES__MAX_RUNS_PER_BATCH={max}\n\
              exec {server} run --spec {spec} --index \"$SLURM_ARRAY_TASK_ID\" \
-             --library-dir \"$1\" --out {results}/\"$SLURM_ARRAY_TASK_ID\".json\n",
+             --library-dir \"$1\" --out {results}/\"$SLURM_ARRAY_TASK_ID\".json \
+             --progress {progress}/\"$SLURM_ARRAY_TASK_ID\".json\n",
+            progress = sh_quote(&dir.join("progress").to_string_lossy()),
             max = self.max_runs_per_batch,
             server = sh_quote(&self.server_path.to_string_lossy()),
             spec = sh_quote(&spec.to_string_lossy()),
@@ -539,13 +574,14 @@ impl SlurmBackend {
                 self.cli.cancel(&orphans)?;
             }
         }
-        // An outcome of an earlier attempt (a retry) must not count for this one.
+        // An outcome (or progress) of an earlier attempt (a retry) must not count for this one.
         for &i in indices {
-            let p = self.outcome_path(batch, i);
-            match std::fs::remove_file(&p) {
-                Ok(()) => {}
-                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
-                Err(e) => return Err(ServerError::io(format!("removing {}", p.display()), e)),
+            for p in [self.outcome_path(batch, i), self.progress_path(batch, i)] {
+                match std::fs::remove_file(&p) {
+                    Ok(()) => {}
+                    Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                    Err(e) => return Err(ServerError::io(format!("removing {}", p.display()), e)),
+                }
             }
         }
 
