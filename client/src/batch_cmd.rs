@@ -62,7 +62,8 @@ pub enum BatchCommand {
         no_wait: bool,
     },
     /// Queue the batch's failed runs again (on the batch's backend) and, unless --no-wait,
-    /// wait until the batch is done.
+    /// follow the batch until it is done, as `watch` does (non-zero unless every run
+    /// SUCCEEDED).
     Retry {
         /// Batch id (batch-...).
         id: String,
@@ -284,15 +285,16 @@ pub async fn batch_command(
             show(&Line(text, json::batch(&b)), as_json);
         }
         BatchCommand::Retry { id, no_wait } => {
-            let mut b = client.retry_batch(&id).await?;
-            if !no_wait && !b.done {
-                b = client
-                    .wait_batch(&id, |_| {})
-                    .await
-                    .with_context(|| format!("waiting for batch {id}"))?;
+            let b = client.retry_batch(&id).await?;
+            if no_wait {
+                let text = format!("{} {}", b.id, batch_state_name(&b));
+                show(&Line(text, json::batch(&b)), as_json);
+            } else {
+                // As `hrl batch watch`: the progress bar, then success only if all SUCCEEDED.
+                let b = watch(client, &id).await?;
+                show(&b, as_json);
+                return Ok(exit_for(&b));
             }
-            let text = format!("{} {}", b.id, batch_state_name(&b));
-            show(&Line(text, json::batch(&b)), as_json);
         }
         BatchCommand::Export {
             id,

@@ -408,6 +408,22 @@ fn bad_specs_are_rejected_with_codes_that_name_the_field() -> anyhow::Result<()>
         .unwrap_or_default();
     assert!(err.contains("dynamics"), "{doc}");
     assert!(out.stderr.contains("dynamics"), "{out}");
+
+    // Retry on the local backend queues the failed run again (it fails again, for the same
+    // reason, as its second attempt); a batch with nothing failed is returned as it is.
+    let id = str_of(&doc["batch"], "id")?;
+    let retried = server.hrl(&["--json", "batch", "retry", &id])?.failed()?;
+    let again = retried.json()?;
+    assert_eq!(again["state"], "FAILED", "{retried}");
+    assert_eq!(again["runs"][0]["attempts"], 2, "{again}");
+    assert!(
+        again["notes"].as_array().is_some_and(|n| n
+            .iter()
+            .any(|n| n.as_str().is_some_and(|n| n.contains("retry")))),
+        "{again}"
+    );
+    let missing = server.hrl(&["batch", "retry", "batch-nope"])?.failed()?;
+    assert!(missing.stderr.contains("NOT_FOUND"), "{missing}");
     server.assert_serving()
 }
 
