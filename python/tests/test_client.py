@@ -95,6 +95,9 @@ def batch(c: Client) -> dict:
     results = c.batch_results(b)
     assert b.id in [x.id for x in c.list_batches(page_size=1)]
     run = results.runs[0]
+    # Nothing failed: a retry queues nothing and returns the batch as it is.
+    retried = c.retry_batch(b)
+    assert retried.done and retried.runs[0].attempts == 1, retried
     c.delete_batch(b)
     return {
         "snapshots": len(snaps),
