@@ -205,6 +205,9 @@ pub struct JobsConfig {
     /// many times is FAILED at the next start instead of resumed: work that takes the server
     /// down must not take it down at every start. Clean stops (SIGTERM) do not count.
     pub max_crashes: u32,
+    /// Where behaviours train: `local` (these worker threads) or `slurm` (one array task per
+    /// behaviour, with `batches.slurm`'s settings; a worker then follows a task instead).
+    pub backend: crate::store::batches::Backend,
 }
 
 impl Default for JobsConfig {
@@ -217,6 +220,7 @@ impl Default for JobsConfig {
             keep_checkpoints: false,
             max_evaluations: 2,
             max_crashes: 3,
+            backend: crate::store::batches::Backend::Local,
         }
     }
 }

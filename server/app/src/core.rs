@@ -18,6 +18,8 @@ use crate::jobs::JobManager;
 use crate::libraries::Libraries;
 use crate::operation::OpState;
 use crate::runtime::{blocking, blocking_quiet};
+use crate::slurm_training::SlurmTraining;
+use crate::store::batches::Backend;
 use crate::store::s3::{S3Storage, S3Url};
 use crate::store::{ArtefactStorage, DATABASE_FILE, LocalDirStorage, Store, verify_artefacts};
 
@@ -81,11 +83,19 @@ impl Core {
         };
         verify_artefacts(&store, storage.as_ref())?;
         import_libraries(&store, storage.as_ref(), &config.libraries.import_dirs)?;
+        let slurm_training = match config.jobs.backend {
+            Backend::Local => None,
+            Backend::Slurm => Some(SlurmTraining::new(
+                &config.batches.slurm,
+                config.jobs.worker_threads(),
+            )?),
+        };
         let jobs = Arc::new(JobManager::start(
             &config.jobs,
             Arc::clone(&store),
             Arc::clone(&storage),
             data_dir,
+            slurm_training,
         )?);
         let libraries = Arc::new(Libraries::new(
             Arc::clone(&store),

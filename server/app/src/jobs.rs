@@ -36,6 +36,7 @@ use crate::operation::{
     BehaviourProgress, BehaviourState, OpState, OperationKind, OperationRecord, Outcome,
     TrainingProgress, library_id_for, new_operation_id, now_ms,
 };
+use crate::slurm_training::{SlurmTraining, Waited, finished_trainer};
 use crate::store::{
     ArtefactKind, ArtefactRecord, ArtefactState, ArtefactStorage, LibraryMeta, Store, library_key,
 };
@@ -97,6 +98,8 @@ enum Stop {
 struct Shared {
     store: Arc<Store>,
     storage: Arc<dyn ArtefactStorage>,
+    /// With `jobs.backend = "slurm"`: behaviours train as Slurm array tasks.
+    slurm: Option<SlurmTraining>,
     jobs_dir: PathBuf,
     cfg: JobsConfig,
     queue: WorkQueue<Unit>,
@@ -145,18 +148,25 @@ fn initial_progress(spec: &LibrarySpec) -> TrainingProgress {
 impl JobManager {
     /// Starts `cfg.worker_threads()` workers and resumes the operations the store lists as
     /// QUEUED or RUNNING. Blocking (SQLite): call it off the runtime.
+    /// With `slurm`, behaviours train on Slurm and their checkpoints are in its shared
+    /// directory.
     pub fn start(
         cfg: &JobsConfig,
         store: Arc<Store>,
         storage: Arc<dyn ArtefactStorage>,
         data_dir: &Path,
+        slurm: Option<SlurmTraining>,
     ) -> Result<Self, ServerError> {
-        let jobs_dir = data_dir.join(JOBS_DIR);
+        let jobs_dir = match &slurm {
+            Some(s) => s.jobs_dir().to_path_buf(),
+            None => data_dir.join(JOBS_DIR),
+        };
         std::fs::create_dir_all(&jobs_dir)
             .map_err(|e| ServerError::io(format!("creating {}", jobs_dir.display()), e))?;
         let shared = Arc::new(Shared {
             store,
             storage,
+            slurm,
             jobs_dir,
             cfg: cfg.clone(),
             queue: WorkQueue::new([]),
@@ -641,6 +651,9 @@ fn run_unit(shared: &Shared, job: &Arc<Job>, index: usize) {
 
 /// Trains behaviour `index` of `job` to its end, or until cancel or shutdown.
 fn train_behaviour(shared: &Shared, job: &Job, index: usize) -> Result<Stop, ServerError> {
+    if let Some(slurm) = &shared.slurm {
+        return train_behaviour_on_slurm(shared, slurm, job, index);
+    }
     let dir = shared.checkpoint_dir(&job.id, index);
     let resumed = BehaviourTrainer::checkpoint_exists(&dir);
     let mut t = if resumed {
@@ -692,6 +705,63 @@ fn train_behaviour(shared: &Shared, job: &Job, index: usize) -> Result<Stop, Ser
         );
     }
     Ok(Stop::Done(Box::new(t.finish()?)))
+}
+
+/// Follows behaviour `index`'s Slurm array task (submitting the operation's array first if
+/// nobody has), mirrors its progress, and hands on the finished behaviour from its final
+/// checkpoint.
+fn train_behaviour_on_slurm(
+    shared: &Shared,
+    slurm: &SlurmTraining,
+    job: &Job,
+    index: usize,
+) -> Result<Stop, ServerError> {
+    let array = slurm.ensure_submitted(&job.id, &job.spec)?;
+    let every = job.spec.checkpoint_every.max(1);
+    let mut last: Option<TrainProgress> = None;
+    let waited = slurm.wait(
+        &job.id,
+        &array,
+        index,
+        |p| {
+            match &last {
+                None => job.started(shared, index, p, p.env_steps > 0),
+                Some(before) => {
+                    job.update(
+                        shared,
+                        index,
+                        before,
+                        p,
+                        p.env_steps - p.env_steps % every,
+                        false,
+                    );
+                }
+            }
+            last = Some(p.clone());
+        },
+        || {
+            if job.cancel.load(Ordering::Acquire) {
+                Some(Waited::Cancelled)
+            } else if shared.queue.is_stopping() {
+                Some(Waited::ShuttingDown)
+            } else {
+                None
+            }
+        },
+    )?;
+    match waited {
+        Waited::Cancelled => Ok(Stop::Cancelled),
+        Waited::ShuttingDown => Ok(Stop::ShuttingDown),
+        Waited::Done => {
+            let t = finished_trainer(&job.spec, index, &shared.checkpoint_dir(&job.id, index))?;
+            let p = t.progress();
+            match &last {
+                Some(before) => job.update(shared, index, before, &p, p.env_steps, true),
+                None => job.started(shared, index, &p, true),
+            }
+            Ok(Stop::Done(Box::new(t.finish()?)))
+        }
+    }
 }
 
 /// Saves the library of a fully trained job and records it with the SUCCEEDED operation.
@@ -979,6 +1049,7 @@ mod tests {
             Arc::clone(&f.store),
             Arc::clone(&f.storage) as Arc<dyn ArtefactStorage>,
             f.dir.path(),
+            None,
         )
         .unwrap_or_else(|e| panic!("{e}"))
     }

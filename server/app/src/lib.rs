@@ -37,6 +37,7 @@ pub mod operation;
 pub mod paging;
 pub mod runtime;
 mod server;
+pub mod slurm_training;
 pub mod store;
 pub mod telemetry;
 pub mod tls;

@@ -1,5 +1,6 @@
 //! `hrl-server [--config FILE] [--listen HOST:PORT] [--data-dir DIR]`
-//! `hrl-server run --spec FILE --index N [--library-dir DIR] [--out FILE]`
+//! `hrl-server run --spec FILE --index N [--library-dir DIR] [--out FILE] [--progress FILE]`
+//! `hrl-server train --spec FILE --behaviour I --checkpoint-dir DIR [--progress FILE]`
 //!
 //! Thin: configuration → bind → announce → serve until SIGINT/SIGTERM → drain; or, with `run`,
 //! execute one run of a batch spec and print its result (the queue's code path, DESIGN §7).
@@ -55,6 +56,23 @@ enum Command {
         #[arg(long, value_name = "FILE")]
         out: Option<PathBuf>,
         /// Write the run's latest progress (JSON) to FILE every second, for a coordinator.
+        #[arg(long, value_name = "FILE")]
+        progress: Option<PathBuf>,
+    },
+    /// Train behaviour I of a library spec to its end, without serving, resuming from
+    /// --checkpoint-dir when it holds a checkpoint and checkpointing there as it goes (one
+    /// Slurm array task of a training on `jobs.backend = "slurm"`). Logs go to stderr.
+    Train {
+        /// Library spec, JSON (as `hrl behaviours train --spec FILE` takes).
+        #[arg(long, value_name = "FILE")]
+        spec: PathBuf,
+        /// Index of the behaviour in the spec (0-based).
+        #[arg(long, value_name = "I")]
+        behaviour: usize,
+        /// Directory of the behaviour's checkpoint (created; resumed from when present).
+        #[arg(long, value_name = "DIR")]
+        checkpoint_dir: PathBuf,
+        /// Write the latest progress (JSON) to FILE as the training goes.
         #[arg(long, value_name = "FILE")]
         progress: Option<PathBuf>,
     },
@@ -124,6 +142,27 @@ fn main() -> ExitCode {
     if let Err(e) = hrl_server::telemetry::init(&config.telemetry) {
         eprintln!("hrl-server: {e}");
         return ExitCode::FAILURE;
+    }
+    if let Some(Command::Train {
+        spec,
+        behaviour,
+        checkpoint_dir,
+        progress,
+    }) = &args.command
+    {
+        return match hrl_server::slurm_training::train_one(
+            spec,
+            *behaviour,
+            checkpoint_dir,
+            progress.as_deref(),
+        ) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                tracing::error!(error = %e, "the training failed");
+                eprintln!("hrl-server train: {e}");
+                ExitCode::FAILURE
+            }
+        };
     }
     if let Some(Command::Run {
         spec,

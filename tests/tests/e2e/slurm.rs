@@ -9,6 +9,7 @@
 //! Without Slurm (and no root or apt-get to install it) the test says SKIPPED; with `CI=true`
 //! that is a failure.
 
+use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
@@ -288,5 +289,187 @@ fn batches_on_a_slurm_cluster() -> anyhow::Result<()> {
         results.runs.iter().map(|r| r.index).collect::<Vec<_>>(),
         [0, 1, 2, 3, 4]
     );
-    server.assert_serving()
+    server.assert_serving()?;
+    drop(client);
+    drop(server);
+
+    // 5. Library training on Slurm (jobs.backend = "slurm"): one array task per behaviour,
+    //    checkpoints in the shared directory; the library equals the one the same spec gives
+    //    on the local workers, tensor for tensor.
+    let spec = work.path().join("lib.json");
+    std::fs::write(
+        &spec,
+        hrl_tests::tiny_library_spec("on-slurm", 2, 600, 200, 100).to_string(),
+    )?;
+    let spec = spec.to_string_lossy().into_owned();
+    let train = |server: &TestServer| -> anyhow::Result<std::path::PathBuf> {
+        let op = server
+            .hrl(&["--json", "behaviours", "train", "--spec", &spec, "--watch"])?
+            .ok()?
+            .json()?;
+        let id = str_of(&op, "library_id")?;
+        Ok(server.data_dir().join("libraries").join(id))
+    };
+    let local_data = tempfile::tempdir()?;
+    let local = TestServer::builder().data_dir(local_data.path()).start()?;
+    let local_lib = train(&local)?;
+    let slurm_data = tempfile::tempdir()?;
+    let shared = cluster.dir("shared")?;
+    let on_slurm = TestServer::builder()
+        .config(json!({ "jobs": { "backend": "slurm", "workers": 2 },
+                        "batches": { "slurm": { "shared_dir": shared, "poll_interval_ms": 200 } } }))
+        .env("SLURM_CONF", &cluster.conf().to_string_lossy())
+        .data_dir(slurm_data.path())
+        .start()?;
+    let slurm_lib = train(&on_slurm)?;
+    for file in ["library.safetensors", "dynamics.safetensors"] {
+        let (a, b) = (
+            std::fs::read(local_lib.join(file))?,
+            std::fs::read(slurm_lib.join(file))?,
+        );
+        assert_eq!(
+            tensors(&a)?,
+            tensors(&b)?,
+            "{file} differs between the local and the Slurm training"
+        );
+    }
+    eprintln!("slurm e2e: a 2-behaviour library trained as a job array equals the local one");
+    on_slurm.assert_serving()
+}
+
+/// A tensor of a safetensors file: dtype, shape, bytes.
+type Tensor = (Value, Value, Vec<u8>);
+
+/// The tensors of a safetensors file by name.
+fn tensors(file: &[u8]) -> anyhow::Result<BTreeMap<String, Tensor>> {
+    let n = u64::from_le_bytes(
+        file.get(..8)
+            .and_then(|b| b.try_into().ok())
+            .unwrap_or_default(),
+    );
+    let n = usize::try_from(n)?;
+    let header: Value = serde_json::from_slice(file.get(8..8 + n).unwrap_or_default())?;
+    let data = file.get(8 + n..).unwrap_or_default();
+    let mut out = BTreeMap::new();
+    for (name, t) in header.as_object().into_iter().flatten() {
+        if name == "__metadata__" {
+            continue;
+        }
+        let offsets = &t["data_offsets"];
+        let (from, to) = (
+            offsets[0].as_u64().unwrap_or(0),
+            offsets[1].as_u64().unwrap_or(0),
+        );
+        let bytes = data
+            .get(usize::try_from(from)?..usize::try_from(to)?)
+            .unwrap_or_default()
+            .to_vec();
+        out.insert(
+            name.clone(),
+            (t["dtype"].clone(), t["shape"].clone(), bytes),
+        );
+    }
+    Ok(out)
+}
+
+/// What a requeued training task does: `hrl-server train` killed (SIGKILL) after a checkpoint
+/// and started again resumes from the checkpoint, and ends with the same behaviour as a run
+/// that was never interrupted. (Slurm's own `scontrol requeue` was tried by hand: it works, but
+/// Slurm holds a requeued task for about 3 minutes before it starts again.)
+#[test]
+fn a_killed_training_task_resumes_from_its_checkpoint() -> anyhow::Result<()> {
+    let work = tempfile::tempdir()?;
+    let spec = work.path().join("lib.json");
+    std::fs::write(
+        &spec,
+        hrl_tests::tiny_library_spec("resume", 1, 4000, 500, 100).to_string(),
+    )?;
+    let train = |dir: &Path, progress: &Path| -> anyhow::Result<std::process::Child> {
+        Ok(Command::new(hrl_tests::server_bin()?)
+            .args(["train", "--spec"])
+            .arg(&spec)
+            .args(["--behaviour", "0", "--checkpoint-dir"])
+            .arg(dir)
+            .arg("--progress")
+            .arg(progress)
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::piped())
+            .spawn()?)
+    };
+    let (straight, interrupted) = (
+        work.path().join("straight"),
+        work.path().join("interrupted"),
+    );
+    let progress = work.path().join("progress.json");
+    let out = train(&straight, &work.path().join("p0.json"))?.wait_with_output()?;
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    let mut child = train(&interrupted, &progress)?;
+    hrl_tests::wait_until(
+        Duration::from_secs(60),
+        "a checkpoint past step 500",
+        || {
+            let p: Option<Value> = std::fs::read(&progress)
+                .ok()
+                .and_then(|b| serde_json::from_slice(&b).ok());
+            Ok(p.is_some_and(|p| p["env_steps"].as_u64().is_some_and(|s| s >= 1000)))
+        },
+    )?;
+    child.kill()?;
+    let killed = child.wait_with_output()?;
+    assert!(
+        !killed.status.success(),
+        "it was still training when killed"
+    );
+    let out = train(&interrupted, &progress)?.wait_with_output()?;
+    let log = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{log}");
+    assert!(
+        log.contains("resumed=true"),
+        "the second start resumed: {log}"
+    );
+    // The final checkpoints hold the same networks, optimiser state and counters.
+    let mut files: Vec<_> = std::fs::read_dir(&straight)?
+        .map(|e| e.map(|e| e.file_name()))
+        .collect::<Result<_, _>>()?;
+    files.sort();
+    assert!(!files.is_empty());
+    for f in files {
+        let (a, b) = (
+            std::fs::read(straight.join(&f))?,
+            std::fs::read(interrupted.join(&f))?,
+        );
+        if f == "checkpoint.json" {
+            // Equal but for the time each was written.
+            let strip = |bytes: &[u8]| -> anyhow::Result<Value> {
+                let mut v: Value = serde_json::from_slice(bytes)?;
+                if let Some(o) = v.as_object_mut() {
+                    o.remove("written_unix_s");
+                }
+                Ok(v)
+            };
+            let (a, b) = (strip(&a)?, strip(&b)?);
+            let differing: Vec<String> = a["state"]
+                .as_object()
+                .into_iter()
+                .flatten()
+                .filter(|(k, v)| b["state"].get(k.as_str()) != Some(v))
+                .map(|(k, _)| k.clone())
+                .collect();
+            assert!(
+                a == b,
+                "checkpoint.json differs after the resume: state keys {differing:?}"
+            );
+        } else if f.to_string_lossy().ends_with(".safetensors") {
+            // Tensor by tensor: a file may list its tensors in another order.
+            assert_eq!(tensors(&a)?, tensors(&b)?, "{f:?} differs after the resume");
+        } else {
+            assert!(a == b, "{f:?} differs after the resume");
+        }
+    }
+    Ok(())
 }

@@ -564,7 +564,7 @@ impl DynamicsRing {
 }
 
 /// Where a [`BehaviourTrainer`] stands.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainProgress {
     /// Environment steps done.
     pub env_steps: u64,

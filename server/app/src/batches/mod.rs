@@ -41,7 +41,7 @@ use crate::workers::{WorkQueue, WorkerPool};
 
 mod kubernetes;
 mod run;
-mod slurm;
+pub(crate) mod slurm;
 mod spec;
 mod view;
 

@@ -38,7 +38,7 @@ use crate::store::{ArtefactStorage, LocalDirStorage};
 
 mod cli;
 
-use cli::{SlurmCli, StateClass, TaskState, index_list};
+pub(crate) use cli::{SlurmCli, StateClass, TaskState, index_list};
 
 /// How many polls in a row a submitted run may be unknown to Slurm (or COMPLETED without an
 /// outcome document, which a shared file system can show late) before it is FAILED.
@@ -126,7 +126,7 @@ impl SlurmConfig {
 }
 
 /// Single-quotes `s` for `sh`.
-fn sh_quote(s: &str) -> String {
+pub(crate) fn sh_quote(s: &str) -> String {
     format!("'{}'", s.replace('\'', r"'\''"))
 }
 
