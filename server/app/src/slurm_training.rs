@@ -166,7 +166,7 @@ impl SlurmTraining {
     }
 
     /// Waits for behaviour `index`'s task of `job`: `progress` gets each new progress report,
-    /// `stop` says whether to stop waiting (`Some(Waited::Cancelled)` scancels the task).
+    /// `stop` says whether to stop waiting (`Some(Waited::Cancelled)` scancels the array).
     pub fn wait(
         &self,
         op: &str,
@@ -183,8 +183,10 @@ impl SlurmTraining {
         loop {
             match stop() {
                 Some(Waited::Cancelled) => {
-                    if let Err(e) = self.cli.cancel(std::slice::from_ref(&task)) {
-                        tracing::warn!(task = %task, error = %e, "scancel failed");
+                    // The whole array: the operation is cancelled (or one behaviour failed),
+                    // and tasks no worker follows yet must stop too.
+                    if let Err(e) = self.cli.cancel(&[job.to_owned()]) {
+                        tracing::warn!(job = %job, error = %e, "scancel failed");
                     }
                     return Ok(Waited::Cancelled);
                 }

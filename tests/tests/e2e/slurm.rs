@@ -334,6 +334,53 @@ fn batches_on_a_slurm_cluster() -> anyhow::Result<()> {
         );
     }
     eprintln!("slurm e2e: a 2-behaviour library trained as a job array equals the local one");
+
+    // 6. Cancelling a training on Slurm cancels its whole array.
+    let long = work.path().join("long.json");
+    std::fs::write(
+        &long,
+        hrl_tests::tiny_library_spec("long", 2, 200_000, 1000, 100).to_string(),
+    )?;
+    let op = on_slurm
+        .hrl(&[
+            "--json",
+            "behaviours",
+            "train",
+            "--spec",
+            &long.to_string_lossy(),
+        ])?
+        .ok()?
+        .json()?;
+    let op_id = str_of(&op, "id")?;
+    let job_file = shared.join("trainings").join(&op_id).join("slurm-job");
+    hrl_tests::wait_until(
+        Duration::from_secs(60),
+        "the training's 2 tasks to run",
+        || {
+            let Ok(job) = std::fs::read_to_string(&job_file) else {
+                return Ok(false);
+            };
+            let tasks = cluster.tasks_of(job.trim())?;
+            Ok(tasks.len() == 2 && tasks.iter().all(|(_, st)| st == "RUNNING"))
+        },
+    )?;
+    let job = std::fs::read_to_string(&job_file)?.trim().to_owned();
+    on_slurm.hrl(&["op", "cancel", &op_id])?.ok()?;
+    let mut last = Value::Null;
+    let stopped = hrl_tests::wait_until(Duration::from_secs(60), "the operation to end", || {
+        last = on_slurm
+            .hrl(&["--json", "op", "get", &op_id])?
+            .ok()?
+            .json()?;
+        Ok(last["state"] == "CANCELLED")
+    });
+    assert!(stopped.is_ok(), "{last}");
+    let mut tasks = Vec::new();
+    let cancelled = hrl_tests::wait_until(Duration::from_secs(30), "Slurm to cancel", || {
+        tasks = cluster.tasks_of(&job)?;
+        Ok(tasks.iter().all(|(_, st)| st == "CANCELLED"))
+    });
+    assert!(cancelled.is_ok(), "job {job}'s tasks: {tasks:?}");
     on_slurm.assert_serving()
 }
 
