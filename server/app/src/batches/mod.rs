@@ -1,6 +1,8 @@
 //! Experiment batches: many (task, seed, overrides) runs of the paper's experiments against a
 //! behaviour library and its dynamics models, on a pool of worker threads of their own (never
-//! the RPC runtime), `batches.max_concurrent_runs` at once.
+//! the RPC runtime), `batches.max_concurrent_runs` at once, or on a Slurm cluster as job arrays
+//! ([`slurm`], `"backend": "slurm"`); [`BatchManager::export_kubernetes`] writes a batch as a
+//! Kubernetes Indexed Job instead.
 //!
 //! - [`BatchSpec`] — what a client submits: explicit `runs`, and/or a `grid` of tasks ×
 //!   overrides × seeds. [`BatchSpec::expand`] turns it into [`TaskSpec`]s, checking the size
@@ -9,7 +11,7 @@
 //! - [`execute_run`] — one run, self-contained: a library directory (with `dynamics/`) and a
 //!   spec in, a [`TaskResult`] out. The queue and `hrl-server run --spec FILE --index N` both
 //!   call it (DESIGN §7: a batch can be fanned out as one run per pod).
-//! - [`BatchManager`] — submit, get, list, cancel, watch, results. Records live in SQLite
+//! - [`BatchManager`] — submit, get, list, cancel, retry, watch, results. Records live in SQLite
 //!   ([`crate::store::batches`]); only the progress of running runs is in memory. A worker claims
 //!   a run (QUEUED → RUNNING) in a guarded update, runs it, and records its result with its
 //!   final state in one statement, so a finished run is never run or reported twice.
