@@ -719,6 +719,7 @@ fn train_behaviour_on_slurm(
     let array = slurm.ensure_submitted(&job.id, &job.spec)?;
     let every = job.spec.checkpoint_every.max(1);
     let mut last: Option<TrainProgress> = None;
+    let dir = shared.checkpoint_dir(&job.id, index);
     let waited = slurm.wait(
         &job.id,
         &array,
@@ -748,12 +749,21 @@ fn train_behaviour_on_slurm(
                 None
             }
         },
-    )?;
+    );
+    // A task Slurm has forgotten (a server down longer than MinJobAge) or that failed after its
+    // final checkpoint has still done its work.
+    let waited = match waited {
+        Err(e) if finished_trainer(&job.spec, index, &dir).is_ok() => {
+            tracing::info!(error = %e, "the behaviour's final checkpoint is complete; using it");
+            Waited::Done
+        }
+        other => other?,
+    };
     match waited {
         Waited::Cancelled => Ok(Stop::Cancelled),
         Waited::ShuttingDown => Ok(Stop::ShuttingDown),
         Waited::Done => {
-            let t = finished_trainer(&job.spec, index, &shared.checkpoint_dir(&job.id, index))?;
+            let t = finished_trainer(&job.spec, index, &dir)?;
             let p = t.progress();
             match &last {
                 Some(before) => job.update(shared, index, before, &p, p.env_steps, true),
