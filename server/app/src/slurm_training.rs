@@ -140,24 +140,13 @@ impl SlurmTraining {
             format!("--array={}", index_list(&indices, self.throttle)).into(),
             format!("--output={}", op_dir.join("logs").join("%a.log").display()).into(),
             format!("--chdir={}", op_dir.display()).into(),
-            format!("--cpus-per-task={}", c.cpus_per_task).into(),
             // A preempted or failed node's task goes back in the queue and resumes from its
             // checkpoint.
             "--requeue".into(),
             // A requeued task's log goes on after the first attempt's.
             "--open-mode=append".into(),
         ];
-        for (flag, value) in [
-            ("--partition", &c.partition),
-            ("--account", &c.account),
-            ("--time", &c.time_limit),
-            ("--mem", &c.mem_per_run),
-        ] {
-            if let Some(v) = value {
-                args.push(format!("{flag}={v}").into());
-            }
-        }
-        args.extend(c.extra_args.iter().map(OsString::from));
+        args.extend(c.sbatch_args());
         args.push(script_path.into());
         let job = self.cli.submit(&args)?;
         write(&job_file, job.as_bytes())?;

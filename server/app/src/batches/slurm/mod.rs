@@ -95,6 +95,25 @@ impl Default for SlurmConfig {
 }
 
 impl SlurmConfig {
+    /// The `sbatch` arguments every hrl job gets from these settings: `--cpus-per-task`,
+    /// `--partition`, `--account`, `--time`, `--mem` (those set), then `extra_args`.
+    pub(crate) fn sbatch_args(&self) -> Vec<OsString> {
+        let mut args: Vec<OsString> =
+            vec![format!("--cpus-per-task={}", self.cpus_per_task).into()];
+        for (flag, value) in [
+            ("--partition", &self.partition),
+            ("--account", &self.account),
+            ("--time", &self.time_limit),
+            ("--mem", &self.mem_per_run),
+        ] {
+            if let Some(v) = value {
+                args.push(format!("{flag}={v}").into());
+            }
+        }
+        args.extend(self.extra_args.iter().map(OsString::from));
+        args
+    }
+
     /// Checks what serde cannot; the message names the key.
     pub fn validate(&self) -> Result<(), ServerError> {
         if self.cpus_per_task == 0 {
@@ -591,19 +610,8 @@ impl SlurmBackend {
             format!("--array={}", index_list(indices, self.throttle)).into(),
             format!("--output={}", dir.join("logs").join("%a.log").display()).into(),
             format!("--chdir={}", dir.display()).into(),
-            format!("--cpus-per-task={}", c.cpus_per_task).into(),
         ];
-        for (flag, value) in [
-            ("--partition", &c.partition),
-            ("--account", &c.account),
-            ("--time", &c.time_limit),
-            ("--mem", &c.mem_per_run),
-        ] {
-            if let Some(v) = value {
-                args.push(format!("{flag}={v}").into());
-            }
-        }
-        args.extend(c.extra_args.iter().map(OsString::from));
+        args.extend(c.sbatch_args());
         args.push(script_path.into());
         args.push(library_dir.into());
         let job = self.cli.submit(&args)?;
