@@ -287,6 +287,16 @@ fn artefacts_in_s3_outlive_the_local_copies() -> anyhow::Result<()> {
         .ok()?
         .json()?;
     let id = str_of(&op, "library_id")?;
+    let evaluate = [
+        "--json",
+        "behaviours",
+        "evaluate",
+        &id,
+        "--rollouts",
+        "1",
+        "--steps",
+        "20",
+    ];
     let digest = s3.json(&format!("art/libraries/{id}/DIGEST.json"))?;
     assert!(
         digest["files"].as_array().is_some_and(|f| !f.is_empty()),
@@ -303,18 +313,7 @@ fn artefacts_in_s3_outlive_the_local_copies() -> anyhow::Result<()> {
         .ok()?
         .json()?;
     assert_eq!(shown["state"], "OK", "{shown}");
-    second
-        .hrl(&[
-            "--json",
-            "behaviours",
-            "evaluate",
-            &id,
-            "--rollouts",
-            "1",
-            "--steps",
-            "20",
-        ])?
-        .ok()?;
+    second.hrl(&evaluate)?.ok()?;
     assert!(
         cached.join("manifest.json").is_file(),
         "downloaded into the data dir"
@@ -328,18 +327,7 @@ fn artefacts_in_s3_outlive_the_local_copies() -> anyhow::Result<()> {
         format!("art/libraries/{id}/manifest.json")
     ))?;
     let third = s3_artefact_server(&s3, data.path())?;
-    let refused = third
-        .hrl(&[
-            "--json",
-            "behaviours",
-            "evaluate",
-            &id,
-            "--rollouts",
-            "1",
-            "--steps",
-            "20",
-        ])?
-        .failed()?;
+    let refused = third.hrl(&evaluate)?.failed()?;
     assert!(
         refused.stderr.contains("DATA_LOSS") && refused.stderr.contains("sha256"),
         "{refused}"

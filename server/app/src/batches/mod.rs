@@ -376,6 +376,29 @@ fn run_one(shared: &Shared, key: RunKey) {
     shared.notify(&key.0);
 }
 
+/// Ends a RUNNING run as SUCCEEDED with its result, in one statement (`false`: it was not
+/// RUNNING). Both backends record a result through here.
+fn record_success(
+    store: &Store,
+    batch: &str,
+    index: u32,
+    result: &TaskResult,
+    now: i64,
+) -> Result<bool, ServerError> {
+    let json = serde_json::to_string(result)
+        .map_err(|e| ServerError::Store(format!("serialising run {index}'s result: {e}")))?;
+    store.finish_run(
+        batch,
+        index,
+        RunState::Succeeded,
+        None,
+        Some(&json),
+        result.env_steps,
+        result.wall_secs,
+        now,
+    )
+}
+
 /// Claims, runs and records one queued run (a run no longer QUEUED is skipped).
 fn run_queued(shared: &Shared, key: &RunKey) -> Result<(), ServerError> {
     let (batch, index) = (key.0.as_str(), key.1);
@@ -427,20 +450,8 @@ fn run_queued(shared: &Shared, key: &RunKey) -> Result<(), ServerError> {
     let now = now_ms();
     match outcome {
         Ok(result) => {
-            let json = serde_json::to_string(&result).map_err(|e| {
-                ServerError::Store(format!("serialising run {index}'s result: {e}"))
-            })?;
             retry_write(shared, "record the run's end", || {
-                shared.store.finish_run(
-                    batch,
-                    index,
-                    RunState::Succeeded,
-                    None,
-                    Some(&json),
-                    result.env_steps,
-                    result.wall_secs,
-                    now,
-                )
+                record_success(&shared.store, batch, index, &result, now)
             })?;
             tracing::info!(
                 env_steps = result.env_steps,

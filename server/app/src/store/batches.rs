@@ -296,6 +296,13 @@ fn db(context: impl Into<String>) -> impl FnOnce(rusqlite::Error) -> ServerError
     move |e| ServerError::db(context, e)
 }
 
+fn batch_exists(conn: &rusqlite::Connection, id: &str) -> Result<bool, ServerError> {
+    conn.query_row("SELECT 1 FROM batches WHERE id = ?1", [id], |_| Ok(()))
+        .optional()
+        .map(|row| row.is_some())
+        .map_err(db(format!("reading batch {id}")))
+}
+
 fn push_note(
     conn: &rusqlite::Connection,
     batch: &str,
@@ -381,11 +388,7 @@ impl Store {
     pub fn delete_finished_batch(&self, id: &str) -> Result<Option<bool>, ServerError> {
         let mut conn = self.conn();
         let tx = conn.transaction().map_err(db("starting a transaction"))?;
-        let exists = tx
-            .query_row("SELECT 1 FROM batches WHERE id = ?1", [id], |_| Ok(()))
-            .optional()
-            .map_err(db(format!("reading batch {id}")))?;
-        if exists.is_none() {
+        if !batch_exists(&tx, id)? {
             return Ok(None);
         }
         let unfinished: i64 = tx
@@ -847,11 +850,7 @@ impl Store {
     ) -> Result<Option<Vec<u32>>, ServerError> {
         let mut conn = self.conn();
         let tx = conn.transaction().map_err(db("starting a transaction"))?;
-        let exists = tx
-            .query_row("SELECT 1 FROM batches WHERE id = ?1", [id], |_| Ok(()))
-            .optional()
-            .map_err(db(format!("reading batch {id}")))?;
-        if exists.is_none() {
+        if !batch_exists(&tx, id)? {
             return Ok(None);
         }
         let indices: Vec<u32> = {

@@ -30,7 +30,7 @@ use std::time::Duration;
 use hrl_agent::tasks::TaskProgress;
 use serde::{Deserialize, Serialize};
 
-use super::{LiveRun, RunKey, RunOutcome, Shared, lock};
+use super::{LiveRun, RunKey, RunOutcome, Shared, lock, record_success};
 use crate::error::ServerError;
 use crate::operation::now_ms;
 use crate::store::batches::{Backend, RunRecord, RunState};
@@ -408,24 +408,12 @@ impl SlurmBackend {
         });
         match outcome {
             Some(RunOutcome::Result(result)) => {
-                let json = serde_json::to_string(&result).map_err(|e| {
-                    ServerError::Store(format!("serialising run {index}'s result: {e}"))
-                })?;
                 if run.state == RunState::Queued
                     && shared.store.claim_run(batch, index, now_ms())?.is_none()
                 {
                     return Ok(true);
                 }
-                shared.store.finish_run(
-                    batch,
-                    index,
-                    RunState::Succeeded,
-                    None,
-                    Some(&json),
-                    result.env_steps,
-                    result.wall_secs,
-                    now_ms(),
-                )?;
+                record_success(&shared.store, batch, index, &result, now_ms())?;
                 lock(&shared.live).remove(&(batch.to_owned(), index));
                 tracing::info!(batch = %batch, run = index, job = %job, env_steps = result.env_steps, "run succeeded on slurm");
                 return Ok(true);
