@@ -37,17 +37,18 @@ pub mod top;
 pub use drawing::svg::{Picture, line_chart_svg, render_svg};
 pub use error::{AgentError, Result};
 pub use low::behaviour::{
-    ActorTensor, BehaviourSpec, BehaviourTrainer, DynamicsSamples, EpisodeRecord, LearningCurve,
-    LibrarySpec, LossRecord, MID_DIM, RewardKind, TrainProgress, TrainedBehaviour,
-    behaviour_reward, weighted_behaviour_reward,
+    ActorTensor, BehaviourSpec, BehaviourTrainer, DynamicsSamples, EpisodeRecord, EvaluationRecord,
+    LearningCurve, LibrarySpec, LossRecord, MID_DIM, RewardKind, TrainProgress, TrainedBehaviour,
+    Training, behaviour_reward, weighted_behaviour_reward,
 };
 pub use low::checkpoint::CHECKPOINT_FORMAT;
-pub use low::evaluate::{BehaviourEvaluation, RolloutMetrics, RolloutTracker, evaluate};
+pub use low::evaluate::{BehaviourEvaluation, RolloutMetrics, RolloutTracker, evaluate, meets_bar};
 pub use low::fpu::enable_flush_denormals;
 pub use low::library::{
     BehaviourEntry, BehaviourLibrary, LIBRARY_FORMAT, LIBRARY_FORMAT_VERSION, LibraryManifest,
 };
 pub use low::replay::{Batch, ReplayBuffer};
+pub use low::shared::{SHARED_CHECKPOINT_FORMAT, SharedTrainer};
 pub use low::td3::{Td3, UpdateStats};
 pub use low::td3_config::Td3Config;
 pub use mid::dynamics::{

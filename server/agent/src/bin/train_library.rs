@@ -10,8 +10,17 @@
 //! After the policies it trains the behaviour dynamics models on the kept s^m samples
 //! (`<out>/dynamics/`, skip with `--skip-dynamics`).
 //!
-//! Checkpoints go to `--checkpoint-dir` (default `<out>.checkpoints`), one `behaviour-<i>/`
-//! each, every `checkpoint_every` steps; rerunning the same command continues from them.
+//! A spec with `training.kind = "shared"` trains all behaviours together from one relabelled
+//! replay buffer ([`SharedTrainer`]) on `--threads` threads; otherwise each behaviour trains
+//! alone, one learner thread per behaviour.
+//!
+//! Checkpoints go to `--checkpoint-dir` (default `<out>.checkpoints`): one `behaviour-<i>/`
+//! each (independent) or one `shared/` (shared), every `checkpoint_every` steps (shared: of
+//! all behaviours together); rerunning the same command continues from them.
+//!
+//! `--eval-every N` evaluates each policy during training (every N of its own steps, or of the
+//! library's steps when shared) against the bar, logs when each behaviour first clears it, and
+//! writes the evaluations to `curves_evaluations.csv`.
 //! Progress lines go to stderr (`RUST_LOG` filters them, default `info,mujoco=warn`); the table
 //! to stdout.
 
@@ -24,10 +33,11 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use clap::Parser;
-use hrl_agent::drawing::curves::{episodes_csv, losses_csv, returns_svg};
+use hrl_agent::drawing::curves::{episodes_csv, evaluations_csv, losses_csv, returns_svg};
 use hrl_agent::{
     BehaviourEvaluation, BehaviourLibrary, BehaviourTrainer, DynamicsConfig, DynamicsSet,
-    LearningCurve, LibrarySpec, TrainedBehaviour, enable_flush_denormals, evaluate,
+    EvaluationRecord, LearningCurve, LibrarySpec, SharedTrainer, TrainProgress, TrainedBehaviour,
+    Training, enable_flush_denormals, evaluate,
 };
 
 // Each TD3 update allocates a few hundred kB of activations; glibc malloc serves them with page
@@ -36,7 +46,7 @@ use hrl_agent::{
 static GLOBAL: mimalloc::MiMalloc = mimalloc::MiMalloc;
 
 /// Trains a behaviour library (paper §2.2) and saves it.
-#[derive(Debug, Parser)]
+#[derive(Debug, Clone, Parser)]
 #[command(version, about)]
 struct Args {
     /// Library spec, JSON (see configs/behaviours-gear150.json).
@@ -77,6 +87,64 @@ struct Args {
     /// Do not train the behaviour dynamics models (`<out>/dynamics/`, paper §2.3).
     #[arg(long)]
     skip_dynamics: bool,
+    /// Evaluate every policy (`--eval-rollouts` x `--eval-steps`) every this many environment
+    /// steps during training (0: only at the end).
+    #[arg(long, default_value_t = 0)]
+    eval_every: u64,
+}
+
+/// When the training loop next has something to do besides training.
+fn next_stop(done: u64, periods: &[u64]) -> u64 {
+    periods
+        .iter()
+        .filter(|&&p| p > 0)
+        .map(|&p| p - done % p)
+        .min()
+        .unwrap_or(u64::MAX)
+}
+
+fn log_evaluation(name: &str, r: &EvaluationRecord, first_time: bool) {
+    if first_time {
+        tracing::info!(
+            behaviour = name,
+            env_step = r.env_step,
+            library_env_steps = r.library_env_steps,
+            train_secs = format!("{:.0}", r.train_secs),
+            progress = format!("{:.2}", r.progress),
+            drift = format!("{:.2}", r.drift),
+            falls = r.falls,
+            "meets the bar"
+        );
+    } else {
+        tracing::debug!(
+            behaviour = name,
+            env_step = r.env_step,
+            progress = r.progress,
+            drift = r.drift,
+            falls = r.falls,
+            meets_bar = r.meets_bar,
+            "evaluated"
+        );
+    }
+}
+
+fn log_progress(name: &str, p: &TrainProgress, rate: f64, eta: f64) {
+    let opt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.3}"));
+    tracing::info!(
+        behaviour = name,
+        steps = format!("{}/{}", p.env_steps, p.total_steps),
+        episodes = p.episodes,
+        falls = p.falls,
+        last_return = opt(p.last_episode_return),
+        mean_return_10 = opt(p.mean_return_10),
+        critic_loss = opt(p.critic_loss),
+        actor_loss = opt(p.actor_loss),
+        updates = p.updates,
+        updates_per_s = format!("{:.0}", p.updates_per_sec),
+        steps_per_s = format!("{rate:.0}"),
+        eta = fmt_duration(eta),
+        "progress"
+    );
 }
 
 fn load_spec(args: &Args) -> Result<LibrarySpec> {
@@ -114,9 +182,10 @@ fn train_one(
     spec: &LibrarySpec,
     index: usize,
     dir: &Path,
-    log_every: u64,
+    args: &Args,
     abort: &AtomicBool,
 ) -> Result<Option<TrainedBehaviour>> {
+    let log_every = args.log_every.max(1);
     let mut t = if BehaviourTrainer::checkpoint_exists(dir) {
         BehaviourTrainer::resume(spec, index, dir)
             .with_context(|| format!("resuming from {}", dir.display()))?
@@ -134,33 +203,90 @@ fn train_one(
             return Ok(None);
         }
         let done = t.progress().env_steps;
-        let chunk = (every - done % every).min(log_every - done % log_every);
+        let chunk = next_stop(done, &[every, log_every, args.eval_every]);
         let p = t.train_steps(chunk)?;
+        if args.eval_every > 0 && p.env_steps.is_multiple_of(args.eval_every) {
+            let met = t.curve().evaluations.iter().any(|e| e.meets_bar);
+            let secs = t.train_secs();
+            let r = t.record_evaluation(
+                args.eval_rollouts.max(1),
+                args.eval_steps.max(1),
+                args.eval_seed,
+                p.env_steps,
+                secs,
+            )?;
+            log_evaluation(&name, &r, r.meets_bar && !met);
+        }
         if p.env_steps.is_multiple_of(every) || t.is_done() {
             t.checkpoint(dir)?;
         }
         if p.env_steps.is_multiple_of(log_every) || t.is_done() {
             let rate = (p.env_steps - steps0) as f64 / started.elapsed().as_secs_f64();
             let eta = (p.total_steps - p.env_steps) as f64 / rate;
-            let opt = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.3}"));
-            tracing::info!(
-                behaviour = %name,
-                steps = format!("{}/{}", p.env_steps, p.total_steps),
-                episodes = p.episodes,
-                falls = p.falls,
-                last_return = opt(p.last_episode_return),
-                mean_return_10 = opt(p.mean_return_10),
-                critic_loss = opt(p.critic_loss),
-                actor_loss = opt(p.actor_loss),
-                updates = p.updates,
-                updates_per_s = format!("{:.0}", p.updates_per_sec),
-                steps_per_s = format!("{rate:.0}"),
-                eta = fmt_duration(eta),
-                "progress"
-            );
+            log_progress(&name, &p, rate, eta);
         }
     }
     Ok(Some(t.finish()?))
+}
+
+/// Trains a shared-buffer library to the end, checkpointing into `<root>/shared/`.
+fn train_shared(
+    spec: &LibrarySpec,
+    root: &Path,
+    threads: usize,
+    args: &Args,
+) -> Result<Vec<TrainedBehaviour>> {
+    let dir = root.join("shared");
+    let mut t = if SharedTrainer::checkpoint_exists(&dir) {
+        SharedTrainer::resume(spec, &dir)
+            .with_context(|| format!("resuming from {}", dir.display()))?
+    } else {
+        SharedTrainer::new(spec)?
+    };
+    t.set_threads(threads);
+    let names: Vec<String> = spec.behaviours().into_iter().map(|b| b.name).collect();
+    let (every, log_every) = (spec.checkpoint_every, args.log_every.max(1));
+    let started = Instant::now();
+    let steps0 = t.env_steps();
+    while !t.is_done() {
+        let done = t.env_steps();
+        let p = t.train_steps(next_stop(done, &[every, log_every, args.eval_every]))?;
+        let now = t.env_steps();
+        let crossed = |period: u64| period > 0 && now / period > done / period;
+        if crossed(args.eval_every) {
+            let met: Vec<bool> = t
+                .learners()
+                .iter()
+                .map(|l| l.curve().evaluations.iter().any(|e| e.meets_bar))
+                .collect();
+            let records = t.record_evaluations(
+                args.eval_rollouts.max(1),
+                args.eval_steps.max(1),
+                args.eval_seed,
+            )?;
+            for ((name, r), met) in names.iter().zip(&records).zip(met) {
+                log_evaluation(name, r, r.meets_bar && !met);
+            }
+        }
+        if crossed(every) || t.is_done() {
+            t.checkpoint(&dir)?;
+        }
+        if crossed(log_every) || t.is_done() {
+            let rate = (now - steps0) as f64 / started.elapsed().as_secs_f64();
+            let eta = (t.total_steps() - now) as f64 / rate;
+            tracing::info!(
+                steps = format!("{now}/{}", t.total_steps()),
+                buffer = t.replay_len(),
+                steps_per_s = format!("{rate:.0}"),
+                eta = fmt_duration(eta),
+                "shared progress"
+            );
+            for (name, p) in names.iter().zip(&p) {
+                log_progress(name, p, rate / names.len() as f64, eta);
+            }
+        }
+    }
+    Ok(t.finish()?)
 }
 
 #[allow(clippy::print_stdout)]
@@ -213,36 +339,23 @@ fn write_outputs(out: &Path, lib: &BehaviourLibrary) -> Result<()> {
     };
     write("curves_episodes.csv", episodes_csv(&curves))?;
     write("curves_losses.csv", losses_csv(&curves))?;
+    if curves.iter().any(|(_, c)| !c.evaluations.is_empty()) {
+        write("curves_evaluations.csv", evaluations_csv(&curves))?;
+    }
     let title = format!("behaviour library {} (gear {})", m.name(), m.gear());
     write("returns.svg", returns_svg(&title, &curves, 10))?;
     Ok(())
 }
 
-fn main() -> Result<()> {
-    common::reexec_with_one_rayon_thread()?;
-    common::init_tracing();
-    let args = Args::parse();
-    let spec = Arc::new(load_spec(&args)?);
+/// Trains every behaviour on its own, `threads` at a time, checkpointing into
+/// `<root>/behaviour-<i>/`.
+fn train_independent(
+    args: &Args,
+    spec: &Arc<LibrarySpec>,
+    ck_root: &Path,
+    threads: usize,
+) -> Result<Vec<TrainedBehaviour>> {
     let n = spec.behaviours().len();
-    let threads = args
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
-        .clamp(1, n);
-    let ck_root = args.checkpoint_dir.clone().unwrap_or_else(|| {
-        let mut s = args.out.clone().into_os_string();
-        s.push(".checkpoints");
-        PathBuf::from(s)
-    });
-    tracing::info!(
-        library = %spec.name,
-        gear = spec.gear,
-        behaviours = n,
-        total_steps = spec.td3.total_steps,
-        threads,
-        checkpoints = %ck_root.display(),
-        "training"
-    );
-    let started = Instant::now();
     let next = Arc::new(AtomicUsize::new(0));
     let abort = Arc::new(AtomicBool::new(false));
     let results: Arc<Mutex<Vec<Option<TrainedBehaviour>>>> = Arc::new(Mutex::new(vec![None; n]));
@@ -253,9 +366,9 @@ fn main() -> Result<()> {
                 next.clone(),
                 abort.clone(),
                 results.clone(),
-                ck_root.clone(),
+                ck_root.to_path_buf(),
             );
-            let log_every = args.log_every.max(1);
+            let args = args.clone();
             std::thread::Builder::new()
                 .name(format!("learner-{w}"))
                 .spawn(move || -> Result<()> {
@@ -267,7 +380,7 @@ fn main() -> Result<()> {
                             return Ok(());
                         }
                         let dir = root.join(format!("behaviour-{i}"));
-                        match train_one(&spec, i, &dir, log_every, &abort) {
+                        match train_one(&spec, i, &dir, &args, &abort) {
                             Ok(Some(t)) => {
                                 results
                                     .lock()
@@ -306,6 +419,38 @@ fn main() -> Result<()> {
             .enumerate()
             .map(|(i, t)| t.with_context(|| format!("behaviour {i} has no result")))
             .collect::<Result<_>>()?;
+    Ok(trained)
+}
+
+fn main() -> Result<()> {
+    common::reexec_with_one_rayon_thread()?;
+    common::init_tracing();
+    let args = Args::parse();
+    let spec = Arc::new(load_spec(&args)?);
+    let n = spec.behaviours().len();
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+        .clamp(1, n);
+    let ck_root = args.checkpoint_dir.clone().unwrap_or_else(|| {
+        let mut s = args.out.clone().into_os_string();
+        s.push(".checkpoints");
+        PathBuf::from(s)
+    });
+    tracing::info!(
+        library = %spec.name,
+        gear = spec.gear,
+        behaviours = n,
+        total_steps = spec.td3.total_steps,
+        threads,
+        checkpoints = %ck_root.display(),
+        "training"
+    );
+    let started = Instant::now();
+    let trained = match spec.training {
+        Training::Independent => train_independent(&args, &spec, &ck_root, threads)?,
+        Training::Shared { .. } => train_shared(&spec, &ck_root, threads, &args)?,
+    };
     let lib = BehaviourLibrary::from_trained(&spec, trained)?;
     lib.save(&args.out)?;
     write_outputs(&args.out, &lib)?;

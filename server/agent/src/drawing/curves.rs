@@ -44,6 +44,33 @@ pub fn losses_csv(curves: &[(&str, &LearningCurve)]) -> String {
     s
 }
 
+/// `behaviour,name,env_step,library_env_steps,train_secs,progress,drift,falls,rollouts,meets_bar`,
+/// one row per evaluation during training.
+pub fn evaluations_csv(curves: &[(&str, &LearningCurve)]) -> String {
+    let mut s = String::from(
+        "behaviour,name,env_step,library_env_steps,train_secs,progress,drift,falls,rollouts,\
+         meets_bar\n",
+    );
+    for (b, (name, c)) in curves.iter().enumerate() {
+        for e in &c.evaluations {
+            let _ = writeln!(
+                s,
+                "{b},{},{},{},{:.1},{},{},{},{},{}",
+                csv_field(name),
+                e.env_step,
+                e.library_env_steps,
+                e.train_secs,
+                e.progress,
+                e.drift,
+                e.falls,
+                e.rollouts,
+                e.meets_bar
+            );
+        }
+    }
+    s
+}
+
 /// Quotes a CSV field when it holds a comma, quote or newline.
 pub(crate) fn csv_field(s: &str) -> String {
     if s.contains([',', '"', '\n']) {
@@ -152,6 +179,7 @@ mod tests {
                 actor_loss: None,
                 q_mean: 1.0,
             }],
+            evaluations: Vec::new(),
         }
     }
 

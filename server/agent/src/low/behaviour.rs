@@ -16,7 +16,9 @@ use rand_distr::StandardNormal;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{AgentError, Result};
+use crate::low::evaluate::{BehaviourEvaluation, evaluate_policy, meets_bar};
 use crate::low::replay::{Batch, ReplayBuffer};
+use crate::low::shared::SharedReplay;
 use crate::low::td3::Td3;
 use crate::low::td3_config::Td3Config;
 use crate::seeds::derive_seed;
@@ -50,8 +52,14 @@ pub struct LibrarySpec {
     /// the gear-30 config uses 0.025). The L1 reward pays +1 per metre of progress up to this
     /// speed and penalises going faster, so it is a speed cap, not a difficulty knob.
     pub speed: f64,
-    /// The behaviours; empty means the paper's four: +x, -x, +y, -y at `speed`.
+    /// The behaviours; empty means `directions` directions at `speed`.
     pub behaviours: Vec<BehaviourSpec>,
+    /// How many directions an empty `behaviours` stands for: 4 (the paper's +x, -x, +y, -y) or
+    /// 8 (those four, then the diagonals +x+y, +x-y, -x+y, -x-y, each at `speed` too).
+    pub directions: u32,
+    /// Where each behaviour's training data comes from: its own rollouts (the paper), or one
+    /// buffer shared by all behaviours and relabelled for each.
+    pub training: Training,
     /// Include Gymnasium's 78 clipped contact forces in s^l (105 dims instead of 27).
     pub contact_forces: bool,
     /// TD3 hyperparameters and schedule (paper table; `total_steps` 400K per behaviour).
@@ -109,6 +117,35 @@ fn one() -> f64 {
     1.0
 }
 
+fn one_u32() -> u32 {
+    1
+}
+
+/// How the behaviours of a library get their training data.
+///
+/// A behaviour's reward depends only on the change of s^m over a step, the action and the
+/// behaviour's v ([`RewardKind::reward_of_change`]), so a transition any behaviour collected can
+/// train every other behaviour once its reward is recomputed for it.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum Training {
+    /// Each behaviour learns from its own `td3.total_steps` transitions only (paper §2.2),
+    /// with its own replay buffer.
+    #[default]
+    Independent,
+    /// One replay buffer of `td3.replay_size` fed by every behaviour's rollouts, the behaviours
+    /// collecting `td3.update_every` steps each in turn; every minibatch's rewards are
+    /// recomputed for the behaviour being updated ([`crate::SharedTrainer`]). The first
+    /// `td3.start_steps` transitions of the whole buffer are uniformly random, and updates start
+    /// once it holds `td3.update_after`.
+    Shared {
+        /// TD3 updates of each behaviour per environment step it collects itself (1: as many
+        /// updates in all as independent training).
+        #[serde(default = "one_u32")]
+        updates_per_step: u32,
+    },
+}
+
 impl RewardKind {
     /// The reward of one step of behaviour `v` that took s^m from `mid` to `next_mid` with
     /// `action`; `weights` are [`LibrarySpec::reward_weights`].
@@ -120,8 +157,29 @@ impl RewardKind {
         weights: &[f64],
         action: &[f32],
     ) -> f64 {
+        self.reward_of_change(&mid_change(mid, next_mid), v, weights, action)
+    }
+
+    /// [`RewardKind::reward`] from the change of s^m over the step alone (`next_mid - mid`),
+    /// which is all the reward depends on: what the shared buffer keeps to relabel a transition
+    /// for any behaviour.
+    pub fn reward_of_change(
+        &self,
+        change: &[f64; MID_DIM],
+        v: &[f64],
+        weights: &[f64],
+        action: &[f32],
+    ) -> f64 {
         match *self {
-            Self::Paper => weighted_behaviour_reward(mid, next_mid, v, weights),
+            Self::Paper => {
+                let l1: f64 = change
+                    .iter()
+                    .zip(v)
+                    .zip(weights)
+                    .map(|((d, v), w)| w * (d - v).abs())
+                    .sum();
+                1.0 - l1
+            }
             Self::Progress {
                 healthy,
                 forward_weight,
@@ -131,7 +189,7 @@ impl RewardKind {
             } => {
                 let norm = v[0].hypot(v[1]);
                 let (dx, dy) = (v[0] / norm, v[1] / norm);
-                let (ux, uy) = ((next_mid[0] - mid[0]) / DT, (next_mid[1] - mid[1]) / DT);
+                let (ux, uy) = (change[0] / DT, change[1] / DT);
                 let ctrl: f64 = action.iter().map(|&a| f64::from(a).powi(2)).sum();
                 let along = (ux * dx + uy * dy).min(max_speed.unwrap_or(f64::INFINITY));
                 healthy + forward_weight * along
@@ -142,6 +200,15 @@ impl RewardKind {
     }
 }
 
+/// `next_mid - mid`, per s^m dimension.
+pub(crate) fn mid_change(mid: &[f64], next_mid: &[f64]) -> [f64; MID_DIM] {
+    let mut d = [0.0; MID_DIM];
+    for ((d, a), b) in d.iter_mut().zip(mid).zip(next_mid) {
+        *d = b - a;
+    }
+    d
+}
+
 impl Default for LibrarySpec {
     fn default() -> Self {
         Self {
@@ -150,6 +217,8 @@ impl Default for LibrarySpec {
             seed: 0,
             speed: 0.05,
             behaviours: Vec::new(),
+            directions: 4,
+            training: Training::Independent,
             contact_forces: false,
             td3: Td3Config::default(),
             checkpoint_every: 10_000,
@@ -170,6 +239,9 @@ fn invalid(field: &'static str, reason: impl Into<String>) -> AgentError {
 
 /// Largest |v| component accepted: 1 m (or quaternion unit) per 0.05 s step is already 20 m/s.
 const MAX_V: f64 = 1.0;
+
+/// Most TD3 updates per collected step a shared library may ask for.
+const MAX_UPDATES_PER_STEP: u32 = 16;
 
 impl LibrarySpec {
     /// Checks every field; the error names the first one out of range.
@@ -225,6 +297,20 @@ impl LibrarySpec {
                     format!("behaviour {:?}: v is all zeros", b.name),
                 ));
             }
+        }
+        if self.behaviours.is_empty() && !matches!(self.directions, 4 | 8) {
+            return Err(invalid(
+                "directions",
+                format!("must be 4 or 8, got {}", self.directions),
+            ));
+        }
+        if let Training::Shared { updates_per_step } = self.training
+            && !(1..=MAX_UPDATES_PER_STEP).contains(&updates_per_step)
+        {
+            return Err(invalid(
+                "training.updates_per_step",
+                format!("must be in 1..={MAX_UPDATES_PER_STEP}, got {updates_per_step}"),
+            ));
         }
         self.td3.validate()?;
         if self.td3.total_steps == 0 {
@@ -291,25 +377,36 @@ impl LibrarySpec {
         Ok(())
     }
 
-    /// The behaviours to train: `behaviours`, or when empty the four cardinal directions
-    /// `+x, -x, +y, -y` at `speed` metres per step.
+    /// The behaviours to train: `behaviours`, or when empty the cardinal directions
+    /// `+x, -x, +y, -y` at `speed` metres per step, followed for `directions = 8` by the
+    /// diagonals `+x+y, +x-y, -x+y, -x-y` at the same speed.
     pub fn behaviours(&self) -> Vec<BehaviourSpec> {
         if !self.behaviours.is_empty() {
             return self.behaviours.clone();
         }
         let s = self.speed;
-        [
+        let d = s * std::f64::consts::FRAC_1_SQRT_2;
+        let cardinal = [
             ("+x", s, 0.0),
             ("-x", -s, 0.0),
             ("+y", 0.0, s),
             ("-y", 0.0, -s),
-        ]
-        .into_iter()
-        .map(|(name, x, y)| BehaviourSpec {
-            name: name.into(),
-            v: vec![x, y, 0.0, 0.0, 0.0, 0.0, 0.0],
-        })
-        .collect()
+        ];
+        let diagonal = [
+            ("+x+y", d, d),
+            ("+x-y", d, -d),
+            ("-x+y", -d, d),
+            ("-x-y", -d, -d),
+        ];
+        let diagonals = if self.directions == 8 { 4 } else { 0 };
+        cardinal
+            .into_iter()
+            .chain(diagonal.into_iter().take(diagonals))
+            .map(|(name, x, y)| BehaviourSpec {
+                name: name.into(),
+                v: vec![x, y, 0.0, 0.0, 0.0, 0.0, 0.0],
+            })
+            .collect()
     }
 
     /// The simulator's gear for `gear`.
@@ -339,14 +436,7 @@ pub fn behaviour_reward(mid: &[f64], next_mid: &[f64], v: &[f64]) -> f64 {
 /// `1 - sum_k w_k |(s^m_{t+1} - s^m_t)_k - v_k|`: [`behaviour_reward`] with per-dimension
 /// weights ([`LibrarySpec::reward_weights`]).
 pub fn weighted_behaviour_reward(mid: &[f64], next_mid: &[f64], v: &[f64], w: &[f64]) -> f64 {
-    let l1: f64 = mid
-        .iter()
-        .zip(next_mid)
-        .zip(v)
-        .zip(w)
-        .map(|(((a, b), v), w)| w * ((b - a) - v).abs())
-        .sum();
-    1.0 - l1
+    RewardKind::Paper.reward(mid, next_mid, v, w, &[])
 }
 
 /// One finished training episode.
@@ -380,6 +470,46 @@ pub struct LossRecord {
     pub q_mean: f64,
 }
 
+/// An evaluation of the policy during training (`train-library --eval-every`), as
+/// [`crate::evaluate`] runs it, against the bar of [`crate::meets_bar`].
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvaluationRecord {
+    /// Environment steps this behaviour had collected.
+    pub env_step: u64,
+    /// Environment steps of the whole library so far: all behaviours' together for shared
+    /// training, this behaviour's own for independent training (it learns from nothing else).
+    pub library_env_steps: u64,
+    /// Seconds of training so far (this behaviour's for independent training, the library's
+    /// for shared training).
+    pub train_secs: f64,
+    /// Mean progress along v, metres.
+    pub progress: f64,
+    /// Mean sideways drift, metres.
+    pub drift: f64,
+    /// Falls over all rollouts.
+    pub falls: u64,
+    /// Rollouts run.
+    pub rollouts: usize,
+    /// Whether it cleared the bar.
+    pub meets_bar: bool,
+}
+
+impl EvaluationRecord {
+    fn new(e: &BehaviourEvaluation, env_step: u64, library_env_steps: u64, secs: f64) -> Self {
+        Self {
+            env_step,
+            library_env_steps,
+            train_secs: secs,
+            progress: e.progress_mean,
+            drift: e.drift_mean,
+            falls: e.falls,
+            rollouts: e.rollouts,
+            meets_bar: meets_bar(e),
+        }
+    }
+}
+
 /// A behaviour's learning curve: every episode, and loss averages every `curve_every` steps.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -388,6 +518,9 @@ pub struct LearningCurve {
     pub episodes: Vec<EpisodeRecord>,
     /// Loss averages in order.
     pub losses: Vec<LossRecord>,
+    /// Evaluations during training, in order (none unless asked for).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub evaluations: Vec<EvaluationRecord>,
 }
 
 impl LearningCurve {
@@ -678,6 +811,9 @@ pub(crate) struct TrainerState {
     pub(crate) last_critic_loss: Option<f64>,
     pub(crate) last_actor_loss: Option<f64>,
     pub(crate) curve: LearningCurve,
+    /// Seconds spent in `train_steps`, over every session.
+    #[serde(default)]
+    pub(crate) train_secs: f64,
 }
 
 /// The seeds of one behaviour's random streams.
@@ -723,9 +859,9 @@ pub(crate) struct EpisodeLog {
 
 /// Wall-clock measurements of the last `train_steps` call (not checkpointed).
 #[derive(Debug, Clone, Copy, Default)]
-struct Timing {
-    updates_per_sec: f64,
-    env_steps_per_sec: f64,
+pub(crate) struct Timing {
+    pub(crate) updates_per_sec: f64,
+    pub(crate) env_steps_per_sec: f64,
 }
 
 /// Trains one behaviour with TD3 as Spinning Up's `td3()` loop does: the first `start_steps`
@@ -754,7 +890,22 @@ pub struct BehaviourTrainer {
     pub(crate) obs_low: Vec<f32>,
     pub(crate) obs_mid: Vec<f64>,
     batch: Batch,
-    timing: Timing,
+    /// Slots of the last minibatch drawn from a shared buffer.
+    slots: Vec<usize>,
+    pub(crate) timing: Timing,
+}
+
+/// One environment step as a replay buffer stores it.
+#[derive(Debug, Clone, PartialEq)]
+pub(crate) struct Collected {
+    pub(crate) obs: Vec<f32>,
+    pub(crate) act: Vec<f32>,
+    /// The reward of the behaviour that collected it.
+    pub(crate) reward: f32,
+    pub(crate) next_obs: Vec<f32>,
+    pub(crate) terminated: bool,
+    /// `next_mid - mid`: what any behaviour's reward is recomputed from.
+    pub(crate) change: [f32; MID_DIM],
 }
 
 impl std::fmt::Debug for BehaviourTrainer {
@@ -784,10 +935,20 @@ fn to_f32(v: &[f64]) -> Vec<f32> {
 impl BehaviourTrainer {
     /// A fresh trainer for behaviour `index` of `spec` (errors: invalid spec, index out of range).
     pub fn new(spec: &LibrarySpec, index: usize) -> Result<Self> {
+        Self::with_replay_capacity(spec, index, spec.td3.replay_size)
+    }
+
+    /// As [`BehaviourTrainer::new`] with an own replay buffer of `capacity`: a learner of a
+    /// shared buffer keeps an empty one of capacity 1, whose RNG draws its minibatches.
+    pub(crate) fn with_replay_capacity(
+        spec: &LibrarySpec,
+        index: usize,
+        capacity: usize,
+    ) -> Result<Self> {
         let (behaviour, seeds, env) = Self::prepare(spec, index)?;
         let obs_dim = env.layout().low.len();
         let td3 = Td3::new(obs_dim, ACTION_DIM, &spec.td3, seeds.td3)?;
-        let replay = ReplayBuffer::new(obs_dim, ACTION_DIM, spec.td3.replay_size, seeds.replay)?;
+        let replay = ReplayBuffer::new(obs_dim, ACTION_DIM, capacity, seeds.replay)?;
         let rng = ChaCha8Rng::seed_from_u64(seeds.explore);
         let mut t = Self::assemble(spec, index, behaviour, seeds, env, td3, replay, rng);
         t.start_episode();
@@ -841,6 +1002,7 @@ impl BehaviourTrainer {
             obs_mid: obs.mid,
             env,
             batch: Batch::default(),
+            slots: Vec::new(),
             timing: Timing::default(),
         }
     }
@@ -877,6 +1039,7 @@ impl BehaviourTrainer {
             update_secs += self.step()?;
         }
         let secs = started.elapsed().as_secs_f64();
+        self.state.train_secs += secs;
         let (steps, updates) = (self.state.env_steps - steps0, self.td3.updates() - updates0);
         if steps > 0 && secs > 0.0 {
             self.timing.env_steps_per_sec = steps as f64 / secs;
@@ -891,8 +1054,29 @@ impl BehaviourTrainer {
     fn step(&mut self) -> Result<f64> {
         let cfg = &self.spec.td3;
         let t = self.state.env_steps;
+        let random = t < cfg.start_steps;
+        let c = self.collect(random)?;
+        self.replay
+            .push(&c.obs, &c.act, c.reward, &c.next_obs, c.terminated)?;
+        let cfg = &self.spec.td3;
+        let mut update_secs = 0.0;
+        if t >= cfg.update_after && t.is_multiple_of(cfg.update_every) {
+            update_secs = self.update_round(cfg.update_every, None)?;
+        }
+        if self.state.env_steps.is_multiple_of(self.spec.curve_every) {
+            self.flush_losses();
+        }
+        Ok(update_secs)
+    }
+
+    /// One environment step of this behaviour's episode, without storing or learning from it:
+    /// uniform actions when `random`, else the policy plus exploration noise. Keeps the
+    /// episode's bookkeeping (return, curve, s^m samples, reset after a fall or the cap).
+    pub(crate) fn collect(&mut self, random: bool) -> Result<Collected> {
+        let cfg = &self.spec.td3;
+        let t = self.state.env_steps;
         let limit = cfg.action_limit;
-        let action: Vec<f32> = if t < cfg.start_steps {
+        let action: Vec<f32> = if random {
             (0..ACTION_DIM)
                 .map(|_| self.rng.random_range(-limit..limit))
                 .collect()
@@ -907,9 +1091,9 @@ impl BehaviourTrainer {
         let out = self.env.step(&widen(&action))?;
         let next_low = to_f32(&out.observation.low);
         let next_mid = out.observation.mid;
-        let reward = self.spec.reward.reward(
-            &self.obs_mid,
-            &next_mid,
+        let change = mid_change(&self.obs_mid, &next_mid);
+        let reward = self.spec.reward.reward_of_change(
+            &change,
             &self.behaviour.v,
             &self.spec.reward_weights,
             &action,
@@ -929,8 +1113,6 @@ impl BehaviourTrainer {
         s.episode_len += 1;
         s.episode_return += reward;
         let truncated = !terminated && s.episode_len >= cfg.max_episode_len;
-        self.replay
-            .push(&self.obs_low, &action, reward as f32, &next_low, terminated)?;
         self.dynamics.push(
             &self.obs_mid,
             &next_mid,
@@ -940,7 +1122,7 @@ impl BehaviourTrainer {
             t,
         );
         self.episode.actions.extend_from_slice(&action);
-        self.obs_low = next_low;
+        let obs = std::mem::replace(&mut self.obs_low, next_low.clone());
         self.obs_mid = next_mid;
         if terminated || truncated {
             s.curve.episodes.push(EpisodeRecord {
@@ -953,38 +1135,54 @@ impl BehaviourTrainer {
             s.falls += u64::from(terminated);
             self.start_episode();
         }
-        let mut update_secs = 0.0;
-        let cfg = &self.spec.td3;
-        if t >= cfg.update_after && t.is_multiple_of(cfg.update_every) {
-            let started = Instant::now();
-            let mut round = LossWindow::default();
-            for _ in 0..cfg.update_every {
-                self.replay.sample_into(cfg.batch_size, &mut self.batch)?;
-                let st = self.td3.update(&self.batch)?;
-                if !st.critic_loss.is_finite() {
-                    return Err(AgentError::Diverged {
-                        env_step: self.state.env_steps,
-                        what: "critic_loss",
-                        value: f64::from(st.critic_loss),
-                    });
-                }
-                round.add(st.critic_loss, st.actor_loss, st.q1_mean);
-                self.state
-                    .window
-                    .add(st.critic_loss, st.actor_loss, st.q1_mean);
+        Ok(Collected {
+            obs,
+            act: action,
+            reward: reward as f32,
+            next_obs: next_low,
+            terminated,
+            change: change.map(|d| d as f32),
+        })
+    }
+
+    /// `n` TD3 updates, from the own replay buffer or from `shared` (relabelled for this
+    /// behaviour, drawn with the own buffer's RNG); returns the seconds they took.
+    pub(crate) fn update_round(&mut self, n: u64, shared: Option<&SharedReplay>) -> Result<f64> {
+        let started = Instant::now();
+        let batch_size = self.spec.td3.batch_size;
+        let mut round = LossWindow::default();
+        for _ in 0..n {
+            match shared {
+                None => self.replay.sample_into(batch_size, &mut self.batch)?,
+                Some(buffer) => buffer.sample_relabelled(
+                    self.replay.rng_mut(),
+                    batch_size,
+                    &mut self.batch,
+                    &mut self.slots,
+                    &self.spec,
+                    &self.behaviour.v,
+                )?,
             }
-            self.state.last_critic_loss = round.critic();
-            self.state.last_actor_loss = round.actor();
-            update_secs = started.elapsed().as_secs_f64();
+            let st = self.td3.update(&self.batch)?;
+            if !st.critic_loss.is_finite() {
+                return Err(AgentError::Diverged {
+                    env_step: self.state.env_steps,
+                    what: "critic_loss",
+                    value: f64::from(st.critic_loss),
+                });
+            }
+            round.add(st.critic_loss, st.actor_loss, st.q1_mean);
+            self.state
+                .window
+                .add(st.critic_loss, st.actor_loss, st.q1_mean);
         }
-        if self.state.env_steps.is_multiple_of(self.spec.curve_every) {
-            self.flush_losses();
-        }
-        Ok(update_secs)
+        self.state.last_critic_loss = round.critic();
+        self.state.last_actor_loss = round.actor();
+        Ok(started.elapsed().as_secs_f64())
     }
 
     /// Closes the current loss window into a curve point (if it saw any update).
-    fn flush_losses(&mut self) {
+    pub(crate) fn flush_losses(&mut self) {
         let s = &mut self.state;
         if let Some(critic_loss) = s.window.critic() {
             s.curve.losses.push(LossRecord {
@@ -1014,6 +1212,45 @@ impl BehaviourTrainer {
             env_steps_per_sec: self.timing.env_steps_per_sec,
             falls: s.falls,
         }
+    }
+
+    /// Evaluates the current deterministic policy as [`crate::evaluate`] evaluates a library's.
+    pub fn evaluate(
+        &self,
+        rollouts: usize,
+        steps: usize,
+        seed: u64,
+    ) -> Result<BehaviourEvaluation> {
+        evaluate_policy(
+            &self.spec,
+            &self.behaviour.name,
+            &self.behaviour.v,
+            |low| Ok(widen(&self.td3.act(&to_f32(low))?).to_vec()),
+            rollouts,
+            steps,
+            seed,
+        )
+    }
+
+    /// Evaluates the current policy and adds the result to the learning curve; the library had
+    /// collected `library_env_steps` after `train_secs` seconds of training.
+    pub fn record_evaluation(
+        &mut self,
+        rollouts: usize,
+        steps: usize,
+        seed: u64,
+        library_env_steps: u64,
+        train_secs: f64,
+    ) -> Result<EvaluationRecord> {
+        let e = self.evaluate(rollouts, steps, seed)?;
+        let r = EvaluationRecord::new(&e, self.state.env_steps, library_env_steps, train_secs);
+        self.state.curve.evaluations.push(r.clone());
+        Ok(r)
+    }
+
+    /// Seconds spent training this behaviour so far, over every session.
+    pub fn train_secs(&self) -> f64 {
+        self.state.train_secs
     }
 
     /// Whether `total_steps` environment steps are done.

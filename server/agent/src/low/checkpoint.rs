@@ -145,6 +145,15 @@ fn check_compatible(saved: &LibrarySpec, spec: &LibrarySpec, index: usize) -> Re
             ),
         );
     }
+    if saved.training != spec.training {
+        return mismatch(
+            "training",
+            format!(
+                "checkpoint has {:?}, spec {:?}",
+                saved.training, spec.training
+            ),
+        );
+    }
     if saved.reward != spec.reward {
         return mismatch(
             "reward",

@@ -17,6 +17,7 @@ use hrl_sim::{AntEnv, DT};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{AgentError, Result};
+use crate::low::behaviour::LibrarySpec;
 use crate::low::library::BehaviourLibrary;
 use crate::seeds::derive_seed;
 
@@ -168,6 +169,36 @@ pub fn evaluate(
     steps: usize,
     seed: u64,
 ) -> Result<Vec<BehaviourEvaluation>> {
+    let spec = &lib.manifest().spec;
+    lib.manifest()
+        .behaviours
+        .iter()
+        .enumerate()
+        .map(|(b, entry)| {
+            evaluate_policy(
+                spec,
+                &entry.name,
+                &entry.v,
+                |low| lib.act(b, low),
+                rollouts,
+                steps,
+                seed,
+            )
+        })
+        .collect()
+}
+
+/// [`evaluate`] for one policy `act` (s^l to action) of behaviour `name` with change `v`, in
+/// the environment of `spec`.
+pub(crate) fn evaluate_policy(
+    spec: &LibrarySpec,
+    name: &str,
+    v: &[f64],
+    mut act: impl FnMut(&[f64]) -> Result<Vec<f64>>,
+    rollouts: usize,
+    steps: usize,
+    seed: u64,
+) -> Result<BehaviourEvaluation> {
     for (field, v) in [("rollouts", rollouts), ("steps", steps)] {
         if v == 0 {
             return Err(AgentError::BadInput {
@@ -177,27 +208,31 @@ pub fn evaluate(
             });
         }
     }
-    let spec = &lib.manifest().spec;
     let mut env = AntEnv::new(spec.env_config(seed, true)?)?;
-    let mut out = Vec::with_capacity(lib.len());
-    for (b, entry) in lib.manifest().behaviours.iter().enumerate() {
-        let mut per_rollout = Vec::with_capacity(rollouts);
-        for r in 0..rollouts {
-            env.reseed(derive_seed(seed, r as u64));
-            let mut obs = env.reset();
-            let mut tracker = RolloutTracker::new(&entry.v, &obs.mid);
-            for _ in 0..steps {
-                let action = lib.act(b, &obs.low)?;
-                obs = env.step(&action)?.observation;
-                tracker.push(&obs.mid);
-            }
-            per_rollout.push(tracker.metrics(env.falls()));
+    let mut per_rollout = Vec::with_capacity(rollouts);
+    for r in 0..rollouts {
+        env.reseed(derive_seed(seed, r as u64));
+        let mut obs = env.reset();
+        let mut tracker = RolloutTracker::new(v, &obs.mid);
+        for _ in 0..steps {
+            let action = act(&obs.low)?;
+            obs = env.step(&action)?.observation;
+            tracker.push(&obs.mid);
         }
-        let e = summarise(&entry.name, &entry.v, steps, per_rollout);
-        tracing::debug!(behaviour = %e.name, progress = e.progress_mean, drift = e.drift_mean, falls = e.falls, "evaluated");
-        out.push(e);
+        per_rollout.push(tracker.metrics(env.falls()));
     }
-    Ok(out)
+    let e = summarise(name, v, steps, per_rollout);
+    tracing::debug!(behaviour = %e.name, progress = e.progress_mean, drift = e.drift_mean, falls = e.falls, "evaluated");
+    Ok(e)
+}
+
+/// Whether an evaluation clears the bar every shipped behaviour must: mean progress at least
+/// half the commanded distance (gear 150: 2.5 m in 100 steps), mean drift at most a third of
+/// the progress, and at most one fall per ten rollouts.
+pub fn meets_bar(e: &BehaviourEvaluation) -> bool {
+    e.progress_mean >= 0.5 * e.commanded_distance
+        && e.drift_mean <= e.progress_mean / 3.0
+        && e.falls * 10 <= e.rollouts as u64
 }
 
 #[cfg(test)]

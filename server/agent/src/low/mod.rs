@@ -4,6 +4,7 @@
 //!   TD3 loop of one behaviour ([`BehaviourTrainer`](crate::BehaviourTrainer)).
 //! - [`td3`], `mlp`, `adam`, `replay`, `tensor` — TD3 itself: networks with a hand-written
 //!   backward pass over candle matmuls, Adam, the replay buffer.
+//! - [`shared`] — a whole library trained from one replay buffer, relabelled per behaviour.
 //! - [`checkpoint`] — a trainer saved and resumed bit-exactly.
 //! - [`library`] — the trained policies with their manifest; [`evaluate`] measures them.
 
@@ -15,6 +16,7 @@ pub(crate) mod fpu;
 pub mod library;
 pub(crate) mod mlp;
 pub(crate) mod replay;
+pub mod shared;
 pub mod td3;
 pub(crate) mod td3_config;
 pub(crate) mod tensor;

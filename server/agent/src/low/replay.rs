@@ -172,6 +172,22 @@ impl ReplayBuffer {
 
     /// As [`ReplayBuffer::sample`], reusing `batch`'s allocations.
     pub fn sample_into(&mut self, batch_size: usize, batch: &mut Batch) -> Result<()> {
+        let mut rng = self.rng.clone();
+        let drawn = self.sample_with(&mut rng, batch_size, batch, None);
+        self.rng = rng;
+        drawn
+    }
+
+    /// Draws `batch_size` transitions uniformly with replacement from `rng` instead of the
+    /// buffer's own, so that several learners can sample one buffer in parallel, each from its
+    /// own stream; `slots` (when given) receives the slot of every row drawn.
+    pub(crate) fn sample_with(
+        &self,
+        rng: &mut ChaCha8Rng,
+        batch_size: usize,
+        batch: &mut Batch,
+        mut slots: Option<&mut Vec<usize>>,
+    ) -> Result<()> {
         if self.is_empty() {
             return Err(AgentError::EmptyReplay);
         }
@@ -181,8 +197,14 @@ impl ReplayBuffer {
         batch.rew.clear();
         batch.next_obs.clear();
         batch.done.clear();
+        if let Some(s) = slots.as_deref_mut() {
+            s.clear();
+        }
         for _ in 0..batch_size {
-            let i = self.rng.random_range(0..n);
+            let i = rng.random_range(0..n);
+            if let Some(s) = slots.as_deref_mut() {
+                s.push(i);
+            }
             batch.obs.extend_from_slice(&self.obs[i * o..(i + 1) * o]);
             batch.act.extend_from_slice(&self.act[i * a..(i + 1) * a]);
             batch.rew.push(self.rew[i]);
@@ -192,6 +214,16 @@ impl ReplayBuffer {
             batch.done.push(self.done[i]);
         }
         Ok(())
+    }
+
+    /// The slot the next [`ReplayBuffer::push`] writes.
+    pub(crate) fn next_slot(&self) -> usize {
+        self.next
+    }
+
+    /// The buffer's own sampling stream (a learner of a shared buffer keeps its stream here).
+    pub(crate) fn rng_mut(&mut self) -> &mut ChaCha8Rng {
+        &mut self.rng
     }
 
     /// Writes the buffer (contents, write position and sampling-RNG state) to a safetensors
