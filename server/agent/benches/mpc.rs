@@ -1,5 +1,6 @@
 //! Mid-level control latency: one MPC decision (uniform K=16 and exhaustive, N=4 behaviours,
-//! H=2, [256, 256] dynamics models), one policy action ([256, 256] actor on the 27-dim s^l),
+//! H=2, [256, 256] dynamics models; and the same with N=8, the eight-direction library, as a
+//! ratio against N=4), one policy action ([256, 256] actor on the 27-dim s^l),
 //! and the whole control step (decision + policy + physics, through `Navigator::step`) against
 //! physics alone (`AntEnv::step` replaying the actions the control loop took, from the same
 //! start, so both sides simulate the same states and contacts), in one run.
@@ -69,18 +70,19 @@ fn median_us(iters: usize, mut f: impl FnMut() -> Result<()>) -> Result<f64> {
     Ok(t[t.len() / 2])
 }
 
-/// Four [256, 256] dynamics models, trained for one epoch on synthetic walks (the timing does
-/// not depend on what they learnt).
-fn dynamics() -> Result<DynamicsSet> {
+/// `n` [256, 256] dynamics models (walks in `n` directions), trained for one epoch on
+/// synthetic walks (the timing does not depend on what they learnt).
+fn dynamics(n: usize) -> Result<DynamicsSet> {
     let mut rng = ChaCha8Rng::seed_from_u64(0);
-    let trajectories = (0..4)
+    let trajectories = (0..n)
         .map(|b| {
+            let angle = std::f64::consts::TAU * b as f64 / n as f64;
             let mut t = MidTrajectory::new(7);
             let mut s = [0.0, 0.0, 0.6, 1.0, 0.0, 0.0, 0.0];
             for i in 0..600 {
                 t.push(&s, i == 0)?;
-                s[0] += 0.05 * [1.0, -1.0, 0.0, 0.0][b] + rng.random_range(-0.01..0.01);
-                s[1] += 0.05 * [0.0, 0.0, 1.0, -1.0][b] + rng.random_range(-0.01..0.01);
+                s[0] += 0.05 * angle.cos() + rng.random_range(-0.01..0.01);
+                s[1] += 0.05 * angle.sin() + rng.random_range(-0.01..0.01);
                 s[2] = 0.6 + rng.random_range(-0.05..0.05);
             }
             Ok(t)
@@ -90,7 +92,7 @@ fn dynamics() -> Result<DynamicsSet> {
         epochs: 1,
         ..DynamicsConfig::default()
     };
-    let names: Vec<String> = (0..4).map(|b| format!("b{b}")).collect();
+    let names: Vec<String> = (0..n).map(|b| format!("b{b}")).collect();
     Ok(DynamicsSet::train(&names, &trajectories, &cfg)?)
 }
 
@@ -114,7 +116,8 @@ fn main() -> Result<()> {
         a.iters,
         a.rounds
     );
-    let set = dynamics()?;
+    let set = dynamics(4)?;
+    let set8 = dynamics(8)?;
     let mid = [0.3, -0.2, 0.58, 0.99, 0.02, -0.03, 0.1];
     let goal = [5.0, 3.0];
     let mut uniform = Mpc::new(&MpcConfig::default())?;
@@ -124,6 +127,8 @@ fn main() -> Result<()> {
     })?;
     let u = uniform.decide(&set, &mid, &goal)?;
     let e = exhaustive.decide(&set, &mid, &goal)?;
+    let u8 = uniform.decide(&set8, &mid, &goal)?;
+    let e8 = exhaustive.decide(&set8, &mid, &goal)?;
     let policies: Vec<Td3> = (0..4)
         .map(|b| Td3::new(27, 8, &Td3Config::default(), b))
         .collect::<hrl_agent::Result<_>>()?;
@@ -143,6 +148,22 @@ fn main() -> Result<()> {
             exhaustive.decide(&set, &mid, &goal)?;
             Ok(())
         })?;
+        let t_uni8 = median_us(a.iters, || {
+            uniform.decide(&set8, &mid, &goal)?;
+            Ok(())
+        })?;
+        let t_exh8 = median_us(a.iters, || {
+            exhaustive.decide(&set8, &mid, &goal)?;
+            Ok(())
+        })?;
+        println!(
+            "round {round}: N=8 decision uniform K=16 {t_uni8:.1} us ({} rows) = {:.2}x N=4, \
+             exhaustive {t_exh8:.1} us ({} rows) = {:.2}x N=4",
+            u8.evaluations,
+            t_uni8 / t_uni,
+            e8.evaluations,
+            t_exh8 / t_exh
+        );
         let t_act = median_us(a.iters, || {
             policies[1].act(&low)?;
             Ok(())
@@ -191,6 +212,8 @@ fn main() -> Result<()> {
         rows.push(Round {
             decision_uniform: t_uni,
             decision_exhaustive: t_exh,
+            uniform8_over_4: t_uni8 / t_uni,
+            exhaustive8_over_4: t_exh8 / t_exh,
             policy: t_act,
             physics: t_phys,
             step_uniform: step_times[0],
@@ -207,7 +230,7 @@ fn main() -> Result<()> {
     println!(
         "median over rounds: decision uniform {:.1} us, exhaustive {:.1} us; policy {:.1} us; \
          physics {:.1} us; control step uniform {:.1} us = {:.2}x physics, exhaustive {:.1} us = \
-         {:.2}x physics",
+         {:.2}x physics; N=8 decisions uniform {:.2}x, exhaustive {:.2}x N=4",
         med(|r| r.decision_uniform),
         med(|r| r.decision_exhaustive),
         med(|r| r.policy),
@@ -216,6 +239,8 @@ fn main() -> Result<()> {
         med(|r| r.ratio_uniform),
         med(|r| r.step_exhaustive),
         med(|r| r.ratio_exhaustive),
+        med(|r| r.uniform8_over_4),
+        med(|r| r.exhaustive8_over_4),
     );
     Ok(())
 }
@@ -224,6 +249,8 @@ fn main() -> Result<()> {
 struct Round {
     decision_uniform: f64,
     decision_exhaustive: f64,
+    uniform8_over_4: f64,
+    exhaustive8_over_4: f64,
     policy: f64,
     physics: f64,
     step_uniform: f64,

@@ -66,8 +66,8 @@ pub use tasks::free_space::{
     free_space_observed,
 };
 pub use tasks::{
-    CrossFixedConfig, CurvePoint, FreeSpaceTaskConfig, MazeConfig, RandomGoalConfig, ResultsTable,
-    TableRow, TaskConfig, TaskName, TaskObserver, TaskProgress, TaskResult, TaskSpec,
+    AntMazeConfig, CrossFixedConfig, CurvePoint, FreeSpaceTaskConfig, MazeConfig, RandomGoalConfig,
+    ResultsTable, TableRow, TaskConfig, TaskName, TaskObserver, TaskProgress, TaskResult, TaskSpec,
     WaypointsConfig, curves_csv, curves_svg, results_csv, run_task, run_task_with,
 };
 pub use top::explore::{

@@ -498,6 +498,77 @@ fn edge_cases_end_cleanly() -> Result<()> {
     Ok(())
 }
 
+/// A point mass that does not move for its first `stuck` steps (a wedged leg, say).
+struct Stuck {
+    inner: PointMass,
+    stuck: u64,
+}
+
+impl Environment for Stuck {
+    fn observation(&self) -> hrl_sim::Observation {
+        self.inner.observation()
+    }
+
+    fn step(&mut self, action: &[f64]) -> hrl_agent::Result<hrl_sim::StepOutcome> {
+        if self.stuck > 0 {
+            self.stuck -= 1;
+            return self.inner.step(&[0.0, 0.0]);
+        }
+        self.inner.step(action)
+    }
+
+    fn reset_at_rest(&mut self) -> hrl_agent::Result<hrl_sim::Observation> {
+        self.inner.reset_at_rest()
+    }
+}
+
+#[test]
+fn given_up_targets_get_another_try_once_the_rest_is_explored() -> Result<()> {
+    // An open 6 x 6-node floor, the start inside it (at a corner, two blocked edges would cut
+    // it off for good): the legs of the first 600 steps all fail (the point mass is
+    // stuck) and, at one attempt per target, give their targets up.
+    let run = |retry_rounds: u32| -> Result<(hrl_agent::ExploreProgress, GridGraph)> {
+        let graph = GridGraph::new(&GraphConfig {
+            bounds: Some(GridBounds {
+                min: [-2.0, -2.0],
+                max: [3.0, 3.0],
+            }),
+            ..GraphConfig::default()
+        })?;
+        let mut env = Stuck {
+            inner: PointMass::new(0.0),
+            stuck: 600,
+        };
+        let cfg = ExploreConfig {
+            max_target_attempts: 1,
+            retry_rounds,
+            ..explore_cfg(30_000)
+        };
+        let dynamics = constant_models(0.1, 3)?;
+        let r = explore(&mut env, &Compass { speed: 0.1 }, &dynamics, graph, &cfg)?;
+        Ok((r.progress, r.graph))
+    };
+    let (without, g) = run(0)?;
+    ensure!(without.status == ExploreStatus::Explored, "{without:?}");
+    ensure!(without.targets_given_up >= 1, "{without:?}");
+    ensure!(without.retry_rounds == 0);
+    let nodes = g.counts().nodes;
+    ensure!(
+        without.graph.visited < nodes,
+        "given up, yet all {nodes} visited: {without:?}"
+    );
+    let (with, _) = run(2)?;
+    ensure!(with.status == ExploreStatus::Explored, "{with:?}");
+    ensure!(with.retry_rounds >= 1, "{with:?}");
+    ensure!(
+        with.graph.visited > without.graph.visited,
+        "retries found nothing more: {} vs {}",
+        with.graph.visited,
+        without.graph.visited
+    );
+    Ok(())
+}
+
 #[test]
 fn exploration_state_can_live_on_a_worker_thread() {
     fn send_sync<T: Send + Sync>() {}

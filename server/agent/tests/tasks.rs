@@ -386,8 +386,91 @@ fn an_observer_cancels_the_run() -> Result<()> {
 }
 
 #[test]
+fn antmaze_umaze_is_explored_and_its_d4rl_goal_reached_within_the_limit() -> Result<()> {
+    let spec = TaskSpec::new(TaskName::AntmazeUmaze, 1)
+        .with_override("sampler", "exhaustive")
+        .with_override("explore_budget", 40_000)
+        .with_override("episodes", 2)
+        .with_override("goal_budget", 3_000)
+        .with_override("free_space_speed", 0.1);
+    let cfg = spec.config_json()?;
+    ensure!(
+        cfg["d4rl_limit"] == 700 && cfg["d4rl_radius"] == 0.5,
+        "{cfg}"
+    );
+    let medium = TaskSpec::new(TaskName::AntmazeMedium, 0).config_json()?;
+    ensure!(medium["d4rl_limit"] == 1000);
+    let (r, reports, env) = run_point_mass(&spec)?;
+    check_reports(&reports, &r)?;
+    ensure!(env.resets == 0 && env.steps == r.env_steps);
+    ensure!(metric(&r, "explored")? == 1.0, "{:?}", r.metrics);
+    ensure!(metric(&r, "success_rate")? == 1.0, "{:?}", r.metrics);
+    // The goal is the `g` cell's centre, 8 m from the start across the U's inner wall: round
+    // the wall the shortest path is 16.65 m, 167 steps at the point mass's 0.1 m per step;
+    // its axis-only moves take longer (Manhattan 24 m) but well within D4RL's 700.
+    let goal = metric(&r, "goal_steps")?;
+    ensure!((160.0..700.0).contains(&goal), "goal steps {goal}");
+    ensure!(metric(&r, "d4rl_success_rate")? == 1.0, "{:?}", r.metrics);
+    ensure!(metric(&r, "d4rl_steps")? <= goal, "{:?}", r.metrics);
+    // Path efficiency: the shortest path over the distance the steps cover at free speed.
+    let eff = metric(&r, "path_efficiency")?;
+    ensure!(eff > 0.2 && eff < 1.0, "efficiency {eff}");
+    // A limit below what the ant needs counts as no D4RL success, ours unchanged.
+    let tight = spec.clone().with_override("d4rl_limit", 50);
+    let (r, _, _) = run_point_mass(&tight)?;
+    ensure!(metric(&r, "d4rl_success_rate")? == 0.0 && metric(&r, "success_rate")? == 1.0);
+    ensure!(!r.metrics.contains_key("d4rl_steps"));
+    let table = ResultsTable::from_results(std::slice::from_ref(&r)).to_text();
+    ensure!(
+        table.contains("d4rl_success_rate") && table.contains("path_efficiency"),
+        "{table}"
+    );
+    Ok(())
+}
+
+#[test]
+fn preset_paper_sets_the_papers_planner_values_and_explicit_keys_win() -> Result<()> {
+    let ours = TaskSpec::new(TaskName::SkullRandom, 0).config_json()?;
+    let paper = TaskSpec::new(TaskName::SkullRandom, 0)
+        .with_override("preset", "paper")
+        .config_json()?;
+    ensure!(ours["turn_cost"] != 0.0 && ours["lookahead"] != 0 && ours["max_target_attempts"] != 0);
+    ensure!(
+        paper["turn_cost"] == 0.0 && paper["lookahead"] == 0,
+        "{paper}"
+    );
+    ensure!(paper["unknown_edge_cost"].is_null() && paper["max_target_attempts"] == 0);
+    ensure!(paper["sampler"] == ours["sampler"] && paper["spacing"] == ours["spacing"]);
+    let mixed = TaskSpec::new(TaskName::SkullRandom, 0)
+        .with_override("preset", "paper")
+        .with_override("lookahead", 3)
+        .config_json()?;
+    ensure!(mixed["lookahead"] == 3 && mixed["turn_cost"] == 0.0);
+    ensure!(
+        TaskSpec::new(TaskName::FreeSpace, 0)
+            .with_override("preset", "ours")
+            .config_json()?
+            == TaskSpec::new(TaskName::FreeSpace, 0).config_json()?
+    );
+    // Free space has none of the four keys: the paper preset changes nothing there.
+    ensure!(
+        TaskSpec::new(TaskName::FreeSpace, 0)
+            .with_override("preset", "paper")
+            .config()
+            .is_ok()
+    );
+    let err = TaskSpec::new(TaskName::CrossRandom, 0)
+        .with_override("preset", "fast")
+        .config()
+        .expect_err("unknown preset")
+        .to_string();
+    ensure!(err.contains("preset") && err.contains("paper"), "{err}");
+    Ok(())
+}
+
+#[test]
 fn task_names_round_trip() -> Result<()> {
-    ensure!(TaskName::all().len() == 7);
+    ensure!(TaskName::all().len() == 10);
     for &t in TaskName::all() {
         ensure!(t.as_str().parse::<TaskName>()? == t);
         ensure!(serde_json::to_string(&t)? == format!("\"{}\"", t.as_str()));
@@ -480,7 +563,8 @@ fn the_pretrained_library_explores_a_u_maze_and_reaches_its_goal() -> Result<()>
         .with_override("scale", 4.0)
         .with_override("explore_budget", 15_000)
         .with_override("episodes", 2)
-        .with_override("goal_budget", 2_000);
+        .with_override("goal_budget", 2_000)
+        .with_override("retry_rounds", 0);
     let r = hrl_agent::run_task(&spec, &library, &dynamics, &mut |_: &TaskProgress| true)?;
     eprintln!("{:?}", r.metrics);
     ensure!(metric(&r, "explored")? == 1.0, "{:?}", r.metrics);

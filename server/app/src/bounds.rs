@@ -83,6 +83,12 @@ fn task_key(key: &str) -> Option<TaskKey> {
         | "unknown_edge_cost"
         | "turn_cost"
         | "max_target_attempts"
+        // Each retry round gives every given-up target two legs: the step budget bounds it.
+        | "retry_rounds"
+        | "preset"
+        | "free_space_speed"
+        | "d4rl_limit"
+        | "d4rl_radius"
         | "return_to_start"
         | "map"
         | "scale"

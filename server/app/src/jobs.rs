@@ -14,6 +14,10 @@
 //! when a behaviour is done, it checkpoints under `<data_dir>/jobs/<op-id>/behaviour-<i>/`
 //! (atomically: the trainer writes a staging directory and swaps it in).
 //!
+//! A spec with shared-buffer training (`training.kind = "shared"`) is one unit for all its
+//! behaviours: a [`SharedTrainer`] on one worker, checkpointed under
+//! `<data_dir>/jobs/<op-id>/shared/`.
+//!
 //! When the last behaviour is done, the worker builds the library, saves it through the
 //! artefact storage (`libraries/<lib-id>/`) and records the artefact and SUCCEEDED in one
 //! SQLite transaction. Restart safety: operations left QUEUED or RUNNING (by a crash, a
@@ -27,7 +31,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard, PoisonError, RwLock};
 use std::time::{Duration, Instant};
 
-use hrl_agent::{BehaviourLibrary, BehaviourTrainer, LibrarySpec, TrainProgress, TrainedBehaviour};
+use hrl_agent::{
+    BehaviourLibrary, BehaviourTrainer, LibrarySpec, SharedTrainer, TrainProgress,
+    TrainedBehaviour, Training,
+};
 use tokio::sync::watch;
 
 use crate::config::JobsConfig;
@@ -54,7 +61,8 @@ pub enum Watch {
     Finished(Box<OperationRecord>),
 }
 
-/// One behaviour of one operation, waiting for a worker.
+/// One behaviour of one operation (all of them for shared-buffer training), waiting for a
+/// worker.
 struct Unit {
     job: Arc<Job>,
     index: usize,
@@ -88,9 +96,10 @@ struct JobState {
     updates_here: u64,
 }
 
-/// How a worker left a behaviour.
+/// How a worker left a unit.
 enum Stop {
-    Done(Box<TrainedBehaviour>),
+    /// Trained: the unit's behaviours by index.
+    Done(Vec<(usize, TrainedBehaviour)>),
     Cancelled,
     ShuttingDown,
 }
@@ -270,7 +279,8 @@ impl JobManager {
             .write()
             .unwrap_or_else(PoisonError::into_inner)
             .insert(job.id.clone(), Arc::clone(&job));
-        s.queue.extend((0..n).map(|index| Unit {
+        let units = if job.is_shared() { 1 } else { n };
+        s.queue.extend((0..units).map(|index| Unit {
             job: Arc::clone(&job),
             index,
         }));
@@ -287,6 +297,16 @@ impl JobManager {
         let s = &self.shared;
         if s.queue.is_stopping() {
             return Err(ServerError::ShuttingDown);
+        }
+        if s.slurm.is_some() && matches!(spec.training, Training::Shared { .. }) {
+            return Err(ServerError::InvalidArgument {
+                field: "spec.training".into(),
+                reason: "this server trains libraries on Slurm (jobs.backend = \"slurm\"), one \
+                         array task per behaviour, which cannot share one replay buffer; send \
+                         `\"training\": {\"kind\": \"independent\"}` or train the shared library on \
+                         a server with jobs.backend = \"local\" (or with train-library)"
+                    .into(),
+            });
         }
         let active = s
             .active
@@ -515,6 +535,11 @@ impl Shared {
         self.jobs_dir.join(op).join(format!("behaviour-{index}"))
     }
 
+    /// Where a shared-buffer training checkpoints (all behaviours in one directory).
+    fn shared_checkpoint_dir(&self, op: &str) -> PathBuf {
+        self.jobs_dir.join(op).join("shared")
+    }
+
     /// Forgets a finished operation and deletes its checkpoints (unless configured to keep
     /// them). Call with no lock held, after the final record was stored and published.
     fn retire(&self, job: &Job) {
@@ -604,7 +629,7 @@ fn run_unit(shared: &Shared, job: &Arc<Job>, index: usize) {
     };
     match outcome {
         Ok(Stop::Done(trained)) => {
-            if let Some(trained) = job.behaviour_done(shared, index, *trained) {
+            if let Some(trained) = job.unit_done(shared, trained) {
                 let mut wait = Duration::from_secs(2);
                 let result = loop {
                     match finalize(shared, job, trained.clone()) {
@@ -651,6 +676,9 @@ fn run_unit(shared: &Shared, job: &Arc<Job>, index: usize) {
 
 /// Trains behaviour `index` of `job` to its end, or until cancel or shutdown.
 fn train_behaviour(shared: &Shared, job: &Job, index: usize) -> Result<Stop, ServerError> {
+    if job.is_shared() {
+        return train_shared_library(shared, job);
+    }
     if let Some(slurm) = &shared.slurm {
         return train_behaviour_on_slurm(shared, slurm, job, index);
     }
@@ -704,7 +732,63 @@ fn train_behaviour(shared: &Shared, job: &Job, index: usize) -> Result<Stop, Ser
             checkpointed,
         );
     }
-    Ok(Stop::Done(Box::new(t.finish()?)))
+    Ok(Stop::Done(vec![(index, t.finish()?)]))
+}
+
+/// Trains every behaviour of a shared-buffer job to the end, or until cancel or shutdown: the
+/// loop of [`train_behaviour`] over one [`SharedTrainer`], whose steps count all behaviours.
+fn train_shared_library(shared: &Shared, job: &Job) -> Result<Stop, ServerError> {
+    let dir = shared.shared_checkpoint_dir(&job.id);
+    let resumed = SharedTrainer::checkpoint_exists(&dir);
+    let mut t = if resumed {
+        SharedTrainer::resume(&job.spec, &dir)?
+    } else {
+        SharedTrainer::new(&job.spec)?
+    };
+    let every = job.spec.checkpoint_every;
+    let mut progress = t.progress();
+    let mut checkpoint_step = if resumed { t.env_steps() } else { 0 };
+    for (i, p) in progress.iter().enumerate() {
+        job.started(shared, i, p, resumed);
+    }
+    let publish = |before: &[TrainProgress], now: &[TrainProgress], ck: u64, persist: bool| {
+        let own_ck = ck / now.len().max(1) as u64;
+        for (i, (b, p)) in before.iter().zip(now).enumerate() {
+            job.update(shared, i, b, p, own_ck, persist);
+        }
+    };
+    while !t.is_done() {
+        if job.cancel.load(Ordering::Acquire) {
+            return Ok(Stop::Cancelled);
+        }
+        if shared.queue.is_stopping() {
+            if t.env_steps() > checkpoint_step {
+                t.checkpoint(&dir)?;
+                checkpoint_step = t.env_steps();
+            }
+            publish(&progress, &progress, checkpoint_step, true);
+            tracing::info!(env_steps = t.env_steps(), "paused for shutdown");
+            return Ok(Stop::ShuttingDown);
+        }
+        let done = t.env_steps();
+        let end = done + shared.cfg.chunk_steps.min(every - done % every);
+        let before = progress.clone();
+        // One round at a time (each behaviour's `update_every` steps and updates), so that a
+        // cancel or a stop is seen between rounds.
+        while t.env_steps() < end && !t.is_done() {
+            if job.cancel.load(Ordering::Acquire) || shared.queue.is_stopping() {
+                break;
+            }
+            progress = t.train_steps(1)?;
+        }
+        let checkpointed = t.env_steps() / every > done / every || t.is_done();
+        if checkpointed {
+            t.checkpoint(&dir)?;
+            checkpoint_step = t.env_steps();
+        }
+        publish(&before, &progress, checkpoint_step, checkpointed);
+    }
+    Ok(Stop::Done(t.finish()?.into_iter().enumerate().collect()))
 }
 
 /// Follows behaviour `index`'s Slurm array task (submitting the operation's array first if
@@ -769,7 +853,7 @@ fn train_behaviour_on_slurm(
                 Some(before) => job.update(shared, index, before, &p, p.env_steps, true),
                 None => job.started(shared, index, &p, true),
             }
-            Ok(Stop::Done(Box::new(t.finish()?)))
+            Ok(Stop::Done(vec![(index, t.finish()?)]))
         }
     }
 }
@@ -834,6 +918,20 @@ fn fill(b: &mut BehaviourProgress, p: &TrainProgress) {
 }
 
 impl Job {
+    /// Whether the behaviours train together from one buffer (one unit for all).
+    fn is_shared(&self) -> bool {
+        matches!(self.spec.training, Training::Shared { .. })
+    }
+
+    /// The behaviours unit `index` trains.
+    fn unit_behaviours(&self, index: usize) -> std::ops::Range<usize> {
+        if self.is_shared() {
+            0..self.spec.behaviours().len()
+        } else {
+            index..index + 1
+        }
+    }
+
     /// Claims a unit for a worker; `false` when the operation is finishing or cancelled.
     fn begin_unit(&self, shared: &Shared, index: usize) -> bool {
         let mut st = lock(&self.state);
@@ -846,8 +944,10 @@ impl Job {
             st.record.state = OpState::Running;
             tracing::info!(op = %self.id, "training started");
         }
-        if let Some(b) = st.record.progress.behaviours.get_mut(index) {
-            b.state = BehaviourState::Training;
+        for i in self.unit_behaviours(index) {
+            if let Some(b) = st.record.progress.behaviours.get_mut(i) {
+                b.state = BehaviourState::Training;
+            }
         }
         st.record.updated_ms = now_ms();
         self.persist_locked(shared, &mut st);
@@ -948,18 +1048,19 @@ impl Job {
         self.tx.send_replace(st.record.clone());
     }
 
-    /// A behaviour finished training. Returns every trained behaviour when it was the last,
-    /// with the job marked finishing (no unit starts any more).
-    fn behaviour_done(
+    /// A unit finished training its behaviours. Returns every trained behaviour when it was
+    /// the last, with the job marked finishing (no unit starts any more).
+    fn unit_done(
         &self,
         shared: &Shared,
-        index: usize,
-        trained: TrainedBehaviour,
+        trained: Vec<(usize, TrainedBehaviour)>,
     ) -> Option<Vec<TrainedBehaviour>> {
         let mut st = lock(&self.state);
         st.running -= 1;
-        st.record.progress.behaviours[index].state = BehaviourState::Done;
-        st.trained[index] = Some(trained);
+        for (index, t) in trained {
+            st.record.progress.behaviours[index].state = BehaviourState::Done;
+            st.trained[index] = Some(t);
+        }
         if self.cancel.load(Ordering::Acquire) {
             if st.running == 0 && !st.finished {
                 self.finish_locked(shared, &mut st);
@@ -983,10 +1084,15 @@ impl Job {
         let mut st = lock(&self.state);
         st.running -= 1;
         if let Some(e) = error {
-            let name = st.record.progress.behaviours[index].name.clone();
-            tracing::error!(error = %e, "training behaviour {index} ({name}) failed");
+            let what = if self.is_shared() {
+                "shared-buffer training".to_owned()
+            } else {
+                let name = &st.record.progress.behaviours[index].name;
+                format!("behaviour {index} ({name})")
+            };
+            tracing::error!(error = %e, "{what} failed");
             if st.failure.is_none() {
-                st.failure = Some((e.code(), format!("behaviour {index} ({name}): {e}")));
+                st.failure = Some((e.code(), format!("{what}: {e}")));
             }
             // Stop the other behaviours: the library cannot be completed.
             self.cancel.store(true, Ordering::Release);
@@ -1002,7 +1108,9 @@ impl Job {
     fn unit_paused(&self, shared: &Shared, index: usize) {
         let mut st = lock(&self.state);
         st.running -= 1;
-        st.record.progress.behaviours[index].state = BehaviourState::Pending;
+        for i in self.unit_behaviours(index) {
+            st.record.progress.behaviours[i].state = BehaviourState::Pending;
+        }
         st.record.updated_ms = now_ms();
         self.persist_locked(shared, &mut st);
         self.tx.send_replace(st.record.clone());
@@ -1283,6 +1391,74 @@ mod tests {
             BehaviourLibrary::load(&f.dir.path().join(&lib.path)).unwrap_or_else(|e| panic!("{e}"));
         for b in &lib.manifest().behaviours {
             assert_eq!(b.env_steps, 600);
+        }
+        m.shutdown();
+    }
+
+    #[test]
+    fn a_shared_buffer_library_is_one_unit_and_resumes_bit_exactly() {
+        let f = fixture();
+        let spec = LibrarySpec {
+            training: Training::Shared {
+                updates_per_step: 2,
+            },
+            ..tiny_spec(300, 200)
+        };
+        let id = {
+            let m = manager(&f, &cfg(2));
+            let r = m
+                .submit_training(
+                    spec.clone(),
+                    serde_json::to_string(&spec).unwrap_or_default(),
+                )
+                .unwrap_or_else(|e| panic!("{e}"));
+            let deadline = Instant::now() + Duration::from_secs(30);
+            while m.get(&r.id).map(|r| r.progress.env_steps()).unwrap_or(0) < 200 {
+                assert!(Instant::now() < deadline, "never trained 200 steps");
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            m.shutdown();
+            r.id
+        };
+        let stored = f.store.get_operation(&id).unwrap_or_default();
+        let stored = stored.unwrap_or_else(|| panic!("no record"));
+        assert!(!stored.state.is_done(), "{stored:?}");
+        // Both behaviours advance together: one unit trains them round by round.
+        let steps: Vec<u64> = stored
+            .progress
+            .behaviours
+            .iter()
+            .map(|b| b.env_steps)
+            .collect();
+        assert_eq!(steps[0], steps[1], "{stored:?}");
+
+        let m = manager(&f, &cfg(2));
+        let done = wait_done(&m, &id);
+        assert_eq!(done.state, OpState::Succeeded, "{done:?}");
+        assert_eq!(done.progress.env_steps(), 600, "exact, not double-counted");
+        let lib = f
+            .store
+            .get_artefact(done.result.as_deref().unwrap_or_default())
+            .unwrap_or_default()
+            .unwrap_or_else(|| panic!("no library"));
+        let lib =
+            BehaviourLibrary::load(&f.dir.path().join(&lib.path)).unwrap_or_else(|e| panic!("{e}"));
+        // The stopped and resumed training equals one straight run.
+        let mut straight = SharedTrainer::new(&spec).unwrap_or_else(|e| panic!("{e}"));
+        straight
+            .train_steps(u64::MAX)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let straight = BehaviourLibrary::from_trained(
+            &spec,
+            straight.finish().unwrap_or_else(|e| panic!("{e}")),
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        for b in 0..2 {
+            assert_eq!(
+                lib.actor(b).unwrap_or_default(),
+                straight.actor(b).unwrap_or_default(),
+                "behaviour {b}"
+            );
         }
         m.shutdown();
     }

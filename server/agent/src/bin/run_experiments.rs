@@ -11,9 +11,9 @@
 //! `dynamics/` (`DynamicsSet::save`); when `dynamics/` is missing they are trained from the
 //! samples the library kept (paper §2.3, no new environment steps) and saved there.
 //!
-//! `--task all` runs every paper task whose gear matches the library's (gear 150: free_space,
-//! cross_fixed, cross_random, skull_random; gear 30: waypoints, complex) and says which it
-//! skipped. `--override key=value` (repeatable; the value is JSON, or else a string) goes to
+//! `--task all` runs every task but `maze` whose gear matches the library's (gear 150:
+//! free_space, cross_fixed, cross_random, skull_random and the three AntMazes; gear 30:
+//! waypoints, complex) and says which it skipped. `--override key=value` (repeatable; the value is JSON, or else a string) goes to
 //! every selected task that has the key. Seeds run in parallel on `--threads` threads.
 //! `--svg-dir` receives one picture per run (`TASK-seedN.svg`), a curve chart per task
 //! (`TASK-curve.svg`), `curves.csv`, `table.csv` and `results.json`.
@@ -47,7 +47,8 @@ struct Args {
     #[arg(long)]
     library: PathBuf,
     /// A task name (free_space, waypoints, cross_fixed, cross_random, skull_random, complex,
-    /// maze) or `all` (the paper's tasks at the library's gear).
+    /// antmaze_umaze, antmaze_medium, antmaze_large, maze) or `all` (every task but maze at
+    /// the library's gear).
     #[arg(long, default_value = "all")]
     task: String,
     /// Seeds per task: `--seed-start` .. `--seed-start + seeds` (the paper: 10 runs).

@@ -91,6 +91,10 @@ struct Args {
     /// steps during training (0: only at the end).
     #[arg(long, default_value_t = 0)]
     eval_every: u64,
+    /// Stop a behaviour (shared: the library) as soon as it meets the bar at an evaluation:
+    /// for measuring how fast a spec gets there, not for libraries to ship.
+    #[arg(long, requires = "eval_every")]
+    stop_at_bar: bool,
 }
 
 /// When the training loop next has something to do besides training.
@@ -216,6 +220,10 @@ fn train_one(
                 secs,
             )?;
             log_evaluation(&name, &r, r.meets_bar && !met);
+            if r.meets_bar && args.stop_at_bar {
+                t.checkpoint(dir)?;
+                break;
+            }
         }
         if p.env_steps.is_multiple_of(every) || t.is_done() {
             t.checkpoint(dir)?;
@@ -266,6 +274,14 @@ fn train_shared(
             )?;
             for ((name, r), met) in names.iter().zip(&records).zip(met) {
                 log_evaluation(name, r, r.meets_bar && !met);
+            }
+            let all_met = t
+                .learners()
+                .iter()
+                .all(|l| l.curve().evaluations.iter().any(|e| e.meets_bar));
+            if all_met && args.stop_at_bar {
+                t.checkpoint(&dir)?;
+                break;
             }
         }
         if crossed(every) || t.is_done() {
@@ -457,7 +473,8 @@ fn main() -> Result<()> {
     tracing::info!(out = %args.out.display(), wall = fmt_duration(started.elapsed().as_secs_f64()), "library saved");
     if !args.skip_dynamics {
         let started = Instant::now();
-        let dynamics = DynamicsSet::train_from_library(&lib, &DynamicsConfig::default())?;
+        let dynamics =
+            DynamicsSet::train_from_library_on(&lib, &DynamicsConfig::default(), threads)?;
         dynamics.save(args.out.join("dynamics"))?;
         for m in dynamics.models() {
             let r = m.report();

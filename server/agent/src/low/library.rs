@@ -325,6 +325,35 @@ impl BehaviourLibrary {
         Ok(&self.dynamics[behaviour])
     }
 
+    /// The library's speed in free space, metres per step: each behaviour's mean progress
+    /// along its own x-y direction over the training transitions it kept (falls left out),
+    /// averaged over the behaviours that have a direction and samples. `None` when none has.
+    /// The samples come from the end of training, with its exploration noise, so this errs
+    /// slightly low against the deterministic policy.
+    pub fn free_space_speed(&self) -> Option<f64> {
+        let per_behaviour: Vec<f64> = self
+            .manifest
+            .behaviours
+            .iter()
+            .zip(&self.dynamics)
+            .filter_map(|(b, d)| {
+                let norm = b.v[0].hypot(b.v[1]);
+                let (ux, uy) = (b.v[0] / norm, b.v[1] / norm);
+                let steps: Vec<f64> = (0..d.len())
+                    .filter(|&i| !d.terminated[i])
+                    .map(|i| {
+                        let (m, n) = (&d.mid[i * MID_DIM..], &d.next_mid[i * MID_DIM..]);
+                        f64::from(n[0] - m[0]) * ux + f64::from(n[1] - m[1]) * uy
+                    })
+                    .collect();
+                (norm > 0.0 && !steps.is_empty())
+                    .then(|| steps.iter().sum::<f64>() / steps.len() as f64)
+            })
+            .collect();
+        (!per_behaviour.is_empty())
+            .then(|| per_behaviour.iter().sum::<f64>() / per_behaviour.len() as f64)
+    }
+
     /// Writes `manifest.json`, `library.safetensors` and `dynamics.safetensors` into `dir`,
     /// atomically replacing whatever `dir` held.
     pub fn save(&self, dir: &Path) -> Result<()> {

@@ -1,7 +1,12 @@
 //! The maze tasks (paper §5.3-5.5): the cross maze with a fixed goal found under a sparse
-//! reward ([`CrossFixedConfig`]), and the random-goal mazes — cross, skull, complex and any
-//! user map — explored reward-free and then navigated to goals drawn by seed
-//! ([`RandomGoalConfig`], [`MazeConfig`]).
+//! reward ([`CrossFixedConfig`]), and the random-goal mazes — cross, skull, complex, D4RL's
+//! three AntMazes and any user map — explored reward-free and then navigated to goals drawn by
+//! seed ([`RandomGoalConfig`], [`AntMazeConfig`], [`MazeConfig`]).
+//!
+//! Every goal episode also reports its path efficiency: the shortest path from where the
+//! episode starts to the goal on the arena's true walls ([`free_path_length`]) over the
+//! distance the library covers in free space in the episode's steps (`free_space_speed` per
+//! step). 1 would be a straight run at free-space speed along the best possible line.
 //!
 //! Every phase runs from where the last one left the ant: exploration ([`Explorer`](crate::Explorer)) from the
 //! start, then each goal episode plans on the learnt graph and follows the plan with
@@ -20,11 +25,12 @@ use crate::error::{AgentError, Result};
 use crate::mid::dynamics::DynamicsSet;
 use crate::mid::environment::{BehaviourPolicies, Environment};
 use crate::seeds::seed_for;
+use crate::tasks::free_path::free_path_length;
 use crate::tasks::registry::{Common, TaskName, TaskObserver, TaskResult, graph_task_config};
 use crate::tasks::results::mean_std;
 use crate::tasks::run::{Run, explore_phase, follow_phase, graph_counters, position};
 use crate::top::graph::GridGraph;
-use hrl_sim::{Arena, CROSS_GOALS, MazeMap};
+use hrl_sim::{Arena, CROSS_GOALS, MazeMap, WallBox};
 
 graph_task_config! {
     /// The fixed-goal cross maze (after SAC-LSP): the goal is unknown; the agent explores until
@@ -116,6 +122,87 @@ impl RandomGoalConfig {
                 return_to_start: self.return_to_start,
             },
         )
+    }
+}
+
+graph_task_config! {
+    /// D4RL's AntMaze tasks (`antmaze_umaze`, `antmaze_medium`, `antmaze_large`: the
+    /// `*_TEST` maps of `d4rl/locomotion/maze_env.py`, 4 m cells): explore reward-free from
+    /// D4RL's start, then `episodes` goal episodes to D4RL's evaluation goal (the map's `g`
+    /// cell's centre), each from the start. Success is reported twice: ours (the goal reached
+    /// within `goal_budget`) and D4RL's (within `d4rl_radius` of the goal within `d4rl_limit`
+    /// steps of the episode's start).
+    pub struct AntMazeConfig {
+        /// Motor gear (150; 30 runs the gear-30 library).
+        pub gear: u32 = 150,
+        /// Environment steps the exploration may take.
+        pub explore_budget: u64 = 200_000,
+        /// Goal episodes after the exploration.
+        pub episodes: usize = 10,
+        /// Environment steps allowed per goal episode (our success criterion).
+        pub goal_budget: u64 = 10_000,
+        /// Walk back to the start before each goal episode (D4RL resets there).
+        pub return_to_start: bool = true,
+        /// D4RL's episode length (umaze 700, medium and large 1000).
+        pub d4rl_limit: u64 = 1000,
+        /// D4RL's success radius around the goal, metres (its sparse reward's: 0.5).
+        pub d4rl_radius: f64 = 0.5,
+    }
+}
+
+impl AntMazeConfig {
+    /// The defaults for `task`: D4RL's episode limit for its map.
+    pub fn for_task(task: TaskName) -> Self {
+        Self {
+            d4rl_limit: if task == TaskName::AntmazeUmaze {
+                700
+            } else {
+                1000
+            },
+            ..Self::default()
+        }
+    }
+
+    /// Checks every field; the error names the field at fault.
+    pub fn validate(&self) -> Result<()> {
+        check_budgets(self.explore_budget, self.goal_budget)?;
+        if self.episodes == 0 {
+            return Err(invalid("episodes", "must be at least 1"));
+        }
+        if self.d4rl_limit == 0 {
+            return Err(invalid("d4rl_limit", "must be at least 1 step"));
+        }
+        if !(self.d4rl_radius.is_finite() && self.d4rl_radius > 0.0) {
+            return Err(invalid(
+                "d4rl_radius",
+                format!("must be positive and finite, got {}", self.d4rl_radius),
+            ));
+        }
+        self.common().validate()
+    }
+
+    /// The run plan in `arena` (the task's D4RL map): its goal, D4RL's criterion.
+    pub(crate) fn resolve(&self, arena: &Arena) -> Result<GoalTask> {
+        self.validate()?;
+        let Arena::Maze(map) = arena else {
+            return Err(invalid("map", "an AntMaze task runs on its D4RL map"));
+        };
+        let mut task = GoalTask::new(
+            arena.clone(),
+            map.goal_positions(),
+            self.common(),
+            Budgets {
+                explore: self.explore_budget,
+                goal: self.goal_budget,
+                episodes: self.episodes,
+                return_to_start: self.return_to_start,
+            },
+        )?;
+        task.d4rl = Some(D4rlCriterion {
+            limit: self.d4rl_limit,
+            radius: self.d4rl_radius,
+        });
+        Ok(task)
     }
 }
 
@@ -249,6 +336,13 @@ pub(crate) struct Budgets {
     return_to_start: bool,
 }
 
+/// D4RL's success criterion: within `radius` of the goal within `limit` steps.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct D4rlCriterion {
+    limit: u64,
+    radius: f64,
+}
+
 /// A random-goal run, resolved: arena, graph, goal candidates, budgets.
 #[derive(Debug, Clone)]
 pub(crate) struct GoalTask {
@@ -258,6 +352,33 @@ pub(crate) struct GoalTask {
     budgets: Budgets,
     start: [f64; 2],
     free_area_m2: Option<f64>,
+    /// The arena's walls, for the true shortest paths.
+    walls: Vec<WallBox>,
+    d4rl: Option<D4rlCriterion>,
+}
+
+impl GoalTask {
+    /// Uses `speed` (metres per step) for the path efficiency unless the config gave one.
+    pub(crate) fn with_library_speed(mut self, speed: Option<f64>) -> Self {
+        if self.common.free_space_speed.is_none() {
+            self.common.free_space_speed = speed;
+        }
+        self
+    }
+
+    /// The shortest path on the true walls from `from` to `goal`, within the graph's grid.
+    fn shortest_path(&self, from: [f64; 2], goal: [f64; 2]) -> Option<f64> {
+        let (o, shape, sp) = (
+            self.graph.origin(),
+            self.graph.shape(),
+            self.graph.spacing(),
+        );
+        let max = [
+            o[0] + (shape[0].saturating_sub(1)) as f64 * sp[0],
+            o[1] + (shape[1].saturating_sub(1)) as f64 * sp[1],
+        ];
+        free_path_length(&self.walls, o, max, from, goal)
+    }
 }
 
 impl GoalTask {
@@ -297,6 +418,8 @@ impl GoalTask {
             budgets,
             start: arena.start(),
             free_area_m2,
+            walls,
+            d4rl: None,
         })
     }
 }
@@ -346,6 +469,7 @@ where
     let start_pos = graph.position(start_node);
     let episodes = t.budgets.episodes;
     let (mut goal_steps, mut return_steps) = (Vec::new(), Vec::new());
+    let (mut efficiency, mut d4rl_steps) = (Vec::new(), Vec::new());
     let mut reached = 0usize;
     let mut replans = 0usize;
     run.phase("goal", position(env))?;
@@ -385,6 +509,9 @@ where
             &away
         };
         let goal = pool[rng.random_range(0..pool.len())];
+        let shortest = t.shortest_path(position(env), goal);
+        // Steps of the leg so far, and the first at which the ant was within D4RL's radius.
+        let (mut steps, mut within) = (0_u64, None);
         let (r, g, _) = follow_phase(
             env,
             policies,
@@ -393,13 +520,34 @@ where
             goal,
             t.common.follow(t.budgets.goal, leg_seed(1)),
             &mut run,
-            &mut |_, _| false,
+            &mut |_, p| {
+                steps += 1;
+                if let Some(c) = t.d4rl
+                    && within.is_none()
+                    && (p[0] - goal[0]).hypot(p[1] - goal[1]) <= c.radius
+                {
+                    within = Some(steps);
+                }
+                false
+            },
         )?;
         graph = g;
         replans += r.plans.len().saturating_sub(1);
+        let mut leg_efficiency = None;
         if r.reached {
             reached += 1;
             goal_steps.push(r.steps as f64);
+            if let (Some(len), Some(speed)) = (shortest, t.common.free_space_speed)
+                && r.steps > 0
+            {
+                leg_efficiency = Some(len / (r.steps as f64 * speed));
+                efficiency.extend(leg_efficiency);
+            }
+        }
+        if let (Some(c), Some(s)) = (t.d4rl, within)
+            && s <= c.limit
+        {
+            d4rl_steps.push(s as f64);
         }
         tracing::info!(
             %task,
@@ -414,6 +562,9 @@ where
             deviations = r.deviations,
             blocked = r.blocked.len(),
             status = ?r.status,
+            shortest_path = ?shortest,
+            path_efficiency = ?leg_efficiency,
+            d4rl_within = ?within,
             "goal episode"
         );
         run.set("episodes_done", (i + 1) as f64);
@@ -435,6 +586,18 @@ where
         m.insert("return_steps".into(), mean);
     }
     m.insert("success_rate".into(), reached as f64 / episodes as f64);
+    if let Some((mean, _)) = mean_std(&efficiency) {
+        m.insert("path_efficiency".into(), mean);
+    }
+    if t.d4rl.is_some() {
+        m.insert(
+            "d4rl_success_rate".into(),
+            d4rl_steps.len() as f64 / episodes as f64,
+        );
+        if let Some((mean, _)) = mean_std(&d4rl_steps) {
+            m.insert("d4rl_steps".into(), mean);
+        }
+    }
     m.insert("episodes".into(), episodes as f64);
     m.insert("replans".into(), replans as f64);
     m.insert("nodes_visited".into(), c.visited as f64);

@@ -9,6 +9,7 @@
 //!   complex, any user map): reward-free exploration, then goal episodes (paper §5.3-5.5).
 //! - [`results`] — the paper's table of explore and goal steps beside ours, CSV and curves.
 
+pub mod free_path;
 pub mod free_space;
 pub mod maze;
 pub mod registry;
@@ -16,7 +17,7 @@ pub mod results;
 pub(crate) mod run;
 pub mod waypoints;
 
-pub use maze::{CrossFixedConfig, MazeConfig, RandomGoalConfig};
+pub use maze::{AntMazeConfig, CrossFixedConfig, MazeConfig, RandomGoalConfig};
 pub use registry::{
     CurvePoint, FreeSpaceTaskConfig, MAX_TRAJECTORY_POINTS, TaskConfig, TaskName, TaskObserver,
     TaskProgress, TaskResult, TaskSpec, run_task, run_task_with,

@@ -26,7 +26,7 @@ use crate::mid::mpc::{MpcConfig, Sampler};
 use crate::mid::navigation::NavigationConfig;
 use crate::seeds::seed_for;
 use crate::tasks::free_space::{FreeSpaceConfig, free_space_observed};
-use crate::tasks::maze::{CrossFixedConfig, MazeConfig, RandomGoalConfig};
+use crate::tasks::maze::{AntMazeConfig, CrossFixedConfig, MazeConfig, RandomGoalConfig};
 use crate::tasks::run::Run;
 use crate::tasks::waypoints::WaypointsConfig;
 use crate::top::explore::ExploreConfig;
@@ -49,17 +49,26 @@ pub enum TaskName {
     SkullRandom,
     /// Complex maze (gear 30) explored reward-free, then a free cell revealed as the goal.
     Complex,
+    /// D4RL's antmaze-umaze: explored reward-free, then its goal from its start (700 steps).
+    AntmazeUmaze,
+    /// D4RL's antmaze-medium: explored reward-free, then its goal from its start (1000 steps).
+    AntmazeMedium,
+    /// D4RL's antmaze-large: explored reward-free, then its goal from its start (1000 steps).
+    AntmazeLarge,
     /// A user map (overrides `map`, `scale`, `goals`) run like the random-goal mazes.
     Maze,
 }
 
-const ALL_TASKS: [TaskName; 7] = [
+const ALL_TASKS: [TaskName; 10] = [
     TaskName::FreeSpace,
     TaskName::Waypoints,
     TaskName::CrossFixed,
     TaskName::CrossRandom,
     TaskName::SkullRandom,
     TaskName::Complex,
+    TaskName::AntmazeUmaze,
+    TaskName::AntmazeMedium,
+    TaskName::AntmazeLarge,
     TaskName::Maze,
 ];
 
@@ -78,6 +87,9 @@ impl TaskName {
             TaskName::CrossRandom => "cross_random",
             TaskName::SkullRandom => "skull_random",
             TaskName::Complex => "complex",
+            TaskName::AntmazeUmaze => "antmaze_umaze",
+            TaskName::AntmazeMedium => "antmaze_medium",
+            TaskName::AntmazeLarge => "antmaze_large",
             TaskName::Maze => "maze",
         }
     }
@@ -116,6 +128,18 @@ impl TaskName {
             TaskName::Complex => {
                 "complex maze, gear 30: explore reward-free, then a free cell revealed as the \
                  goal; explore steps, goal steps"
+            }
+            TaskName::AntmazeUmaze => {
+                "D4RL antmaze-umaze (5x5 map, 4 m cells), gear 150: explore reward-free, then \
+                 D4RL's goal from its start; success within 0.5 m in 700 steps beside ours"
+            }
+            TaskName::AntmazeMedium => {
+                "D4RL antmaze-medium (8x8 map, 4 m cells), gear 150: explore reward-free, then \
+                 D4RL's goal from its start; success within 0.5 m in 1000 steps beside ours"
+            }
+            TaskName::AntmazeLarge => {
+                "D4RL antmaze-large (9x12 map, 4 m cells), gear 150: explore reward-free, then \
+                 D4RL's goal from its start; success within 0.5 m in 1000 steps beside ours"
             }
             TaskName::Maze => {
                 "user map (overrides map, scale, goals): explore reward-free, then goals in turn"
@@ -198,6 +222,11 @@ impl TaskSpec {
             TaskConfig::Maze(c) => {
                 c.resolve()?;
             }
+            TaskConfig::AntmazeUmaze(c)
+            | TaskConfig::AntmazeMedium(c)
+            | TaskConfig::AntmazeLarge(c) => {
+                c.resolve(&arena)?;
+            }
             TaskConfig::FreeSpace(_) | TaskConfig::Waypoints(_) | TaskConfig::CrossFixed(_) => {}
         }
         Ok(())
@@ -212,6 +241,9 @@ impl TaskSpec {
             TaskName::CrossRandom => TaskConfig::CrossRandom(merge_random(self)?),
             TaskName::SkullRandom => TaskConfig::SkullRandom(merge_random(self)?),
             TaskName::Complex => TaskConfig::Complex(merge_random(self)?),
+            TaskName::AntmazeUmaze => TaskConfig::AntmazeUmaze(merge_antmaze(self)?),
+            TaskName::AntmazeMedium => TaskConfig::AntmazeMedium(merge_antmaze(self)?),
+            TaskName::AntmazeLarge => TaskConfig::AntmazeLarge(merge_antmaze(self)?),
             TaskName::Maze => TaskConfig::Maze(merge(self.task, &self.overrides)?),
         };
         cfg.validate()?;
@@ -234,6 +266,14 @@ fn merge_random(spec: &TaskSpec) -> Result<RandomGoalConfig> {
     merge_over(defaults, spec.task, &spec.overrides)
 }
 
+fn merge_antmaze(spec: &TaskSpec) -> Result<AntMazeConfig> {
+    merge_over(
+        AntMazeConfig::for_task(spec.task),
+        spec.task,
+        &spec.overrides,
+    )
+}
+
 fn merge<T>(task: TaskName, overrides: &Map<String, Value>) -> Result<T>
 where
     T: Default + Serialize + serde::de::DeserializeOwned,
@@ -241,8 +281,22 @@ where
     merge_over(T::default(), task, overrides)
 }
 
+/// The override key that selects a preset of settings (`"paper"` or `"ours"`).
+pub const PRESET_KEY: &str = "preset";
+
+/// The settings where the paper's planner and MPC differ from ours (`"preset": "paper"`):
+/// shortest paths without a turn cost, subgoals at the next node, feasible edges only, and an
+/// exploration that never gives a target up. Keys a task does not have are skipped.
+pub const PAPER_PRESET: [(&str, fn() -> Value); 4] = [
+    ("turn_cost", || Value::from(0.0)),
+    ("lookahead", || Value::from(0)),
+    ("unknown_edge_cost", || Value::Null),
+    ("max_target_attempts", || Value::from(0)),
+];
+
 /// Merges `overrides` over `defaults` key by key. An unknown key, or a value of the wrong
-/// type, is an error naming the key.
+/// type, is an error naming the key. `"preset": "paper"` first applies [`PAPER_PRESET`]
+/// (explicit overrides still win); `"preset": "ours"` is the defaults.
 fn merge_over<T>(defaults: T, task: TaskName, overrides: &Map<String, Value>) -> Result<T>
 where
     T: Serialize + serde::de::DeserializeOwned,
@@ -256,9 +310,26 @@ where
     else {
         return Err(bad("a task config serialises as a JSON object".into()));
     };
-    for (key, value) in overrides {
+    match overrides.get(PRESET_KEY).map(|v| (v, v.as_str())) {
+        None | Some((_, Some("ours"))) => {}
+        Some((_, Some("paper"))) => {
+            for (key, value) in PAPER_PRESET {
+                if base.contains_key(key) {
+                    base.insert(key.to_owned(), value());
+                }
+            }
+        }
+        Some((v, _)) => {
+            return Err(bad(format!(
+                "`{PRESET_KEY}` must be \"paper\" or \"ours\", got {v}"
+            )));
+        }
+    }
+    for (key, value) in overrides.iter().filter(|(k, _)| *k != PRESET_KEY) {
         if !base.contains_key(key) {
-            let known: Vec<&str> = base.keys().map(String::as_str).collect();
+            let known: Vec<&str> = std::iter::once(PRESET_KEY)
+                .chain(base.keys().map(String::as_str))
+                .collect();
             return Err(bad(format!(
                 "unknown key `{key}` for task {task}; known keys: {}",
                 known.join(", ")
@@ -291,6 +362,12 @@ pub enum TaskConfig {
     SkullRandom(RandomGoalConfig),
     /// [`TaskName::Complex`].
     Complex(RandomGoalConfig),
+    /// [`TaskName::AntmazeUmaze`].
+    AntmazeUmaze(AntMazeConfig),
+    /// [`TaskName::AntmazeMedium`].
+    AntmazeMedium(AntMazeConfig),
+    /// [`TaskName::AntmazeLarge`].
+    AntmazeLarge(AntMazeConfig),
     /// [`TaskName::Maze`].
     Maze(MazeConfig),
 }
@@ -305,6 +382,9 @@ impl TaskConfig {
             TaskConfig::CrossRandom(c) | TaskConfig::SkullRandom(c) | TaskConfig::Complex(c) => {
                 c.validate()
             }
+            TaskConfig::AntmazeUmaze(c)
+            | TaskConfig::AntmazeMedium(c)
+            | TaskConfig::AntmazeLarge(c) => c.validate(),
             TaskConfig::Maze(c) => c.validate(),
         }
     }
@@ -318,6 +398,9 @@ impl TaskConfig {
             TaskConfig::CrossRandom(c) | TaskConfig::SkullRandom(c) | TaskConfig::Complex(c) => {
                 c.gear
             }
+            TaskConfig::AntmazeUmaze(c)
+            | TaskConfig::AntmazeMedium(c)
+            | TaskConfig::AntmazeLarge(c) => c.gear,
             TaskConfig::Maze(c) => c.gear,
         }
     }
@@ -329,6 +412,9 @@ impl TaskConfig {
             TaskConfig::CrossFixed(_) | TaskConfig::CrossRandom(_) => Arena::builtin("cross")?,
             TaskConfig::SkullRandom(_) => Arena::builtin("skull")?,
             TaskConfig::Complex(_) => Arena::builtin("complex")?,
+            TaskConfig::AntmazeUmaze(_) => Arena::builtin("antmaze-umaze")?,
+            TaskConfig::AntmazeMedium(_) => Arena::builtin("antmaze-medium")?,
+            TaskConfig::AntmazeLarge(_) => Arena::builtin("antmaze-large")?,
             TaskConfig::Maze(c) => Arena::Maze(c.map()?),
         })
     }
@@ -362,6 +448,8 @@ pub(crate) struct Common {
     pub(crate) turn_cost: f64,
     pub(crate) lookahead: usize,
     pub(crate) max_target_attempts: u32,
+    pub(crate) retry_rounds: u32,
+    pub(crate) free_space_speed: Option<f64>,
 }
 
 impl Common {
@@ -378,6 +466,14 @@ impl Common {
             return Err(AgentError::InvalidConfig {
                 field: "progress_every",
                 reason: "must be at least 1 step".into(),
+            });
+        }
+        if let Some(v) = self.free_space_speed
+            && !(v.is_finite() && v > 0.0)
+        {
+            return Err(AgentError::InvalidConfig {
+                field: "free_space_speed",
+                reason: format!("must be a positive number of metres per step, got {v}"),
             });
         }
         self.graph(None).validate()?;
@@ -406,6 +502,7 @@ impl Common {
             budget,
             navigation: self.navigation(seed),
             max_target_attempts: self.max_target_attempts,
+            retry_rounds: self.retry_rounds,
         }
     }
 
@@ -472,6 +569,13 @@ macro_rules! graph_task_config {
             /// Exploration gives a frontier node up after this many legs that did not reach
             /// it (ours: 6; 0: never, the paper).
             pub max_target_attempts: u32,
+            /// Once the rest of the frontier is exhausted, given-up nodes get two more legs
+            /// each, for this many rounds (ours: 2; 0: given up for good).
+            pub retry_rounds: u32,
+            /// The library's speed in free space, metres per step, for each goal episode's
+            /// path efficiency (shortest path on the true maze over goal steps times this);
+            /// `null`: measured from the library's training samples when run on the Ant.
+            pub free_space_speed: Option<f64>,
         }
 
         impl $name {
@@ -490,6 +594,8 @@ macro_rules! graph_task_config {
                     turn_cost: self.turn_cost,
                     lookahead: self.lookahead,
                     max_target_attempts: self.max_target_attempts,
+                    retry_rounds: self.retry_rounds,
+                    free_space_speed: self.free_space_speed,
                 }
             }
 
@@ -509,6 +615,8 @@ macro_rules! graph_task_config {
                     turn_cost: $crate::top::planner::TURN_COST,
                     lookahead: $crate::top::planner::LOOKAHEAD,
                     max_target_attempts: 6,
+                    retry_rounds: 2,
+                    free_space_speed: None,
                 }
             }
         }
@@ -709,7 +817,8 @@ pub fn run_task(
     // `AntEnv::new` resets once with the seeded Gymnasium start noise: every seed starts from
     // its own pose at the arena's start.
     let mut env = AntEnv::new(env_cfg)?;
-    run_configured(spec, &cfg, &mut env, library, dynamics, observer)
+    let speed = library.free_space_speed();
+    run_configured(spec, &cfg, &mut env, library, dynamics, speed, observer)
 }
 
 /// Runs `spec` in `env`, which must stand at the task's arena start ([`TaskSpec::arena`]):
@@ -726,15 +835,18 @@ where
     P: BehaviourPolicies + ?Sized,
 {
     let cfg = spec.config()?;
-    run_configured(spec, &cfg, env, policies, dynamics, observer)
+    run_configured(spec, &cfg, env, policies, dynamics, None, observer)
 }
 
+/// `library_speed` (metres per step in free space) is used for the path efficiency where the
+/// config gives no `free_space_speed`.
 fn run_configured<E, P>(
     spec: &TaskSpec,
     cfg: &TaskConfig,
     env: &mut E,
     policies: &P,
     dynamics: &DynamicsSet,
+    library_speed: Option<f64>,
     observer: &mut dyn TaskObserver,
 ) -> Result<TaskResult>
 where
@@ -762,13 +874,23 @@ where
         ),
         TaskConfig::CrossRandom(c) | TaskConfig::SkullRandom(c) | TaskConfig::Complex(c) => {
             let arena = cfg.arena()?;
-            let goal_task = c.resolve(spec.task, &arena)?;
+            let goal_task = c
+                .resolve(spec.task, &arena)?
+                .with_library_speed(library_speed);
+            crate::tasks::maze::run_random(
+                spec.task, spec.seed, &goal_task, env, policies, dynamics, observer, started,
+            )
+        }
+        TaskConfig::AntmazeUmaze(c)
+        | TaskConfig::AntmazeMedium(c)
+        | TaskConfig::AntmazeLarge(c) => {
+            let goal_task = c.resolve(&cfg.arena()?)?.with_library_speed(library_speed);
             crate::tasks::maze::run_random(
                 spec.task, spec.seed, &goal_task, env, policies, dynamics, observer, started,
             )
         }
         TaskConfig::Maze(c) => {
-            let goal_task = c.resolve()?;
+            let goal_task = c.resolve()?.with_library_speed(library_speed);
             crate::tasks::maze::run_random(
                 spec.task, spec.seed, &goal_task, env, policies, dynamics, observer, started,
             )

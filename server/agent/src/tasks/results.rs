@@ -34,12 +34,26 @@ fn table_metrics(task: TaskName) -> &'static [&'static str] {
         TaskName::FreeSpace => &["normalised_distance", "success_rate"],
         TaskName::Waypoints => &["waypoints_reached", "explore_steps", "first_lap_steps"],
         TaskName::CrossFixed => &["explore_steps", "success_rate", "success_steps"],
-        TaskName::CrossRandom | TaskName::Maze => &["explore_steps", "goal_steps", "success_rate"],
+        TaskName::CrossRandom | TaskName::Maze => &[
+            "explore_steps",
+            "goal_steps",
+            "success_rate",
+            "path_efficiency",
+        ],
         TaskName::SkullRandom | TaskName::Complex => &[
             "explore_steps",
             "goal_steps",
             "success_rate",
+            "path_efficiency",
             "explore_steps_per_m2",
+        ],
+        TaskName::AntmazeUmaze | TaskName::AntmazeMedium | TaskName::AntmazeLarge => &[
+            "explore_steps",
+            "goal_steps",
+            "success_rate",
+            "d4rl_success_rate",
+            "d4rl_steps",
+            "path_efficiency",
         ],
     }
 }

@@ -20,8 +20,12 @@
 //! agent left the path) the next target is chosen from where the agent is. A target whose legs
 //! ended `max_target_attempts` times without reaching it is given up (ours: a node on a wall's
 //! face can be approached from several sides and over edges an incidental move re-opened, so
-//! without a cap the agent keeps bumping into the same wall). Exploration ends when the
-//! frontier (less the given-up nodes) is empty or the step budget is spent. The environment is only ever stepped:
+//! without a cap the agent keeps bumping into the same wall). When the rest of the frontier is
+//! exhausted, the given-up nodes still on it get another `RETRY_LEGS` legs each, for at most
+//! `retry_rounds` rounds: the graph is fuller by then, so the plan to them often differs (a
+//! region behind a once-missed doorway is otherwise lost for good). Exploration ends when the
+//! frontier (less the given-up nodes) is empty after the last round, or the step budget is
+//! spent. The environment is only ever stepped:
 //! never reset, never teleported.
 
 use serde::{Deserialize, Serialize};
@@ -47,13 +51,20 @@ pub struct ExploreConfig {
     /// Legs that may end without reaching a target before it is given up (ours: 6; `0`: never
     /// give up, the paper's rule).
     pub max_target_attempts: u32,
+    /// Rounds in which the given-up targets get [`RETRY_LEGS`] more legs each, once the rest
+    /// of the frontier is exhausted (ours: 2; 0: a target given up stays given up).
+    pub retry_rounds: u32,
 }
+
+/// Legs each given-up target gets again per retry round.
+pub const RETRY_LEGS: u32 = 2;
 
 impl Default for ExploreConfig {
     fn default() -> Self {
         Self {
             budget: 200_000,
             max_target_attempts: 6,
+            retry_rounds: 2,
             navigation: NavigationConfig {
                 record: false,
                 ..NavigationConfig::default()
@@ -196,8 +207,12 @@ pub struct ExploreProgress {
     pub failed_attempts: u64,
     /// Legs abandoned because the agent left the path.
     pub deviations: u64,
-    /// Frontier nodes given up after `max_target_attempts` unsuccessful legs.
+    /// Frontier nodes given up after `max_target_attempts` unsuccessful legs (each time, also
+    /// again after a retry round).
     pub targets_given_up: u64,
+    /// Retry rounds started for given-up targets.
+    #[serde(default)]
+    pub retry_rounds: u32,
     /// The agent's position (x, y).
     pub position: [f64; 2],
     /// The agent's nearest node.
@@ -225,6 +240,8 @@ pub struct Explorer {
     /// Unsuccessful legs per target node (grid index).
     attempts: Vec<u32>,
     targets_given_up: u64,
+    max_retry_rounds: u32,
+    retry_rounds: u32,
 }
 
 impl Explorer {
@@ -258,6 +275,8 @@ impl Explorer {
             max_target_attempts: cfg.max_target_attempts,
             attempts: Vec::new(),
             targets_given_up: 0,
+            max_retry_rounds: cfg.retry_rounds,
+            retry_rounds: 0,
         };
         e.attempts = vec![0; e.graph.counts().nodes];
         e.plan(env)?;
@@ -266,20 +285,25 @@ impl Explorer {
 
     /// Chooses the next target and starts the leg there, or ends the exploration.
     fn plan<E: Environment + ?Sized>(&mut self, env: &E) -> Result<()> {
-        // Each pass either starts a leg or resolves one frontier node without a step, so the
-        // loop ends within one pass per node.
-        for _ in 0..=self.graph.counts().nodes {
+        // Each pass either starts a leg, resolves one frontier node without a step, or starts
+        // a retry round, so the loop ends within one pass per node and round.
+        for _ in 0..=self.graph.counts().nodes + self.max_retry_rounds as usize {
             if self.walker.steps() >= self.budget {
                 self.status = ExploreStatus::BudgetExhausted;
                 return Ok(());
             }
             let node = self.walker.node();
-            let (graph, attempts, cap) = (&self.graph, &self.attempts, self.max_target_attempts);
-            let given_up = |n: NodeId| cap > 0 && attempts[graph.index(n)] >= cap;
-            let from = planning_node(graph, node, self.walker.position());
-            let Some(mut t) =
+            let from = planning_node(&self.graph, node, self.walker.position());
+            let target = {
+                let (graph, attempts, cap) =
+                    (&self.graph, &self.attempts, self.max_target_attempts);
+                let given_up = |n: NodeId| cap > 0 && attempts[graph.index(n)] >= cap;
                 closest_frontier_excluding(graph, from, self.walker.position(), &given_up)?
-            else {
+            };
+            let Some(mut t) = target else {
+                if self.retry_given_up(from)? {
+                    continue;
+                }
                 self.frontier = 0;
                 self.status = ExploreStatus::Explored;
                 tracing::debug!(
@@ -289,7 +313,7 @@ impl Explorer {
                     from = %from,
                     x = self.walker.position()[0],
                     y = self.walker.position()[1],
-                    given_up = self.graph.nodes().filter(|&n| given_up(n)).count(),
+                    given_up = self.targets_given_up,
                     "exploration complete: no frontier left"
                 );
                 return Ok(());
@@ -349,6 +373,7 @@ impl Explorer {
             failed_attempts: self.failed_attempts,
             deviations: self.deviations,
             targets_given_up: self.targets_given_up,
+            retry_rounds: self.retry_rounds,
             position: self.walker.position(),
             node: self.walker.node(),
             target: self.walker.target(),
@@ -410,6 +435,33 @@ impl Explorer {
             subgoal: self.walker.subgoal(),
             target: self.walker.target(),
         })
+    }
+
+    /// Starts a retry round when given-up targets are still on the frontier and rounds are
+    /// left: each of them gets [`RETRY_LEGS`] more legs. False when there is nothing to retry.
+    fn retry_given_up(&mut self, from: NodeId) -> Result<bool> {
+        let cap = self.max_target_attempts;
+        if cap == 0 || self.retry_rounds >= self.max_retry_rounds {
+            return Ok(false);
+        }
+        if closest_frontier(&self.graph, from, self.walker.position())?.is_none() {
+            return Ok(false);
+        }
+        self.retry_rounds += 1;
+        let mut retried = 0;
+        for a in &mut self.attempts {
+            if *a >= cap {
+                *a = cap.saturating_sub(RETRY_LEGS);
+                retried += 1;
+            }
+        }
+        tracing::debug!(
+            round = self.retry_rounds,
+            retried,
+            steps = self.walker.steps(),
+            "frontier exhausted but for given-up targets: retrying them"
+        );
+        Ok(true)
     }
 
     /// Counts a leg that ended without reaching `target`. Visited targets count too: a node the

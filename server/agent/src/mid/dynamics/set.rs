@@ -112,13 +112,63 @@ impl DynamicsSet {
     /// Trains one model per behaviour of `library` on the s^m samples it kept from the end of
     /// each behaviour's training (no new environment steps, as in the paper).
     pub fn train_from_library(library: &BehaviourLibrary, cfg: &DynamicsConfig) -> Result<Self> {
+        let (names, trajectories) = Self::library_trajectories(library)?;
+        Self::train(&names, &trajectories, cfg)
+    }
+
+    /// [`DynamicsSet::train_from_library`] with the models spread over `threads` threads, each
+    /// flushing denormals (so the result does not depend on `threads`; it may differ in the last
+    /// bits from a caller thread that does not flush them).
+    pub fn train_from_library_on(
+        library: &BehaviourLibrary,
+        cfg: &DynamicsConfig,
+        threads: usize,
+    ) -> Result<Self> {
+        let (names, trajectories) = Self::library_trajectories(library)?;
+        let next = std::sync::atomic::AtomicUsize::new(0);
+        let slots: Vec<std::sync::Mutex<Option<Result<DynamicsModel>>>> =
+            names.iter().map(|_| std::sync::Mutex::new(None)).collect();
+        std::thread::scope(|scope| {
+            for _ in 0..threads.clamp(1, names.len().max(1)) {
+                scope.spawn(|| {
+                    crate::low::fpu::enable_flush_denormals();
+                    loop {
+                        let i = next.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                        let Some(slot) = slots.get(i) else { return };
+                        let seed = cfg.seed.wrapping_add(i as u64);
+                        let model = DynamicsModel::train(&names[i], &trajectories[i], cfg, seed);
+                        *slot
+                            .lock()
+                            .unwrap_or_else(std::sync::PoisonError::into_inner) = Some(model);
+                    }
+                });
+            }
+        });
+        let models = slots
+            .into_iter()
+            .map(|m| {
+                m.into_inner()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner)
+                    .unwrap_or_else(|| {
+                        Err(AgentError::InvalidState(
+                            "a dynamics model was not trained".into(),
+                        ))
+                    })
+            })
+            .collect::<Result<Vec<_>>>()?;
+        Self::new(models)
+    }
+
+    fn library_trajectories(
+        library: &BehaviourLibrary,
+    ) -> Result<(Vec<String>, Vec<MidTrajectory>)> {
         let mut names = Vec::with_capacity(library.len());
         let mut trajectories = Vec::with_capacity(library.len());
         for (i, entry) in library.manifest().behaviours.iter().enumerate() {
             names.push(entry.name.clone());
             trajectories.push(MidTrajectory::from_samples(library.dynamics(i)?)?);
         }
-        Self::train(&names, &trajectories, cfg)
+        Ok((names, trajectories))
     }
 
     /// Number of models (behaviours).
