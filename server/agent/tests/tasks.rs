@@ -563,8 +563,7 @@ fn the_pretrained_library_explores_a_u_maze_and_reaches_its_goal() -> Result<()>
         .with_override("scale", 4.0)
         .with_override("explore_budget", 15_000)
         .with_override("episodes", 2)
-        .with_override("goal_budget", 2_000)
-        .with_override("retry_rounds", 0);
+        .with_override("goal_budget", 2_000);
     let r = hrl_agent::run_task(&spec, &library, &dynamics, &mut |_: &TaskProgress| true)?;
     eprintln!("{:?}", r.metrics);
     ensure!(metric(&r, "explored")? == 1.0, "{:?}", r.metrics);

@@ -287,15 +287,17 @@ pub const PRESET_KEY: &str = "preset";
 /// The settings where the paper's planner and MPC differ from ours (`"preset": "paper"`):
 /// shortest paths without a turn cost, subgoals at the next node, feasible edges only, and an
 /// exploration that never gives a target up. Keys a task does not have are skipped.
-pub const PAPER_PRESET: [(&str, fn() -> Value); 4] = [
-    ("turn_cost", || Value::from(0.0)),
-    ("lookahead", || Value::from(0)),
-    ("unknown_edge_cost", || Value::Null),
-    ("max_target_attempts", || Value::from(0)),
-];
+pub fn paper_preset() -> [(&'static str, Value); 4] {
+    [
+        ("turn_cost", Value::from(0.0)),
+        ("lookahead", Value::from(0)),
+        ("unknown_edge_cost", Value::Null),
+        ("max_target_attempts", Value::from(0)),
+    ]
+}
 
 /// Merges `overrides` over `defaults` key by key. An unknown key, or a value of the wrong
-/// type, is an error naming the key. `"preset": "paper"` first applies [`PAPER_PRESET`]
+/// type, is an error naming the key. `"preset": "paper"` first applies [`paper_preset`]
 /// (explicit overrides still win); `"preset": "ours"` is the defaults.
 fn merge_over<T>(defaults: T, task: TaskName, overrides: &Map<String, Value>) -> Result<T>
 where
@@ -313,9 +315,9 @@ where
     match overrides.get(PRESET_KEY).map(|v| (v, v.as_str())) {
         None | Some((_, Some("ours"))) => {}
         Some((_, Some("paper"))) => {
-            for (key, value) in PAPER_PRESET {
+            for (key, value) in paper_preset() {
                 if base.contains_key(key) {
-                    base.insert(key.to_owned(), value());
+                    base.insert(key.to_owned(), value);
                 }
             }
         }
@@ -570,7 +572,8 @@ macro_rules! graph_task_config {
             /// it (ours: 6; 0: never, the paper).
             pub max_target_attempts: u32,
             /// Once the rest of the frontier is exhausted, given-up nodes get two more legs
-            /// each, for this many rounds (ours: 2; 0: given up for good).
+            /// each, for this many rounds (default 0: given up for good; a round costs
+            /// exploration steps, see the README).
             pub retry_rounds: u32,
             /// The library's speed in free space, metres per step, for each goal episode's
             /// path efficiency (shortest path on the true maze over goal steps times this);
@@ -615,7 +618,7 @@ macro_rules! graph_task_config {
                     turn_cost: $crate::top::planner::TURN_COST,
                     lookahead: $crate::top::planner::LOOKAHEAD,
                     max_target_attempts: 6,
-                    retry_rounds: 2,
+                    retry_rounds: 0,
                     free_space_speed: None,
                 }
             }

@@ -52,7 +52,8 @@ pub struct ExploreConfig {
     /// give up, the paper's rule).
     pub max_target_attempts: u32,
     /// Rounds in which the given-up targets get [`RETRY_LEGS`] more legs each, once the rest
-    /// of the frontier is exhausted (ours: 2; 0: a target given up stays given up).
+    /// of the frontier is exhausted (default 0: a target given up stays given up; on skull two
+    /// rounds recovered two of three lost corners for 54 % more exploration steps).
     pub retry_rounds: u32,
 }
 
@@ -64,7 +65,7 @@ impl Default for ExploreConfig {
         Self {
             budget: 200_000,
             max_target_attempts: 6,
-            retry_rounds: 2,
+            retry_rounds: 0,
             navigation: NavigationConfig {
                 record: false,
                 ..NavigationConfig::default()
