@@ -491,11 +491,15 @@ fn a_killed_training_task_resumes_from_its_checkpoint() -> anyhow::Result<()> {
             std::fs::read(interrupted.join(&f))?,
         );
         if f == "checkpoint.json" {
-            // Equal but for the time each was written.
+            // Equal but for wall-clock times: when each was written, and the seconds spent
+            // training (a resumed run also spent the killed run's seconds).
             let strip = |bytes: &[u8]| -> anyhow::Result<Value> {
                 let mut v: Value = serde_json::from_slice(bytes)?;
                 if let Some(o) = v.as_object_mut() {
                     o.remove("written_unix_s");
+                }
+                if let Some(state) = v.get_mut("state").and_then(Value::as_object_mut) {
+                    state.remove("train_secs");
                 }
                 Ok(v)
             };
