@@ -1346,26 +1346,30 @@ mod tests {
         m.shutdown();
     }
 
+    /// Submits `spec`, waits until it has trained `steps` environment steps, shuts the
+    /// manager down and returns the operation id.
+    fn train_then_shut_down(f: &Fixture, spec: &LibrarySpec, steps: u64) -> String {
+        let m = manager(f, &cfg(2));
+        let r = m
+            .submit_training(
+                spec.clone(),
+                serde_json::to_string(spec).unwrap_or_default(),
+            )
+            .unwrap_or_else(|e| panic!("{e}"));
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while m.get(&r.id).map(|r| r.progress.env_steps()).unwrap_or(0) < steps {
+            assert!(Instant::now() < deadline, "never trained {steps} steps");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        m.shutdown();
+        r.id
+    }
+
     #[test]
     fn shutdown_checkpoints_and_restart_resumes_exactly() {
         let f = fixture();
         let spec = tiny_spec(600, 100);
-        let id = {
-            let m = manager(&f, &cfg(2));
-            let r = m
-                .submit_training(
-                    spec.clone(),
-                    serde_json::to_string(&spec).unwrap_or_default(),
-                )
-                .unwrap_or_else(|e| panic!("{e}"));
-            let deadline = Instant::now() + Duration::from_secs(30);
-            while m.get(&r.id).map(|r| r.progress.env_steps()).unwrap_or(0) < 100 {
-                assert!(Instant::now() < deadline, "never trained 100 steps");
-                std::thread::sleep(Duration::from_millis(5));
-            }
-            m.shutdown();
-            r.id
-        };
+        let id = train_then_shut_down(&f, &spec, 100);
         let stored = f.store.get_operation(&id).unwrap_or_default();
         let stored = stored.unwrap_or_else(|| panic!("no record"));
         assert!(!stored.state.is_done(), "{stored:?}");
@@ -1404,22 +1408,7 @@ mod tests {
             },
             ..tiny_spec(300, 200)
         };
-        let id = {
-            let m = manager(&f, &cfg(2));
-            let r = m
-                .submit_training(
-                    spec.clone(),
-                    serde_json::to_string(&spec).unwrap_or_default(),
-                )
-                .unwrap_or_else(|e| panic!("{e}"));
-            let deadline = Instant::now() + Duration::from_secs(30);
-            while m.get(&r.id).map(|r| r.progress.env_steps()).unwrap_or(0) < 200 {
-                assert!(Instant::now() < deadline, "never trained 200 steps");
-                std::thread::sleep(Duration::from_millis(5));
-            }
-            m.shutdown();
-            r.id
-        };
+        let id = train_then_shut_down(&f, &spec, 200);
         let stored = f.store.get_operation(&id).unwrap_or_default();
         let stored = stored.unwrap_or_else(|| panic!("no record"));
         assert!(!stored.state.is_done(), "{stored:?}");

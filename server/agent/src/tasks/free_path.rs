@@ -8,10 +8,11 @@
 //! needs some, so the true path of any walker is longer, and the efficiency errs low rather
 //! than high.
 
-use std::cmp::Ordering;
 use std::collections::BinaryHeap;
 
 use hrl_sim::WallBox;
+
+use crate::top::paths::Entry;
 
 /// How far out from each box corner its visibility node lies, in x and y (metres).
 pub const CORNER_OFFSET: f64 = 1e-6;
@@ -50,24 +51,6 @@ fn inside(walls: &[WallBox], p: [f64; 2]) -> bool {
 
 fn clear(walls: &[WallBox], a: [f64; 2], b: [f64; 2]) -> bool {
     !walls.iter().any(|w| segment_hits(w, a, b))
-}
-
-#[derive(PartialEq)]
-struct Entry(f64, usize);
-
-impl Eq for Entry {}
-
-impl PartialOrd for Entry {
-    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
-        Some(self.cmp(other))
-    }
-}
-
-impl Ord for Entry {
-    fn cmp(&self, other: &Self) -> Ordering {
-        // Reversed: BinaryHeap is a max-heap and the search wants the nearest first.
-        other.0.total_cmp(&self.0).then(other.1.cmp(&self.1))
-    }
 }
 
 /// Length of the shortest wall-free path from `from` to `to` within the rectangle

@@ -54,7 +54,7 @@ impl ShortestPaths {
 /// A heap entry ordered so that `BinaryHeap` pops the smallest distance, then the smallest
 /// node index.
 #[derive(PartialEq)]
-struct Entry(f64, usize);
+pub(crate) struct Entry(pub(crate) f64, pub(crate) usize);
 
 impl Eq for Entry {}
 
