@@ -5,8 +5,8 @@ use std::path::Path;
 
 use anyhow::Result;
 use hrl_agent::{
-    BehaviourLibrary, BehaviourSpec, BehaviourTrainer, LibrarySpec, MID_DIM, RewardKind, Td3,
-    Td3Config, TrainedBehaviour, evaluate,
+    BehaviourLibrary, BehaviourSpec, BehaviourTrainer, KeptPolicy, LibrarySpec, MID_DIM,
+    RewardKind, Td3, Td3Config, TrainedBehaviour, evaluate,
 };
 
 fn tiny_spec() -> LibrarySpec {
@@ -280,6 +280,50 @@ fn library_saves_and_loads_bit_exactly() -> Result<()> {
     let files = std::fs::read_dir(&dir)?.count();
     assert_eq!(files, 3);
     corrupt_manifest_is_refused(&dir)?;
+    Ok(())
+}
+
+#[test]
+fn a_kept_policy_is_the_one_the_library_holds() -> Result<()> {
+    let spec = two_behaviour_spec();
+    let mut t = BehaviourTrainer::new(&spec, 0)?;
+    t.train_steps(150)?;
+    let evaluation = t.record_evaluation(2, 20, 3, 150, t.train_secs())?;
+    let dir = tempfile::tempdir()?;
+    let path = dir.path().join("kept.safetensors");
+    KeptPolicy {
+        evaluation,
+        actor: t.actor()?,
+    }
+    .save(&path)?;
+    let kept_actor = t.actor()?;
+    t.train_steps(u64::MAX)?;
+    let last = t.finish()?;
+    assert_ne!(
+        last.actor, kept_actor,
+        "training went on after the snapshot"
+    );
+    let kept = KeptPolicy::load(&path)?.expect("saved");
+    let with_kept = last.clone().with_kept(kept);
+    assert_eq!(with_kept.actor, kept_actor);
+    assert_eq!(with_kept.policy_env_step, Some(150));
+    assert_eq!(last.policy_env_step, None);
+    let other = BehaviourTrainer::new(&spec, 1)?;
+    let lib = BehaviourLibrary::from_trained(
+        &spec,
+        vec![with_kept, {
+            let mut o = other;
+            o.train_steps(u64::MAX)?;
+            o.finish()?
+        }],
+    )?;
+    lib.save(&dir.path().join("lib"))?;
+    let back = BehaviourLibrary::load(&dir.path().join("lib"))?;
+    assert_eq!(back.actor(0)?, kept_actor);
+    assert_eq!(back.manifest().behaviours[0].policy_env_step, Some(150));
+    assert_eq!(back.manifest().behaviours[1].policy_env_step, None);
+    // The curve and counters stay those of the whole training.
+    assert_eq!(back.manifest().behaviours[0].env_steps, 300);
     Ok(())
 }
 

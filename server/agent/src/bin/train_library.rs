@@ -20,7 +20,12 @@
 //!
 //! `--eval-every N` evaluates each policy during training (every N of its own steps, or of the
 //! library's steps when shared) against the bar, logs when each behaviour first clears it, and
-//! writes the evaluations to `curves_evaluations.csv`.
+//! writes the evaluations to `curves_evaluations.csv`. These evaluations use `--train-eval-seed`,
+//! the final one (`evaluation.json`) `--eval-seed`.
+//!
+//! `--keep-best` (with `--eval-every`) keeps each behaviour's policy from its best evaluation
+//! that met the bar ([`KeptPolicy`], in `<checkpoint-dir>/kept/`), and the library holds that
+//! policy instead of the last; the final evaluation then judges it on other resets.
 //! Progress lines go to stderr (`RUST_LOG` filters them, default `info,mujoco=warn`); the table
 //! to stdout.
 
@@ -36,8 +41,8 @@ use clap::Parser;
 use hrl_agent::drawing::curves::{episodes_csv, evaluations_csv, losses_csv, returns_svg};
 use hrl_agent::{
     BehaviourEvaluation, BehaviourLibrary, BehaviourTrainer, DynamicsConfig, DynamicsSet,
-    EvaluationRecord, LearningCurve, LibrarySpec, SharedTrainer, TrainProgress, TrainedBehaviour,
-    Training, enable_flush_denormals, evaluate,
+    EvaluationRecord, KeptPolicy, LearningCurve, LibrarySpec, SharedTrainer, TrainProgress,
+    TrainedBehaviour, Training, enable_flush_denormals, evaluate,
 };
 
 // Each TD3 update allocates a few hundred kB of activations; glibc malloc serves them with page
@@ -95,6 +100,15 @@ struct Args {
     /// for measuring how fast a spec gets there, not for libraries to ship.
     #[arg(long, requires = "eval_every")]
     stop_at_bar: bool,
+    /// Seed of the evaluations during training (`--eval-every`); kept apart from `--eval-seed`,
+    /// so that the final evaluation judges a kept policy on resets it was not chosen on.
+    #[arg(long, default_value_t = 2)]
+    train_eval_seed: u64,
+    /// Ship each behaviour's policy from its evaluation during training that met the bar with
+    /// the fewest falls (ties: the most progress) instead of the last policy; a behaviour that
+    /// never met the bar keeps its last one.
+    #[arg(long, requires = "eval_every")]
+    keep_best: bool,
 }
 
 /// When the training loop next has something to do besides training.
@@ -105,6 +119,68 @@ fn next_stop(done: u64, periods: &[u64]) -> u64 {
         .map(|&p| p - done % p)
         .min()
         .unwrap_or(u64::MAX)
+}
+
+/// Where `--keep-best` keeps behaviour `index`'s policy.
+fn kept_path(ck_root: &Path, index: usize) -> PathBuf {
+    ck_root
+        .join("kept")
+        .join(format!("behaviour-{index}.safetensors"))
+}
+
+/// With `--keep-best`, keeps `t`'s current policy if evaluation `r` of it beats the kept one.
+fn keep_if_better(
+    args: &Args,
+    ck_root: &Path,
+    t: &BehaviourTrainer,
+    r: &EvaluationRecord,
+) -> Result<()> {
+    if !args.keep_best {
+        return Ok(());
+    }
+    let path = kept_path(ck_root, t.index());
+    let kept = KeptPolicy::load(&path)?;
+    if KeptPolicy::improves(r, kept.as_ref().map(|k| &k.evaluation)) {
+        std::fs::create_dir_all(ck_root.join("kept"))
+            .with_context(|| format!("creating {}", ck_root.join("kept").display()))?;
+        KeptPolicy {
+            evaluation: r.clone(),
+            actor: t.actor()?,
+        }
+        .save(&path)?;
+        tracing::info!(
+            behaviour = %t.behaviour().name,
+            env_step = r.env_step,
+            falls = r.falls,
+            progress = format!("{:.2}", r.progress),
+            "policy kept"
+        );
+    }
+    Ok(())
+}
+
+/// With `--keep-best`, each behaviour with a kept policy gets it instead of its last one.
+fn use_kept(
+    args: &Args,
+    ck_root: &Path,
+    trained: Vec<TrainedBehaviour>,
+) -> Result<Vec<TrainedBehaviour>> {
+    if !args.keep_best {
+        return Ok(trained);
+    }
+    trained
+        .into_iter()
+        .map(|t| match KeptPolicy::load(&kept_path(ck_root, t.index))? {
+            Some(k) => {
+                tracing::info!(behaviour = %t.spec.name, env_step = k.evaluation.env_step, "library holds the kept policy");
+                Ok(t.with_kept(k))
+            }
+            None => {
+                tracing::warn!(behaviour = %t.spec.name, "no evaluation met the bar: the library holds the last policy");
+                Ok(t)
+            }
+        })
+        .collect()
 }
 
 fn log_evaluation(name: &str, r: &EvaluationRecord, first_time: bool) {
@@ -185,11 +261,12 @@ fn fmt_duration(secs: f64) -> String {
 fn train_one(
     spec: &LibrarySpec,
     index: usize,
-    dir: &Path,
+    ck_root: &Path,
     args: &Args,
     abort: &AtomicBool,
 ) -> Result<Option<TrainedBehaviour>> {
     let log_every = args.log_every.max(1);
+    let dir = &ck_root.join(format!("behaviour-{index}"));
     let mut t = if BehaviourTrainer::checkpoint_exists(dir) {
         BehaviourTrainer::resume(spec, index, dir)
             .with_context(|| format!("resuming from {}", dir.display()))?
@@ -215,11 +292,12 @@ fn train_one(
             let r = t.record_evaluation(
                 args.eval_rollouts.max(1),
                 args.eval_steps.max(1),
-                args.eval_seed,
+                args.train_eval_seed,
                 p.env_steps,
                 secs,
             )?;
             log_evaluation(&name, &r, r.meets_bar && !met);
+            keep_if_better(args, ck_root, &t, &r)?;
             if r.meets_bar && args.stop_at_bar {
                 t.checkpoint(dir)?;
                 break;
@@ -270,10 +348,11 @@ fn train_shared(
             let records = t.record_evaluations(
                 args.eval_rollouts.max(1),
                 args.eval_steps.max(1),
-                args.eval_seed,
+                args.train_eval_seed,
             )?;
-            for ((name, r), met) in names.iter().zip(&records).zip(met) {
+            for (((name, r), met), l) in names.iter().zip(&records).zip(met).zip(t.learners()) {
                 log_evaluation(name, r, r.meets_bar && !met);
+                keep_if_better(args, root, l, r)?;
             }
             let all_met = t
                 .learners()
@@ -395,8 +474,7 @@ fn train_independent(
                         if i >= spec.behaviours().len() || abort.load(Ordering::Relaxed) {
                             return Ok(());
                         }
-                        let dir = root.join(format!("behaviour-{i}"));
-                        match train_one(&spec, i, &dir, &args, &abort) {
+                        match train_one(&spec, i, &root, &args, &abort) {
                             Ok(Some(t)) => {
                                 results
                                     .lock()
@@ -467,6 +545,7 @@ fn main() -> Result<()> {
         Training::Independent => train_independent(&args, &spec, &ck_root, threads)?,
         Training::Shared { .. } => train_shared(&spec, &ck_root, threads, &args)?,
     };
+    let trained = use_kept(&args, &ck_root, trained)?;
     let lib = BehaviourLibrary::from_trained(&spec, trained)?;
     lib.save(&args.out)?;
     write_outputs(&args.out, &lib)?;

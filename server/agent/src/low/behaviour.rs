@@ -17,6 +17,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::error::{AgentError, Result};
 use crate::low::evaluate::{BehaviourEvaluation, evaluate_policy, meets_bar};
+use crate::low::kept::KeptPolicy;
 use crate::low::replay::{Batch, ReplayBuffer};
 use crate::low::shared::SharedReplay;
 use crate::low::td3::Td3;
@@ -762,6 +763,20 @@ pub struct TrainedBehaviour {
     pub episodes: u64,
     /// Episodes that ended by a fall.
     pub falls: u64,
+    /// The environment step of the evaluation whose policy `actor` is
+    /// ([`TrainedBehaviour::with_kept`]); None: the policy at the end of training.
+    pub policy_env_step: Option<u64>,
+}
+
+impl TrainedBehaviour {
+    /// The same behaviour with the actor of `kept` instead of the last one.
+    pub fn with_kept(self, kept: KeptPolicy) -> Self {
+        Self {
+            actor: kept.actor,
+            policy_env_step: Some(kept.evaluation.env_step),
+            ..self
+        }
+    }
 }
 
 /// Running sums of the update statistics.
@@ -1305,6 +1320,26 @@ impl BehaviourTrainer {
             );
         }
         self.flush_losses();
+        let actor = self.actor()?;
+        Ok(TrainedBehaviour {
+            index: self.index,
+            spec: self.behaviour.clone(),
+            seed: self.seeds.behaviour,
+            obs_dim: self.td3.obs_dim(),
+            act_dim: self.td3.act_dim(),
+            actor,
+            dynamics: self.dynamics.ordered(),
+            curve: std::mem::take(&mut self.state.curve),
+            env_steps: self.state.env_steps,
+            updates: self.td3.updates(),
+            episodes: self.state.episodes,
+            falls: self.state.falls,
+            policy_env_step: None,
+        })
+    }
+
+    /// The actor's layers as the library stores them: `l0.weight`, `l0.bias`, `l1.weight`, ...
+    pub fn actor(&self) -> Result<Vec<ActorTensor>> {
         let layers = self.spec.td3.hidden_sizes.len() + 1;
         let mut actor = Vec::with_capacity(2 * layers);
         for l in 0..layers {
@@ -1320,20 +1355,7 @@ impl BehaviourTrainer {
                 });
             }
         }
-        Ok(TrainedBehaviour {
-            index: self.index,
-            spec: self.behaviour.clone(),
-            seed: self.seeds.behaviour,
-            obs_dim: self.td3.obs_dim(),
-            act_dim: self.td3.act_dim(),
-            actor,
-            dynamics: self.dynamics.ordered(),
-            curve: std::mem::take(&mut self.state.curve),
-            env_steps: self.state.env_steps,
-            updates: self.td3.updates(),
-            episodes: self.state.episodes,
-            falls: self.state.falls,
-        })
+        Ok(actor)
     }
 
     /// Restores the running episode after a resume by replaying its actions from its start

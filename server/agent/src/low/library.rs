@@ -55,6 +55,10 @@ pub struct BehaviourEntry {
     pub dynamics_samples: usize,
     /// Learning curve: every episode's return, loss averages.
     pub curve: LearningCurve,
+    /// The environment step of the evaluation during training whose policy the library holds
+    /// (`train-library --keep-best`); absent: the policy at the end of training.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub policy_env_step: Option<u64>,
 }
 
 /// What `manifest.json` says about a library.
@@ -245,6 +249,7 @@ impl BehaviourLibrary {
                 falls: t.falls,
                 dynamics_samples: t.dynamics.len(),
                 curve: t.curve,
+                policy_env_step: t.policy_env_step,
             });
             dynamics.push(t.dynamics);
         }

@@ -6,6 +6,7 @@
 //!   backward pass over candle matmuls, Adam, the replay buffer.
 //! - [`shared`] — a whole library trained from one replay buffer, relabelled per behaviour.
 //! - [`checkpoint`] — a trainer saved and resumed bit-exactly.
+//! - [`kept`] — the policy kept from a behaviour's best evaluation during training.
 //! - [`library`] — the trained policies with their manifest; [`evaluate`] measures them.
 
 pub(crate) mod adam;
@@ -13,6 +14,7 @@ pub mod behaviour;
 pub mod checkpoint;
 pub mod evaluate;
 pub(crate) mod fpu;
+pub mod kept;
 pub mod library;
 pub(crate) mod mlp;
 pub(crate) mod replay;
