@@ -421,6 +421,7 @@ pub fn batch(b: &pb::Batch) -> Value {
             "finish_time": timestamp(r.finish_time.as_ref()),
             "wall_secs": r.wall_secs,
             "backend_job": r.backend_job,
+            "backend_task": r.backend_task,
         })).collect::<Vec<_>>(),
     })
 }

@@ -20,11 +20,13 @@ use serde_json::{Value, json};
 
 use crate::batches::{data_copy, free_space, str_of, write};
 
-/// A server whose batches can go to `cluster`, with the array throttle `throttle`.
+/// A server whose batches can go to `cluster`, with the array throttle `throttle` and
+/// `runs_per_task` runs packed into each array task.
 fn slurm_server(
     data: &Path,
     cluster: &SlurmCluster,
     throttle: usize,
+    runs_per_task: usize,
 ) -> anyhow::Result<TestServer> {
     let shared = cluster.dir("shared")?;
     TestServer::builder()
@@ -32,7 +34,7 @@ fn slurm_server(
             "max_concurrent_runs": 2,
             "max_runs_per_batch": 50,
             "slurm": { "shared_dir": shared, "poll_interval_ms": 200,
-                       "max_concurrent_runs": throttle } } }))
+                       "max_concurrent_runs": throttle, "runs_per_task": runs_per_task } } }))
         .env("SLURM_CONF", &cluster.conf().to_string_lossy())
         .data_dir(data)
         .start()
@@ -91,7 +93,7 @@ fn batches_on_a_slurm_cluster() -> anyhow::Result<()> {
     };
     let (data, _f) = data_copy()?;
     let work = tempfile::tempdir()?;
-    let mut server = slurm_server(data.path(), &cluster, 2)?;
+    let mut server = slurm_server(data.path(), &cluster, 2, 1)?;
     let client = BlockingClient::connect(&server.url())?;
 
     // 1. Twelve runs on Slurm equal the same twelve on the local backend, number for number.
@@ -255,7 +257,7 @@ fn batches_on_a_slurm_cluster() -> anyhow::Result<()> {
     drop(client);
     server.kill_hard()?;
     std::thread::sleep(Duration::from_secs(2));
-    let server = slurm_server(data.path(), &cluster, 2)?;
+    let server = slurm_server(data.path(), &cluster, 2, 1)?;
     let client = BlockingClient::connect(&server.url())?;
     let done = wait_done(&client, &id, Duration::from_secs(120))?;
     assert_eq!(
@@ -293,7 +295,110 @@ fn batches_on_a_slurm_cluster() -> anyhow::Result<()> {
     drop(client);
     drop(server);
 
-    // 5. Library training on Slurm (jobs.backend = "slurm"): one array task per behaviour,
+    // 5. Runs packed three to an array task (`runs_per_task`): the same results as the local
+    //    backend, one task per pack; a run killed inside a pack fails alone (the pack goes on
+    //    to its next run), and the retry runs only it.
+    let (packed_data, _g) = data_copy()?;
+    let server = slurm_server(packed_data.path(), &cluster, 2, 3)?;
+    let client = BlockingClient::connect(&server.url())?;
+    let id = submit(
+        &server,
+        work.path(),
+        "packed",
+        &json!({ "name": "packed", "library": "tiny", "backend": "slurm",
+                 "runs": &runs[..7] }),
+    )?;
+    let done = wait_done(&client, &id, Duration::from_secs(120))?;
+    assert_eq!(done.state, proto::BatchState::Succeeded as i32, "{done:?}");
+    let job = only_job(&done)?;
+    let tasks: Vec<&str> = done.runs.iter().map(|r| r.backend_task.as_str()).collect();
+    let first = |i: u32| format!("{job}_{i}");
+    assert_eq!(
+        tasks,
+        [
+            first(0),
+            first(0),
+            first(0),
+            first(3),
+            first(3),
+            first(3),
+            first(6)
+        ],
+        "{done:?}"
+    );
+    assert_eq!(
+        cluster.tasks_of(&job)?,
+        [0, 3, 6].map(|i| (i, "COMPLETED".to_owned())),
+        "one Slurm task per pack"
+    );
+    let packed = client.batch_results(&id, true)?;
+    assert_eq!(packed.runs.len(), 7, "{packed:?}");
+    for (a, b) in lr.runs.iter().zip(&packed.runs) {
+        assert_eq!(
+            result_without_wall(a)?,
+            result_without_wall(b)?,
+            "run {}",
+            a.index
+        );
+    }
+    let id = submit(
+        &server,
+        work.path(),
+        "packed-kill",
+        &json!({ "name": "packed-kill", "library": "tiny", "backend": "slurm",
+                 "runs": [free_space(0, 20), free_space(1, 3000), free_space(2, 20)] }),
+    )?;
+    let pattern = format!("batches/{id}/spec.json --index 1 ");
+    hrl_tests::wait_until(
+        Duration::from_secs(60),
+        "run 1's process on the node",
+        || {
+            Ok(Command::new("pgrep")
+                .args(["-f", &pattern])
+                .output()?
+                .status
+                .success())
+        },
+    )?;
+    assert!(
+        Command::new("pkill")
+            .args(["-9", "-f", &pattern])
+            .status()?
+            .success()
+    );
+    let done = wait_done(&client, &id, Duration::from_secs(60))?;
+    let states: Vec<i32> = done.runs.iter().map(|r| r.state).collect();
+    let (ok, failed) = (
+        proto::RunState::Succeeded as i32,
+        proto::RunState::Failed as i32,
+    );
+    assert_eq!(states, [ok, failed, ok], "{done:?}");
+    assert!(
+        done.runs[1]
+            .error
+            .contains(&format!("Slurm task {}_0", only_job(&done)?)),
+        "the error names the pack's task: {}",
+        done.runs[1].error
+    );
+    eprintln!("slurm e2e: run 1 of a pack killed → {}", done.runs[1].error);
+    let retried = server
+        .hrl(&["--json", "batch", "retry", &id])?
+        .ok()?
+        .json()?;
+    assert_eq!(retried["state"], "SUCCEEDED", "{retried}");
+    let done = client.get_batch(&id)?;
+    let attempts: Vec<u32> = done.runs.iter().map(|r| r.attempts).collect();
+    assert_eq!(attempts, [1, 2, 1], "only run 1 ran again: {done:?}");
+    assert_eq!(
+        done.runs[1].backend_task,
+        format!("{}_1", done.runs[1].backend_job),
+        "the retried run is a pack of its own"
+    );
+    server.assert_serving()?;
+    drop(client);
+    drop(server);
+
+    // 6. Library training on Slurm (jobs.backend = "slurm"): one array task per behaviour,
     //    checkpoints in the shared directory; the library equals the one the same spec gives
     //    on the local workers, tensor for tensor.
     let spec = work.path().join("lib.json");
@@ -335,7 +440,7 @@ fn batches_on_a_slurm_cluster() -> anyhow::Result<()> {
     }
     eprintln!("slurm e2e: a 2-behaviour library trained as a job array equals the local one");
 
-    // 6. Cancelling a training on Slurm cancels its whole array.
+    // 7. Cancelling a training on Slurm cancels its whole array.
     let long = work.path().join("long.json");
     std::fs::write(
         &long,

@@ -648,6 +648,7 @@ impl BatchManager {
                 started_ms: None,
                 finished_ms: None,
                 backend_job: None,
+                backend_task: None,
             });
         }
         let now = now_ms();

@@ -101,6 +101,11 @@ fn run(r: &RunView) -> pb::BatchRun {
         finish_time: rec.finished_ms.map(timestamp),
         wall_secs: rec.wall_secs,
         backend_job: rec.backend_job.clone().unwrap_or_default(),
+        backend_task: rec
+            .backend_job
+            .as_ref()
+            .map(|job| format!("{job}_{}", rec.backend_task.unwrap_or(rec.index)))
+            .unwrap_or_default(),
     }
 }
 

@@ -157,6 +157,8 @@ pub struct RunRecord {
     pub finished_ms: Option<i64>,
     /// Its job on the backend's engine (the Slurm array job id), once submitted there.
     pub backend_job: Option<String>,
+    /// The array task of `backend_job` that runs it (None: the task id is the run's index).
+    pub backend_task: Option<u32>,
 }
 
 /// Runs per state (every state present, 0 when none).
@@ -222,11 +224,12 @@ impl BatchRow {
 /// Columns of a run without its result (`NULL` in the result's place).
 const RUN_COLUMNS: &str = "batch_id, run_index, task, seed, spec_json, library_id, state, \
                            attempts, error, NULL, env_steps, wall_secs, started_ms, finished_ms, \
-                           backend_job";
+                           backend_job, backend_task";
 /// The same with the result.
 const RUN_COLUMNS_WITH_RESULT: &str = "batch_id, run_index, task, seed, spec_json, library_id, \
                                        state, attempts, error, result_json, env_steps, \
-                                       wall_secs, started_ms, finished_ms, backend_job";
+                                       wall_secs, started_ms, finished_ms, backend_job, \
+                                       backend_task";
 
 struct RunRow {
     batch_id: String,
@@ -244,6 +247,7 @@ struct RunRow {
     started_ms: Option<i64>,
     finished_ms: Option<i64>,
     backend_job: Option<String>,
+    backend_task: Option<i64>,
 }
 
 impl RunRow {
@@ -264,6 +268,7 @@ impl RunRow {
             started_ms: r.get(12)?,
             finished_ms: r.get(13)?,
             backend_job: r.get(14)?,
+            backend_task: r.get(15)?,
         })
     }
 
@@ -287,6 +292,7 @@ impl RunRow {
             started_ms: self.started_ms,
             finished_ms: self.finished_ms,
             backend_job: self.backend_job,
+            backend_task: self.backend_task.and_then(|t| u32::try_from(t).ok()),
         })
     }
 }
@@ -794,7 +800,11 @@ impl Store {
             .map_err(db("listing active runs"))?;
         let rows = stmt
             .query_map([backend.as_str()], |r| {
-                Ok((RunRow::read(r)?, r.get::<_, bool>(15)?))
+                // The cancel flag follows the run's columns.
+                Ok((
+                    RunRow::read(r)?,
+                    r.get::<_, bool>(RUN_COLUMNS.split(", ").count())?,
+                ))
             })
             .and_then(Iterator::collect::<rusqlite::Result<Vec<_>>>)
             .map_err(db("listing active runs"))?;
@@ -803,20 +813,26 @@ impl Store {
             .collect()
     }
 
-    /// Records `job` as the backend job of the QUEUED runs `indices` of batch `id` (those no
-    /// longer QUEUED, cancelled meanwhile, are left alone). One transaction.
-    pub fn set_backend_job(&self, id: &str, indices: &[u32], job: &str) -> Result<(), ServerError> {
+    /// Records `job` as the backend job of the QUEUED runs of batch `id` in `runs`, each
+    /// `(run index, array task id)` (those no longer QUEUED, cancelled meanwhile, are left
+    /// alone). One transaction.
+    pub fn set_backend_job(
+        &self,
+        id: &str,
+        runs: &[(u32, u32)],
+        job: &str,
+    ) -> Result<(), ServerError> {
         let mut conn = self.conn();
         let tx = conn.transaction().map_err(db("starting a transaction"))?;
         {
             let mut stmt = tx
                 .prepare(
-                    "UPDATE batch_runs SET backend_job = ?3 WHERE batch_id = ?1 AND run_index = ?2 \
-                     AND state = 'QUEUED'",
+                    "UPDATE batch_runs SET backend_job = ?3, backend_task = ?4 WHERE batch_id = ?1 \
+                     AND run_index = ?2 AND state = 'QUEUED'",
                 )
                 .map_err(db("recording a backend job"))?;
-            for &i in indices {
-                stmt.execute(params![id, i, job])
+            for &(i, task) in runs {
+                stmt.execute(params![id, i, job, task])
                     .map_err(db(format!("recording job {job} for run {i} of batch {id}")))?;
             }
         }
@@ -868,7 +884,7 @@ impl Store {
             tx.execute(
                 "UPDATE batch_runs SET state = 'QUEUED', error = NULL, result_json = NULL, \
                  env_steps = 0, wall_secs = 0, finished_ms = NULL, backend_job = NULL, \
-                 crashes = 0 WHERE batch_id = ?1 AND state = 'FAILED'",
+                 backend_task = NULL, crashes = 0 WHERE batch_id = ?1 AND state = 'FAILED'",
                 [id],
             )
             .map_err(db(format!("requeueing the failed runs of batch {id}")))?;
@@ -946,6 +962,7 @@ mod tests {
                 started_ms: None,
                 finished_ms: None,
                 backend_job: None,
+                backend_task: None,
             })
             .collect();
         (b, runs)
@@ -1069,7 +1086,7 @@ mod tests {
         let (b, runs) = batch("batch-l", 1);
         ok(s.insert_batch(&b, &runs));
         assert_eq!(ok(s.queued_runs()), vec![("batch-l".to_owned(), 0)]);
-        ok(s.set_backend_job("batch-s", &[0, 1, 2], "42"));
+        ok(s.set_backend_job("batch-s", &[(0, 0), (1, 0), (2, 2)], "42"));
         assert!(ok(s.claim_run("batch-s", 1, 2)).is_some());
         assert!(ok(s.claim_run("batch-l", 0, 2)).is_some());
         let recovery = ok(s.recover_batch_runs(true, 3, 3));
@@ -1078,14 +1095,22 @@ mod tests {
         let active = ok(s.active_runs_on(Backend::Slurm));
         let states: Vec<_> = active
             .iter()
-            .map(|(r, cancel)| (r.index, r.state, r.backend_job.as_deref(), *cancel))
+            .map(|(r, cancel)| {
+                (
+                    r.index,
+                    r.state,
+                    r.backend_job.as_deref(),
+                    r.backend_task,
+                    *cancel,
+                )
+            })
             .collect();
         assert_eq!(
             states,
             vec![
-                (0, RunState::Queued, Some("42"), false),
-                (1, RunState::Running, Some("42"), false),
-                (2, RunState::Queued, Some("42"), false),
+                (0, RunState::Queued, Some("42"), Some(0), false),
+                (1, RunState::Running, Some("42"), Some(0), false),
+                (2, RunState::Queued, Some("42"), Some(2), false),
             ]
         );
         assert_eq!(
@@ -1099,7 +1124,7 @@ mod tests {
         let (_d, s) = store();
         let (b, runs) = batch_on("batch-r", 3, Backend::Slurm);
         ok(s.insert_batch(&b, &runs));
-        ok(s.set_backend_job("batch-r", &[0, 1, 2], "7"));
+        ok(s.set_backend_job("batch-r", &[(0, 0), (1, 1), (2, 2)], "7"));
         for i in 0..3 {
             assert!(ok(s.claim_run("batch-r", i, 1)).is_some());
         }
@@ -1139,8 +1164,12 @@ mod tests {
         assert_eq!(runs[0].result_json.as_deref(), Some("{}"));
         assert_eq!(runs[1].state, RunState::Queued);
         assert_eq!(
-            (runs[1].error.as_deref(), runs[1].backend_job.as_deref()),
-            (None, None)
+            (
+                runs[1].error.as_deref(),
+                runs[1].backend_job.as_deref(),
+                runs[1].backend_task
+            ),
+            (None, None, None)
         );
         assert_eq!(runs[1].attempts, 1);
         assert_eq!(runs[2].state, RunState::Cancelled);

@@ -91,6 +91,9 @@ pub const MIGRATIONS: &[&str] = &[
     // to the job instead of running the run again.
     "ALTER TABLE batches ADD COLUMN backend TEXT NOT NULL DEFAULT 'local';
     ALTER TABLE batch_runs ADD COLUMN backend_job TEXT;",
+    // 7: the array task a run is in (`batches.slurm.runs_per_task` packs several runs into one
+    // task, so a run's task id is no longer its index); NULL: the task is the run's index.
+    "ALTER TABLE batch_runs ADD COLUMN backend_task INTEGER;",
 ];
 
 /// The schema version this build writes.

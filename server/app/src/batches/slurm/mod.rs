@@ -1,5 +1,6 @@
 //! The Slurm backend (DESIGN §7): a batch's runs become one job array per library, each array
-//! task running `hrl-server run --spec … --index $SLURM_ARRAY_TASK_ID --out …` on a node; the
+//! task running `hrl-server run --spec … --index $SLURM_ARRAY_TASK_ID --out …` on a node (with
+//! `runs_per_task` K > 1, task T runs up to K runs in turn, T being the first of them); the
 //! server stays the coordinator. It submits with `sbatch`, follows with `squeue`, cancels with
 //! `scancel`, and ingests each task's outcome document from the shared directory into SQLite
 //! through the same guarded updates as a local run, so a run is reported exactly once.
@@ -11,6 +12,7 @@
 //! batches/<batch>/spec.json      the batch spec as submitted
 //! batches/<batch>/run.sh         the array task's script
 //! batches/<batch>/logs/<i>.log   run i's stdout and stderr
+//! batches/<batch>/logs/task-<t>.log   the script's own output, when runs are packed
 //! batches/<batch>/results/<i>.json   run i's outcome (RunOutcome, temp file then rename)
 //! ```
 //!
@@ -65,6 +67,10 @@ pub struct SlurmConfig {
     /// The `%N` of `--array`: most runs of one array at once; absent:
     /// `batches.max_concurrent_runs`.
     pub max_concurrent_runs: Option<usize>,
+    /// Runs one array task runs in turn. Slurm leaves a slot idle for about a second between
+    /// two tasks, which for runs of a few seconds is a large part of their time; packing
+    /// several runs into one task pays that once per pack. 1: one task per run.
+    pub runs_per_task: usize,
     /// More `sbatch` arguments, as given (e.g. `["--qos=short", "--requeue"]`).
     pub extra_args: Vec<String>,
     /// `hrl-server` on the nodes (libmujoco beside it); absent: this server's own executable,
@@ -86,6 +92,7 @@ impl Default for SlurmConfig {
             mem_per_run: None,
             cpus_per_task: 1,
             max_concurrent_runs: None,
+            runs_per_task: 1,
             extra_args: Vec::new(),
             server_path: None,
             bin_dir: None,
@@ -126,6 +133,11 @@ impl SlurmConfig {
                 "batches.slurm.max_concurrent_runs must be at least 1 (or absent)".into(),
             ));
         }
+        if self.runs_per_task == 0 {
+            return Err(ServerError::Config(
+                "batches.slurm.runs_per_task must be at least 1".into(),
+            ));
+        }
         if self.poll_interval_ms == 0 {
             return Err(ServerError::Config(
                 "batches.slurm.poll_interval_ms must be at least 1".into(),
@@ -142,6 +154,17 @@ impl SlurmConfig {
         }
         Ok(())
     }
+}
+
+/// `indices` (sorted) in packs of at most `per_task`, each run by one array task.
+fn packs(indices: &[u32], per_task: usize) -> Vec<Vec<u32>> {
+    let mut sorted = indices.to_vec();
+    sorted.sort_unstable();
+    sorted.dedup();
+    sorted
+        .chunks(per_task.max(1))
+        .map(<[u32]>::to_vec)
+        .collect()
 }
 
 /// Single-quotes `s` for `sh`.
@@ -365,7 +388,7 @@ impl SlurmBackend {
                 continue;
             };
             let key = (run.batch_id.clone(), run.index);
-            let task = tasks.get(&(job.to_owned(), run.index));
+            let task = tasks.get(&(job.to_owned(), run.backend_task.unwrap_or(run.index)));
             if *cancelled
                 && task
                     .is_some_and(|t| matches!(t.class(), StateClass::Queued | StateClass::Running))
@@ -424,7 +447,7 @@ impl SlurmBackend {
             }
             None => {}
         }
-        let task_id = format!("{job}_{index}");
+        let task_id = format!("{job}_{}", run.backend_task.unwrap_or(index));
         let log = self
             .batch_dir(batch)
             .join("logs")
@@ -442,6 +465,15 @@ impl SlurmBackend {
                 Ok(true)
             }
             Some(StateClass::Queued) => Ok(false),
+            // A packed run waits in its running task until the runs before it are done; it
+            // has started once it wrote progress.
+            Some(StateClass::Running)
+                if self.cfg.runs_per_task > 1
+                    && run.state == RunState::Queued
+                    && !self.progress_path(batch, index).exists() =>
+            {
+                Ok(false)
+            }
             Some(StateClass::Running) => {
                 let claimed = run.state == RunState::Queued
                     && shared.store.claim_run(batch, index, now_ms())?.is_some();
@@ -542,21 +574,8 @@ impl SlurmBackend {
         };
         write(&spec, record.spec_json.as_bytes())?;
         let library_dir = self.stage_library(shared, library)?;
-        let results = dir.join("results");
-        let script = format!(
-            "#!/bin/sh\n\
-             # hrl batch {batch}: Slurm array task N runs run N of the batch (DESIGN §7).\n\
-             # $1: the library directory, in the shared directory.\n\
-             export HRL__BATCHES__MAX_RUNS_PER_BATCH={max}\n\
-             exec {server} run --spec {spec} --index \"$SLURM_ARRAY_TASK_ID\" \
-             --library-dir \"$1\" --out {results}/\"$SLURM_ARRAY_TASK_ID\".json \
-             --progress {progress}/\"$SLURM_ARRAY_TASK_ID\".json\n",
-            progress = sh_quote(&dir.join("progress").to_string_lossy()),
-            max = self.max_runs_per_batch,
-            server = sh_quote(&self.server_path.to_string_lossy()),
-            spec = sh_quote(&spec.to_string_lossy()),
-            results = sh_quote(&results.to_string_lossy()),
-        );
+        let packs = packs(indices, self.cfg.runs_per_task);
+        let script = self.task_script(batch, &dir, &spec, &packs);
         let script_path = dir.join("run.sh");
         write(&script_path, script.as_bytes())?;
 
@@ -593,18 +612,81 @@ impl SlurmBackend {
         }
 
         let c = &self.cfg;
+        let firsts: Vec<u32> = packs.iter().map(|p| p[0]).collect();
+        let task_log = if self.cfg.runs_per_task > 1 {
+            "task-%a.log"
+        } else {
+            "%a.log"
+        };
         let mut args: Vec<OsString> = vec![
             format!("--job-name={name}").into(),
-            format!("--array={}", index_list(indices, self.throttle)).into(),
-            format!("--output={}", dir.join("logs").join("%a.log").display()).into(),
+            format!("--array={}", index_list(&firsts, self.throttle)).into(),
+            format!("--output={}", dir.join("logs").join(task_log).display()).into(),
             format!("--chdir={}", dir.display()).into(),
         ];
         args.extend(c.sbatch_args());
         args.push(script_path.into());
         args.push(library_dir.into());
         let job = self.cli.submit(&args)?;
-        shared.store.set_backend_job(batch, indices, &job)?;
+        let runs: Vec<(u32, u32)> = packs
+            .iter()
+            .flat_map(|p| p.iter().map(|&i| (i, p[0])))
+            .collect();
+        shared.store.set_backend_job(batch, &runs, &job)?;
         Ok(job)
+    }
+
+    /// The array task's script. One run per task: task N execs run N. Packed: task T runs the
+    /// runs of its pack in turn (T is the first of them), each logging to `logs/<i>.log`, and
+    /// skips those with an outcome already, so that a requeued task does not run them again;
+    /// it fails when any run failed.
+    fn task_script(&self, batch: &str, dir: &Path, spec: &Path, packs: &[Vec<u32>]) -> String {
+        let q = |p: &Path| sh_quote(&p.to_string_lossy());
+        let (server, spec) = (sh_quote(&self.server_path.to_string_lossy()), q(spec));
+        let (results, progress, logs) = (
+            q(&dir.join("results")),
+            q(&dir.join("progress")),
+            q(&dir.join("logs")),
+        );
+        let header = format!(
+            "#!/bin/sh\n\
+             # hrl batch {batch}: Slurm array task N runs run N of the batch (DESIGN §7).\n\
+             # $1: the library directory, in the shared directory.\n\
+             export HRL__BATCHES__MAX_RUNS_PER_BATCH={max}\n",
+            max = self.max_runs_per_batch,
+        );
+        let run = |i: &str| {
+            format!(
+                "{server} run --spec {spec} --index \"{i}\" --library-dir \"$1\" \
+                 --out {results}/\"{i}\".json --progress {progress}/\"{i}\".json"
+            )
+        };
+        if self.cfg.runs_per_task <= 1 {
+            return format!("{header}exec {}\n", run("$SLURM_ARRAY_TASK_ID"));
+        }
+        let cases: String = packs
+            .iter()
+            .map(|p| {
+                let runs: Vec<String> = p.iter().map(u32::to_string).collect();
+                format!("  {}) runs='{}' ;;\n", p[0], runs.join(" "))
+            })
+            .collect();
+        format!(
+            "{header}\
+             # Packed: task T runs the runs listed for it, in turn.\n\
+             case \"$SLURM_ARRAY_TASK_ID\" in\n\
+             {cases}  \
+             *) echo \"hrl: array task $SLURM_ARRAY_TASK_ID has no runs in this job\" >&2; exit 2 ;;\n\
+             esac\n\
+             status=0\n\
+             for i in $runs; do\n  \
+             if [ -e {results}/\"$i\".json ]; then continue; fi\n  \
+             echo \"hrl: run $i\"\n  \
+             {} >>{logs}/\"$i\".log 2>&1 || status=$?\n\
+             done\n\
+             exit $status\n",
+            run("$i")
+        )
     }
 
     /// The library's directory in the shared directory, copied there (and checked against
@@ -637,5 +719,106 @@ impl SlurmBackend {
         }
         lock(&self.staged).insert(sha);
         self.storage.local_path(&key)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::os::unix::fs::PermissionsExt;
+    use std::process::Command;
+
+    use super::*;
+
+    #[test]
+    fn runs_are_packed_in_index_order() {
+        assert_eq!(packs(&[7, 4, 5, 6, 5], 3), vec![vec![4, 5, 6], vec![7]]);
+        assert_eq!(packs(&[2, 0], 1), vec![vec![0], vec![2]]);
+    }
+
+    /// Writes the task script for `packs` with a stand-in `hrl-server` that records each run it
+    /// is asked for, fails run 5 and writes the others' outcomes; returns (dir, script).
+    fn script_with_fake_server(
+        runs_per_task: usize,
+        packs: &[Vec<u32>],
+    ) -> (tempfile::TempDir, PathBuf) {
+        let root = tempfile::tempdir().expect("tempdir");
+        let server = root.path().join("fake-hrl-server");
+        // Arguments: run --spec S --index I --library-dir L --out O --progress P.
+        std::fs::write(
+            &server,
+            "#!/bin/sh\necho \"$5 $7\" >> \"$CALLS\"\n[ \"$5\" = 5 ] && exit 3\necho '{}' > \"$9\"\n",
+        )
+        .expect("write");
+        std::fs::set_permissions(&server, std::fs::Permissions::from_mode(0o755)).expect("chmod");
+        let cfg = SlurmConfig {
+            shared_dir: Some(root.path().join("shared")),
+            server_path: Some(server),
+            runs_per_task,
+            ..SlurmConfig::default()
+        };
+        let backend = SlurmBackend::new(&cfg, 2, 50)
+            .expect("backend")
+            .expect("a shared directory");
+        let dir = backend.batch_dir("b");
+        for sub in ["results", "logs", "progress"] {
+            std::fs::create_dir_all(dir.join(sub)).expect("mkdir");
+        }
+        let script = dir.join("run.sh");
+        std::fs::write(
+            &script,
+            backend.task_script("b", &dir, &dir.join("spec.json"), packs),
+        )
+        .expect("write");
+        (root, script)
+    }
+
+    /// Runs the script as array task `task`; returns its exit code and the runs it started.
+    fn run_task(root: &Path, script: &Path, task: u32) -> (i32, String) {
+        let calls = root.join(format!("calls-{task}"));
+        let status = Command::new("sh")
+            .arg(script)
+            .arg("/lib/dir")
+            .env("SLURM_ARRAY_TASK_ID", task.to_string())
+            .env("CALLS", &calls)
+            .status()
+            .expect("sh");
+        let started = std::fs::read_to_string(&calls).unwrap_or_default();
+        (status.code().unwrap_or(-1), started)
+    }
+
+    #[test]
+    fn a_packed_task_runs_its_runs_in_turn_skipping_those_with_an_outcome() {
+        let (root, script) = script_with_fake_server(3, &[vec![4, 5, 6], vec![7]]);
+        let results = script.with_file_name("results");
+        // Run 6 ended before Slurm requeued the task: it is not run again.
+        std::fs::write(results.join("6.json"), "{}").expect("write");
+        let (code, started) = run_task(root.path(), &script, 4);
+        assert_eq!(started, "4 /lib/dir\n5 /lib/dir\n");
+        assert_eq!(code, 3, "the task fails when one of its runs failed");
+        assert!(results.join("4.json").exists());
+        assert!(script.with_file_name("logs").join("5.log").exists());
+        assert_eq!(
+            run_task(root.path(), &script, 7),
+            (0, "7 /lib/dir\n".into())
+        );
+        let (code, started) = run_task(root.path(), &script, 5);
+        assert_eq!(
+            (code, started.as_str()),
+            (2, ""),
+            "5 is not a task of this job"
+        );
+    }
+
+    #[test]
+    fn one_run_per_task_execs_the_run_of_the_task_id() {
+        let (root, script) = script_with_fake_server(1, &[vec![0], vec![5]]);
+        assert_eq!(
+            run_task(root.path(), &script, 0),
+            (0, "0 /lib/dir\n".into())
+        );
+        assert_eq!(
+            run_task(root.path(), &script, 5),
+            (3, "5 /lib/dir\n".into())
+        );
     }
 }
