@@ -114,9 +114,9 @@ mod tests {
 
     #[test]
     fn a_saved_policy_loads_back_equal_and_a_missing_one_is_none() {
-        let dir = tempfile::tempdir().unwrap();
+        let dir = tempfile::tempdir().expect("tempdir");
         let path = dir.path().join("behaviour-0.safetensors");
-        assert_eq!(KeptPolicy::load(&path).unwrap(), None);
+        assert_eq!(KeptPolicy::load(&path).expect("load"), None);
         let kept = KeptPolicy {
             evaluation: record(0, 9.25, true),
             actor: vec![
@@ -132,9 +132,9 @@ mod tests {
                 },
             ],
         };
-        kept.save(&path).unwrap();
-        assert_eq!(KeptPolicy::load(&path).unwrap(), Some(kept));
-        std::fs::write(&path, b"not safetensors").unwrap();
+        kept.save(&path).expect("save");
+        assert_eq!(KeptPolicy::load(&path).expect("load"), Some(kept));
+        std::fs::write(&path, b"not safetensors").expect("write");
         assert!(KeptPolicy::load(&path).is_err());
     }
 }
