@@ -465,10 +465,10 @@ impl SlurmBackend {
                 Ok(true)
             }
             Some(StateClass::Queued) => Ok(false),
-            // A packed run waits in its running task until the runs before it are done; it
+            // A run packed behind others waits in its running task until they are done; it
             // has started once it wrote progress.
             Some(StateClass::Running)
-                if self.cfg.runs_per_task > 1
+                if run.backend_task.is_some_and(|t| t != index)
                     && run.state == RunState::Queued
                     && !self.progress_path(batch, index).exists() =>
             {
@@ -650,7 +650,8 @@ impl SlurmBackend {
         );
         let header = format!(
             "#!/bin/sh\n\
-             # hrl batch {batch}: Slurm array task N runs run N of the batch (DESIGN §7).\n\
+             # hrl batch {batch}: Slurm array task N runs run N of the batch, or the pack of \
+             runs that starts at N (DESIGN §7).\n\
              # $1: the library directory, in the shared directory.\n\
              export HRL__BATCHES__MAX_RUNS_PER_BATCH={max}\n",
             max = self.max_runs_per_batch,
