@@ -77,6 +77,35 @@ fn only_job(b: &proto::Batch) -> anyhow::Result<String> {
     Ok(jobs[0].to_owned())
 }
 
+/// Submits a Slurm batch of three runs named `name` (run 1 long), waits until run 1's process
+/// runs on the node and kills it with SIGKILL; returns the batch id.
+fn run_1_killed_on_the_node(server: &TestServer, dir: &Path, name: &str) -> anyhow::Result<String> {
+    let id = submit(
+        server,
+        dir,
+        name,
+        &json!({ "name": name, "library": "tiny", "backend": "slurm",
+                 "runs": [free_space(0, 20), free_space(1, 3000), free_space(2, 20)] }),
+    )?;
+    let pattern = format!("batches/{id}/spec.json --index 1 ");
+    hrl_tests::wait_until(
+        Duration::from_secs(60),
+        "run 1's process on the node",
+        || {
+            Ok(Command::new("pgrep")
+                .args(["-f", &pattern])
+                .output()?
+                .status
+                .success())
+        },
+    )?;
+    let killed = Command::new("pkill")
+        .args(["-9", "-f", &pattern])
+        .status()?;
+    anyhow::ensure!(killed.success(), "pkill found run 1");
+    Ok(id)
+}
+
 /// A run's stored TaskResult without its wall time (the only field two runs may differ in).
 fn result_without_wall(r: &proto::RunResult) -> anyhow::Result<Value> {
     let mut v: Value = serde_json::from_str(&r.result_json)?;
@@ -181,29 +210,7 @@ fn batches_on_a_slurm_cluster() -> anyhow::Result<()> {
     assert!(client.batch_results(&id, false)?.runs.is_empty());
 
     // 3. A task killed mid-run fails with Slurm's reason; retry runs only it, once more.
-    let id = submit(
-        &server,
-        work.path(),
-        "kill-task",
-        &json!({ "name": "kill-task", "library": "tiny", "backend": "slurm",
-                             "runs": [free_space(0, 20), free_space(1, 3000), free_space(2, 20)] }),
-    )?;
-    let pattern = format!("batches/{id}/spec.json --index 1 ");
-    hrl_tests::wait_until(
-        Duration::from_secs(60),
-        "run 1's process on the node",
-        || {
-            Ok(Command::new("pgrep")
-                .args(["-f", &pattern])
-                .output()?
-                .status
-                .success())
-        },
-    )?;
-    let killed = Command::new("pkill")
-        .args(["-9", "-f", &pattern])
-        .status()?;
-    assert!(killed.success(), "pkill found run 1");
+    let id = run_1_killed_on_the_node(&server, work.path(), "kill-task")?;
     let done = wait_done(&client, &id, Duration::from_secs(60))?;
     assert_eq!(done.state, proto::BatchState::Failed as i32, "{done:?}");
     let failed = &done.runs[1];
@@ -341,31 +348,7 @@ fn batches_on_a_slurm_cluster() -> anyhow::Result<()> {
             a.index
         );
     }
-    let id = submit(
-        &server,
-        work.path(),
-        "packed-kill",
-        &json!({ "name": "packed-kill", "library": "tiny", "backend": "slurm",
-                 "runs": [free_space(0, 20), free_space(1, 3000), free_space(2, 20)] }),
-    )?;
-    let pattern = format!("batches/{id}/spec.json --index 1 ");
-    hrl_tests::wait_until(
-        Duration::from_secs(60),
-        "run 1's process on the node",
-        || {
-            Ok(Command::new("pgrep")
-                .args(["-f", &pattern])
-                .output()?
-                .status
-                .success())
-        },
-    )?;
-    assert!(
-        Command::new("pkill")
-            .args(["-9", "-f", &pattern])
-            .status()?
-            .success()
-    );
+    let id = run_1_killed_on_the_node(&server, work.path(), "packed-kill")?;
     let done = wait_done(&client, &id, Duration::from_secs(60))?;
     let states: Vec<i32> = done.runs.iter().map(|r| r.state).collect();
     let (ok, failed) = (

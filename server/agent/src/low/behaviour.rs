@@ -18,6 +18,7 @@ use serde::{Deserialize, Serialize};
 use crate::error::{AgentError, Result};
 use crate::low::evaluate::{BehaviourEvaluation, evaluate_policy, meets_bar};
 use crate::low::kept::KeptPolicy;
+use crate::low::library::actor_tensors;
 use crate::low::replay::{Batch, ReplayBuffer};
 use crate::low::shared::SharedReplay;
 use crate::low::td3::Td3;
@@ -1340,22 +1341,7 @@ impl BehaviourTrainer {
 
     /// The actor's layers as the library stores them: `l0.weight`, `l0.bias`, `l1.weight`, ...
     pub fn actor(&self) -> Result<Vec<ActorTensor>> {
-        let layers = self.spec.td3.hidden_sizes.len() + 1;
-        let mut actor = Vec::with_capacity(2 * layers);
-        for l in 0..layers {
-            for kind in ["weight", "bias"] {
-                let name = format!("actor.{l}.{kind}");
-                let mut shape = self.td3.tensor_shape(&name)?;
-                // Td3 stacks networks as (groups, ...); the actor is one network.
-                shape.remove(0);
-                actor.push(ActorTensor {
-                    name: format!("l{l}.{kind}"),
-                    shape,
-                    data: self.td3.tensor(&name)?,
-                });
-            }
-        }
-        Ok(actor)
+        actor_tensors(&self.spec, &self.td3)
     }
 
     /// Restores the running episode after a resume by replaying its actions from its start

@@ -183,6 +183,20 @@ fn actor_params(spec: &LibrarySpec, obs_dim: usize) -> Vec<Param> {
         .collect()
 }
 
+/// `td3`'s actor as the library stores it: `l0.weight`, `l0.bias`, `l1.weight`, ...
+pub(crate) fn actor_tensors(spec: &LibrarySpec, td3: &Td3) -> Result<Vec<ActorTensor>> {
+    actor_params(spec, td3.obs_dim())
+        .into_iter()
+        .map(|p| {
+            Ok(ActorTensor {
+                data: td3.tensor(&p.td3_name())?,
+                name: p.name(),
+                shape: p.shape,
+            })
+        })
+        .collect()
+}
+
 impl Policy {
     fn new(spec: &LibrarySpec, obs_dim: usize, actor: &[ActorTensor]) -> Result<Self> {
         // The seed only initialises the critics, which the policy never uses.
@@ -203,16 +217,7 @@ impl Policy {
     }
 
     fn tensors(&self, spec: &LibrarySpec) -> Result<Vec<ActorTensor>> {
-        actor_params(spec, self.td3.obs_dim())
-            .into_iter()
-            .map(|p| {
-                Ok(ActorTensor {
-                    data: self.td3.tensor(&p.td3_name())?,
-                    name: p.name(),
-                    shape: p.shape,
-                })
-            })
-            .collect()
+        actor_tensors(spec, &self.td3)
     }
 }
 

@@ -104,7 +104,7 @@ fn run(r: &RunView) -> pb::BatchRun {
         backend_task: rec
             .backend_job
             .as_ref()
-            .map(|job| format!("{job}_{}", rec.backend_task.unwrap_or(rec.index)))
+            .map(|job| format!("{job}_{}", rec.task_id()))
             .unwrap_or_default(),
     }
 }

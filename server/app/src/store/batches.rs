@@ -161,6 +161,13 @@ pub struct RunRecord {
     pub backend_task: Option<u32>,
 }
 
+impl RunRecord {
+    /// The id of the array task that runs it: `backend_task`, else its index.
+    pub fn task_id(&self) -> u32 {
+        self.backend_task.unwrap_or(self.index)
+    }
+}
+
 /// Runs per state (every state present, 0 when none).
 pub type RunCounts = BTreeMap<RunState, u64>;
 

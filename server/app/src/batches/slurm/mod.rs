@@ -388,7 +388,7 @@ impl SlurmBackend {
                 continue;
             };
             let key = (run.batch_id.clone(), run.index);
-            let task = tasks.get(&(job.to_owned(), run.backend_task.unwrap_or(run.index)));
+            let task = tasks.get(&(job.to_owned(), run.task_id()));
             if *cancelled
                 && task
                     .is_some_and(|t| matches!(t.class(), StateClass::Queued | StateClass::Running))
@@ -447,7 +447,7 @@ impl SlurmBackend {
             }
             None => {}
         }
-        let task_id = format!("{job}_{}", run.backend_task.unwrap_or(index));
+        let task_id = format!("{job}_{}", run.task_id());
         let log = self
             .batch_dir(batch)
             .join("logs")
