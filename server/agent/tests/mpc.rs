@@ -136,6 +136,51 @@ fn uniform_sampler_is_seeded_and_never_beats_exhaustive() -> Result<()> {
     Ok(())
 }
 
+/// Along a straight run the goal barely moves between decisions: once the uniform sampler has
+/// drawn the best sequence, a warm start keeps it, where K fresh samples miss it about a third
+/// of the time ((15/16)^16 = 36 %).
+#[test]
+fn a_warm_start_keeps_the_best_sequence_once_drawn() -> Result<()> {
+    let set = compass()?;
+    let goal = [5.0, 0.3];
+    let optimum = mpc(Sampler::Exhaustive, 2, 0)?
+        .decide(&set, &ORIGIN, &goal)?
+        .cost;
+    let misses = |warm_start: bool| -> Result<(usize, Vec<usize>)> {
+        let mut m = Mpc::new(&MpcConfig {
+            seed: 9,
+            warm_start,
+            ..MpcConfig::default()
+        })?;
+        let mut missed = 0;
+        let mut candidates = Vec::new();
+        for _ in 0..200 {
+            let d = m.decide(&set, &ORIGIN, &goal)?;
+            missed += usize::from(d.cost > optimum + 1e-9);
+            candidates.push(d.candidates);
+        }
+        Ok((missed, candidates))
+    };
+    let (cold, cold_candidates) = misses(false)?;
+    let (warm, warm_candidates) = misses(true)?;
+    eprintln!("best sequence missed in 200 decisions: {cold} cold, {warm} warm");
+    ensure!((40..=110).contains(&cold), "cold misses {cold}");
+    // Only decisions before the first draw of the best sequence can miss it.
+    ensure!(warm <= 3, "warm misses {warm}");
+    ensure!(cold_candidates.iter().all(|&c| c == 16));
+    ensure!(warm_candidates[0] == 16 && warm_candidates[1..].iter().all(|&c| c == 17));
+    // Reseeding forgets the last best sequence, so a reseeded run repeats itself.
+    let mut m = Mpc::new(&MpcConfig {
+        warm_start: true,
+        ..MpcConfig::default()
+    })?;
+    let first = m.decide(&set, &ORIGIN, &goal)?;
+    m.decide(&set, &ORIGIN, &goal)?;
+    m.reseed(0);
+    ensure!(m.decide(&set, &ORIGIN, &goal)? == first);
+    Ok(())
+}
+
 #[test]
 fn batched_costs_equal_chaining_single_predictions() -> Result<()> {
     // Three small trained models with state-dependent changes.

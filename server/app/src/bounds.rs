@@ -79,6 +79,7 @@ fn task_key(key: &str) -> Option<TaskKey> {
         | "region"
         | "threshold"
         | "sampler"
+        | "mpc_warm_start"
         | "spacing"
         | "unknown_edge_cost"
         | "turn_cost"

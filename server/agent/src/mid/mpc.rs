@@ -45,6 +45,11 @@ pub struct MpcConfig {
     pub seed: u64,
     /// Indices into s^m scored by the cost, the dimensions of interest s^h (x 0, y 1).
     pub cost_dims: Vec<usize>,
+    /// The uniform sampler also scores the previous decision's best sequence (ours in the
+    /// tasks; default false: K fresh samples only, the paper). K = 16 draws from the 16
+    /// sequences of four behaviours at H = 2 miss the best one 36 % of the time, and then a
+    /// sideways first step ties with the forward one.
+    pub warm_start: bool,
 }
 
 impl Default for MpcConfig {
@@ -55,6 +60,7 @@ impl Default for MpcConfig {
             samples: 16,
             seed: 0,
             cost_dims: vec![0, 1],
+            warm_start: false,
         }
     }
 }
@@ -118,6 +124,8 @@ pub struct MpcDecision {
 pub struct Mpc {
     cfg: MpcConfig,
     rng: ChaCha8Rng,
+    /// The last decision's best sequence, scored again by a warm-started uniform sampler.
+    last_best: Option<Vec<usize>>,
 }
 
 /// Predicted states along every candidate, from the prefix-tree evaluation.
@@ -184,6 +192,7 @@ impl Mpc {
         Ok(Self {
             cfg: cfg.clone(),
             rng: ChaCha8Rng::seed_from_u64(cfg.seed),
+            last_best: None,
         })
     }
 
@@ -195,6 +204,7 @@ impl Mpc {
     /// Restarts the sampler from `seed`.
     pub fn reseed(&mut self, seed: u64) {
         self.rng = ChaCha8Rng::seed_from_u64(seed);
+        self.last_best = None;
     }
 
     /// The candidate sequences of one decision among `n` behaviours (draws from the sampler's
@@ -202,9 +212,18 @@ impl Mpc {
     fn candidates(&mut self, n: usize) -> Result<Vec<Vec<usize>>> {
         let h = self.cfg.horizon;
         match self.cfg.sampler {
-            Sampler::Uniform => Ok((0..self.cfg.samples)
-                .map(|_| (0..h).map(|_| self.rng.random_range(0..n)).collect())
-                .collect()),
+            Sampler::Uniform => {
+                let mut c: Vec<Vec<usize>> = (0..self.cfg.samples)
+                    .map(|_| (0..h).map(|_| self.rng.random_range(0..n)).collect())
+                    .collect();
+                if self.cfg.warm_start
+                    && let Some(last) = &self.last_best
+                    && last.iter().all(|&b| b < n)
+                {
+                    c.push(last.clone());
+                }
+                Ok(c)
+            }
             Sampler::Exhaustive => {
                 let total = u32::try_from(h)
                     .ok()
@@ -331,6 +350,9 @@ impl Mpc {
             )));
         }
         let dims = &self.cfg.cost_dims;
+        if self.cfg.warm_start {
+            self.last_best = Some(sequences[best].clone());
+        }
         Ok(MpcDecision {
             behaviour: sequences[best][0],
             cost: best_cost,

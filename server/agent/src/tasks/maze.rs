@@ -563,6 +563,11 @@ where
             blocked = r.blocked.len(),
             status = ?r.status,
             shortest_path = ?shortest,
+            travelled = r
+                .trajectory
+                .windows(2)
+                .map(|w| (w[1][0] - w[0][0]).hypot(w[1][1] - w[0][1]))
+                .sum::<f64>(),
             path_efficiency = ?leg_efficiency,
             d4rl_within = ?within,
             "goal episode"

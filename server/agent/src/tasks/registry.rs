@@ -285,10 +285,12 @@ where
 pub const PRESET_KEY: &str = "preset";
 
 /// The settings where the paper's planner and MPC differ from ours (`"preset": "paper"`):
-/// shortest paths without a turn cost, subgoals at the next node, feasible edges only, and an
-/// exploration that never gives a target up. Keys a task does not have are skipped.
-pub fn paper_preset() -> [(&'static str, Value); 4] {
+/// an MPC that scores K fresh samples only, shortest paths without a turn cost, subgoals at
+/// the next node, feasible edges only, and an exploration that never gives a target up. Keys a
+/// task does not have are skipped.
+pub fn paper_preset() -> [(&'static str, Value); 5] {
     [
+        ("mpc_warm_start", Value::from(false)),
         ("turn_cost", Value::from(0.0)),
         ("lookahead", Value::from(0)),
         ("unknown_edge_cost", Value::Null),
@@ -445,6 +447,7 @@ pub(crate) struct Common {
     pub(crate) sampler: Sampler,
     pub(crate) horizon: usize,
     pub(crate) mpc_samples: usize,
+    pub(crate) mpc_warm_start: bool,
     pub(crate) progress_every: u64,
     pub(crate) unknown_edge_cost: Option<f64>,
     pub(crate) turn_cost: f64,
@@ -494,6 +497,7 @@ impl Common {
                 samples: self.mpc_samples,
                 seed,
                 cost_dims: vec![0, 1],
+                warm_start: self.mpc_warm_start,
             },
         }
     }
@@ -557,6 +561,9 @@ macro_rules! graph_task_config {
             pub horizon: usize,
             /// K: sequences the uniform sampler draws per decision (paper: 16).
             pub mpc_samples: usize,
+            /// The uniform sampler also scores the previous decision's best sequence (ours:
+            /// true; false: K fresh samples only, the paper).
+            pub mpc_warm_start: bool,
             /// Environment steps between progress reports (and cancellation checks).
             pub progress_every: u64,
             /// Goal legs also plan over unknown edges between visited nodes, at this multiple
@@ -592,6 +599,7 @@ macro_rules! graph_task_config {
                     sampler: self.sampler,
                     horizon: self.horizon,
                     mpc_samples: self.mpc_samples,
+                    mpc_warm_start: self.mpc_warm_start,
                     progress_every: self.progress_every,
                     unknown_edge_cost: self.unknown_edge_cost,
                     turn_cost: self.turn_cost,
@@ -613,6 +621,7 @@ macro_rules! graph_task_config {
                     sampler: $crate::mid::mpc::Sampler::Uniform,
                     horizon: 2,
                     mpc_samples: 16,
+                    mpc_warm_start: true,
                     progress_every: $crate::tasks::registry::PROGRESS_EVERY,
                     unknown_edge_cost: Some(1.5),
                     turn_cost: $crate::top::planner::TURN_COST,
@@ -657,6 +666,9 @@ pub struct FreeSpaceTaskConfig {
     pub horizon: usize,
     /// K: sequences the uniform sampler draws per decision (paper: 16).
     pub mpc_samples: usize,
+    /// The uniform sampler also scores the previous decision's best sequence (ours: true;
+    /// false: K fresh samples only, the paper).
+    pub mpc_warm_start: bool,
     /// Environment steps between progress reports (and cancellation checks).
     pub progress_every: u64,
 }
@@ -673,6 +685,7 @@ impl Default for FreeSpaceTaskConfig {
             sampler: Sampler::Uniform,
             horizon: 2,
             mpc_samples: 16,
+            mpc_warm_start: true,
             progress_every: PROGRESS_EVERY,
         }
     }
@@ -714,6 +727,7 @@ impl FreeSpaceTaskConfig {
                     samples: self.mpc_samples,
                     seed: seed_for(seed, 1),
                     cost_dims: vec![0, 1],
+                    warm_start: self.mpc_warm_start,
                 },
             },
         }

@@ -41,6 +41,11 @@ impl Agents {
             budget: leg.budget - leg.done,
             navigation: NavigationConfig {
                 record: false,
+                // Ours, as in the tasks: the uniform sampler keeps its last best sequence.
+                mpc: MpcConfig {
+                    warm_start: true,
+                    ..MpcConfig::default()
+                },
                 ..NavigationConfig::default()
             },
             ..ExploreConfig::default()

@@ -29,7 +29,7 @@ use std::time::Instant;
 use hrl_agent::{
     AgentError, BehaviourLibrary, DynamicsConfig, DynamicsModel, DynamicsSet, ExploreConfig,
     ExploreStatus, Explorer, FollowConfig, FollowStatus, GraphConfig, GridGraph, MidTrajectory,
-    NavigationConfig, NavigationStatus, Navigator, PathFollower, StepRecord,
+    MpcConfig, NavigationConfig, NavigationStatus, Navigator, PathFollower, StepRecord,
 };
 use hrl_sim::AntEnv;
 use serde::{Deserialize, Serialize};

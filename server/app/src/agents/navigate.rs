@@ -133,6 +133,11 @@ impl Agents {
             .collect();
         let nav = NavigationConfig {
             record: false,
+            // Ours, as in the tasks: the uniform sampler keeps its last best sequence.
+            mpc: MpcConfig {
+                warm_start: true,
+                ..MpcConfig::default()
+            },
             ..NavigationConfig::default()
         };
         let send = |record: StepRecord| -> bool {
