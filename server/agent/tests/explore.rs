@@ -523,6 +523,64 @@ impl Environment for Stuck {
 }
 
 #[test]
+fn an_edge_crossed_before_is_given_back_once_when_nothing_else_leads_on() -> Result<()> {
+    // A one-row corridor of five nodes, every edge crossed before: the only way on is the
+    // next edge. A point mass stuck past M steps blocks it; a wall would stay blocked, so the
+    // follower gives the edge back once and goes on when the mass comes free.
+    let run = |stuck: u64| -> Result<hrl_agent::FollowResult> {
+        let g = open_graph([4.0, 0.0])?;
+        let mut env = Stuck {
+            inner: PointMass::new(0.0),
+            stuck,
+        };
+        let dynamics = constant_models(0.1, 3)?;
+        let (r, g) = follow_to(
+            &mut env,
+            &Compass { speed: 0.1 },
+            &dynamics,
+            g,
+            [4.0, 0.0],
+            &follow_cfg(2_000),
+        )?;
+        let (a, b) = (NodeId::new(0, 0), NodeId::new(1, 0));
+        ensure!(
+            r.blocked.iter().all(|e| (e.a, e.b) == (a, b)),
+            "{:?}",
+            r.blocked
+        );
+        if r.reached {
+            ensure!(g.edge_state(a, b) == Some(EdgeState::Feasible));
+        }
+        Ok(r)
+    };
+    let freed = run(150)?;
+    ensure!(
+        freed.reached,
+        "{:?} {:?} {:?} {} {:?}",
+        freed.status,
+        freed.plans,
+        freed.blocked,
+        freed.steps,
+        freed.final_position
+    );
+    ensure!(
+        freed.blocked.len() == 1 && freed.plans.len() == 2,
+        "{freed:?}"
+    );
+    // Stuck for good: blocked, given back, blocked again, and then the run ends, long before
+    // its budget, instead of retrying the edge until the budget is spent.
+    let wedged = run(u64::MAX)?;
+    ensure!(
+        wedged.status == FollowStatus::Unreachable,
+        "{:?}",
+        wedged.status
+    );
+    ensure!(wedged.blocked.len() == 2, "{:?}", wedged.blocked);
+    ensure!(wedged.steps < 600, "{} steps", wedged.steps);
+    Ok(())
+}
+
+#[test]
 fn given_up_targets_get_another_try_once_the_rest_is_explored() -> Result<()> {
     // An open 6 x 6-node floor, the start inside it (at a corner, two blocked edges would cut
     // it off for good): the legs of the first 600 steps all fail (the point mass is

@@ -307,6 +307,38 @@ fn shortest_path_detours_around_blocked_edges() -> Result<()> {
     Ok(())
 }
 
+#[test]
+fn a_clear_line_crosses_only_feasible_edges() -> Result<()> {
+    let mut g = open_grid(4, 4)?;
+    ensure!(g.clear_line([0.0, 0.0], n(3, 3)), "open ground, diagonal");
+    ensure!(g.clear_line([0.2, 0.1], n(3, 0)), "along a row");
+    // A wall between columns 1 and 2 in rows 0 and 1: the diagonal crosses it, the top row
+    // does not.
+    g.mark_edge(n(1, 0), n(2, 0), EdgeState::Blocked)?;
+    g.mark_edge(n(1, 1), n(2, 1), EdgeState::Blocked)?;
+    ensure!(!g.clear_line([0.0, 0.0], n(3, 0)), "through the wall");
+    ensure!(
+        !g.clear_line([0.0, 0.0], n(3, 1)),
+        "through the wall, slanted"
+    );
+    ensure!(g.clear_line([0.0, 3.0], n(3, 2)), "above the wall");
+    // An unknown edge is not known ground either.
+    g.mark_edge(n(2, 3), n(3, 3), EdgeState::Unknown)?;
+    ensure!(!g.clear_line([0.0, 3.0], n(3, 3)), "over an unknown edge");
+    // Exactly through a cell corner: one way round it must be feasible on both edges.
+    let mut c = open_grid(2, 2)?;
+    ensure!(c.clear_line([0.0, 0.0], n(1, 1)));
+    c.mark_edge(n(0, 0), n(1, 0), EdgeState::Blocked)?;
+    ensure!(c.clear_line([0.0, 0.0], n(1, 1)), "round by (0, 1)");
+    c.mark_edge(n(0, 1), n(1, 1), EdgeState::Blocked)?;
+    ensure!(
+        !c.clear_line([0.0, 0.0], n(1, 1)),
+        "both ways round are blocked"
+    );
+    ensure!(c.clear_line([1.0, 0.0], n(1, 0)), "a point in its own cell");
+    Ok(())
+}
+
 /// Direction changes along a path.
 fn turns(path: &[NodeId]) -> usize {
     let step = |a: NodeId, b: NodeId| (b.ix as i64 - a.ix as i64, b.iy as i64 - a.iy as i64);

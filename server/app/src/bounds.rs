@@ -70,7 +70,7 @@ fn task_key(key: &str) -> Option<TaskKey> {
         "mpc_samples" => TaskKey::MpcSamples,
         "horizon" => TaskKey::MpcHorizon,
         "progress_every" => TaskKey::ProgressEvery,
-        "lookahead" => TaskKey::Lookahead,
+        "lookahead" | "sight" => TaskKey::Lookahead,
         "goals" | "waypoints" => TaskKey::Goals,
         "gear"
         | "goal"

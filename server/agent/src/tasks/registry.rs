@@ -286,13 +286,14 @@ pub const PRESET_KEY: &str = "preset";
 
 /// The settings where the paper's planner and MPC differ from ours (`"preset": "paper"`):
 /// an MPC that scores K fresh samples only, shortest paths without a turn cost, subgoals at
-/// the next node, feasible edges only, and an exploration that never gives a target up. Keys a
+/// the next node without corner cutting, feasible edges only, and an exploration that never gives a target up. Keys a
 /// task does not have are skipped.
-pub fn paper_preset() -> [(&'static str, Value); 5] {
+pub fn paper_preset() -> [(&'static str, Value); 6] {
     [
         ("mpc_warm_start", Value::from(false)),
         ("turn_cost", Value::from(0.0)),
         ("lookahead", Value::from(0)),
+        ("sight", Value::from(0)),
         ("unknown_edge_cost", Value::Null),
         ("max_target_attempts", Value::from(0)),
     ]
@@ -452,6 +453,7 @@ pub(crate) struct Common {
     pub(crate) unknown_edge_cost: Option<f64>,
     pub(crate) turn_cost: f64,
     pub(crate) lookahead: usize,
+    pub(crate) sight: usize,
     pub(crate) max_target_attempts: u32,
     pub(crate) retry_rounds: u32,
     pub(crate) free_space_speed: Option<f64>,
@@ -520,6 +522,7 @@ impl Common {
             unknown_edge_cost: self.unknown_edge_cost,
             turn_cost: self.turn_cost,
             lookahead: self.lookahead,
+            sight: self.sight,
         }
     }
 
@@ -575,6 +578,10 @@ macro_rules! graph_task_config {
             /// Goal legs aim up to this many nodes past a subgoal on a straight run (ours: 2;
             /// 0: at the subgoal, the paper).
             pub lookahead: usize,
+            /// Goal legs aim at the furthest node of the plan, up to this many past the
+            /// subgoal, that a straight line reaches over feasible edges (default 0: off, as the
+            /// paper).
+            pub sight: usize,
             /// Exploration gives a frontier node up after this many legs that did not reach
             /// it (ours: 6; 0: never, the paper).
             pub max_target_attempts: u32,
@@ -604,6 +611,7 @@ macro_rules! graph_task_config {
                     unknown_edge_cost: self.unknown_edge_cost,
                     turn_cost: self.turn_cost,
                     lookahead: self.lookahead,
+                    sight: self.sight,
                     max_target_attempts: self.max_target_attempts,
                     retry_rounds: self.retry_rounds,
                     free_space_speed: self.free_space_speed,
@@ -626,6 +634,7 @@ macro_rules! graph_task_config {
                     unknown_edge_cost: Some(1.5),
                     turn_cost: $crate::top::planner::TURN_COST,
                     lookahead: $crate::top::planner::LOOKAHEAD,
+                    sight: $crate::top::planner::SIGHT,
                     max_target_attempts: 6,
                     retry_rounds: 0,
                     free_space_speed: None,

@@ -418,7 +418,7 @@ impl Explorer {
             }
             // An exploration path always has an edge before its subgoal, so `Failed` (no edge
             // to blame) cannot happen; it is counted with the failures all the same.
-            WalkEvent::Blocked(_) | WalkEvent::Failed => {
+            WalkEvent::Blocked { .. } | WalkEvent::Failed => {
                 self.failed_attempts += 1;
                 self.count_attempt(target);
                 self.plan(env)?;

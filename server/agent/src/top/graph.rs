@@ -617,6 +617,42 @@ impl GridGraph {
         .filter(move |_| self.contains(node))
     }
 
+    /// Whether the straight segment from `from` to node `to` runs only through cells joined by
+    /// feasible edges: walking it crosses no cell boundary that the agent has not crossed
+    /// before. Where it passes a cell corner diagonally, one of the two ways round the corner
+    /// must be feasible on both of its edges.
+    pub fn clear_line(&self, from: [f64; 2], to: NodeId) -> bool {
+        let end = self.position(to);
+        let (dx, dy) = (end[0] - from[0], end[1] - from[1]);
+        let spacing = self.cfg.spacing[0].min(self.cfg.spacing[1]);
+        // Samples a tenth of a spacing apart see every cell the segment enters.
+        let samples = ((dx.hypot(dy) / (0.1 * spacing)).ceil() as usize).max(1);
+        let feasible = |a: NodeId, b: NodeId| self.edge_state(a, b) == Some(EdgeState::Feasible);
+        let mut cell = self.nearest_node(from);
+        for i in 1..=samples {
+            let t = i as f64 / samples as f64;
+            let next = self.nearest_node([from[0] + t * dx, from[1] + t * dy]);
+            if next == cell {
+                continue;
+            }
+            let ok = match (cell.ix.abs_diff(next.ix), cell.iy.abs_diff(next.iy)) {
+                (1, 0) | (0, 1) => feasible(cell, next),
+                (1, 1) => {
+                    let (via_x, via_y) =
+                        (NodeId::new(next.ix, cell.iy), NodeId::new(cell.ix, next.iy));
+                    (feasible(cell, via_x) && feasible(via_x, next))
+                        || (feasible(cell, via_y) && feasible(via_y, next))
+                }
+                _ => false,
+            };
+            if !ok {
+                return false;
+            }
+            cell = next;
+        }
+        true
+    }
+
     /// Length of the edge between neighbours `a` and `b` (the spacing along its axis).
     pub fn edge_length(&self, a: NodeId, b: NodeId) -> f64 {
         if a.iy == b.iy {

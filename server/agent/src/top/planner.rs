@@ -20,7 +20,7 @@ use crate::error::{AgentError, Result};
 use crate::mid::dynamics::DynamicsSet;
 use crate::mid::environment::{BehaviourPolicies, Environment};
 use crate::mid::navigation::{NavigationConfig, StepRecord};
-use crate::top::graph::{Edge, GridGraph, NodeId};
+use crate::top::graph::{Edge, EdgeState, GraphChange, GridGraph, NodeId};
 use crate::top::paths::straightest_path;
 use crate::top::walker::{GraphStep, SubgoalRule, WalkEvent, Walker, planning_node};
 
@@ -44,6 +44,11 @@ pub struct FollowConfig {
     /// While the path runs straight on past a subgoal, the MPC aims at the node up to this
     /// many nodes further (ours: [`LOOKAHEAD`]; 0: at the subgoal, the paper).
     pub lookahead: usize,
+    /// Before every step the MPC aims at the furthest node of the plan, at most this many
+    /// nodes past the subgoal, that a straight line from the ant reaches through cells joined
+    /// by feasible edges, cutting the plan's corners across known ground (ours: [`SIGHT`];
+    /// 0: off, the paper). Where none is in sight, `lookahead` applies.
+    pub sight: usize,
 }
 
 /// [`FollowConfig::turn_cost`]'s default.
@@ -51,6 +56,9 @@ pub const TURN_COST: f64 = 1.0;
 
 /// [`FollowConfig::lookahead`]'s default.
 pub const LOOKAHEAD: usize = 2;
+
+/// [`FollowConfig::sight`]'s default.
+pub const SIGHT: usize = 0;
 
 impl Default for FollowConfig {
     fn default() -> Self {
@@ -60,6 +68,7 @@ impl Default for FollowConfig {
             unknown_edge_cost: Some(1.5),
             turn_cost: TURN_COST,
             lookahead: LOOKAHEAD,
+            sight: SIGHT,
         }
     }
 }
@@ -156,6 +165,10 @@ pub struct PathFollower {
     start: [f64; 2],
     plans: Vec<Vec<NodeId>>,
     blocked: Vec<Edge>,
+    /// Edges this run blocked that had been crossed before, latest last (see [`Self::plan`]).
+    stumbled: Vec<Edge>,
+    /// Edges given back once already: a second failure on one stands.
+    given_back: Vec<Edge>,
     deviations: u64,
     trajectory: Vec<[f64; 2]>,
 }
@@ -188,7 +201,7 @@ impl PathFollower {
             env,
             &mut graph,
             &cfg.navigation,
-            SubgoalRule::goal_leg(cfg.lookahead),
+            SubgoalRule::goal_leg(cfg.lookahead, cfg.sight),
             &mut changes,
         )?;
         let start = walker.position();
@@ -204,44 +217,67 @@ impl PathFollower {
             start,
             plans: Vec::new(),
             blocked: Vec::new(),
+            stumbled: Vec::new(),
+            given_back: Vec::new(),
             deviations: 0,
             trajectory: vec![start],
         };
-        f.plan(env)?;
+        f.plan(env, &mut changes)?;
         Ok(f)
     }
 
     /// Plans from the agent's node and starts the leg, or ends the run.
-    fn plan<E: Environment + ?Sized>(&mut self, env: &E) -> Result<()> {
+    ///
+    /// With no path left, an edge that this run blocked though the ant had crossed it before
+    /// is given back (the latest first, each once) and the plan tried again: a stumble or a
+    /// pinned leg next to a wall blocks such an edge, and when it was the only way between the
+    /// ant and the goal the run would end unreachable. Seen on skull seed 4, where a pinned leg
+    /// cut the ant's corner off and two episodes ended unreachable.
+    fn plan<E: Environment + ?Sized>(
+        &mut self,
+        env: &E,
+        changes: &mut Vec<GraphChange>,
+    ) -> Result<()> {
         if self.walker.steps() >= self.budget {
             self.status = FollowStatus::BudgetExhausted;
             return Ok(());
         }
         let node = self.walker.node();
         let from = planning_node(&self.graph, node, self.walker.position());
-        match straightest_path(
-            &self.graph,
-            from,
-            self.goal_node,
-            self.unknown_edge_cost,
-            self.turn_cost,
-            self.walker.motion(),
-        )? {
-            None => {
+        loop {
+            let Some(mut path) = straightest_path(
+                &self.graph,
+                from,
+                self.goal_node,
+                self.unknown_edge_cost,
+                self.turn_cost,
+                self.walker.motion(),
+            )?
+            else {
+                if let Some(e) = self.stumbled.pop() {
+                    tracing::debug!(a = %e.a, b = %e.b, "no path left: giving an edge back");
+                    self.graph.mark_edge(e.a, e.b, EdgeState::Feasible)?;
+                    changes.push(GraphChange::Edge(GridGraph::edge_of(
+                        e.a,
+                        e.b,
+                        EdgeState::Feasible,
+                    )));
+                    self.given_back.push(e);
+                    continue;
+                }
                 tracing::debug!(%from, to = %self.goal_node, "no feasible path to the goal");
                 self.status = FollowStatus::Unreachable;
+                return Ok(());
+            };
+            if from != node {
+                path.insert(0, node);
             }
-            Some(mut path) => {
-                if from != node {
-                    path.insert(0, node);
-                }
-                self.plans.push(path.clone());
-                if self.walker.begin(env, &self.graph, path)? {
-                    self.status = FollowStatus::Reached;
-                }
+            self.plans.push(path.clone());
+            if self.walker.begin(env, &self.graph, path)? {
+                self.status = FollowStatus::Reached;
             }
+            return Ok(());
         }
-        Ok(())
     }
 
     /// Where the run stands.
@@ -315,15 +351,19 @@ impl PathFollower {
                 }
             }
             WalkEvent::Arrived => self.status = FollowStatus::Reached,
-            WalkEvent::Blocked(edge) => {
+            WalkEvent::Blocked { edge, was_feasible } => {
                 tracing::debug!(a = %edge.a, b = %edge.b, "edge blocked; replanning");
+                let same = |e: &Edge| (e.a, e.b) == (edge.a, edge.b);
+                if was_feasible && !self.given_back.iter().any(same) {
+                    self.stumbled.push(edge);
+                }
                 self.blocked.push(edge);
-                self.plan(env)?;
+                self.plan(env, &mut changes)?;
             }
-            WalkEvent::Failed => self.plan(env)?,
+            WalkEvent::Failed => self.plan(env, &mut changes)?,
             WalkEvent::Deviated => {
                 self.deviations += 1;
-                self.plan(env)?;
+                self.plan(env, &mut changes)?;
             }
         }
         Ok(GraphStep {

@@ -54,8 +54,9 @@ pub(crate) enum WalkEvent {
     Moving,
     /// The last node of the path was reached within T.
     Arrived,
-    /// A subgoal was not reached within M steps; this edge is now blocked.
-    Blocked(Edge),
+    /// A subgoal was not reached within M steps; this edge is now blocked. `was_feasible`:
+    /// it had been crossed before, so a stumble, not a wall, may have blocked it.
+    Blocked { edge: Edge, was_feasible: bool },
     /// The last node was not reached within M steps with no edge to blame: the agent is in
     /// its cell (or the path had one node) but never came within T.
     Failed,
@@ -84,8 +85,10 @@ fn subgoal_navigation(nav: &NavigationConfig, graph: &GridGraph) -> Result<Navig
 
 /// Where plans start: the agent's nearest node `node`, or, when that node has no feasible edge
 /// (the agent got into its cell diagonally or by bumping along a wall, which records no
-/// edge), the visited node with a feasible edge nearest to `position` within 1.5 spacings.
-/// Planning from an isolated node would find nothing to explore and no path to any goal.
+/// edge), the visited node with a feasible edge nearest to `position` within 1.5 spacings,
+/// but never a neighbour across a blocked edge (that hop has just failed: planning over it again
+/// would retry it until the budget is spent). Planning from an isolated node would find nothing
+/// to explore and no path to any goal.
 pub(crate) fn planning_node(graph: &GridGraph, node: NodeId, position: [f64; 2]) -> NodeId {
     let connected = |n: NodeId| {
         graph
@@ -99,7 +102,7 @@ pub(crate) fn planning_node(graph: &GridGraph, node: NodeId, position: [f64; 2])
     graph
         .visited_nodes()
         .into_iter()
-        .filter(|&n| connected(n))
+        .filter(|&n| connected(n) && graph.edge_state(node, n) != Some(EdgeState::Blocked))
         .map(|n| {
             let p = graph.position(n);
             ((p[0] - position[0]).hypot(p[1] - position[1]), n)
@@ -151,6 +154,8 @@ const ESCAPE_FREED: f64 = 0.3;
 struct Escape {
     /// The edge the pinned leg blocked, reported when the escape ends.
     blocked: Edge,
+    /// Whether that edge was feasible before.
+    was_feasible: bool,
     origin: [f64; 2],
     /// Unit x-y directions still to try, the next one last.
     directions: Vec<[f64; 2]>,
@@ -165,6 +170,8 @@ pub(crate) struct SubgoalRule {
     pass_in_cell: bool,
     /// See [`FollowConfig::lookahead`].
     lookahead: usize,
+    /// See [`FollowConfig::sight`].
+    sight: usize,
 }
 
 impl SubgoalRule {
@@ -174,13 +181,15 @@ impl SubgoalRule {
     pub(crate) const EXPLORING: Self = Self {
         pass_in_cell: false,
         lookahead: 0,
+        sight: 0,
     };
 
     /// Goal legs.
-    pub(crate) fn goal_leg(lookahead: usize) -> Self {
+    pub(crate) fn goal_leg(lookahead: usize, sight: usize) -> Self {
         Self {
             pass_in_cell: true,
             lookahead,
+            sight,
         }
     }
 }
@@ -285,29 +294,40 @@ impl Walker {
         self.settle(env, graph)
     }
 
-    /// Hands the mid level `path[next]` with M steps, aimed up to `lookahead` nodes further
-    /// while the path runs straight on past it.
+    /// Hands the mid level `path[next]` with M steps, and aims (see [`Self::aim`]).
     fn set_subgoal<E: Environment + ?Sized>(&mut self, env: &E, graph: &GridGraph) -> Result<()> {
         self.nav.set_goal(
             env,
             &graph.position(self.path[self.next]),
             self.max_subgoal_steps,
         )?;
+        self.aim(graph)
+    }
+
+    /// Points the MPC at the furthest node of the path, at most `sight` nodes past the
+    /// subgoal, that a straight line from the agent reaches over feasible edges
+    /// ([`GridGraph::clear_line`]); with none in sight, up to `lookahead` nodes further while
+    /// the path runs straight on past the subgoal; else at the subgoal.
+    fn aim(&mut self, graph: &GridGraph) -> Result<()> {
         if self.next == 0 {
             return Ok(());
         }
-        let dir = step_direction(self.path[self.next - 1], self.path[self.next]);
-        let mut aim = self.next;
-        while aim + 1 < self.path.len()
-            && aim < self.next + self.rule.lookahead
-            && step_direction(self.path[aim], self.path[aim + 1]) == dir
-        {
-            aim += 1;
+        let p = self.position();
+        let furthest = (self.next + self.rule.sight).min(self.path.len() - 1);
+        let mut aim = (self.next + 1..=furthest)
+            .rev()
+            .find(|&k| graph.clear_line(p, self.path[k]))
+            .unwrap_or(self.next);
+        if aim == self.next {
+            let dir = step_direction(self.path[self.next - 1], self.path[self.next]);
+            while aim + 1 < self.path.len()
+                && aim < self.next + self.rule.lookahead
+                && step_direction(self.path[aim], self.path[aim + 1]) == dir
+            {
+                aim += 1;
+            }
         }
-        if aim > self.next {
-            self.nav.set_aim(&graph.position(self.path[aim]))?;
-        }
-        Ok(())
+        self.nav.set_aim(&graph.position(self.path[aim]))
     }
 
     /// Moves on past every subgoal already within T; `true` when the path is done.
@@ -340,6 +360,10 @@ impl Walker {
             return Err(AgentError::InvalidState(
                 "no path to follow: the run is over".into(),
             ));
+        }
+        if self.rule.sight > 0 && self.escape.is_none() {
+            // What is in sight changes with every step.
+            self.aim(graph)?;
         }
         let record = self.advance(env, policies, dynamics, graph, changes)?;
         if self.escape.is_some() {
@@ -386,16 +410,21 @@ impl Walker {
                         return Ok((record, WalkEvent::Failed));
                     }
                     let blocked = GridGraph::edge_of(a, b, EdgeState::Blocked);
-                    if graph.mark_edge(a, b, EdgeState::Blocked)? != EdgeState::Blocked {
+                    let was = graph.mark_edge(a, b, EdgeState::Blocked)?;
+                    if was != EdgeState::Blocked {
                         changes.push(GraphChange::Edge(blocked));
                     }
+                    let was_feasible = was == EdgeState::Feasible;
                     if self.is_pinned() {
                         // The leg stays active until the escape reports the blocked edge.
                         self.active = true;
-                        self.start_escape(env, graph, a, b)?;
+                        self.start_escape(env, graph, a, b, was_feasible)?;
                         WalkEvent::Moving
                     } else {
-                        WalkEvent::Blocked(blocked)
+                        WalkEvent::Blocked {
+                            edge: blocked,
+                            was_feasible,
+                        }
                     }
                 }
             }
@@ -478,6 +507,7 @@ impl Walker {
         graph: &GridGraph,
         a: NodeId,
         b: NodeId,
+        was_feasible: bool,
     ) -> Result<()> {
         let blocked = GridGraph::edge_of(a, b, EdgeState::Blocked);
         let (pa, pb) = (graph.position(a), graph.position(b));
@@ -488,6 +518,7 @@ impl Walker {
         // Popped from the end: back first, then the two sides.
         self.escape = Some(Escape {
             blocked,
+            was_feasible,
             origin,
             directions: vec![[d[1], -d[0]], [-d[1], d[0]], [-d[0], -d[1]]],
         });
@@ -526,6 +557,9 @@ impl Walker {
         Ok(self
             .escape
             .take()
-            .map_or(WalkEvent::Moving, |e| WalkEvent::Blocked(e.blocked)))
+            .map_or(WalkEvent::Moving, |e| WalkEvent::Blocked {
+                edge: e.blocked,
+                was_feasible: e.was_feasible,
+            }))
     }
 }
