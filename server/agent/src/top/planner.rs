@@ -46,8 +46,9 @@ pub struct FollowConfig {
     pub lookahead: usize,
     /// Before every step the MPC aims at the furthest node of the plan, at most this many
     /// nodes past the subgoal, that a straight line from the ant reaches through cells joined
-    /// by feasible edges, cutting the plan's corners across known ground (ours: [`SIGHT`];
-    /// 0: off, the paper). Where none is in sight, `lookahead` applies.
+    /// by feasible edges, cutting the plan's corners across known ground (default [`SIGHT`],
+    /// 0: off, as the paper; it helped cross and hurt skull and the U-maze with the
+    /// four-direction `gear150`). Where none is in sight, `lookahead` applies.
     pub sight: usize,
 }
 
@@ -243,8 +244,9 @@ impl PathFollower {
             return Ok(());
         }
         let node = self.walker.node();
-        let from = planning_node(&self.graph, node, self.walker.position());
         loop {
+            // Again after each edge given back: the agent's own node may be joined up now.
+            let from = planning_node(&self.graph, node, self.walker.position());
             let Some(mut path) = straightest_path(
                 &self.graph,
                 from,
