@@ -349,16 +349,17 @@ impl Mpc {
                  models predict non-finite states"
             )));
         }
-        let dims = &self.cfg.cost_dims;
+        let sequence = sequences.swap_remove(best);
         if self.cfg.warm_start {
-            self.last_best = Some(sequences[best].clone());
+            self.last_best = Some(sequence.clone());
         }
+        let dims = &self.cfg.cost_dims;
         Ok(MpcDecision {
-            behaviour: sequences[best][0],
+            behaviour: sequence[0],
             cost: best_cost,
             predicted_displacement: dims.iter().map(|&d| r.first[best][d] - mid[d]).collect(),
             predicted_final: dims.iter().map(|&d| r.last[best][d]).collect(),
-            sequence: sequences.swap_remove(best),
+            sequence,
             candidates: r.last.len(),
             evaluations: r.evaluations,
         })

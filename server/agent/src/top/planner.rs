@@ -355,8 +355,7 @@ impl PathFollower {
             WalkEvent::Arrived => self.status = FollowStatus::Reached,
             WalkEvent::Blocked { edge, was_feasible } => {
                 tracing::debug!(a = %edge.a, b = %edge.b, "edge blocked; replanning");
-                let same = |e: &Edge| (e.a, e.b) == (edge.a, edge.b);
-                if was_feasible && !self.given_back.iter().any(same) {
+                if was_feasible && !self.given_back.contains(&edge) {
                     self.stumbled.push(edge);
                 }
                 self.blocked.push(edge);

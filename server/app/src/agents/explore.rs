@@ -39,15 +39,7 @@ impl Agents {
         let graph = self.load_graph(record)?;
         let cfg = ExploreConfig {
             budget: leg.budget - leg.done,
-            navigation: NavigationConfig {
-                record: false,
-                // Ours, as in the tasks: the uniform sampler keeps its last best sequence.
-                mpc: MpcConfig {
-                    warm_start: true,
-                    ..MpcConfig::default()
-                },
-                ..NavigationConfig::default()
-            },
+            navigation: navigation_config(),
             ..ExploreConfig::default()
         };
         cfg.validate().map_err(|e| config_error(e, "explore"))?;

@@ -50,6 +50,19 @@ use crate::store::{
 };
 use crate::tracked::Tracked;
 
+/// The mid level of the agent RPCs: ours, as in the tasks (the uniform sampler keeps its last
+/// best sequence), without per-step records.
+fn navigation_config() -> NavigationConfig {
+    NavigationConfig {
+        record: false,
+        mpc: MpcConfig {
+            warm_start: true,
+            ..MpcConfig::default()
+        },
+        ..NavigationConfig::default()
+    }
+}
+
 mod dynamics;
 mod explore;
 mod import;

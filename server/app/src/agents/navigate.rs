@@ -131,15 +131,7 @@ impl Agents {
             .iter()
             .map(|b| b.name.clone())
             .collect();
-        let nav = NavigationConfig {
-            record: false,
-            // Ours, as in the tasks: the uniform sampler keeps its last best sequence.
-            mpc: MpcConfig {
-                warm_start: true,
-                ..MpcConfig::default()
-            },
-            ..NavigationConfig::default()
-        };
+        let nav = navigation_config();
         let send = |record: StepRecord| -> bool {
             let behaviour_name = names.get(record.behaviour).cloned().unwrap_or_default();
             tx.blocking_send(Ok(NavEvent::Step(NavStep {
