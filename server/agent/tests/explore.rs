@@ -131,8 +131,9 @@ fn exploration_maps_a_u_maze_and_the_follower_crosses_it() -> Result<()> {
                 }
             }
         }
+        // Walking moves 0.1 m a step; an escape shakes the actions, up to the mass's limit.
         let moved = (env.pos[0] - last[0]).hypot(env.pos[1] - last[1]);
-        ensure!(moved <= 0.1 + 1e-12, "moved {moved} in one step");
+        ensure!(moved <= env.max_step + 1e-12, "moved {moved} in one step");
         ensure!(!env.collides(env.pos), "inside a wall at {:?}", env.pos);
         assert_eq!(s.record.position, env.pos.to_vec());
         last = env.pos;
@@ -274,11 +275,12 @@ fn exploration_maps_a_u_maze_and_the_follower_crosses_it() -> Result<()> {
         ours.status, ours.steps, res.steps, ours.plans
     );
     assert_eq!(ours.status, FollowStatus::Reached);
-    // A plan with fewer nodes, the fewest being 13 (12 edges around the U). Its unknown edges
-    // may run into the U's inner wall: each such edge costs at most M = 100 steps and a
-    // replan, never the run.
+    // A plan with fewer nodes, the fewest being 11 (10 edges around the U, along the face of
+    // its inner wall, where the disc does not fit unless exploration blocked those edges).
+    // Its unknown edges may run into the wall: each such edge costs at most M = 100 steps and
+    // a replan, never the run.
     let n = ours.plans[0].len();
-    ensure!(n < plan.len() && n >= 13, "{:?}", ours.plans[0]);
+    ensure!(n < plan.len() && n >= 11, "{:?}", ours.plans[0]);
     ensure!(
         ours.steps <= res.steps + 100 * ours.blocked.len() as u64,
         "{} steps with {} blocked, feasible-only {}",
@@ -325,15 +327,16 @@ fn the_follower_replans_when_an_edge_turns_out_blocked() -> Result<()> {
         streamed.extend(s.changes);
         ensure!(!env.collides(env.pos));
     }
-    // Pinned against the wall for M steps, the disc is first stepped 0.3 m straight back (3
-    // steps at 0.1 m), and only then does the follower replan.
+    // Pinned against the wall for M steps, the disc is first stepped back, with its actions
+    // shaken, until it is 0.3 m from where it stood (at most 0.2 m a step, within the first
+    // 25-step escape move), and only then does the follower replan.
     let ((t0, x0), (t1, x1)) = (blocked_at.expect("blocked"), replanned_at.expect("replan"));
     ensure!(
         x0 >= 0.2 - 1e-9 && t0 == 100,
         "blocked at step {t0}, x {x0}"
     );
     ensure!(
-        t1 == t0 + 3 && x1 <= x0 - 0.3 + 1e-9,
+        (t0 + 2..=t0 + 25).contains(&t1) && x1 < x0 - 0.1,
         "replanned at step {t1}, x {x1}"
     );
     let (r, graph) = f.finish();
@@ -577,6 +580,122 @@ fn an_edge_crossed_before_is_given_back_once_when_nothing_else_leads_on() -> Res
     );
     ensure!(wedged.blocked.len() == 2, "{:?}", wedged.blocked);
     ensure!(wedged.steps < 600, "{} steps", wedged.steps);
+    Ok(())
+}
+
+#[test]
+fn a_leg_that_fails_on_a_crossed_edge_leaves_it_feasible() -> Result<()> {
+    // A one-row corridor of five nodes: the agent, on the first, has crossed the edges to the
+    // third; the last two edges are unknown. Stuck past M steps, its first leg fails on the
+    // first edge. Blocked, that edge would cut the agent off from all it came from; kept, the
+    // next leg goes on and explores the corridor.
+    let run = |keep_crossed_edges: bool| -> Result<(hrl_agent::ExploreProgress, GridGraph)> {
+        let mut graph = GridGraph::new(&GraphConfig {
+            bounds: Some(GridBounds {
+                min: [0.0, 0.0],
+                max: [4.0, 0.0],
+            }),
+            ..GraphConfig::default()
+        })?;
+        for i in 0..3 {
+            graph.mark_visited(NodeId::new(i, 0))?;
+        }
+        for i in 0..2 {
+            graph.mark_edge(
+                NodeId::new(i, 0),
+                NodeId::new(i + 1, 0),
+                EdgeState::Feasible,
+            )?;
+        }
+        let mut env = Stuck {
+            inner: PointMass::new(0.0),
+            stuck: 150,
+        };
+        let cfg = ExploreConfig {
+            keep_crossed_edges,
+            ..explore_cfg(5_000)
+        };
+        let dynamics = constant_models(0.1, 3)?;
+        let r = explore(&mut env, &Compass { speed: 0.1 }, &dynamics, graph, &cfg)?;
+        Ok((r.progress, r.graph))
+    };
+    let (first, second) = (NodeId::new(0, 0), NodeId::new(1, 0));
+    let (kept, g) = run(true)?;
+    ensure!(kept.failed_attempts == 1, "{kept:?}");
+    ensure!(g.edge_state(first, second) == Some(EdgeState::Feasible));
+    ensure!(
+        kept.status == ExploreStatus::Explored && kept.graph.visited == 5,
+        "{kept:?}"
+    );
+    let (blocked, g) = run(false)?;
+    ensure!(blocked.failed_attempts == 1, "{blocked:?}");
+    ensure!(g.edge_state(first, second) == Some(EdgeState::Blocked));
+    ensure!(
+        blocked.status == ExploreStatus::Explored && blocked.graph.visited == 3,
+        "{blocked:?}"
+    );
+    Ok(())
+}
+
+/// A point mass pushed sideways, +y for three steps and back for three, from its third step.
+struct Sway {
+    inner: PointMass,
+    steps: u64,
+}
+
+impl Environment for Sway {
+    fn observation(&self) -> hrl_sim::Observation {
+        self.inner.observation()
+    }
+
+    fn step(&mut self, action: &[f64]) -> hrl_agent::Result<hrl_sim::StepOutcome> {
+        self.steps += 1;
+        match self.steps {
+            3..=5 => self.inner.step(&[0.0, 0.2]),
+            6..=8 => self.inner.step(&[0.0, -0.2]),
+            _ => self.inner.step(action),
+        }
+    }
+
+    fn reset_at_rest(&mut self) -> hrl_agent::Result<hrl_sim::Observation> {
+        self.inner.reset_at_rest()
+    }
+}
+
+#[test]
+fn a_sway_into_the_next_cell_does_not_end_an_exploration_leg() -> Result<()> {
+    // A 5 x 2-node floor. The first leg, from (0, 0) to (1, 0), is swayed 0.6 m sideways into
+    // the cell of (0, 1) for a step or two. With the slack the leg goes on; without it the leg
+    // ends there and counts against its target.
+    let run = |deviation_slack: bool| -> Result<hrl_agent::ExploreProgress> {
+        let graph = GridGraph::new(&GraphConfig {
+            bounds: Some(GridBounds {
+                min: [0.0, 0.0],
+                max: [4.0, 1.0],
+            }),
+            ..GraphConfig::default()
+        })?;
+        let mut env = Sway {
+            inner: PointMass::new(0.0),
+            steps: 0,
+        };
+        let cfg = ExploreConfig {
+            deviation_slack,
+            ..explore_cfg(5_000)
+        };
+        let dynamics = constant_models(0.1, 3)?;
+        Ok(explore(&mut env, &Compass { speed: 0.1 }, &dynamics, graph, &cfg)?.progress)
+    };
+    let slack = run(true)?;
+    ensure!(slack.deviations == 0, "with the slack: {slack:?}");
+    let strict = run(false)?;
+    ensure!(strict.deviations >= 1, "without: {strict:?}");
+    for p in [slack, strict] {
+        ensure!(
+            p.status == ExploreStatus::Explored && p.graph.visited == 10,
+            "{p:?}"
+        );
+    }
     Ok(())
 }
 

@@ -178,6 +178,50 @@ fn an_aim_steers_the_mpc_while_the_goal_decides_arrival() -> Result<()> {
 }
 
 #[test]
+fn action_noise_shakes_every_action_repeatably_and_zero_leaves_them_alone() -> Result<()> {
+    let policies = Compass { speed: 0.1 };
+    let dynamics = constant_models(0.1, 3)?;
+    let mut cfg = NavigationConfig::default();
+    cfg.mpc.sampler = hrl_agent::Sampler::Exhaustive;
+    let run = |noise: f64| -> Result<Vec<[f64; 2]>> {
+        let mut env = PointMass::new(0.0);
+        let mut nav = Navigator::new(&env, &[10.0, 0.0], 20, &cfg)?;
+        nav.set_action_noise(noise);
+        let mut moves = Vec::new();
+        while !nav.is_done() {
+            let r = nav.step(&mut env, &policies, &dynamics)?;
+            moves.push([r.displacement[0], r.displacement[1]]);
+        }
+        Ok(moves)
+    };
+    let quiet = run(0.0)?;
+    ensure!(
+        quiet
+            .iter()
+            .all(|d| (d[0] - 0.1).abs() < 1e-12 && d[1].abs() < 1e-12),
+        "{quiet:?}"
+    );
+    let shaken = run(0.05)?;
+    ensure!(shaken.len() == 20);
+    // Every component moves by at most the half-width, and the noise is not all zero.
+    ensure!(
+        shaken
+            .iter()
+            .all(|d| (d[0] - 0.1).abs() <= 0.05 + 1e-12 && d[1].abs() <= 0.05 + 1e-12),
+        "{shaken:?}"
+    );
+    ensure!(
+        shaken.iter().filter(|d| d[1].abs() > 1e-3).count() >= 10,
+        "{shaken:?}"
+    );
+    ensure!(
+        shaken == run(0.05)?,
+        "the noise does not repeat with the seed"
+    );
+    Ok(())
+}
+
+#[test]
 fn navigation_state_can_live_on_a_worker_thread() {
     // The server keeps these on worker threads and shares the dynamics between them.
     fn send_sync<T: Send + Sync>() {}

@@ -86,6 +86,8 @@ fn task_key(key: &str) -> Option<TaskKey> {
         | "max_target_attempts"
         // Each retry round gives every given-up target two legs: the step budget bounds it.
         | "retry_rounds"
+        | "keep_crossed_edges"
+        | "deviation_slack"
         | "preset"
         | "free_space_speed"
         | "d4rl_limit"

@@ -207,6 +207,14 @@ impl Mpc {
         self.last_best = None;
     }
 
+    /// Turns the warm start on or off; off also forgets the last best sequence.
+    pub fn set_warm_start(&mut self, on: bool) {
+        self.cfg.warm_start = on;
+        if !on {
+            self.last_best = None;
+        }
+    }
+
     /// The candidate sequences of one decision among `n` behaviours (draws from the sampler's
     /// RNG when uniform).
     fn candidates(&mut self, n: usize) -> Result<Vec<Vec<usize>>> {

@@ -6,6 +6,8 @@
 //! that streams progress, and for the top level, which hands it one subgoal after another);
 //! [`go_to`] runs it to the end.
 
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::error::{AgentError, Result};
@@ -170,7 +172,14 @@ pub struct Navigator {
     records: Vec<StepRecord>,
     /// Where the MPC steers when not at the goal itself (see [`Self::set_aim`]).
     aim: Option<Vec<f64>>,
+    /// Half-width of the uniform noise added to every action (see [`Self::set_action_noise`]).
+    action_noise: f64,
+    /// Draws the action noise; seeded from the MPC's seed, so runs repeat exactly.
+    noise_rng: ChaCha8Rng,
 }
+
+/// Mixed into the MPC's seed for the action-noise generator, so the two streams differ.
+const NOISE_SEED_SALT: u64 = 0x006e_6f69_7365;
 
 impl Navigator {
     /// Starts a navigation of at most `budget` steps from `env`'s current state to `goal`
@@ -203,6 +212,8 @@ impl Navigator {
             behaviour_counts: Vec::new(),
             records: Vec::new(),
             aim: None,
+            action_noise: 0.0,
+            noise_rng: ChaCha8Rng::seed_from_u64(cfg.mpc.seed ^ NOISE_SEED_SALT),
         };
         nav.start = nav.position_of(&env.observation().mid)?;
         nav.position = nav.start.clone();
@@ -250,6 +261,20 @@ impl Navigator {
         self.reached_at =
             (distance(&self.position, &self.goal) < self.cfg.threshold).then_some(self.steps);
         Ok(())
+    }
+
+    /// Turns the MPC's warm start ([`MpcConfig::warm_start`]) on or off from the next step;
+    /// `true` restores it only where the config has it.
+    pub fn set_warm_start(&mut self, on: bool) {
+        self.mpc.set_warm_start(on && self.cfg.mpc.warm_start);
+    }
+
+    /// Adds noise drawn uniformly from [-`half_width`, `half_width`] to each component of
+    /// every action from the next step on, clipped to the action range [-1, 1] (0: none, the
+    /// default). The top level shakes a pinned agent this way: a deterministic policy in a
+    /// state that does not change gives the same action for ever.
+    pub fn set_action_noise(&mut self, half_width: f64) {
+        self.action_noise = half_width.max(0.0);
     }
 
     /// Makes the MPC steer at `aim` instead of the goal until the next [`Self::set_goal`];
@@ -348,7 +373,13 @@ impl Navigator {
             &obs.mid,
             self.aim.as_deref().unwrap_or(&self.goal),
         )?;
-        let action = policies.act(decision.behaviour, &obs.low)?;
+        let mut action = policies.act(decision.behaviour, &obs.low)?;
+        if self.action_noise > 0.0 {
+            let w = self.action_noise;
+            for a in &mut action {
+                *a = (*a + self.noise_rng.random_range(-w..=w)).clamp(-1.0, 1.0);
+            }
+        }
         let outcome = env.step(&action)?;
         let after = self.position_of(&outcome.observation.mid)?;
         self.steps += 1;

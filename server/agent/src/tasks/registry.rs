@@ -286,11 +286,14 @@ pub const PRESET_KEY: &str = "preset";
 
 /// The settings where the paper's planner and MPC differ from ours (`"preset": "paper"`):
 /// an MPC that scores K fresh samples only, shortest paths without a turn cost, subgoals at
-/// the next node without corner cutting, feasible edges only, and an exploration that never gives a target up. Keys a
-/// task does not have are skipped.
-pub fn paper_preset() -> [(&'static str, Value); 6] {
+/// the next node without corner cutting, feasible edges only, and an exploration that blocks
+/// every edge a leg fails on, ends a leg on any step off its path and never gives a target
+/// up. Keys a task does not have are skipped.
+pub fn paper_preset() -> [(&'static str, Value); 8] {
     [
         ("mpc_warm_start", Value::from(false)),
+        ("keep_crossed_edges", Value::from(false)),
+        ("deviation_slack", Value::from(false)),
         ("turn_cost", Value::from(0.0)),
         ("lookahead", Value::from(0)),
         ("sight", Value::from(0)),
@@ -456,6 +459,8 @@ pub(crate) struct Common {
     pub(crate) sight: usize,
     pub(crate) max_target_attempts: u32,
     pub(crate) retry_rounds: u32,
+    pub(crate) keep_crossed_edges: bool,
+    pub(crate) deviation_slack: bool,
     pub(crate) free_space_speed: Option<f64>,
 }
 
@@ -511,6 +516,8 @@ impl Common {
             navigation: self.navigation(seed),
             max_target_attempts: self.max_target_attempts,
             retry_rounds: self.retry_rounds,
+            keep_crossed_edges: self.keep_crossed_edges,
+            deviation_slack: self.deviation_slack,
         }
     }
 
@@ -589,6 +596,12 @@ macro_rules! graph_task_config {
             /// each, for this many rounds (default 0: given up for good; a round costs
             /// exploration steps, see the README).
             pub retry_rounds: u32,
+            /// Exploration leaves an edge feasible when a leg fails on it after the agent has
+            /// crossed it (ours: true; false: blocked, the paper).
+            pub keep_crossed_edges: bool,
+            /// Exploration legs go on through a sway into a cell next to the edge being
+            /// walked (ours: true; false: any cell off the path ends the leg).
+            pub deviation_slack: bool,
             /// The library's speed in free space, metres per step, for each goal episode's
             /// path efficiency (shortest path on the true maze over goal steps times this);
             /// `null`: measured from the library's training samples when run on the Ant.
@@ -614,6 +627,8 @@ macro_rules! graph_task_config {
                     sight: self.sight,
                     max_target_attempts: self.max_target_attempts,
                     retry_rounds: self.retry_rounds,
+                    keep_crossed_edges: self.keep_crossed_edges,
+                    deviation_slack: self.deviation_slack,
                     free_space_speed: self.free_space_speed,
                 }
             }
@@ -637,6 +652,8 @@ macro_rules! graph_task_config {
                     sight: $crate::top::planner::SIGHT,
                     max_target_attempts: 6,
                     retry_rounds: 0,
+                    keep_crossed_edges: true,
+                    deviation_slack: true,
                     free_space_speed: None,
                 }
             }

@@ -16,8 +16,11 @@
 //! is marked visited and a move to a neighbouring node marks that edge feasible (also when it
 //! happens incidentally, off the planned path). A subgoal not reached within M steps marks the
 //! edge it was attempted along blocked (a pinned agent is first stepped free, see
-//! [`crate::top::planner`]). After a leg ends (target reached, edge blocked, or the
-//! agent left the path) the next target is chosen from where the agent is. A target whose legs
+//! [`crate::top::planner`]), unless the agent has crossed that edge before: then the way is
+//! known to be open and the edge stays feasible (`keep_crossed_edges`). A leg is left when the
+//! agent's nearest node leaves the path, but not for a sway of up to 5 steps into a cell
+//! beside the edge being walked (`deviation_slack`). After a leg ends (target reached, subgoal
+//! missed, or the agent left the path) the next target is chosen from where the agent is. A target whose legs
 //! ended `max_target_attempts` times without reaching it is given up (ours: a node on a wall's
 //! face can be approached from several sides and over edges an incidental move re-opened, so
 //! without a cap the agent keeps bumping into the same wall). When the rest of the frontier is
@@ -34,7 +37,7 @@ use crate::error::{AgentError, Result};
 use crate::mid::dynamics::DynamicsSet;
 use crate::mid::environment::{BehaviourPolicies, Environment};
 use crate::mid::navigation::NavigationConfig;
-use crate::top::graph::{GraphChange, GraphCounts, GridGraph, NodeId};
+use crate::top::graph::{Edge, EdgeState, GraphChange, GraphCounts, GridGraph, NodeId};
 use crate::top::paths::shortest_paths;
 use crate::top::walker::{GraphStep, SubgoalRule, WalkEvent, Walker, planning_node};
 
@@ -55,6 +58,18 @@ pub struct ExploreConfig {
     /// of the frontier is exhausted (default 0: a target given up stays given up; on skull two
     /// rounds recovered two of three lost corners for 54 % more exploration steps).
     pub retry_rounds: u32,
+    /// A leg that fails on an edge the agent has crossed before leaves it feasible (ours:
+    /// true; false: it is blocked like any other, the paper). The crossing showed the way is
+    /// open, so the failure was a stumble; blocking it can cut the agent off from the places it
+    /// came from (complex seed 0 ended pinned on an island of such edges after 9046 steps).
+    /// The failed leg still counts against its target, which bounds the retries.
+    pub keep_crossed_edges: bool,
+    /// A leg goes on while the agent's nearest node has been off its path for at most 5
+    /// steps, next to (or diagonal to) an end of the edge being walked (ours: true; false: any
+    /// node off the path ends the leg). A gait sways, and each leg that ended in a sway
+    /// counted against its target: skull seed 2 gave 62 targets up, all by such legs, 24 of
+    /// them free cells, among them a goal's corner.
+    pub deviation_slack: bool,
 }
 
 /// Legs each given-up target gets again per retry round.
@@ -66,6 +81,8 @@ impl Default for ExploreConfig {
             budget: 200_000,
             max_target_attempts: 6,
             retry_rounds: 0,
+            keep_crossed_edges: true,
+            deviation_slack: true,
             navigation: NavigationConfig {
                 record: false,
                 ..NavigationConfig::default()
@@ -243,6 +260,7 @@ pub struct Explorer {
     targets_given_up: u64,
     max_retry_rounds: u32,
     retry_rounds: u32,
+    keep_crossed_edges: bool,
 }
 
 impl Explorer {
@@ -260,7 +278,7 @@ impl Explorer {
             env,
             &mut graph,
             &cfg.navigation,
-            SubgoalRule::EXPLORING,
+            SubgoalRule::exploring(cfg.deviation_slack),
             &mut changes,
         )?;
         let mut e = Self {
@@ -278,6 +296,7 @@ impl Explorer {
             targets_given_up: 0,
             max_retry_rounds: cfg.retry_rounds,
             retry_rounds: 0,
+            keep_crossed_edges: cfg.keep_crossed_edges,
         };
         e.attempts = vec![0; e.graph.counts().nodes];
         e.plan(env)?;
@@ -315,13 +334,14 @@ impl Explorer {
                     x = self.walker.position()[0],
                     y = self.walker.position()[1],
                     given_up = self.targets_given_up,
+                    frontier = ?self.graph.frontier(from),
                     "exploration complete: no frontier left"
                 );
                 return Ok(());
             };
             self.frontier = t.frontier;
             self.targets_chosen += 1;
-            tracing::trace!(from = %node, target = %t.target, cost = t.cost, "exploration target");
+            tracing::trace!(from = %node, target = %t.target, cost = t.cost, steps = self.walker.steps(), "exploration target");
             if from != node {
                 t.path.insert(0, node);
             }
@@ -419,11 +439,25 @@ impl Explorer {
             // An exploration path always has an edge before its subgoal, so `Failed` (no edge
             // to blame) cannot happen; it is counted with the failures all the same.
             WalkEvent::Blocked { .. } | WalkEvent::Failed => {
+                tracing::trace!(target = ?target, node = %self.walker.node(), event = ?event, "exploration leg failed");
+                if let WalkEvent::Blocked {
+                    edge,
+                    was_feasible: true,
+                } = event
+                    && self.keep_crossed_edges
+                {
+                    self.graph.mark_edge(edge.a, edge.b, EdgeState::Feasible)?;
+                    changes.push(GraphChange::Edge(Edge {
+                        state: EdgeState::Feasible,
+                        ..edge
+                    }));
+                }
                 self.failed_attempts += 1;
                 self.count_attempt(target);
                 self.plan(env)?;
             }
             WalkEvent::Deviated => {
+                tracing::trace!(target = ?target, node = %self.walker.node(), steps = self.walker.steps(), "exploration leg left its path");
                 self.deviations += 1;
                 self.count_attempt(target);
                 self.plan(env)?;

@@ -131,7 +131,14 @@ pub(crate) struct Walker {
     trail: VecDeque<[f64; 2]>,
     /// Set while stepping a pinned agent free (see [`Escape`]).
     escape: Option<Escape>,
+    /// Consecutive steps the agent has been off its path (see [`SWAY_STEPS`]).
+    off_path: u32,
 }
+
+/// With [`SubgoalRule::deviation_slack`], the steps an agent may spend off its path, in cells
+/// beside the edge being walked, before the leg counts as deviated: a sway comes back within
+/// a few steps; an agent sliding along a wall it pushes into does not.
+const SWAY_STEPS: u32 = 5;
 
 /// A leg that ends with the agent having moved less than [`PINNED_DISTANCE`] over its last
 /// [`PIN_WINDOW`] steps left it pinned: legs against a wall, which the dynamics models know
@@ -143,13 +150,19 @@ const PIN_WINDOW: usize = 50;
 const PINNED_DISTANCE: f64 = 0.1;
 /// Steps for each escape move.
 const ESCAPE_STEPS: u64 = 25;
+/// Half-width of the uniform action noise during an escape (see [`Navigator::set_action_noise`]).
+/// The policies are deterministic, so an ant wedged still gets the same actions for as long as
+/// the MPC picks the same behaviour: a gear-30 ant in a corner of the complex maze stood still
+/// to 1e-10 m through 144 escapes, with fresh MPC samples too; shaken, it came free.
+const ESCAPE_ACTION_NOISE: f64 = 0.5;
 /// Distance (m) from where an escape started at which the agent counts as free.
 const ESCAPE_FREED: f64 = 0.3;
 
 /// Stepping a pinned agent free before its failed leg is reported: short MPC moves towards a
 /// point 1 m away, first straight back from the failed edge, then to either side, until the
-/// agent has moved [`ESCAPE_FREED`]. Ordinary environment steps (counted, never a reset); the
-/// graph keeps learning from them.
+/// agent has moved [`ESCAPE_FREED`], with fresh MPC samples and the actions shaken by
+/// [`ESCAPE_ACTION_NOISE`]. Ordinary environment steps (counted, never a reset); the graph
+/// keeps learning from them.
 #[derive(Debug, Clone)]
 struct Escape {
     /// The edge the pinned leg blocked, reported when the escape ends.
@@ -172,17 +185,22 @@ pub(crate) struct SubgoalRule {
     lookahead: usize,
     /// See [`FollowConfig::sight`].
     sight: usize,
+    /// See [`crate::ExploreConfig::deviation_slack`].
+    deviation_slack: bool,
 }
 
 impl SubgoalRule {
     /// Exploration: every subgoal is aimed at and needs T. With the cell rule the complex maze
     /// left 4 of 10 explorations unfinished at the 200K budget (seeds 3 and 4 then finished
     /// in 75K and 77K steps without it), so exploration keeps the paper's rule.
-    pub(crate) const EXPLORING: Self = Self {
-        pass_in_cell: false,
-        lookahead: 0,
-        sight: 0,
-    };
+    pub(crate) fn exploring(deviation_slack: bool) -> Self {
+        Self {
+            pass_in_cell: false,
+            lookahead: 0,
+            sight: 0,
+            deviation_slack,
+        }
+    }
 
     /// Goal legs.
     pub(crate) fn goal_leg(lookahead: usize, sight: usize) -> Self {
@@ -190,6 +208,7 @@ impl SubgoalRule {
             pass_in_cell: true,
             lookahead,
             sight,
+            deviation_slack: false,
         }
     }
 }
@@ -223,6 +242,7 @@ impl Walker {
             rule,
             trail: VecDeque::with_capacity(PIN_WINDOW + 1),
             escape: None,
+            off_path: 0,
         })
     }
 
@@ -290,6 +310,7 @@ impl Walker {
         self.next = usize::from(path.len() > 1);
         self.path = path;
         self.active = true;
+        self.off_path = 0;
         self.set_subgoal(env, graph)?;
         self.settle(env, graph)
     }
@@ -430,7 +451,22 @@ impl Walker {
             }
             NavigationStatus::Running => {
                 let from = self.next.saturating_sub(1);
-                match self.path[from..].iter().position(|&n| n == node) {
+                let on_path = self.path[from..].iter().position(|&n| n == node);
+                self.off_path = if on_path.is_some() {
+                    0
+                } else {
+                    self.off_path + 1
+                };
+                match on_path {
+                    // A sway into a cell beside the edge being walked.
+                    None if self.rule.deviation_slack
+                        && self.off_path <= SWAY_STEPS
+                        && self.path[from..=self.next].iter().any(|&n| {
+                            n.ix.abs_diff(node.ix) <= 1 && n.iy.abs_diff(node.iy) <= 1
+                        }) =>
+                    {
+                        WalkEvent::Moving
+                    }
                     None => {
                         self.active = false;
                         WalkEvent::Deviated
@@ -515,6 +551,9 @@ impl Walker {
         let d = [(pb[0] - pa[0]) / len, (pb[1] - pa[1]) / len];
         let origin = self.position();
         tracing::debug!(x = origin[0], y = origin[1], edge = %blocked.a, "pinned: escaping");
+        // The warm start would keep choosing the sequence that pinned the agent.
+        self.nav.set_warm_start(false);
+        self.nav.set_action_noise(ESCAPE_ACTION_NOISE);
         // Popped from the end: back first, then the two sides.
         self.escape = Some(Escape {
             blocked,
@@ -553,6 +592,8 @@ impl Walker {
             return Ok(WalkEvent::Moving);
         }
         tracing::debug!(freed, x = p[0], y = p[1], "escape over");
+        self.nav.set_warm_start(true);
+        self.nav.set_action_noise(0.0);
         self.active = false;
         Ok(self
             .escape
