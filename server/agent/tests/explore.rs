@@ -501,23 +501,52 @@ fn edge_cases_end_cleanly() -> Result<()> {
     Ok(())
 }
 
-/// A point mass that does not move for its first `stuck` steps (a wedged leg, say).
-struct Stuck {
+/// A point mass whose action `script` replaces at the steps it returns one for (counted from 1).
+struct Scripted {
     inner: PointMass,
-    stuck: u64,
+    steps: u64,
+    script: fn(u64, u64) -> Option<[f64; 2]>,
+    /// The script's parameter.
+    until: u64,
 }
 
-impl Environment for Stuck {
+impl Scripted {
+    /// Does not move for its first `steps` steps (a wedged leg, say).
+    fn stuck(steps: u64) -> Self {
+        Self {
+            inner: PointMass::new(0.0),
+            steps: 0,
+            script: |t, until| (t <= until).then_some([0.0, 0.0]),
+            until: steps,
+        }
+    }
+
+    /// Pushed sideways, +y for three steps and back for three, from its third step.
+    fn swayed() -> Self {
+        Self {
+            inner: PointMass::new(0.0),
+            steps: 0,
+            script: |t, _| match t {
+                3..=5 => Some([0.0, 0.2]),
+                6..=8 => Some([0.0, -0.2]),
+                _ => None,
+            },
+            until: 0,
+        }
+    }
+}
+
+impl Environment for Scripted {
     fn observation(&self) -> hrl_sim::Observation {
         self.inner.observation()
     }
 
     fn step(&mut self, action: &[f64]) -> hrl_agent::Result<hrl_sim::StepOutcome> {
-        if self.stuck > 0 {
-            self.stuck -= 1;
-            return self.inner.step(&[0.0, 0.0]);
+        self.steps += 1;
+        match (self.script)(self.steps, self.until) {
+            Some(a) => self.inner.step(&a),
+            None => self.inner.step(action),
         }
-        self.inner.step(action)
     }
 
     fn reset_at_rest(&mut self) -> hrl_agent::Result<hrl_sim::Observation> {
@@ -532,10 +561,7 @@ fn an_edge_crossed_before_is_given_back_once_when_nothing_else_leads_on() -> Res
     // follower gives the edge back once and goes on when the mass comes free.
     let run = |stuck: u64| -> Result<hrl_agent::FollowResult> {
         let g = open_graph([4.0, 0.0])?;
-        let mut env = Stuck {
-            inner: PointMass::new(0.0),
-            stuck,
-        };
+        let mut env = Scripted::stuck(stuck);
         let dynamics = constant_models(0.1, 3)?;
         let (r, g) = follow_to(
             &mut env,
@@ -607,10 +633,7 @@ fn a_leg_that_fails_on_a_crossed_edge_leaves_it_feasible() -> Result<()> {
                 EdgeState::Feasible,
             )?;
         }
-        let mut env = Stuck {
-            inner: PointMass::new(0.0),
-            stuck: 150,
-        };
+        let mut env = Scripted::stuck(150);
         let cfg = ExploreConfig {
             keep_crossed_edges,
             ..explore_cfg(5_000)
@@ -637,31 +660,6 @@ fn a_leg_that_fails_on_a_crossed_edge_leaves_it_feasible() -> Result<()> {
     Ok(())
 }
 
-/// A point mass pushed sideways, +y for three steps and back for three, from its third step.
-struct Sway {
-    inner: PointMass,
-    steps: u64,
-}
-
-impl Environment for Sway {
-    fn observation(&self) -> hrl_sim::Observation {
-        self.inner.observation()
-    }
-
-    fn step(&mut self, action: &[f64]) -> hrl_agent::Result<hrl_sim::StepOutcome> {
-        self.steps += 1;
-        match self.steps {
-            3..=5 => self.inner.step(&[0.0, 0.2]),
-            6..=8 => self.inner.step(&[0.0, -0.2]),
-            _ => self.inner.step(action),
-        }
-    }
-
-    fn reset_at_rest(&mut self) -> hrl_agent::Result<hrl_sim::Observation> {
-        self.inner.reset_at_rest()
-    }
-}
-
 #[test]
 fn a_sway_into_the_next_cell_does_not_end_an_exploration_leg() -> Result<()> {
     // A 5 x 2-node floor. The first leg, from (0, 0) to (1, 0), is swayed 0.6 m sideways into
@@ -675,10 +673,7 @@ fn a_sway_into_the_next_cell_does_not_end_an_exploration_leg() -> Result<()> {
             }),
             ..GraphConfig::default()
         })?;
-        let mut env = Sway {
-            inner: PointMass::new(0.0),
-            steps: 0,
-        };
+        let mut env = Scripted::swayed();
         let cfg = ExploreConfig {
             deviation_slack,
             ..explore_cfg(5_000)
@@ -712,10 +707,7 @@ fn given_up_targets_get_another_try_once_the_rest_is_explored() -> Result<()> {
             }),
             ..GraphConfig::default()
         })?;
-        let mut env = Stuck {
-            inner: PointMass::new(0.0),
-            stuck: 600,
-        };
+        let mut env = Scripted::stuck(600);
         let cfg = ExploreConfig {
             max_target_attempts: 1,
             retry_rounds,
