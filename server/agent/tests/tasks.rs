@@ -449,8 +449,7 @@ fn preset_paper_sets_the_papers_planner_values_and_explicit_keys_win() -> Result
         "{paper}"
     );
     ensure!(paper["unknown_edge_cost"].is_null() && paper["max_target_attempts"] == 0);
-    ensure!(ours["keep_crossed_edges"] == true && ours["deviation_slack"] == true);
-    ensure!(paper["keep_crossed_edges"] == false && paper["deviation_slack"] == false);
+    ensure!(ours["keep_crossed_edges"] == true && paper["keep_crossed_edges"] == false);
     ensure!(paper["sampler"] == ours["sampler"] && paper["spacing"] == ours["spacing"]);
     let mixed = TaskSpec::new(TaskName::SkullRandom, 0)
         .with_override("preset", "paper")

@@ -287,13 +287,12 @@ pub const PRESET_KEY: &str = "preset";
 /// The settings where the paper's planner and MPC differ from ours (`"preset": "paper"`):
 /// an MPC that scores K fresh samples only, shortest paths without a turn cost, subgoals at
 /// the next node without corner cutting, feasible edges only, and an exploration that blocks
-/// every edge a leg fails on, ends a leg on any step off its path and never gives a target
-/// up. Keys a task does not have are skipped.
-pub fn paper_preset() -> [(&'static str, Value); 8] {
+/// every edge a leg fails on and never gives a target up. Keys a task does not have are
+/// skipped.
+pub fn paper_preset() -> [(&'static str, Value); 7] {
     [
         ("mpc_warm_start", Value::from(false)),
         ("keep_crossed_edges", Value::from(false)),
-        ("deviation_slack", Value::from(false)),
         ("turn_cost", Value::from(0.0)),
         ("lookahead", Value::from(0)),
         ("sight", Value::from(0)),
@@ -599,8 +598,9 @@ macro_rules! graph_task_config {
             /// Exploration leaves an edge feasible when a leg fails on it after the agent has
             /// crossed it (ours: true; false: blocked, the paper).
             pub keep_crossed_edges: bool,
-            /// Exploration legs go on through a sway into a cell next to the edge being
-            /// walked (ours: true; false: any cell off the path ends the leg).
+            /// Exploration legs go on through a sway of up to 5 steps into a cell next to the
+            /// edge being walked (default false: any cell off the path ends the leg; true
+            /// costs exploration steps, see the README).
             pub deviation_slack: bool,
             /// The library's speed in free space, metres per step, for each goal episode's
             /// path efficiency (shortest path on the true maze over goal steps times this);
@@ -653,7 +653,7 @@ macro_rules! graph_task_config {
                     max_target_attempts: 6,
                     retry_rounds: 0,
                     keep_crossed_edges: true,
-                    deviation_slack: true,
+                    deviation_slack: false,
                     free_space_speed: None,
                 }
             }

@@ -18,8 +18,8 @@
 //! edge it was attempted along blocked (a pinned agent is first stepped free, see
 //! [`crate::top::planner`]), unless the agent has crossed that edge before: then the way is
 //! known to be open and the edge stays feasible (`keep_crossed_edges`). A leg is left when the
-//! agent's nearest node leaves the path, but not for a sway of up to 5 steps into a cell
-//! beside the edge being walked (`deviation_slack`). After a leg ends (target reached, subgoal
+//! agent's nearest node leaves the path (with `deviation_slack`, not for a sway of up to 5
+//! steps into a cell beside the edge being walked). After a leg ends (target reached, subgoal
 //! missed, or the agent left the path) the next target is chosen from where the agent is. A target whose legs
 //! ended `max_target_attempts` times without reaching it is given up (ours: a node on a wall's
 //! face can be approached from several sides and over edges an incidental move re-opened, so
@@ -65,10 +65,12 @@ pub struct ExploreConfig {
     /// The failed leg still counts against its target, which bounds the retries.
     pub keep_crossed_edges: bool,
     /// A leg goes on while the agent's nearest node has been off its path for at most 5
-    /// steps, next to (or diagonal to) an end of the edge being walked (ours: true; false: any
+    /// steps, next to (or diagonal to) an end of the edge being walked (default false: any
     /// node off the path ends the leg). A gait sways, and each leg that ended in a sway
-    /// counted against its target: skull seed 2 gave 62 targets up, all by such legs, 24 of
-    /// them free cells, among them a goal's corner.
+    /// counts against its target: skull seed 2 gave 62 targets up, all by such legs, 24 of
+    /// them free cells, among them a goal's corner. With the slack skull keeps every corner,
+    /// but every exploration takes longer (walls are probed until M runs out) and more
+    /// gear-30 complex explorations end with the ant wedged (notes/SESSION-13.md).
     pub deviation_slack: bool,
 }
 
@@ -82,7 +84,7 @@ impl Default for ExploreConfig {
             max_target_attempts: 6,
             retry_rounds: 0,
             keep_crossed_edges: true,
-            deviation_slack: true,
+            deviation_slack: false,
             navigation: NavigationConfig {
                 record: false,
                 ..NavigationConfig::default()
