@@ -113,19 +113,10 @@ fn maze_task_explores_a_u_maze_and_reaches_its_goal() -> Result<()> {
         "{phases:?}"
     );
 
-    // Exploration mapped the U: the 45 nodes in (the closure of) its free cells (see
-    // tests/explore.rs) when a failed leg blocks its edge (the paper's rule), and nothing
-    // inside the inner wall. Keeping crossed edges (ours) leaves one of the 45 unvisited on
-    // this map: its cost, measured in notes/SESSION-13.md.
+    // Exploration mapped the whole U: the 45 nodes in (the closure of) its free cells (see
+    // tests/explore.rs), and nothing inside the inner wall.
     ensure!(metric(&r, "explored")? == 1.0);
-    ensure!(metric(&r, "nodes_visited")? == 44.0, "{:?}", r.metrics);
-    let (blocking, _, _) =
-        run_point_mass(&umaze_spec(7).with_override("keep_crossed_edges", false))?;
-    ensure!(
-        metric(&blocking, "nodes_visited")? == 45.0,
-        "{:?}",
-        blocking.metrics
-    );
+    ensure!(metric(&r, "nodes_visited")? == 45.0, "{:?}", r.metrics);
     let explore = metric(&r, "explore_steps")?;
     ensure!(explore > 100.0 && explore < 20_000.0);
     // Every goal episode (the one `g` cell, at (-2, -2)) reached it, from the start.
@@ -146,7 +137,7 @@ fn maze_task_explores_a_u_maze_and_reaches_its_goal() -> Result<()> {
     let end = r.curve.last().expect("curve");
     ensure!(end.value == 1.0 && end.env_steps == r.env_steps);
     let graph = r.graph.as_ref().expect("graph");
-    ensure!(graph.counts().visited == 44);
+    ensure!(graph.counts().visited == 45);
 
     // Same seed, same run.
     let (again, _, _) = run_point_mass(&spec)?;
@@ -162,7 +153,7 @@ fn maze_task_explores_a_u_maze_and_reaches_its_goal() -> Result<()> {
         title: "umaze".into(),
     });
     ensure!(svg.matches("class=\"wall\"").count() == arena.walls().len());
-    ensure!(svg.matches("class=\"node visited\"").count() == 44);
+    ensure!(svg.matches("class=\"node visited\"").count() == 45);
     Ok(())
 }
 
