@@ -20,10 +20,10 @@
 //! known to be open and the edge stays feasible (`keep_crossed_edges`). A leg is left when the
 //! agent's nearest node leaves the path (with `deviation_slack`, not for a sway of up to 5
 //! steps into a cell beside the edge being walked). After a leg ends (target reached, subgoal
-//! missed, or the agent left the path) the next target is chosen from where the agent is. A target whose legs
-//! ended `max_target_attempts` times without reaching it is given up (ours: a node on a wall's
-//! face can be approached from several sides and over edges an incidental move re-opened, so
-//! without a cap the agent keeps bumping into the same wall). When the rest of the frontier is
+//! missed, or the agent left the path) the next target is chosen from where the agent is. A
+//! target whose legs ended `max_target_attempts` times without reaching it is given up (ours:
+//! a node on a wall's face can be approached from several sides and over edges an incidental
+//! move re-opened, so without a cap the agent keeps bumping into the same wall). When the rest of the frontier is
 //! exhausted, the given-up nodes still on it get another `RETRY_LEGS` legs each, for at most
 //! `retry_rounds` rounds: the graph is fuller by then, so the plan to them often differs (a
 //! region behind a once-missed doorway is otherwise lost for good). Exploration ends when the

@@ -153,8 +153,9 @@ const ESCAPE_STEPS: u64 = 25;
 /// Half-width of the uniform action noise during an escape (see [`Navigator::set_action_noise`]).
 /// The policies are deterministic, so an ant wedged still gets the same actions for as long as
 /// the MPC picks the same behaviour: a gear-30 ant in a corner of the complex maze stood still
-/// to 1e-10 m through 144 escapes, with fresh MPC samples too; shaken by ±0.5, it came free
-/// (±1.0 still left two complex seeds in ten wedged for good, notes/SESSION-13.md).
+/// to 1e-10 m through 144 escapes, with fresh MPC samples too; shaken by ±0.5, it came free.
+/// Shaking does not free every wedge: with `deviation_slack` on, complex seeds still wedged
+/// for good at ±0.5 and at ±1.0 (notes/SESSION-13.md).
 const ESCAPE_ACTION_NOISE: f64 = 0.5;
 /// Distance (m) from where an escape started at which the agent counts as free.
 const ESCAPE_FREED: f64 = 0.3;
