@@ -52,15 +52,33 @@ fn follow_cfg(budget: u64) -> FollowConfig {
     )
 }
 
+/// A fresh graph over the floor `[min, max]`.
+fn floor(min: [f64; 2], max: [f64; 2]) -> Result<GridGraph> {
+    Ok(GridGraph::new(&GraphConfig {
+        bounds: Some(GridBounds { min, max }),
+        ..GraphConfig::default()
+    })?)
+}
+
+/// Explores `graph` with the four-direction point mass in `env`.
+fn explore_scripted(
+    env: &mut Scripted,
+    graph: GridGraph,
+    cfg: &ExploreConfig,
+) -> Result<hrl_agent::ExploreResult> {
+    let dynamics = constant_models(0.1, 3)?;
+    Ok(explore(
+        env,
+        &Compass { speed: 0.1 },
+        &dynamics,
+        graph,
+        cfg,
+    )?)
+}
+
 /// A graph over `[0, max]` whose nodes are all visited and edges all feasible.
 fn open_graph(max: [f64; 2]) -> Result<GridGraph> {
-    let mut g = GridGraph::new(&GraphConfig {
-        bounds: Some(GridBounds {
-            min: [0.0, 0.0],
-            max,
-        }),
-        ..GraphConfig::default()
-    })?;
+    let mut g = floor([0.0, 0.0], max)?;
     for n in g.nodes().collect::<Vec<_>>() {
         g.mark_visited(n)?;
     }
@@ -467,13 +485,7 @@ fn edge_cases_end_cleanly() -> Result<()> {
     assert_eq!(r.progress.status, ExploreStatus::BudgetExhausted);
     assert_eq!(r.progress.env_steps, 7);
     // Nothing to explore: done before any step; stepping then is an error.
-    let single = GridGraph::new(&GraphConfig {
-        bounds: Some(GridBounds {
-            min: [0.0, 0.0],
-            max: [0.0, 0.0],
-        }),
-        ..GraphConfig::default()
-    })?;
+    let single = floor([0.0, 0.0], [0.0, 0.0])?;
     env.reset_at_rest()?;
     let mut e = Explorer::new(&env, single, &explore_cfg(10))?;
     assert_eq!((e.status(), e.steps()), (ExploreStatus::Explored, 0));
@@ -616,13 +628,7 @@ fn a_leg_that_fails_on_a_crossed_edge_leaves_it_feasible() -> Result<()> {
     // first edge. Blocked, that edge would cut the agent off from all it came from; kept, the
     // next leg goes on and explores the corridor.
     let run = |keep_crossed_edges: bool| -> Result<(hrl_agent::ExploreProgress, GridGraph)> {
-        let mut graph = GridGraph::new(&GraphConfig {
-            bounds: Some(GridBounds {
-                min: [0.0, 0.0],
-                max: [4.0, 0.0],
-            }),
-            ..GraphConfig::default()
-        })?;
+        let mut graph = floor([0.0, 0.0], [4.0, 0.0])?;
         for i in 0..3 {
             graph.mark_visited(NodeId::new(i, 0))?;
         }
@@ -638,8 +644,7 @@ fn a_leg_that_fails_on_a_crossed_edge_leaves_it_feasible() -> Result<()> {
             keep_crossed_edges,
             ..explore_cfg(5_000)
         };
-        let dynamics = constant_models(0.1, 3)?;
-        let r = explore(&mut env, &Compass { speed: 0.1 }, &dynamics, graph, &cfg)?;
+        let r = explore_scripted(&mut env, graph, &cfg)?;
         Ok((r.progress, r.graph))
     };
     let (first, second) = (NodeId::new(0, 0), NodeId::new(1, 0));
@@ -666,20 +671,13 @@ fn a_sway_into_the_next_cell_does_not_end_an_exploration_leg() -> Result<()> {
     // the cell of (0, 1) for a step or two. With the slack the leg goes on; without it the leg
     // ends there and counts against its target.
     let run = |deviation_slack: bool| -> Result<hrl_agent::ExploreProgress> {
-        let graph = GridGraph::new(&GraphConfig {
-            bounds: Some(GridBounds {
-                min: [0.0, 0.0],
-                max: [4.0, 1.0],
-            }),
-            ..GraphConfig::default()
-        })?;
+        let graph = floor([0.0, 0.0], [4.0, 1.0])?;
         let mut env = Scripted::swayed();
         let cfg = ExploreConfig {
             deviation_slack,
             ..explore_cfg(5_000)
         };
-        let dynamics = constant_models(0.1, 3)?;
-        Ok(explore(&mut env, &Compass { speed: 0.1 }, &dynamics, graph, &cfg)?.progress)
+        Ok(explore_scripted(&mut env, graph, &cfg)?.progress)
     };
     let slack = run(true)?;
     ensure!(slack.deviations == 0, "with the slack: {slack:?}");
@@ -700,21 +698,14 @@ fn given_up_targets_get_another_try_once_the_rest_is_explored() -> Result<()> {
     // it off for good): the legs of the first 600 steps all fail (the point mass is
     // stuck) and, at one attempt per target, give their targets up.
     let run = |retry_rounds: u32| -> Result<(hrl_agent::ExploreProgress, GridGraph)> {
-        let graph = GridGraph::new(&GraphConfig {
-            bounds: Some(GridBounds {
-                min: [-2.0, -2.0],
-                max: [3.0, 3.0],
-            }),
-            ..GraphConfig::default()
-        })?;
+        let graph = floor([-2.0, -2.0], [3.0, 3.0])?;
         let mut env = Scripted::stuck(600);
         let cfg = ExploreConfig {
             max_target_attempts: 1,
             retry_rounds,
             ..explore_cfg(30_000)
         };
-        let dynamics = constant_models(0.1, 3)?;
-        let r = explore(&mut env, &Compass { speed: 0.1 }, &dynamics, graph, &cfg)?;
+        let r = explore_scripted(&mut env, graph, &cfg)?;
         Ok((r.progress, r.graph))
     };
     let (without, g) = run(0)?;

@@ -37,7 +37,7 @@ use crate::error::{AgentError, Result};
 use crate::mid::dynamics::DynamicsSet;
 use crate::mid::environment::{BehaviourPolicies, Environment};
 use crate::mid::navigation::NavigationConfig;
-use crate::top::graph::{Edge, EdgeState, GraphChange, GraphCounts, GridGraph, NodeId};
+use crate::top::graph::{GraphChange, GraphCounts, GridGraph, NodeId};
 use crate::top::paths::shortest_paths;
 use crate::top::walker::{GraphStep, SubgoalRule, WalkEvent, Walker, planning_node};
 
@@ -262,7 +262,6 @@ pub struct Explorer {
     targets_given_up: u64,
     max_retry_rounds: u32,
     retry_rounds: u32,
-    keep_crossed_edges: bool,
 }
 
 impl Explorer {
@@ -280,7 +279,7 @@ impl Explorer {
             env,
             &mut graph,
             &cfg.navigation,
-            SubgoalRule::exploring(cfg.deviation_slack),
+            SubgoalRule::exploring(cfg.deviation_slack, cfg.keep_crossed_edges),
             &mut changes,
         )?;
         let mut e = Self {
@@ -298,7 +297,6 @@ impl Explorer {
             targets_given_up: 0,
             max_retry_rounds: cfg.retry_rounds,
             retry_rounds: 0,
-            keep_crossed_edges: cfg.keep_crossed_edges,
         };
         e.attempts = vec![0; e.graph.counts().nodes];
         e.plan(env)?;
@@ -442,18 +440,6 @@ impl Explorer {
             // to blame) cannot happen; it is counted with the failures all the same.
             WalkEvent::Blocked { .. } | WalkEvent::Failed => {
                 tracing::trace!(target = ?target, node = %self.walker.node(), event = ?event, "exploration leg failed");
-                if let WalkEvent::Blocked {
-                    edge,
-                    was_feasible: true,
-                } = event
-                    && self.keep_crossed_edges
-                {
-                    self.graph.mark_edge(edge.a, edge.b, EdgeState::Feasible)?;
-                    changes.push(GraphChange::Edge(Edge {
-                        state: EdgeState::Feasible,
-                        ..edge
-                    }));
-                }
                 self.failed_attempts += 1;
                 self.count_attempt(target);
                 self.plan(env)?;

@@ -55,7 +55,8 @@ pub(crate) enum WalkEvent {
     /// The last node of the path was reached within T.
     Arrived,
     /// A subgoal was not reached within M steps; this edge is now blocked. `was_feasible`:
-    /// it had been crossed before, so a stumble, not a wall, may have blocked it.
+    /// it had been crossed before, so a stumble, not a wall, may have blocked it (and with
+    /// [`SubgoalRule::keep_crossed_edges`] it stays feasible).
     Blocked { edge: Edge, was_feasible: bool },
     /// The last node was not reached within M steps with no edge to blame: the agent is in
     /// its cell (or the path had one node) but never came within T.
@@ -189,18 +190,21 @@ pub(crate) struct SubgoalRule {
     sight: usize,
     /// See [`crate::ExploreConfig::deviation_slack`].
     deviation_slack: bool,
+    /// See [`crate::ExploreConfig::keep_crossed_edges`].
+    keep_crossed_edges: bool,
 }
 
 impl SubgoalRule {
     /// Exploration: every subgoal is aimed at and needs T. With the cell rule the complex maze
     /// left 4 of 10 explorations unfinished at the 200K budget (seeds 3 and 4 then finished
     /// in 75K and 77K steps without it), so exploration keeps the paper's rule.
-    pub(crate) fn exploring(deviation_slack: bool) -> Self {
+    pub(crate) fn exploring(deviation_slack: bool, keep_crossed_edges: bool) -> Self {
         Self {
             pass_in_cell: false,
             lookahead: 0,
             sight: 0,
             deviation_slack,
+            keep_crossed_edges,
         }
     }
 
@@ -211,6 +215,7 @@ impl SubgoalRule {
             lookahead,
             sight,
             deviation_slack: false,
+            keep_crossed_edges: false,
         }
     }
 }
@@ -433,11 +438,12 @@ impl Walker {
                         return Ok((record, WalkEvent::Failed));
                     }
                     let blocked = GridGraph::edge_of(a, b, EdgeState::Blocked);
-                    let was = graph.mark_edge(a, b, EdgeState::Blocked)?;
-                    if was != EdgeState::Blocked {
+                    let was_feasible = graph.edge_state(a, b) == Some(EdgeState::Feasible);
+                    if !(was_feasible && self.rule.keep_crossed_edges)
+                        && graph.mark_edge(a, b, EdgeState::Blocked)? != EdgeState::Blocked
+                    {
                         changes.push(GraphChange::Edge(blocked));
                     }
-                    let was_feasible = was == EdgeState::Feasible;
                     if self.is_pinned() {
                         // The leg stays active until the escape reports the blocked edge.
                         self.active = true;
