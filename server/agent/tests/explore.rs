@@ -520,6 +520,8 @@ struct Scripted {
     script: fn(u64, u64) -> Option<[f64; 2]>,
     /// The script's parameter.
     until: u64,
+    /// Times [`Environment::stand_up`] was called; `None`: the double has no stand-up.
+    stood_up: Option<u32>,
 }
 
 impl Scripted {
@@ -530,6 +532,15 @@ impl Scripted {
             steps: 0,
             script: |t, until| (t <= until).then_some([0.0, 0.0]),
             until: steps,
+            stood_up: None,
+        }
+    }
+
+    /// Stuck until it is stood up ([`Environment::stand_up`]), then free.
+    fn wedged() -> Self {
+        Self {
+            stood_up: Some(0),
+            ..Self::stuck(u64::MAX)
         }
     }
 
@@ -544,6 +555,22 @@ impl Scripted {
                 _ => None,
             },
             until: 0,
+            stood_up: None,
+        }
+    }
+
+    /// Pushed +y for three steps and back for three, every 15 steps, for good.
+    fn swaying() -> Self {
+        Self {
+            inner: PointMass::new(0.0),
+            steps: 0,
+            script: |t, _| match t % 15 {
+                3..=5 => Some([0.0, 0.2]),
+                6..=8 => Some([0.0, -0.2]),
+                _ => None,
+            },
+            until: 0,
+            stood_up: None,
         }
     }
 }
@@ -563,6 +590,12 @@ impl Environment for Scripted {
 
     fn reset_at_rest(&mut self) -> hrl_agent::Result<hrl_sim::Observation> {
         self.inner.reset_at_rest()
+    }
+
+    fn stand_up(&mut self) -> Option<hrl_sim::Observation> {
+        *self.stood_up.as_mut()? += 1;
+        self.until = 0;
+        Some(self.inner.observation())
     }
 }
 
@@ -666,6 +699,35 @@ fn a_leg_that_fails_on_a_crossed_edge_leaves_it_feasible() -> Result<()> {
 }
 
 #[test]
+fn an_agent_no_escape_moves_is_stood_up_and_counted_as_a_fall() -> Result<()> {
+    // A one-row corridor of five nodes, the first two edges crossed before, and a point mass
+    // that no action moves until it is stood up: its first leg is pinned on a crossed edge
+    // (which stays feasible), every escape move leaves it where it was, and then it is stood
+    // up (once, a fall) and explores the corridor.
+    let mut graph = floor([0.0, 0.0], [4.0, 0.0])?;
+    for i in 0..3 {
+        graph.mark_visited(NodeId::new(i, 0))?;
+    }
+    for i in 0..2 {
+        graph.mark_edge(
+            NodeId::new(i, 0),
+            NodeId::new(i + 1, 0),
+            EdgeState::Feasible,
+        )?;
+    }
+    let mut env = Scripted::wedged();
+    let r = explore_scripted(&mut env, graph, &explore_cfg(5_000))?;
+    let p = r.progress;
+    ensure!(env.stood_up == Some(1), "stood up {:?} times", env.stood_up);
+    ensure!(p.falls == 1, "{p:?}");
+    ensure!(
+        p.status == ExploreStatus::Explored && p.graph.visited == 5,
+        "{p:?}"
+    );
+    Ok(())
+}
+
+#[test]
 fn a_sway_into_the_next_cell_does_not_end_an_exploration_leg() -> Result<()> {
     // A 5 x 2-node floor. The first leg, from (0, 0) to (1, 0), is swayed 0.6 m sideways into
     // the cell of (0, 1) for a step or two. With the slack the leg goes on; without it the leg
@@ -725,6 +787,38 @@ fn given_up_targets_get_another_try_once_the_rest_is_explored() -> Result<()> {
         "retries found nothing more: {} vs {}",
         with.graph.visited,
         without.graph.visited
+    );
+    Ok(())
+}
+
+#[test]
+fn retry_legs_go_on_through_sways() -> Result<()> {
+    // A 6 x 3-node floor and a point mass that sways into the next row every 15 steps: at
+    // one attempt per target, the legs the sways end give their targets up. A retry round
+    // whose legs are patient reaches them; one whose legs are not loses them to sways again.
+    let run = |patient_retries: bool| -> Result<hrl_agent::ExploreProgress> {
+        let graph = floor([0.0, -1.0], [5.0, 1.0])?;
+        let mut env = Scripted::swaying();
+        let cfg = ExploreConfig {
+            max_target_attempts: 1,
+            retry_rounds: 1,
+            patient_retries,
+            ..explore_cfg(30_000)
+        };
+        Ok(explore_scripted(&mut env, graph, &cfg)?.progress)
+    };
+    let patient = run(true)?;
+    let strict = run(false)?;
+    for p in [&patient, &strict] {
+        ensure!(
+            p.status == ExploreStatus::Explored && p.retry_rounds == 1 && p.deviations >= 1,
+            "{p:?}"
+        );
+    }
+    ensure!(patient.graph.visited == 18, "patient: {patient:?}");
+    ensure!(
+        strict.graph.visited < patient.graph.visited,
+        "strict retries lost nothing: {strict:?}"
     );
     Ok(())
 }

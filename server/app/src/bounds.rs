@@ -84,10 +84,13 @@ fn task_key(key: &str) -> Option<TaskKey> {
         | "unknown_edge_cost"
         | "turn_cost"
         | "max_target_attempts"
-        // Each retry round gives every given-up target two legs: the step budget bounds it.
+        // Each retry round gives every given-up target `retry_legs` legs: the step budget
+        // bounds it.
         | "retry_rounds"
+        | "retry_legs"
         | "keep_crossed_edges"
         | "deviation_slack"
+        | "patient_retries"
         | "preset"
         | "free_space_speed"
         | "d4rl_limit"

@@ -590,6 +590,16 @@ impl AntEnv {
         );
     }
 
+    /// Sets the ant upright in place as fall recovery does (see `recover`), and counts it as a
+    /// fall: for an ant that stands wedged, upright but with its legs caught against a wall, so
+    /// that its own actions no longer move it. Returns the new state.
+    pub fn stand_up(&mut self) -> Observation {
+        self.falls += 1;
+        self.total_falls += 1;
+        self.recover(false);
+        self.observation()
+    }
+
     /// The rest pose upright at (x, y) facing `yaw`, all velocities 0, forward kinematics and
     /// collision detection run. Only the state is replaced (not `mj_resetData`): simulated time
     /// and controls carry on.

@@ -265,6 +265,28 @@ fn a_fall_in_a_maze_corner_recovers_clear_of_the_walls() {
 }
 
 #[test]
+fn stand_up_sets_a_healthy_ant_at_rest_in_place_and_counts_a_fall() {
+    // Upright and healthy, but with its joints bent (a wedged ant's legs are caught, not
+    // fallen): stand_up puts the rest pose where it stands and counts it as a fall.
+    let mut e = env(Arena::Free);
+    let (x, y) = (1.5, 2.0);
+    let mut q = rest_qpos(x, y, hrl_sim::INIT_TORSO_Z, [1.0, 0.0, 0.0, 0.0]);
+    for j in &mut q[7..] {
+        *j = 0.4;
+    }
+    e.reset_to(&q, &[0.1; NV]).unwrap();
+    assert!(e.is_healthy());
+    let obs = e.stand_up();
+    assert_eq!((e.falls(), e.total_falls()), (1, 1));
+    let q = e.qpos().to_vec();
+    assert_eq!((q[0], q[1], q[2]), (x, y, hrl_sim::INIT_TORSO_Z));
+    assert!(q[7..].iter().all(|j| *j == 0.0));
+    assert!(e.qvel().iter().all(|v| *v == 0.0));
+    assert_eq!(obs.high, vec![x, y]);
+    assert!(!e.step(&[0.0; ACTION_DIM]).unwrap().fell);
+}
+
+#[test]
 fn too_high_is_a_fall_and_recovery_can_be_turned_off() {
     let mut e = AntEnv::new(EnvConfig {
         recover_falls: false,

@@ -112,6 +112,11 @@ pub enum RewardKind {
         lateral_weight: f64,
         /// Weight of the squared action norm (Gymnasium: 0.5).
         ctrl_cost_weight: f64,
+        /// Subtracted on the step the ant falls, which ends the episode (Gymnasium: 0). The
+        /// lost future reward alone left eight-direction behaviours whose falls swung between
+        /// 0 and 12 in 40 rollouts from one evaluation to the next.
+        #[serde(default)]
+        fall_penalty: f64,
     },
 }
 
@@ -162,6 +167,15 @@ impl RewardKind {
         self.reward_of_change(&mid_change(mid, next_mid), v, weights, action)
     }
 
+    /// What a step that ends in a fall loses besides the reward of its change of s^m (see
+    /// [`RewardKind::Progress`]'s `fall_penalty`; 0 for the paper's reward).
+    pub fn fall_penalty(&self) -> f64 {
+        match *self {
+            Self::Paper => 0.0,
+            Self::Progress { fall_penalty, .. } => fall_penalty,
+        }
+    }
+
     /// [`RewardKind::reward`] from the change of s^m over the step alone (`next_mid - mid`),
     /// which is all the reward depends on: what the shared buffer keeps to relabel a transition
     /// for any behaviour.
@@ -188,6 +202,7 @@ impl RewardKind {
                 max_speed,
                 lateral_weight,
                 ctrl_cost_weight,
+                fall_penalty: _,
             } => {
                 let norm = v[0].hypot(v[1]);
                 let (dx, dy) = (v[0] / norm, v[1] / norm);
@@ -344,6 +359,7 @@ impl LibrarySpec {
             max_speed,
             lateral_weight,
             ctrl_cost_weight,
+            fall_penalty,
         } = self.reward
         {
             if max_speed.is_some_and(|m| !(m.is_finite() && m > 0.0)) {
@@ -352,14 +368,20 @@ impl LibrarySpec {
                     "must be a finite speed > 0 (m/s)",
                 ));
             }
-            if ![healthy, forward_weight, lateral_weight, ctrl_cost_weight]
-                .iter()
-                .all(|w| w.is_finite() && *w >= 0.0)
+            if ![
+                healthy,
+                forward_weight,
+                lateral_weight,
+                ctrl_cost_weight,
+                fall_penalty,
+            ]
+            .iter()
+            .all(|w| w.is_finite() && *w >= 0.0)
             {
                 return Err(invalid(
                     "reward",
-                    "healthy, forward_weight, lateral_weight and ctrl_cost_weight must be finite \
-                     and >= 0",
+                    "healthy, forward_weight, lateral_weight, ctrl_cost_weight and fall_penalty \
+                     must be finite and >= 0",
                 ));
             }
             if let Some(b) = self
@@ -1108,12 +1130,19 @@ impl BehaviourTrainer {
         let next_low = to_f32(&out.observation.low);
         let next_mid = out.observation.mid;
         let change = mid_change(&self.obs_mid, &next_mid);
+        // Gymnasium semantics: a fall terminates (no bootstrap, even on the cap's last step);
+        // the cap only truncates.
+        let terminated = out.fell;
         let reward = self.spec.reward.reward_of_change(
             &change,
             &self.behaviour.v,
             &self.spec.reward_weights,
             &action,
-        );
+        ) - if terminated {
+            self.spec.reward.fall_penalty()
+        } else {
+            0.0
+        };
         if !reward.is_finite() {
             return Err(AgentError::Diverged {
                 env_step: t,
@@ -1121,9 +1150,6 @@ impl BehaviourTrainer {
                 value: reward,
             });
         }
-        // Gymnasium semantics: a fall terminates (no bootstrap, even on the cap's last step);
-        // the cap only truncates.
-        let terminated = out.fell;
         let s = &mut self.state;
         s.env_steps += 1;
         s.episode_len += 1;
@@ -1399,6 +1425,7 @@ mod tests {
             max_speed: None,
             lateral_weight: 2.0,
             ctrl_cost_weight: 0.5,
+            fall_penalty: 0.0,
         };
         let mid = [1.0, 2.0, 0.5, 1.0, 0.0, 0.0, 0.0];
         // 0.1 m along -y (behaviour direction) and 0.02 m along +x in one 0.05 s step.
@@ -1415,6 +1442,7 @@ mod tests {
             max_speed: Some(1.0),
             lateral_weight: 2.0,
             ctrl_cost_weight: 0.5,
+            fall_penalty: 0.0,
         };
         let r = capped.reward(&mid, &next, &v, &[1.0; MID_DIM], &action);
         let expect = 1.0 + 4.0 * 1.0 - 2.0 * 0.02 / DT - 0.5 * 1.5;
@@ -1440,6 +1468,7 @@ mod tests {
                 max_speed: None,
                 lateral_weight: 1.0,
                 ctrl_cost_weight: 0.5,
+                fall_penalty: 0.0,
             },
             ..LibrarySpec::default()
         };
@@ -1523,6 +1552,20 @@ mod tests {
                     ..Default::default()
                 },
                 "reward_weights",
+            ),
+            (
+                LibrarySpec {
+                    reward: RewardKind::Progress {
+                        healthy: 1.0,
+                        forward_weight: 1.0,
+                        max_speed: None,
+                        lateral_weight: 0.0,
+                        ctrl_cost_weight: 0.0,
+                        fall_penalty: -1.0,
+                    },
+                    ..Default::default()
+                },
+                "fall_penalty",
             ),
             (
                 LibrarySpec {

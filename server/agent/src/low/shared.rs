@@ -90,9 +90,11 @@ impl SharedReplay {
                 *d = f64::from(s);
             }
             let act = &batch.act[k * ACTION_DIM..(k + 1) * ACTION_DIM];
-            batch.rew[k] =
-                spec.reward
-                    .reward_of_change(&change, v, &spec.reward_weights, act) as f32;
+            let fall = f64::from(batch.done[k]) * spec.reward.fall_penalty();
+            batch.rew[k] = (spec
+                .reward
+                .reward_of_change(&change, v, &spec.reward_weights, act)
+                - fall) as f32;
         }
         Ok(())
     }
@@ -476,13 +478,13 @@ mod tests {
             act: vec![0.05 * x; ACTION_DIM],
             reward: -99.0,
             next_obs: vec![x + 1.0, -x - 1.0],
-            terminated: false,
+            terminated: i % 3 == 0,
             change: [0.01 * x, -0.02 * x, 0.001, 0.0, 0.0, 0.0, 0.003 * x],
         }
     }
 
     #[test]
-    fn draws_are_relabelled_for_the_behaviour_being_updated() {
+    fn draws_are_relabelled_for_the_behaviour_being_updated_falls_included() {
         let spec = LibrarySpec {
             reward: RewardKind::Progress {
                 healthy: 1.0,
@@ -490,6 +492,7 @@ mod tests {
                 max_speed: Some(2.0),
                 lateral_weight: 2.0,
                 ctrl_cost_weight: 0.5,
+                fall_penalty: 10.0,
             },
             ..LibrarySpec::default()
         };
@@ -512,10 +515,12 @@ mod tests {
                 assert!((15..25).contains(&i), "row {i} was overwritten");
                 let c = collected(i);
                 let change = c.change.map(f64::from);
+                let fall = if c.terminated { 10.0 } else { 0.0 };
                 let expect =
-                    spec.reward
+                    (spec
+                        .reward
                         .reward_of_change(&change, &b.v, &spec.reward_weights, &c.act)
-                        as f32;
+                        - fall) as f32;
                 assert_eq!(batch.rew[k], expect, "behaviour {}, row {i}", b.name);
                 assert_eq!(
                     &replay.changes[slot * MID_DIM..(slot + 1) * MID_DIM],

@@ -24,6 +24,13 @@ pub trait Environment {
     /// Puts the agent at rest at the arena's start position (free space: the origin), with no
     /// reset noise, and returns the new state. Used by tasks that start every episode from rest.
     fn reset_at_rest(&mut self) -> Result<Observation>;
+
+    /// Sets an agent that its own actions no longer move upright in place, as after a fall,
+    /// and counts it as one; `None` where the environment has no such recovery (the default,
+    /// for test doubles), else the new state.
+    fn stand_up(&mut self) -> Option<Observation> {
+        None
+    }
 }
 
 impl Environment for AntEnv {
@@ -45,6 +52,10 @@ impl Environment for AntEnv {
         qpos[2] = INIT_TORSO_Z;
         qpos[3] = 1.0;
         Ok(self.reset_to(&qpos, &[0.0; NV])?)
+    }
+
+    fn stand_up(&mut self) -> Option<Observation> {
+        Some(AntEnv::stand_up(self))
     }
 }
 

@@ -277,6 +277,18 @@ impl Navigator {
         self.action_noise = half_width.max(0.0);
     }
 
+    /// Sets an agent that its own actions no longer move upright in place
+    /// ([`Environment::stand_up`]), counted as a fall. False where the environment has no such
+    /// recovery.
+    pub fn stand_up<E: Environment + ?Sized>(&mut self, env: &mut E) -> Result<bool> {
+        let Some(obs) = env.stand_up() else {
+            return Ok(false);
+        };
+        self.falls += 1;
+        self.position = self.position_of(&obs.mid)?;
+        Ok(true)
+    }
+
     /// Makes the MPC steer at `aim` instead of the goal until the next [`Self::set_goal`];
     /// reaching is still judged on the goal. The top level aims past a subgoal that lies on a
     /// straight run of its path, so that the ant keeps its gait through the subgoal instead of

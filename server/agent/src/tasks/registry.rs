@@ -460,6 +460,8 @@ pub(crate) struct Common {
     pub(crate) retry_rounds: u32,
     pub(crate) keep_crossed_edges: bool,
     pub(crate) deviation_slack: bool,
+    pub(crate) patient_retries: bool,
+    pub(crate) retry_legs: u32,
     pub(crate) free_space_speed: Option<f64>,
 }
 
@@ -467,6 +469,7 @@ impl Common {
     pub(crate) fn validate(&self) -> Result<()> {
         check_gear(self.gear)?;
         self.follow(1, 0).validate()?;
+        self.explore(1, 0).validate()?;
         if self.mpc_samples == 0 {
             return Err(AgentError::InvalidConfig {
                 field: "mpc_samples",
@@ -517,6 +520,8 @@ impl Common {
             retry_rounds: self.retry_rounds,
             keep_crossed_edges: self.keep_crossed_edges,
             deviation_slack: self.deviation_slack,
+            patient_retries: self.patient_retries,
+            retry_legs: self.retry_legs,
         }
     }
 
@@ -591,9 +596,8 @@ macro_rules! graph_task_config {
             /// Exploration gives a frontier node up after this many legs that did not reach
             /// it (ours: 6; 0: never, the paper).
             pub max_target_attempts: u32,
-            /// Once the rest of the frontier is exhausted, given-up nodes get two more legs
-            /// each, for this many rounds (default 0: given up for good; a round costs
-            /// exploration steps, see the README).
+            /// Once the rest of the frontier is exhausted, given-up nodes get `retry_legs`
+            /// more legs each, for this many rounds (ours: 1; 0: given up for good).
             pub retry_rounds: u32,
             /// Exploration leaves an edge feasible when a leg fails on it after the agent has
             /// crossed it (ours: true; false: blocked, the paper).
@@ -602,6 +606,11 @@ macro_rules! graph_task_config {
             /// edge being walked (default false: any cell off the path ends the leg; true
             /// costs exploration steps, see the README).
             pub deviation_slack: bool,
+            /// Legs in a retry round go on through sways as with `deviation_slack` (ours:
+            /// true).
+            pub patient_retries: bool,
+            /// Legs each given-up node gets per retry round (ours: 1).
+            pub retry_legs: u32,
             /// The library's speed in free space, metres per step, for each goal episode's
             /// path efficiency (shortest path on the true maze over goal steps times this);
             /// `null`: measured from the library's training samples when run on the Ant.
@@ -629,6 +638,8 @@ macro_rules! graph_task_config {
                     retry_rounds: self.retry_rounds,
                     keep_crossed_edges: self.keep_crossed_edges,
                     deviation_slack: self.deviation_slack,
+                    patient_retries: self.patient_retries,
+                    retry_legs: self.retry_legs,
                     free_space_speed: self.free_space_speed,
                 }
             }
@@ -651,9 +662,11 @@ macro_rules! graph_task_config {
                     lookahead: $crate::top::planner::LOOKAHEAD,
                     sight: $crate::top::planner::SIGHT,
                     max_target_attempts: 6,
-                    retry_rounds: 0,
+                    retry_rounds: 1,
                     keep_crossed_edges: true,
                     deviation_slack: false,
+                    patient_retries: true,
+                    retry_legs: 1,
                     free_space_speed: None,
                 }
             }

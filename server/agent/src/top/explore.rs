@@ -24,7 +24,7 @@
 //! target whose legs ended `max_target_attempts` times without reaching it is given up (ours:
 //! a node on a wall's face can be approached from several sides and over edges an incidental
 //! move re-opened, so without a cap the agent keeps bumping into the same wall). When the rest of the frontier is
-//! exhausted, the given-up nodes still on it get another `RETRY_LEGS` legs each, for at most
+//! exhausted, the given-up nodes still on it get another `retry_legs` legs each, for at most
 //! `retry_rounds` rounds: the graph is fuller by then, so the plan to them often differs (a
 //! region behind a once-missed doorway is otherwise lost for good). Exploration ends when the
 //! frontier (less the given-up nodes) is empty after the last round, or the step budget is
@@ -54,9 +54,10 @@ pub struct ExploreConfig {
     /// Legs that may end without reaching a target before it is given up (ours: 6; `0`: never
     /// give up, the paper's rule).
     pub max_target_attempts: u32,
-    /// Rounds in which the given-up targets get [`RETRY_LEGS`] more legs each, once the rest
-    /// of the frontier is exhausted (default 0: a target given up stays given up; on skull two
-    /// rounds recovered two of three lost corners for 54 % more exploration steps).
+    /// Rounds in which the given-up targets get `retry_legs` more legs each, once the rest
+    /// of the frontier is exhausted (ours: 1; 0: a target given up stays given up). With
+    /// patient legs one round of one leg kept every goal region on skull and AntMaze medium
+    /// seeds 0–19 for a fifth more exploration steps (notes/SESSION-14.md).
     pub retry_rounds: u32,
     /// A leg that fails on an edge the agent has crossed before leaves it feasible (ours:
     /// true; false: it is blocked like any other, the paper). The crossing showed the way is
@@ -72,19 +73,25 @@ pub struct ExploreConfig {
     /// but every exploration takes longer (walls are probed until M runs out) and more
     /// gear-30 complex explorations end with the ant wedged (notes/SESSION-13.md).
     pub deviation_slack: bool,
+    /// Legs in a retry round go on through sways as with `deviation_slack` (ours: true). Most
+    /// targets are given up because a sway ended their legs, and a patient leg is costly only
+    /// where it is needed: at the end, for the targets that are left.
+    pub patient_retries: bool,
+    /// Legs each given-up target gets again per retry round (ours: 1; at least 1). Two legs
+    /// kept no more goals on skull and cost a seventh more exploration steps.
+    pub retry_legs: u32,
 }
-
-/// Legs each given-up target gets again per retry round.
-pub const RETRY_LEGS: u32 = 2;
 
 impl Default for ExploreConfig {
     fn default() -> Self {
         Self {
             budget: 200_000,
             max_target_attempts: 6,
-            retry_rounds: 0,
+            retry_rounds: 1,
             keep_crossed_edges: true,
             deviation_slack: false,
+            patient_retries: true,
+            retry_legs: 1,
             navigation: NavigationConfig {
                 record: false,
                 ..NavigationConfig::default()
@@ -96,6 +103,12 @@ impl Default for ExploreConfig {
 impl ExploreConfig {
     /// Checks every field; the error names the field at fault.
     pub fn validate(&self) -> Result<()> {
+        if self.retry_legs == 0 {
+            return Err(AgentError::InvalidConfig {
+                field: "retry_legs",
+                reason: "must be at least 1 leg".into(),
+            });
+        }
         if self.budget == 0 {
             return Err(AgentError::InvalidConfig {
                 field: "budget",
@@ -262,6 +275,8 @@ pub struct Explorer {
     targets_given_up: u64,
     max_retry_rounds: u32,
     retry_rounds: u32,
+    patient_retries: bool,
+    retry_legs: u32,
 }
 
 impl Explorer {
@@ -297,6 +312,8 @@ impl Explorer {
             targets_given_up: 0,
             max_retry_rounds: cfg.retry_rounds,
             retry_rounds: 0,
+            patient_retries: cfg.patient_retries,
+            retry_legs: cfg.retry_legs,
         };
         e.attempts = vec![0; e.graph.counts().nodes];
         e.plan(env)?;
@@ -461,7 +478,7 @@ impl Explorer {
     }
 
     /// Starts a retry round when given-up targets are still on the frontier and rounds are
-    /// left: each of them gets [`RETRY_LEGS`] more legs. False when there is nothing to retry.
+    /// left: each of them gets `retry_legs` more legs. False when there is nothing to retry.
     fn retry_given_up(&mut self, from: NodeId) -> Result<bool> {
         let cap = self.max_target_attempts;
         if cap == 0 || self.retry_rounds >= self.max_retry_rounds {
@@ -471,10 +488,13 @@ impl Explorer {
             return Ok(false);
         }
         self.retry_rounds += 1;
+        if self.patient_retries {
+            self.walker.set_deviation_slack(true);
+        }
         let mut retried = 0;
         for a in &mut self.attempts {
             if *a >= cap {
-                *a = cap.saturating_sub(RETRY_LEGS);
+                *a = cap.saturating_sub(self.retry_legs);
                 retried += 1;
             }
         }

@@ -253,6 +253,11 @@ impl Walker {
         })
     }
 
+    /// Turns [`SubgoalRule::deviation_slack`] on or off for the legs that follow.
+    pub(crate) fn set_deviation_slack(&mut self, on: bool) {
+        self.rule.deviation_slack = on;
+    }
+
     pub(crate) fn position(&self) -> [f64; 2] {
         let p = self.nav.position();
         [p[0], p[1]]
@@ -588,7 +593,9 @@ impl Walker {
     }
 
     /// After an escape step: the blocked edge once the agent is free or every move is spent.
-    fn escape_progress<E: Environment + ?Sized>(&mut self, env: &E) -> Result<WalkEvent> {
+    /// An agent every move left where it was is wedged, and its deterministic policies would
+    /// keep it so: it is set upright in place, as after a fall (and counted as one).
+    fn escape_progress<E: Environment + ?Sized>(&mut self, env: &mut E) -> Result<WalkEvent> {
         let Some(origin) = self.escape.as_ref().map(|e| e.origin) else {
             return Ok(WalkEvent::Moving);
         };
@@ -599,7 +606,8 @@ impl Walker {
         {
             return Ok(WalkEvent::Moving);
         }
-        tracing::debug!(freed, x = p[0], y = p[1], "escape over");
+        let stood_up = !freed && self.nav.stand_up(env)?;
+        tracing::debug!(freed, stood_up, x = p[0], y = p[1], "escape over");
         self.nav.set_warm_start(true);
         self.nav.set_action_noise(0.0);
         self.active = false;
