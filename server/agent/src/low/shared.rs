@@ -478,7 +478,7 @@ mod tests {
             act: vec![0.05 * x; ACTION_DIM],
             reward: -99.0,
             next_obs: vec![x + 1.0, -x - 1.0],
-            terminated: i % 3 == 0,
+            terminated: i.is_multiple_of(3),
             change: [0.01 * x, -0.02 * x, 0.001, 0.0, 0.0, 0.0, 0.003 * x],
         }
     }
