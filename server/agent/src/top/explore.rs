@@ -25,11 +25,14 @@
 //! a node on a wall's face can be approached from several sides and over edges an incidental
 //! move re-opened, so without a cap the agent keeps bumping into the same wall). When the rest of the frontier is
 //! exhausted, the given-up nodes still on it get another `retry_legs` legs each, for at most
-//! `retry_rounds` rounds: the graph is fuller by then, so the plan to them often differs (a
-//! region behind a once-missed doorway is otherwise lost for good). Exploration ends when the
+//! `retry_rounds` rounds, and with `patient_retries` those legs go on through sways as with
+//! `deviation_slack`: the graph is fuller by then, so the plan to them often differs (a
+//! region behind a once-missed doorway is otherwise lost for good), and most targets are
+//! given up because a sway ended their legs. Exploration ends when the
 //! frontier (less the given-up nodes) is empty after the last round, or the step budget is
-//! spent. The environment is only ever stepped:
-//! never reset, never teleported.
+//! spent. The environment is only ever stepped, never reset or teleported; the one exception is
+//! a wedged agent that no escape move freed, which is set upright in place as after a fall
+//! ([`crate::Environment::stand_up`]).
 
 use serde::{Deserialize, Serialize};
 
@@ -478,7 +481,8 @@ impl Explorer {
     }
 
     /// Starts a retry round when given-up targets are still on the frontier and rounds are
-    /// left: each of them gets `retry_legs` more legs. False when there is nothing to retry.
+    /// left: each of them gets `retry_legs` more legs, patient ones with `patient_retries` (for
+    /// the rest of the exploration). False when there is nothing to retry.
     fn retry_given_up(&mut self, from: NodeId) -> Result<bool> {
         let cap = self.max_target_attempts;
         if cap == 0 || self.retry_rounds >= self.max_retry_rounds {
@@ -489,7 +493,7 @@ impl Explorer {
         }
         self.retry_rounds += 1;
         if self.patient_retries {
-            self.walker.set_deviation_slack(true);
+            self.walker.be_patient();
         }
         let mut retried = 0;
         for a in &mut self.attempts {

@@ -253,9 +253,9 @@ impl Walker {
         })
     }
 
-    /// Turns [`SubgoalRule::deviation_slack`] on or off for the legs that follow.
-    pub(crate) fn set_deviation_slack(&mut self, on: bool) {
-        self.rule.deviation_slack = on;
+    /// Gives the legs that follow [`SubgoalRule::deviation_slack`].
+    pub(crate) fn be_patient(&mut self) {
+        self.rule.deviation_slack = true;
     }
 
     pub(crate) fn position(&self) -> [f64; 2] {
