@@ -654,6 +654,23 @@ fn an_edge_crossed_before_is_given_back_once_when_nothing_else_leads_on() -> Res
     Ok(())
 }
 
+/// A one-row corridor of five nodes whose first three are visited and the two edges between
+/// them crossed (feasible); the last two edges are unknown.
+fn corridor_crossed_to_the_third() -> Result<GridGraph> {
+    let mut graph = floor([0.0, 0.0], [4.0, 0.0])?;
+    for i in 0..3 {
+        graph.mark_visited(NodeId::new(i, 0))?;
+    }
+    for i in 0..2 {
+        graph.mark_edge(
+            NodeId::new(i, 0),
+            NodeId::new(i + 1, 0),
+            EdgeState::Feasible,
+        )?;
+    }
+    Ok(graph)
+}
+
 #[test]
 fn a_leg_that_fails_on_a_crossed_edge_leaves_it_feasible() -> Result<()> {
     // A one-row corridor of five nodes: the agent, on the first, has crossed the edges to the
@@ -661,17 +678,7 @@ fn a_leg_that_fails_on_a_crossed_edge_leaves_it_feasible() -> Result<()> {
     // first edge. Blocked, that edge would cut the agent off from all it came from; kept, the
     // next leg goes on and explores the corridor.
     let run = |keep_crossed_edges: bool| -> Result<(hrl_agent::ExploreProgress, GridGraph)> {
-        let mut graph = floor([0.0, 0.0], [4.0, 0.0])?;
-        for i in 0..3 {
-            graph.mark_visited(NodeId::new(i, 0))?;
-        }
-        for i in 0..2 {
-            graph.mark_edge(
-                NodeId::new(i, 0),
-                NodeId::new(i + 1, 0),
-                EdgeState::Feasible,
-            )?;
-        }
+        let graph = corridor_crossed_to_the_third()?;
         let mut env = Scripted::stuck(150);
         let cfg = ExploreConfig {
             keep_crossed_edges,
@@ -704,17 +711,7 @@ fn an_agent_no_escape_moves_is_stood_up_and_counted_as_a_fall() -> Result<()> {
     // that no action moves until it is stood up: its first leg is pinned on a crossed edge
     // (which stays feasible), every escape move leaves it where it was, and then it is stood
     // up (once, a fall) and explores the corridor.
-    let mut graph = floor([0.0, 0.0], [4.0, 0.0])?;
-    for i in 0..3 {
-        graph.mark_visited(NodeId::new(i, 0))?;
-    }
-    for i in 0..2 {
-        graph.mark_edge(
-            NodeId::new(i, 0),
-            NodeId::new(i + 1, 0),
-            EdgeState::Feasible,
-        )?;
-    }
+    let graph = corridor_crossed_to_the_third()?;
     let mut env = Scripted::wedged();
     let r = explore_scripted(&mut env, graph, &explore_cfg(5_000))?;
     let p = r.progress;

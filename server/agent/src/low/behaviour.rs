@@ -155,7 +155,7 @@ pub enum Training {
 
 impl RewardKind {
     /// The reward of one step of behaviour `v` that took s^m from `mid` to `next_mid` with
-    /// `action`; `weights` are [`LibrarySpec::reward_weights`].
+    /// `action` and did not end in a fall; `weights` are [`LibrarySpec::reward_weights`].
     pub fn reward(
         &self,
         mid: &[f64],
@@ -164,27 +164,20 @@ impl RewardKind {
         weights: &[f64],
         action: &[f32],
     ) -> f64 {
-        self.reward_of_change(&mid_change(mid, next_mid), v, weights, action)
+        self.reward_of_change(&mid_change(mid, next_mid), v, weights, action, false)
     }
 
-    /// What a step that ends in a fall loses besides the reward of its change of s^m (see
-    /// [`RewardKind::Progress`]'s `fall_penalty`; 0 for the paper's reward).
-    pub fn fall_penalty(&self) -> f64 {
-        match *self {
-            Self::Paper => 0.0,
-            Self::Progress { fall_penalty, .. } => fall_penalty,
-        }
-    }
-
-    /// [`RewardKind::reward`] from the change of s^m over the step alone (`next_mid - mid`),
-    /// which is all the reward depends on: what the shared buffer keeps to relabel a transition
-    /// for any behaviour.
+    /// The reward of a step from the change of s^m over it (`next_mid - mid`) and whether it
+    /// ended in a fall, which is all the reward depends on: what the shared buffer keeps to
+    /// relabel a transition for any behaviour. A fall costs [`RewardKind::Progress`]'s
+    /// `fall_penalty` (the paper's reward has none).
     pub fn reward_of_change(
         &self,
         change: &[f64; MID_DIM],
         v: &[f64],
         weights: &[f64],
         action: &[f32],
+        fell: bool,
     ) -> f64 {
         match *self {
             Self::Paper => {
@@ -202,7 +195,7 @@ impl RewardKind {
                 max_speed,
                 lateral_weight,
                 ctrl_cost_weight,
-                fall_penalty: _,
+                fall_penalty,
             } => {
                 let norm = v[0].hypot(v[1]);
                 let (dx, dy) = (v[0] / norm, v[1] / norm);
@@ -212,6 +205,7 @@ impl RewardKind {
                 healthy + forward_weight * along
                     - lateral_weight * (ux * dy - uy * dx).abs()
                     - ctrl_cost_weight * ctrl
+                    - if fell { fall_penalty } else { 0.0 }
             }
         }
     }
@@ -1138,11 +1132,8 @@ impl BehaviourTrainer {
             &self.behaviour.v,
             &self.spec.reward_weights,
             &action,
-        ) - if terminated {
-            self.spec.reward.fall_penalty()
-        } else {
-            0.0
-        };
+            terminated,
+        );
         if !reward.is_finite() {
             return Err(AgentError::Diverged {
                 env_step: t,

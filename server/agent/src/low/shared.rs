@@ -90,11 +90,11 @@ impl SharedReplay {
                 *d = f64::from(s);
             }
             let act = &batch.act[k * ACTION_DIM..(k + 1) * ACTION_DIM];
-            let fall = f64::from(batch.done[k]) * spec.reward.fall_penalty();
-            batch.rew[k] = (spec
+            let fell = batch.done[k] > 0.5;
+            batch.rew[k] = spec
                 .reward
-                .reward_of_change(&change, v, &spec.reward_weights, act)
-                - fall) as f32;
+                .reward_of_change(&change, v, &spec.reward_weights, act, fell)
+                as f32;
         }
         Ok(())
     }
@@ -516,11 +516,13 @@ mod tests {
                 let c = collected(i);
                 let change = c.change.map(f64::from);
                 let fall = if c.terminated { 10.0 } else { 0.0 };
-                let expect =
-                    (spec
-                        .reward
-                        .reward_of_change(&change, &b.v, &spec.reward_weights, &c.act)
-                        - fall) as f32;
+                let expect = (spec.reward.reward_of_change(
+                    &change,
+                    &b.v,
+                    &spec.reward_weights,
+                    &c.act,
+                    false,
+                ) - fall) as f32;
                 assert_eq!(batch.rew[k], expect, "behaviour {}, row {i}", b.name);
                 assert_eq!(
                     &replay.changes[slot * MID_DIM..(slot + 1) * MID_DIM],
