@@ -44,7 +44,7 @@ pub use low::behaviour::{
 pub use low::checkpoint::CHECKPOINT_FORMAT;
 pub use low::evaluate::{BehaviourEvaluation, RolloutMetrics, RolloutTracker, evaluate, meets_bar};
 pub use low::fpu::enable_flush_denormals;
-pub use low::kept::KeptPolicy;
+pub use low::kept::{KeptCandidates, KeptPolicy};
 pub use low::library::{
     BehaviourEntry, BehaviourLibrary, LIBRARY_FORMAT, LIBRARY_FORMAT_VERSION, LibraryManifest,
 };

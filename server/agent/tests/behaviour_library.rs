@@ -304,6 +304,20 @@ fn a_kept_policy_is_the_one_the_library_holds() -> Result<()> {
         "training went on after the snapshot"
     );
     let kept = KeptPolicy::load(&path)?.expect("saved");
+    // Judged on its own, the kept policy does what the trainer's did when it was kept.
+    let again = kept.evaluate(&spec, &last.spec, 2, 20, 3)?;
+    assert_eq!(
+        (
+            again.falls,
+            again.progress_mean.to_bits(),
+            again.drift_mean.to_bits()
+        ),
+        (
+            kept.evaluation.falls,
+            kept.evaluation.progress.to_bits(),
+            kept.evaluation.drift.to_bits()
+        )
+    );
     let with_kept = last.clone().with_kept(kept);
     assert_eq!(with_kept.actor, kept_actor);
     assert_eq!(with_kept.policy_env_step, Some(150));

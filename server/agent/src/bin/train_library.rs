@@ -23,9 +23,11 @@
 //! writes the evaluations to `curves_evaluations.csv`. These evaluations use `--train-eval-seed`,
 //! the final one (`evaluation.json`) `--eval-seed`.
 //!
-//! `--keep-best` (with `--eval-every`) keeps each behaviour's policy from its best evaluation
-//! that met the bar ([`KeptPolicy`], in `<checkpoint-dir>/kept/`), and the library holds that
-//! policy instead of the last; the final evaluation then judges it on other resets.
+//! `--keep-best` (with `--eval-every`) keeps each behaviour's policies from its best
+//! `--keep-candidates` evaluations that met the bar ([`KeptCandidates`], in
+//! `<checkpoint-dir>/kept/behaviour-<i>/`), and the library holds the best of them instead of
+//! the last policy: best during training, or with `--validate-rollouts` best on resets of
+//! `--validate-seed`. The final evaluation then judges it on resets of its own.
 //! Progress lines go to stderr (`RUST_LOG` filters them, default `info,mujoco=warn`); the table
 //! to stdout.
 
@@ -40,10 +42,12 @@ use anyhow::{Context, Result, bail};
 use clap::Parser;
 use hrl_agent::drawing::curves::{episodes_csv, evaluations_csv, losses_csv, returns_svg};
 use hrl_agent::{
-    BehaviourEvaluation, BehaviourLibrary, BehaviourTrainer, DynamicsConfig, DynamicsSet,
-    EvaluationRecord, KeptPolicy, LearningCurve, LibrarySpec, SharedTrainer, TrainProgress,
-    TrainedBehaviour, Training, enable_flush_denormals, evaluate,
+    BehaviourEvaluation, BehaviourLibrary, BehaviourSpec, BehaviourTrainer, DynamicsConfig,
+    DynamicsSet, EvaluationRecord, KeptCandidates, KeptPolicy, LearningCurve, LibrarySpec,
+    SharedTrainer, TrainProgress, TrainedBehaviour, Training, enable_flush_denormals, evaluate,
+    meets_bar,
 };
+use serde::Serialize;
 
 // Each TD3 update allocates a few hundred kB of activations; glibc malloc serves them with page
 // faults (TD3-NOTES.md: mimalloc took an update from 9.2 to 5.7 ms).
@@ -109,6 +113,20 @@ struct Args {
     /// never met the bar keeps its last one.
     #[arg(long, requires = "eval_every")]
     keep_best: bool,
+    /// With `--keep-best`, keep this many of each behaviour's best evaluated policies as
+    /// candidates; the library holds the best (by `--validate-rollouts` when given).
+    #[arg(long, default_value_t = 1, requires = "keep_best")]
+    keep_candidates: usize,
+    /// With `--keep-best`, evaluate every candidate again on this many rollouts of
+    /// `--validate-seed`'s resets and ship the one that does best there (0: the one whose
+    /// evaluation during training was best). The best of many noisy evaluations is often a
+    /// lucky one; `validation.json` lists what each candidate did.
+    #[arg(long, default_value_t = 0, requires = "keep_best")]
+    validate_rollouts: usize,
+    /// Seed of the resets that `--validate-rollouts` chooses on, apart from `--eval-seed` and
+    /// `--train-eval-seed`.
+    #[arg(long, default_value_t = 3)]
+    validate_seed: u64,
 }
 
 /// When the training loop next has something to do besides training.
@@ -121,66 +139,139 @@ fn next_stop(done: u64, periods: &[u64]) -> u64 {
         .unwrap_or(u64::MAX)
 }
 
-/// Where `--keep-best` keeps behaviour `index`'s policy.
-fn kept_path(ck_root: &Path, index: usize) -> PathBuf {
-    ck_root
-        .join("kept")
-        .join(format!("behaviour-{index}.safetensors"))
+/// Where `--keep-best` keeps behaviour `index`'s candidate policies.
+fn kept_candidates(args: &Args, ck_root: &Path, index: usize) -> KeptCandidates {
+    KeptCandidates::new(
+        ck_root.join("kept").join(format!("behaviour-{index}")),
+        args.keep_candidates,
+    )
 }
 
-/// With `--keep-best`, keeps `t`'s current policy if evaluation `r` of it beats the kept one.
+/// With `--keep-best`, offers `t`'s current policy, which evaluation `r` judged, as a candidate.
 fn keep_if_better(
     args: &Args,
     ck_root: &Path,
     t: &BehaviourTrainer,
     r: &EvaluationRecord,
 ) -> Result<()> {
-    if !args.keep_best {
-        return Ok(());
-    }
-    let path = kept_path(ck_root, t.index());
-    let kept = KeptPolicy::load(&path)?;
-    if KeptPolicy::improves(r, kept.as_ref().map(|k| &k.evaluation)) {
-        std::fs::create_dir_all(ck_root.join("kept"))
-            .with_context(|| format!("creating {}", ck_root.join("kept").display()))?;
-        KeptPolicy {
-            evaluation: r.clone(),
-            actor: t.actor()?,
-        }
-        .save(&path)?;
+    if args.keep_best && kept_candidates(args, ck_root, t.index()).offer(r, || t.actor())? {
         tracing::info!(
             behaviour = %t.behaviour().name,
             env_step = r.env_step,
             falls = r.falls,
             progress = format!("{:.2}", r.progress),
-            "policy kept"
+            "policy kept as a candidate"
         );
     }
     Ok(())
 }
 
-/// With `--keep-best`, each behaviour with a kept policy gets it instead of its last one.
+/// What one candidate policy did on `--validate-seed`'s resets (`validation.json`).
+#[derive(Debug, Serialize)]
+struct Validation {
+    behaviour: String,
+    /// The behaviour's own environment step the policy is from.
+    env_step: u64,
+    /// Its evaluation during training, which made it a candidate.
+    training_falls: u64,
+    training_rollouts: usize,
+    progress: f64,
+    drift: f64,
+    falls: u64,
+    rollouts: usize,
+    meets_bar: bool,
+    /// Whether the library holds it.
+    chosen: bool,
+}
+
+/// Of `candidates` (best first by their training evaluations), the one to ship: the first,
+/// or with `--validate-rollouts` the best on the validation resets (meeting the bar first).
+fn choose(
+    args: &Args,
+    spec: &LibrarySpec,
+    behaviour: &BehaviourSpec,
+    candidates: Vec<KeptPolicy>,
+    validations: &mut Vec<Validation>,
+) -> Result<Option<KeptPolicy>> {
+    if args.validate_rollouts == 0 || candidates.len() < 2 {
+        return Ok(candidates.into_iter().next());
+    }
+    let mut judged = Vec::with_capacity(candidates.len());
+    for c in candidates {
+        let e = c.evaluate(
+            spec,
+            behaviour,
+            args.validate_rollouts,
+            args.eval_steps.max(1),
+            args.validate_seed,
+        )?;
+        judged.push((meets_bar(&e), e, c));
+    }
+    let best = (0..judged.len())
+        .min_by(|&i, &j| {
+            let ((bar_i, e_i, _), (bar_j, e_j, _)) = (&judged[i], &judged[j]);
+            bar_j
+                .cmp(bar_i)
+                .then(e_i.falls.cmp(&e_j.falls))
+                .then(e_j.progress_mean.total_cmp(&e_i.progress_mean))
+        })
+        .unwrap_or(0);
+    for (i, (bar, e, c)) in judged.iter().enumerate() {
+        tracing::info!(
+            behaviour = %behaviour.name,
+            env_step = c.evaluation.env_step,
+            training_falls = c.evaluation.falls,
+            falls = e.falls,
+            progress = format!("{:.2}", e.progress_mean),
+            meets_bar = bar,
+            chosen = i == best,
+            "candidate validated"
+        );
+        validations.push(Validation {
+            behaviour: behaviour.name.clone(),
+            env_step: c.evaluation.env_step,
+            training_falls: c.evaluation.falls,
+            training_rollouts: c.evaluation.rollouts,
+            progress: e.progress_mean,
+            drift: e.drift_mean,
+            falls: e.falls,
+            rollouts: e.rollouts,
+            meets_bar: *bar,
+            chosen: i == best,
+        });
+    }
+    Ok(Some(judged.swap_remove(best).2))
+}
+
+/// With `--keep-best`, each behaviour with a candidate policy gets the chosen one instead of its
+/// last; also returns what each candidate did on validation (with `--validate-rollouts`).
 fn use_kept(
     args: &Args,
+    spec: &LibrarySpec,
     ck_root: &Path,
     trained: Vec<TrainedBehaviour>,
-) -> Result<Vec<TrainedBehaviour>> {
+) -> Result<(Vec<TrainedBehaviour>, Vec<Validation>)> {
+    let mut validations = Vec::new();
     if !args.keep_best {
-        return Ok(trained);
+        return Ok((trained, validations));
     }
-    trained
+    let trained = trained
         .into_iter()
-        .map(|t| match KeptPolicy::load(&kept_path(ck_root, t.index))? {
-            Some(k) => {
-                tracing::info!(behaviour = %t.spec.name, env_step = k.evaluation.env_step, "library holds the kept policy");
-                Ok(t.with_kept(k))
-            }
-            None => {
-                tracing::warn!(behaviour = %t.spec.name, "no evaluation met the bar: the library holds the last policy");
-                Ok(t)
+        .map(|t| {
+            let candidates = kept_candidates(args, ck_root, t.index).load()?;
+            match choose(args, spec, &t.spec, candidates, &mut validations)? {
+                Some(k) => {
+                    tracing::info!(behaviour = %t.spec.name, env_step = k.evaluation.env_step, "library holds the kept policy");
+                    Ok(t.with_kept(k))
+                }
+                None => {
+                    tracing::warn!(behaviour = %t.spec.name, "no evaluation met the bar: the library holds the last policy");
+                    Ok(t)
+                }
             }
         })
-        .collect()
+        .collect::<Result<_>>()?;
+    Ok((trained, validations))
 }
 
 fn log_evaluation(name: &str, r: &EvaluationRecord, first_time: bool) {
@@ -521,6 +612,15 @@ fn main() -> Result<()> {
     common::init_tracing();
     let args = Args::parse();
     let spec = Arc::new(load_spec(&args)?);
+    if args.validate_rollouts > 0
+        && [args.eval_seed, args.train_eval_seed].contains(&args.validate_seed)
+    {
+        bail!(
+            "--validate-seed {} must differ from --eval-seed and --train-eval-seed: a policy \
+             chosen on the resets that judge it looks better than it is",
+            args.validate_seed
+        );
+    }
     let n = spec.behaviours().len();
     let threads = args
         .threads
@@ -545,10 +645,15 @@ fn main() -> Result<()> {
         Training::Independent => train_independent(&args, &spec, &ck_root, threads)?,
         Training::Shared { .. } => train_shared(&spec, &ck_root, threads, &args)?,
     };
-    let trained = use_kept(&args, &ck_root, trained)?;
+    let (trained, validations) = use_kept(&args, &spec, &ck_root, trained)?;
     let lib = BehaviourLibrary::from_trained(&spec, trained)?;
     lib.save(&args.out)?;
     write_outputs(&args.out, &lib)?;
+    if !validations.is_empty() {
+        let path = args.out.join("validation.json");
+        std::fs::write(&path, serde_json::to_string_pretty(&validations)?)
+            .with_context(|| format!("writing {}", path.display()))?;
+    }
     tracing::info!(out = %args.out.display(), wall = fmt_duration(started.elapsed().as_secs_f64()), "library saved");
     if !args.skip_dynamics {
         let started = Instant::now();

@@ -1,17 +1,24 @@
-//! The policy kept from a behaviour's best evaluation during training
+//! The policies kept from a behaviour's best evaluations during training
 //! (`train-library --keep-best`).
 //!
 //! Whether a policy falls at most once in ten rollouts is noisy at ten rollouts, and after first
 //! clearing the bar a behaviour clears it at only some of its later evaluations: the last policy
-//! is whichever the step count ends on. Keeping the best evaluated one lets a library ship a
-//! policy that was seen to meet the bar. The final evaluation should then use resets the choice
-//! was not made on (`train-library` keeps the two seeds apart).
+//! is whichever the step count ends on. Keeping the best evaluated ones lets a library ship a
+//! policy that was seen to meet the bar. The best of many noisy evaluations is often a lucky
+//! one, though, so [`KeptCandidates`] keeps several, and `train-library --validate-rollouts`
+//! chooses among them on resets none was chosen on. The final evaluation then uses resets of
+//! its own (`train-library` keeps the seeds apart).
 
+use std::cmp::Ordering;
 use std::collections::HashMap;
-use std::path::Path;
+use std::path::{Path, PathBuf};
+
+use hrl_sim::StateLayout;
 
 use crate::error::Result;
-use crate::low::behaviour::{ActorTensor, EvaluationRecord};
+use crate::low::behaviour::{ActorTensor, BehaviourSpec, EvaluationRecord, LibrarySpec};
+use crate::low::evaluate::{BehaviourEvaluation, evaluate_policy};
+use crate::low::library::Policy;
 use crate::persist::{Data, TensorFile, file_error, io_err, replace_file, tensor_bytes};
 
 const KEPT_FORMAT: &str = "hrl-kept-policy";
@@ -26,15 +33,38 @@ pub struct KeptPolicy {
 }
 
 impl KeptPolicy {
-    /// Whether evaluation `e` should replace the one kept (`kept`, None if none yet): it meets
-    /// the bar and falls less often, or as often with more progress.
-    pub fn improves(e: &EvaluationRecord, kept: Option<&EvaluationRecord>) -> bool {
-        let fall_rate = |r: &EvaluationRecord| r.falls as f64 / r.rollouts.max(1) as f64;
-        e.meets_bar
-            && kept.is_none_or(|k| {
-                let (a, b) = (fall_rate(e), fall_rate(k));
-                a < b || (a == b && e.progress > k.progress)
-            })
+    /// The order of evaluations, best first: fewer falls per rollout, then more progress, then
+    /// the earlier one.
+    pub fn rank(a: &EvaluationRecord, b: &EvaluationRecord) -> Ordering {
+        // Falls per rollout compared exactly: a.falls / a.rollouts against b.falls / b.rollouts.
+        let fa = u128::from(a.falls) * b.rollouts.max(1) as u128;
+        let fb = u128::from(b.falls) * a.rollouts.max(1) as u128;
+        fa.cmp(&fb)
+            .then(b.progress.total_cmp(&a.progress))
+            .then(a.env_step.cmp(&b.env_step))
+    }
+
+    /// Evaluates this policy as behaviour `behaviour` of `spec`, as [`crate::evaluate`]
+    /// evaluates a library's behaviours.
+    pub fn evaluate(
+        &self,
+        spec: &LibrarySpec,
+        behaviour: &BehaviourSpec,
+        rollouts: usize,
+        steps: usize,
+        seed: u64,
+    ) -> Result<BehaviourEvaluation> {
+        let obs_dim = StateLayout::new(spec.contact_forces).low.len();
+        let policy = Policy::new(spec, obs_dim, &self.actor)?;
+        evaluate_policy(
+            spec,
+            &behaviour.name,
+            &behaviour.v,
+            |low| policy.act(low),
+            rollouts,
+            steps,
+            seed,
+        )
     }
 
     /// Writes it to `path` (safetensors, the evaluation in the metadata), atomically.
@@ -83,6 +113,80 @@ impl KeptPolicy {
     }
 }
 
+/// Up to `capacity` policies of one behaviour whose evaluations met the bar, the best by
+/// [`KeptPolicy::rank`]: one file `step-<env_step>.safetensors` each in a directory of their own.
+#[derive(Debug, Clone)]
+pub struct KeptCandidates {
+    dir: PathBuf,
+    capacity: usize,
+}
+
+impl KeptCandidates {
+    /// The candidates in `dir`, at most `capacity` (at least 1) of them.
+    pub fn new(dir: impl Into<PathBuf>, capacity: usize) -> Self {
+        Self {
+            dir: dir.into(),
+            capacity: capacity.max(1),
+        }
+    }
+
+    fn path(&self, env_step: u64) -> PathBuf {
+        self.dir.join(format!("step-{env_step}.safetensors"))
+    }
+
+    /// Offers the policy that evaluation `e` judged (`actor` gives its layers, only asked for if
+    /// it is kept). It is kept if it met the bar and is among the best `capacity`; the worst
+    /// is then dropped. Returns whether it was kept.
+    pub fn offer(
+        &self,
+        e: &EvaluationRecord,
+        actor: impl FnOnce() -> Result<Vec<ActorTensor>>,
+    ) -> Result<bool> {
+        if !e.meets_bar {
+            return Ok(false);
+        }
+        let kept = self.load()?;
+        let worst_kept = kept.get(self.capacity - 1);
+        if worst_kept.is_some_and(|k| KeptPolicy::rank(e, &k.evaluation) != Ordering::Less) {
+            return Ok(false);
+        }
+        std::fs::create_dir_all(&self.dir).map_err(|err| io_err(&self.dir, err))?;
+        KeptPolicy {
+            evaluation: e.clone(),
+            actor: actor()?,
+        }
+        .save(&self.path(e.env_step))?;
+        // `e` ranks above the `capacity`-th best, and so above everything from there on.
+        for k in kept.iter().skip(self.capacity - 1) {
+            let path = self.path(k.evaluation.env_step);
+            if path != self.path(e.env_step) {
+                std::fs::remove_file(&path).map_err(|err| io_err(&path, err))?;
+            }
+        }
+        Ok(true)
+    }
+
+    /// Every candidate, best first; none if the directory does not exist.
+    pub fn load(&self) -> Result<Vec<KeptPolicy>> {
+        let entries = match std::fs::read_dir(&self.dir) {
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Vec::new()),
+            Err(e) => return Err(io_err(&self.dir, e)),
+            Ok(entries) => entries,
+        };
+        let mut kept = Vec::new();
+        for entry in entries {
+            let path = entry.map_err(|e| io_err(&self.dir, e))?.path();
+            let name = path.file_name().and_then(|n| n.to_str()).unwrap_or("");
+            // Anything else (a temporary file of an interrupted write) is not a candidate.
+            if name.starts_with("step-") && name.ends_with(".safetensors") {
+                kept.extend(KeptPolicy::load(&path)?);
+            }
+        }
+        kept.sort_by(|a, b| KeptPolicy::rank(&a.evaluation, &b.evaluation));
+        Ok(kept)
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -100,16 +204,81 @@ mod tests {
         }
     }
 
+    fn at(env_step: u64, falls: u64, progress: f64, meets_bar: bool) -> EvaluationRecord {
+        EvaluationRecord {
+            env_step,
+            ..record(falls, progress, meets_bar)
+        }
+    }
+
+    fn actor(x: f32) -> Vec<ActorTensor> {
+        vec![ActorTensor {
+            name: "l0.bias".into(),
+            shape: vec![1],
+            data: vec![x],
+        }]
+    }
+
     #[test]
-    fn only_a_passing_evaluation_with_fewer_falls_or_more_progress_replaces_the_kept_one() {
-        assert!(!KeptPolicy::improves(&record(0, 9.0, false), None));
-        assert!(KeptPolicy::improves(&record(1, 9.0, true), None));
-        let kept = record(1, 9.0, true);
-        assert!(KeptPolicy::improves(&record(0, 7.0, true), Some(&kept)));
-        assert!(KeptPolicy::improves(&record(1, 9.5, true), Some(&kept)));
-        assert!(!KeptPolicy::improves(&record(1, 9.0, true), Some(&kept)));
-        assert!(!KeptPolicy::improves(&record(1, 8.0, true), Some(&kept)));
-        assert!(!KeptPolicy::improves(&record(0, 9.9, false), Some(&kept)));
+    fn evaluations_rank_by_fall_rate_then_progress_then_age() {
+        let rank = |a: &EvaluationRecord, b: &EvaluationRecord| KeptPolicy::rank(a, b);
+        assert_eq!(
+            rank(&at(5, 0, 7.0, true), &at(1, 1, 9.0, true)),
+            Ordering::Less
+        );
+        assert_eq!(
+            rank(&at(5, 1, 9.5, true), &at(1, 1, 9.0, true)),
+            Ordering::Less
+        );
+        assert_eq!(
+            rank(&at(5, 1, 9.0, true), &at(1, 1, 9.0, true)),
+            Ordering::Greater
+        );
+        // 2 falls in 40 rollouts is a lower rate than 1 in 10.
+        let forty = EvaluationRecord {
+            rollouts: 40,
+            ..at(5, 2, 1.0, true)
+        };
+        assert_eq!(rank(&forty, &at(1, 1, 9.0, true)), Ordering::Less);
+    }
+
+    #[test]
+    fn candidates_keep_the_best_passing_evaluations_up_to_their_capacity() {
+        let dir = tempfile::tempdir().expect("tempdir");
+        let c = KeptCandidates::new(dir.path().join("behaviour-3"), 2);
+        assert!(c.load().expect("load").is_empty());
+        let asked = std::cell::Cell::new(0);
+        let offer = |e: EvaluationRecord| {
+            c.offer(&e, || {
+                asked.set(asked.get() + 1);
+                Ok(actor(e.env_step as f32))
+            })
+            .expect("offer")
+        };
+        assert!(offer(at(1, 1, 9.0, true)));
+        assert!(!offer(at(2, 0, 9.9, false)), "it missed the bar");
+        assert!(offer(at(3, 2, 9.0, true)), "there was room");
+        assert!(offer(at(4, 1, 9.5, true)), "better than step 3, which goes");
+        assert!(!offer(at(5, 1, 9.0, true)), "ties step 1, which came first");
+        assert!(offer(at(6, 0, 7.0, true)), "better than step 1, which goes");
+        assert_eq!(asked.get(), 4, "layers asked for only of the kept ones");
+        let kept = c.load().expect("load");
+        let steps: Vec<u64> = kept.iter().map(|k| k.evaluation.env_step).collect();
+        assert_eq!(steps, [6, 4]);
+        assert_eq!(kept[0].actor, actor(6.0));
+        // A smaller capacity later keeps only the best.
+        let one = KeptCandidates::new(dir.path().join("behaviour-3"), 1);
+        assert!(
+            one.offer(&at(7, 0, 8.0, true), || Ok(actor(7.0)))
+                .expect("offer")
+        );
+        let steps: Vec<u64> = one
+            .load()
+            .expect("load")
+            .iter()
+            .map(|k| k.evaluation.env_step)
+            .collect();
+        assert_eq!(steps, [7]);
     }
 
     #[test]

@@ -110,7 +110,7 @@ impl LibraryManifest {
 
 /// A deterministic policy: the trained actor inside a [`Td3`], so that [`BehaviourLibrary::act`]
 /// runs exactly the arithmetic `Td3::act` ran during training.
-struct Policy {
+pub(crate) struct Policy {
     td3: Td3,
 }
 
@@ -198,7 +198,8 @@ pub(crate) fn actor_tensors(spec: &LibrarySpec, td3: &Td3) -> Result<Vec<ActorTe
 }
 
 impl Policy {
-    fn new(spec: &LibrarySpec, obs_dim: usize, actor: &[ActorTensor]) -> Result<Self> {
+    /// The policy of `actor`'s layers for an s^l of width `obs_dim`.
+    pub(crate) fn new(spec: &LibrarySpec, obs_dim: usize, actor: &[ActorTensor]) -> Result<Self> {
         // The seed only initialises the critics, which the policy never uses.
         let mut td3 = Td3::new(obs_dim, ACTION_DIM, &spec.td3, 0)?;
         let params = actor_params(spec, obs_dim);
@@ -218,6 +219,12 @@ impl Policy {
 
     fn tensors(&self, spec: &LibrarySpec) -> Result<Vec<ActorTensor>> {
         actor_tensors(spec, &self.td3)
+    }
+
+    /// The deterministic action for s^l `low` (width unchecked).
+    pub(crate) fn act(&self, low: &[f64]) -> Result<Vec<f64>> {
+        let obs: Vec<f32> = low.iter().map(|&x| x as f32).collect();
+        Ok(self.td3.act(&obs)?.into_iter().map(f64::from).collect())
     }
 }
 
@@ -314,13 +321,7 @@ impl BehaviourLibrary {
     pub fn act(&self, behaviour: usize, low: &[f64]) -> Result<Vec<f64>> {
         self.check_index(behaviour)?;
         check_len("low", self.obs_dim(), low.len())?;
-        let obs: Vec<f32> = low.iter().map(|&x| x as f32).collect();
-        Ok(self.policies[behaviour]
-            .td3
-            .act(&obs)?
-            .into_iter()
-            .map(f64::from)
-            .collect())
+        self.policies[behaviour].act(low)
     }
 
     /// The actor layers of `behaviour` (names `l{l}.weight`, `l{l}.bias`).
