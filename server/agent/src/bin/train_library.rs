@@ -119,7 +119,7 @@ struct Args {
     keep_candidates: usize,
     /// With `--keep-best`, evaluate every candidate again on this many rollouts of
     /// `--validate-seed`'s resets and ship the one that does best there (0: the one whose
-    /// evaluation during training was best). The best of many noisy evaluations is often a
+    /// evaluation during training was best; a behaviour with one candidate ships it). The best of many noisy evaluations is often a
     /// lucky one; `validation.json` lists what each candidate did.
     #[arg(long, default_value_t = 0, requires = "keep_best")]
     validate_rollouts: usize,
@@ -148,7 +148,7 @@ fn kept_candidates(args: &Args, ck_root: &Path, index: usize) -> KeptCandidates 
 }
 
 /// With `--keep-best`, offers `t`'s current policy, which evaluation `r` judged, as a candidate.
-fn keep_if_better(
+fn offer_candidate(
     args: &Args,
     ck_root: &Path,
     t: &BehaviourTrainer,
@@ -172,9 +172,10 @@ struct Validation {
     behaviour: String,
     /// The behaviour's own environment step the policy is from.
     env_step: u64,
-    /// Its evaluation during training, which made it a candidate.
+    /// Falls and rollouts of its evaluation during training, which made it a candidate.
     training_falls: u64,
     training_rollouts: usize,
+    /// Its validation: mean progress and drift (m), falls over `rollouts`, and the bar.
     progress: f64,
     drift: f64,
     falls: u64,
@@ -388,7 +389,7 @@ fn train_one(
                 secs,
             )?;
             log_evaluation(&name, &r, r.meets_bar && !met);
-            keep_if_better(args, ck_root, &t, &r)?;
+            offer_candidate(args, ck_root, &t, &r)?;
             if r.meets_bar && args.stop_at_bar {
                 t.checkpoint(dir)?;
                 break;
@@ -443,7 +444,7 @@ fn train_shared(
             )?;
             for (((name, r), met), l) in names.iter().zip(&records).zip(met).zip(t.learners()) {
                 log_evaluation(name, r, r.meets_bar && !met);
-                keep_if_better(args, root, l, r)?;
+                offer_candidate(args, root, l, r)?;
             }
             let all_met = t
                 .learners()
