@@ -208,15 +208,17 @@ fn choose(
         )?;
         judged.push((meets_bar(&e), e, c));
     }
-    let best = (0..judged.len())
-        .min_by(|&i, &j| {
-            let ((bar_i, e_i, _), (bar_j, e_j, _)) = (&judged[i], &judged[j]);
-            bar_j
-                .cmp(bar_i)
-                .then(e_i.falls.cmp(&e_j.falls))
-                .then(e_j.progress_mean.total_cmp(&e_i.progress_mean))
+    // Meeting the bar first, then the fewest falls, then the most progress.
+    let best = judged
+        .iter()
+        .enumerate()
+        .min_by(|(_, (bar_a, a, _)), (_, (bar_b, b, _))| {
+            bar_b
+                .cmp(bar_a)
+                .then(a.falls.cmp(&b.falls))
+                .then(b.progress_mean.total_cmp(&a.progress_mean))
         })
-        .unwrap_or(0);
+        .map_or(0, |(i, _)| i);
     for (i, (bar, e, c)) in judged.iter().enumerate() {
         tracing::info!(
             behaviour = %behaviour.name,

@@ -13,8 +13,6 @@ use std::cmp::Ordering;
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
-use hrl_sim::StateLayout;
-
 use crate::error::Result;
 use crate::low::behaviour::{ActorTensor, BehaviourSpec, EvaluationRecord, LibrarySpec};
 use crate::low::evaluate::{BehaviourEvaluation, evaluate_policy};
@@ -54,8 +52,7 @@ impl KeptPolicy {
         steps: usize,
         seed: u64,
     ) -> Result<BehaviourEvaluation> {
-        let obs_dim = StateLayout::new(spec.contact_forces).low.len();
-        let policy = Policy::new(spec, obs_dim, &self.actor)?;
+        let policy = Policy::new(spec, &self.actor)?;
         evaluate_policy(
             spec,
             &behaviour.name,

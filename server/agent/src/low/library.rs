@@ -198,8 +198,9 @@ pub(crate) fn actor_tensors(spec: &LibrarySpec, td3: &Td3) -> Result<Vec<ActorTe
 }
 
 impl Policy {
-    /// The policy of `actor`'s layers for an s^l of width `obs_dim`.
-    pub(crate) fn new(spec: &LibrarySpec, obs_dim: usize, actor: &[ActorTensor]) -> Result<Self> {
+    /// The policy of `actor`'s layers, for the s^l that `spec` implies.
+    pub(crate) fn new(spec: &LibrarySpec, actor: &[ActorTensor]) -> Result<Self> {
+        let obs_dim = StateLayout::new(spec.contact_forces).low.len();
         // The seed only initialises the critics, which the policy never uses.
         let mut td3 = Td3::new(obs_dim, ACTION_DIM, &spec.td3, 0)?;
         let params = actor_params(spec, obs_dim);
@@ -250,7 +251,7 @@ impl BehaviourLibrary {
             check_len("trained.obs_dim", obs_dim, t.obs_dim)?;
             check_len("trained.act_dim", ACTION_DIM, t.act_dim)?;
             t.dynamics.check()?;
-            policies.push(Policy::new(spec, obs_dim, &t.actor)?);
+            policies.push(Policy::new(spec, &t.actor)?);
             behaviours.push(BehaviourEntry {
                 name: t.spec.name,
                 v: t.spec.v,
@@ -472,7 +473,7 @@ impl BehaviourLibrary {
                     })
                 })
                 .collect::<Result<Vec<_>>>()?;
-            policies.push(Policy::new(spec, obs_dim, &actor)?);
+            policies.push(Policy::new(spec, &actor)?);
             let n = entry.dynamics_samples;
             let flag = |k: &str| -> Result<Vec<bool>> {
                 Ok(dyn_file
