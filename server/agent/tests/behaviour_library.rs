@@ -395,9 +395,13 @@ fn evaluation_runs_on_a_tiny_library() -> Result<()> {
 
 #[test]
 fn shipped_configs_parse_and_validate() -> Result<()> {
-    for (file, gear, speed) in [
-        ("behaviours-gear150.json", 150, 0.05),
-        ("behaviours-gear30.json", 30, 0.025),
+    for (file, gear, speed, behaviours) in [
+        ("behaviours-gear150.json", 150, 0.05, 4),
+        ("behaviours-gear30.json", 30, 0.025, 4),
+        ("behaviours-gear150-shared4.json", 150, 0.05, 4),
+        ("behaviours-gear150-shared8.json", 150, 0.05, 8),
+        ("behaviours-gear150-shared8-fp.json", 150, 0.05, 8),
+        ("behaviours-gear30-shared8.json", 30, 0.025, 8),
     ] {
         let path = Path::new(env!("CARGO_MANIFEST_DIR"))
             .join("../../configs")
@@ -428,7 +432,7 @@ fn shipped_configs_parse_and_validate() -> Result<()> {
             "{file}: {:?}",
             spec.reward
         );
-        assert_eq!(spec.behaviours().len(), 4);
+        assert_eq!(spec.behaviours().len(), behaviours, "{file}");
     }
     Ok(())
 }
