@@ -279,7 +279,81 @@ fn library_saves_and_loads_bit_exactly() -> Result<()> {
     assert!(BehaviourLibrary::from_trained(&spec, trained[..1].to_vec()).is_err());
     let files = std::fs::read_dir(&dir)?.count();
     assert_eq!(files, 3);
+    format_version_1_is_read(&dir, &back)?;
     corrupt_manifest_is_refused(&dir)?;
+    Ok(())
+}
+
+/// Rewrites `dir` (a saved `lib`) in format version 1, every row's s^m after and u64 ids,
+/// and checks that it loads to the same library, that version 2 is the smaller file, and that
+/// `upgrade` brings it back.
+fn format_version_1_is_read(dir: &Path, lib: &BehaviourLibrary) -> Result<()> {
+    use safetensors::tensor::{Dtype, TensorView};
+    let path = dir.join("dynamics.safetensors");
+    let v2_len = std::fs::metadata(&path)?.len();
+    let mut tensors: Vec<(String, Dtype, Vec<usize>, Vec<u8>)> = Vec::new();
+    let f32s = |v: &[f32]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+    let u64s = |v: &[u64]| v.iter().flat_map(|x| x.to_le_bytes()).collect::<Vec<u8>>();
+    let flags = |v: &[bool]| v.iter().map(|&x| u8::from(x)).collect::<Vec<u8>>();
+    for b in 0..lib.len() {
+        let d = lib.dynamics(b)?;
+        let n = d.len();
+        assert!(
+            d.episode_end[..n - 1].contains(&true),
+            "the test wants a row inside the samples that does not chain"
+        );
+        let row = vec![n, MID_DIM];
+        for (k, dtype, shape, bytes) in [
+            ("mid", Dtype::F32, row.clone(), f32s(&d.mid)),
+            ("next_mid", Dtype::F32, row, f32s(&d.next_mid)),
+            ("terminated", Dtype::U8, vec![n], flags(&d.terminated)),
+            ("episode_end", Dtype::U8, vec![n], flags(&d.episode_end)),
+            ("episode", Dtype::U64, vec![n], u64s(&d.episode)),
+            ("env_step", Dtype::U64, vec![n], u64s(&d.env_step)),
+        ] {
+            tensors.push((format!("b{b}.{k}"), dtype, shape, bytes));
+        }
+    }
+    let views = tensors
+        .iter()
+        .map(|(name, dtype, shape, bytes)| {
+            Ok((name.clone(), TensorView::new(*dtype, shape.clone(), bytes)?))
+        })
+        .collect::<Result<Vec<_>>>()?;
+    std::fs::write(&path, safetensors::serialize(views, None)?)?;
+    assert!(
+        v2_len * 3 < std::fs::metadata(&path)?.len() * 2,
+        "version 2 ({v2_len} bytes) is at least a third smaller"
+    );
+    let manifest = dir.join("manifest.json");
+    let text = std::fs::read_to_string(&manifest)?;
+    let v2 = format!("\"format_version\": {}", hrl_agent::LIBRARY_FORMAT_VERSION);
+    assert!(text.contains(&v2));
+    std::fs::write(&manifest, text.replace(&v2, "\"format_version\": 1"))?;
+    let v1 = BehaviourLibrary::load(dir)?;
+    for b in 0..lib.len() {
+        assert_eq!(v1.dynamics(b)?, lib.dynamics(b)?, "behaviour {b}");
+        assert_eq!(v1.actor(b)?, lib.actor(b)?);
+    }
+    // The upgrade writes version 2 again and keeps the directory's other files.
+    std::fs::create_dir(dir.join("dynamics"))?;
+    std::fs::write(dir.join("dynamics/manifest.json"), "{}")?;
+    assert_eq!(BehaviourLibrary::upgrade(dir)?, 1);
+    assert_eq!(std::fs::metadata(&path)?.len(), v2_len);
+    assert_eq!(
+        std::fs::read_to_string(dir.join("dynamics/manifest.json"))?,
+        "{}"
+    );
+    assert_eq!(
+        BehaviourLibrary::upgrade(dir)?,
+        hrl_agent::LIBRARY_FORMAT_VERSION
+    );
+    let v2 = BehaviourLibrary::load(dir)?;
+    assert_eq!(v2.manifest(), lib.manifest());
+    for b in 0..lib.len() {
+        assert_eq!(v2.dynamics(b)?, lib.dynamics(b)?, "behaviour {b}");
+    }
+    std::fs::remove_dir_all(dir.join("dynamics"))?;
     Ok(())
 }
 
@@ -346,8 +420,12 @@ fn corrupt_manifest_is_refused(dir: &Path) -> Result<()> {
     let text = std::fs::read_to_string(&path)?;
     std::fs::write(
         &path,
-        text.replace("\"format_version\": 1", "\"format_version\": 99"),
+        text.replace(
+            &format!("\"format_version\": {}", hrl_agent::LIBRARY_FORMAT_VERSION),
+            "\"format_version\": 99",
+        ),
     )?;
+    assert!(std::fs::read_to_string(&path)?.contains("\"format_version\": 99"));
     let err = BehaviourLibrary::load(dir).expect_err("future format");
     assert!(err.to_string().contains("format_version"), "{err}");
     Ok(())

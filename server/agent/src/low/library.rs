@@ -6,7 +6,12 @@
 //! |---|---|
 //! | `manifest.json` | [`LibraryManifest`]: format, spec (name, gear, v vectors, TD3 config), state layout, steps, learning curves, creation time |
 //! | `library.safetensors` | the actor of each behaviour `i`: `b{i}.actor.l{l}.weight` `(in, out)` and `b{i}.actor.l{l}.bias` `(out,)`, f32; `y = x @ W + b`, ReLU between layers, `action_limit * tanh` at the end |
-//! | `dynamics.safetensors` | per behaviour the last training transitions' s^m: `b{i}.mid`, `b{i}.next_mid` `(n, 7)` f32, `b{i}.terminated`, `b{i}.episode_end` `(n,)` u8, `b{i}.episode`, `b{i}.env_step` `(n,)` u64 |
+//! | `dynamics.safetensors` | per behaviour the last training transitions' s^m: `b{i}.mid` `(n, 7)` f32; `b{i}.next_rows` `(k,)` u32 and `b{i}.next_mid` `(k, 7)` f32, the rows whose s^m after is not the next row's s^m before, and that s^m; `b{i}.terminated`, `b{i}.episode_end` `(n,)` u8; `b{i}.episode`, `b{i}.env_step` `(n,)` u32 |
+//!
+//! Within an episode the rows chain (row `r`'s s^m after is row `r + 1`'s s^m before), so
+//! format version 2 stores s^m after only where a row does not chain: an episode's last row,
+//! the last row. That and 32-bit ids halve the file against version 1, which stored
+//! `b{i}.next_mid` `(n, 7)` for every row and u64 ids; version 1 is still read.
 //!
 //! [`BehaviourLibrary::save`] writes them into a staging directory and swaps it in atomically;
 //! [`BehaviourLibrary::load`] restores every weight, sample and curve value bit for bit.
@@ -23,12 +28,14 @@ use crate::low::behaviour::{
     TrainedBehaviour,
 };
 use crate::low::td3::Td3;
-use crate::persist::{Data, Staging, TensorFile, read_json, settle, write_json, write_tensors};
+use crate::persist::{
+    Data, Staging, TensorFile, file_error, io_err, read_json, settle, write_json, write_tensors,
+};
 
 /// `format` of a library manifest.
 pub const LIBRARY_FORMAT: &str = "hrl-agent/behaviour-library";
-/// `format_version` this code writes and reads.
-pub const LIBRARY_FORMAT_VERSION: u32 = 1;
+/// `format_version` this code writes; it reads this and version 1 (see the module docs).
+pub const LIBRARY_FORMAT_VERSION: u32 = 2;
 const MANIFEST: &str = "manifest.json";
 const WEIGHTS: &str = "library.safetensors";
 const DYNAMICS: &str = "dynamics.safetensors";
@@ -370,7 +377,29 @@ impl BehaviourLibrary {
     /// atomically replacing whatever `dir` held.
     pub fn save(&self, dir: &Path) -> Result<()> {
         let staging = Staging::new(dir)?;
-        let p = staging.path();
+        self.write_files(staging.path())?;
+        staging.commit()
+    }
+
+    /// Rewrites the library in `dir` in the current format when it is in an older one,
+    /// keeping every other file there (curves, evaluations, dynamics models), in one atomic
+    /// swap of the directory; returns the version it was in. Older versions load as they are:
+    /// this only makes the files smaller.
+    pub fn upgrade(dir: &Path) -> Result<u32> {
+        let lib = Self::load(dir)?;
+        let version = lib.manifest.format_version;
+        if version == LIBRARY_FORMAT_VERSION {
+            return Ok(version);
+        }
+        let staging = Staging::new(dir)?;
+        copy_tree(dir, staging.path())?;
+        lib.write_files(staging.path())?;
+        staging.commit()?;
+        Ok(version)
+    }
+
+    /// The three files of [`BehaviourLibrary::save`], in the current format, into `p`.
+    fn write_files(&self, p: &Path) -> Result<()> {
         let mut actors = Vec::new();
         for b in 0..self.len() {
             actors.push((b, self.actor(b)?));
@@ -404,23 +433,33 @@ impl BehaviourLibrary {
                 (b(&d.terminated), b(&d.episode_end))
             })
             .collect();
+        let compact = self
+            .dynamics
+            .iter()
+            .map(|d| CompactSamples::new(d, &p.join(DYNAMICS)))
+            .collect::<Result<Vec<_>>>()?;
         let mut dyn_tensors = Vec::new();
-        for (b, (d, (term, end))) in self.dynamics.iter().zip(&flags).enumerate() {
-            let n = d.len();
+        for (b, ((d, c), (term, end))) in self.dynamics.iter().zip(&compact).zip(&flags).enumerate()
+        {
+            let (n, k) = (d.len(), c.next_rows.len());
             dyn_tensors.push((format!("b{b}.mid"), vec![n, MID_DIM], Data::F32(&d.mid)));
+            dyn_tensors.push((format!("b{b}.next_rows"), vec![k], Data::U32(&c.next_rows)));
             dyn_tensors.push((
                 format!("b{b}.next_mid"),
-                vec![n, MID_DIM],
-                Data::F32(&d.next_mid),
+                vec![k, MID_DIM],
+                Data::F32(&c.next_mid),
             ));
             dyn_tensors.push((format!("b{b}.terminated"), vec![n], Data::U8(term)));
             dyn_tensors.push((format!("b{b}.episode_end"), vec![n], Data::U8(end)));
-            dyn_tensors.push((format!("b{b}.episode"), vec![n], Data::U64(&d.episode)));
-            dyn_tensors.push((format!("b{b}.env_step"), vec![n], Data::U64(&d.env_step)));
+            dyn_tensors.push((format!("b{b}.episode"), vec![n], Data::U32(&c.episode)));
+            dyn_tensors.push((format!("b{b}.env_step"), vec![n], Data::U32(&c.env_step)));
         }
         write_tensors(&p.join(DYNAMICS), &dyn_tensors, meta)?;
-        write_json(&p.join(MANIFEST), &self.manifest)?;
-        staging.commit()
+        let manifest = LibraryManifest {
+            format_version: LIBRARY_FORMAT_VERSION,
+            ..self.manifest.clone()
+        };
+        write_json(&p.join(MANIFEST), &manifest)
     }
 
     /// Reads a library written by [`BehaviourLibrary::save`].
@@ -437,10 +476,10 @@ impl BehaviourLibrary {
                 manifest.format
             )));
         }
-        if manifest.format_version != LIBRARY_FORMAT_VERSION {
+        let version = manifest.format_version;
+        if !(1..=LIBRARY_FORMAT_VERSION).contains(&version) {
             return Err(bad(format!(
-                "format_version {}, this build reads {LIBRARY_FORMAT_VERSION}",
-                manifest.format_version
+                "format_version {version}, this build reads 1 to {LIBRARY_FORMAT_VERSION}"
             )));
         }
         let spec = &manifest.spec;
@@ -483,17 +522,34 @@ impl BehaviourLibrary {
                     .map(|x| x != 0)
                     .collect())
             };
-            let d = DynamicsSamples {
-                mid: dyn_file.f32(&format!("b{b}.mid"), Some(&[n, MID_DIM]))?.1,
-                next_mid: dyn_file
-                    .f32(&format!("b{b}.next_mid"), Some(&[n, MID_DIM]))?
-                    .1,
+            let mid = dyn_file.f32(&format!("b{b}.mid"), Some(&[n, MID_DIM]))?.1;
+            let (next_mid, episode, env_step) = if version == 1 {
+                let ids = |k: &str| -> Result<Vec<u64>> {
+                    Ok(dyn_file.u64(&format!("b{b}.{k}"), Some(&[n]))?.1)
+                };
+                let next = dyn_file.f32(&format!("b{b}.next_mid"), Some(&[n, MID_DIM]))?;
+                (next.1, ids("episode")?, ids("env_step")?)
+            } else {
+                let ids = |k: &str| -> Result<Vec<u64>> {
+                    let v = dyn_file.u32(&format!("b{b}.{k}"), Some(&[n]))?.1;
+                    Ok(v.into_iter().map(u64::from).collect())
+                };
+                let rows = dyn_file.u32(&format!("b{b}.next_rows"), None)?.1;
+                let at = dyn_file
+                    .f32(&format!("b{b}.next_mid"), Some(&[rows.len(), MID_DIM]))?
+                    .1;
+                let next = chain_next_mid(&mid, &rows, &at)
+                    .map_err(|reason| dyn_file.error(format!("behaviour {b}: {reason}")))?;
+                (next, ids("episode")?, ids("env_step")?)
+            };
+            dynamics.push(DynamicsSamples {
+                mid,
+                next_mid,
                 terminated: flag("terminated")?,
                 episode_end: flag("episode_end")?,
-                episode: dyn_file.u64(&format!("b{b}.episode"), Some(&[n]))?.1,
-                env_step: dyn_file.u64(&format!("b{b}.env_step"), Some(&[n]))?.1,
-            };
-            dynamics.push(d);
+                episode,
+                env_step,
+            });
         }
         if weights.has(&format!("b{}.actor.l0.weight", manifest.behaviours.len()))? {
             return Err(weights.error("holds more behaviours than the manifest lists"));
@@ -506,6 +562,92 @@ impl BehaviourLibrary {
     }
 }
 
+/// Copies the files under `from` into `to` (which exists), directories included, each synced.
+fn copy_tree(from: &Path, to: &Path) -> Result<()> {
+    for entry in std::fs::read_dir(from).map_err(|e| io_err(from, e))? {
+        let entry = entry.map_err(|e| io_err(from, e))?;
+        let (src, dest) = (entry.path(), to.join(entry.file_name()));
+        if entry.file_type().map_err(|e| io_err(&src, e))?.is_dir() {
+            std::fs::create_dir(&dest).map_err(|e| io_err(&dest, e))?;
+            copy_tree(&src, &dest)?;
+        } else {
+            std::fs::copy(&src, &dest).map_err(|e| io_err(&src, e))?;
+            // Synced like the files the library writes, before the swap makes them current.
+            std::fs::File::open(&dest)
+                .and_then(|f| f.sync_all())
+                .map_err(|e| io_err(&dest, e))?;
+        }
+    }
+    Ok(())
+}
+
+/// The version-2 form of one behaviour's samples (the module docs).
+struct CompactSamples {
+    /// Rows whose s^m after is not the next row's s^m before, ascending.
+    next_rows: Vec<u32>,
+    /// Their s^m after, row-major `(next_rows.len(), 7)`.
+    next_mid: Vec<f32>,
+    episode: Vec<u32>,
+    env_step: Vec<u32>,
+}
+
+impl CompactSamples {
+    /// `path` only names the file in errors.
+    fn new(d: &DynamicsSamples, path: &Path) -> Result<Self> {
+        let n = d.len();
+        let too_big = |what: &str| file_error(path, format!("{what} does not fit in 32 bits"));
+        let row = |r: usize| &d.mid[r * MID_DIM..(r + 1) * MID_DIM];
+        let (mut next_rows, mut next_mid) = (Vec::new(), Vec::new());
+        for r in 0..n {
+            let next = &d.next_mid[r * MID_DIM..(r + 1) * MID_DIM];
+            // Bit for bit, so that a load gives back exactly what was saved.
+            let chains = r + 1 < n
+                && next
+                    .iter()
+                    .zip(row(r + 1))
+                    .all(|(a, b)| a.to_bits() == b.to_bits());
+            if !chains {
+                next_rows.push(u32::try_from(r).map_err(|_| too_big("a sample index"))?);
+                next_mid.extend_from_slice(next);
+            }
+        }
+        let narrow = |v: &[u64], what: &str| -> Result<Vec<u32>> {
+            v.iter()
+                .map(|&x| u32::try_from(x).map_err(|_| too_big(what)))
+                .collect()
+        };
+        Ok(Self {
+            next_rows,
+            next_mid,
+            episode: narrow(&d.episode, "an episode index")?,
+            env_step: narrow(&d.env_step, "an environment step")?,
+        })
+    }
+}
+
+/// The s^m after of every row, from `mid` `(n, 7)` and the rows `rows` that do not chain with
+/// their s^m after `at` (`CompactSamples`); `Err` says what is inconsistent.
+fn chain_next_mid(mid: &[f32], rows: &[u32], at: &[f32]) -> std::result::Result<Vec<f32>, String> {
+    let n = mid.len() / MID_DIM;
+    if rows.last().map(|&r| r as usize) != n.checked_sub(1) {
+        return Err(
+            "the last row's s^m after is missing (`next_rows` must end at the last row)".into(),
+        );
+    }
+    if rows.windows(2).any(|w| w[0] >= w[1]) {
+        return Err("`next_rows` is not strictly ascending".into());
+    }
+    let mut next = Vec::with_capacity(mid.len());
+    let mut stored = rows.iter().zip(at.chunks_exact(MID_DIM)).peekable();
+    for r in 0..n {
+        match stored.next_if(|&(&row, _)| row as usize == r) {
+            Some((_, m)) => next.extend_from_slice(m),
+            None => next.extend_from_slice(&mid[(r + 1) * MID_DIM..(r + 2) * MID_DIM]),
+        }
+    }
+    Ok(next)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -515,6 +657,57 @@ mod tests {
         assert_eq!(rfc3339(0), "1970-01-01T00:00:00Z");
         assert_eq!(rfc3339(951_782_400), "2000-02-29T00:00:00Z");
         assert_eq!(rfc3339(1_700_000_000), "2023-11-14T22:13:20Z");
+    }
+
+    #[test]
+    fn samples_keep_only_the_rows_that_do_not_chain() {
+        let row = |x: f32| [x, 0.5, 0.25, 1.0, 0.0, -0.0, f32::NAN];
+        let rows = |xs: &[f32]| xs.iter().flat_map(|&x| row(x)).collect::<Vec<f32>>();
+        // Rows 0 -> 1 -> 2 chain (NaN and -0.0 compared as bits); row 2 ends an episode, row 3
+        // is alone, and the last row never chains.
+        let d = DynamicsSamples {
+            mid: rows(&[0.0, 1.0, 2.0, 7.0, 8.0]),
+            next_mid: rows(&[1.0, 2.0, 3.0, 8.0, 9.0]),
+            terminated: vec![false, false, true, false, false],
+            episode_end: vec![false, false, true, false, false],
+            episode: vec![4, 4, 4, 5, 5],
+            env_step: vec![10, 11, 12, 13, 14],
+        };
+        let c = CompactSamples::new(&d, Path::new("d")).expect("compact");
+        assert_eq!(c.next_rows, [2, 4]);
+        assert_eq!(c.next_mid.len(), 2 * MID_DIM);
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let back = chain_next_mid(&d.mid, &c.next_rows, &c.next_mid).expect("chain");
+        assert_eq!(bits(&back), bits(&d.next_mid));
+        assert_eq!(
+            (c.episode, c.env_step),
+            (vec![4, 4, 4, 5, 5], vec![10, 11, 12, 13, 14])
+        );
+        // A row whose s^m after differs only in one bit does not chain.
+        let mut d2 = d.clone();
+        d2.next_mid[MID_DIM + 5] = 0.0;
+        assert_eq!(
+            CompactSamples::new(&d2, Path::new("d"))
+                .expect("compact")
+                .next_rows,
+            [1, 2, 4]
+        );
+        let empty =
+            CompactSamples::new(&DynamicsSamples::default(), Path::new("d")).expect("empty");
+        assert!(empty.next_rows.is_empty());
+        assert_eq!(
+            chain_next_mid(&[], &[], &[]).expect("empty"),
+            Vec::<f32>::new()
+        );
+        // Inconsistent files are refused, not read past their end.
+        assert!(chain_next_mid(&d.mid, &[2], &c.next_mid[..MID_DIM]).is_err());
+        assert!(chain_next_mid(&d.mid, &[4, 2], &c.next_mid).is_err());
+        let mut d3 = d;
+        d3.env_step[0] = u64::from(u32::MAX) + 1;
+        let err = CompactSamples::new(&d3, Path::new("d"))
+            .err()
+            .expect("too big");
+        assert!(err.to_string().contains("32 bits"), "{err}");
     }
 
     #[test]

@@ -17,6 +17,7 @@ pub(crate) enum Data<'a> {
     F32(&'a [f32]),
     F64(&'a [f64]),
     U64(&'a [u64]),
+    U32(&'a [u32]),
     U8(&'a [u8]),
 }
 
@@ -26,6 +27,7 @@ impl Data<'_> {
             Data::F32(_) => Dtype::F32,
             Data::F64(_) => Dtype::F64,
             Data::U64(_) => Dtype::U64,
+            Data::U32(_) => Dtype::U32,
             Data::U8(_) => Dtype::U8,
         }
     }
@@ -35,6 +37,7 @@ impl Data<'_> {
             Data::F32(d) => d.len(),
             Data::F64(d) => d.len(),
             Data::U64(d) => d.len(),
+            Data::U32(d) => d.len(),
             Data::U8(d) => d.len(),
         }
     }
@@ -44,6 +47,7 @@ impl Data<'_> {
             Data::F32(d) => d.iter().flat_map(|v| v.to_le_bytes()).collect(),
             Data::F64(d) => d.iter().flat_map(|v| v.to_le_bytes()).collect(),
             Data::U64(d) => d.iter().flat_map(|v| v.to_le_bytes()).collect(),
+            Data::U32(d) => d.iter().flat_map(|v| v.to_le_bytes()).collect(),
             Data::U8(d) => d.to_vec(),
         }
     }
@@ -185,17 +189,32 @@ impl TensorFile {
         Ok((view.shape().to_vec(), view.data().to_vec()))
     }
 
+    /// Tensor `name` of `dtype` decoded as little-endian `W`-byte values.
+    fn values<const W: usize, T>(
+        &self,
+        name: &str,
+        dtype: Dtype,
+        shape: Option<&[usize]>,
+        from_le: fn([u8; W]) -> T,
+    ) -> Result<(Vec<usize>, Vec<T>)> {
+        let (s, b) = self.raw(name, dtype, shape)?;
+        let d = b
+            .chunks_exact(W)
+            .map(|c| {
+                let mut w = [0; W];
+                w.copy_from_slice(c);
+                from_le(w)
+            })
+            .collect();
+        Ok((s, d))
+    }
+
     pub(crate) fn f32(
         &self,
         name: &str,
         shape: Option<&[usize]>,
     ) -> Result<(Vec<usize>, Vec<f32>)> {
-        let (s, b) = self.raw(name, Dtype::F32, shape)?;
-        let d = b
-            .chunks_exact(4)
-            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-            .collect();
-        Ok((s, d))
+        self.values(name, Dtype::F32, shape, f32::from_le_bytes)
     }
 
     pub(crate) fn f64(
@@ -203,12 +222,7 @@ impl TensorFile {
         name: &str,
         shape: Option<&[usize]>,
     ) -> Result<(Vec<usize>, Vec<f64>)> {
-        let (s, b) = self.raw(name, Dtype::F64, shape)?;
-        let d = b
-            .chunks_exact(8)
-            .map(|c| f64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
-            .collect();
-        Ok((s, d))
+        self.values(name, Dtype::F64, shape, f64::from_le_bytes)
     }
 
     pub(crate) fn u64(
@@ -216,12 +230,15 @@ impl TensorFile {
         name: &str,
         shape: Option<&[usize]>,
     ) -> Result<(Vec<usize>, Vec<u64>)> {
-        let (s, b) = self.raw(name, Dtype::U64, shape)?;
-        let d = b
-            .chunks_exact(8)
-            .map(|c| u64::from_le_bytes([c[0], c[1], c[2], c[3], c[4], c[5], c[6], c[7]]))
-            .collect();
-        Ok((s, d))
+        self.values(name, Dtype::U64, shape, u64::from_le_bytes)
+    }
+
+    pub(crate) fn u32(
+        &self,
+        name: &str,
+        shape: Option<&[usize]>,
+    ) -> Result<(Vec<usize>, Vec<u32>)> {
+        self.values(name, Dtype::U32, shape, u32::from_le_bytes)
     }
 
     pub(crate) fn u8(&self, name: &str, shape: Option<&[usize]>) -> Result<(Vec<usize>, Vec<u8>)> {
@@ -279,6 +296,7 @@ mod tests {
         let f = [1.5_f32, -0.0, f32::MIN_POSITIVE];
         let d = [std::f64::consts::PI, -1e300];
         let u = [u64::MAX, 7];
+        let w = [u32::MAX, 0, 9];
         let b = [0_u8, 1, 1];
         let meta = HashMap::from([("k".to_string(), "v".to_string())]);
         write_tensors(
@@ -287,6 +305,7 @@ mod tests {
                 ("f".into(), vec![3], Data::F32(&f)),
                 ("d".into(), vec![2, 1], Data::F64(&d)),
                 ("u".into(), vec![2], Data::U64(&u)),
+                ("w".into(), vec![3], Data::U32(&w)),
                 ("b".into(), vec![3], Data::U8(&b)),
             ],
             meta.clone(),
@@ -298,6 +317,8 @@ mod tests {
         assert_eq!(bits(&t.f32("f", Some(&[3])).expect("f").1), bits(&f));
         assert_eq!(t.f64("d", None).expect("d"), (vec![2, 1], d.to_vec()));
         assert_eq!(t.u64("u", None).expect("u").1, u.to_vec());
+        assert_eq!(t.u32("w", Some(&[3])).expect("w").1, w.to_vec());
+        assert!(t.u32("u", None).is_err());
         assert_eq!(t.u8("b", None).expect("b").1, b.to_vec());
         assert!(t.f32("f", Some(&[4])).is_err());
         assert!(t.f64("f", None).is_err());
