@@ -119,8 +119,9 @@ struct Args {
     keep_candidates: usize,
     /// With `--keep-best`, evaluate every candidate again on this many rollouts of
     /// `--validate-seed`'s resets and ship the one that does best there (0: the one whose
-    /// evaluation during training was best; a behaviour with one candidate ships it). The best of many noisy evaluations is often a
-    /// lucky one; `validation.json` lists what each candidate did.
+    /// evaluation during training was best; a behaviour with one candidate ships it). The
+    /// best of many noisy evaluations is often a lucky one; `validation.json` lists what each
+    /// candidate did.
     #[arg(long, default_value_t = 0, requires = "keep_best")]
     validate_rollouts: usize,
     /// Seed of the resets that `--validate-rollouts` chooses on, apart from `--eval-seed` and

@@ -425,22 +425,13 @@ impl BehaviourLibrary {
             ("behaviours".to_string(), self.len().to_string()),
         ]);
         write_tensors(&p.join(WEIGHTS), &weights, meta.clone())?;
-        let flags: Vec<(Vec<u8>, Vec<u8>)> = self
-            .dynamics
-            .iter()
-            .map(|d| {
-                let b = |v: &[bool]| v.iter().map(|&x| u8::from(x)).collect::<Vec<u8>>();
-                (b(&d.terminated), b(&d.episode_end))
-            })
-            .collect();
         let compact = self
             .dynamics
             .iter()
             .map(|d| CompactSamples::new(d, &p.join(DYNAMICS)))
             .collect::<Result<Vec<_>>>()?;
         let mut dyn_tensors = Vec::new();
-        for (b, ((d, c), (term, end))) in self.dynamics.iter().zip(&compact).zip(&flags).enumerate()
-        {
+        for (b, (d, c)) in self.dynamics.iter().zip(&compact).enumerate() {
             let (n, k) = (d.len(), c.next_rows.len());
             dyn_tensors.push((format!("b{b}.mid"), vec![n, MID_DIM], Data::F32(&d.mid)));
             dyn_tensors.push((format!("b{b}.next_rows"), vec![k], Data::U32(&c.next_rows)));
@@ -449,8 +440,12 @@ impl BehaviourLibrary {
                 vec![k, MID_DIM],
                 Data::F32(&c.next_mid),
             ));
-            dyn_tensors.push((format!("b{b}.terminated"), vec![n], Data::U8(term)));
-            dyn_tensors.push((format!("b{b}.episode_end"), vec![n], Data::U8(end)));
+            dyn_tensors.push((format!("b{b}.terminated"), vec![n], Data::U8(&c.terminated)));
+            dyn_tensors.push((
+                format!("b{b}.episode_end"),
+                vec![n],
+                Data::U8(&c.episode_end),
+            ));
             dyn_tensors.push((format!("b{b}.episode"), vec![n], Data::U32(&c.episode)));
             dyn_tensors.push((format!("b{b}.env_step"), vec![n], Data::U32(&c.env_step)));
         }
@@ -581,12 +576,14 @@ fn copy_tree(from: &Path, to: &Path) -> Result<()> {
     Ok(())
 }
 
-/// The version-2 form of one behaviour's samples (the module docs).
+/// The version-2 form of one behaviour's samples, all but `mid` (the module docs).
 struct CompactSamples {
     /// Rows whose s^m after is not the next row's s^m before, ascending.
     next_rows: Vec<u32>,
     /// Their s^m after, row-major `(next_rows.len(), 7)`.
     next_mid: Vec<f32>,
+    terminated: Vec<u8>,
+    episode_end: Vec<u8>,
     episode: Vec<u32>,
     env_step: Vec<u32>,
 }
@@ -594,18 +591,13 @@ struct CompactSamples {
 impl CompactSamples {
     /// `path` only names the file in errors.
     fn new(d: &DynamicsSamples, path: &Path) -> Result<Self> {
-        let n = d.len();
         let too_big = |what: &str| file_error(path, format!("{what} does not fit in 32 bits"));
-        let row = |r: usize| &d.mid[r * MID_DIM..(r + 1) * MID_DIM];
         let (mut next_rows, mut next_mid) = (Vec::new(), Vec::new());
-        for r in 0..n {
-            let next = &d.next_mid[r * MID_DIM..(r + 1) * MID_DIM];
+        let following = d.mid.chunks_exact(MID_DIM).skip(1).map(Some).chain([None]);
+        for (r, (next, following)) in d.next_mid.chunks_exact(MID_DIM).zip(following).enumerate() {
             // Bit for bit, so that a load gives back exactly what was saved.
-            let chains = r + 1 < n
-                && next
-                    .iter()
-                    .zip(row(r + 1))
-                    .all(|(a, b)| a.to_bits() == b.to_bits());
+            let chains = following
+                .is_some_and(|m| next.iter().zip(m).all(|(a, b)| a.to_bits() == b.to_bits()));
             if !chains {
                 next_rows.push(u32::try_from(r).map_err(|_| too_big("a sample index"))?);
                 next_mid.extend_from_slice(next);
@@ -616,9 +608,12 @@ impl CompactSamples {
                 .map(|&x| u32::try_from(x).map_err(|_| too_big(what)))
                 .collect()
         };
+        let flags = |v: &[bool]| v.iter().map(|&x| u8::from(x)).collect();
         Ok(Self {
             next_rows,
             next_mid,
+            terminated: flags(&d.terminated),
+            episode_end: flags(&d.episode_end),
             episode: narrow(&d.episode, "an episode index")?,
             env_step: narrow(&d.env_step, "an environment step")?,
         })
