@@ -80,10 +80,11 @@ pub use top::graph::{
     GridGraph, NodeId, NodeState,
 };
 pub use top::paths::{
-    ShortestPaths, shortest_path, shortest_path_over, shortest_paths, shortest_paths_over,
-    straightest_path,
+    ShortestPaths, beside_wall, shortest_path, shortest_path_over, shortest_paths,
+    shortest_paths_over, straightest_path,
 };
 pub use top::planner::{
-    FollowConfig, FollowResult, FollowStatus, LOOKAHEAD, PathFollower, TURN_COST, follow_to,
+    FollowConfig, FollowResult, FollowStatus, LOOKAHEAD, PathFollower, TURN_COST, WALL_COST,
+    follow_to,
 };
 pub use top::walker::GraphStep;

@@ -4,7 +4,8 @@
 use anyhow::{Result, ensure};
 use hrl_agent::{
     AgentError, EdgeState, GRAPH_FORMAT_VERSION, GraphConfig, GridBounds, GridGraph, NodeId,
-    NodeState, closest_frontier, closest_frontier_excluding, shortest_path, straightest_path,
+    NodeState, beside_wall, closest_frontier, closest_frontier_excluding, shortest_path,
+    straightest_path,
 };
 use hrl_sim::Arena;
 
@@ -339,6 +340,48 @@ fn a_clear_line_crosses_only_feasible_edges() -> Result<()> {
     Ok(())
 }
 
+/// A corridor three nodes wide along x (rows 1 to 3 of a 12 x 5 grid, every edge between
+/// them feasible) between walls: rows 0 and 4 never visited.
+fn corridor() -> Result<GridGraph> {
+    let mut g = grid(12, 5)?;
+    for node in g
+        .nodes()
+        .filter(|m| (1..=3).contains(&m.iy))
+        .collect::<Vec<_>>()
+    {
+        g.mark_visited(node)?;
+    }
+    for e in g.edges().collect::<Vec<_>>() {
+        if g.is_visited(e.a) && g.is_visited(e.b) {
+            g.mark_edge(e.a, e.b, EdgeState::Feasible)?;
+        }
+    }
+    Ok(g)
+}
+
+#[test]
+fn a_wall_cost_keeps_plans_in_the_middle_of_a_corridor() -> Result<()> {
+    let mut g = corridor()?;
+    // Beside a wall: an unvisited neighbour, the grid's border, or a blocked edge.
+    assert!(beside_wall(&g, n(5, 1)) && beside_wall(&g, n(5, 3)) && beside_wall(&g, n(0, 2)));
+    assert!(!beside_wall(&g, n(5, 2)));
+    // Along the wall without the cost; with it, one step out to the middle row, along it,
+    // and back in at the end (11 edges, 2 turns: 14 against 18 along the wall).
+    let hug = straightest_path(&g, n(1, 1), n(10, 1), None, 1.0, 0.0, None)?.expect("path");
+    assert!(hug.iter().all(|m| m.iy == 1), "{hug:?}");
+    let mid = straightest_path(&g, n(1, 1), n(10, 1), None, 1.0, 1.0, None)?.expect("path");
+    let mut want = vec![n(1, 1)];
+    want.extend((1..=10).map(|ix| n(ix, 2)));
+    want.push(n(10, 1));
+    assert_eq!(mid, want);
+    // A short hop is not worth the detour: two edges along the wall cost 4, out and back 7.
+    let short = straightest_path(&g, n(1, 1), n(3, 1), None, 1.0, 1.0, None)?.expect("path");
+    assert_eq!(short, vec![n(1, 1), n(2, 1), n(3, 1)]);
+    g.mark_edge(n(5, 2), n(6, 2), EdgeState::Blocked)?;
+    assert!(beside_wall(&g, n(5, 2)) && beside_wall(&g, n(6, 2)));
+    Ok(())
+}
+
 /// Direction changes along a path.
 fn turns(path: &[NodeId]) -> usize {
     let step = |a: NodeId, b: NodeId| (b.ix as i64 - a.ix as i64, b.iy as i64 - a.iy as i64);
@@ -352,48 +395,51 @@ fn straightest_path_prefers_few_turns_and_the_current_heading() -> Result<()> {
     let g = open_grid(5, 5)?;
     // Corner to corner: 8 edges whatever the route; with turns charged, one turn.
     for cost in [0.5, 1.0] {
-        let p = straightest_path(&g, n(0, 0), n(4, 4), None, cost, None)?.expect("path");
+        let p = straightest_path(&g, n(0, 0), n(4, 4), None, cost, 0.0, None)?.expect("path");
         assert_eq!((p.len(), turns(&p)), (9, 1), "{p:?}");
     }
     // The first step follows the heading: moving +y, the L starts up the y axis.
-    let up = straightest_path(&g, n(0, 0), n(4, 4), None, 1.0, Some([0.01, 0.1]))?.expect("up");
+    let up =
+        straightest_path(&g, n(0, 0), n(4, 4), None, 1.0, 0.0, Some([0.01, 0.1]))?.expect("up");
     assert_eq!(up[1], n(0, 1), "{up:?}");
-    let right = straightest_path(&g, n(0, 0), n(4, 4), None, 1.0, Some([0.1, 0.0]))?.expect("x");
+    let right =
+        straightest_path(&g, n(0, 0), n(4, 4), None, 1.0, 0.0, Some([0.1, 0.0]))?.expect("x");
     assert_eq!(right[1], n(1, 0), "{right:?}");
     // One row off a straight run (a drift to the side): carry on along the row and step back
     // at the end, rather than stepping back first and turning twice.
-    let drift = straightest_path(&g, n(1, 1), n(4, 0), None, 1.0, Some([0.1, 0.0]))?.expect("p");
+    let drift =
+        straightest_path(&g, n(1, 1), n(4, 0), None, 1.0, 0.0, Some([0.1, 0.0]))?.expect("p");
     assert_eq!(drift, vec![n(1, 1), n(2, 1), n(3, 1), n(4, 1), n(4, 0)]);
     // Around a blocked edge of the bottom row: of the 6-edge detours, the one with two turns
     // (up at the start, down at the end), not the 4-turn hop around the blocked edge.
     let mut walled = open_grid(5, 3)?;
     walled.mark_edge(n(2, 0), n(3, 0), EdgeState::Blocked)?;
-    let p = straightest_path(&walled, n(0, 0), n(4, 0), None, 1.0, None)?.expect("p");
+    let p = straightest_path(&walled, n(0, 0), n(4, 0), None, 1.0, 0.0, None)?.expect("p");
     assert_eq!((p.len(), turns(&p)), (7, 2), "{p:?}");
     assert!(!uses_edge(&p, n(2, 0), n(3, 0)));
     // Edge and goal errors as for the shortest path; a one-node path at the goal.
     assert_eq!(
-        straightest_path(&g, n(2, 2), n(2, 2), None, 1.0, Some([1.0, 0.0]))?,
+        straightest_path(&g, n(2, 2), n(2, 2), None, 1.0, 0.0, Some([1.0, 0.0]))?,
         Some(vec![n(2, 2)])
     );
     assert!(matches!(
-        straightest_path(&g, n(0, 0), n(9, 0), None, 1.0, None),
+        straightest_path(&g, n(0, 0), n(9, 0), None, 1.0, 0.0, None),
         Err(AgentError::BadInput { field: "to", .. })
     ));
     let mut cut = open_grid(2, 1)?;
     cut.mark_edge(n(0, 0), n(1, 0), EdgeState::Blocked)?;
     assert_eq!(
-        straightest_path(&cut, n(0, 0), n(1, 0), None, 1.0, None)?,
+        straightest_path(&cut, n(0, 0), n(1, 0), None, 1.0, 0.0, None)?,
         None
     );
     // Unknown edges between visited nodes count only when priced.
     cut.mark_edge(n(0, 0), n(1, 0), EdgeState::Unknown)?;
     assert_eq!(
-        straightest_path(&cut, n(0, 0), n(1, 0), None, 1.0, None)?,
+        straightest_path(&cut, n(0, 0), n(1, 0), None, 1.0, 0.0, None)?,
         None
     );
     assert_eq!(
-        straightest_path(&cut, n(0, 0), n(1, 0), Some(1.5), 1.0, None)?,
+        straightest_path(&cut, n(0, 0), n(1, 0), Some(1.5), 1.0, 0.0, None)?,
         Some(vec![n(0, 0), n(1, 0)])
     );
     Ok(())

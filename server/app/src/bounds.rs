@@ -83,6 +83,7 @@ fn task_key(key: &str) -> Option<TaskKey> {
         | "spacing"
         | "unknown_edge_cost"
         | "turn_cost"
+        | "wall_cost"
         | "max_target_attempts"
         // Each retry round gives every given-up target `retry_legs` legs: the step budget
         // bounds it.

@@ -278,6 +278,11 @@ fn use_kept(
     Ok((trained, validations))
 }
 
+/// Whether any evaluation on the curve met the bar.
+fn met_bar(curve: &LearningCurve) -> bool {
+    curve.evaluations.iter().any(|e| e.meets_bar)
+}
+
 fn log_evaluation(name: &str, r: &EvaluationRecord, first_time: bool) {
     if first_time {
         tracing::info!(
@@ -372,7 +377,8 @@ fn train_one(
     let every = spec.checkpoint_every;
     let started = Instant::now();
     let steps0 = t.progress().env_steps;
-    while !t.is_done() {
+    // On a resume too: a behaviour checkpointed at its bar is finished.
+    while !t.is_done() && !(args.stop_at_bar && met_bar(t.curve())) {
         if abort.load(Ordering::Relaxed) {
             t.checkpoint(dir)?;
             tracing::warn!(behaviour = %name, "stopping early: another behaviour failed");
@@ -382,7 +388,7 @@ fn train_one(
         let chunk = next_stop(done, &[every, log_every, args.eval_every]);
         let p = t.train_steps(chunk)?;
         if args.eval_every > 0 && p.env_steps.is_multiple_of(args.eval_every) {
-            let met = t.curve().evaluations.iter().any(|e| e.meets_bar);
+            let met = met_bar(t.curve());
             let secs = t.train_secs();
             let r = t.record_evaluation(
                 args.eval_rollouts.max(1),
@@ -429,17 +435,14 @@ fn train_shared(
     let (every, log_every) = (spec.checkpoint_every, args.log_every.max(1));
     let started = Instant::now();
     let steps0 = t.env_steps();
-    while !t.is_done() {
+    let all_met = |t: &SharedTrainer| t.learners().iter().all(|l| met_bar(l.curve()));
+    while !t.is_done() && !(args.stop_at_bar && all_met(&t)) {
         let done = t.env_steps();
         let p = t.train_steps(next_stop(done, &[every, log_every, args.eval_every]))?;
         let now = t.env_steps();
         let crossed = |period: u64| period > 0 && now / period > done / period;
         if crossed(args.eval_every) {
-            let met: Vec<bool> = t
-                .learners()
-                .iter()
-                .map(|l| l.curve().evaluations.iter().any(|e| e.meets_bar))
-                .collect();
+            let met: Vec<bool> = t.learners().iter().map(|l| met_bar(l.curve())).collect();
             let records = t.record_evaluations(
                 args.eval_rollouts.max(1),
                 args.eval_steps.max(1),
@@ -449,11 +452,7 @@ fn train_shared(
                 log_evaluation(name, r, r.meets_bar && !met);
                 offer_candidate(args, root, l, r)?;
             }
-            let all_met = t
-                .learners()
-                .iter()
-                .all(|l| l.curve().evaluations.iter().any(|e| e.meets_bar));
-            if all_met && args.stop_at_bar {
+            if args.stop_at_bar && all_met(&t) {
                 t.checkpoint(&dir)?;
                 break;
             }

@@ -285,15 +285,16 @@ where
 pub const PRESET_KEY: &str = "preset";
 
 /// The settings where the paper's planner and MPC differ from ours (`"preset": "paper"`):
-/// an MPC that scores K fresh samples only, shortest paths without a turn cost, subgoals at
+/// an MPC that scores K fresh samples only, shortest paths without a turn or wall cost, subgoals at
 /// the next node without corner cutting, feasible edges only, and an exploration that blocks
 /// every edge a leg fails on and never gives a target up. Keys a task does not have are
 /// skipped.
-pub fn paper_preset() -> [(&'static str, Value); 7] {
+pub fn paper_preset() -> [(&'static str, Value); 8] {
     [
         ("mpc_warm_start", Value::from(false)),
         ("keep_crossed_edges", Value::from(false)),
         ("turn_cost", Value::from(0.0)),
+        ("wall_cost", Value::from(0.0)),
         ("lookahead", Value::from(0)),
         ("sight", Value::from(0)),
         ("unknown_edge_cost", Value::Null),
@@ -454,6 +455,7 @@ pub(crate) struct Common {
     pub(crate) progress_every: u64,
     pub(crate) unknown_edge_cost: Option<f64>,
     pub(crate) turn_cost: f64,
+    pub(crate) wall_cost: f64,
     pub(crate) lookahead: usize,
     pub(crate) sight: usize,
     pub(crate) max_target_attempts: u32,
@@ -532,6 +534,7 @@ impl Common {
             navigation: self.navigation(seed),
             unknown_edge_cost: self.unknown_edge_cost,
             turn_cost: self.turn_cost,
+            wall_cost: self.wall_cost,
             lookahead: self.lookahead,
             sight: self.sight,
         }
@@ -586,6 +589,9 @@ macro_rules! graph_task_config {
             /// Goal legs count each change of direction as this many spacings of extra
             /// length (ours: 1.0; 0: any shortest path, the paper).
             pub turn_cost: f64,
+            /// Goal legs count each edge into a node beside a wall this many times its length
+            /// on top, keeping the ant off the walls (ours: 1.0; 0: shortest paths, the paper).
+            pub wall_cost: f64,
             /// Goal legs aim up to this many nodes past a subgoal on a straight run (ours: 2;
             /// 0: at the subgoal, the paper).
             pub lookahead: usize,
@@ -632,6 +638,7 @@ macro_rules! graph_task_config {
                     progress_every: self.progress_every,
                     unknown_edge_cost: self.unknown_edge_cost,
                     turn_cost: self.turn_cost,
+                    wall_cost: self.wall_cost,
                     lookahead: self.lookahead,
                     sight: self.sight,
                     max_target_attempts: self.max_target_attempts,
@@ -659,6 +666,7 @@ macro_rules! graph_task_config {
                     progress_every: $crate::tasks::registry::PROGRESS_EVERY,
                     unknown_edge_cost: Some(1.5),
                     turn_cost: $crate::top::planner::TURN_COST,
+                    wall_cost: $crate::top::planner::WALL_COST,
                     lookahead: $crate::top::planner::LOOKAHEAD,
                     sight: $crate::top::planner::SIGHT,
                     max_target_attempts: 6,

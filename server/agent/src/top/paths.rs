@@ -169,21 +169,40 @@ fn heading_direction(motion: [f64; 2]) -> Option<usize> {
     })
 }
 
+/// Whether `n` is beside a wall as far as `graph` knows: one of its grid neighbours is
+/// missing (the grid's border), unvisited, or across a blocked edge.
+pub fn beside_wall(graph: &GridGraph, n: NodeId) -> bool {
+    let mut neighbours = 0;
+    for m in graph.neighbours(n) {
+        if !graph.is_visited(m) || graph.edge_state(n, m) == Some(EdgeState::Blocked) {
+            return true;
+        }
+        neighbours += 1;
+    }
+    neighbours < DIRECTIONS
+}
+
 /// The cheapest path from `from` to `to` (both included) over [`shortest_paths_over`]'s
 /// edges when every change of direction adds `turn_cost` to the path's length, the first step
 /// compared with `heading` (the agent's motion, x-y; `None`: no turn is charged for the first
-/// step). `None` when `to` is not in `from`'s component.
+/// step), and every edge into a node [`beside_wall`] counts `1 + wall_cost` times its length.
+/// `None` when `to` is not in `from`'s component.
 ///
 /// Among grid paths of equal length, plain Dijkstra's pick is arbitrary, often a staircase or
 /// a sideways first step; each turn costs the ant a change of behaviour, and a sideways step
-/// after a replan sends it back across the corridor it drifted into. With `turn_cost` 0 the
-/// path is a shortest one.
+/// after a replan sends it back across the corridor it drifted into. A shortest path hugs the
+/// walls round every corner, on nodes half a metre from the wall in the paper's mazes (3 m
+/// cells, 1 m spacing, nodes on the cell centres): closer than the ant's legs let it walk, so
+/// it walks between two rows of nodes and leaves the path every few steps. With `turn_cost`
+/// and `wall_cost` 0 the path is a shortest one.
+#[allow(clippy::too_many_arguments)]
 pub fn straightest_path(
     graph: &GridGraph,
     from: NodeId,
     to: NodeId,
     unknown_edge_cost: Option<f64>,
     turn_cost: f64,
+    wall_cost: f64,
     heading: Option<[f64; 2]>,
 ) -> Result<Option<Vec<NodeId>>> {
     for (field, n) in [("from", from), ("to", to)] {
@@ -207,6 +226,13 @@ pub fn straightest_path(
     dist[s] = 0.0;
     heap.push(Entry(0.0, s));
     let target = graph.index(to);
+    let walled: Vec<bool> = if wall_cost > 0.0 {
+        (0..graph.counts().nodes)
+            .map(|i| beside_wall(graph, graph.node_at(i)))
+            .collect()
+    } else {
+        Vec::new()
+    };
     let mut end = None;
     while let Some(Entry(d, state)) = heap.pop() {
         if d > dist[state] {
@@ -228,8 +254,14 @@ pub fn straightest_path(
             } else {
                 0.0
             };
-            let next = graph.index(b) * per_node + dir;
-            let nd = d + factor * graph.edge_length(a, b) + turn;
+            let j = graph.index(b);
+            let wall = if walled.get(j) == Some(&true) {
+                wall_cost
+            } else {
+                0.0
+            };
+            let next = j * per_node + dir;
+            let nd = d + (factor + wall) * graph.edge_length(a, b) + turn;
             if nd < dist[next] {
                 dist[next] = nd;
                 prev[next] = state;

@@ -41,6 +41,9 @@ pub struct FollowConfig {
     /// the first step compared with the agent's motion (ours: [`TURN_COST`]; 0: any shortest path,
     /// the paper). See [`straightest_path`].
     pub turn_cost: f64,
+    /// Each edge into a node beside a wall counts this many times its length on top (ours:
+    /// [`WALL_COST`]; 0: no clearance, the paper). See [`straightest_path`].
+    pub wall_cost: f64,
     /// While the path runs straight on past a subgoal, the MPC aims at the node up to this
     /// many nodes further (ours: [`LOOKAHEAD`]; 0: at the subgoal, the paper).
     pub lookahead: usize,
@@ -55,6 +58,9 @@ pub struct FollowConfig {
 /// [`FollowConfig::turn_cost`]'s default.
 pub const TURN_COST: f64 = 1.0;
 
+/// [`FollowConfig::wall_cost`]'s default.
+pub const WALL_COST: f64 = 0.0;
+
 /// [`FollowConfig::lookahead`]'s default.
 pub const LOOKAHEAD: usize = 2;
 
@@ -68,6 +74,7 @@ impl Default for FollowConfig {
             navigation: NavigationConfig::default(),
             unknown_edge_cost: Some(1.5),
             turn_cost: TURN_COST,
+            wall_cost: WALL_COST,
             lookahead: LOOKAHEAD,
             sight: SIGHT,
         }
@@ -96,6 +103,12 @@ impl FollowConfig {
             return Err(AgentError::InvalidConfig {
                 field: "turn_cost",
                 reason: format!("must be finite and >= 0, got {}", self.turn_cost),
+            });
+        }
+        if !(self.wall_cost.is_finite() && self.wall_cost >= 0.0) {
+            return Err(AgentError::InvalidConfig {
+                field: "wall_cost",
+                reason: format!("must be finite and >= 0, got {}", self.wall_cost),
             });
         }
         self.navigation.validate()
@@ -158,6 +171,7 @@ pub struct PathFollower {
     budget: u64,
     unknown_edge_cost: Option<f64>,
     turn_cost: f64,
+    wall_cost: f64,
     graph: GridGraph,
     walker: Walker,
     goal: [f64; 2],
@@ -210,6 +224,7 @@ impl PathFollower {
             budget: cfg.budget,
             unknown_edge_cost: cfg.unknown_edge_cost,
             turn_cost: cfg.turn_cost,
+            wall_cost: cfg.wall_cost,
             goal_node: graph.nearest_node(goal),
             graph,
             walker,
@@ -253,6 +268,7 @@ impl PathFollower {
                 self.goal_node,
                 self.unknown_edge_cost,
                 self.turn_cost,
+                self.wall_cost,
                 self.walker.motion(),
             )?
             else {
@@ -274,6 +290,11 @@ impl PathFollower {
             if from != node {
                 path.insert(0, node);
             }
+            tracing::trace!(
+                step = self.walker.steps(),
+                path = %path.iter().map(ToString::to_string).collect::<Vec<_>>().join(" "),
+                "plan"
+            );
             self.plans.push(path.clone());
             if self.walker.begin(env, &self.graph, path)? {
                 self.status = FollowStatus::Reached;
@@ -363,6 +384,14 @@ impl PathFollower {
             }
             WalkEvent::Failed => self.plan(env, &mut changes)?,
             WalkEvent::Deviated => {
+                let [x, y] = self.walker.position();
+                tracing::debug!(
+                    step = self.walker.steps(),
+                    x,
+                    y,
+                    node = %self.walker.node(),
+                    "left the path; replanning"
+                );
                 self.deviations += 1;
                 self.plan(env, &mut changes)?;
             }
