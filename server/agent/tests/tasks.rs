@@ -447,6 +447,14 @@ fn preset_paper_sets_the_papers_planner_values_and_explicit_keys_win() -> Result
         .with_override("lookahead", 3)
         .config_json()?;
     ensure!(mixed["lookahead"] == 3 && mixed["turn_cost"] == 0.0);
+    // The wall cost is the complex maze's own default; the paper has none.
+    let complex = |preset: &str| {
+        TaskSpec::new(TaskName::Complex, 0)
+            .with_override("preset", preset)
+            .config_json()
+    };
+    ensure!(complex("ours")?["wall_cost"] == 1.0 && complex("paper")?["wall_cost"] == 0.0);
+    ensure!(ours["wall_cost"] == 0.0);
     ensure!(
         TaskSpec::new(TaskName::FreeSpace, 0)
             .with_override("preset", "ours")

@@ -77,13 +77,26 @@ graph_task_config! {
     }
 }
 
+/// The complex maze's `wall_cost`. The four-direction gear-30 ant walks a plan at its
+/// free-space speed but cannot cut corners, so a shortest plan only puts it half a metre from
+/// the walls, where it walks between two rows of nodes and replans every few steps. Keeping
+/// it in the corridors' middle: seeds 0–4, 969.4 → 917.7 goal steps (2.0: 920.3 on seeds
+/// 0–3 against 921.2). The eight-direction gear-150 library cuts corners itself, and the
+/// cost made it slower (seeds 0–9: cross 146.1 → 158.2, skull 164.0 → 171.2), so the other
+/// tasks keep [`WALL_COST`](crate::top::planner::WALL_COST).
+pub const COMPLEX_WALL_COST: f64 = 1.0;
+
 impl RandomGoalConfig {
-    /// The defaults for `task` (its paper gear).
+    /// The defaults for `task` (its paper gear; the complex maze's wall cost).
     pub fn for_task(task: TaskName) -> Self {
-        Self {
+        let mut c = Self {
             gear: task.gear(),
             ..Self::default()
+        };
+        if task == TaskName::Complex {
+            c.wall_cost = COMPLEX_WALL_COST;
         }
+        c
     }
 
     /// Checks every field; the error names the field at fault.

@@ -590,7 +590,8 @@ macro_rules! graph_task_config {
             /// length (ours: 1.0; 0: any shortest path, the paper).
             pub turn_cost: f64,
             /// Goal legs count each edge into a node beside a wall this many times its length
-            /// on top, keeping the ant off the walls (ours: 1.0; 0: shortest paths, the paper).
+            /// on top, keeping the ant off the walls (ours: 1.0 in the complex maze, else 0;
+            /// 0: shortest paths, the paper).
             pub wall_cost: f64,
             /// Goal legs aim up to this many nodes past a subgoal on a straight run (ours: 2;
             /// 0: at the subgoal, the paper).

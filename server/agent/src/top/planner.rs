@@ -41,8 +41,9 @@ pub struct FollowConfig {
     /// the first step compared with the agent's motion (ours: [`TURN_COST`]; 0: any shortest path,
     /// the paper). See [`straightest_path`].
     pub turn_cost: f64,
-    /// Each edge into a node beside a wall counts this many times its length on top (ours:
-    /// [`WALL_COST`]; 0: no clearance, the paper). See [`straightest_path`].
+    /// Each edge into a node beside a wall counts this many times its length on top (default
+    /// [`WALL_COST`], 0: no clearance, the paper; the complex maze task uses 1). See
+    /// [`straightest_path`].
     pub wall_cost: f64,
     /// While the path runs straight on past a subgoal, the MPC aims at the node up to this
     /// many nodes further (ours: [`LOOKAHEAD`]; 0: at the subgoal, the paper).
@@ -58,7 +59,8 @@ pub struct FollowConfig {
 /// [`FollowConfig::turn_cost`]'s default.
 pub const TURN_COST: f64 = 1.0;
 
-/// [`FollowConfig::wall_cost`]'s default.
+/// [`FollowConfig::wall_cost`]'s default (the gear-150 tasks'; see
+/// [`crate::tasks::maze::COMPLEX_WALL_COST`]).
 pub const WALL_COST: f64 = 0.0;
 
 /// [`FollowConfig::lookahead`]'s default.
