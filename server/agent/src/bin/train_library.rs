@@ -378,7 +378,8 @@ fn train_one(
     let started = Instant::now();
     let steps0 = t.progress().env_steps;
     // On a resume too: a behaviour checkpointed at its bar is finished.
-    while !t.is_done() && !(args.stop_at_bar && met_bar(t.curve())) {
+    let finished = |t: &BehaviourTrainer| t.is_done() || (args.stop_at_bar && met_bar(t.curve()));
+    while !finished(&t) {
         if abort.load(Ordering::Relaxed) {
             t.checkpoint(dir)?;
             tracing::warn!(behaviour = %name, "stopping early: another behaviour failed");
@@ -436,7 +437,8 @@ fn train_shared(
     let started = Instant::now();
     let steps0 = t.env_steps();
     let all_met = |t: &SharedTrainer| t.learners().iter().all(|l| met_bar(l.curve()));
-    while !t.is_done() && !(args.stop_at_bar && all_met(&t)) {
+    let finished = |t: &SharedTrainer| t.is_done() || (args.stop_at_bar && all_met(t));
+    while !finished(&t) {
         let done = t.env_steps();
         let p = t.train_steps(next_stop(done, &[every, log_every, args.eval_every]))?;
         let now = t.env_steps();
