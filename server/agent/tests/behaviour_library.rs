@@ -479,6 +479,7 @@ fn shipped_configs_parse_and_validate() -> Result<()> {
         ("behaviours-gear150-shared4.json", 150, 0.05, 4),
         ("behaviours-gear150-shared8.json", 150, 0.05, 8),
         ("behaviours-gear150-shared8-fp.json", 150, 0.05, 8),
+        ("behaviours-gear150-shared8-ms1.json", 150, 0.05, 8),
         ("behaviours-gear30-shared4.json", 30, 0.025, 4),
         ("behaviours-gear30-shared8.json", 30, 0.025, 8),
     ] {
