@@ -104,9 +104,53 @@ fn task_key(key: &str) -> Option<TaskKey> {
     })
 }
 
+/// Unicode's Default_Ignorable_Code_Point ranges (DerivedCoreProperties.txt, Unicode 15.1).
+/// They include every Bidi_Control character (U+061C, U+200E–U+200F, U+202A–U+202E,
+/// U+2066–U+2069) and the zero-width ones.
+const DEFAULT_IGNORABLE: &[(u32, u32)] = &[
+    (0x00AD, 0x00AD),
+    (0x034F, 0x034F),
+    (0x061C, 0x061C),
+    (0x115F, 0x1160),
+    (0x17B4, 0x17B5),
+    (0x180B, 0x180F),
+    (0x200B, 0x200F),
+    (0x202A, 0x202E),
+    (0x2060, 0x206F),
+    (0x3164, 0x3164),
+    (0xFE00, 0xFE0F),
+    (0xFEFF, 0xFEFF),
+    (0xFFA0, 0xFFA0),
+    (0xFFF0, 0xFFF8),
+    (0x1BCA0, 0x1BCA3),
+    (0x1D173, 0x1D17A),
+    (0xE0000, 0xE0FFF),
+];
+
+/// What kind of character `c` is when a name must not hold it: a control character, a line
+/// or paragraph separator (they break a log line as a newline does), or an invisible or
+/// direction-changing one (Default_Ignorable_Code_Point, Bidi_Control: a name that reads
+/// differently from what it is, as `hrl batch list` prints it).
+fn unprintable(c: char) -> Option<&'static str> {
+    let code = u32::from(c);
+    if c.is_control() {
+        Some("control character")
+    } else if matches!(c, '\u{2028}' | '\u{2029}') {
+        Some("line-separator character")
+    } else if DEFAULT_IGNORABLE
+        .iter()
+        .any(|&(lo, hi)| (lo..=hi).contains(&code))
+    {
+        Some("invisible or bidirectional-control character")
+    } else {
+        None
+    }
+}
+
 impl Limits {
-    /// A name or id given by a client: at most `max_name_bytes`, no control characters (they
-    /// would reach terminals and log lines raw).
+    /// A name or id given by a client: at most `max_name_bytes`, no control characters, line
+    /// separators, invisible or bidirectional controls (they would reach terminals and log
+    /// lines raw, or make a name read as another).
     pub fn check_name(&self, field: &str, name: &str) -> Result<(), ServerError> {
         if name.len() > self.max_name_bytes {
             return Err(over(
@@ -117,11 +161,11 @@ impl Limits {
                 "max_name_bytes",
             ));
         }
-        if let Some(c) = name.chars().find(|c| c.is_control()) {
+        if let Some((c, what)) = name.chars().find_map(|c| unprintable(c).map(|w| (c, w))) {
             return Err(ServerError::invalid(
                 field,
                 format!(
-                    "contains the control character {:?}; names are printable text",
+                    "contains the {what} {:?}; names are printable text",
                     c.escape_unicode().to_string()
                 ),
             ));
@@ -402,7 +446,24 @@ mod tests {
                 "{bad:?}: {r:?}"
             );
         }
+        for bad in [
+            "evil\u{202e}txt.exe",
+            "a\u{2066}b",
+            "line\u{2028}sep",
+            "zero\u{200b}width",
+            "soft\u{ad}hyphen",
+            "tag\u{e0041}",
+            "bom\u{feff}",
+        ] {
+            let r = l.check_name("name", bad);
+            assert!(
+                matches!(&r, Err(ServerError::InvalidArgument { field, reason })
+                    if field == "name" && reason.contains("character")),
+                "{bad:?}: {r:?}"
+            );
+        }
         assert!(l.check_name("name", "gear150 (ünïcode ok)").is_ok());
+        assert!(l.check_name("name", "迷路 — لابيرنث").is_ok());
     }
 
     #[test]

@@ -72,8 +72,15 @@ pub struct ServerSection {
     pub shutdown_grace_secs: u64,
     /// Most client connections open at once; one more is closed as soon as it is accepted.
     pub max_connections: usize,
-    /// A connection that sends nothing for this many seconds is closed (0: never). The server
-    /// pings every connection at a third of it, and every live gRPC client answers.
+    /// Most client connections open at once from one IP address. At this limit, or at
+    /// `max_connections`, a new connection takes the place of the one idle longest; only when
+    /// every one has a call in flight is the new one closed.
+    pub max_connections_per_peer: usize,
+    /// Most concurrent calls (HTTP/2 streams) on one connection; a client opening more is
+    /// refused those streams (REFUSED_STREAM) and may retry them, as gRPC clients do.
+    pub max_streams_per_connection: u32,
+    /// A connection with no call in flight, and none started or ended for this many seconds,
+    /// is closed (0: never). Keep-alive pings do not count as calls.
     pub idle_timeout_secs: u64,
 }
 
@@ -93,6 +100,8 @@ impl Default for ServerSection {
             max_message_bytes: 16 * 1024 * 1024,
             shutdown_grace_secs: 10,
             max_connections: 512,
+            max_connections_per_peer: 128,
+            max_streams_per_connection: 128,
             idle_timeout_secs: 600,
         }
     }
@@ -320,6 +329,14 @@ impl ServerConfig {
             ("limits.max_maze_cells", self.limits.max_maze_cells),
             ("server.max_message_bytes", self.server.max_message_bytes),
             ("server.max_connections", self.server.max_connections),
+            (
+                "server.max_connections_per_peer",
+                self.server.max_connections_per_peer,
+            ),
+            (
+                "server.max_streams_per_connection",
+                self.server.max_streams_per_connection as usize,
+            ),
             ("jobs.max_queued", self.jobs.max_queued),
             ("jobs.max_evaluations", self.jobs.max_evaluations),
             ("jobs.max_crashes", self.jobs.max_crashes as usize),

@@ -1,7 +1,7 @@
-//! Resource discipline at the edge: `server.max_connections` closes one connection too many
-//! at once, `server.idle_timeout_secs` closes connections that send nothing while a live client
-//! (which answers the server's keep-alive pings) keeps its connection through a long pause, and
-//! EnvironmentService requests are capped at what they can legitimately need.
+//! Resource discipline at the edge: `server.max_connections` and `max_connections_per_peer`
+//! make room for a new connection by closing the idlest, `server.idle_timeout_secs` closes
+//! connections without calls however faithfully they answer pings, streams per connection are
+//! capped, and EnvironmentService requests are capped at what they can legitimately need.
 
 use std::io::{Read as _, Write as _};
 use std::net::TcpStream;
@@ -47,44 +47,237 @@ fn served(s: &mut TcpStream) -> anyhow::Result<()> {
         "the server's first frame is of type {}, not SETTINGS",
         header[3]
     );
+    let len = usize::from(header[0]) << 16 | usize::from(header[1]) << 8 | usize::from(header[2]);
+    s.read_exact(&mut vec![0_u8; len])?;
     s.set_read_timeout(None)?;
     Ok(())
 }
 
+/// One HTTP/2 frame header: `len` bytes of payload, `kind`, `flags`, `stream`.
+fn frame_header(len: usize, kind: u8, flags: u8, stream: u32) -> Vec<u8> {
+    let len = u32::try_from(len).unwrap_or(u32::MAX).to_be_bytes();
+    let mut h = vec![len[1], len[2], len[3], kind, flags];
+    h.extend_from_slice(&stream.to_be_bytes());
+    h
+}
+
+/// A HEADERS frame (END_HEADERS, no END_STREAM: the call stays open) that starts a gRPC call
+/// of `path` on `stream`, its fields HPACK literals without indexing.
+fn open_call(path: &str, stream: u32) -> Vec<u8> {
+    let mut block = Vec::new();
+    for (name, value) in [
+        (":method", "POST"),
+        (":scheme", "http"),
+        (":path", path),
+        (":authority", "localhost"),
+        ("content-type", "application/grpc"),
+        ("te", "trailers"),
+    ] {
+        block.push(0);
+        for text in [name, value] {
+            block.push(u8::try_from(text.len()).unwrap_or(127));
+            block.extend_from_slice(text.as_bytes());
+        }
+    }
+    let mut frame = frame_header(block.len(), 1, 0x4, stream);
+    frame.extend(block);
+    frame
+}
+
+const STEP_STREAM: &str = "/hrl.v1.EnvironmentService/StepStream";
+const REFLECTION: &str = "/grpc.reflection.v1.ServerReflection/ServerReflectionInfo";
+
+/// Reads frames, acking the server's keep-alive pings as a live client does, until the
+/// server closes the connection (returns how long that took) or `within` passes (None).
+fn pinged_until_closed(s: &mut TcpStream, within: Duration) -> anyhow::Result<Option<Duration>> {
+    let start = Instant::now();
+    let mut pings = 0;
+    loop {
+        let left = within.saturating_sub(start.elapsed());
+        if left.is_zero() {
+            return Ok(None);
+        }
+        s.set_read_timeout(Some(left))?;
+        let mut header = [0_u8; 9];
+        match s.read_exact(&mut header) {
+            Ok(()) => {}
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                return Ok(None);
+            }
+            Err(_) => {
+                anyhow::ensure!(pings > 0, "closed before the server sent a single ping");
+                return Ok(Some(start.elapsed()));
+            }
+        }
+        let len =
+            usize::from(header[0]) << 16 | usize::from(header[1]) << 8 | usize::from(header[2]);
+        let mut payload = vec![0_u8; len];
+        if s.read_exact(&mut payload).is_err() {
+            return Ok(Some(start.elapsed()));
+        }
+        // A PING without ACK: answer it.
+        if header[3] == 6 && header[4] & 1 == 0 {
+            pings += 1;
+            let mut ack = frame_header(8, 6, 1, 0);
+            ack.extend_from_slice(&payload);
+            if s.write_all(&ack).is_err() {
+                return Ok(Some(start.elapsed()));
+            }
+        }
+    }
+}
+
+/// `server.idle_timeout_secs` counts calls, not bytes: a connection that answers every
+/// keep-alive ping but makes no call is closed after the timeout (before, the pings kept it
+/// open for ever, and 512 such clients locked every new one out); one with a call in flight
+/// stays open; and a client that paused past the timeout reconnects for its next call.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn connection_limit_and_idle_timeout() -> anyhow::Result<()> {
+async fn idle_timeout_counts_calls_not_pings() -> anyhow::Result<()> {
     let server = TestServer::builder()
-        .config(serde_json::json!({ "server": { "max_connections": 3, "idle_timeout_secs": 1 } }))
+        .config(serde_json::json!({ "server": { "idle_timeout_secs": 1 } }))
         .start()?;
     let addr = server.addr();
-    // A live client: its runtime answers the keep-alive pings, so a pause longer than the
-    // idle timeout does not cost it its connection.
     let client = Client::connect(&server.url()).await?;
     client.list_environments().await?;
-    let result = tokio::task::spawn_blocking(move || -> anyhow::Result<()> {
-        // Two idle raw connections fill the limit beside the client's.
-        let mut idle: Vec<TcpStream> = (0..2)
-            .map(|_| TcpStream::connect(&addr))
-            .collect::<Result<_, _>>()?;
-        for s in &mut idle {
-            served(s)?;
-        }
-        let mut extra = TcpStream::connect(&addr)?;
-        let closed = closed_within(&mut extra, Duration::from_millis(800))?;
-        anyhow::ensure!(closed.is_some(), "a connection above the limit stayed open");
-        for (i, s) in idle.iter_mut().enumerate() {
-            let closed = closed_within(s, Duration::from_secs(3))?;
-            anyhow::ensure!(
-                closed.is_some(),
-                "idle connection {i} was still open 3 s after a 1 s idle timeout"
-            );
-        }
+    tokio::task::spawn_blocking(move || -> anyhow::Result<()> {
+        let mut idle = TcpStream::connect(&addr)?;
+        served(&mut idle)?;
+        let mut busy = TcpStream::connect(&addr)?;
+        served(&mut busy)?;
+        busy.write_all(&open_call(STEP_STREAM, 1))?;
+        let closed = pinged_until_closed(&mut idle, Duration::from_secs(4))?;
+        anyhow::ensure!(
+            closed.is_some(),
+            "a connection that only answered pings was open 4 s after a 1 s idle timeout"
+        );
+        let closed = pinged_until_closed(&mut busy, Duration::from_secs(3))?;
+        anyhow::ensure!(
+            closed.is_none(),
+            "a connection with a call in flight was closed after {closed:?}"
+        );
         Ok(())
     })
-    .await?;
-    result?;
-    tokio::time::sleep(Duration::from_millis(1500)).await;
+    .await??;
     client.list_environments().await?;
+    server.assert_serving()
+}
+
+/// At `server.max_connections`, a new connection takes the place of the one idle longest;
+/// only when every connection has a call in flight is it refused. The same holds per IP
+/// address at `server.max_connections_per_peer`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn connection_limits_evict_the_idlest() -> anyhow::Result<()> {
+    for (limits, key) in [
+        (
+            serde_json::json!({ "max_connections": 3 }),
+            "max_connections",
+        ),
+        (
+            serde_json::json!({ "max_connections_per_peer": 3 }),
+            "max_connections_per_peer",
+        ),
+    ] {
+        let server = TestServer::builder()
+            .config(serde_json::json!({ "server": limits }))
+            .start()?;
+        let addr = server.addr();
+        tokio::task::spawn_blocking(move || -> anyhow::Result<()> {
+            let mut open: Vec<TcpStream> = (0..3)
+                .map(|_| TcpStream::connect(&addr))
+                .collect::<Result<_, _>>()?;
+            for s in &mut open {
+                served(s)?;
+            }
+            // One more: the first (idle longest) makes room, the others stay.
+            let mut fourth = TcpStream::connect(&addr)?;
+            served(&mut fourth)?;
+            anyhow::ensure!(
+                closed_within(&mut open[0], Duration::from_secs(3))?.is_some(),
+                "{key}: the idlest connection was not closed for a new one"
+            );
+            for s in &mut open[1..] {
+                anyhow::ensure!(
+                    closed_within(s, Duration::from_millis(300))?.is_none(),
+                    "{key}: a newer idle connection was closed too"
+                );
+            }
+            // Every connection busy: a new one is closed at once.
+            open[0] = fourth;
+            for s in &mut open {
+                s.write_all(&open_call(STEP_STREAM, 1))?;
+            }
+            std::thread::sleep(Duration::from_millis(300));
+            let mut extra = TcpStream::connect(&addr)?;
+            anyhow::ensure!(
+                closed_within(&mut extra, Duration::from_secs(3))?.is_some(),
+                "{key}: a connection above the limit stayed open while every other was busy"
+            );
+            Ok(())
+        })
+        .await??;
+        // The busy connections are gone with the closure; the server sees them close.
+        hrl_tests::wait_until(Duration::from_secs(10), "the server to serve again", || {
+            Ok(server.assert_serving().is_ok())
+        })?;
+    }
+    Ok(())
+}
+
+/// 100,000 header-only streams on one connection (to reflection, which needs no token) used
+/// to take the server from 38 MB to 2.4 GB, kept after the connection closed. With
+/// `server.max_streams_per_connection` the server refuses the streams above it: its memory
+/// stays within 100 MB of the baseline and comes back after the flood.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stream_flood_on_one_connection_is_bounded() -> anyhow::Result<()> {
+    let server = TestServer::start()?;
+    let pid = server
+        .pid()
+        .ok_or_else(|| anyhow::anyhow!("no server pid"))?;
+    let addr = server.addr();
+    let baseline = rss_kib(pid)?;
+    let (peak, after) = tokio::task::spawn_blocking(move || -> anyhow::Result<(u64, u64)> {
+        let mut s = TcpStream::connect(&addr)?;
+        served(&mut s)?;
+        // Drain what the server answers (SETTINGS, RST_STREAM, GOAWAY) so it never blocks.
+        let mut reader = s.try_clone()?;
+        let drain = std::thread::spawn(move || {
+            let mut buf = vec![0_u8; 1 << 16];
+            while matches!(reader.read(&mut buf), Ok(n) if n > 0) {}
+        });
+        let mut peak = 0;
+        let mut batch = Vec::new();
+        for i in 0..100_000_u32 {
+            batch.extend(open_call(REFLECTION, 2 * i + 1));
+            if i % 5_000 == 4_999 {
+                if s.write_all(&batch).is_err() {
+                    break; // the server ended the connection: that bounds it too
+                }
+                batch.clear();
+                peak = peak.max(rss_kib(pid)?);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(500));
+        peak = peak.max(rss_kib(pid)?);
+        s.shutdown(std::net::Shutdown::Both)?;
+        let _ = drain.join();
+        std::thread::sleep(Duration::from_secs(1));
+        Ok((peak, rss_kib(pid)?))
+    })
+    .await??;
+    eprintln!("stream flood: RSS baseline {baseline} KiB, peak {peak} KiB, after {after} KiB");
+    assert!(
+        peak < baseline + 100 * 1024,
+        "100k streams on one connection took RSS from {baseline} KiB to {peak} KiB"
+    );
+    assert!(
+        after < baseline + 20 * 1024,
+        "RSS did not come back after the flood: {baseline} KiB before, {after} KiB after"
+    );
     server.assert_serving()
 }
 

@@ -222,6 +222,7 @@ fn a_batch_exported_as_an_indexed_job_runs_through_s3() -> anyhow::Result<()> {
         .strip_prefix(&format!("s3://{BUCKET}/"))
         .unwrap_or_default()
         .to_owned();
+    forged_digests_are_refused(&job, &s3, &library_key)?;
     s3.python(&format!(
         "s3.put_object(Bucket={BUCKET:?}, Key={:?}, Body=b'not the manifest')",
         format!("{library_key}/manifest.json")
@@ -246,6 +247,108 @@ fn a_batch_exported_as_an_indexed_job_runs_through_s3() -> anyhow::Result<()> {
         "{refused}"
     );
     Ok(())
+}
+
+/// Python that loads the digest of the upload `key` as `d` and defines `put(name, bytes)` and
+/// `commit()`: a forger with write access to the bucket.
+fn forger(key: &str) -> String {
+    format!(
+        "import hashlib\n\
+         key = {key:?}\n\
+         d = json.loads(s3.get_object(Bucket={BUCKET:?}, Key=key + '/DIGEST.json')['Body'].read())\n\
+         def put(name, body):\n    s3.put_object(Bucket={BUCKET:?}, Key=key + '/' + name, Body=body)\n\
+         def entry(path, body):\n    \
+             return {{'path': path, 'size': len(body), 'sha256': hashlib.sha256(body).hexdigest()}}\n\
+         def commit():\n    put('DIGEST.json', json.dumps(d).encode())\n"
+    )
+}
+
+/// A pod whose library upload was forged by someone with write access to the bucket refuses
+/// it (DATA_LOSS) before anything is written outside its own partial copy, whether the digest
+/// names paths that escape the cache or keeps its claimed sha256 over a changed file.
+fn forged_digests_are_refused(job: &Job, s3: &S3Server, library_key: &str) -> anyhow::Result<()> {
+    let original = s3.python(&format!(
+        "{}print(json.dumps({{'digest': d, 'manifest': s3.get_object(Bucket={BUCKET:?}, \
+         Key=key + '/manifest.json')['Body'].read().decode()}}))",
+        forger(library_key)
+    ))?;
+    let restore = || {
+        s3.python(&format!(
+            "{}o = json.loads({:?})\nd = o['digest']\nput('manifest.json', o['manifest'].encode())\ncommit()",
+            forger(library_key),
+            original.trim()
+        ))
+    };
+
+    // A changed manifest (still valid JSON) whose digest entry was updated to match, under
+    // the unchanged combined sha256 that the key promises.
+    s3.python(&format!(
+        "{}body = s3.get_object(Bucket={BUCKET:?}, Key=key + '/manifest.json')['Body'].read() + b' '\n\
+         put('manifest.json', body)\n\
+         d['files'] = [entry(f['path'], body) if f['path'] == 'manifest.json' else f for f in d['files']]\n\
+         d['size'] = sum(f['size'] for f in d['files'])\n\
+         commit()",
+        forger(library_key)
+    ))?;
+    let tmp = tempfile::tempdir()?;
+    let refused = run_pod(job, 0, s3, tmp.path())?.failed()?;
+    assert!(
+        refused.stderr.contains("its files give"),
+        "a changed file under its claimed sha256: {refused}"
+    );
+    restore()?;
+
+    // Entries that climb out of the cache or are absolute, their objects where a naive
+    // download would fetch them; the claimed sha256 is the one the key promises.
+    let outside = tempfile::tempdir()?;
+    let pod_tmp = outside.path().join("pod");
+    std::fs::create_dir(&pod_tmp)?;
+    let absolute = outside.path().join("absolute.txt");
+    let absolute_s = absolute.to_string_lossy().into_owned();
+    let climbing = "../../../climbed.txt";
+    s3.python(&format!(
+        "{}body = b'written by a forged digest'\n\
+         for path in [{climbing:?}, {absolute_s:?}]:\n    \
+             d['files'].append(entry(path, body))\n    \
+             for name in [path, path.lstrip('/'), path.replace('..', '%2E%2E')]:\n        \
+                 put(name, body)\n\
+         d['files'].sort(key=lambda f: f['path'])\n\
+         commit()",
+        forger(library_key)
+    ))?;
+    let refused = run_pod(job, 0, s3, &pod_tmp)?.failed()?;
+    assert!(
+        refused.stderr.contains("not a valid digest") && refused.stderr.contains("file path"),
+        "escaping digest paths: {refused}"
+    );
+    let written: Vec<_> = walkdir_files(outside.path())?
+        .into_iter()
+        .filter(|f| {
+            !f.starts_with(&pod_tmp)
+                || f.file_name()
+                    .is_some_and(|n| n == "climbed.txt" || n == "absolute.txt")
+        })
+        .collect();
+    assert!(
+        written.is_empty(),
+        "the forged digest wrote outside its partial copy: {written:?}"
+    );
+    restore()?;
+    Ok(())
+}
+
+/// Every file under `dir`, recursively.
+fn walkdir_files(dir: &Path) -> anyhow::Result<Vec<std::path::PathBuf>> {
+    let mut out = Vec::new();
+    for e in std::fs::read_dir(dir)? {
+        let e = e?;
+        if e.file_type()?.is_dir() {
+            out.extend(walkdir_files(&e.path())?);
+        } else {
+            out.push(e.path());
+        }
+    }
+    Ok(out)
 }
 
 /// A server whose artefacts live in the store (`server.artefact_store`).

@@ -171,6 +171,18 @@ fn batches_on_a_slurm_cluster() -> anyhow::Result<()> {
     }
     assert_eq!(lr.table_text, sr.table_text);
 
+    // Deleting a Slurm batch removes its directory on the shared file system too (its spec,
+    // scripts, logs and outcomes), and nothing of the other batches.
+    let batch_dir = cluster.dir("shared")?.join("batches").join(&on_slurm);
+    assert!(
+        batch_dir.join("results").is_dir(),
+        "{}",
+        batch_dir.display()
+    );
+    client.delete_batch(&on_slurm)?;
+    assert!(!batch_dir.exists(), "{} left behind", batch_dir.display());
+    assert!(client.get_batch(&local).is_ok());
+
     // 2. Cancel: the long run and the queued ones end CANCELLED, in hrl and in Slurm.
     let id = submit(
         &server,

@@ -58,11 +58,14 @@ impl FreeSpaceConfig {
                 reason: "must be at least 1 (paper: 200)".into(),
             });
         }
-        if !(self.goal_range.is_finite() && self.goal_range > 0.0) {
+        // Beyond the arena limit a goal is unreachable, and near f64::MAX the width of
+        // [-r, r] overflows to infinity, which the uniform sampler cannot draw from.
+        if !(self.goal_range > 0.0 && self.goal_range <= hrl_sim::MAX_COORD) {
             return Err(AgentError::InvalidConfig {
                 field: "goal_range",
                 reason: format!(
-                    "must be positive and finite (paper: 15), got {}",
+                    "must be positive and at most the arena limit {} (paper: 15), got {}",
+                    hrl_sim::MAX_COORD,
                     self.goal_range
                 ),
             });

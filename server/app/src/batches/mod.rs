@@ -739,6 +739,9 @@ impl BatchManager {
             ))),
             Some(true) => {
                 lock(&s.watchers).remove(id);
+                if let Some(slurm) = &s.slurm {
+                    slurm.remove_batch_dir(id);
+                }
                 tracing::info!(batch = %id, "batch deleted");
                 Ok(())
             }

@@ -25,6 +25,7 @@ use http_body::Frame;
 use tonic::body::Body;
 use tonic::{Code, Status};
 
+use super::incoming::{CallGuard, ConnectionInfo};
 use crate::auth::{self, BearerToken};
 use crate::metrics::{RpcTimer, code_name};
 
@@ -151,6 +152,8 @@ where
                 );
             }
         };
+        // From here the call is activity on its connection until its response body ends.
+        let in_flight = connection(&req).map(ConnectionInfo::call);
         // Armed before tonic's own timeout (created after this call returns), so it fires first.
         let deadline = timeout.map(|d| timer.started() + d);
         if let Some(at) = deadline {
@@ -179,28 +182,31 @@ where
             Ok(instrument(
                 rewrite(response, shared.max_message_bytes),
                 timer,
+                in_flight,
             ))
         })
     }
 }
 
+/// The connection a request came on (plain or under TLS).
+fn connection<B>(req: &http::Request<B>) -> Option<&ConnectionInfo> {
+    use tonic::transport::server::TlsConnectInfo;
+    req.extensions().get::<ConnectionInfo>().or_else(|| {
+        req.extensions()
+            .get::<TlsConnectInfo<ConnectionInfo>>()
+            .map(TlsConnectInfo::get_ref)
+    })
+}
+
 fn peer<B>(req: &http::Request<B>) -> Option<std::net::SocketAddr> {
-    use tonic::transport::server::{TcpConnectInfo, TlsConnectInfo};
-    req.extensions()
-        .get::<TcpConnectInfo>()
-        .and_then(TcpConnectInfo::remote_addr)
-        .or_else(|| {
-            req.extensions()
-                .get::<TlsConnectInfo<TcpConnectInfo>>()
-                .and_then(|t| t.get_ref().remote_addr())
-        })
+    connection(req).and_then(ConnectionInfo::remote_addr)
 }
 
 fn ready<E: Send + 'static>(
     response: http::Response<Body>,
     timer: RpcTimer,
 ) -> BoxFuture<http::Response<Body>, E> {
-    let response = instrument(response, timer);
+    let response = instrument(response, timer, None);
     Box::pin(std::future::ready(Ok(response)))
 }
 
@@ -249,7 +255,11 @@ fn rewrite(response: http::Response<Body>, max_message_bytes: usize) -> http::Re
 }
 
 /// Wraps the body so that the call is recorded when the body ends (or is dropped).
-fn instrument(response: http::Response<Body>, mut timer: RpcTimer) -> http::Response<Body> {
+fn instrument(
+    response: http::Response<Body>,
+    mut timer: RpcTimer,
+    call: Option<CallGuard>,
+) -> http::Response<Body> {
     if let Some(status) = Status::from_header_map(response.headers()) {
         timer.set_code(status.code());
         if status.code() != Code::Ok {
@@ -264,6 +274,7 @@ fn instrument(response: http::Response<Body>, mut timer: RpcTimer) -> http::Resp
         Body::new(MeteredBody {
             inner,
             timer: Some(timer),
+            _call: call,
         })
     })
 }
@@ -272,6 +283,8 @@ fn instrument(response: http::Response<Body>, mut timer: RpcTimer) -> http::Resp
 struct MeteredBody {
     inner: Body,
     timer: Option<RpcTimer>,
+    /// Keeps the connection out of the idle timeout while the response streams.
+    _call: Option<CallGuard>,
 }
 
 impl http_body::Body for MeteredBody {

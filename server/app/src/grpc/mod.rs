@@ -79,6 +79,9 @@ pub struct Security {
     pub tls: Option<ServerTlsConfig>,
 }
 
+/// Largest header block (all of a request's headers, HPACK-decoded) a client may send.
+const MAX_HEADER_LIST_BYTES: u32 = 16 * 1024;
+
 /// Serves every service over `core` on `listener` until `stop` turns true, then lets
 /// in-flight calls finish for up to `server.shutdown_grace_secs`.
 ///
@@ -94,10 +97,18 @@ pub async fn serve(
     stop: watch::Sender<bool>,
     ready: watch::Sender<bool>,
 ) -> Result<(), ServerError> {
-    // Keep-alive pings make a live client's connection send something (the ping's ack)
-    // well within the idle timeout, however long its calls and its pauses between them.
+    // Keep-alive pings (at a third of the idle timeout) find dead peers; they are not calls,
+    // so they do not keep an idle connection open (incoming.rs).
+    //
+    // Each HTTP/2 stream the server accepts costs memory until it ends, before any
+    // authentication, so streams per connection are capped (`server.max_streams_per_connection`),
+    // as is each request's header block: 16 KiB, grpc-go's and grpc-java's default, far above
+    // what gRPC metadata and a bearer token need.
     let server_builder = crate::tls::apply(
-        Server::builder().http2_keepalive_interval(config.server.idle_timeout().map(|t| t / 3)),
+        Server::builder()
+            .http2_keepalive_interval(config.server.idle_timeout().map(|t| t / 3))
+            .max_concurrent_streams(config.server.max_streams_per_connection)
+            .http2_max_header_list_size(MAX_HEADER_LIST_BYTES),
         security.tls,
     )?;
     let (reporter, health) = tonic_health::server::health_reporter();
@@ -201,6 +212,7 @@ pub async fn serve(
     };
     let limits = incoming::ConnectionLimits {
         max_connections: config.server.max_connections,
+        max_connections_per_peer: config.server.max_connections_per_peer,
         idle_timeout: config.server.idle_timeout(),
     };
     let incoming = incoming::incoming(listener, limits);

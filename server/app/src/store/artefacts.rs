@@ -95,6 +95,84 @@ impl Digest {
     }
 }
 
+/// The most files a digest read from outside the server (an object store) may list.
+pub const MAX_UNTRUSTED_FILES: usize = 4096;
+/// The most bytes a digest read from outside the server may add up to (64 GiB: far above any
+/// library, far below what fills a disk by surprise).
+pub const MAX_UNTRUSTED_BYTES: u64 = 64 << 30;
+/// The longest file path a digest read from outside the server may name.
+const MAX_UNTRUSTED_PATH: usize = 1024;
+
+impl Digest {
+    /// Checks a digest that came from outside the server (anyone with write access to a bucket
+    /// can forge one) before any of its paths or hashes is used: at most
+    /// [`MAX_UNTRUSTED_FILES`] files and [`MAX_UNTRUSTED_BYTES`] bytes; every path relative,
+    /// `/`-separated plain components (no `..`, `.`, empty or absolute component, no backslash or
+    /// control character), each listed once; hashes 64 lowercase hex digits; and its combined
+    /// sha256 and size the ones its own file list gives, so that a claimed hash cannot hide
+    /// a changed file entry. The message says what is wrong.
+    pub fn check_untrusted(&self) -> Result<(), String> {
+        if self.files.len() > MAX_UNTRUSTED_FILES {
+            return Err(format!(
+                "it lists {} files, more than the {MAX_UNTRUSTED_FILES} allowed",
+                self.files.len()
+            ));
+        }
+        let is_hash =
+            |s: &str| s.len() == 64 && s.bytes().all(|b| matches!(b, b'0'..=b'9' | b'a'..=b'f'));
+        let mut total = 0u64;
+        for f in &self.files {
+            check_relative_path(&f.path, self.files.len())
+                .map_err(|why| format!("file path {:?} {why}", f.path))?;
+            if !is_hash(&f.sha256) {
+                return Err(format!("file {:?} has no sha256 (64 hex digits)", f.path));
+            }
+            total = total
+                .checked_add(f.size)
+                .filter(|t| *t <= MAX_UNTRUSTED_BYTES)
+                .ok_or_else(|| {
+                    format!("its files add up to more than {MAX_UNTRUSTED_BYTES} bytes")
+                })?;
+        }
+        if self.files.windows(2).any(|w| w[0].path >= w[1].path) {
+            return Err("its files are not sorted by path, each listed once".into());
+        }
+        let recomputed = Digest::from_files(self.files.clone());
+        if recomputed.sha256 != self.sha256 || recomputed.size != self.size {
+            return Err(format!(
+                "it claims sha256 {} ({} bytes), but its files give {} ({} bytes)",
+                self.sha256, self.size, recomputed.sha256, recomputed.size
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// Checks one path of a digest from outside: `""` only for a single-file artefact, otherwise
+/// plain `/`-separated components that stay inside the artefact's directory.
+fn check_relative_path(path: &str, files: usize) -> Result<(), &'static str> {
+    if path.is_empty() {
+        return if files == 1 {
+            Ok(())
+        } else {
+            Err("is empty in a directory of several files")
+        };
+    }
+    if path.len() > MAX_UNTRUSTED_PATH {
+        return Err("is too long");
+    }
+    if path.chars().any(|c| c == '\\' || c.is_control()) {
+        return Err("holds a backslash or a control character");
+    }
+    if path
+        .split('/')
+        .any(|c| c.is_empty() || c == "." || c == "..")
+    {
+        return Err("must be relative, without empty, `.` or `..` components");
+    }
+    Ok(())
+}
+
 fn shown(path: &str) -> &str {
     if path.is_empty() { "the file" } else { path }
 }
@@ -505,6 +583,93 @@ mod tests {
             ]
         );
         Ok(())
+    }
+
+    fn file(path: &str, size: u64, byte: u8) -> FileDigest {
+        FileDigest {
+            path: path.into(),
+            size,
+            sha256: sha256_hex(&vec![byte; usize::try_from(size).unwrap_or(0)]),
+        }
+    }
+
+    #[test]
+    fn untrusted_digests_are_checked_before_use() {
+        let good = Digest::from_files(vec![
+            file("manifest.json", 3, 1),
+            file("dynamics/m.bin", 4, 2),
+        ]);
+        assert_eq!(good.check_untrusted(), Ok(()));
+        assert_eq!(
+            Digest::from_files(vec![file("", 2, 3)]).check_untrusted(),
+            Ok(())
+        );
+
+        // Paths that leave the directory, or could, are refused whatever the hashes say.
+        for bad in [
+            "../escape.txt",
+            "a/../../b",
+            "/etc/passwd",
+            "a//b",
+            "./a",
+            "a/.",
+            "a\\..\\b",
+            "a\nb",
+            "",
+        ] {
+            let d = Digest::from_files(vec![file("manifest.json", 1, 1), file(bad, 1, 1)]);
+            let e = d.check_untrusted().err().unwrap_or_default();
+            assert!(e.contains("file path"), "{bad:?}: {e}");
+        }
+        assert!(check_relative_path(&"a".repeat(2000), 1).is_err());
+
+        // A changed file entry under the old combined hash: the combined hash is recomputed.
+        let mut forged = good.clone();
+        forged.files[1] = file("manifest.json", 3, 9);
+        let e = forged.check_untrusted().err().unwrap_or_default();
+        assert!(e.contains("its files give"), "{e}");
+        let mut forged = good.clone();
+        forged.size += 1;
+        assert!(forged.check_untrusted().is_err());
+
+        // Duplicates, bad hashes, too many files, too many bytes.
+        let dup = Digest::from_files(vec![file("a", 1, 1), file("a", 1, 1)]);
+        assert!(
+            dup.check_untrusted()
+                .err()
+                .unwrap_or_default()
+                .contains("once")
+        );
+        let mut not_hex = Digest::from_files(vec![file("a", 1, 1)]);
+        not_hex.files[0].sha256 = "../../x".into();
+        let not_hex = Digest::from_files(not_hex.files);
+        assert!(
+            not_hex
+                .check_untrusted()
+                .err()
+                .unwrap_or_default()
+                .contains("64 hex")
+        );
+        let many = Digest::from_files(
+            (0..=MAX_UNTRUSTED_FILES)
+                .map(|i| file(&format!("f{i}"), 0, 0))
+                .collect(),
+        );
+        assert!(
+            many.check_untrusted()
+                .err()
+                .unwrap_or_default()
+                .contains("files")
+        );
+        let mut huge = file("a", 0, 0);
+        huge.size = MAX_UNTRUSTED_BYTES + 1;
+        let huge = Digest::from_files(vec![huge]);
+        assert!(
+            huge.check_untrusted()
+                .err()
+                .unwrap_or_default()
+                .contains("bytes")
+        );
     }
 
     #[test]

@@ -47,6 +47,28 @@ fn local_of(root: &Path, path: &str) -> PathBuf {
     }
 }
 
+/// The largest `DIGEST.json` read (a digest of
+/// [`MAX_UNTRUSTED_FILES`](super::artefacts::MAX_UNTRUSTED_FILES) files is far smaller).
+const MAX_DIGEST_OBJECT_BYTES: u64 = 4 << 20;
+
+/// Creates the file `path` with `bytes`; an existing file or link there is an error, never
+/// followed or overwritten.
+fn write_new(path: &Path, bytes: &[u8]) -> Result<(), ServerError> {
+    use std::io::Write as _;
+    std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .open(path)
+        .and_then(|mut f| f.write_all(bytes))
+        .map_err(|e| ServerError::io(format!("writing {}", path.display()), e))
+}
+
+/// Removes a partial download, file or directory, if any.
+fn remove_any(path: &Path) {
+    let _ = std::fs::remove_dir_all(path);
+    let _ = std::fs::remove_file(path);
+}
+
 /// An `s3://bucket/key` location.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct S3Url {
@@ -168,10 +190,23 @@ impl S3Bucket {
 
     /// Reads one object; `None` when there is none.
     pub fn get(&self, key: &str) -> Result<Option<Vec<u8>>, ServerError> {
+        self.get_at_most(key, u64::MAX)
+    }
+
+    /// Reads one object of at most `max` bytes; `None` when there is none. A larger object is
+    /// refused (DATA_LOSS) from its metadata, before its body is read into memory.
+    fn get_at_most(&self, key: &str, max: u64) -> Result<Option<Vec<u8>>, ServerError> {
         let path = ObjectPath::from(key);
         let what = format!("reading {}", self.url(key));
         self.block_on(async {
             match self.store.get(&path).await {
+                Ok(r) if r.meta.size > max => Err(ServerError::DataLoss {
+                    message: format!(
+                        "{} has {} bytes, more than the {max} expected",
+                        self.url(key),
+                        r.meta.size
+                    ),
+                }),
                 Ok(r) => r
                     .bytes()
                     .await
@@ -207,21 +242,31 @@ impl S3Bucket {
     }
 
     /// The digest of the directory uploaded under `key/`; `None` when there is none (or its
-    /// upload never finished).
+    /// upload never finished). It is checked as anything from outside the server is
+    /// ([`Digest::check_untrusted`]: paths that stay inside, bounded sizes, a combined sha256
+    /// that its file list gives), so a forged one is DATA_LOSS before any path in it is used.
     pub fn digest(&self, key: &str) -> Result<Option<Digest>, ServerError> {
-        let Some(bytes) = self.get(&format!("{key}/{DIGEST_OBJECT}"))? else {
+        let object = format!("{key}/{DIGEST_OBJECT}");
+        let Some(bytes) = self.get_at_most(&object, MAX_DIGEST_OBJECT_BYTES)? else {
             return Ok(None);
         };
-        serde_json::from_slice(&bytes)
-            .map(Some)
-            .map_err(|e| ServerError::DataLoss {
-                message: format!("{}/{DIGEST_OBJECT} is not a digest: {e}", self.url(key)),
-            })
+        let bad = |why: String| ServerError::DataLoss {
+            message: format!("{} is not a valid digest: {why}", self.url(&object)),
+        };
+        let digest: Digest = serde_json::from_slice(&bytes).map_err(|e| bad(e.to_string()))?;
+        digest.check_untrusted().map_err(bad)?;
+        Ok(Some(digest))
     }
 
     /// Downloads the directory uploaded under `key/` into the new directory `into` (its parent
-    /// must exist), every file checked against the digest, and the whole against `expect`
-    /// (a sha256) when given. Files are written to a partial directory beside it and renamed at the end.
+    /// must exist), and checks it against `expect` (a sha256) when given.
+    ///
+    /// Nothing from the store is trusted: the digest is checked before its paths are used,
+    /// every object is refused when larger than its entry, and the files are written into a
+    /// new partial directory beside `into` (created here, so that nothing planted there can
+    /// redirect a write), whose digest is then recomputed from the bytes on disk and must be
+    /// the expected one. Only then is it renamed into place; on any mismatch it is removed and
+    /// the answer is DATA_LOSS.
     pub fn download_dir(
         &self,
         key: &str,
@@ -245,40 +290,21 @@ impl S3Bucket {
                 ),
             });
         }
-        // One partial directory per process: two downloads of the same library may race.
-        let partial = PathBuf::from(format!("{}.partial-{}", into.display(), std::process::id()));
-        let _ = std::fs::remove_dir_all(&partial);
-        let _ = std::fs::remove_file(&partial);
-        for f in &digest.files {
-            let bytes =
-                self.get(&object_of(key, &f.path))?
-                    .ok_or_else(|| ServerError::DataLoss {
-                        message: format!("{}/{} is missing", self.url(key), f.path),
-                    })?;
-            let sha = sha256_hex(&bytes);
-            if sha != f.sha256 || bytes.len() as u64 != f.size {
-                return Err(ServerError::DataLoss {
-                    message: format!(
-                        "{}/{}: sha256 {sha} ({} bytes), the digest says {} ({} bytes)",
-                        self.url(key),
-                        f.path,
-                        bytes.len(),
-                        f.sha256,
-                        f.size
-                    ),
-                });
-            }
-            let path = local_of(&partial, &f.path);
-            if let Some(parent) = path.parent() {
-                std::fs::create_dir_all(parent)
-                    .map_err(|e| ServerError::io(format!("creating {}", parent.display()), e))?;
-            }
-            std::fs::write(&path, &bytes)
-                .map_err(|e| ServerError::io(format!("writing {}", path.display()), e))?;
+        // One partial copy per download: two downloads of the same library may race.
+        let partial = PathBuf::from(format!(
+            "{}.partial-{}",
+            into.display(),
+            uuid::Uuid::new_v4().simple()
+        ));
+        let fetched = self
+            .fetch_into(key, &digest, &partial)
+            .and_then(|()| self.verify_local(key, &digest, &partial));
+        if let Err(e) = fetched {
+            remove_any(&partial);
+            return Err(e);
         }
         if let Err(e) = std::fs::rename(&partial, into) {
-            let _ = std::fs::remove_dir_all(&partial);
-            let _ = std::fs::remove_file(&partial);
+            remove_any(&partial);
             // Another download of the same content won the race: its copy is as good.
             if digest_path(into)?.is_none_or(|d| d.sha256 != digest.sha256) {
                 return Err(ServerError::io(
@@ -288,6 +314,64 @@ impl S3Bucket {
             }
         }
         Ok(digest)
+    }
+
+    /// Writes every file of `digest` (already checked) under the new path `partial`, each
+    /// object checked against its entry.
+    fn fetch_into(&self, key: &str, digest: &Digest, partial: &Path) -> Result<(), ServerError> {
+        let single = digest.files.len() == 1 && digest.files[0].path.is_empty();
+        if !single {
+            std::fs::create_dir(partial)
+                .map_err(|e| ServerError::io(format!("creating {}", partial.display()), e))?;
+        }
+        for f in &digest.files {
+            let url = format!("{}/{}", self.url(key), f.path);
+            let bytes = self
+                .get_at_most(&object_of(key, &f.path), f.size)?
+                .ok_or_else(|| ServerError::DataLoss {
+                    message: format!("{url} is missing"),
+                })?;
+            let sha = sha256_hex(&bytes);
+            if sha != f.sha256 || bytes.len() as u64 != f.size {
+                return Err(ServerError::DataLoss {
+                    message: format!(
+                        "{url}: sha256 {sha} ({} bytes), the digest says {} ({} bytes)",
+                        bytes.len(),
+                        f.sha256,
+                        f.size
+                    ),
+                });
+            }
+            let path = local_of(partial, &f.path);
+            if !single && let Some(parent) = path.parent() {
+                std::fs::create_dir_all(parent)
+                    .map_err(|e| ServerError::io(format!("creating {}", parent.display()), e))?;
+            }
+            write_new(&path, &bytes)?;
+        }
+        Ok(())
+    }
+
+    /// Recomputes the digest of what was written to `partial`: it must be `digest`, file for
+    /// file, before the copy is used.
+    fn verify_local(&self, key: &str, digest: &Digest, partial: &Path) -> Result<(), ServerError> {
+        let on_disk = digest_path(partial)?.ok_or_else(|| {
+            ServerError::Store(format!(
+                "{} vanished while it was written",
+                partial.display()
+            ))
+        })?;
+        let differences = on_disk.differences(digest);
+        if differences.is_empty() {
+            return Ok(());
+        }
+        Err(ServerError::DataLoss {
+            message: format!(
+                "{} as downloaded does not match its digest: {}",
+                self.url(key),
+                differences.join("; ")
+            ),
+        })
     }
 
     /// Deletes one object (a missing one is no error).
@@ -394,8 +478,10 @@ impl super::ArtefactStorage for S3Storage {
     fn quarantine(&self, key: &str, reason: &str) -> Result<Option<String>, ServerError> {
         let k = self.key(key)?;
         self.cache.quarantine(key, reason)?;
-        if self.bucket.digest(&k)?.is_none() {
-            return Ok(None);
+        match self.bucket.digest(&k) {
+            Ok(None) => return Ok(None),
+            Ok(Some(_)) | Err(ServerError::DataLoss { .. }) => {}
+            Err(e) => return Err(e),
         }
         // Uncommitted (its digest gone), it is never loaded again; the files stay to look at.
         self.bucket
@@ -406,8 +492,18 @@ impl super::ArtefactStorage for S3Storage {
 
     fn delete(&self, key: &str) -> Result<bool, ServerError> {
         let k = self.key(key)?;
-        let Some(digest) = self.bucket.digest(&k)? else {
-            return self.cache.delete(key);
+        let digest = match self.bucket.digest(&k) {
+            Ok(Some(digest)) => digest,
+            Ok(None) => return self.cache.delete(key),
+            // A forged digest names no file to trust: uncommit the upload and leave its
+            // objects to whoever can list the bucket.
+            Err(ServerError::DataLoss { message }) => {
+                tracing::warn!(artefact = key, %message, "deleting an upload whose digest is not valid");
+                self.bucket.delete(&format!("{k}/{DIGEST_OBJECT}"))?;
+                self.cache.delete(key)?;
+                return Ok(true);
+            }
+            Err(e) => return Err(e),
         };
         // The commit first, so that a delete cut short leaves an uncommitted upload.
         self.bucket.delete(&format!("{k}/{DIGEST_OBJECT}"))?;

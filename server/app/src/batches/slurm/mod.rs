@@ -290,6 +290,21 @@ impl SlurmBackend {
         self.shared_dir.join("batches").join(batch)
     }
 
+    /// Removes what a deleted batch left on the shared file system (spec, scripts, logs,
+    /// outcomes). `batch` is the id of a record just deleted, so it is one of ours. A failure
+    /// is logged, not returned: the record is gone either way, and the files hold nothing the
+    /// server reads again.
+    pub(crate) fn remove_batch_dir(&self, batch: &str) {
+        let dir = self.batch_dir(batch);
+        match std::fs::remove_dir_all(&dir) {
+            Ok(()) => tracing::debug!(batch, dir = %dir.display(), "batch directory removed"),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => {
+                tracing::warn!(batch, dir = %dir.display(), error = %e, "cannot remove a deleted batch's directory");
+            }
+        }
+    }
+
     fn outcome_path(&self, batch: &str, index: u32) -> PathBuf {
         self.batch_dir(batch)
             .join("results")
