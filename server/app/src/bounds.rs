@@ -34,7 +34,7 @@ fn at_most(field: &str, value: u64, limit: u64, key: &str) -> Result<(), ServerE
     }
 }
 
-fn len_u64(n: usize) -> u64 {
+pub(crate) fn len_u64(n: usize) -> u64 {
     u64::try_from(n).unwrap_or(u64::MAX)
 }
 
@@ -147,7 +147,65 @@ fn unprintable(c: char) -> Option<&'static str> {
     }
 }
 
+/// How much larger than `limits.max_spec_bytes` a spec may be as sent, whitespace included
+/// (a pretty-printed spec is about twice its compact size).
+const SPEC_PADDING_FACTOR: usize = 4;
+
+/// `json` without its insignificant whitespace (outside strings), in one pass. The text must
+/// already have parsed as JSON: this only drops the bytes a parser skips.
+pub fn compact_json(json: &str) -> String {
+    let mut out = String::with_capacity(json.len());
+    let (mut in_string, mut escaped) = (false, false);
+    for c in json.chars() {
+        if in_string {
+            out.push(c);
+            match (escaped, c) {
+                (true, _) => escaped = false,
+                (false, '\\') => escaped = true,
+                (false, '"') => in_string = false,
+                _ => {}
+            }
+        } else if !matches!(c, ' ' | '\t' | '\n' | '\r') {
+            in_string = c == '"';
+            out.push(c);
+        }
+    }
+    out
+}
+
 impl Limits {
+    /// Refuses a spec `field` larger than `SPEC_PADDING_FACTOR` × `max_spec_bytes` as sent,
+    /// before it is parsed (parsing JSON costs a multiple of its size in memory).
+    pub fn check_spec_size(&self, field: &str, json: &str) -> Result<(), ServerError> {
+        let max = self.max_spec_bytes.saturating_mul(SPEC_PADDING_FACTOR);
+        if json.len() > max {
+            return Err(over(
+                field,
+                "length in bytes",
+                json.len(),
+                len_u64(max),
+                "max_spec_bytes (four times it, whitespace included)",
+            ));
+        }
+        Ok(())
+    }
+
+    /// A parsed spec as the server stores and returns it: compact, and at most
+    /// `max_spec_bytes`.
+    pub fn canonical_spec(&self, field: &str, json: &str) -> Result<String, ServerError> {
+        let compact = compact_json(json);
+        if compact.len() > self.max_spec_bytes {
+            return Err(over(
+                field,
+                "length in bytes without whitespace",
+                compact.len(),
+                len_u64(self.max_spec_bytes),
+                "max_spec_bytes",
+            ));
+        }
+        Ok(compact)
+    }
+
     /// A name or id given by a client: at most `max_name_bytes`, no control characters, line
     /// separators, invisible or bidirectional controls (they would reach terminals and log
     /// lines raw, or make a name read as another).
@@ -431,6 +489,40 @@ mod tests {
             m.contains("curve_every") && m.contains("max_curve_points"),
             "{m}"
         );
+    }
+
+    #[test]
+    fn specs_are_compacted_and_bounded() -> Result<(), ServerError> {
+        let pretty = "{\n  \"name\" : \"a b\\\" \\\\\",\n\t\"runs\": [ 1, 2 ]\r\n}";
+        let compact = compact_json(pretty);
+        assert_eq!(compact, r#"{"name":"a b\" \\","runs":[1,2]}"#);
+        let parsed: serde_json::Value =
+            serde_json::from_str(pretty).map_err(|e| ServerError::Store(e.to_string()))?;
+        assert_eq!(
+            compact,
+            parsed.to_string(),
+            "the same text serde_json writes"
+        );
+
+        let l = Limits {
+            max_spec_bytes: 100,
+            ..Limits::default()
+        };
+        let padded = format!("{{\"name\": \"x\"{}}}", " ".repeat(300));
+        l.check_spec_size("spec_json", &padded)?;
+        assert_eq!(l.canonical_spec("spec_json", &padded)?, r#"{"name":"x"}"#);
+        let m = limit_message(l.check_spec_size("spec_json", &" ".repeat(401)));
+        assert!(
+            m.contains("spec_json") && m.contains("max_spec_bytes"),
+            "{m}"
+        );
+        let big = format!("{{\"name\": \"{}\"}}", "x".repeat(100));
+        let m = limit_message(l.canonical_spec("spec_json", &big).map(drop));
+        assert!(
+            m.contains("without whitespace") && m.contains("max_spec_bytes"),
+            "{m}"
+        );
+        Ok(())
     }
 
     #[test]

@@ -158,6 +158,14 @@ pub struct Limits {
     pub max_progress_every: u64,
     /// Most nodes a goal leg may aim past its subgoal (`lookahead`).
     pub max_lookahead: usize,
+    /// Largest spec (TrainLibrary, SubmitBatch) in bytes once its insignificant whitespace is
+    /// removed, as the server stores and returns it. The request itself may hold up to four
+    /// times as much (a pretty-printed spec).
+    pub max_spec_bytes: usize,
+    /// Largest batch in bytes: the sum of its runs' specs (task, seed, overrides), checked
+    /// before the grid is expanded, so that GetBatch's answer stays within
+    /// `server.max_message_bytes`.
+    pub max_batch_bytes: usize,
 }
 
 impl Default for Limits {
@@ -185,6 +193,8 @@ impl Default for Limits {
             max_goals: 1024,
             max_progress_every: 1000,
             max_lookahead: 64,
+            max_spec_bytes: 1 << 20,
+            max_batch_bytes: 4 << 20,
         }
     }
 }
@@ -349,6 +359,8 @@ impl ServerConfig {
             ("limits.max_mpc_samples", self.limits.max_mpc_samples),
             ("limits.max_mpc_horizon", self.limits.max_mpc_horizon),
             ("limits.max_goals", self.limits.max_goals),
+            ("limits.max_spec_bytes", self.limits.max_spec_bytes),
+            ("limits.max_batch_bytes", self.limits.max_batch_bytes),
             (
                 "jobs.chunk_steps",
                 usize::try_from(self.jobs.chunk_steps).unwrap_or(usize::MAX),
@@ -362,6 +374,19 @@ impl ServerConfig {
             if v == 0 {
                 return Err(ServerError::Config(format!("{key} must be at least 1")));
             }
+        }
+        // A batch's answer holds its spec and its runs: both must fit one message, with room
+        // for the runs' own fields.
+        let answer = self
+            .limits
+            .max_spec_bytes
+            .saturating_add(self.limits.max_batch_bytes);
+        if answer > self.server.max_message_bytes / 2 {
+            return Err(ServerError::Config(format!(
+                "limits.max_spec_bytes + limits.max_batch_bytes ({answer}) must be at most half \
+                 of server.max_message_bytes ({}), so that a batch's answer fits one message",
+                self.server.max_message_bytes
+            )));
         }
         if self.server.listen.trim().is_empty() {
             return Err(ServerError::Config(

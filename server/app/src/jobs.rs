@@ -288,7 +288,7 @@ impl JobManager {
     }
 
     /// Records and queues a TrainLibrary operation for a validated spec; `spec_json` is the
-    /// request as sent. Blocking (SQLite).
+    /// request compacted (`Limits::canonical_spec`). Blocking (SQLite).
     pub fn submit_training(
         &self,
         spec: LibrarySpec,

@@ -898,3 +898,61 @@ fn python_example_submits_and_prints_results() -> anyhow::Result<()> {
     );
     server.assert_serving()
 }
+
+/// `spec`'s JSON with `pad` bytes of whitespace after its opening brace.
+fn padded(spec: &Value, pad: usize) -> anyhow::Result<String> {
+    let compact = serde_json::to_string(spec)?;
+    Ok(format!("{{{}{}", " ".repeat(pad), &compact[1..]))
+}
+
+/// Specs are stored without their padding and bounded: two 9 MB padded SubmitBatch specs (or
+/// TrainLibrary specs) used to be stored whole, and ListBatches (ListOperations) answered
+/// OUT_OF_RANGE from then on. Now a 3 MiB padded spec is stored compact, lists leave specs
+/// out, and a 9 MB one is refused before it is parsed.
+#[test]
+fn padded_specs_are_stored_compact_and_lists_stay_small() -> anyhow::Result<()> {
+    let (data, _f) = data_copy()?;
+    let server = server(data.path(), false)?;
+    let client = BlockingClient::connect(&server.url())?;
+    let spec = json!({ "name": "padded", "library": "tiny", "runs": [free_space(0, 5)] });
+    let library = hrl_tests::tiny_library_spec("padded-lib", 2, 200, 100, 100);
+    for _ in 0..2 {
+        let b = client.submit_batch(&padded(&spec, 3 << 20)?)?;
+        assert!(
+            b.spec_json.len() < 200,
+            "stored padded: {} bytes",
+            b.spec_json.len()
+        );
+        assert_eq!(serde_json::from_str::<Value>(&b.spec_json)?, spec);
+        let got = client.get_batch(&b.id)?;
+        assert_eq!(got.spec_json, b.spec_json);
+        let op = client.train_library(&padded(&library, 3 << 20)?)?;
+        let got = client.get_operation(&op.id)?;
+        assert!(got.spec_json.len() < 1000, "{}", got.spec_json.len());
+        assert_eq!(serde_json::from_str::<Value>(&got.spec_json)?, library);
+        client.cancel_operation(&op.id)?;
+    }
+    let listed = client.list_batches()?;
+    assert_eq!(listed.len(), 2);
+    assert!(
+        listed
+            .iter()
+            .all(|b| b.spec_json.is_empty() && b.runs.is_empty())
+    );
+    let ops = client.list_operations()?;
+    assert!(ops.len() >= 2, "{ops:?}");
+    assert!(ops.iter().all(|o| o.spec_json.is_empty()));
+
+    for refused in [
+        client.submit_batch(&padded(&spec, 9 << 20)?).err(),
+        client.train_library(&padded(&library, 9 << 20)?).err(),
+    ] {
+        let e = refused.map(|e| e.to_string()).unwrap_or_default();
+        assert!(
+            e.contains("RESOURCE_EXHAUSTED") && e.contains("limits.max_spec_bytes"),
+            "{e}"
+        );
+    }
+    assert_eq!(client.list_batches()?.len(), 2, "nothing recorded");
+    server.assert_serving()
+}

@@ -594,7 +594,9 @@ impl BatchManager {
         if s.queue.is_stopping() {
             return Err(ServerError::ShuttingDown);
         }
+        s.limits.check_spec_size("spec_json", &spec_json)?;
         let spec = BatchSpec::parse(&spec_json)?;
+        let spec_json = s.limits.canonical_spec("spec_json", &spec_json)?;
         let backend = spec.backend.unwrap_or(s.cfg.backend);
         if backend == Backend::Slurm && s.slurm.is_none() {
             return Err(ServerError::precondition(

@@ -4,6 +4,7 @@
 use hrl_agent::tasks::{TaskName, TaskSpec};
 use serde::{Deserialize, Serialize};
 
+use crate::bounds::len_u64;
 use crate::config::Limits;
 use crate::error::ServerError;
 use crate::store::batches::Backend;
@@ -140,6 +141,34 @@ impl BatchSpec {
         (self.runs.len() as u64).saturating_add(grid)
     }
 
+    /// An upper bound on the bytes the runs' specs take once expanded (each run stores its
+    /// task, seed and overrides), computed without expanding the grid: each of its task ×
+    /// override pairs is serialised once, with the widest seed, and counted once per seed.
+    fn runs_bytes(&self) -> u64 {
+        let size = |run: &TaskSpec| len_u64(serde_json::to_string(run).map_or(0, |j| j.len()));
+        let mut total = self.runs.iter().map(size).fold(0, u64::saturating_add);
+        if let Some(grid) = &self.grid {
+            let none = [serde_json::Map::new()];
+            let sets = if grid.overrides.is_empty() {
+                &none[..]
+            } else {
+                &grid.overrides[..]
+            };
+            let seeds = grid.seeds.len();
+            for task in &grid.tasks {
+                for set in sets {
+                    let widest = TaskSpec {
+                        task: *task,
+                        seed: u64::MAX,
+                        overrides: set.clone(),
+                    };
+                    total = total.saturating_add(size(&widest).saturating_mul(seeds));
+                }
+            }
+        }
+        total
+    }
+
     /// Every run in order: `runs`, then the grid (task-major, then override set, then seed).
     /// More than `max_runs` is LIMIT_EXCEEDED (checked before expanding); no runs, or a run
     /// that does not validate, is INVALID_ARGUMENT naming the run and the field.
@@ -164,6 +193,17 @@ impl BatchSpec {
                 "the batch has no runs: give \"runs\" (a list of {\"task\", \"seed\", \
                  \"overrides\"}) or a \"grid\" with at least one task and one seed",
             ));
+        }
+        let bytes = self.runs_bytes();
+        if bytes > len_u64(limits.max_batch_bytes) {
+            return Err(ServerError::LimitExceeded {
+                message: format!(
+                    "the batch's runs add up to {bytes} bytes of run specs (task, seed and \
+                     overrides, once per run), above the limit of {} (limits.max_batch_bytes); \
+                     use fewer seeds or smaller overrides, or split it into several batches",
+                    limits.max_batch_bytes
+                ),
+            });
         }
         let mut out = self.runs.clone();
         if let Some(grid) = &self.grid {

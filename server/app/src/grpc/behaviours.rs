@@ -39,8 +39,10 @@ impl BehaviourService for Behaviours {
         request: Request<pb::TrainLibraryRequest>,
     ) -> Result<Response<pb::Operation>, Status> {
         let spec_json = request.into_inner().spec_json;
+        self.limits.check_spec_size("spec_json", &spec_json)?;
         let spec = convert::library_spec(&spec_json)?;
         self.limits.check_library(&spec)?;
+        let spec_json = self.limits.canonical_spec("spec_json", &spec_json)?;
         let jobs = Arc::clone(&self.jobs);
         let record = blocking(move || jobs.submit_training(spec, spec_json)).await?;
         Ok(Response::new(convert::operation(&record)))

@@ -109,6 +109,16 @@ fn run(r: &RunView) -> pb::BatchRun {
     }
 }
 
+/// A batch as listed: without its runs or spec, so that a page of them stays small however
+/// large each batch is (GetBatch has the rest).
+fn batch_summary(v: &BatchView) -> pb::Batch {
+    pb::Batch {
+        runs: Vec::new(),
+        spec_json: String::new(),
+        ..batch(v)
+    }
+}
+
 /// A batch on the wire.
 pub fn batch(v: &BatchView) -> pb::Batch {
     let state = v.state();
@@ -215,7 +225,7 @@ impl ExperimentService for Experiments {
             &req.page_token,
         )?;
         Ok(Response::new(pb::ListBatchesResponse {
-            batches: views.iter().map(batch).collect(),
+            batches: views.iter().map(batch_summary).collect(),
             next_page_token,
         }))
     }

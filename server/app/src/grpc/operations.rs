@@ -61,7 +61,14 @@ impl OperationService for Operations {
             req.page_size,
             &req.page_token,
         )?;
-        let operations = records.iter().map(convert::operation).collect();
+        // Without their specs: a page stays small however large each spec is.
+        let operations = records
+            .iter()
+            .map(|r| pb::Operation {
+                spec_json: String::new(),
+                ..convert::operation(r)
+            })
+            .collect();
         Ok(Response::new(pb::ListOperationsResponse {
             operations,
             next_page_token,
