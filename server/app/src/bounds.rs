@@ -4,7 +4,7 @@
 //! MPC search; these checks refuse it with RESOURCE_EXHAUSTED, naming the field, its value,
 //! the limit and the config key that sets it.
 
-use hrl_agent::{DynamicsConfig, GraphConfig, LibrarySpec, TaskSpec};
+use hrl_agent::{DynamicsConfig, GraphConfig, LibrarySpec, TaskSpec, Training};
 use serde_json::Value;
 
 use crate::config::Limits;
@@ -146,6 +146,10 @@ fn unprintable(c: char) -> Option<&'static str> {
         None
     }
 }
+
+/// Checkpoint bytes per replay transition (contact forces off), an upper bound on the 957 B
+/// measured per transition of a 2M-transition checkpoint (replay buffer, trajectory log).
+const CHECKPOINT_BYTES_PER_TRANSITION: u64 = 1024;
 
 /// How much larger than `limits.max_spec_bytes` a spec may be as sent, whitespace included
 /// (a pretty-printed spec is about twice its compact size).
@@ -302,6 +306,7 @@ impl Limits {
             self.max_update_every,
             "max_update_every",
         )?;
+        self.check_training_cost(spec)?;
         let points = td3.total_steps / spec.curve_every.max(1);
         if points > self.max_curve_points {
             return Err(over(
@@ -314,6 +319,81 @@ impl Limits {
                 self.max_curve_points,
                 "max_curve_points",
             ));
+        }
+        Ok(())
+    }
+
+    /// The cost of a training as a whole, which no single field bounds: the work of one round
+    /// of updates (a cancel waits for it) and the bytes of its checkpoints.
+    fn check_training_cost(&self, spec: &LibrarySpec) -> Result<(), ServerError> {
+        let td3 = &spec.td3;
+        let obs = hrl_sim::NQ - 2
+            + hrl_sim::NV
+            + if spec.contact_forces {
+                hrl_sim::N_CONTACT
+            } else {
+                0
+            };
+        let act = hrl_sim::ACTION_DIM;
+        let weights = |input: usize, output: usize| -> u64 {
+            let mut sizes = vec![input];
+            sizes.extend(&td3.hidden_sizes);
+            sizes.push(output);
+            sizes
+                .windows(2)
+                .map(|w| len_u64(w[0]).saturating_mul(len_u64(w[1])))
+                .fold(0, u64::saturating_add)
+        };
+        let per_update = weights(obs, act)
+            .saturating_add(weights(obs + act, 1).saturating_mul(2))
+            .saturating_mul(4)
+            .saturating_mul(len_u64(td3.batch_size));
+        let behaviours = len_u64(spec.behaviours().len());
+        let (updates, buffers) = match spec.training {
+            Training::Independent => (td3.update_every, behaviours),
+            Training::Shared { updates_per_step } => (
+                td3.update_every
+                    .saturating_mul(u64::from(updates_per_step))
+                    .saturating_mul(behaviours),
+                1,
+            ),
+        };
+        let work = per_update.saturating_mul(updates);
+        if work > self.max_work_per_round {
+            return Err(ServerError::LimitExceeded {
+                message: format!(
+                    "spec_json: one round of TD3 updates is about {work:.3e} multiply-adds \
+                     ({updates} updates of minibatch {} through networks {:?}), above the limit \
+                     of {:.3e} (limits.max_work_per_round); a cancel waits for a round: use \
+                     smaller networks, minibatches or td3.update_every",
+                    td3.batch_size,
+                    td3.hidden_sizes,
+                    self.max_work_per_round as f64,
+                    work = work as f64,
+                ),
+            });
+        }
+        let per_transition = CHECKPOINT_BYTES_PER_TRANSITION
+            + if spec.contact_forces {
+                8 * len_u64(2 * hrl_sim::N_CONTACT)
+            } else {
+                0
+            };
+        let bytes = len_u64(td3.replay_size)
+            .saturating_mul(per_transition)
+            .saturating_mul(buffers);
+        if bytes > self.max_checkpoint_bytes {
+            return Err(ServerError::LimitExceeded {
+                message: format!(
+                    "spec_json: its checkpoints would take about {} GB ({buffers} replay \
+                     buffer(s) of td3.replay_size {} at about {per_transition} B a \
+                     transition), above the limit of {} GB (limits.max_checkpoint_bytes); use \
+                     a smaller td3.replay_size or fewer behaviours",
+                    bytes / 1_000_000_000,
+                    td3.replay_size,
+                    self.max_checkpoint_bytes / 1_000_000_000
+                ),
+            });
         }
         Ok(())
     }
@@ -489,6 +569,56 @@ mod tests {
             m.contains("curve_every") && m.contains("max_curve_points"),
             "{m}"
         );
+    }
+
+    /// 32 behaviours x 8 hidden layers of 1024 x minibatch 4096 x update_every 1000 x replay
+    /// 2M passed every field's bound: one update took 39 s (a cancel waited about 11 hours)
+    /// and its checkpoints needed about 61 GB. The product is bounded now, and every library
+    /// spec we ship stays within the defaults.
+    #[test]
+    fn a_training_is_bounded_as_a_whole() -> Result<(), ServerError> {
+        let l = Limits::default();
+        let mut huge: LibrarySpec = serde_json::from_value(serde_json::json!({
+            "name": "huge",
+            "behaviours": (0..32).map(|i| serde_json::json!({
+                "name": format!("b{i}"), "v": [0.05, 0, 0, 0, 0, 0, 0] })).collect::<Vec<_>>(),
+            "td3": { "hidden_sizes": vec![1024; 8], "batch_size": 4096, "update_every": 1000,
+                     "replay_size": 2_000_000 }
+        }))
+        .map_err(|e| ServerError::Store(e.to_string()))?;
+        let m = limit_message(l.check_library(&huge));
+        assert!(
+            m.contains("limits.max_work_per_round") && m.contains("multiply-adds"),
+            "{m}"
+        );
+        huge.td3.hidden_sizes = vec![256, 256];
+        huge.td3.batch_size = 100;
+        huge.td3.update_every = 50;
+        let m = limit_message(l.check_library(&huge));
+        assert!(
+            m.contains("limits.max_checkpoint_bytes") && m.contains("65 GB"),
+            "{m}"
+        );
+        huge.td3.replay_size = 100_000;
+        l.check_library(&huge)?;
+
+        let configs = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../configs");
+        let mut shipped = 0;
+        for entry in std::fs::read_dir(&configs).map_err(|e| ServerError::io("configs", e))? {
+            let path = entry.map_err(|e| ServerError::io("configs", e))?.path();
+            let name = path.file_name().map(|n| n.to_string_lossy().into_owned());
+            if !name.is_some_and(|n| n.starts_with("behaviours-")) {
+                continue;
+            }
+            let text = std::fs::read_to_string(&path).map_err(|e| ServerError::io("spec", e))?;
+            let spec: LibrarySpec =
+                serde_json::from_str(&text).map_err(|e| ServerError::Store(e.to_string()))?;
+            l.check_library(&spec)
+                .map_err(|e| ServerError::Store(format!("{}: {e}", path.display())))?;
+            shipped += 1;
+        }
+        assert!(shipped >= 8, "{shipped} shipped specs checked");
+        Ok(())
     }
 
     #[test]

@@ -166,6 +166,14 @@ pub struct Limits {
     /// before the grid is expanded, so that GetBatch's answer stays within
     /// `server.max_message_bytes`.
     pub max_batch_bytes: usize,
+    /// Most work in one round of TD3 updates, in multiply-adds (about 4 x minibatch x the
+    /// actor's and both critics' weights per update, times `td3.update_every`, times the
+    /// behaviours and `updates_per_step` of shared training). A cancel or a stop is seen
+    /// between rounds. The largest shipped spec (gear150-shared8-fp) needs 7.2e10.
+    pub max_work_per_round: u64,
+    /// Most bytes one training's checkpoints may take on disk, estimated from its replay
+    /// buffers (about 1 KiB per transition, more with contact forces).
+    pub max_checkpoint_bytes: u64,
 }
 
 impl Default for Limits {
@@ -195,6 +203,8 @@ impl Default for Limits {
             max_lookahead: 64,
             max_spec_bytes: 1 << 20,
             max_batch_bytes: 4 << 20,
+            max_work_per_round: 100_000_000_000,
+            max_checkpoint_bytes: 32 << 30,
         }
     }
 }
@@ -361,6 +371,14 @@ impl ServerConfig {
             ("limits.max_goals", self.limits.max_goals),
             ("limits.max_spec_bytes", self.limits.max_spec_bytes),
             ("limits.max_batch_bytes", self.limits.max_batch_bytes),
+            (
+                "limits.max_work_per_round",
+                usize::try_from(self.limits.max_work_per_round).unwrap_or(usize::MAX),
+            ),
+            (
+                "limits.max_checkpoint_bytes",
+                usize::try_from(self.limits.max_checkpoint_bytes).unwrap_or(usize::MAX),
+            ),
             (
                 "jobs.chunk_steps",
                 usize::try_from(self.jobs.chunk_steps).unwrap_or(usize::MAX),

@@ -218,6 +218,17 @@ impl JobManager {
                 s.store.put_operation(&record)?;
                 continue;
             }
+            if record.cancel_requested {
+                tracing::info!(op = %record.id, "cancelled before the restart; not resumed");
+                record.finish(Outcome::Cancelled {
+                    result: None,
+                    reason: "cancelled by request (the server restarted before its workers \
+                             stopped)"
+                        .to_owned(),
+                });
+                s.store.put_operation(&record)?;
+                continue;
+            }
             let spec = match resumable_spec(&record, s.cfg.max_crashes) {
                 Ok(spec) => spec,
                 Err(msg) => {
@@ -447,6 +458,10 @@ impl JobManager {
         if !job.cancel.swap(true, Ordering::AcqRel) {
             tracing::info!(op = %id, running = st.running, "cancel requested");
             st.record.notes.push("cancellation requested".to_owned());
+            // Recorded before the answer: a restart before the workers stop must not resume it.
+            st.record.cancel_requested = true;
+            st.record.updated_ms = now_ms();
+            self.shared.store.put_operation(&st.record)?;
         }
         if st.running == 0 {
             job.finish_locked(&self.shared, &mut st);
@@ -1241,6 +1256,49 @@ mod tests {
             "{message}"
         );
         m2.shutdown();
+        m.shutdown();
+    }
+
+    /// A cancel is in the store before its answer, and a server that restarts before the
+    /// workers stopped ends the operation CANCELLED instead of resuming it (it used to resume).
+    #[test]
+    fn a_cancel_is_recorded_at_once_and_survives_a_restart() {
+        let f = fixture();
+        let m = manager(&f, &cfg(1));
+        let a = m
+            .submit_training(tiny_spec(100_000, 50_000), "{}".into())
+            .unwrap_or_else(|e| panic!("{e}"));
+        let deadline = Instant::now() + Duration::from_secs(30);
+        while m.get(&a.id).map(|r| r.progress.env_steps()).unwrap_or(0) == 0 {
+            assert!(Instant::now() < deadline, "never started");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        m.cancel(&a.id).unwrap_or_else(|e| panic!("{e}"));
+        let stored = f
+            .store
+            .get_operation(&a.id)
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert!(
+            stored.is_some_and(|r| r.cancel_requested),
+            "not recorded at once"
+        );
+        m.shutdown();
+
+        // The record as a server killed between the cancel and the workers' stop leaves it.
+        let id = interrupted_operation(&f, &tiny_spec(150, 50));
+        let mut record = f
+            .store
+            .get_operation(&id)
+            .unwrap_or_else(|e| panic!("{e}"))
+            .unwrap_or_else(|| panic!("no record"));
+        record.cancel_requested = true;
+        f.store
+            .put_operation(&record)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let m = manager(&f, &cfg(1));
+        let r = m.get(&id).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(r.state, OpState::Cancelled, "resumed after a cancel: {r:?}");
+        assert_eq!(r.resume_count, 0);
         m.shutdown();
     }
 

@@ -279,6 +279,9 @@ pub struct OperationRecord {
     /// Of those restarts, the ones after an unclean stop (a crash, kill -9) while it was
     /// unfinished; at `jobs.max_crashes` it is failed instead of resumed again.
     pub crash_count: u32,
+    /// A cancel was asked for (recorded at once: a restart ends the operation CANCELLED
+    /// rather than resuming it).
+    pub cancel_requested: bool,
     /// Notable events, oldest first.
     pub notes: Vec<String>,
 }
@@ -341,6 +344,7 @@ impl OperationRecord {
             updated_ms: now,
             resume_count: 0,
             crash_count: 0,
+            cancel_requested: false,
             notes: Vec::new(),
         }
     }

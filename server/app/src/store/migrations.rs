@@ -94,6 +94,9 @@ pub const MIGRATIONS: &[&str] = &[
     // 7: the array task a run is in (`batches.slurm.runs_per_task` packs several runs into one
     // task, so a run's task id is no longer its index); NULL: the task is the run's index.
     "ALTER TABLE batch_runs ADD COLUMN backend_task INTEGER;",
+    // 8: a cancel asked for while an operation ran, recorded at once, so that a restart
+    // before its workers stopped ends it CANCELLED instead of resuming it.
+    "ALTER TABLE operations ADD COLUMN cancel_requested INTEGER NOT NULL DEFAULT 0;",
 ];
 
 /// The schema version this build writes.

@@ -206,11 +206,12 @@ struct OpRow {
     resume_count: i64,
     notes_json: String,
     crash_count: i64,
+    cancel_requested: bool,
 }
 
 const OP_COLUMNS: &str = "id, kind, state, spec_json, progress_json, error_code, error_message, \
                           result, created_ms, updated_ms, resume_count, notes_json, \
-                          crash_count";
+                          crash_count, cancel_requested";
 
 impl OpRow {
     fn read(r: &Row<'_>) -> rusqlite::Result<Self> {
@@ -228,6 +229,7 @@ impl OpRow {
             resume_count: r.get(10)?,
             notes_json: r.get(11)?,
             crash_count: r.get(12)?,
+            cancel_requested: r.get(13)?,
         })
     }
 
@@ -244,6 +246,7 @@ impl OpRow {
             notes: parse_json(&self.notes_json, "notes_json")?,
             resume_count: u32::try_from(self.resume_count).unwrap_or(u32::MAX),
             crash_count: u32::try_from(self.crash_count).unwrap_or(u32::MAX),
+            cancel_requested: self.cancel_requested,
             id: self.id,
             spec_json: self.spec_json,
             error,
@@ -310,13 +313,15 @@ impl ArtRow {
 fn write_operation(conn: &Connection, op: &OperationRecord) -> Result<(), ServerError> {
     conn.execute(
         "INSERT INTO operations (id, kind, state, spec_json, progress_json, error_code, \
-         error_message, result, created_ms, updated_ms, resume_count, notes_json, crash_count) \
-         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13) \
+         error_message, result, created_ms, updated_ms, resume_count, notes_json, crash_count, \
+         cancel_requested) \
+         VALUES (?1, ?2, ?3, ?4, ?5, ?6, ?7, ?8, ?9, ?10, ?11, ?12, ?13, ?14) \
          ON CONFLICT(id) DO UPDATE SET state = excluded.state, \
          progress_json = excluded.progress_json, error_code = excluded.error_code, \
          error_message = excluded.error_message, result = excluded.result, \
          updated_ms = excluded.updated_ms, resume_count = excluded.resume_count, \
-         notes_json = excluded.notes_json, crash_count = excluded.crash_count",
+         notes_json = excluded.notes_json, crash_count = excluded.crash_count, \
+         cancel_requested = excluded.cancel_requested",
         params![
             op.id,
             op.kind.as_str(),
@@ -331,6 +336,7 @@ fn write_operation(conn: &Connection, op: &OperationRecord) -> Result<(), Server
             i64::from(op.resume_count),
             json(&op.notes, "notes")?,
             i64::from(op.crash_count),
+            op.cancel_requested,
         ],
     )
     .map_err(|e| ServerError::db(format!("writing operation {}", op.id), e))?;
