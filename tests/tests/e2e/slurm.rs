@@ -30,7 +30,7 @@ fn slurm_server(
 ) -> anyhow::Result<TestServer> {
     let shared = cluster.dir("shared")?;
     TestServer::builder()
-        .config(json!({ "batches": {
+        .config(json!({ "limits": { "max_mpc_samples": 8192 }, "batches": {
             "max_concurrent_runs": 2,
             "max_runs_per_batch": 50,
             "slurm": { "shared_dir": shared, "poll_interval_ms": 200,
@@ -182,6 +182,19 @@ fn batches_on_a_slurm_cluster() -> anyhow::Result<()> {
     client.delete_batch(&on_slurm)?;
     assert!(!batch_dir.exists(), "{} left behind", batch_dir.display());
     assert!(client.get_batch(&local).is_ok());
+
+    // A node checks a run against the limits of the server that accepted it (in the spec
+    // file): mpc_samples 5000 is within this server's 8192, above the default 4096.
+    let above_default = submit(
+        &server,
+        work.path(),
+        "limits",
+        &json!({ "name": "limits", "library": "tiny", "backend": "slurm",
+                 "runs": [{ "task": "free_space", "seed": 0, "overrides":
+                     { "episodes": 1, "episode_steps": 5, "mpc_samples": 5000 } }] }),
+    )?;
+    let done = wait_done(&client, &above_default, Duration::from_secs(120))?;
+    assert_eq!(done.state, proto::BatchState::Succeeded as i32, "{done:?}");
 
     // 2. Cancel: the long run and the queued ones end CANCELLED, in hrl and in Slurm.
     let id = submit(

@@ -596,6 +596,7 @@ impl BatchManager {
         }
         s.limits.check_spec_size("spec_json", &spec_json)?;
         let spec = BatchSpec::parse(&spec_json)?;
+        spec.check_from_client()?;
         let spec_json = s.limits.canonical_spec("spec_json", &spec_json)?;
         let backend = spec.backend.unwrap_or(s.cfg.backend);
         if backend == Backend::Slurm && s.slurm.is_none() {
@@ -841,7 +842,10 @@ impl BatchManager {
                 (id, record.spec_json, libraries, runs.len())
             }
             ExportSource::Spec(text) => {
+                s.limits.check_spec_size("spec_json", &text)?;
                 let spec = BatchSpec::parse(&text)?;
+                spec.check_from_client()?;
+                let text = s.limits.canonical_spec("spec_json", &text)?;
                 let runs = spec.expand(s.cfg.max_runs_per_batch, &s.limits)?;
                 let mut libraries = std::collections::BTreeSet::new();
                 for run in &runs {
@@ -875,6 +879,7 @@ impl BatchManager {
         let dir = s.libraries.verified_dir(&library)?;
         let bucket = crate::store::s3::S3Bucket::from_env(&store.bucket)?;
         bucket.upload_dir(&layout.library.key, &dir)?;
+        let spec_json = spec::with_server_limits(&spec_json, &s.limits, s.cfg.max_runs_per_batch)?;
         bucket.put(&layout.spec.key, spec_json.into_bytes())?;
         let mut cfg = k.clone();
         if let Some(image) = image.filter(|i| !i.is_empty()) {

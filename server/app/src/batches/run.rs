@@ -256,7 +256,12 @@ pub fn run_once(
 ) -> Result<TaskResult, ServerError> {
     let text = read_spec(spec_path)?;
     let spec = BatchSpec::parse(&text)?;
-    let run = run_of_spec(&text, index, cfg.max_runs_per_batch, limits)?;
+    // A cluster task's spec file carries the limits its batch was accepted under.
+    let (limits, max_runs) = match &spec.server_limits {
+        Some(server) => (&server.limits, server.max_runs_per_batch),
+        None => (limits, cfg.max_runs_per_batch),
+    };
+    let run = run_of_spec(&text, index, max_runs, limits)?;
     let dir = match library_dir {
         Some(d) => library_input(d)?,
         None => library_dir_in_data_dir(data_dir, spec.library.as_deref(), run.task)?,

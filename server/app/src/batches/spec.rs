@@ -78,6 +78,41 @@ pub struct BatchSpec {
     /// Absent: `batches.backend`.
     #[serde(default)]
     pub backend: Option<Backend>,
+    /// The limits the batch was accepted under, written by the server into the spec file a
+    /// cluster task reads (never sent by a client), so that a node checks each run against
+    /// them rather than against its own defaults.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub server_limits: Option<ServerLimits>,
+}
+
+/// The server's limits as a cluster task needs them (see [`BatchSpec::server_limits`]).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServerLimits {
+    /// `limits` of the server's config.
+    pub limits: Limits,
+    /// `batches.max_runs_per_batch` of the server's config.
+    pub max_runs_per_batch: usize,
+}
+
+/// The stored spec `spec_json` with the server's limits in it, for a cluster task's spec file.
+pub fn with_server_limits(
+    spec_json: &str,
+    limits: &Limits,
+    max_runs_per_batch: usize,
+) -> Result<String, ServerError> {
+    let store = |e: serde_json::Error| ServerError::Store(format!("a stored batch spec: {e}"));
+    let mut spec: serde_json::Map<String, serde_json::Value> =
+        serde_json::from_str(spec_json).map_err(store)?;
+    let server = ServerLimits {
+        limits: limits.clone(),
+        max_runs_per_batch,
+    };
+    spec.insert(
+        "server_limits".to_owned(),
+        serde_json::to_value(server).map_err(store)?,
+    );
+    serde_json::to_string(&spec).map_err(store)
 }
 
 /// Where an expanded run came from, for error messages.
@@ -139,6 +174,17 @@ impl BatchSpec {
                 .saturating_mul(g.seeds.len())
         });
         (self.runs.len() as u64).saturating_add(grid)
+    }
+
+    /// A spec as a client sent it: [`BatchSpec::server_limits`] is the server's to write.
+    pub fn check_from_client(&self) -> Result<(), ServerError> {
+        if self.server_limits.is_some() {
+            return Err(ServerError::invalid(
+                "spec_json.server_limits",
+                "is written by the server into the spec files of its cluster tasks; remove it",
+            ));
+        }
+        Ok(())
     }
 
     /// An upper bound on the bytes the runs' specs take once expanded (each run stores its

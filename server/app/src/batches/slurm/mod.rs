@@ -9,7 +9,7 @@
 //!
 //! ```text
 //! libraries/<sha256>/            a library with its dynamics/, copied once, by content
-//! batches/<batch>/spec.json      the batch spec as submitted
+//! batches/<batch>/spec.json      the batch spec as stored, with the server's limits (`server_limits`)
 //! batches/<batch>/run.sh         the array task's script
 //! batches/<batch>/logs/<i>.log   run i's stdout and stderr
 //! batches/<batch>/logs/task-<t>.log   the script's own output, when runs are packed
@@ -587,7 +587,12 @@ impl SlurmBackend {
             hrl_agent::write_atomic(path, bytes)
                 .map_err(|e| ServerError::io(format!("writing {}", path.display()), e))
         };
-        write(&spec, record.spec_json.as_bytes())?;
+        let spec_json = super::spec::with_server_limits(
+            &record.spec_json,
+            &shared.limits,
+            self.max_runs_per_batch,
+        )?;
+        write(&spec, spec_json.as_bytes())?;
         let library_dir = self.stage_library(shared, library)?;
         let packs = packs(indices, self.cfg.runs_per_task);
         let script = self.task_script(batch, &dir, &spec, &packs);
@@ -667,9 +672,8 @@ impl SlurmBackend {
             "#!/bin/sh\n\
              # hrl batch {batch}: Slurm array task N runs run N of the batch, or the pack of \
              runs that starts at N (DESIGN §7).\n\
-             # $1: the library directory, in the shared directory.\n\
-             export HRL__BATCHES__MAX_RUNS_PER_BATCH={max}\n",
-            max = self.max_runs_per_batch,
+             # $1: the library directory, in the shared directory. The server's limits are in \
+             the spec file.\n",
         );
         let run = |i: &str| {
             format!(
