@@ -585,14 +585,27 @@ fn wait_for_space(
     e: &ServerError,
     wait: &mut Duration,
 ) -> bool {
+    let prefix = format!("{what} failed, the disk is full");
     let note = format!(
-        "{what} failed, the disk is full ({e}); trying again in {} s, from the last checkpoint",
+        "{prefix} ({e}); trying again in {} s, from the last checkpoint",
         wait.as_secs()
     );
     tracing::error!(op = %job.id, "{note}");
     {
         let mut st = lock(&job.state);
-        st.record.notes.push(note);
+        // One note per thing that waits, brought up to date at each retry (the notes used to
+        // grow by one per behaviour per retry).
+        let notes = &mut st.record.notes;
+        match notes.iter_mut().find(|n| n.starts_with(&prefix)) {
+            Some(old) => {
+                let retries = old
+                    .rsplit_once(" (retry ")
+                    .and_then(|(_, n)| n.trim_end_matches(')').parse::<u32>().ok())
+                    .unwrap_or(0);
+                *old = format!("{note} (retry {})", retries + 1);
+            }
+            None => notes.push(note),
+        }
         st.record.updated_ms = now_ms();
         job.persist_locked(shared, &mut st);
         job.tx.send_replace(st.record.clone());

@@ -506,10 +506,16 @@ fn explorations_and_dynamics_trainings_go_on_after_kill_9_and_sigterm() -> anyho
     let long = r#"{"hidden_sizes": [16, 16], "epochs": 8000, "batch_size": 32}"#;
     let dynamics = client.train_dynamics(&lib, long)?.id;
     let deadline = std::time::Instant::now() + Duration::from_secs(60);
-    while client.get_operation(&dynamics)?.state != proto::OperationState::Running as i32 {
+    let running = loop {
+        let op = client.get_operation(&dynamics)?;
+        if op.state == proto::OperationState::Running as i32 {
+            break op;
+        }
         anyhow::ensure!(std::time::Instant::now() < deadline, "dynamics never ran");
         std::thread::sleep(Duration::from_millis(20));
-    }
+    };
+    // RUNNING from its first model on (it showed QUEUED until the first model was done).
+    assert_eq!(counter(&running, "models_done"), 0.0, "{running:?}");
     drop(client);
     assert!(!second.kill_hard()?.success());
 

@@ -799,6 +799,14 @@ fn a_full_disk_pauses_a_batch_and_a_training_job_until_space_is_freed() -> anyho
                 .any(|n| n.contains("the disk is full")))
         },
     )?;
+    // A retry updates the job's note instead of adding one.
+    hrl_tests::wait_until(Duration::from_secs(60), "the job to retry", || {
+        Ok(client
+            .get_operation(&op)?
+            .notes
+            .iter()
+            .any(|n| n.contains("the disk is full") && n.ends_with("(retry 1)")))
+    })?;
     server.assert_serving()?;
     std::fs::remove_file(&filler)?;
     let done = client.wait_batch(&id, |_| {})?;
@@ -813,9 +821,14 @@ fn a_full_disk_pauses_a_batch_and_a_training_job_until_space_is_freed() -> anyho
         "{trained:?}\nlog:\n{}",
         server.log()
     );
+    let full: Vec<&String> = trained
+        .notes
+        .iter()
+        .filter(|n| n.contains("the disk is full"))
+        .collect();
     assert!(
-        trained.notes.iter().any(|n| n.contains("the disk is full")),
-        "the job never met the full disk: {:?}",
+        (1..=2).contains(&full.len()),
+        "one note per behaviour (and the library's save) that met the full disk: {:?}",
         trained.notes
     );
     server.assert_serving()

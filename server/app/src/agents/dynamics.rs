@@ -141,6 +141,10 @@ impl Agents {
             BehaviourLibrary::load(&self.libraries.verified_dir(id)?)?
         };
         let entries = library.manifest().behaviours.clone();
+        // RUNNING (and recorded) from the first model on, not once it is done.
+        t.update(|r| {
+            r.progress.counters.insert("models_done".into(), 0.0);
+        });
         let mut models = Vec::with_capacity(entries.len());
         for (i, entry) in entries.iter().enumerate() {
             if t.is_cancelled() || t.is_stopping() {
