@@ -10,6 +10,14 @@ use std::time::{Duration, Instant};
 use hrl_client::Client;
 use hrl_tests::TestServer;
 
+/// Whether a read failed only because its timeout passed.
+fn read_timed_out(e: &std::io::Error) -> bool {
+    matches!(
+        e.kind(),
+        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+    )
+}
+
 /// Reads until EOF or an error; returns how long that took (None: still open at `within`).
 fn closed_within(stream: &mut TcpStream, within: Duration) -> anyhow::Result<Option<Duration>> {
     let start = Instant::now();
@@ -21,14 +29,7 @@ fn closed_within(stream: &mut TcpStream, within: Duration) -> anyhow::Result<Opt
             // The server's HTTP/2 preface or a ping: the connection is still open.
             Ok(_) if start.elapsed() < within => {}
             Ok(_) => return Ok(None),
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                ) =>
-            {
-                return Ok(None);
-            }
+            Err(e) if read_timed_out(&e) => return Ok(None),
             Err(_) => return Ok(Some(start.elapsed())),
         }
     }
@@ -101,14 +102,7 @@ fn pinged_until_closed(s: &mut TcpStream, within: Duration) -> anyhow::Result<Op
         let mut header = [0_u8; 9];
         match s.read_exact(&mut header) {
             Ok(()) => {}
-            Err(e)
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                ) =>
-            {
-                return Ok(None);
-            }
+            Err(e) if read_timed_out(&e) => return Ok(None),
             Err(_) => {
                 anyhow::ensure!(pings > 0, "closed before the server sent a single ping");
                 return Ok(Some(start.elapsed()));
