@@ -348,6 +348,20 @@ impl Limits {
             .saturating_add(weights(obs + act, 1).saturating_mul(2))
             .saturating_mul(4)
             .saturating_mul(len_u64(td3.batch_size));
+        if per_update > self.max_work_per_update {
+            return Err(ServerError::LimitExceeded {
+                message: format!(
+                    "spec_json: one TD3 update is about {:.3e} multiply-adds (minibatch {} \
+                     through networks {:?}), above the limit of {:.3e} \
+                     (limits.max_work_per_update); a cancel waits for an update: use smaller \
+                     networks or minibatches",
+                    per_update as f64,
+                    td3.batch_size,
+                    td3.hidden_sizes,
+                    self.max_work_per_update as f64,
+                ),
+            });
+        }
         let behaviours = len_u64(spec.behaviours().len());
         let (updates, buffers) = match spec.training {
             Training::Independent => (td3.update_every, behaviours),
@@ -588,9 +602,12 @@ mod tests {
         .map_err(|e| ServerError::Store(e.to_string()))?;
         let m = limit_message(l.check_library(&huge));
         assert!(
-            m.contains("limits.max_work_per_round") && m.contains("multiply-adds"),
+            m.contains("limits.max_work_per_update") && m.contains("multiply-adds"),
             "{m}"
         );
+        huge.td3.batch_size = 128;
+        let m = limit_message(l.check_library(&huge));
+        assert!(m.contains("limits.max_work_per_round"), "{m}");
         huge.td3.hidden_sizes = vec![256, 256];
         huge.td3.batch_size = 100;
         huge.td3.update_every = 50;

@@ -171,6 +171,11 @@ pub struct Limits {
     /// behaviours and `updates_per_step` of shared training). A cancel or a stop is seen
     /// between rounds. The largest shipped spec (gear150-shared8-fp) needs 7.2e10.
     pub max_work_per_round: u64,
+    /// Most work in one TD3 update, in multiply-adds (about 4 x minibatch x the actor's and
+    /// both critics' weights). A cancel takes effect between two updates: 1.5e10 is about a
+    /// second on a 2-core machine (an update of minibatch 512 through [256, 256] networks,
+    /// 4.6e8, took 32 ms).
+    pub max_work_per_update: u64,
     /// Most bytes one training's checkpoints may take on disk, estimated from its replay
     /// buffers (about 1 KiB per transition, more with contact forces).
     pub max_checkpoint_bytes: u64,
@@ -204,6 +209,7 @@ impl Default for Limits {
             max_spec_bytes: 1 << 20,
             max_batch_bytes: 4 << 20,
             max_work_per_round: 100_000_000_000,
+            max_work_per_update: 15_000_000_000,
             max_checkpoint_bytes: 32 << 30,
         }
     }
@@ -374,6 +380,10 @@ impl ServerConfig {
             (
                 "limits.max_work_per_round",
                 usize::try_from(self.limits.max_work_per_round).unwrap_or(usize::MAX),
+            ),
+            (
+                "limits.max_work_per_update",
+                usize::try_from(self.limits.max_work_per_update).unwrap_or(usize::MAX),
             ),
             (
                 "limits.max_checkpoint_bytes",

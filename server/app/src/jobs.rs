@@ -32,7 +32,7 @@ use std::sync::{Arc, Mutex, MutexGuard, PoisonError, RwLock};
 use std::time::{Duration, Instant};
 
 use hrl_agent::{
-    BehaviourLibrary, BehaviourTrainer, LibrarySpec, SharedTrainer, TrainProgress,
+    AgentError, BehaviourLibrary, BehaviourTrainer, LibrarySpec, SharedTrainer, TrainProgress,
     TrainedBehaviour, Training,
 };
 use tokio::sync::watch;
@@ -73,7 +73,8 @@ struct Job {
     id: String,
     spec: LibrarySpec,
     /// Set by CancelOperation, or by a failing behaviour to stop the others.
-    cancel: AtomicBool,
+    /// Set by a cancel; the trainers stop between two updates when it is.
+    cancel: Arc<AtomicBool>,
     state: Mutex<JobState>,
     tx: watch::Sender<OperationRecord>,
 }
@@ -271,7 +272,7 @@ impl JobManager {
         let job = Arc::new(Job {
             id: record.id.clone(),
             spec,
-            cancel: AtomicBool::new(false),
+            cancel: Arc::new(AtomicBool::new(false)),
             state: Mutex::new(JobState {
                 record: record.clone(),
                 trained: (0..n).map(|_| None).collect(),
@@ -717,6 +718,7 @@ fn train_behaviour(shared: &Shared, job: &Job, index: usize) -> Result<Stop, Ser
     } else {
         BehaviourTrainer::new(&job.spec, index)?
     };
+    t.interrupt_when(Arc::clone(&job.cancel));
     let every = job.spec.checkpoint_every;
     let mut progress = t.progress();
     let mut checkpoint_step = if resumed { progress.env_steps } else { 0 };
@@ -744,7 +746,12 @@ fn train_behaviour(shared: &Shared, job: &Job, index: usize) -> Result<Stop, Ser
             if job.cancel.load(Ordering::Acquire) || shared.queue.is_stopping() {
                 break;
             }
-            progress = t.train_steps(SLICE_STEPS.min(end - progress.env_steps))?;
+            progress = match t.train_steps(SLICE_STEPS.min(end - progress.env_steps)) {
+                Ok(p) => p,
+                // Stopped between two updates: mid-round, so never checkpointed.
+                Err(AgentError::Cancelled) => return Ok(Stop::Cancelled),
+                Err(e) => return Err(e.into()),
+            };
         }
         let checkpointed = progress.env_steps.is_multiple_of(every) || t.is_done();
         if checkpointed {
@@ -773,6 +780,7 @@ fn train_shared_library(shared: &Shared, job: &Job) -> Result<Stop, ServerError>
     } else {
         SharedTrainer::new(&job.spec)?
     };
+    t.interrupt_when(&job.cancel);
     let every = job.spec.checkpoint_every;
     let mut progress = t.progress();
     let mut checkpoint_step = if resumed { t.env_steps() } else { 0 };
@@ -807,7 +815,11 @@ fn train_shared_library(shared: &Shared, job: &Job) -> Result<Stop, ServerError>
             if job.cancel.load(Ordering::Acquire) || shared.queue.is_stopping() {
                 break;
             }
-            progress = t.train_steps(1)?;
+            progress = match t.train_steps(1) {
+                Ok(p) => p,
+                Err(AgentError::Cancelled) => return Ok(Stop::Cancelled),
+                Err(e) => return Err(e.into()),
+            };
         }
         let checkpointed = t.env_steps() / every > done / every || t.is_done();
         if checkpointed {
@@ -1269,6 +1281,42 @@ mod tests {
             "{message}"
         );
         m2.shutdown();
+        m.shutdown();
+    }
+
+    /// A cancel stops a training between two TD3 updates. Here a round of updates (300 of
+    /// minibatch 512 through 256-wide networks) takes seconds and nearly all the time is
+    /// spent in rounds; a cancel used to wait for the round to end.
+    #[test]
+    fn a_cancel_stops_a_round_between_two_updates() {
+        let f = fixture();
+        let m = manager(&f, &cfg(1));
+        let mut spec = tiny_spec(100_000, 50_000);
+        spec.behaviours.truncate(1);
+        spec.td3.hidden_sizes = vec![256, 256];
+        spec.td3.batch_size = 512;
+        spec.td3.start_steps = 300;
+        spec.td3.update_after = 300;
+        spec.td3.update_every = 300;
+        let a = m
+            .submit_training(spec, "{}".into())
+            .unwrap_or_else(|e| panic!("{e}"));
+        // Past the first round, then well into the second.
+        let deadline = Instant::now() + Duration::from_secs(120);
+        while m.get(&a.id).map(|r| r.progress.env_steps()).unwrap_or(0) <= 300 {
+            assert!(Instant::now() < deadline, "the first round never ended");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        std::thread::sleep(Duration::from_millis(300));
+        let asked = Instant::now();
+        m.cancel(&a.id).unwrap_or_else(|e| panic!("{e}"));
+        let done = wait_done(&m, &a.id);
+        let took = asked.elapsed();
+        assert_eq!(done.state, OpState::Cancelled, "{done:?}");
+        assert!(
+            took < Duration::from_secs(1),
+            "the cancel took {took:?} to take effect"
+        );
         m.shutdown();
     }
 

@@ -7,6 +7,8 @@
 //!   from [`BehaviourTrainer::checkpoint`].
 //! - [`TrainedBehaviour`] — its actor, learning curve and the s^m samples for the dynamics models.
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
 use hrl_sim::{ACTION_DIM, AntEnv, DT, EnvConfig, Gear, NQ, NV};
@@ -925,6 +927,9 @@ pub struct BehaviourTrainer {
     /// Slots of the last minibatch drawn from a shared buffer.
     slots: Vec<usize>,
     pub(crate) timing: Timing,
+    /// Set by the caller to stop a round of updates between two updates (see
+    /// [`BehaviourTrainer::interrupt_when`]).
+    interrupt: Option<Arc<AtomicBool>>,
 }
 
 /// One environment step as a replay buffer stores it.
@@ -1036,7 +1041,16 @@ impl BehaviourTrainer {
             batch: Batch::default(),
             slots: Vec::new(),
             timing: Timing::default(),
+            interrupt: None,
         }
+    }
+
+    /// Makes [`BehaviourTrainer::train_steps`] stop between two TD3 updates once `flag` is
+    /// set, with [`AgentError::Cancelled`], so that a cancel need not wait for a whole round
+    /// (`td3.update_every` updates). The trainer is then mid-round: drop it, never checkpoint
+    /// it (a stop that must resume bit for bit leaves the flag alone).
+    pub fn interrupt_when(&mut self, flag: Arc<AtomicBool>) {
+        self.interrupt = Some(flag);
     }
 
     /// Resets the ant at the origin with this episode's reset-noise seed.
@@ -1185,6 +1199,13 @@ impl BehaviourTrainer {
         let batch_size = self.spec.td3.batch_size;
         let mut round = LossWindow::default();
         for _ in 0..n {
+            if self
+                .interrupt
+                .as_ref()
+                .is_some_and(|f| f.load(Ordering::Acquire))
+            {
+                return Err(AgentError::Cancelled);
+            }
             match shared {
                 None => self.replay.sample_into(batch_size, &mut self.batch)?,
                 Some(buffer) => buffer.sample_relabelled(

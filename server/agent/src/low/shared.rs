@@ -13,6 +13,8 @@
 
 use std::collections::HashMap;
 use std::path::Path;
+use std::sync::Arc;
+use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
 use hrl_sim::ACTION_DIM;
@@ -200,6 +202,13 @@ fn each_learner<R: Send>(
 }
 
 impl SharedTrainer {
+    /// [`BehaviourTrainer::interrupt_when`] for every behaviour's learner.
+    pub fn interrupt_when(&mut self, flag: &Arc<AtomicBool>) {
+        for learner in &mut self.learners {
+            learner.interrupt_when(Arc::clone(flag));
+        }
+    }
+
     /// A fresh trainer for every behaviour of `spec` (errors: invalid spec, or not
     /// [`Training::Shared`]). Runs its rounds on one thread until [`SharedTrainer::set_threads`].
     pub fn new(spec: &LibrarySpec) -> Result<Self> {

@@ -52,7 +52,7 @@ pub struct ConnectionLimits {
 /// What the accept loop and the RPC layer share about one connection.
 #[derive(Debug)]
 pub struct Activity {
-    peer: Option<IpAddr>,
+    peer: IpAddr,
     /// Calls in flight.
     calls: AtomicUsize,
     /// When the last call started or ended (or the connection was accepted).
@@ -147,7 +147,7 @@ async fn admit(
     let connections = open.lock().unwrap_or_else(PoisonError::into_inner).open();
     let from_peer: Vec<_> = connections
         .iter()
-        .filter(|a| a.peer == Some(peer.ip()) && !a.evicted.load(Ordering::SeqCst))
+        .filter(|a| a.peer == peer.ip() && !a.evicted.load(Ordering::SeqCst))
         .cloned()
         .collect();
     let at_peer_limit = from_peer.len() >= limits.max_connections_per_peer;
@@ -198,7 +198,7 @@ pub fn incoming(
                             tracing::debug!(%peer, error = %e, "cannot set TCP_NODELAY");
                         }
                         let activity = Arc::new(Activity {
-                            peer: Some(peer.ip()),
+                            peer: peer.ip(),
                             calls: AtomicUsize::new(0),
                             last: Mutex::new(Instant::now()),
                             evicted: AtomicBool::new(false),
