@@ -440,7 +440,10 @@ fn copy_dir(from: &std::path::Path, to: &std::path::Path) -> anyhow::Result<()> 
 #[test]
 fn explorations_and_dynamics_trainings_go_on_after_kill_9_and_sigterm() -> anyhow::Result<()> {
     let data = tempfile::tempdir()?;
+    // Progress is persisted once an hour: after kill -9 the operation's stored counters are
+    // older than the graph, and the resume must go on from the graph's step regardless.
     let extra = json!({ "agents": { "explore_checkpoint_steps": 100 },
+                        "jobs": { "progress_persist_secs": 3600 },
                         "server": { "shutdown_grace_secs": 1 } });
     let start = || server(data.path(), extra.clone());
     let counter = |op: &proto::Operation, key: &str| {
@@ -487,13 +490,17 @@ fn explorations_and_dynamics_trainings_go_on_after_kill_9_and_sigterm() -> anyho
     let op = client.get_operation(&explore)?;
     assert_eq!(op.state, proto::OperationState::Running as i32, "{op:?}");
     assert_eq!(op.resume_count, 1, "{op:?}");
-    assert!(
-        op.notes.iter().any(|n| n.contains("went on from step")),
-        "{:?}",
-        op.notes
-    );
+    let went_on: Option<f64> = op.notes.iter().find_map(|n| {
+        n.split("went on from step ")
+            .nth(1)?
+            .split(' ')
+            .next()?
+            .parse()
+            .ok()
+    });
     let saved = counter(&op, "graph_saved_at_step");
     assert!(saved >= 200.0, "{op:?}");
+    assert_eq!(went_on, Some(saved), "{:?}", op.notes);
     let moved = client.get_agent(&agent)?;
     assert!(moved.env_live && moved.env_id != env.id, "{moved:?}");
     assert!(moved.explore_steps >= 200, "{moved:?}");

@@ -121,12 +121,19 @@ impl Agents {
         let pose = record.explore_pose.clone().ok_or_else(|| {
             ServerError::precondition("no checkpoint of the ant's pose was saved")
         })?;
-        let done = op
-            .progress
-            .counters
-            .get("graph_saved_at_step")
-            .copied()
-            .unwrap_or(0.0) as u64;
+        // The pose is saved with the graph; the operation's counters are persisted less often,
+        // so after a crash they can be older than the graph (they said step 0 before).
+        let done = pose.op_steps.unwrap_or_else(|| {
+            op.progress
+                .counters
+                .get("graph_saved_at_step")
+                .copied()
+                .unwrap_or(0.0) as u64
+        });
+        let mut op = op;
+        for key in ["graph_saved_at_step", "env_steps", "work_done"] {
+            op.progress.counters.insert(key.to_owned(), done as f64);
+        }
         let env = self
             .pool
             .create(crate::env_pool::EnvSpec {
@@ -235,6 +242,7 @@ impl Agents {
                         env: env.config().clone(),
                         qpos: env.qpos().to_vec(),
                         qvel: env.qvel().to_vec(),
+                        op_steps: Some(leg.done + p.env_steps),
                     });
                 })?;
                 saved = (p.env_steps, p.falls);
@@ -294,7 +302,7 @@ impl Agents {
         let result = json!({
             "agent_id": id,
             "status": status,
-            "env_steps": p.env_steps,
+            "env_steps": leg.done + p.env_steps,
             "falls": p.falls,
             "nodes_visited": p.graph.visited,
             "edges_feasible": p.graph.feasible,

@@ -65,6 +65,10 @@ pub struct SavedPose {
     pub qpos: Vec<f64>,
     /// MuJoCo's generalised velocities.
     pub qvel: Vec<f64>,
+    /// The exploration's environment steps when this pose was saved, written with the graph
+    /// (the operation's own counters may be older after a crash); absent in older records.
+    #[serde(default)]
+    pub op_steps: Option<u64>,
 }
 
 impl Store {
