@@ -327,13 +327,7 @@ impl Limits {
     /// of updates (a cancel waits for it) and the bytes of its checkpoints.
     fn check_training_cost(&self, spec: &LibrarySpec) -> Result<(), ServerError> {
         let td3 = &spec.td3;
-        let obs = hrl_sim::NQ - 2
-            + hrl_sim::NV
-            + if spec.contact_forces {
-                hrl_sim::N_CONTACT
-            } else {
-                0
-            };
+        let obs = hrl_sim::StateLayout::new(spec.contact_forces).low.len();
         let act = hrl_sim::ACTION_DIM;
         let weights = |input: usize, output: usize| -> u64 {
             let mut sizes = vec![input];

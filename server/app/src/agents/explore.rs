@@ -107,7 +107,10 @@ impl Agents {
         Ok(())
     }
 
-    async fn restart_exploration(self: &Arc<Self>, op: OperationRecord) -> Result<(), ServerError> {
+    async fn restart_exploration(
+        self: &Arc<Self>,
+        mut op: OperationRecord,
+    ) -> Result<(), ServerError> {
         #[derive(Deserialize)]
         struct Spec {
             agent_id: String,
@@ -130,7 +133,6 @@ impl Agents {
                 .copied()
                 .unwrap_or(0.0) as u64
         });
-        let mut op = op;
         for key in ["graph_saved_at_step", "env_steps", "work_done"] {
             op.progress.counters.insert(key.to_owned(), done as f64);
         }

@@ -57,6 +57,18 @@ pub struct GridSpec {
     pub overrides: Vec<serde_json::Map<String, serde_json::Value>>,
 }
 
+impl GridSpec {
+    /// The override sets a grid crosses with its tasks and seeds: one empty set when none
+    /// are given.
+    fn override_sets(&self) -> std::borrow::Cow<'_, [serde_json::Map<String, serde_json::Value>]> {
+        if self.overrides.is_empty() {
+            std::borrow::Cow::Owned(vec![serde_json::Map::new()])
+        } else {
+            std::borrow::Cow::Borrowed(&self.overrides)
+        }
+    }
+}
+
 /// A batch as submitted (SubmitBatch's `spec_json`, `hrl batch submit FILE`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(deny_unknown_fields)]
@@ -194,15 +206,9 @@ impl BatchSpec {
         let size = |run: &TaskSpec| len_u64(serde_json::to_string(run).map_or(0, |j| j.len()));
         let mut total = self.runs.iter().map(size).fold(0, u64::saturating_add);
         if let Some(grid) = &self.grid {
-            let none = [serde_json::Map::new()];
-            let sets = if grid.overrides.is_empty() {
-                &none[..]
-            } else {
-                &grid.overrides[..]
-            };
             let seeds = grid.seeds.len();
             for task in &grid.tasks {
-                for set in sets {
+                for set in grid.override_sets().iter() {
                     let widest = TaskSpec {
                         task: *task,
                         seed: u64::MAX,
@@ -253,14 +259,9 @@ impl BatchSpec {
         }
         let mut out = self.runs.clone();
         if let Some(grid) = &self.grid {
-            let none = [serde_json::Map::new()];
-            let sets: &[serde_json::Map<String, serde_json::Value>] = if grid.overrides.is_empty() {
-                &none
-            } else {
-                &grid.overrides
-            };
+            let sets = grid.override_sets();
             for task in &grid.tasks {
-                for set in sets {
+                for set in sets.iter() {
                     for seed in grid.seeds.iter() {
                         out.push(TaskSpec {
                             task: *task,
