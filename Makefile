@@ -39,12 +39,15 @@ image-test: release test-venv
 ## The whole test suite, end-to-end tests and the image test included.
 test: mujoco test-venv build
 	$(CARGO) fmt --all -- --check
+	$(PYTHON) scripts/check-module-cycles.py server/sim/src server/agent/src server/app/src client/src proto/src
 	$(CARGO) test --workspace --no-fail-fast
 	$(MAKE) image-test
 
-## Lints as CI would want them (not part of `make test`: clippy re-checks every dependency).
+## Lints as CI would want them (not part of `make test`: clippy re-checks every dependency),
+## and no module of any crate importing another in a circle.
 lint:
 	$(CARGO) fmt --all -- --check
+	$(PYTHON) scripts/check-module-cycles.py server/sim/src server/agent/src server/app/src client/src proto/src
 	$(CARGO) clippy --workspace --all-targets -- -D warnings
 
 ## Benchmarks (release): simulation, gRPC stepping, TD3 updates.

@@ -36,11 +36,6 @@ pub mod top;
 
 pub use drawing::svg::{Picture, line_chart_svg, render_svg};
 pub use error::{AgentError, Result};
-pub use low::behaviour::{
-    ActorTensor, BehaviourSpec, BehaviourTrainer, DynamicsSamples, EpisodeRecord, EvaluationRecord,
-    LearningCurve, LibrarySpec, LossRecord, MID_DIM, RewardKind, TrainProgress, TrainedBehaviour,
-    Training, behaviour_reward, weighted_behaviour_reward,
-};
 pub use low::checkpoint::CHECKPOINT_FORMAT;
 pub use low::evaluate::{BehaviourEvaluation, RolloutMetrics, RolloutTracker, evaluate, meets_bar};
 pub use low::fpu::enable_flush_denormals;
@@ -48,10 +43,18 @@ pub use low::kept::{KeptCandidates, KeptPolicy};
 pub use low::library::{
     BehaviourEntry, BehaviourLibrary, LIBRARY_FORMAT, LIBRARY_FORMAT_VERSION, LibraryManifest,
 };
+pub use low::records::{
+    ActorTensor, DynamicsSamples, EpisodeRecord, EvaluationRecord, LearningCurve, LossRecord,
+    TrainProgress, TrainedBehaviour,
+};
 pub use low::replay::{Batch, ReplayBuffer};
-pub use low::shared::{SHARED_CHECKPOINT_FORMAT, SharedTrainer};
+pub use low::reward::{MID_DIM, RewardKind, behaviour_reward, weighted_behaviour_reward};
+pub use low::shared::SharedTrainer;
+pub use low::shared_replay::SHARED_CHECKPOINT_FORMAT;
+pub use low::spec::{BehaviourSpec, LibrarySpec, Training};
 pub use low::td3::{Td3, UpdateStats};
 pub use low::td3_config::Td3Config;
+pub use low::trainer::BehaviourTrainer;
 pub use mid::dynamics::{
     DynamicsConfig, DynamicsManifest, DynamicsModel, DynamicsReport, DynamicsSet, MidTrajectory,
     MidTransition, TranslationFrame,

@@ -5,10 +5,118 @@
 //! the limit and the config key that sets it.
 
 use hrl_agent::{DynamicsConfig, GraphConfig, LibrarySpec, TaskSpec, Training};
+use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-use crate::config::Limits;
 use crate::error::ServerError;
+
+/// Caps on requests. Hitting one is an error that names the key, never a crash.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct Limits {
+    /// Most live environments (each holds one OS thread and one MuJoCo model).
+    pub max_environments: usize,
+    /// Most actions in one StepEnvironment call.
+    pub max_actions_per_step: usize,
+    /// Most cells (rows × columns) of a user maze map (hrl-sim caps it at 64 × 64 as well).
+    pub max_maze_cells: usize,
+    /// Most wall boxes in a user wall list.
+    pub max_walls: usize,
+    /// Most environment steps one EvaluateLibrary call may run (rollouts × steps × behaviours).
+    pub max_evaluation_steps: u64,
+    /// Longest name (library, behaviour, batch) a client may give, in bytes.
+    pub max_name_bytes: usize,
+    /// Most hidden layers of a network (TD3 policy and critics, dynamics models).
+    pub max_hidden_layers: usize,
+    /// Widest hidden layer of a network (1024: about 350 MB for a TD3 behaviour at 8 layers).
+    pub max_hidden_width: usize,
+    /// Largest minibatch (`td3.batch_size`, the dynamics `batch_size`).
+    pub max_batch_size: usize,
+    /// Largest replay buffer in transitions (`td3.replay_size`, `dynamics_samples`).
+    pub max_replay_size: usize,
+    /// Most environment steps of a training count (`td3.total_steps` per behaviour,
+    /// `start_steps`, `update_after`, `max_episode_len`, `checkpoint_every`).
+    pub max_train_steps: u64,
+    /// Most TD3 updates run back to back (`td3.update_every`); a cancel waits for them.
+    pub max_update_every: u64,
+    /// Most behaviours in one library.
+    pub max_behaviours: usize,
+    /// Most points of one learning curve (`td3.total_steps / curve_every`).
+    pub max_curve_points: u64,
+    /// Most epochs of dynamics training (TrainDynamics `epochs`).
+    pub max_dynamics_epochs: u64,
+    /// Most sequences the MPC's uniform sampler draws per decision (`mpc_samples`).
+    pub max_mpc_samples: usize,
+    /// Longest MPC horizon H (`horizon`); the exhaustive sampler scores N^H sequences.
+    pub max_mpc_horizon: usize,
+    /// Most environment steps of a task budget or episode (`explore_budget`, `goal_budget`,
+    /// `leg_budget`, `budget`, `episode_steps`, `max_subgoal_steps`).
+    pub max_task_steps: u64,
+    /// Most episodes (or laps) of one task run.
+    pub max_episodes: u64,
+    /// Most goals or waypoints listed for one task run.
+    pub max_goals: usize,
+    /// Most environment steps between two progress reports of a run (`progress_every`),
+    /// which are also its cancellation checks.
+    pub max_progress_every: u64,
+    /// Most nodes a goal leg may aim past its subgoal (`lookahead`).
+    pub max_lookahead: usize,
+    /// Largest spec (TrainLibrary, SubmitBatch) in bytes once its insignificant whitespace is
+    /// removed, as the server stores and returns it. The request itself may hold up to four
+    /// times as much (a pretty-printed spec).
+    pub max_spec_bytes: usize,
+    /// Largest batch in bytes: the sum of its runs' specs (task, seed, overrides), checked
+    /// before the grid is expanded, so that GetBatch's answer stays within
+    /// `server.max_message_bytes`.
+    pub max_batch_bytes: usize,
+    /// Most work in one round of TD3 updates, in multiply-adds (about 4 x minibatch x the
+    /// actor's and both critics' weights per update, times `td3.update_every`, times the
+    /// behaviours and `updates_per_step` of shared training). A cancel or a stop is seen
+    /// between rounds. The largest shipped spec (gear150-shared8-fp) needs 7.2e10.
+    pub max_work_per_round: u64,
+    /// Most work in one TD3 update, in multiply-adds (about 4 x minibatch x the actor's and
+    /// both critics' weights). A cancel takes effect between two updates: 1.5e10 is about a
+    /// second on a 2-core machine (an update of minibatch 512 through [256, 256] networks,
+    /// 4.6e8, took 32 ms).
+    pub max_work_per_update: u64,
+    /// Most bytes one training's checkpoints may take on disk, estimated from its replay
+    /// buffers (about 1 KiB per transition, more with contact forces).
+    pub max_checkpoint_bytes: u64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Self {
+            max_environments: 64,
+            max_actions_per_step: 10_000,
+            max_maze_cells: hrl_sim::MAX_MAZE_CELLS,
+            max_walls: 1024,
+            max_evaluation_steps: 200_000,
+            max_name_bytes: 256,
+            max_hidden_layers: 8,
+            max_hidden_width: 1024,
+            max_batch_size: 4096,
+            max_replay_size: 2_000_000,
+            max_train_steps: 10_000_000,
+            max_update_every: 1000,
+            max_behaviours: 32,
+            max_curve_points: 100_000,
+            max_dynamics_epochs: 10_000,
+            max_mpc_samples: 4096,
+            max_mpc_horizon: 4,
+            max_task_steps: 10_000_000,
+            max_episodes: 1000,
+            max_goals: 1024,
+            max_progress_every: 1000,
+            max_lookahead: 64,
+            max_spec_bytes: 1 << 20,
+            max_batch_bytes: 4 << 20,
+            max_work_per_round: 100_000_000_000,
+            max_work_per_update: 15_000_000_000,
+            max_checkpoint_bytes: 32 << 30,
+        }
+    }
+}
 
 /// The refusal of one field: `{field}: {what} {value} is above the limit of {limit} (key)`.
 fn over(

@@ -68,7 +68,10 @@ impl Core {
 
     fn open_blocking(config: &ServerConfig) -> Result<Self, ServerError> {
         let data_dir = &config.server.data_dir;
-        let store = Arc::new(Store::open(&data_dir.join(DATABASE_FILE))?);
+        let store = Arc::new(
+            Store::open(&data_dir.join(DATABASE_FILE))?
+                .with_min_free_disk_bytes(config.server.min_free_disk_bytes),
+        );
         let storage: Arc<dyn ArtefactStorage> = match &config.server.artefact_store {
             None => Arc::new(LocalDirStorage::new(data_dir)?),
             Some(url) => {

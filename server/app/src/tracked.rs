@@ -158,6 +158,9 @@ impl Registry {
         spec_json: String,
         progress: TrainingProgress,
     ) -> Result<Arc<Tracked>, ServerError> {
+        self.inner
+            .store
+            .check_room_for_new_work(&format!("an operation ({})", kind.as_str()))?;
         let record = OperationRecord::new(new_operation_id(), kind, spec_json, progress);
         self.register(record)
     }

@@ -753,7 +753,8 @@ fn fill_disk(path: &Path) -> anyhow::Result<u64> {
 /// fails or hangs, and once space is freed every run and the job finish, each run reported once.
 #[test]
 fn a_full_disk_pauses_a_batch_and_a_training_job_until_space_is_freed() -> anyhow::Result<()> {
-    let Some(fs) = Tmpfs::mount(96)? else {
+    // Room for the data and the job's checkpoints above server.min_free_disk_bytes (64 MiB).
+    let Some(fs) = Tmpfs::mount(128)? else {
         return Ok(());
     };
     let data = fs.path().join("data");
@@ -781,11 +782,14 @@ fn a_full_disk_pauses_a_batch_and_a_training_job_until_space_is_freed() -> anyho
     )?;
     let filler = fs.path().join("filler");
     fill_disk(&filler)?;
+    // Refused by the free-space floor, not by SQLite: an insert can still fit in pages or
+    // WAL space the database allocated earlier.
     let refused = client.submit_batch(&spec.to_string());
     assert!(
         refused
             .as_ref()
-            .is_err_and(|e| e.code() == Some(tonic::Code::ResourceExhausted)),
+            .is_err_and(|e| e.code() == Some(tonic::Code::ResourceExhausted)
+                && e.to_string().contains("server.min_free_disk_bytes")),
         "{refused:?}"
     );
     hrl_tests::wait_until(

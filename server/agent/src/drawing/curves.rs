@@ -2,7 +2,7 @@
 
 use std::fmt::Write;
 
-use crate::low::behaviour::LearningCurve;
+use crate::low::records::LearningCurve;
 
 /// `behaviour,name,env_step,return,length,terminated`, one row per episode.
 pub fn episodes_csv(curves: &[(&str, &LearningCurve)]) -> String {
@@ -160,7 +160,7 @@ pub fn returns_svg(title: &str, curves: &[(&str, &LearningCurve)], window: usize
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::low::behaviour::{EpisodeRecord, LossRecord};
+    use crate::low::records::{EpisodeRecord, LossRecord};
 
     fn curve() -> LearningCurve {
         LearningCurve {

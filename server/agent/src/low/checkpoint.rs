@@ -24,12 +24,12 @@ use hrl_sim::{ACTION_DIM, NQ, NV};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{AgentError, Result};
-use crate::low::behaviour::{
-    BehaviourSpec, BehaviourTrainer, DynamicsRing, DynamicsSamples, EpisodeLog, LibrarySpec,
-    MID_DIM, Seeds, TrainerState,
-};
+use crate::low::records::{DynamicsRing, DynamicsSamples};
 use crate::low::replay::ReplayBuffer;
+use crate::low::reward::MID_DIM;
+use crate::low::spec::{BehaviourSpec, LibrarySpec};
 use crate::low::td3::Td3;
+use crate::low::trainer::{BehaviourTrainer, EpisodeLog, Seeds, TrainerState};
 use crate::persist::{
     Data, Staging, TensorFile, read_json, rng_from_meta, rng_to_meta, settle, write_json,
     write_tensors,

@@ -17,8 +17,8 @@ use hrl_sim::{AntEnv, DT};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{AgentError, Result};
-use crate::low::behaviour::LibrarySpec;
 use crate::low::library::BehaviourLibrary;
+use crate::low::spec::LibrarySpec;
 use crate::seeds::derive_seed;
 
 /// What one rollout did.

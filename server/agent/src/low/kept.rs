@@ -14,9 +14,10 @@ use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 
 use crate::error::Result;
-use crate::low::behaviour::{ActorTensor, BehaviourSpec, EvaluationRecord, LibrarySpec};
 use crate::low::evaluate::{BehaviourEvaluation, evaluate_policy};
 use crate::low::library::Policy;
+use crate::low::records::{ActorTensor, EvaluationRecord, TrainedBehaviour};
+use crate::low::spec::{BehaviourSpec, LibrarySpec};
 use crate::persist::{Data, TensorFile, file_error, io_err, replace_file, tensor_bytes};
 
 const KEPT_FORMAT: &str = "hrl-kept-policy";
@@ -181,6 +182,17 @@ impl KeptCandidates {
         }
         kept.sort_by(|a, b| KeptPolicy::rank(&a.evaluation, &b.evaluation));
         Ok(kept)
+    }
+}
+
+impl TrainedBehaviour {
+    /// The same behaviour with the actor of `kept` instead of the last one.
+    pub fn with_kept(self, kept: KeptPolicy) -> Self {
+        Self {
+            actor: kept.actor,
+            policy_env_step: Some(kept.evaluation.env_step),
+            ..self
+        }
     }
 }
 

@@ -23,10 +23,9 @@ use hrl_sim::{ACTION_DIM, StateLayout};
 use serde::{Deserialize, Serialize};
 
 use crate::error::{AgentError, Result, check_len};
-use crate::low::behaviour::{
-    ActorTensor, BehaviourSpec, DynamicsSamples, LearningCurve, LibrarySpec, MID_DIM,
-    TrainedBehaviour,
-};
+use crate::low::records::{ActorTensor, DynamicsSamples, LearningCurve, TrainedBehaviour};
+use crate::low::reward::MID_DIM;
+use crate::low::spec::{BehaviourSpec, LibrarySpec};
 use crate::low::td3::Td3;
 use crate::persist::{
     Data, Staging, TensorFile, file_error, io_err, read_json, settle, write_json, write_tensors,

@@ -12,7 +12,10 @@ use serde::{Deserialize, Serialize};
 use crate::error::{AgentError, Result};
 use crate::mid::dynamics::DynamicsSet;
 use crate::mid::environment::{BehaviourPolicies, Environment};
+use crate::mid::mpc::{MpcConfig, Sampler};
 use crate::mid::navigation::{NavigationConfig, Navigator, StepRecord};
+use crate::seeds::seed_for;
+use crate::tasks::settings::{PROGRESS_EVERY, check_gear};
 
 /// The free-space task; defaults are the paper's.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -223,4 +226,93 @@ where
         mean,
         std: var.sqrt(),
     })
+}
+
+/// The free-space task's config; defaults are the paper's.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct FreeSpaceTaskConfig {
+    /// Motor gear (paper: 150).
+    pub gear: u32,
+    /// Episodes, each with its own goal (paper: 10).
+    pub episodes: usize,
+    /// T, control steps per episode (paper: 200).
+    pub episode_steps: u64,
+    /// Goals are uniform in `[-goal_range, goal_range]²` (paper: 15).
+    pub goal_range: f64,
+    /// An episode counts as a success when the agent came closer than this to the goal
+    /// (reported beside the paper's metric; ours: 0.5, the paper's T).
+    pub threshold: f64,
+    /// How the MPC picks candidate behaviour sequences (paper: uniform; or exhaustive).
+    pub sampler: Sampler,
+    /// H: behaviours per MPC candidate sequence (paper: 2).
+    pub horizon: usize,
+    /// K: sequences the uniform sampler draws per decision (paper: 16).
+    pub mpc_samples: usize,
+    /// The uniform sampler also scores the previous decision's best sequence (ours: true;
+    /// false: K fresh samples only, the paper).
+    pub mpc_warm_start: bool,
+    /// Environment steps between progress reports (and cancellation checks).
+    pub progress_every: u64,
+}
+
+impl Default for FreeSpaceTaskConfig {
+    fn default() -> Self {
+        let fs = FreeSpaceConfig::default();
+        Self {
+            gear: 150,
+            episodes: fs.episodes,
+            episode_steps: fs.episode_steps,
+            goal_range: fs.goal_range,
+            threshold: fs.navigation.threshold,
+            sampler: Sampler::Uniform,
+            horizon: 2,
+            mpc_samples: 16,
+            mpc_warm_start: true,
+            progress_every: PROGRESS_EVERY,
+        }
+    }
+}
+
+impl FreeSpaceTaskConfig {
+    /// Checks every field; the error names the field at fault.
+    pub fn validate(&self) -> Result<()> {
+        check_gear(self.gear)?;
+        if self.mpc_samples == 0 {
+            return Err(AgentError::InvalidConfig {
+                field: "mpc_samples",
+                reason: "must be at least 1 (paper: 16)".into(),
+            });
+        }
+        if self.progress_every == 0 {
+            return Err(AgentError::InvalidConfig {
+                field: "progress_every",
+                reason: "must be at least 1 step".into(),
+            });
+        }
+        self.free_space(0).validate()
+    }
+
+    /// The wrapped task's config with goal seed `seed`.
+    pub(crate) fn free_space(&self, seed: u64) -> FreeSpaceConfig {
+        FreeSpaceConfig {
+            episodes: self.episodes,
+            episode_steps: self.episode_steps,
+            goal_range: self.goal_range,
+            seed,
+            navigation: NavigationConfig {
+                threshold: self.threshold,
+                stop_at_goal: false,
+                record: false,
+                mpc: MpcConfig {
+                    horizon: self.horizon,
+                    sampler: self.sampler,
+                    samples: self.mpc_samples,
+                    seed: seed_for(seed, 1),
+                    cost_dims: vec![0, 1],
+                    warm_start: self.mpc_warm_start,
+                },
+            },
+        }
+    }
 }

@@ -26,9 +26,11 @@ use crate::mid::dynamics::DynamicsSet;
 use crate::mid::environment::{BehaviourPolicies, Environment};
 use crate::seeds::seed_for;
 use crate::tasks::free_path::free_path_length;
-use crate::tasks::registry::{Common, TaskName, TaskObserver, TaskResult, graph_task_config};
+use crate::tasks::name::TaskName;
+use crate::tasks::report::{TaskObserver, TaskResult};
 use crate::tasks::results::mean_std;
 use crate::tasks::run::{Run, explore_phase, follow_phase, graph_counters, position};
+use crate::tasks::settings::{Common, graph_task_config};
 use crate::top::graph::GridGraph;
 use hrl_sim::{Arena, CROSS_GOALS, MazeMap, WallBox};
 

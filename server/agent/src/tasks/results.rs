@@ -12,7 +12,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::drawing::curves::csv_field;
 use crate::drawing::svg::line_chart_svg;
-use crate::tasks::registry::{TaskName, TaskResult};
+use crate::tasks::name::TaskName;
+use crate::tasks::report::TaskResult;
 
 /// The paper's numbers (mean, std over 10 runs) for a task's metric, where it reports one.
 pub fn paper_value(task: TaskName, metric: &str) -> Option<(f64, f64)> {
@@ -351,7 +352,7 @@ pub fn curves_svg(task: TaskName, results: &[TaskResult]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::tasks::registry::CurvePoint;
+    use crate::tasks::report::CurvePoint;
 
     fn result(task: TaskName, seed: u64, metrics: &[(&str, f64)]) -> TaskResult {
         TaskResult {

@@ -9,8 +9,9 @@ use crate::error::{AgentError, Result};
 use crate::mid::dynamics::DynamicsSet;
 use crate::mid::environment::{BehaviourPolicies, Environment};
 use crate::mid::navigation::StepRecord;
-use crate::tasks::registry::{
-    CurvePoint, MAX_TRAJECTORY_POINTS, TaskName, TaskObserver, TaskProgress, TaskResult,
+use crate::tasks::name::TaskName;
+use crate::tasks::report::{
+    CurvePoint, MAX_TRAJECTORY_POINTS, TaskObserver, TaskProgress, TaskResult,
 };
 use crate::top::explore::{ExploreConfig, ExploreStatus, Explorer};
 use crate::top::graph::GridGraph;

@@ -26,33 +26,37 @@
 use std::collections::HashMap;
 use std::panic::AssertUnwindSafe;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard, PoisonError};
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use hrl_agent::tasks::{ResultsTable, TaskName, TaskObserver, TaskProgress, TaskResult, TaskSpec};
-use serde::{Deserialize, Serialize};
 use tokio::sync::watch;
 
-use crate::config::Limits;
+use crate::bounds::Limits;
 use crate::error::ServerError;
-use crate::libraries::{Libraries, meta};
+use crate::libraries::Libraries;
 use crate::operation::now_ms;
+use crate::store::Store;
 use crate::store::batches::{Backend, BatchRecord, RunCounts, RunRecord, RunState};
-use crate::store::{ArtefactState, Store};
 use crate::workers::{WorkQueue, WorkerPool};
 
+mod config;
 mod kubernetes;
 mod run;
+mod shared;
 pub(crate) mod slurm;
 mod spec;
 mod view;
 
+pub use config::{BatchesConfig, OnRestart};
 pub use kubernetes::{ExportLayout, INDEX_ENV, KubernetesConfig};
+use shared::{LiveRun, RunKey, Shared, lock, record_success};
 use slurm::SlurmBackend;
 pub use slurm::SlurmConfig;
 
 pub use run::{
-    LogObserver, RunOutcome, execute_run, library_dir_in_data_dir, run_of_spec, run_once,
+    DYNAMICS_DIR, LogObserver, RunOutcome, execute_run, library_dir_in_data_dir, run_of_spec,
+    run_once,
 };
 pub use spec::{BatchSpec, GridSpec, Seeds};
 pub use view::{
@@ -61,90 +65,6 @@ pub use view::{
 
 /// Prefix of batch ids.
 pub const BATCH_ID_PREFIX: &str = "batch-";
-
-/// Name of the directory, inside a library's directory, that holds its dynamics models
-/// (`DynamicsSet::save` / `load`).
-pub const DYNAMICS_DIR: &str = "dynamics";
-
-/// What to do at start-up with runs a crash or a stop left RUNNING.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
-#[serde(rename_all = "snake_case")]
-pub enum OnRestart {
-    /// Queue them again; they run from the start (seeded, so with the same result).
-    #[default]
-    Requeue,
-    /// Mark them FAILED with a note.
-    Fail,
-}
-
-/// Batches of task runs and their worker threads.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(default, deny_unknown_fields)]
-pub struct BatchesConfig {
-    /// Runs executing at once, each on its own worker thread (a run is single-threaded:
-    /// physics, MPC and planning).
-    pub max_concurrent_runs: usize,
-    /// Most runs one batch may expand to; a bigger SubmitBatch is RESOURCE_EXHAUSTED.
-    pub max_runs_per_batch: usize,
-    /// Most runs queued or running over all batches; a SubmitBatch that would pass it is
-    /// RESOURCE_EXHAUSTED.
-    pub max_unfinished_runs: usize,
-    /// `requeue` (default) or `fail`: what happens at start-up to runs a crash or a stop left
-    /// RUNNING.
-    pub on_restart: OnRestart,
-    /// Least milliseconds between two progress notifications of one run to its watchers.
-    pub progress_interval_ms: u64,
-    /// A run the server died under this many times is FAILED at the next start instead of
-    /// requeued (a run that crashes the server must not crash it at every start).
-    pub max_crashes: u32,
-    /// Where runs execute unless a batch spec says otherwise (`"backend"`): `local` (the
-    /// server's worker threads) or `slurm` (a job array; see `batches.slurm`).
-    pub backend: Backend,
-    /// The Slurm backend's settings.
-    pub slurm: SlurmConfig,
-    /// How batches are exported as Kubernetes Indexed Jobs.
-    pub kubernetes: KubernetesConfig,
-}
-
-impl Default for BatchesConfig {
-    fn default() -> Self {
-        Self {
-            max_concurrent_runs: 1,
-            max_runs_per_batch: 1000,
-            max_unfinished_runs: 10_000,
-            on_restart: OnRestart::Requeue,
-            progress_interval_ms: 250,
-            max_crashes: 3,
-            backend: Backend::Local,
-            slurm: SlurmConfig::default(),
-            kubernetes: KubernetesConfig::default(),
-        }
-    }
-}
-
-impl BatchesConfig {
-    /// Checks what serde cannot; the message names the key.
-    pub fn validate(&self) -> Result<(), ServerError> {
-        for (key, v) in [
-            ("batches.max_concurrent_runs", self.max_concurrent_runs),
-            ("batches.max_runs_per_batch", self.max_runs_per_batch),
-            ("batches.max_unfinished_runs", self.max_unfinished_runs),
-            ("batches.max_crashes", self.max_crashes as usize),
-        ] {
-            if v == 0 {
-                return Err(ServerError::Config(format!("{key} must be at least 1")));
-            }
-        }
-        if self.backend == Backend::Slurm && self.slurm.shared_dir.is_none() {
-            return Err(ServerError::Config(
-                "batches.backend is \"slurm\" but batches.slurm.shared_dir is not set: name the \
-                 directory every node of the cluster shares"
-                    .into(),
-            ));
-        }
-        self.slurm.validate()
-    }
-}
 
 /// What to export: a submitted batch, or a spec that was never submitted.
 #[derive(Debug, Clone)]
@@ -166,31 +86,6 @@ pub struct KubernetesExport {
     pub layout: ExportLayout,
 }
 
-/// The latest progress of a running run and its stop flag.
-struct LiveRun {
-    progress: Option<TaskProgress>,
-    cancel: Arc<AtomicBool>,
-}
-
-type RunKey = (String, u32);
-
-struct Shared {
-    /// The Slurm backend, when `batches.slurm.shared_dir` is set.
-    slurm: Option<SlurmBackend>,
-    store: Arc<Store>,
-    libraries: Arc<Libraries>,
-    cfg: BatchesConfig,
-    limits: Limits,
-    queue: WorkQueue<RunKey>,
-    live: Mutex<HashMap<RunKey, LiveRun>>,
-    /// One change counter per watched batch; watchers rebuild their snapshot on a change.
-    watchers: Mutex<HashMap<String, watch::Sender<u64>>>,
-}
-
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(PoisonError::into_inner)
-}
-
 fn not_found(id: &str) -> ServerError {
     ServerError::BatchNotFound { id: id.to_owned() }
 }
@@ -205,114 +100,6 @@ pub fn parse_batch_name(name: &str) -> Result<&str, ServerError> {
         ));
     }
     Ok(id)
-}
-
-impl Shared {
-    /// Hands QUEUED runs to their backend: the worker threads' queue, or a wake-up of the
-    /// Slurm coordinator, which submits them.
-    fn enqueue(&self, backend: Backend, batch: &str, indices: impl Iterator<Item = u32>) {
-        match (backend, &self.slurm) {
-            (Backend::Slurm, Some(slurm)) => slurm.wake(),
-            // A Slurm batch on a server without the Slurm backend waits for one.
-            (Backend::Slurm, None) => {}
-            (Backend::Local, _) => self.queue.extend(indices.map(|i| (batch.to_owned(), i))),
-        }
-    }
-
-    /// Tells the watchers of `batch` that something changed; forgets counters nobody watches.
-    fn notify(&self, batch: &str) {
-        let mut w = lock(&self.watchers);
-        if let Some(tx) = w.get(batch) {
-            if tx.receiver_count() == 0 {
-                w.remove(batch);
-            } else {
-                tx.send_modify(|n| *n = n.wrapping_add(1));
-            }
-        }
-    }
-
-    fn view(&self, record: BatchRecord) -> Result<BatchView, ServerError> {
-        let runs = self.store.batch_runs(&record.id, false)?;
-        let live = lock(&self.live);
-        let runs: Vec<RunView> = runs
-            .into_iter()
-            .map(|r| {
-                let progress = (r.state == RunState::Running)
-                    .then(|| {
-                        live.get(&(r.batch_id.clone(), r.index))
-                            .and_then(|l| l.progress.clone())
-                    })
-                    .flatten();
-                RunView {
-                    record: r,
-                    progress,
-                }
-            })
-            .collect();
-        drop(live);
-        let mut counts: RunCounts = RunState::ALL.into_iter().map(|s| (s, 0)).collect();
-        for r in &runs {
-            *counts.entry(r.record.state).or_default() += 1;
-        }
-        let fraction = if runs.is_empty() {
-            0.0
-        } else {
-            runs.iter().map(RunView::fraction).sum::<f64>() / runs.len() as f64
-        };
-        Ok(BatchView {
-            record,
-            counts,
-            runs,
-            fraction,
-        })
-    }
-
-    /// The library a run uses: `wanted` (an id or a name), else the newest usable library
-    /// with the task's gear.
-    fn resolve_library(&self, wanted: Option<&str>, task: TaskName) -> Result<String, ServerError> {
-        let libs = self.libraries.list()?;
-        let usable = |state: ArtefactState| state == ArtefactState::Ok;
-        match wanted {
-            // An id (`lib-...`, or an imported library's directory name) first, then a name.
-            Some(w) if libs.iter().any(|l| l.id == w) => {
-                let rec = libs
-                    .iter()
-                    .find(|l| l.id == w)
-                    .ok_or_else(|| ServerError::LibraryNotFound { id: w.to_owned() })?;
-                if !usable(rec.state) {
-                    return Err(ServerError::precondition(format!(
-                        "library '{w}' is {} ({}); train it again or name another one in \
-                         \"library\"",
-                        rec.state.as_str(),
-                        rec.state_reason
-                    )));
-                }
-                Ok(rec.id.clone())
-            }
-            Some(name) => libs
-                .iter()
-                .rev()
-                .find(|l| usable(l.state) && meta(l).name == name)
-                .map(|l| l.id.clone())
-                .ok_or_else(|| ServerError::LibraryNotFound {
-                    id: name.to_owned(),
-                }),
-            None => {
-                let gear = task.gear();
-                libs.iter()
-                    .rev()
-                    .find(|l| usable(l.state) && meta(l).gear == gear)
-                    .map(|l| l.id.clone())
-                    .ok_or_else(|| {
-                        ServerError::precondition(format!(
-                            "no usable library with gear {gear} (the gear of task {}): train \
-                             one (hrl behaviours train) or name one in the spec's \"library\"",
-                            task.as_str()
-                        ))
-                    })
-            }
-        }
-    }
 }
 
 /// Reports a run's progress to the manager and tells the run to stop on a cancel or shutdown.
@@ -374,29 +161,6 @@ fn run_one(shared: &Shared, key: RunKey) {
         tracing::error!(error = %e, "batch run bookkeeping failed");
     }
     shared.notify(&key.0);
-}
-
-/// Ends a RUNNING run as SUCCEEDED with its result, in one statement (`false`: it was not
-/// RUNNING). Both backends record a result through here.
-fn record_success(
-    store: &Store,
-    batch: &str,
-    index: u32,
-    result: &TaskResult,
-    now: i64,
-) -> Result<bool, ServerError> {
-    let json = serde_json::to_string(result)
-        .map_err(|e| ServerError::Store(format!("serialising run {index}'s result: {e}")))?;
-    store.finish_run(
-        batch,
-        index,
-        RunState::Succeeded,
-        None,
-        Some(&json),
-        result.env_steps,
-        result.wall_secs,
-        now,
-    )
 }
 
 /// Claims, runs and records one queued run (a run no longer QUEUED is skipped).
@@ -512,6 +276,8 @@ fn run_queued(shared: &Shared, key: &RunKey) -> Result<(), ServerError> {
 /// Batches: records in SQLite, queued runs on worker threads or on a Slurm cluster.
 pub struct BatchManager {
     shared: Arc<Shared>,
+    /// The Slurm backend, when `batches.slurm.shared_dir` is set.
+    slurm: Option<Arc<SlurmBackend>>,
     workers: WorkerPool,
     /// The Slurm coordinator's thread.
     slurm_thread: Mutex<Option<std::thread::JoinHandle<()>>>,
@@ -526,6 +292,20 @@ impl std::fmt::Debug for BatchManager {
 }
 
 impl BatchManager {
+    /// Hands QUEUED runs to their backend: the worker threads' queue, or a wake-up of the
+    /// Slurm coordinator, which submits them.
+    fn enqueue(&self, backend: Backend, batch: &str, indices: impl Iterator<Item = u32>) {
+        match (backend, &self.slurm) {
+            (Backend::Slurm, Some(slurm)) => slurm.wake(),
+            // A Slurm batch on a server without the Slurm backend waits for one.
+            (Backend::Slurm, None) => {}
+            (Backend::Local, _) => self
+                .shared
+                .queue
+                .extend(indices.map(|i| (batch.to_owned(), i))),
+        }
+    }
+
     /// Recovers runs a crash or stop left RUNNING (per `cfg.on_restart`), queues every QUEUED
     /// run and starts `cfg.max_concurrent_runs` workers. Blocking (SQLite).
     pub fn start(
@@ -547,9 +327,9 @@ impl BatchManager {
             tracing::warn!(batch = %batch, run, "a run interrupted by a restart is marked FAILED (batches.on_restart = fail, or batches.max_crashes reached)");
         }
         let queued = store.queued_runs()?;
-        let slurm = SlurmBackend::new(&cfg.slurm, cfg.max_concurrent_runs, cfg.max_runs_per_batch)?;
+        let slurm = SlurmBackend::new(&cfg.slurm, cfg.max_concurrent_runs, cfg.max_runs_per_batch)?
+            .map(Arc::new);
         let shared = Arc::new(Shared {
-            slurm,
             store,
             libraries,
             cfg: cfg.clone(),
@@ -566,23 +346,21 @@ impl BatchManager {
             |s| &s.queue,
             run_one,
         )?;
-        let slurm_thread = match &shared.slurm {
+        let slurm_thread = match &slurm {
             None => None,
-            Some(_) => {
+            Some(backend) => {
                 let s = Arc::clone(&shared);
+                let backend = Arc::clone(backend);
                 let spawned = std::thread::Builder::new()
                     .name("hrl-slurm".into())
-                    .spawn(move || {
-                        if let Some(slurm) = &s.slurm {
-                            slurm.coordinate(&s);
-                        }
-                    })
+                    .spawn(move || backend.coordinate(&s))
                     .map_err(|e| ServerError::io("starting the slurm coordinator thread", e))?;
                 Some(spawned)
             }
         };
         Ok(Self {
             shared,
+            slurm,
             workers,
             slurm_thread: Mutex::new(slurm_thread),
         })
@@ -599,7 +377,7 @@ impl BatchManager {
         spec.check_from_client()?;
         let spec_json = s.limits.canonical_spec("spec_json", &spec_json)?;
         let backend = spec.backend.unwrap_or(s.cfg.backend);
-        if backend == Backend::Slurm && s.slurm.is_none() {
+        if backend == Backend::Slurm && self.slurm.is_none() {
             return Err(ServerError::precondition(
                 "this batch asks for the slurm backend, but the server has no \
                  batches.slurm.shared_dir (the directory every node shares): set it in the \
@@ -607,6 +385,7 @@ impl BatchManager {
             ));
         }
         let runs = spec.expand(s.cfg.max_runs_per_batch, &s.limits)?;
+        s.store.check_room_for_new_work("a batch")?;
         let unfinished = s.store.unfinished_run_count()?;
         if unfinished + runs.len() as u64 > s.cfg.max_unfinished_runs as u64 {
             return Err(ServerError::LimitExceeded {
@@ -629,7 +408,7 @@ impl BatchManager {
             let library_id = match by_task.get(&run.task) {
                 Some(l) => l.clone(),
                 None => {
-                    let l = s.resolve_library(spec.library.as_deref(), run.task)?;
+                    let l = run::resolve_library(&s.libraries, spec.library.as_deref(), run.task)?;
                     by_task.insert(run.task, l.clone());
                     l
                 }
@@ -670,7 +449,7 @@ impl BatchManager {
         // The snapshot first: the caller gets the batch as submitted (QUEUED), not whatever a
         // worker made of it a moment later.
         let view = s.view(record);
-        s.enqueue(backend, &id, records.iter().map(|r| r.index));
+        self.enqueue(backend, &id, records.iter().map(|r| r.index));
         view
     }
 
@@ -742,7 +521,7 @@ impl BatchManager {
             ))),
             Some(true) => {
                 lock(&s.watchers).remove(id);
-                if let Some(slurm) = &s.slurm {
+                if let Some(slurm) = &self.slurm {
                     slurm.remove_batch_dir(id);
                 }
                 tracing::info!(batch = %id, "batch deleted");
@@ -756,7 +535,7 @@ impl BatchManager {
     pub fn cancel(&self, id: &str) -> Result<BatchView, ServerError> {
         let s = &self.shared;
         // The Slurm jobs of the runs not done yet, read before the cancel marks them.
-        let jobs: Vec<String> = match &s.slurm {
+        let jobs: Vec<String> = match &self.slurm {
             Some(_) => s
                 .store
                 .batch_runs(id, false)?
@@ -772,7 +551,7 @@ impl BatchManager {
             .store
             .cancel_batch(id, now_ms())?
             .ok_or_else(|| not_found(id))?;
-        if let Some(slurm) = &s.slurm
+        if let Some(slurm) = &self.slurm
             && !jobs.is_empty()
         {
             // A failure here is retried by the coordinator, which cancels the jobs of a
@@ -807,7 +586,7 @@ impl BatchManager {
             .retry_failed_runs(id, now_ms())?
             .ok_or_else(|| not_found(id))?;
         tracing::info!(batch = %id, runs = indices.len(), "failed runs queued again");
-        s.enqueue(record.backend, id, indices.into_iter());
+        self.enqueue(record.backend, id, indices.into_iter());
         s.notify(id);
         self.get(id)
     }
@@ -849,7 +628,11 @@ impl BatchManager {
                 let runs = spec.expand(s.cfg.max_runs_per_batch, &s.limits)?;
                 let mut libraries = std::collections::BTreeSet::new();
                 for run in &runs {
-                    libraries.insert(s.resolve_library(spec.library.as_deref(), run.task)?);
+                    libraries.insert(run::resolve_library(
+                        &s.libraries,
+                        spec.library.as_deref(),
+                        run.task,
+                    )?);
                 }
                 let digest = crate::store::artefacts::sha256_hex(text.as_bytes());
                 (
@@ -950,7 +733,7 @@ impl BatchManager {
     /// are refused from here on.
     pub fn begin_shutdown(&self) {
         self.shared.queue.stop();
-        if let Some(slurm) = &self.shared.slurm {
+        if let Some(slurm) = &self.slurm {
             slurm.wake();
         }
     }

@@ -1,23 +1,27 @@
 //! One run, self-contained: the seam that `hrl-server run --spec FILE --index N` and the
 //! queue share (DESIGN §7).
 
-use std::collections::HashMap;
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use hrl_agent::tasks::{TaskName, TaskObserver, TaskProgress, TaskResult, TaskSpec};
 use hrl_agent::{BehaviourLibrary, DynamicsSet};
 use serde::{Deserialize, Serialize};
 
-use crate::config::Limits;
+use crate::bounds::Limits;
 use crate::error::ServerError;
-use crate::libraries::Libraries;
+use crate::libraries::{Libraries, meta};
+use crate::store::ArtefactState;
 use crate::store::Store;
 use crate::store::s3::{S3Bucket, S3Url};
-use crate::workers::WorkQueue;
 
-use super::{BatchSpec, BatchesConfig, DYNAMICS_DIR, Shared};
+use super::config::BatchesConfig;
+use super::spec::BatchSpec;
+
+/// Name of the directory, inside a library's directory, that holds its dynamics models
+/// (`DynamicsSet::save` / `load`).
+pub const DYNAMICS_DIR: &str = "dynamics";
 
 /// Parses a batch spec file's text and returns its run `index` (for `hrl-server run`).
 pub fn run_of_spec(
@@ -71,19 +75,60 @@ pub fn library_dir_in_data_dir(
     let store = Arc::new(Store::open(&data_dir.join(crate::store::DATABASE_FILE))?);
     let storage: Arc<dyn crate::store::ArtefactStorage> =
         Arc::new(crate::store::LocalDirStorage::new(data_dir)?);
-    let libraries = Arc::new(Libraries::new(store.clone(), storage, 1, 1));
-    let shared = Shared {
-        slurm: None,
-        store,
-        libraries: Arc::clone(&libraries),
-        cfg: BatchesConfig::default(),
-        limits: Limits::default(),
-        queue: WorkQueue::new([]),
-        live: Mutex::new(HashMap::new()),
-        watchers: Mutex::new(HashMap::new()),
-    };
-    let id = shared.resolve_library(wanted, task)?;
+    let libraries = Libraries::new(store, storage, 1, 1);
+    let id = resolve_library(&libraries, wanted, task)?;
     libraries.verified_dir(&id)
+}
+
+/// The library a run uses: `wanted` (an id or a name), else the newest usable library
+/// with the task's gear.
+pub(super) fn resolve_library(
+    libraries: &Libraries,
+    wanted: Option<&str>,
+    task: TaskName,
+) -> Result<String, ServerError> {
+    let libs = libraries.list()?;
+    let usable = |state: ArtefactState| state == ArtefactState::Ok;
+    match wanted {
+        // An id (`lib-...`, or an imported library's directory name) first, then a name.
+        Some(w) if libs.iter().any(|l| l.id == w) => {
+            let rec = libs
+                .iter()
+                .find(|l| l.id == w)
+                .ok_or_else(|| ServerError::LibraryNotFound { id: w.to_owned() })?;
+            if !usable(rec.state) {
+                return Err(ServerError::precondition(format!(
+                    "library '{w}' is {} ({}); train it again or name another one in \
+                     \"library\"",
+                    rec.state.as_str(),
+                    rec.state_reason
+                )));
+            }
+            Ok(rec.id.clone())
+        }
+        Some(name) => libs
+            .iter()
+            .rev()
+            .find(|l| usable(l.state) && meta(l).name == name)
+            .map(|l| l.id.clone())
+            .ok_or_else(|| ServerError::LibraryNotFound {
+                id: name.to_owned(),
+            }),
+        None => {
+            let gear = task.gear();
+            libs.iter()
+                .rev()
+                .find(|l| usable(l.state) && meta(l).gear == gear)
+                .map(|l| l.id.clone())
+                .ok_or_else(|| {
+                    ServerError::precondition(format!(
+                        "no usable library with gear {gear} (the gear of task {}): train \
+                         one (hrl behaviours train) or name one in the spec's \"library\"",
+                        task.as_str()
+                    ))
+                })
+        }
+    }
 }
 
 /// What `hrl-server run --out FILE` writes (temp file, then rename): the run's result, or why

@@ -4,8 +4,8 @@
 use hrl_agent::tasks::{TaskName, TaskSpec};
 use serde::{Deserialize, Serialize};
 
+use crate::bounds::Limits;
 use crate::bounds::len_u64;
-use crate::config::Limits;
 use crate::error::ServerError;
 use crate::store::batches::Backend;
 

@@ -9,8 +9,37 @@ use std::time::Instant;
 use hrl_sim::{AntEnv, Observation, SimError};
 use tokio::sync::oneshot;
 
-use super::*;
+use super::state::{
+    Action, Counters, EnvInfo, EnvSnapshot, EnvSummary, RawState, StepBatch, StepOptions,
+    StepTransition, StopReason,
+};
 use crate::metrics;
+
+/// What agent work running on an environment's worker thread can look at.
+#[derive(Debug, Clone)]
+pub struct RunContext {
+    pub(super) stop: Arc<AtomicBool>,
+    pub(super) busy: Arc<Mutex<Option<String>>>,
+}
+
+impl RunContext {
+    /// Whether the pool is shutting down: the work should stop at its next step.
+    pub fn stopping(&self) -> bool {
+        self.stop.load(Ordering::Acquire)
+    }
+
+    /// Releases the claim before the job returns, for work that is done with the environment
+    /// and is about to report its end: a caller acting on that report finds the environment
+    /// free. The job must not touch the environment after this.
+    pub fn release(&self) {
+        *self.busy.lock().unwrap_or_else(PoisonError::into_inner) = None;
+    }
+}
+
+/// Agent work run on an environment's worker thread with the environment itself, so that an
+/// exploration or a navigation steps MuJoCo without a channel round trip per step. It reports
+/// through channels of its own.
+pub type RunJob = Box<dyn FnOnce(&mut AntEnv, &RunContext) + Send>;
 
 /// What a worker looks at between actions to stop a batch early.
 #[derive(Debug, Clone, Default)]
@@ -74,7 +103,7 @@ pub(super) enum Command {
     State {
         reply: Reply<EnvSnapshot>,
     },
-    /// Agent work that drives the environment itself (see [`EnvPool::claim`]).
+    /// Agent work that drives the environment itself (see [`super::EnvPool::claim`]).
     Run {
         job: RunJob,
     },

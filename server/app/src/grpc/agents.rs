@@ -14,7 +14,7 @@ use crate::agents::{
     AgentView, Agents, GraphView, MAX_GOAL_COORD, NavEvent, NavigateParams, dynamics_config,
     graph_config,
 };
-use crate::config::Limits;
+use crate::bounds::Limits;
 use crate::error::ServerError;
 use crate::grpc::convert::environments::MAX_ID_BYTES;
 use crate::grpc::convert::{self, operations};

@@ -6,7 +6,7 @@ use hrl_proto::v1 as pb;
 use hrl_proto::v1::behaviour_service_server::BehaviourService;
 use tonic::{Request, Response, Status};
 
-use crate::config::Limits;
+use crate::bounds::Limits;
 use crate::grpc::convert::operations as convert;
 use crate::jobs::JobManager;
 use crate::libraries::Libraries;

@@ -9,7 +9,7 @@ use hrl_proto::v1::environment_service_server::EnvironmentService;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
-use crate::config::Limits;
+use crate::bounds::Limits;
 use crate::env_pool::{EnvPool, StepOptions};
 use crate::grpc::convert::environments as convert;
 use crate::grpc::middleware;

@@ -177,6 +177,8 @@ pub struct ArtefactRecord {
 pub struct Store {
     conn: Mutex<Connection>,
     path: PathBuf,
+    /// [`crate::config::ServerSection::min_free_disk_bytes`]: new work is refused below it.
+    min_free_disk_bytes: u64,
 }
 
 fn to_i64(v: u64, what: &str) -> Result<i64, ServerError> {
@@ -385,7 +387,48 @@ impl Store {
         Ok(Self {
             conn: Mutex::new(conn),
             path: path.to_path_buf(),
+            min_free_disk_bytes: 0,
         })
+    }
+
+    /// The store, refusing new work while its file system has fewer than `bytes` free.
+    pub fn with_min_free_disk_bytes(mut self, bytes: u64) -> Self {
+        self.min_free_disk_bytes = bytes;
+        self
+    }
+
+    /// Refuses new work (`what`: "a batch", ...) as a full disk (RESOURCE_EXHAUSTED) while the
+    /// database's file system has less free space than `server.min_free_disk_bytes`. SQLite
+    /// alone cannot tell: an insert may still fit into pages or WAL space it allocated before.
+    pub fn check_room_for_new_work(&self, what: &str) -> Result<(), ServerError> {
+        if self.min_free_disk_bytes == 0 {
+            return Ok(());
+        }
+        let dir = self.path.parent().unwrap_or(Path::new("."));
+        let fs = rustix::fs::statvfs(dir).map_err(|e| {
+            ServerError::io(
+                format!("reading the free space of {}", dir.display()),
+                e.into(),
+            )
+        })?;
+        let free = fs.f_bavail.saturating_mul(fs.f_frsize);
+        if free >= self.min_free_disk_bytes {
+            return Ok(());
+        }
+        Err(ServerError::io(
+            format!("not starting {what}"),
+            std::io::Error::new(
+                std::io::ErrorKind::StorageFull,
+                format!(
+                    "the data directory's file system ({}) has {} MiB free, below \
+                     server.min_free_disk_bytes ({} MiB); free some space (delete finished \
+                     batches, operations or libraries) and try again",
+                    dir.display(),
+                    free >> 20,
+                    self.min_free_disk_bytes >> 20
+                ),
+            ),
+        ))
     }
 
     /// Where the database file is.
@@ -646,6 +689,28 @@ mod tests {
                 ..TrainingProgress::default()
             },
         )
+    }
+
+    #[test]
+    fn new_work_is_refused_below_the_free_space_floor() {
+        let dir = tempdir();
+        assert!(
+            open(&dir).check_room_for_new_work("a batch").is_ok(),
+            "0: never"
+        );
+        let roomy = open(&dir).with_min_free_disk_bytes(1);
+        assert!(roomy.check_room_for_new_work("a batch").is_ok());
+        let e = open(&dir)
+            .with_min_free_disk_bytes(u64::MAX)
+            .check_room_for_new_work("a batch")
+            .err()
+            .unwrap_or_else(|| panic!("no disk has u64::MAX bytes free"));
+        assert_eq!(e.code(), tonic::Code::ResourceExhausted, "{e}");
+        let m = e.to_string();
+        assert!(
+            m.starts_with("not starting a batch: ") && m.contains("server.min_free_disk_bytes"),
+            "{m}"
+        );
     }
 
     #[test]

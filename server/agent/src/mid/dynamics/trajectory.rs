@@ -4,7 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use super::*;
 use crate::error::{AgentError, Result};
-use crate::low::behaviour::DynamicsSamples;
+use crate::low::records::DynamicsSamples;
 
 /// One recorded transition of s^m, as the behaviour trainer keeps them.
 #[derive(Debug, Clone, Copy)]

@@ -6,7 +6,7 @@ use hrl_sim::{
     MazeMap, NQ, NV, Observation, SimError, StateLayout, WallBox,
 };
 
-use crate::config::Limits;
+use crate::bounds::Limits;
 use crate::env_pool::{
     Action, Counters, EnvSnapshot, EnvSpec, EnvSummary, RawState, StepBatch, StepOptions,
     StepTransition,
