@@ -1,8 +1,9 @@
 //! Typed clients for hrl-server.
 //!
 //! - [`Client`]: async (tokio), one method per RPC of `hrl.v1.EnvironmentService`,
-//!   `BehaviourService` and `OperationService`, plus [`Client::health`] and
-//!   [`Client::wait_operation`] (watch until done).
+//!   `BehaviourService`, `OperationService`, `AgentService` and `ExperimentService`, plus
+//!   [`Client::health`], [`Client::wait_operation`] and [`Client::wait_batch`] (watch until
+//!   done).
 //! - [`BlockingClient`]: the same methods, blocking, for scripts.
 //! - [`ClientError`]: every failure; server errors keep their gRPC code and message.
 //!

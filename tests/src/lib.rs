@@ -230,7 +230,7 @@ pub struct TestServerBuilder {
 }
 
 impl TestServerBuilder {
-    /// Sets an environment variable for the server (e.g. `HRL__ENVIRONMENTS__MAX_BATCH`).
+    /// Sets an environment variable for the server (e.g. `HRL__LIMITS__MAX_ENVIRONMENTS`).
     pub fn env(mut self, key: &str, value: &str) -> Self {
         self.env.push((key.to_owned(), value.to_owned()));
         self

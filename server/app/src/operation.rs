@@ -1,4 +1,4 @@
-//! Long-running operations as the server records them (domain types; `grpc/convert.rs` maps
+//! Long-running operations as the server records them (domain types; `grpc/convert/operations.rs` maps
 //! them to `hrl.v1.Operation`). The store persists them, the job manager updates them.
 
 use serde::{Deserialize, Serialize};

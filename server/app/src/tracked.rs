@@ -6,8 +6,9 @@
 //! [`Tracked::update`] (watchers see every update, SQLite gets one write per
 //! `progress_persist_secs`), looks at [`Tracked::is_cancelled`] between steps, and ends with
 //! [`Tracked::finish`], which stores the final record and retires the operation from the
-//! registry. Such operations are not resumable: one left unfinished by a crash is marked FAILED
-//! at the next start (see `JobManager::resume_interrupted`).
+//! registry. One left unfinished by a crash or a stop is queued again under its own id at the next
+//! start ([`Registry::restart`]): a dynamics training starts over, an exploration goes on from
+//! the graph and pose it saved last (`Agents::restart_dynamics`, `Agents::restart_explorations`).
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, Ordering};

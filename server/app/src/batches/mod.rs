@@ -1,7 +1,7 @@
 //! Experiment batches: many (task, seed, overrides) runs of the paper's experiments against a
 //! behaviour library and its dynamics models, on a pool of worker threads of their own (never
 //! the RPC runtime), `batches.max_concurrent_runs` at once, or on a Slurm cluster as job arrays
-//! ([`slurm`], `"backend": "slurm"`); [`BatchManager::export_kubernetes`] writes a batch as a
+//! (`slurm/`, `"backend": "slurm"`); [`BatchManager::export_kubernetes`] writes a batch as a
 //! Kubernetes Indexed Job instead.
 //!
 //! - [`BatchSpec`] — what a client submits: explicit `runs`, and/or a `grid` of tasks ×
