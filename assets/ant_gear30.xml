@@ -2,7 +2,9 @@
   hrl Ant, gear 30 (generated from ant.xml: only the motor gears differ). Authored for hrl from the published facts of Gymnasium's Ant-v5 model
   (same bodies, joints, ranges, actuators, defaults, options and integrator), so that the same
   initial state and controls give the same trajectory as Gymnasium Ant-v5 on MuJoCo 3.17.0.
-  Purely visual parts (textures, skybox, light, camera) are left out: they do not affect physics.
+  The visual parts (skybox, textures, materials, light, the torso's `track` camera) are
+  Gymnasium's too, so that frames compare with Ant-v5's `render()`; they do not affect physics.
+  The offscreen buffer (visual/global) is as large as hrl_sim::MAX_FRAME_SIDE.
 
   Units: metres, radians in the compiled model (ranges below are in degrees).
   Environment step = 5 physics steps of 0.01 s (frame_skip 5, dt 0.05 s), RK4.
@@ -18,10 +20,22 @@
     <!-- Ant geoms collide with the floor and walls (conaffinity 1) but never with each other. -->
     <geom conaffinity="0" condim="3" density="5.0" friction="1 0.5 0.5" margin="0.01" rgba="0.8 0.6 0.4 1"/>
   </default>
+  <visual>
+    <global offwidth="1024" offheight="1024"/>
+  </visual>
+  <asset>
+    <texture type="skybox" builtin="gradient" width="100" height="100" rgb1="1 1 1" rgb2="0 0 0"/>
+    <texture name="texgeom" type="cube" builtin="flat" width="127" height="1278" mark="cross" markrgb="1 1 1" random="0.01" rgb1="0.8 0.6 0.4" rgb2="0.8 0.6 0.4"/>
+    <texture name="texplane" type="2d" builtin="checker" width="100" height="100" rgb1="0 0 0" rgb2="0.8 0.8 0.8"/>
+    <material name="MatPlane" texture="texplane" texrepeat="60 60" reflectance="0.5" shininess="1" specular="1"/>
+    <material name="geom" texture="texgeom" texuniform="true"/>
+  </asset>
   <worldbody>
-    <geom name="floor" type="plane" pos="0 0 0" size="40 40 40" conaffinity="1" condim="3" rgba="0.8 0.9 0.8 1"/>
+    <light pos="0 0 1.3" dir="-0 0 -1.3" directional="true" cutoff="100" exponent="1" diffuse="1 1 1" specular=".1 .1 .1"/>
+    <geom name="floor" type="plane" pos="0 0 0" size="40 40 40" conaffinity="1" condim="3" material="MatPlane" rgba="0.8 0.9 0.8 1"/>
     <!-- hrl:arena -->
     <body name="torso" pos="0 0 0.75">
+      <camera name="track" mode="trackcom" pos="0 -3 0.3" xyaxes="1 0 0 0 0 1"/>
       <geom name="torso_geom" type="sphere" pos="0 0 0" size="0.25"/>
       <joint name="root" type="free" pos="0 0 0" armature="0" damping="0" limited="false" margin="0.01"/>
       <!-- Leg 1: front left (+x, +y). -->

@@ -689,6 +689,17 @@ impl AntEnv {
         self.data.model()
     }
 
+    /// The world position of every geom (floor and walls included), as of the last step.
+    pub fn geom_positions(&self) -> &[[f64; 3]] {
+        self.data.geom_xpos()
+    }
+
+    /// The simulation state, for the renderer (which updates its scene from it; MuJoCo's
+    /// `mjv_updateScene` takes it mutably, though it changes no physics state).
+    pub(crate) fn data_mut(&mut self) -> &mut MjData<Arc<MjModel>> {
+        &mut self.data
+    }
+
     /// Simulated time in seconds since the last reset.
     pub fn time(&self) -> f64 {
         self.data.time()

@@ -26,6 +26,9 @@ pub enum SimError {
     /// validated before MuJoCo sees them), so the message carries MuJoCo's own words.
     #[error("model: MuJoCo could not compile the generated MJCF: {0}")]
     ModelCompile(String),
+    /// A frame could not be rendered: no EGL device, or the GL context failed.
+    #[error("render: {0}")]
+    Render(String),
 }
 
 impl SimError {

@@ -19,6 +19,7 @@ pub mod bench;
 mod env;
 mod error;
 mod mjcf;
+mod render;
 
 pub use arena::{
     Arena, BUILTIN_ARENAS, CROSS_GOALS, Cell, MAX_COORD, MAX_MAZE_CELLS, MAX_MAZE_SCALE,
@@ -31,3 +32,4 @@ pub use env::{
 };
 pub use error::SimError;
 pub use mjcf::{ANT_XML, Gear, ant_xml, arena_xml};
+pub use render::{Camera, EGL_PACKAGES, Frame, FrameRequest, MAX_FRAME_SIDE, Renderer};
