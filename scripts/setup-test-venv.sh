@@ -27,6 +27,9 @@ requirements=(
   "gymnasium[mujoco]==1.4.0"
   "mujoco==3.17.0"
   "numpy==2.4.6"
+  # RecordVideo over RemoteAnt (moviepy writes the MP4; imageio-ffmpeg's ffmpeg reads it back).
+  "moviepy==2.2.1"
+  "imageio-ffmpeg==0.8.2"
   # The image test parses deploy/compose.yaml.
   "PyYAML==6.0.2"
   # An S3-compatible server on loopback for the object-store and Kubernetes export tests.
@@ -42,7 +45,7 @@ find_grpcurl() {
 }
 
 check() {
-  "$venv/bin/python" -c 'import grpc, grpc_tools.protoc, google.protobuf, gymnasium, mujoco, imageio, yaml, moto.server, boto3' \
+  "$venv/bin/python" -c 'import grpc, grpc_tools.protoc, google.protobuf, gymnasium, mujoco, imageio, imageio_ffmpeg, moviepy, yaml, moto.server, boto3' \
     2>/dev/null || return 1
   local g
   g="$(find_grpcurl)" || return 1

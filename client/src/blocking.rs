@@ -89,6 +89,15 @@ impl BlockingClient {
             .block_on(self.inner.step(id, actions, include_raw, last_only))
     }
 
+    /// See [`Client::render_environment`].
+    pub fn render_environment(
+        &self,
+        request: pb::RenderEnvironmentRequest,
+    ) -> Result<pb::Frame, ClientError> {
+        self.runtime
+            .block_on(self.inner.render_environment(request))
+    }
+
     /// See [`Client::get_environment_state`].
     pub fn get_environment_state(&self, id: &str) -> Result<pb::EnvironmentState, ClientError> {
         self.runtime.block_on(self.inner.get_environment_state(id))

@@ -210,6 +210,20 @@ impl Client {
             .await
     }
 
+    /// A frame of environment `id`'s current state (RenderEnvironment): `camera` ("" for
+    /// Gymnasium's), `width` × `height` pixels (0: 480), as PNG or raw RGB8.
+    pub async fn render_environment(
+        &self,
+        request: pb::RenderEnvironmentRequest,
+    ) -> Result<pb::Frame, ClientError> {
+        Ok(self
+            .envs
+            .clone()
+            .render_environment(request)
+            .await?
+            .into_inner())
+    }
+
     /// The current observation and raw state of `id`, without stepping.
     pub async fn get_environment_state(
         &self,

@@ -8,7 +8,7 @@ use clap::{Args, Subcommand};
 use hrl_client::{Client, builtin_arena, json, maze_arena, proto, step_request};
 use serde_json::json;
 
-use crate::input::read_input;
+use crate::input::{read_input, write_bytes};
 use crate::render::{Line, List, Steps, show};
 
 /// `hrl env` verbs.
@@ -55,6 +55,24 @@ pub enum EnvCommand {
     State {
         /// Environment id.
         id: String,
+    },
+    /// Render the current state as a PNG file (MuJoCo's renderer on the server).
+    Render {
+        /// Environment id.
+        id: String,
+        /// Camera: gymnasium (Ant-v5's render()), track (follows the torso), top (the whole
+        /// arena from above) or one the model names.
+        #[arg(long, default_value = "gymnasium")]
+        camera: String,
+        /// Width in pixels.
+        #[arg(long, default_value_t = 480)]
+        width: u32,
+        /// Height in pixels.
+        #[arg(long, default_value_t = 480)]
+        height: u32,
+        /// Where to write the PNG.
+        #[arg(long)]
+        out: PathBuf,
     },
     /// List live environments.
     List,
@@ -137,6 +155,40 @@ pub async fn env_command(
                 raw,
             };
             show(&steps, as_json);
+        }
+        EnvCommand::Render {
+            id,
+            camera,
+            width,
+            height,
+            out,
+        } => {
+            let frame = client
+                .render_environment(proto::RenderEnvironmentRequest {
+                    id: id.clone(),
+                    camera,
+                    width,
+                    height,
+                    format: proto::FrameFormat::Png as i32,
+                    depth: false,
+                })
+                .await?;
+            write_bytes("--out", &out, &frame.data)?;
+            show(
+                &Line(
+                    format!(
+                        "{} ({}x{}, camera {}, step {})",
+                        out.display(),
+                        frame.width,
+                        frame.height,
+                        frame.camera,
+                        frame.episode_steps
+                    ),
+                    json!({ "env": id, "out": out, "width": frame.width, "height": frame.height,
+                            "camera": frame.camera, "episode_steps": frame.episode_steps }),
+                ),
+                as_json,
+            );
         }
         EnvCommand::List => show(&List(&client.list_environments().await?), as_json),
         EnvCommand::Delete { id } => {

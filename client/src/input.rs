@@ -31,5 +31,10 @@ pub fn json_arg(flag: &str, v: Option<&str>) -> anyhow::Result<String> {
 
 /// Writes `text` to the file `flag` names.
 pub fn write_output(flag: &str, path: &Path, text: &str) -> anyhow::Result<()> {
-    std::fs::write(path, text).with_context(|| format!("{flag} {}: cannot write", path.display()))
+    write_bytes(flag, path, text.as_bytes())
+}
+
+/// Writes `bytes` to the file `flag` names.
+pub fn write_bytes(flag: &str, path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    std::fs::write(path, bytes).with_context(|| format!("{flag} {}: cannot write", path.display()))
 }

@@ -5,6 +5,10 @@ semantics: falls end the episode (``FALL_HANDLING_TERMINATE``), Ant-v5's health 
 (``HEALTH_RULE_GYMNASIUM``) and reward (``REWARD_KIND_ANT_V5``), contact forces in the
 observation (105 values). Resets draw Ant-v5's noise here, with this env's ``np_random``, and
 send the exact state, so the same seed gives the same episode as ``gymnasium.make("Ant-v5")``.
+
+``render_mode="rgb_array"`` (or ``"depth_array"``) renders on the server (MuJoCo's renderer,
+headless on EGL) with Ant-v5's camera by default, so ``render()`` gives the frame Ant-v5's
+``render()`` would, and ``gymnasium.wrappers.RecordVideo`` works over it.
 """
 
 from __future__ import annotations
@@ -54,12 +58,50 @@ def step_result(t, action):
     return obs, float(reward), bool(t.terminated), False, info
 
 
+def render_frame(stub, env_id: str, render_mode: str | None, width: int, height: int,
+                 camera: str, timeout: float):
+    """A frame of `env_id` as Gymnasium returns one: H x W x 3 uint8 for ``rgb_array``, H x W
+    float32 metres for ``depth_array``; None (with Gymnasium's warning) without a render mode."""
+    if render_mode is None:
+        gymnasium.logger.warn(
+            "You are calling render method without specifying any render mode. "
+            'You can specify the render_mode at initialization, e.g. RemoteAnt(render_mode="rgb_array")'
+        )
+        return None
+    depth = render_mode == "depth_array"
+    try:
+        frame = stub.RenderEnvironment(
+            pb.RenderEnvironmentRequest(id=env_id, camera=camera, width=width, height=height,
+                                        format=pb.FRAME_FORMAT_RGB8, depth=depth),
+            timeout=timeout,
+        )
+    except grpc.RpcError as e:
+        if e.code() == grpc.StatusCode.INVALID_ARGUMENT:
+            raise ValueError(e.details()) from e
+        raise RuntimeError(f"hrl-server: {e.code().name}: {e.details()}") from e
+    if depth:
+        return np.frombuffer(frame.depth, dtype="<f4").reshape(frame.height, frame.width)
+    return np.frombuffer(frame.data, dtype=np.uint8).reshape(frame.height, frame.width, 3)
+
+
 class RemoteAnt(gymnasium.Env):
-    """Gymnasium Ant-v5 on an hrl-server (``address``: ``HOST:PORT``)."""
+    """Gymnasium Ant-v5 on an hrl-server (``address``: ``HOST:PORT``).
 
-    metadata = {"render_modes": []}
+    ``render_mode`` is None, ``"rgb_array"`` or ``"depth_array"``; frames are ``width`` x
+    ``height`` pixels from ``camera``: ``"gymnasium"`` (Ant-v5's own), ``"track"`` (follows
+    the torso), ``"top"`` (the whole arena from above) or a camera of the model."""
 
-    def __init__(self, address: str = "127.0.0.1:50051", arena: str = "free", timeout: float = 30.0):
+    metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 20}
+
+    def __init__(self, address: str = "127.0.0.1:50051", arena: str = "free", timeout: float = 30.0,
+                 render_mode: str | None = None, width: int = 480, height: int = 480,
+                 camera: str = "gymnasium"):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode {render_mode!r} is not one of {self.metadata['render_modes']} (or None)"
+            )
+        self.render_mode = render_mode
+        self.width, self.height, self.camera = width, height, camera
         self._channel = grpc.insecure_channel(address)
         self._stub = pb_grpc.EnvironmentServiceStub(self._channel)
         self._timeout = timeout
@@ -147,6 +189,10 @@ class RemoteAnt(gymnasium.Env):
         t = self._stream_step(pb.StepStreamRequest(id=self.id, action=pb.Action(values=a.tolist())))
         return step_result(t, action)
 
+    def render(self):
+        return render_frame(self._stub, self.id, self.render_mode, self.width, self.height,
+                            self.camera, self._timeout)
+
     def close(self):
         if getattr(self, "_channel", None) is None:
             return
@@ -164,11 +210,22 @@ class RemoteAntVector(gymnasium.vector.VectorEnv):
     server), with ``gymnasium.vector.SyncVectorEnv``'s semantics: next-step autoreset, sub-env
     ``i`` seeded ``seed + i``, each truncated after ``max_episode_steps``."""
 
-    metadata = {"autoreset_mode": gymnasium.vector.AutoresetMode.NEXT_STEP}
+    metadata = {
+        "autoreset_mode": gymnasium.vector.AutoresetMode.NEXT_STEP,
+        "render_modes": ["rgb_array", "depth_array"],
+        "render_fps": 20,
+    }
 
     def __init__(self, num_envs: int = 2, address: str = "127.0.0.1:50051",
-                 max_episode_steps: int = 1000, timeout: float = 30.0):
-        self.envs = [RemoteAnt(address=address, timeout=timeout) for _ in range(num_envs)]
+                 max_episode_steps: int = 1000, timeout: float = 30.0,
+                 render_mode: str | None = None, width: int = 480, height: int = 480,
+                 camera: str = "gymnasium"):
+        self.envs = [
+            RemoteAnt(address=address, timeout=timeout, render_mode=render_mode, width=width,
+                      height=height, camera=camera)
+            for _ in range(num_envs)
+        ]
+        self.render_mode = render_mode
         self.num_envs = num_envs
         self.single_observation_space = self.envs[0].observation_space
         self.single_action_space = self.envs[0].action_space
@@ -220,6 +277,12 @@ class RemoteAntVector(gymnasium.vector.VectorEnv):
                 truncated[i] = self._elapsed[i] >= self._limit
         self._autoreset = terminated | truncated
         return obs, rewards, terminated, truncated, {}
+
+    def render(self):
+        """One frame per sub-environment, as ``SyncVectorEnv.render()`` returns them."""
+        if self.render_mode is None:
+            return render_frame(None, "", None, 0, 0, "", 0.0)
+        return tuple(env.render() for env in self.envs)
 
     def close_extras(self, **kwargs):
         for env in self.envs:

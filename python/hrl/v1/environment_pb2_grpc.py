@@ -83,6 +83,11 @@ class EnvironmentServiceStub:
                 request_serializer=hrl_dot_v1_dot_environment__pb2.ListArenasRequest.SerializeToString,
                 response_deserializer=hrl_dot_v1_dot_environment__pb2.ListArenasResponse.FromString,
                 _registered_method=True)
+        self.RenderEnvironment = channel.unary_unary(
+                '/hrl.v1.EnvironmentService/RenderEnvironment',
+                request_serializer=hrl_dot_v1_dot_environment__pb2.RenderEnvironmentRequest.SerializeToString,
+                response_deserializer=hrl_dot_v1_dot_environment__pb2.Frame.FromString,
+                _registered_method=True)
 
 
 class EnvironmentServiceServicer:
@@ -159,6 +164,15 @@ class EnvironmentServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def RenderEnvironment(self, request, context):
+        """A picture of the environment's current state (MuJoCo's renderer, headless on EGL), as
+        PNG or raw RGB8, from a camera: "gymnasium" (default; Ant-v5's render()), "track",
+        "top" or one the model names. Rendering does not step or change the environment.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_EnvironmentServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -206,6 +220,11 @@ def add_EnvironmentServiceServicer_to_server(servicer, server):
                     servicer.ListArenas,
                     request_deserializer=hrl_dot_v1_dot_environment__pb2.ListArenasRequest.FromString,
                     response_serializer=hrl_dot_v1_dot_environment__pb2.ListArenasResponse.SerializeToString,
+            ),
+            'RenderEnvironment': grpc.unary_unary_rpc_method_handler(
+                    servicer.RenderEnvironment,
+                    request_deserializer=hrl_dot_v1_dot_environment__pb2.RenderEnvironmentRequest.FromString,
+                    response_serializer=hrl_dot_v1_dot_environment__pb2.Frame.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -455,6 +474,33 @@ class EnvironmentService:
             '/hrl.v1.EnvironmentService/ListArenas',
             hrl_dot_v1_dot_environment__pb2.ListArenasRequest.SerializeToString,
             hrl_dot_v1_dot_environment__pb2.ListArenasResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def RenderEnvironment(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hrl.v1.EnvironmentService/RenderEnvironment',
+            hrl_dot_v1_dot_environment__pb2.RenderEnvironmentRequest.SerializeToString,
+            hrl_dot_v1_dot_environment__pb2.Frame.FromString,
             options,
             channel_credentials,
             insecure,

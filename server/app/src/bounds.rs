@@ -82,6 +82,10 @@ pub struct Limits {
     /// Most bytes one training's checkpoints may take on disk, estimated from its replay
     /// buffers (about 1 KiB per transition, more with contact forces).
     pub max_checkpoint_bytes: u64,
+    /// Widest frame RenderEnvironment renders, in pixels (at most hrl_sim::MAX_FRAME_SIDE).
+    pub max_frame_width: u32,
+    /// Tallest frame RenderEnvironment renders, in pixels (at most hrl_sim::MAX_FRAME_SIDE).
+    pub max_frame_height: u32,
 }
 
 impl Default for Limits {
@@ -114,6 +118,8 @@ impl Default for Limits {
             max_work_per_round: 100_000_000_000,
             max_work_per_update: 15_000_000_000,
             max_checkpoint_bytes: 32 << 30,
+            max_frame_width: hrl_sim::MAX_FRAME_SIDE,
+            max_frame_height: hrl_sim::MAX_FRAME_SIDE,
         }
     }
 }

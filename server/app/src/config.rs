@@ -215,6 +215,17 @@ impl ServerConfig {
                 return Err(ServerError::Config(format!("{key} must be at least 1")));
             }
         }
+        for (key, v) in [
+            ("limits.max_frame_width", self.limits.max_frame_width),
+            ("limits.max_frame_height", self.limits.max_frame_height),
+        ] {
+            if v == 0 || v > hrl_sim::MAX_FRAME_SIDE {
+                return Err(ServerError::Config(format!(
+                    "{key} must be 1 to {} (the model's offscreen buffer), not {v}",
+                    hrl_sim::MAX_FRAME_SIDE
+                )));
+            }
+        }
         // A batch's answer holds its spec and its runs: both must fit one message, with room
         // for the runs' own fields.
         let answer = self

@@ -209,6 +209,8 @@ fn sim_code(sim: &SimError) -> Code {
         SimError::InvalidArgument { .. } | SimError::UnknownArena { .. } => Code::InvalidArgument,
         // Inputs are validated before MuJoCo sees them, so a compile failure is our bug.
         SimError::ModelCompile(_) => Code::Internal,
+        // The server's machine cannot render (no EGL): its operator has to install it.
+        SimError::Render(_) => Code::FailedPrecondition,
     }
 }
 

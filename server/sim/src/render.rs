@@ -104,6 +104,22 @@ pub struct Frame {
     pub depth: Option<Vec<f32>>,
 }
 
+impl Frame {
+    /// The RGB as a PNG file (fast compression: frames are sent, not archived).
+    pub fn png(&self) -> Result<Vec<u8>, SimError> {
+        use mujoco_rs::renderer::png;
+        let mut out = Vec::with_capacity(self.rgb.len() / 4);
+        let mut enc = png::Encoder::new(&mut out, self.width, self.height);
+        enc.set_color(png::ColorType::Rgb);
+        enc.set_depth(png::BitDepth::Eight);
+        enc.set_compression(png::Compression::Fast);
+        enc.write_header()
+            .and_then(|mut w| w.write_image_data(&self.rgb))
+            .map_err(|e| SimError::Render(format!("encoding the PNG: {e}")))?;
+        Ok(out)
+    }
+}
+
 /// The text naming the packages a machine without EGL lacks.
 pub const EGL_PACKAGES: &str = "libegl1, libegl-mesa0 and libgl1-mesa-dri (Debian/Ubuntu; Mesa's \
                                 software EGL, or a GPU driver's EGL)";
@@ -130,9 +146,9 @@ impl Default for Renderer {
 }
 
 /// Distance of the `track` camera from the torso, metres.
-const TRACK_DISTANCE: f64 = 5.0;
+const TRACK_DISTANCE: f64 = 6.0;
 /// Elevation of the `track` camera, degrees (negative: looking down).
-const TRACK_ELEVATION: f64 = -25.0;
+const TRACK_ELEVATION: f64 = -35.0;
 /// Half the side of the square a `top` frame of the free arena shows, metres.
 const FREE_TOP_HALF: f64 = 8.0;
 /// Margin around the arena's walls in a `top` frame, metres.

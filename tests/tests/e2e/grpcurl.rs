@@ -34,6 +34,7 @@ fn reflection_lists_and_describes_services() -> anyhow::Result<()> {
         "ListEnvironments",
         "DeleteEnvironment",
         "ListArenas",
+        "RenderEnvironment",
     ] {
         let full = format!("hrl.v1.EnvironmentService.{m}");
         assert!(

@@ -26,5 +26,6 @@ mod kubernetes;
 mod load;
 mod metrics;
 mod python;
+mod render;
 mod shutdown;
 mod slurm;

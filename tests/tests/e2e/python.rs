@@ -185,6 +185,66 @@ fn python_package_is_fresh_and_remote_ant_equals_ant_v5() -> anyhow::Result<()> 
     server.assert_serving()
 }
 
+/// `python/tests/test_render.py`: `hrl/RemoteAnt-v0` with `render_mode="rgb_array"` renders
+/// the frames a local `gymnasium.make("Ant-v5", render_mode="rgb_array")` does (same seed and
+/// actions, pixel for pixel), `RecordVideo` over it writes an H.264 MP4 that ffmpeg decodes
+/// with a frame per step plus the reset's, `RemoteAntVector.render()` and depth frames work,
+/// and bad modes, cameras and sizes are refused with what to fix.
+#[test]
+fn python_remote_ant_renders_like_ant_v5_and_records_video() -> anyhow::Result<()> {
+    let repo = repo_root();
+    let server = TestServer::start()?;
+    let videos = tempfile::Builder::new()
+        .prefix("hrl-e2e-video-")
+        .tempdir()?;
+    let script = repo.join("python/tests/test_render.py");
+    let python_path = repo.join("python");
+    let addr = server.addr();
+    let out = python(
+        &[
+            script.as_os_str(),
+            OsStr::new(&addr),
+            videos.path().as_os_str(),
+        ],
+        &repo,
+        &[
+            ("PYTHONPATH", python_path.as_os_str()),
+            ("MUJOCO_GL", OsStr::new("egl")),
+        ],
+    )?
+    .ok()?;
+    let summary: serde_json::Value = serde_json::from_str(out.stdout.lines().last().unwrap_or(""))?;
+    let equal = &summary["equal"];
+    assert!(equal["frames_compared"].as_u64() >= Some(3), "{summary}");
+    assert_eq!(equal["worst_differing_bytes"], 0, "{summary}");
+    let video = &summary["video"];
+    assert_eq!(video["codec"], "h264", "{summary}");
+    assert_eq!(
+        video["video_size"],
+        serde_json::json!([320, 240]),
+        "{summary}"
+    );
+    assert_eq!(video["video_fps"], 20.0, "{summary}");
+    assert_eq!(
+        video["video_frames"].as_u64(),
+        video["steps"].as_u64().map(|s| s + 1),
+        "{summary}"
+    );
+    assert_eq!(summary["vector_depth"]["vector_frames"], 2, "{summary}");
+    let errors = &summary["errors"];
+    for (k, says) in [
+        ("bad_mode", "rgb_array"),
+        ("unknown_camera", "overhead"),
+        ("too_wide", "limits.max_frame_width"),
+    ] {
+        assert!(
+            errors[k].as_str().is_some_and(|m| m.contains(says)),
+            "{k}: {summary}"
+        );
+    }
+    server.assert_serving()
+}
+
 /// `hrl.client.Client` (`python/tests/test_client.py`) against a server that imported the
 /// pretrained libraries: gear150 listed, an environment created, stepped and deleted, typed
 /// errors (`NotFound` naming the id, `InvalidArgument`, `Unavailable`, `Unauthenticated`

@@ -10,7 +10,7 @@ use std::sync::mpsc;
 use std::sync::{Arc, Mutex, PoisonError, RwLock};
 use std::time::Instant;
 
-use hrl_sim::{ACTION_DIM, AntEnv, EnvConfig, SimError};
+use hrl_sim::{ACTION_DIM, AntEnv, EnvConfig, Frame, FrameRequest, SimError};
 use tokio::sync::oneshot;
 
 use crate::error::ServerError;
@@ -334,6 +334,16 @@ impl EnvPool {
     /// The current state of `id`.
     pub async fn state(&self, id: &str) -> Result<EnvSnapshot, ServerError> {
         self.call(id, |reply| Command::State { reply }).await
+    }
+
+    /// A frame of the current state (already validated) and the episode's step count then.
+    pub async fn render(
+        &self,
+        id: &str,
+        request: FrameRequest,
+    ) -> Result<(Frame, u64), ServerError> {
+        self.call(id, |reply| Command::Render { request, reply })
+            .await
     }
 
     /// Every live environment, in creation order.

@@ -6,7 +6,7 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
 use std::time::Instant;
 
-use hrl_sim::{AntEnv, Observation, SimError};
+use hrl_sim::{AntEnv, Frame, FrameRequest, Observation, Renderer, SimError};
 use tokio::sync::oneshot;
 
 use super::state::{
@@ -103,6 +103,10 @@ pub(super) enum Command {
     State {
         reply: Reply<EnvSnapshot>,
     },
+    Render {
+        request: FrameRequest,
+        reply: Reply<(Frame, u64)>,
+    },
     /// Agent work that drives the environment itself (see [`super::EnvPool::claim`]).
     Run {
         job: RunJob,
@@ -185,6 +189,8 @@ pub(super) fn run_worker(
         busy,
         abort,
     } = *published;
+    // Its GL context is made at the first frame: an environment that never renders pays nothing.
+    let mut renderer = Renderer::new();
     while let Ok(cmd) = rx.recv() {
         match cmd {
             Command::Reset { state, seed, reply } => {
@@ -228,6 +234,10 @@ pub(super) fn run_worker(
             Command::State { reply } => {
                 let obs = env.observation();
                 let _ = reply.send(Ok(snapshot(&env, obs, id)));
+            }
+            Command::Render { request, reply } => {
+                let frame = renderer.render(&mut env, &request);
+                let _ = reply.send(frame.map(|f| (f, env.steps())));
             }
             Command::Run { job } => {
                 let before = env.total_steps();

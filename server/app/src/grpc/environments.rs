@@ -12,6 +12,7 @@ use tonic::{Request, Response, Status, Streaming};
 use crate::bounds::Limits;
 use crate::env_pool::{EnvPool, StepOptions};
 use crate::grpc::convert::environments as convert;
+use crate::grpc::convert::frames;
 use crate::grpc::middleware;
 
 /// The EnvironmentService implementation over an [`EnvPool`].
@@ -39,6 +40,24 @@ pub type StepStream = Pin<Box<dyn Stream<Item = Result<pb::StepStreamResponse, S
 #[tonic::async_trait]
 impl EnvironmentService for Environments {
     type StepStreamStream = StepStream;
+
+    #[tracing::instrument(skip_all, fields(env = %request.get_ref().id, camera = %request.get_ref().camera))]
+    async fn render_environment(
+        &self,
+        request: Request<pb::RenderEnvironmentRequest>,
+    ) -> Result<Response<pb::Frame>, Status> {
+        let req = request.into_inner();
+        let id = convert::env_id(&req.id)?;
+        let (frame_request, format) = frames::frame_request(&req, &self.limits)?;
+        let camera = frame_request.camera.clone();
+        let (frame, episode_steps) = self.pool.render(id, frame_request).await?;
+        Ok(Response::new(frames::frame(
+            frame,
+            format,
+            &camera,
+            episode_steps,
+        )?))
+    }
 
     #[tracing::instrument(skip_all, fields(n = request.get_ref().steps.len()))]
     async fn step_environments(

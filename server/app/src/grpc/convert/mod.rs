@@ -3,6 +3,7 @@
 //! the request field.
 
 pub mod environments;
+pub mod frames;
 pub mod operations;
 
 /// Milliseconds since the epoch as a protobuf Timestamp.
