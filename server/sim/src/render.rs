@@ -1,14 +1,27 @@
-//! Frames of an [`AntEnv`]: MuJoCo's own renderer (mjv/mjr through mujoco-rs) on an offscreen
-//! EGL context. Headless: on a machine without a GPU, Mesa's software EGL device renders.
+//! Frames of an [`AntEnv`]: MuJoCo's own renderer (mjv_updateScene, mjr_render) into its
+//! offscreen buffer, on an EGL context of our own (glutin). Headless: on a machine without a
+//! GPU, Mesa's software EGL device (llvmpipe) renders; where a GPU's EGL device is listed
+//! first, it is the one used.
 //!
-//! A [`Renderer`] holds the GL context and is made on the thread that renders, at its first
-//! frame (an environment that never renders pays nothing); it stays on that thread.
+//! A [`Renderer`] makes its GL context at its first frame, on the thread that renders (an
+//! environment that never renders pays nothing), and must stay on that thread.
 
 use std::fmt;
+use std::num::NonZero;
 use std::str::FromStr;
 
-use mujoco_rs::prelude::{MjtCamera, MjtObjBase, MjvCamera};
-use mujoco_rs::renderer::{MjRenderer, RendererError};
+use glutin::api::egl::context::PossiblyCurrentContext;
+use glutin::api::egl::device::Device;
+use glutin::api::egl::display::Display;
+use glutin::api::egl::surface::Surface;
+use glutin::config::{ConfigSurfaceTypes, ConfigTemplateBuilder};
+use glutin::context::{ContextApi, ContextAttributesBuilder, GlProfile, Version};
+use glutin::prelude::{GlDisplay as _, NotCurrentGlContext as _, PossiblyCurrentGlContext as _};
+use glutin::surface::{PbufferSurface, SurfaceAttributesBuilder};
+use mujoco_rs::prelude::{
+    MjrContext, MjrRectangle, MjtCamera, MjtObjBase, MjtRndFlag, MjvCamera, MjvOption, MjvPerturb,
+    MjvScene,
+};
 
 use crate::{AntEnv, SimError};
 
@@ -107,7 +120,6 @@ pub struct Frame {
 impl Frame {
     /// The RGB as a PNG file (fast compression: frames are sent, not archived).
     pub fn png(&self) -> Result<Vec<u8>, SimError> {
-        use mujoco_rs::renderer::png;
         let mut out = Vec::with_capacity(self.rgb.len() / 4);
         let mut enc = png::Encoder::new(&mut out, self.width, self.height);
         enc.set_color(png::ColorType::Rgb);
@@ -124,9 +136,91 @@ impl Frame {
 pub const EGL_PACKAGES: &str = "libegl1, libegl-mesa0 and libgl1-mesa-dri (Debian/Ubuntu; Mesa's \
                                 software EGL, or a GPU driver's EGL)";
 
-/// A GL context and scene for one size, rebuilt when the size or depth changes.
+/// An EGL context (current on its thread) and MuJoCo's scene and rendering context for one
+/// model. Frames of any size up to the model's offscreen buffer share them.
+struct Gl {
+    // Field order is drop order: MuJoCo's context goes while the GL context is still there.
+    scene: MjvScene,
+    context: MjrContext,
+    surface: Surface<PbufferSurface>,
+    gl: PossiblyCurrentContext,
+}
+
+impl Gl {
+    /// A context on the first EGL device that gives one, for `env`'s model.
+    fn new(env: &AntEnv) -> Result<Self, SimError> {
+        let no_egl = |why: String| {
+            SimError::Render(format!(
+                "no OpenGL context could be made on any EGL device ({why}); install {EGL_PACKAGES}"
+            ))
+        };
+        let devices = Device::query_devices().map_err(|e| no_egl(e.to_string()))?;
+        let mut last = "no EGL device is listed".to_owned();
+        for device in devices {
+            match Self::on_device(&device) {
+                Ok((gl, surface)) => {
+                    // SAFETY: the GL context just made is current on this thread, where this
+                    // `Gl` stays (the renderer is not Send); `scene` and `context` are dropped
+                    // before it (field order).
+                    #[allow(unsafe_code)]
+                    let mut context = unsafe { MjrContext::new(env.model()) };
+                    context.offscreen();
+                    let scene = MjvScene::new(env.model(), env.model().ffi().ngeom as usize + 100);
+                    tracing::debug!(
+                        device = device.name().unwrap_or("unnamed"),
+                        "EGL context made"
+                    );
+                    return Ok(Self {
+                        scene,
+                        context,
+                        surface,
+                        gl,
+                    });
+                }
+                Err(e) => last = e.to_string(),
+            }
+        }
+        Err(no_egl(last))
+    }
+
+    fn on_device(
+        device: &Device,
+    ) -> glutin::error::Result<(PossiblyCurrentContext, Surface<PbufferSurface>)> {
+        // SAFETY: `device` came from EGL's own device list.
+        #[allow(unsafe_code)]
+        let display = unsafe { Display::with_device(device, None)? };
+        let template = ConfigTemplateBuilder::new()
+            .with_surface_type(ConfigSurfaceTypes::PBUFFER)
+            .with_alpha_size(0)
+            .with_depth_size(24)
+            .with_stencil_size(8)
+            .build();
+        // SAFETY: a valid display and template.
+        #[allow(unsafe_code)]
+        let config = unsafe { display.find_configs(template)? }
+            .next()
+            .ok_or(glutin::error::ErrorKind::NotSupported("no PBUFFER config"))?;
+        let attributes = ContextAttributesBuilder::new()
+            .with_profile(GlProfile::Compatibility)
+            .with_context_api(ContextApi::OpenGl(Some(Version::new(2, 0))))
+            .build(None);
+        // SAFETY: the config is the display's own; the attributes ask for what MuJoCo needs.
+        #[allow(unsafe_code)]
+        let context = unsafe { display.create_context(&config, &attributes)? };
+        // MuJoCo draws into its own offscreen framebuffer: the window surface can be tiny.
+        let one = NonZero::<u32>::MIN;
+        let surface_attributes = SurfaceAttributesBuilder::<PbufferSurface>::new().build(one, one);
+        // SAFETY: the config is the display's own; the size is non-zero.
+        #[allow(unsafe_code)]
+        let surface = unsafe { display.create_pbuffer_surface(&config, &surface_attributes)? };
+        let context = context.make_current(&surface)?;
+        Ok((context, surface))
+    }
+}
+
+/// Renders frames of one environment (see the module docs).
 pub struct Renderer {
-    inner: Option<(MjRenderer, u32, u32, bool)>,
+    gl: Option<Gl>,
     /// Where the `gymnasium` camera looks, fixed at its first frame.
     gymnasium_lookat: Option<[f64; 3]>,
 }
@@ -134,7 +228,7 @@ pub struct Renderer {
 impl fmt::Debug for Renderer {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         f.debug_struct("Renderer")
-            .field("size", &self.inner.as_ref().map(|(_, w, h, d)| (w, h, d)))
+            .field("has_context", &self.gl.is_some())
             .finish_non_exhaustive()
     }
 }
@@ -158,12 +252,16 @@ impl Renderer {
     /// A renderer with no GL context yet (made at the first frame).
     pub fn new() -> Self {
         Self {
-            inner: None,
+            gl: None,
             gymnasium_lookat: None,
         }
     }
 
-    /// Renders `env`'s current state.
+    /// Renders `env`'s current state. It changes no physics state.
+    ///
+    /// The `gymnasium` camera and the model's cameras draw as Gymnasium does (shadows and
+    /// reflections on); `track` and `top`, made for videos, leave shadows and reflections out,
+    /// which makes them about four times faster on a software EGL device.
     ///
     /// Errors: a bad size or an unknown camera (InvalidArgument), and no EGL on this machine
     /// ([`SimError::Render`], naming the packages to install).
@@ -172,52 +270,67 @@ impl Renderer {
         if request.camera == Camera::Gymnasium && self.gymnasium_lookat.is_none() {
             self.gymnasium_lookat = Some(median_geom_position(env));
         }
-        let camera = camera_for(env, &request.camera, self.gymnasium_lookat)?;
-        let (w, h, d) = (request.width, request.height, request.depth);
-        if !matches!(&self.inner, Some((_, iw, ih, id)) if (*iw, *ih, *id) == (w, h, d)) {
-            // Drop the old context first: a machine has few of them to spare.
-            self.inner = None;
-            let r = MjRenderer::builder()
-                .width(w)
-                .height(h)
-                .rgb(true)
-                .depth(d)
-                .num_visual_user_geom(0)
-                .build(env.model())
-                .map_err(render_error)?;
-            self.inner = Some((r, w, h, d));
+        let mut camera = camera_for(env, &request.camera, self.gymnasium_lookat)?;
+        let gl = match &mut self.gl {
+            Some(gl) => gl,
+            None => self.gl.insert(Gl::new(env)?),
+        };
+        if !gl.gl.is_current() {
+            gl.gl
+                .make_current(&gl.surface)
+                .map_err(|e| SimError::Render(format!("making the GL context current: {e}")))?;
         }
-        let Some((r, ..)) = self.inner.as_mut() else {
-            return Err(SimError::Render("the renderer was not created".into()));
-        };
-        r.set_camera(camera);
-        r.sync_data(env.data_mut()).map_err(render_error)?;
-        r.render().map_err(render_error)?;
-        let rgb = r
-            .rgb_flat()
-            .ok_or_else(|| SimError::Render("RGB rendering is off".into()))?
-            .to_vec();
-        let depth = if d {
-            r.depth_flat().map(<[f32]>::to_vec)
-        } else {
-            None
-        };
+        let effects = matches!(request.camera, Camera::Gymnasium | Camera::Named(_));
+        for flag in [MjtRndFlag::mjRND_SHADOW, MjtRndFlag::mjRND_REFLECTION] {
+            gl.scene.flags_mut()[flag as usize] = u8::from(effects);
+        }
+        gl.scene.update(
+            env.data_mut(),
+            &MjvOption::default(),
+            &MjvPerturb::default(),
+            &mut camera,
+        );
+        let (w, h) = (request.width as usize, request.height as usize);
+        let viewport = MjrRectangle::new(0, 0, request.width as i32, request.height as i32);
+        gl.scene.render(&viewport, &gl.context);
+        let mut rgb = vec![0u8; w * h * 3];
+        let mut depth = request.depth.then(|| vec![0f32; w * h]);
+        gl.context
+            .read_pixels(Some(&mut rgb), depth.as_deref_mut(), &viewport)
+            .map_err(|e| SimError::Render(format!("reading the frame: {e}")))?;
+        // OpenGL's rows go bottom to top.
+        flip_rows(&mut rgb, w * 3);
+        if let Some(d) = depth.as_mut() {
+            flip_rows(d, w);
+            let (near, far) = near_far(env);
+            for v in d.iter_mut() {
+                *v = near / (1.0 - *v * (1.0 - near / far));
+            }
+        }
         Ok(Frame {
-            width: w,
-            height: h,
+            width: request.width,
+            height: request.height,
             rgb,
             depth,
         })
     }
 }
 
-fn render_error(e: RendererError) -> SimError {
-    match e {
-        RendererError::GlutinError(g) => SimError::Render(format!(
-            "no OpenGL context could be made on any EGL device ({g}); install {EGL_PACKAGES}"
-        )),
-        other => SimError::Render(other.to_string()),
+/// Swaps rows end for end (`row` values each).
+fn flip_rows<T>(pixels: &mut [T], row: usize) {
+    let rows = pixels.len() / row;
+    for r in 0..rows / 2 {
+        let (top, bottom) = pixels.split_at_mut((rows - 1 - r) * row);
+        top[r * row..(r + 1) * row].swap_with_slice(&mut bottom[..row]);
     }
+}
+
+/// The near and far clipping distances of the model's cameras, metres.
+fn near_far(env: &AntEnv) -> (f32, f32) {
+    let model = env.model();
+    let extent = model.stat().extent as f32;
+    let map = &model.vis().map;
+    (map.znear * extent, map.zfar * extent)
 }
 
 /// Distance of the `gymnasium` camera (Ant-v5's `default_camera_config`).
