@@ -22,7 +22,12 @@ COPY dist/ /out/
 FROM ${BINARIES} AS binaries
 
 FROM debian:bookworm-slim AS runtime
-RUN useradd --system --uid 10001 --create-home hrl \
+# Mesa's EGL: RenderEnvironment renders headless (llvmpipe without a GPU; a GPU's own EGL, where
+# the container runtime passes one in, is used before it).
+RUN apt-get update \
+ && apt-get install -y --no-install-recommends libegl1 libegl-mesa0 libgl1-mesa-dri \
+ && rm -rf /var/lib/apt/lists/* \
+ && useradd --system --uid 10001 --create-home hrl \
  && mkdir -p /data && chown hrl /data
 # libmujoco.so sits beside the binaries: they carry an $ORIGIN rpath.
 COPY --from=binaries /out/ /opt/hrl/

@@ -90,7 +90,7 @@ fi
 
 # --- the image ------------------------------------------------------------------------------------
 t0=$(now)
-podman build --quiet --format docker --build-arg BINARIES=prebuilt --target runtime \
+podman build --quiet --network host --format docker --build-arg BINARIES=prebuilt --target runtime \
   -t "$TAG" -f Dockerfile . >"$WORK/build.log" 2>&1 || { cat "$WORK/build.log"; exit 1; }
 BUILD_SECS=$(secs "$t0" "$(now)")
 SIZE=$(podman image inspect --format '{{.Size}}' "$TAG")
@@ -133,6 +133,11 @@ say "runs as uid $USER_ID"
 
 export HRL_SERVER=$URL
 ENV_ID=$("$HRL" --json env create --arena cross --seed 3 | python3 -c 'import json,sys; print(json.load(sys.stdin)["id"])')
+# The image renders (Mesa's software EGL inside it).
+"$HRL" env render "$ENV_ID" --camera top --width 96 --height 64 --out "$WORK/frame.png" >/dev/null
+python3 -c 'import sys; d = open(sys.argv[1], "rb").read(); assert d[:8] == b"\x89PNG\r\n\x1a\n" and len(d) > 500, len(d)' "$WORK/frame.png" \
+  || { say "FAILED: no PNG frame from the image"; exit 1; }
+say "renders: a top frame of the cross arena, $(stat -c %s "$WORK/frame.png") bytes of PNG"
 AGENT=$("$HRL" --json agent create --library gear150 --env "$ENV_ID" | python3 -c 'import json,sys; print(json.load(sys.stdin)["id"])')
 "$HRL" agent explore "$AGENT" --budget 3000 --watch >/dev/null
 NAV=$("$HRL" --json agent navigate "$AGENT" --goal 4,0 --max-steps 400)
@@ -187,6 +192,6 @@ python3 -c "import sys; sys.exit(0 if float('$STOP_SECS') <= $GRACE + 1 else 1)"
 # --- the compose file ---------------------------------------------------------------------------
 "$PYTHON" scripts/check-compose.py deploy/compose.yaml "$DIST/hrl-server"
 
-say "size ${SIZE_MB} MB (target <= 200), healthy ${FIRST_HEALTHY} s after start (target <= 5), \
+say "size ${SIZE_MB} MB (target <= 200 before Mesa's EGL, which rendering needs), healthy ${FIRST_HEALTHY} s after start (target <= 5), \
 restart kept the agent, graph and batch, SIGTERM with an exploration in flight: exit 0 in \
 ${STOP_SECS} s (grace ${GRACE} s)"
