@@ -18,9 +18,29 @@ operations, batches, agents); failed calls raise ``hrl.client.HrlError`` subclas
 
 import gymnasium
 
-from hrl.client import Client, HrlError
+from hrl.client import (
+    Client,
+    DeadlineExceeded,
+    FailedPrecondition,
+    HrlError,
+    InvalidArgument,
+    NotFound,
+    ResourceExhausted,
+    Unauthenticated,
+    Unavailable,
+)
 
-__all__ = ["Client", "HrlError"]
+__all__ = [
+    "Client",
+    "DeadlineExceeded",
+    "FailedPrecondition",
+    "HrlError",
+    "InvalidArgument",
+    "NotFound",
+    "ResourceExhausted",
+    "Unauthenticated",
+    "Unavailable",
+]
 
 gymnasium.register(
     id="hrl/RemoteAnt-v0",

@@ -7,8 +7,14 @@
             print(snap.progress.fraction, dict(snap.progress.counters))
 
 Failed calls raise :class:`HrlError` (or a subclass by gRPC code, e.g. :class:`NotFound`),
-whose text is the code name and the server's message, which says what to fix. Unary calls get
-``timeout`` seconds; streams (``watch``, ``watch_batch``, ``navigate``) have no deadline.
+whose text is the code name and the server's message, which says what to fix. A server that
+is gone or does not answer raises :class:`Unavailable` or :class:`DeadlineExceeded`, both
+``ConnectionError``\s. Unary calls get ``timeout`` seconds; streams (``watch``,
+``watch_batch``, ``navigate``) run as long as the work does, and HTTP/2 pings end them with
+:class:`Unavailable` within about 30 s of the server freezing or vanishing.
+
+TLS, the token (``$HRL_TOKEN`` when none is given) and ``unix:/path`` addresses: see
+:mod:`hrl.connection`.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from typing import Any, Callable
 
 import grpc
 
+from hrl.connection import open_channel
 from hrl.v1 import agents_pb2 as ag, agents_pb2_grpc as ag_grpc
 from hrl.v1 import behaviours_pb2 as bh, behaviours_pb2_grpc as bh_grpc
 from hrl.v1 import environment_pb2 as env, environment_pb2_grpc as env_grpc
@@ -39,7 +46,8 @@ class InvalidArgument(HrlError): """A bad request; the message names the field."
 class FailedPrecondition(HrlError): """Not now (e.g. the environment is busy, the op unfinished)."""
 class ResourceExhausted(HrlError): """Over one of the server's limits."""
 class Unauthenticated(HrlError): """No or a wrong bearer token."""
-class Unavailable(HrlError): """No server answers at the address."""
+class Unavailable(HrlError, ConnectionError): """No server answers at the address."""
+class DeadlineExceeded(HrlError, ConnectionError): """The server did not answer within the timeout."""
 
 
 _ERRORS: dict[grpc.StatusCode, type[HrlError]] = {
@@ -49,6 +57,7 @@ _ERRORS: dict[grpc.StatusCode, type[HrlError]] = {
     grpc.StatusCode.RESOURCE_EXHAUSTED: ResourceExhausted,
     grpc.StatusCode.UNAUTHENTICATED: Unauthenticated,
     grpc.StatusCode.UNAVAILABLE: Unavailable,
+    grpc.StatusCode.DEADLINE_EXCEEDED: DeadlineExceeded,
 }
 
 
@@ -69,13 +78,16 @@ def _id(x: Any) -> str:
 
 
 class Client:
-    """A connection to hrl-server at ``address`` (``HOST:PORT``); ``token``, when the server
-    requires one, is sent as ``authorization: Bearer <token>``."""
+    """A connection to hrl-server at ``address`` (``HOST:PORT`` or ``unix:/path``); ``token``,
+    when the server requires one, is sent as ``authorization: Bearer <token>`` (default
+    ``$HRL_TOKEN``); ``root_certificates`` (PEM bytes or a file) or ``credentials`` make the
+    channel TLS."""
 
-    def __init__(self, address: str, token: str | None = None, timeout: float = 30.0):
+    def __init__(self, address: str, token: str | None = None, timeout: float = 30.0,
+                 root_certificates: bytes | str | None = None,
+                 credentials: grpc.ChannelCredentials | None = None):
         self.address, self.timeout = address, timeout
-        self._channel = grpc.insecure_channel(address)
-        self._metadata = (("authorization", f"Bearer {token}"),) if token else ()
+        self._channel, self._metadata = open_channel(address, token, root_certificates, credentials)
         self.environments = env_grpc.EnvironmentServiceStub(self._channel)
         self.behaviours = bh_grpc.BehaviourServiceStub(self._channel)
         self.operations = ops_grpc.OperationServiceStub(self._channel)
@@ -151,6 +163,10 @@ class Client:
         """All live environments."""
         request = env.ListEnvironmentsRequest()
         return list(self._call(self.environments.ListEnvironments, request).environments)
+
+    def list_arenas(self) -> list[env.BuiltinArena]:
+        """The built-in arenas, with their maze maps or wall lists."""
+        return list(self._call(self.environments.ListArenas, env.ListArenasRequest()).arenas)
 
     def delete_environment(self, env_id: str) -> None:
         """Deletes an environment."""

@@ -14,6 +14,7 @@ headless on EGL) with Ant-v5's camera by default, so ``render()`` gives the fram
 from __future__ import annotations
 
 import queue
+import threading
 
 import grpc
 import numpy as np
@@ -21,6 +22,7 @@ import gymnasium
 import gymnasium.vector
 from gymnasium import spaces
 
+from hrl.connection import open_channel
 from hrl.v1 import environment_pb2 as pb
 from hrl.v1 import environment_pb2_grpc as pb_grpc
 
@@ -43,10 +45,36 @@ def checked_action(env: "RemoteAnt", action) -> np.ndarray:
     return a
 
 
-def step_result(t, action):
-    """Gymnasium's step tuple (without truncation) from a server transition for `action`."""
+def rpc_error(e: grpc.RpcError, what: str) -> Exception:
+    """The Python exception for a failed call: ValueError for a bad request, ConnectionError
+    when the server is gone or did not answer in time, else RuntimeError."""
+    code = e.code()
+    if code == grpc.StatusCode.INVALID_ARGUMENT:
+        return ValueError(e.details())
+    if code in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED):
+        return ConnectionError(f"hrl-server {what}: {code.name}: {e.details()}")
+    return RuntimeError(f"hrl-server: {code.name}: {e.details()}")
+
+
+def position_info(qpos_xy, origin) -> dict:
+    """Ant-v5's position keys of ``info``."""
+    x, y = float(qpos_xy[0]), float(qpos_xy[1])
+    return {
+        "x_position": x,
+        "y_position": y,
+        "distance_from_origin": float(np.linalg.norm(np.array([x, y]) - origin)),
+    }
+
+
+def step_result(t, action, origin=np.zeros(2)):
+    """Gymnasium's step tuple (without truncation) from a server transition for `action`, with
+    Ant-v5's ``info``: positions, velocities and the reward's terms."""
     obs = np.array(t.observation.low, dtype=np.float64)
-    info = dict(t.reward_terms)
+    terms = dict(t.reward_terms)
+    info = position_info(t.observation.high, origin)
+    info["x_velocity"] = terms.pop("x_velocity", 0.0)
+    info["y_velocity"] = terms.pop("y_velocity", 0.0)
+    info.update(terms)
     # The server's terms are float64. Ant-v5 takes the control cost in the action's own dtype
     # (float32 for its action space) and sums in this order: done the same way here, the
     # reward is Ant-v5's to the last bit.
@@ -58,34 +86,41 @@ def step_result(t, action):
     return obs, float(reward), bool(t.terminated), False, info
 
 
-def render_frame(stub, env_id: str, render_mode: str | None, width: int, height: int,
-                 camera: str, timeout: float):
-    """A frame of `env_id` as Gymnasium returns one: H x W x 3 uint8 for ``rgb_array``, H x W
+def render_frame(env: "RemoteAnt"):
+    """A frame of ``env`` as Gymnasium returns one: H x W x 3 uint8 for ``rgb_array``, H x W
     float32 metres for ``depth_array``; None (with Gymnasium's warning) without a render mode."""
-    if render_mode is None:
+    if env.render_mode is None:
         gymnasium.logger.warn(
             "You are calling render method without specifying any render mode. "
             'You can specify the render_mode at initialization, e.g. RemoteAnt(render_mode="rgb_array")'
         )
         return None
-    depth = render_mode == "depth_array"
-    try:
-        frame = stub.RenderEnvironment(
-            pb.RenderEnvironmentRequest(id=env_id, camera=camera, width=width, height=height,
-                                        format=pb.FRAME_FORMAT_RGB8, depth=depth),
-            timeout=timeout,
-        )
-    except grpc.RpcError as e:
-        if e.code() == grpc.StatusCode.INVALID_ARGUMENT:
-            raise ValueError(e.details()) from e
-        raise RuntimeError(f"hrl-server: {e.code().name}: {e.details()}") from e
+    depth = env.render_mode == "depth_array"
+    frame = env._call(
+        env._stub.RenderEnvironment,
+        pb.RenderEnvironmentRequest(id=env.id, camera=env.camera, width=env.width,
+                                    height=env.height, format=pb.FRAME_FORMAT_RGB8, depth=depth),
+    )
     if depth:
         return np.frombuffer(frame.depth, dtype="<f4").reshape(frame.height, frame.width)
     return np.frombuffer(frame.data, dtype=np.uint8).reshape(frame.height, frame.width, 3)
 
 
+def box(space) -> spaces.Box:
+    """The Gymnasium Box of a server Space, its bounds in its own dtype (no precision warning)."""
+    dtype = np.dtype(space.dtype)
+    return spaces.Box(np.array(space.low, dtype=dtype), np.array(space.high, dtype=dtype),
+                      shape=tuple(space.shape), dtype=dtype)
+
+
 class RemoteAnt(gymnasium.Env):
-    """Gymnasium Ant-v5 on an hrl-server (``address``: ``HOST:PORT``).
+    """Gymnasium Ant-v5 on an hrl-server (``address``: ``HOST:PORT`` or ``unix:/path``).
+
+    ``arena``: a built-in arena (``hrl env arenas``); mazes reset around their start, as free
+    space resets around the origin. ``token``, ``root_certificates`` and ``credentials``: see
+    :mod:`hrl.connection` (``$HRL_TOKEN`` when no token is given). Every call, each step of
+    the stream included, has ``timeout`` seconds: a dead or frozen server raises
+    ``ConnectionError``.
 
     ``render_mode`` is None, ``"rgb_array"`` or ``"depth_array"``; frames are ``width`` x
     ``height`` pixels from ``camera``: ``"gymnasium"`` (Ant-v5's own), ``"track"`` (follows
@@ -95,14 +130,16 @@ class RemoteAnt(gymnasium.Env):
 
     def __init__(self, address: str = "127.0.0.1:50051", arena: str = "free", timeout: float = 30.0,
                  render_mode: str | None = None, width: int = 480, height: int = 480,
-                 camera: str = "gymnasium"):
+                 camera: str = "gymnasium", token: str | None = None,
+                 root_certificates: bytes | str | None = None,
+                 credentials: grpc.ChannelCredentials | None = None):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode {render_mode!r} is not one of {self.metadata['render_modes']} (or None)"
             )
         self.render_mode = render_mode
         self.width, self.height, self.camera = width, height, camera
-        self._channel = grpc.insecure_channel(address)
+        self._channel, self._metadata = open_channel(address, token, root_certificates, credentials)
         self._stub = pb_grpc.EnvironmentServiceStub(self._channel)
         self._timeout = timeout
         try:
@@ -116,64 +153,92 @@ class RemoteAnt(gymnasium.Env):
                     reward=pb.REWARD_KIND_ANT_V5,
                 ),
                 timeout=timeout,
+                metadata=self._metadata,
             )
         except grpc.RpcError as e:
             self._channel.close()
+            self._channel = None
+            if e.code() == grpc.StatusCode.INVALID_ARGUMENT:
+                raise ValueError(e.details()) from e
+            hint = {
+                grpc.StatusCode.UNAVAILABLE: f" (is the server running? `hrl-server --listen {address}`)",
+                grpc.StatusCode.DEADLINE_EXCEEDED: f" (no answer within {timeout} s)",
+                grpc.StatusCode.UNAUTHENTICATED: " (pass token=... or set HRL_TOKEN)",
+            }.get(e.code(), "")
             raise ConnectionError(
                 f"cannot create an environment on hrl-server at {address}: {e.code().name}: "
-                f"{e.details()} (is the server running? `hrl-server --listen {address}`)"
+                f"{e.details()}{hint}"
             ) from e
         self.id = env.id
         self.dt = env.dt
-        # Steps go through one long-lived StepStream call, opened at the first step.
+        # Where the arena starts: resets add Ant-v5's noise around it.
+        self._init_qpos = INIT_QPOS.copy()
+        self._init_qpos[:2] = [env.start_x, env.start_y]
+        # Steps go through one long-lived StepStream call, opened at the first step; a reader
+        # thread hands its answers over, so that each step can wait at most `timeout`.
         self._requests: queue.SimpleQueue | None = None
-        self._responses = None
-        obs, act = env.observation_space, env.action_space
-        self.observation_space = spaces.Box(
-            np.array(obs.low), np.array(obs.high), shape=tuple(obs.shape), dtype=np.dtype(obs.dtype)
-        )
-        self.action_space = spaces.Box(
-            np.array(act.low), np.array(act.high), shape=tuple(act.shape), dtype=np.dtype(act.dtype)
-        )
+        self._answers: queue.SimpleQueue | None = None
+        self._call_handle = None
+        self.observation_space = box(env.observation_space)
+        self.action_space = box(env.action_space)
 
     def _call(self, method, request):
         try:
-            return method(request, timeout=self._timeout)
+            return method(request, timeout=self._timeout, metadata=self._metadata)
         except grpc.RpcError as e:
-            if e.code() == grpc.StatusCode.INVALID_ARGUMENT:
-                raise ValueError(e.details()) from e
-            raise RuntimeError(f"hrl-server: {e.code().name}: {e.details()}") from e
+            raise rpc_error(e, f"did not answer {type(request).__name__}") from e
+
+    def _open_stream(self):
+        requests, answers = queue.SimpleQueue(), queue.SimpleQueue()
+
+        def messages():
+            while (m := requests.get()) is not None:
+                yield m
+
+        call = self._stub.StepStream(messages(), metadata=self._metadata)
+
+        def read():
+            try:
+                for response in call:
+                    answers.put(response)
+            except grpc.RpcError as e:
+                answers.put(e)
+            answers.put(None)
+
+        threading.Thread(target=read, name=f"hrl-stream-{self.id}", daemon=True).start()
+        self._requests, self._answers, self._call_handle = requests, answers, call
 
     def _stream_step(self, request):
-        if self._responses is None:
-            requests = queue.SimpleQueue()
-
-            def messages():
-                while (m := requests.get()) is not None:
-                    yield m
-
-            self._requests, self._responses = requests, self._stub.StepStream(messages())
+        if self._requests is None:
+            self._open_stream()
         self._requests.put(request)
         try:
-            return next(self._responses).transition
-        except grpc.RpcError as e:
+            answer = self._answers.get(timeout=self._timeout)
+        except queue.Empty:
             self._end_stream()
-            if e.code() == grpc.StatusCode.INVALID_ARGUMENT:
-                raise ValueError(e.details()) from e
-            raise RuntimeError(f"hrl-server: {e.code().name}: {e.details()}") from e
+            raise ConnectionError(
+                f"hrl-server did not answer a step of {self.id} within {self._timeout} s"
+            ) from None
+        if isinstance(answer, grpc.RpcError):
+            self._end_stream()
+            raise rpc_error(answer, "ended the step stream") from answer
+        if answer is None:
+            self._end_stream()
+            raise ConnectionError(f"hrl-server closed the step stream of {self.id}")
+        return answer.transition
 
     def _end_stream(self):
         if self._requests is not None:
             self._requests.put(None)
-        if self._responses is not None:
-            self._responses.cancel()
-        self._requests, self._responses = None, None
+        if self._call_handle is not None:
+            self._call_handle.cancel()
+        self._requests, self._answers, self._call_handle = None, None, None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         # Ant-v5's reset_model: uniform qpos noise, normal qvel noise, from np_random.
         s = RESET_NOISE_SCALE
-        qpos = INIT_QPOS + self.np_random.uniform(low=-s, high=s, size=INIT_QPOS.shape)
+        qpos = self._init_qpos + self.np_random.uniform(low=-s, high=s, size=INIT_QPOS.shape)
         qvel = INIT_QVEL + s * self.np_random.standard_normal(INIT_QVEL.shape)
         state = self._call(
             self._stub.ResetEnvironment,
@@ -182,23 +247,23 @@ class RemoteAnt(gymnasium.Env):
         obs = np.array(state.observation.low, dtype=np.float64)
         # Gymnasium has not run mj_rnePostConstraint at reset: its contact forces read 0 there.
         obs[N_POS_VEL:] = 0.0
-        return obs, {}
+        return obs, position_info(state.observation.high, self._init_qpos[:2])
 
     def step(self, action):
         a = checked_action(self, action)
         t = self._stream_step(pb.StepStreamRequest(id=self.id, action=pb.Action(values=a.tolist())))
-        return step_result(t, action)
+        return step_result(t, action, self._init_qpos[:2])
 
     def render(self):
-        return render_frame(self._stub, self.id, self.render_mode, self.width, self.height,
-                            self.camera, self._timeout)
+        return render_frame(self)
 
     def close(self):
         if getattr(self, "_channel", None) is None:
             return
         self._end_stream()
         try:
-            self._stub.DeleteEnvironment(pb.DeleteEnvironmentRequest(id=self.id), timeout=self._timeout)
+            self._stub.DeleteEnvironment(pb.DeleteEnvironmentRequest(id=self.id),
+                                         timeout=self._timeout, metadata=self._metadata)
         except grpc.RpcError:
             pass  # the server may be gone already
         self._channel.close()
@@ -219,10 +284,13 @@ class RemoteAntVector(gymnasium.vector.VectorEnv):
     def __init__(self, num_envs: int = 2, address: str = "127.0.0.1:50051",
                  max_episode_steps: int = 1000, timeout: float = 30.0,
                  render_mode: str | None = None, width: int = 480, height: int = 480,
-                 camera: str = "gymnasium"):
+                 camera: str = "gymnasium", arena: str = "free", token: str | None = None,
+                 root_certificates: bytes | str | None = None,
+                 credentials: grpc.ChannelCredentials | None = None):
         self.envs = [
-            RemoteAnt(address=address, timeout=timeout, render_mode=render_mode, width=width,
-                      height=height, camera=camera)
+            RemoteAnt(address=address, arena=arena, timeout=timeout, render_mode=render_mode,
+                      width=width, height=height, camera=camera, token=token,
+                      root_certificates=root_certificates, credentials=credentials)
             for _ in range(num_envs)
         ]
         self.render_mode = render_mode
@@ -232,6 +300,7 @@ class RemoteAntVector(gymnasium.vector.VectorEnv):
         self.observation_space = gymnasium.vector.utils.batch_space(self.single_observation_space, num_envs)
         self.action_space = gymnasium.vector.utils.batch_space(self.single_action_space, num_envs)
         self._stub = self.envs[0]._stub
+        self._metadata = self.envs[0]._metadata
         self._timeout = timeout
         self._limit = max_episode_steps
         self._elapsed = np.zeros(num_envs, dtype=np.int64)
@@ -257,11 +326,10 @@ class RemoteAntVector(gymnasium.vector.VectorEnv):
         transitions = []
         if stepping:
             try:
-                transitions = self._stub.StepEnvironments(request, timeout=self._timeout).transitions
+                transitions = self._stub.StepEnvironments(
+                    request, timeout=self._timeout, metadata=self._metadata).transitions
             except grpc.RpcError as e:
-                if e.code() == grpc.StatusCode.INVALID_ARGUMENT:
-                    raise ValueError(e.details()) from e
-                raise RuntimeError(f"hrl-server: {e.code().name}: {e.details()}") from e
+                raise rpc_error(e, "did not step the environments") from e
         obs = np.zeros((self.num_envs,) + self.single_observation_space.shape)
         rewards = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=np.bool_)
@@ -272,7 +340,8 @@ class RemoteAntVector(gymnasium.vector.VectorEnv):
                 obs[i], _ = self.envs[i].reset()
                 self._elapsed[i] = 0
             else:
-                obs[i], rewards[i], terminated[i], _, _ = step_result(results[i], actions[i])
+                obs[i], rewards[i], terminated[i], _, _ = step_result(
+                    results[i], actions[i], self.envs[i]._init_qpos[:2])
                 self._elapsed[i] += 1
                 truncated[i] = self._elapsed[i] >= self._limit
         self._autoreset = terminated | truncated
@@ -281,7 +350,7 @@ class RemoteAntVector(gymnasium.vector.VectorEnv):
     def render(self):
         """One frame per sub-environment, as ``SyncVectorEnv.render()`` returns them."""
         if self.render_mode is None:
-            return render_frame(None, "", None, 0, 0, "", 0.0)
+            return render_frame(self.envs[0])
         return tuple(env.render() for env in self.envs)
 
     def close_extras(self, **kwargs):

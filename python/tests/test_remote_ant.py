@@ -17,21 +17,30 @@ import hrl  # noqa: F401  (registers hrl/RemoteAnt-v0)
 from hrl.gym import RemoteAnt, RemoteAntVector
 
 
+def info_difference(local: dict, remote: dict, where: str) -> float:
+    """The largest difference of Ant-v5's info values; every key of Ant-v5's must be there."""
+    missing = sorted(set(local) - set(remote))
+    assert not missing, f"{where}: RemoteAnt's info lacks {missing} (has {sorted(remote)})"
+    return max((abs(float(local[k]) - float(remote[k])) for k in local), default=0.0)
+
+
 def compare(address: str, seed: int, steps: int) -> dict:
     local = gym.make("Ant-v5")
     remote = gym.make("hrl/RemoteAnt-v0", address=address)
     rng = np.random.default_rng(seed)
-    worst = {"obs": 0.0, "reward": 0.0}
+    worst = {"obs": 0.0, "reward": 0.0, "info": 0.0}
     ends = 0
-    obs_l, _ = local.reset(seed=seed)
-    obs_r, _ = remote.reset(seed=seed)
+    obs_l, info_l = local.reset(seed=seed)
+    obs_r, info_r = remote.reset(seed=seed)
     worst["obs"] = max(worst["obs"], float(np.max(np.abs(obs_l - obs_r))))
+    worst["info"] = info_difference(info_l, info_r, "reset")
     for t in range(steps):
         action = rng.uniform(-1.0, 1.0, size=8).astype(np.float32)
-        obs_l, rew_l, term_l, trunc_l, _ = local.step(action)
-        obs_r, rew_r, term_r, trunc_r, _ = remote.step(action)
+        obs_l, rew_l, term_l, trunc_l, info_l = local.step(action)
+        obs_r, rew_r, term_r, trunc_r, info_r = remote.step(action)
         worst["obs"] = max(worst["obs"], float(np.max(np.abs(obs_l - obs_r))))
         worst["reward"] = max(worst["reward"], abs(rew_l - rew_r))
+        worst["info"] = max(worst["info"], info_difference(info_l, info_r, f"step {t}"))
         assert (term_l, trunc_l) == (term_r, trunc_r), (
             f"seed {seed} step {t}: local terminated/truncated {(term_l, trunc_l)}, "
             f"remote {(term_r, trunc_r)}"
@@ -101,6 +110,7 @@ def main() -> None:
         "runs": runs,
         "worst_obs": max(r["obs"] for r in runs),
         "worst_reward": max(r["reward"] for r in runs),
+        "worst_info": max(r["info"] for r in runs),
         "vector": compare_vector(address, 3, 1200),
         "errors": errors(address),
     }

@@ -56,6 +56,7 @@ def record_video(address: str, out: pathlib.Path) -> dict:
         steps += 1
         if term or trunc:
             break
+    recorded = len(env.recorded_frames)
     env.close()
     videos = sorted(out.glob("*.mp4"))
     assert len(videos) == 1, videos
@@ -66,6 +67,7 @@ def record_video(address: str, out: pathlib.Path) -> dict:
         "video_size": [int(frames.shape[2]), int(frames.shape[1])],
         "video_fps": float(meta.get("fps", 0.0)),
         "steps": steps,
+        "recorded_frames": recorded,
         "codec": meta.get("codec", ""),
     }
 

@@ -104,6 +104,8 @@ pub struct AntV5Reward {
     pub reward: f64,
     /// The torso's x velocity (its body frame's x change over the step, divided by dt).
     pub reward_forward: f64,
+    /// The torso's y velocity, as `reward_forward` is its x velocity (Ant-v5's `info`).
+    pub y_velocity: f64,
     /// Minus the control cost.
     pub reward_ctrl: f64,
     /// Minus the contact cost.
@@ -489,7 +491,9 @@ impl AntEnv {
 
     /// Ant-v5's `_get_rew` for the step that started at `xy_before` with `action`.
     fn ant_v5_reward(&self, xy_before: [f64; 2], action: &[f64], healthy: bool) -> AntV5Reward {
-        let reward_forward = (self.torso_xy()[0] - xy_before[0]) / DT;
+        let xy = self.torso_xy();
+        let reward_forward = (xy[0] - xy_before[0]) / DT;
+        let y_velocity = (xy[1] - xy_before[1]) / DT;
         let reward_survive = if healthy { 1.0 } else { 0.0 };
         let reward_ctrl = -0.5 * action.iter().map(|a| a * a).sum::<f64>();
         let (lo, hi) = self.cfg.contact_force_range;
@@ -504,6 +508,7 @@ impl AntEnv {
         AntV5Reward {
             reward: reward_forward + reward_survive + reward_ctrl + reward_contact,
             reward_forward,
+            y_velocity,
             reward_ctrl,
             reward_contact,
             reward_survive,

@@ -147,6 +147,8 @@ fn python_package_is_fresh_and_remote_ant_equals_ant_v5() -> anyhow::Result<()> 
     let worst = |k: &str| summary[k].as_f64().unwrap_or(f64::INFINITY);
     assert!(worst("worst_obs") <= 1e-9, "{summary}");
     assert!(worst("worst_reward") <= 1e-9, "{summary}");
+    // Ant-v5's info keys (positions, velocities, reward terms), at reset and every step.
+    assert!(worst("worst_info") <= 1e-9, "{summary}");
     let ends: u64 = summary["runs"]
         .as_array()
         .map(|r| r.iter().filter_map(|r| r["episode_ends"].as_u64()).sum())
@@ -225,11 +227,16 @@ fn python_remote_ant_renders_like_ant_v5_and_records_video() -> anyhow::Result<(
         "{summary}"
     );
     assert_eq!(video["video_fps"], 20.0, "{summary}");
+    // RecordVideo keeps the reset's frame and one per step; moviepy then writes
+    // floor(n / fps * fps) of them, which drops the last one when n / fps rounds down.
+    let recorded = video["recorded_frames"].as_u64().unwrap_or(0);
     assert_eq!(
-        video["video_frames"].as_u64(),
+        Some(recorded),
         video["steps"].as_u64().map(|s| s + 1),
         "{summary}"
     );
+    let decoded = video["video_frames"].as_u64().unwrap_or(0);
+    assert!(decoded == recorded || decoded + 1 == recorded, "{summary}");
     assert_eq!(summary["vector_depth"]["vector_frames"], 2, "{summary}");
     let errors = &summary["errors"];
     for (k, says) in [
@@ -243,6 +250,83 @@ fn python_remote_ant_renders_like_ant_v5_and_records_video() -> anyhow::Result<(
         );
     }
     server.assert_serving()
+}
+
+/// `python/tests/test_connection.py`: every built-in arena resets at its start (30 zero-action
+/// steps stand without a termination and move the ant less than 0.3 m), no warnings at
+/// construction, `token=` and `$HRL_TOKEN` against a server that requires a token, and a
+/// frozen server (SIGSTOP) raising `ConnectionError` from `step()`, `reset()` and `hrl.Client`
+/// within their 3 s timeout; `hrl.Unavailable` is a `ConnectionError`.
+#[test]
+fn python_classes_start_in_the_arena_send_tokens_and_time_out() -> anyhow::Result<()> {
+    let repo = repo_root();
+    let server = TestServer::start()?;
+    let token = "py-gym-token";
+    let guarded = TestServer::builder().auth_token(token).start()?;
+    let frozen = TestServer::start()?;
+    let pid = frozen
+        .pid()
+        .ok_or_else(|| anyhow::anyhow!("the server has no pid"))?
+        .to_string();
+    let script = repo.join("python/tests/test_connection.py");
+    let (addr, guarded_addr, frozen_addr) = (server.addr(), guarded.addr(), frozen.addr());
+    let summary = python_summary(&[
+        script.as_os_str(),
+        OsStr::new(&addr),
+        OsStr::new(&guarded_addr),
+        OsStr::new(token),
+        OsStr::new(&frozen_addr),
+        OsStr::new(&pid),
+    ])?;
+    let arenas = summary["arenas"]
+        .as_object()
+        .map_or(0, serde_json::Map::len);
+    assert!(arenas >= 7, "every built-in arena: {summary}");
+    assert_eq!(
+        summary["construction_warnings"],
+        serde_json::json!([]),
+        "{summary}"
+    );
+    assert!(
+        summary["tokens"]["without"]
+            .as_str()
+            .is_some_and(|m| m.contains("UNAUTHENTICATED") && m.contains("HRL_TOKEN")),
+        "{summary}"
+    );
+    let frozen_secs = &summary["frozen"];
+    for k in ["step_secs", "reset_secs", "client_secs"] {
+        assert!(
+            frozen_secs[k]
+                .as_f64()
+                .is_some_and(|s| (2.5..6.0).contains(&s)),
+            "{k}: {summary}"
+        );
+    }
+    assert_eq!(summary["dead"]["client"], "Unavailable", "{summary}");
+    frozen.assert_serving()?;
+    server.assert_serving()
+}
+
+/// `python/tests/test_floors.py`: a venv with exactly the lowest versions `pyproject.toml`
+/// allows installs the package and imports it, generated gRPC code included.
+#[test]
+fn python_dependency_floors_are_true() -> anyhow::Result<()> {
+    let repo = repo_root();
+    let dir = tempfile::Builder::new()
+        .prefix("hrl-e2e-floors-")
+        .tempdir()?;
+    let target = dir.path().join("venv");
+    let script = repo.join("python/tests/test_floors.py");
+    let summary = python_summary(&[script.as_os_str(), target.as_os_str()])?;
+    let imported = &summary["imported"];
+    for (k, want) in [
+        ("grpcio", "1.85.1"),
+        ("protobuf", "7.35.1"),
+        ("gymnasium", "1.1.0"),
+    ] {
+        assert_eq!(imported[k], want, "{summary}");
+    }
+    Ok(())
 }
 
 /// `hrl.client.Client` (`python/tests/test_client.py`) against a server that imported the

@@ -558,6 +558,9 @@ pub fn transition(t: StepTransition) -> pb::Transition {
                     ("reward_ctrl", r.reward_ctrl),
                     ("reward_contact", r.reward_contact),
                     ("reward_survive", r.reward_survive),
+                    // Ant-v5's forward reward is its x velocity (forward_reward_weight 1).
+                    ("x_velocity", r.reward_forward),
+                    ("y_velocity", r.y_velocity),
                 ]
                 .into_iter()
                 .map(|(k, v)| (k.to_owned(), v))

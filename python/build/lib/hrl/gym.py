@@ -1,0 +1,358 @@
+"""``RemoteAnt``: Gymnasium Ant-v5 run by hrl-server, step for step equal to a local Ant-v5.
+
+The server steps its MuJoCo Ant (the same model and integrator as Ant-v5) with Gymnasium's
+semantics: falls end the episode (``FALL_HANDLING_TERMINATE``), Ant-v5's health test
+(``HEALTH_RULE_GYMNASIUM``) and reward (``REWARD_KIND_ANT_V5``), contact forces in the
+observation (105 values). Resets draw Ant-v5's noise here, with this env's ``np_random``, and
+send the exact state, so the same seed gives the same episode as ``gymnasium.make("Ant-v5")``.
+
+``render_mode="rgb_array"`` (or ``"depth_array"``) renders on the server (MuJoCo's renderer,
+headless on EGL) with Ant-v5's camera by default, so ``render()`` gives the frame Ant-v5's
+``render()`` would, and ``gymnasium.wrappers.RecordVideo`` works over it.
+"""
+
+from __future__ import annotations
+
+import queue
+import threading
+
+import grpc
+import numpy as np
+import gymnasium
+import gymnasium.vector
+from gymnasium import spaces
+
+from hrl.connection import open_channel
+from hrl.v1 import environment_pb2 as pb
+from hrl.v1 import environment_pb2_grpc as pb_grpc
+
+# Ant-v5's reset_noise_scale, and the model's initial qpos / qvel (torso at 0.75 m, upright,
+# joints at 0; at rest).
+RESET_NOISE_SCALE = 0.1
+INIT_QPOS = np.array([0.0, 0.0, 0.75, 1.0] + [0.0] * 11)
+INIT_QVEL = np.zeros(14)
+# s^l's first 27 values are qpos[2:] and qvel; the contact forces follow.
+N_POS_VEL = 27
+
+
+def checked_action(env: "RemoteAnt", action) -> np.ndarray:
+    """`action` as float64 values, or a ValueError saying what is wrong with it."""
+    a = np.asarray(action, dtype=np.float64)
+    if a.shape != env.action_space.shape:
+        raise ValueError(f"action has shape {a.shape}, expected {env.action_space.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"action has a non-finite value: {a.tolist()}")
+    return a
+
+
+def rpc_error(e: grpc.RpcError, what: str) -> Exception:
+    """The Python exception for a failed call: ValueError for a bad request, ConnectionError
+    when the server is gone or did not answer in time, else RuntimeError."""
+    code = e.code()
+    if code == grpc.StatusCode.INVALID_ARGUMENT:
+        return ValueError(e.details())
+    if code in (grpc.StatusCode.UNAVAILABLE, grpc.StatusCode.DEADLINE_EXCEEDED):
+        return ConnectionError(f"hrl-server {what}: {code.name}: {e.details()}")
+    return RuntimeError(f"hrl-server: {code.name}: {e.details()}")
+
+
+def position_info(qpos_xy, origin) -> dict:
+    """Ant-v5's position keys of ``info``."""
+    x, y = float(qpos_xy[0]), float(qpos_xy[1])
+    return {
+        "x_position": x,
+        "y_position": y,
+        "distance_from_origin": float(np.linalg.norm(np.array([x, y]) - origin)),
+    }
+
+
+def step_result(t, action, origin=np.zeros(2)):
+    """Gymnasium's step tuple (without truncation) from a server transition for `action`, with
+    Ant-v5's ``info``: positions, velocities and the reward's terms."""
+    obs = np.array(t.observation.low, dtype=np.float64)
+    terms = dict(t.reward_terms)
+    info = position_info(t.observation.high, origin)
+    info["x_velocity"] = terms.pop("x_velocity", 0.0)
+    info["y_velocity"] = terms.pop("y_velocity", 0.0)
+    info.update(terms)
+    # The server's terms are float64. Ant-v5 takes the control cost in the action's own dtype
+    # (float32 for its action space) and sums in this order: done the same way here, the
+    # reward is Ant-v5's to the last bit.
+    ctrl_cost = 0.5 * np.sum(np.square(action))
+    contact_cost = np.float64(-info["reward_contact"])
+    forward, survive = np.float64(info["reward_forward"]), np.float64(info["reward_survive"])
+    reward = (forward + survive) - (ctrl_cost + contact_cost)
+    info["reward_ctrl"] = -float(ctrl_cost)
+    return obs, float(reward), bool(t.terminated), False, info
+
+
+def render_frame(env: "RemoteAnt"):
+    """A frame of ``env`` as Gymnasium returns one: H x W x 3 uint8 for ``rgb_array``, H x W
+    float32 metres for ``depth_array``; None (with Gymnasium's warning) without a render mode."""
+    if env.render_mode is None:
+        gymnasium.logger.warn(
+            "You are calling render method without specifying any render mode. "
+            'You can specify the render_mode at initialization, e.g. RemoteAnt(render_mode="rgb_array")'
+        )
+        return None
+    depth = env.render_mode == "depth_array"
+    frame = env._call(
+        env._stub.RenderEnvironment,
+        pb.RenderEnvironmentRequest(id=env.id, camera=env.camera, width=env.width,
+                                    height=env.height, format=pb.FRAME_FORMAT_RGB8, depth=depth),
+    )
+    if depth:
+        return np.frombuffer(frame.depth, dtype="<f4").reshape(frame.height, frame.width)
+    return np.frombuffer(frame.data, dtype=np.uint8).reshape(frame.height, frame.width, 3)
+
+
+def box(space) -> spaces.Box:
+    """The Gymnasium Box of a server Space, its bounds in its own dtype (no precision warning)."""
+    dtype = np.dtype(space.dtype)
+    return spaces.Box(np.array(space.low, dtype=dtype), np.array(space.high, dtype=dtype),
+                      shape=tuple(space.shape), dtype=dtype)
+
+
+class RemoteAnt(gymnasium.Env):
+    """Gymnasium Ant-v5 on an hrl-server (``address``: ``HOST:PORT`` or ``unix:/path``).
+
+    ``arena``: a built-in arena (``hrl env arenas``); mazes reset around their start, as free
+    space resets around the origin. ``token``, ``root_certificates`` and ``credentials``: see
+    :mod:`hrl.connection` (``$HRL_TOKEN`` when no token is given). Every call, each step of
+    the stream included, has ``timeout`` seconds: a dead or frozen server raises
+    ``ConnectionError``.
+
+    ``render_mode`` is None, ``"rgb_array"`` or ``"depth_array"``; frames are ``width`` x
+    ``height`` pixels from ``camera``: ``"gymnasium"`` (Ant-v5's own), ``"track"`` (follows
+    the torso), ``"top"`` (the whole arena from above) or a camera of the model."""
+
+    metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 20}
+
+    def __init__(self, address: str = "127.0.0.1:50051", arena: str = "free", timeout: float = 30.0,
+                 render_mode: str | None = None, width: int = 480, height: int = 480,
+                 camera: str = "gymnasium", token: str | None = None,
+                 root_certificates: bytes | str | None = None,
+                 credentials: grpc.ChannelCredentials | None = None):
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode {render_mode!r} is not one of {self.metadata['render_modes']} (or None)"
+            )
+        self.render_mode = render_mode
+        self.width, self.height, self.camera = width, height, camera
+        self._channel, self._metadata = open_channel(address, token, root_certificates, credentials)
+        self._stub = pb_grpc.EnvironmentServiceStub(self._channel)
+        self._timeout = timeout
+        try:
+            env = self._stub.CreateEnvironment(
+                pb.CreateEnvironmentRequest(
+                    arena=pb.ArenaSpec(builtin=arena),
+                    gear=150,
+                    contact_forces=True,
+                    fall_handling=pb.FALL_HANDLING_TERMINATE,
+                    health_rule=pb.HEALTH_RULE_GYMNASIUM,
+                    reward=pb.REWARD_KIND_ANT_V5,
+                ),
+                timeout=timeout,
+                metadata=self._metadata,
+            )
+        except grpc.RpcError as e:
+            self._channel.close()
+            self._channel = None
+            if e.code() == grpc.StatusCode.INVALID_ARGUMENT:
+                raise ValueError(e.details()) from e
+            hint = {
+                grpc.StatusCode.UNAVAILABLE: f" (is the server running? `hrl-server --listen {address}`)",
+                grpc.StatusCode.DEADLINE_EXCEEDED: f" (no answer within {timeout} s)",
+                grpc.StatusCode.UNAUTHENTICATED: " (pass token=... or set HRL_TOKEN)",
+            }.get(e.code(), "")
+            raise ConnectionError(
+                f"cannot create an environment on hrl-server at {address}: {e.code().name}: "
+                f"{e.details()}{hint}"
+            ) from e
+        self.id = env.id
+        self.dt = env.dt
+        # Where the arena starts: resets add Ant-v5's noise around it.
+        self._init_qpos = INIT_QPOS.copy()
+        self._init_qpos[:2] = [env.start_x, env.start_y]
+        # Steps go through one long-lived StepStream call, opened at the first step; a reader
+        # thread hands its answers over, so that each step can wait at most `timeout`.
+        self._requests: queue.SimpleQueue | None = None
+        self._answers: queue.SimpleQueue | None = None
+        self._call_handle = None
+        self.observation_space = box(env.observation_space)
+        self.action_space = box(env.action_space)
+
+    def _call(self, method, request):
+        try:
+            return method(request, timeout=self._timeout, metadata=self._metadata)
+        except grpc.RpcError as e:
+            raise rpc_error(e, f"did not answer {type(request).__name__}") from e
+
+    def _open_stream(self):
+        requests, answers = queue.SimpleQueue(), queue.SimpleQueue()
+
+        def messages():
+            while (m := requests.get()) is not None:
+                yield m
+
+        call = self._stub.StepStream(messages(), metadata=self._metadata)
+
+        def read():
+            try:
+                for response in call:
+                    answers.put(response)
+            except grpc.RpcError as e:
+                answers.put(e)
+            answers.put(None)
+
+        threading.Thread(target=read, name=f"hrl-stream-{self.id}", daemon=True).start()
+        self._requests, self._answers, self._call_handle = requests, answers, call
+
+    def _stream_step(self, request):
+        if self._requests is None:
+            self._open_stream()
+        self._requests.put(request)
+        try:
+            answer = self._answers.get(timeout=self._timeout)
+        except queue.Empty:
+            self._end_stream()
+            raise ConnectionError(
+                f"hrl-server did not answer a step of {self.id} within {self._timeout} s"
+            ) from None
+        if isinstance(answer, grpc.RpcError):
+            self._end_stream()
+            raise rpc_error(answer, "ended the step stream") from answer
+        if answer is None:
+            self._end_stream()
+            raise ConnectionError(f"hrl-server closed the step stream of {self.id}")
+        return answer.transition
+
+    def _end_stream(self):
+        if self._requests is not None:
+            self._requests.put(None)
+        if self._call_handle is not None:
+            self._call_handle.cancel()
+        self._requests, self._answers, self._call_handle = None, None, None
+
+    def reset(self, *, seed: int | None = None, options: dict | None = None):
+        super().reset(seed=seed)
+        # Ant-v5's reset_model: uniform qpos noise, normal qvel noise, from np_random.
+        s = RESET_NOISE_SCALE
+        qpos = self._init_qpos + self.np_random.uniform(low=-s, high=s, size=INIT_QPOS.shape)
+        qvel = INIT_QVEL + s * self.np_random.standard_normal(INIT_QVEL.shape)
+        state = self._call(
+            self._stub.ResetEnvironment,
+            pb.ResetEnvironmentRequest(id=self.id, qpos=qpos.tolist(), qvel=qvel.tolist()),
+        )
+        obs = np.array(state.observation.low, dtype=np.float64)
+        # Gymnasium has not run mj_rnePostConstraint at reset: its contact forces read 0 there.
+        obs[N_POS_VEL:] = 0.0
+        return obs, position_info(state.observation.high, self._init_qpos[:2])
+
+    def step(self, action):
+        a = checked_action(self, action)
+        t = self._stream_step(pb.StepStreamRequest(id=self.id, action=pb.Action(values=a.tolist())))
+        return step_result(t, action, self._init_qpos[:2])
+
+    def render(self):
+        return render_frame(self)
+
+    def close(self):
+        if getattr(self, "_channel", None) is None:
+            return
+        self._end_stream()
+        try:
+            self._stub.DeleteEnvironment(pb.DeleteEnvironmentRequest(id=self.id),
+                                         timeout=self._timeout, metadata=self._metadata)
+        except grpc.RpcError:
+            pass  # the server may be gone already
+        self._channel.close()
+        self._channel = None
+
+
+class RemoteAntVector(gymnasium.vector.VectorEnv):
+    """``num_envs`` RemoteAnts stepped by one StepEnvironments call (in parallel on the
+    server), with ``gymnasium.vector.SyncVectorEnv``'s semantics: next-step autoreset, sub-env
+    ``i`` seeded ``seed + i``, each truncated after ``max_episode_steps``."""
+
+    metadata = {
+        "autoreset_mode": gymnasium.vector.AutoresetMode.NEXT_STEP,
+        "render_modes": ["rgb_array", "depth_array"],
+        "render_fps": 20,
+    }
+
+    def __init__(self, num_envs: int = 2, address: str = "127.0.0.1:50051",
+                 max_episode_steps: int = 1000, timeout: float = 30.0,
+                 render_mode: str | None = None, width: int = 480, height: int = 480,
+                 camera: str = "gymnasium", arena: str = "free", token: str | None = None,
+                 root_certificates: bytes | str | None = None,
+                 credentials: grpc.ChannelCredentials | None = None):
+        self.envs = [
+            RemoteAnt(address=address, arena=arena, timeout=timeout, render_mode=render_mode,
+                      width=width, height=height, camera=camera, token=token,
+                      root_certificates=root_certificates, credentials=credentials)
+            for _ in range(num_envs)
+        ]
+        self.render_mode = render_mode
+        self.num_envs = num_envs
+        self.single_observation_space = self.envs[0].observation_space
+        self.single_action_space = self.envs[0].action_space
+        self.observation_space = gymnasium.vector.utils.batch_space(self.single_observation_space, num_envs)
+        self.action_space = gymnasium.vector.utils.batch_space(self.single_action_space, num_envs)
+        self._stub = self.envs[0]._stub
+        self._metadata = self.envs[0]._metadata
+        self._timeout = timeout
+        self._limit = max_episode_steps
+        self._elapsed = np.zeros(num_envs, dtype=np.int64)
+        self._autoreset = np.zeros(num_envs, dtype=np.bool_)
+
+    def reset(self, *, seed=None, options=None):
+        seeds = [None] * self.num_envs if seed is None else [seed + i for i in range(self.num_envs)]
+        obs = np.stack([env.reset(seed=s)[0] for env, s in zip(self.envs, seeds)])
+        self._elapsed[:] = 0
+        self._autoreset[:] = False
+        return obs, {}
+
+    def step(self, actions):
+        actions = np.asarray(actions)
+        stepping = [i for i in range(self.num_envs) if not self._autoreset[i]]
+        request = pb.StepEnvironmentsRequest(steps=[
+            pb.EnvironmentAction(
+                id=self.envs[i].id,
+                action=pb.Action(values=checked_action(self.envs[i], actions[i]).tolist()),
+            )
+            for i in stepping
+        ])
+        transitions = []
+        if stepping:
+            try:
+                transitions = self._stub.StepEnvironments(
+                    request, timeout=self._timeout, metadata=self._metadata).transitions
+            except grpc.RpcError as e:
+                raise rpc_error(e, "did not step the environments") from e
+        obs = np.zeros((self.num_envs,) + self.single_observation_space.shape)
+        rewards = np.zeros(self.num_envs)
+        terminated = np.zeros(self.num_envs, dtype=np.bool_)
+        truncated = np.zeros(self.num_envs, dtype=np.bool_)
+        results = dict(zip(stepping, transitions))
+        for i in range(self.num_envs):
+            if self._autoreset[i]:
+                obs[i], _ = self.envs[i].reset()
+                self._elapsed[i] = 0
+            else:
+                obs[i], rewards[i], terminated[i], _, _ = step_result(
+                    results[i], actions[i], self.envs[i]._init_qpos[:2])
+                self._elapsed[i] += 1
+                truncated[i] = self._elapsed[i] >= self._limit
+        self._autoreset = terminated | truncated
+        return obs, rewards, terminated, truncated, {}
+
+    def render(self):
+        """One frame per sub-environment, as ``SyncVectorEnv.render()`` returns them."""
+        if self.render_mode is None:
+            return render_frame(self.envs[0])
+        return tuple(env.render() for env in self.envs)
+
+    def close_extras(self, **kwargs):
+        for env in self.envs:
+            env.close()
