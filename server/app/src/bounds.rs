@@ -86,6 +86,10 @@ pub struct Limits {
     pub max_frame_width: u32,
     /// Tallest frame RenderEnvironment renders, in pixels (at most hrl_sim::MAX_FRAME_SIDE).
     pub max_frame_height: u32,
+    /// An environment nobody has called on for this many seconds (no call, no open
+    /// StepStream, no agent driving it or attached to it) is deleted; 0: never. Frees what a
+    /// crashed or killed client left behind.
+    pub environment_idle_secs: u64,
 }
 
 impl Default for Limits {
@@ -120,6 +124,7 @@ impl Default for Limits {
             max_checkpoint_bytes: 32 << 30,
             max_frame_width: hrl_sim::MAX_FRAME_SIDE,
             max_frame_height: hrl_sim::MAX_FRAME_SIDE,
+            environment_idle_secs: 3600,
         }
     }
 }

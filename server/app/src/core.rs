@@ -63,6 +63,7 @@ impl Core {
         }
         core.agents.restart_explorations().await?;
         core.register_metrics();
+        core.reap_idle_environments(config.limits.environment_idle_secs);
         Ok(core)
     }
 
@@ -113,7 +114,11 @@ impl Core {
             Arc::clone(&store),
             Arc::clone(&libraries),
         )?);
-        let pool = Arc::new(EnvPool::new(config.limits.max_environments));
+        let idle = config.limits.environment_idle_secs;
+        let pool = Arc::new(EnvPool::new(
+            config.limits.max_environments,
+            (idle > 0).then(|| std::time::Duration::from_secs(idle)),
+        ));
         let agents = Arc::new(Agents::new(
             store,
             storage,
@@ -163,6 +168,35 @@ impl Core {
                     .map(|(s, n)| (s.as_str().to_ascii_lowercase(), n))
                     .collect(),
             )
+        });
+    }
+
+    /// Deletes, every quarter of `idle_secs` (1 to 30 s), the environments idle for
+    /// `idle_secs` that no agent is attached to (`limits.environment_idle_secs`; 0: never).
+    /// The task ends with the runtime.
+    fn reap_idle_environments(&self, idle_secs: u64) {
+        if idle_secs == 0 {
+            return;
+        }
+        let every = std::time::Duration::from_millis((idle_secs * 250).clamp(1000, 30_000));
+        let (pool, agents) = (Arc::downgrade(&self.pool), Arc::downgrade(&self.agents));
+        tokio::spawn(async move {
+            let mut tick = tokio::time::interval(every);
+            tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+            loop {
+                tick.tick().await;
+                let (Some(pool), Some(agents)) = (pool.upgrade(), agents.upgrade()) else {
+                    return;
+                };
+                let attached = match blocking(move || agents.attached_environments()).await {
+                    Ok(ids) => ids,
+                    Err(e) => {
+                        tracing::warn!(error = %e, "idle environments: cannot list the agents' environments; trying again");
+                        continue;
+                    }
+                };
+                pool.reap_idle(|id| attached.contains(id)).await;
+            }
         });
     }
 

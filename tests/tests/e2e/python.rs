@@ -3,6 +3,7 @@
 
 use std::ffi::OsStr;
 use std::process::Command;
+use std::time::Duration;
 
 use hrl_tests::{COMMAND_TIMEOUT, TestServer, python, python_bin, repo_root, run};
 
@@ -327,6 +328,70 @@ fn python_dependency_floors_are_true() -> anyhow::Result<()> {
         assert_eq!(imported[k], want, "{summary}");
     }
     Ok(())
+}
+
+/// Environments a client leaves behind go: `python/tests/test_cleanup.py` drops a RemoteAnt
+/// (garbage collection deletes its environment at once) and then kills itself with SIGKILL
+/// with a second one live, which the server deletes after `limits.environment_idle_secs`; an
+/// environment an agent is attached to stays however idle.
+#[test]
+fn environments_of_gone_clients_are_deleted_and_agents_keep_theirs() -> anyhow::Result<()> {
+    use std::os::unix::process::ExitStatusExt as _;
+    let repo = repo_root();
+    let server = TestServer::builder()
+        .config(serde_json::json!({
+            "limits": { "environment_idle_secs": 2 },
+            "libraries": { "import_dirs": [repo.join("assets/libraries")] }
+        }))
+        .start()?;
+    let client = hrl_client::BlockingClient::connect(&server.url())?;
+    let kept = client
+        .create_environment(hrl_client::proto::CreateEnvironmentRequest {
+            arena: Some(hrl_client::builtin_arena("cross")),
+            gear: 150,
+            ..Default::default()
+        })?
+        .id;
+    let agent = client.create_agent("gear150", &kept, "")?;
+    let script = repo.join("python/tests/test_cleanup.py");
+    let python_path = repo.join("python");
+    let addr = server.addr();
+    let out = python(
+        &[script.as_os_str(), OsStr::new(&addr)],
+        &repo,
+        &[("PYTHONPATH", python_path.as_os_str())],
+    )?;
+    assert_eq!(
+        out.status.signal(),
+        Some(9),
+        "the script kills itself: {out}"
+    );
+    let ids: serde_json::Value = serde_json::from_str(out.stdout.lines().last().unwrap_or(""))?;
+    let listed = |id: &serde_json::Value| -> anyhow::Result<bool> {
+        Ok(client
+            .list_environments()?
+            .iter()
+            .any(|e| serde_json::Value::from(e.id.as_str()) == *id))
+    };
+    assert!(
+        !listed(&ids["collected"])?,
+        "garbage collection deleted it: {ids}"
+    );
+    assert!(
+        listed(&ids["left"])?,
+        "the killed client's environment is still there: {ids}"
+    );
+    hrl_tests::wait_until(
+        Duration::from_secs(15),
+        "the idle environment to go",
+        || Ok(!listed(&ids["left"])?),
+    )?;
+    assert!(
+        client.list_environments()?.iter().any(|e| e.id == kept),
+        "the agent's environment stays"
+    );
+    assert_eq!(client.get_agent(&agent.id)?.env_id, kept);
+    server.assert_serving()
 }
 
 /// `hrl.client.Client` (`python/tests/test_client.py`) against a server that imported the

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import queue
 import threading
+import weakref
 
 import grpc
 import numpy as np
@@ -84,6 +85,17 @@ def step_result(t, action, origin=np.zeros(2)):
     reward = (forward + survive) - (ctrl_cost + contact_cost)
     info["reward_ctrl"] = -float(ctrl_cost)
     return obs, float(reward), bool(t.terminated), False, info
+
+
+def _delete_environment(stub, channel, env_id: str, metadata, timeout: float) -> None:
+    """Deletes a RemoteAnt's server environment and closes its channel: at ``close()``, when the
+    object is garbage collected, or at interpreter exit, whichever comes first."""
+    try:
+        stub.DeleteEnvironment(pb.DeleteEnvironmentRequest(id=env_id), timeout=timeout,
+                               metadata=metadata)
+    except grpc.RpcError:
+        pass  # the server may be gone already; its idle limit frees the environment then
+    channel.close()
 
 
 def render_frame(env: "RemoteAnt"):
@@ -171,6 +183,9 @@ class RemoteAnt(gymnasium.Env):
             ) from e
         self.id = env.id
         self.dt = env.dt
+        # Not a method of self: the finalizer must not keep self alive.
+        self._finalizer = weakref.finalize(self, _delete_environment, self._stub, self._channel,
+                                           env.id, self._metadata, timeout)
         # Where the arena starts: resets add Ant-v5's noise around it.
         self._init_qpos = INIT_QPOS.copy()
         self._init_qpos[:2] = [env.start_x, env.start_y]
@@ -261,12 +276,7 @@ class RemoteAnt(gymnasium.Env):
         if getattr(self, "_channel", None) is None:
             return
         self._end_stream()
-        try:
-            self._stub.DeleteEnvironment(pb.DeleteEnvironmentRequest(id=self.id),
-                                         timeout=self._timeout, metadata=self._metadata)
-        except grpc.RpcError:
-            pass  # the server may be gone already
-        self._channel.close()
+        self._finalizer()
         self._channel = None
 
 

@@ -141,6 +141,7 @@ impl Agents {
             .create(crate::env_pool::EnvSpec {
                 config: pose.env.clone(),
                 arena_name: record.arena_name.clone(),
+                created_by: format!("the server (resuming agent {})", record.id),
             })
             .await?;
         let env_id = env.info.id.clone();

@@ -362,6 +362,17 @@ impl Agents {
         }
     }
 
+    /// The environments agents are attached to: they stay while their agent does, however
+    /// long nobody calls on them. Blocking (SQLite).
+    pub fn attached_environments(&self) -> Result<std::collections::HashSet<String>, ServerError> {
+        Ok(self
+            .store
+            .list_agents()?
+            .into_iter()
+            .map(|a| a.env_id)
+            .collect())
+    }
+
     /// FAILED_PRECONDITION when an agent other than `except` drives `env_id`: one ant cannot
     /// be where two agents' graphs and positions say it is.
     fn check_env_unused(&self, env_id: &str, except: Option<&str>) -> Result<(), ServerError> {

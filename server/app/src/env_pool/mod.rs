@@ -36,6 +36,11 @@ pub struct EnvPool {
     /// Live plus being-created environments, so that the limit holds under concurrent creates.
     reserved: AtomicUsize,
     max_environments: usize,
+    /// `limits.environment_idle_secs`: an environment nobody has called on for this long, with
+    /// no stream open and no agent work, is deleted (None: never).
+    idle_after: Option<std::time::Duration>,
+    /// The origin of `Worker::touched_ms`.
+    epoch: Instant,
     sequence: AtomicU64,
     shutting_down: AtomicBool,
 }
@@ -69,12 +74,15 @@ fn new_id() -> String {
 }
 
 impl EnvPool {
-    /// An empty pool holding at most `max_environments` environments.
-    pub fn new(max_environments: usize) -> Self {
+    /// An empty pool holding at most `max_environments` environments, deleting those idle for
+    /// `idle_after` when [`EnvPool::reap_idle`] runs.
+    pub fn new(max_environments: usize, idle_after: Option<std::time::Duration>) -> Self {
         Self {
             workers: RwLock::new(HashMap::new()),
             reserved: AtomicUsize::new(0),
             max_environments,
+            idle_after,
+            epoch: Instant::now(),
             sequence: AtomicU64::new(0),
             shutting_down: AtomicBool::new(false),
         }
@@ -89,13 +97,58 @@ impl EnvPool {
             .map_err(|n| ServerError::LimitExceeded {
                 message: format!(
                     "cannot create another environment: {n} exist or are being created, the limit \
-                     is {max} (limits.max_environments); delete some first"
+                     is {max} (limits.max_environments){}; delete some first (hrl env list, hrl \
+                     env delete ID)",
+                    self.who_holds()
                 ),
             })?;
         Ok(SlotGuard {
             reserved: &self.reserved,
             armed: true,
         })
+    }
+
+    /// Who created the live environments and when idle ones go, for the limit's message.
+    fn who_holds(&self) -> String {
+        let workers = self.workers.read().unwrap_or_else(PoisonError::into_inner);
+        let mut by_peer: std::collections::BTreeMap<&str, usize> = Default::default();
+        for w in workers.values() {
+            *by_peer.entry(w.info.created_by.as_str()).or_default() += 1;
+        }
+        let peers: Vec<String> = by_peer
+            .iter()
+            .map(|(peer, n)| format!("{n} created from {peer}"))
+            .collect();
+        let idle = match self.idle_after {
+            None => "; idle environments are kept (limits.environment_idle_secs is 0)".to_owned(),
+            Some(after) => {
+                let now = self.now_ms();
+                let next = workers
+                    .values()
+                    .filter(|w| w.streams.load(Ordering::Acquire) == 0)
+                    .map(|w| w.touched_ms.load(Ordering::Acquire))
+                    .min()
+                    .map(|t| {
+                        let due = t + after.as_millis() as u64;
+                        format!(", the next in {} s", due.saturating_sub(now) / 1000)
+                    })
+                    .unwrap_or_default();
+                format!(
+                    "; environments nobody calls on for {} s are deleted \
+                     (limits.environment_idle_secs){next}",
+                    after.as_secs()
+                )
+            }
+        };
+        if peers.is_empty() {
+            idle
+        } else {
+            format!(": {}{idle}", peers.join(", "))
+        }
+    }
+
+    fn now_ms(&self) -> u64 {
+        self.epoch.elapsed().as_millis() as u64
     }
 
     /// Builds the environment on a new worker thread (model compilation runs there too) and
@@ -148,6 +201,7 @@ impl EnvPool {
                         start: env.config().arena.start(),
                         arena: env.config().arena.clone(),
                         sequence,
+                        created_by: spec.created_by,
                     };
                     // The caller gave up (cancelled RPC): nobody will ever talk to this env.
                     if ready_tx.send(Ok(info)).is_err() {
@@ -181,6 +235,8 @@ impl EnvPool {
             falls,
             busy,
             abort,
+            touched_ms: AtomicU64::new(self.now_ms()),
+            streams: AtomicUsize::new(0),
             thread: Mutex::new(Some(thread)),
         });
         {
@@ -246,6 +302,7 @@ impl EnvPool {
     ) -> Result<T, ServerError> {
         let worker = self.worker(id)?;
         busy_error(&worker)?;
+        worker.touched_ms.store(self.now_ms(), Ordering::Release);
         let (tx, rx) = oneshot::channel();
         let stopped = || ServerError::WorkerStopped { id: id.to_owned() };
         worker.tx.send(make(tx)).map_err(|_| stopped())?;
@@ -346,6 +403,51 @@ impl EnvPool {
             .await
     }
 
+    /// Marks `id` held by an open stream until the guard drops (touched then too).
+    pub fn hold(self: &Arc<Self>, id: &str) -> Result<StreamHold, ServerError> {
+        let worker = self.worker(id)?;
+        worker.streams.fetch_add(1, Ordering::AcqRel);
+        worker.touched_ms.store(self.now_ms(), Ordering::Release);
+        Ok(StreamHold {
+            pool: Arc::clone(self),
+            worker,
+        })
+    }
+
+    /// Deletes every environment idle for `limits.environment_idle_secs` (no call, no stream
+    /// open, no agent work) that `keep` does not claim; returns their ids.
+    pub async fn reap_idle(&self, keep: impl Fn(&str) -> bool) -> Vec<String> {
+        let Some(after) = self.idle_after else {
+            return Vec::new();
+        };
+        let now = self.now_ms();
+        let idle: Vec<String> = self
+            .workers
+            .read()
+            .unwrap_or_else(PoisonError::into_inner)
+            .values()
+            .filter(|w| {
+                w.streams.load(Ordering::Acquire) == 0
+                    && w.busy
+                        .lock()
+                        .unwrap_or_else(PoisonError::into_inner)
+                        .is_none()
+                    && now.saturating_sub(w.touched_ms.load(Ordering::Acquire))
+                        >= after.as_millis() as u64
+            })
+            .map(|w| w.info.id.clone())
+            .filter(|id| !keep(id))
+            .collect();
+        let mut deleted = Vec::new();
+        for id in idle {
+            if self.delete(&id).await.is_ok() {
+                tracing::info!(env = %id, idle_secs = after.as_secs(), "idle environment deleted (limits.environment_idle_secs)");
+                deleted.push(id);
+            }
+        }
+        deleted
+    }
+
     /// Every live environment, in creation order.
     pub fn list(&self) -> Vec<EnvSummary> {
         let mut out: Vec<EnvSummary> = self
@@ -405,6 +507,29 @@ impl EnvPool {
     }
 }
 
+/// An open stream's hold on an environment (see [`EnvPool::hold`]).
+pub struct StreamHold {
+    pool: Arc<EnvPool>,
+    worker: Arc<Worker>,
+}
+
+impl std::fmt::Debug for StreamHold {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("StreamHold")
+            .field("env", &self.worker.info.id)
+            .finish()
+    }
+}
+
+impl Drop for StreamHold {
+    fn drop(&mut self) {
+        self.worker
+            .touched_ms
+            .store(self.pool.now_ms(), Ordering::Release);
+        self.worker.streams.fetch_sub(1, Ordering::AcqRel);
+    }
+}
+
 fn busy_message(id: &str, holder: &str) -> ServerError {
     ServerError::precondition(format!(
         "environment '{id}' is busy: {holder}; wait until that is done or cancel it (hrl op \
@@ -449,12 +574,13 @@ mod tests {
                 ..EnvConfig::default()
             },
             arena_name: "free".to_owned(),
+            created_by: "test".to_owned(),
         }
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn limit_holds_under_concurrent_creates() {
-        let pool = Arc::new(EnvPool::new(3));
+        let pool = Arc::new(EnvPool::new(3, None));
         let tasks: Vec<_> = (0..8)
             .map(|i| {
                 let pool = Arc::clone(&pool);
@@ -482,7 +608,7 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn step_delete_and_counters() {
-        let pool = EnvPool::new(2);
+        let pool = EnvPool::new(2, None);
         let id = match pool.create(spec(1)).await {
             Ok(s) => s.info.id.clone(),
             Err(e) => panic!("{e}"),
@@ -513,9 +639,42 @@ mod tests {
     }
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn idle_environments_go_unless_held_kept_or_called_on() {
+        let pool = Arc::new(EnvPool::new(3, Some(std::time::Duration::from_millis(300))));
+        let mut ids = Vec::new();
+        for seed in 0..3 {
+            ids.push(match pool.create(spec(seed)).await {
+                Ok(s) => s.info.id.clone(),
+                Err(e) => panic!("{e}"),
+            });
+        }
+        let e = pool.create(spec(9)).await.err().map(|e| e.to_string());
+        let m = e.unwrap_or_default();
+        assert!(
+            m.contains("3 created from test") && m.contains("limits.environment_idle_secs"),
+            "{m}"
+        );
+        let held = pool.hold(&ids[1]).unwrap_or_else(|e| panic!("{e}"));
+        tokio::time::sleep(std::time::Duration::from_millis(400)).await;
+        // A call renews: ids[2] was called on just now.
+        assert!(pool.state(&ids[2]).await.is_ok());
+        let gone = pool.reap_idle(|id| id == ids[0]).await;
+        assert!(gone.is_empty(), "kept, held and fresh ones stay: {gone:?}");
+        drop(held);
+        tokio::time::sleep(std::time::Duration::from_millis(400)).await;
+        let mut gone = pool.reap_idle(|_| false).await;
+        gone.sort();
+        let mut want = ids.clone();
+        want.sort();
+        assert_eq!(gone, want);
+        assert!(pool.list().is_empty());
+        pool.shutdown();
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn deadline_and_cancellation_stop_a_batch_early() {
         const N: usize = 200_000;
-        let pool = EnvPool::new(1);
+        let pool = EnvPool::new(1, None);
         let id = match pool.create(spec(4)).await {
             Ok(s) => s.info.id.clone(),
             Err(e) => panic!("{e}"),
@@ -568,7 +727,7 @@ mod tests {
 
     #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
     async fn claimed_env_refuses_plain_calls_and_shutdown_stops_its_work() {
-        let pool = EnvPool::new(1);
+        let pool = EnvPool::new(1, None);
         let id = match pool.create(spec(5)).await {
             Ok(s) => s.info.id.clone(),
             Err(e) => panic!("{e}"),

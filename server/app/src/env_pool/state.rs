@@ -15,6 +15,8 @@ pub struct EnvSpec {
     pub config: EnvConfig,
     /// The built-in name, or `custom-maze` / `custom-walls`.
     pub arena_name: String,
+    /// Who asked for it: the client's IP address (or "in-process").
+    pub created_by: String,
 }
 
 /// The fixed description of a live environment.
@@ -44,6 +46,8 @@ pub struct EnvInfo {
     pub arena: Arena,
     /// Creation order, for stable listings.
     pub(super) sequence: u64,
+    /// [`EnvSpec::created_by`].
+    pub created_by: String,
 }
 
 /// A live environment's description with its current counters.

@@ -126,6 +126,10 @@ pub(super) struct Worker {
     pub(super) busy: Arc<Mutex<Option<String>>>,
     /// Set at shutdown so that running agent work stops at its next step.
     pub(super) abort: Arc<AtomicBool>,
+    /// When a client last called on it, ms since the pool's epoch.
+    pub(super) touched_ms: AtomicU64,
+    /// StepStream calls bound to it now: an open stream holds the environment.
+    pub(super) streams: std::sync::atomic::AtomicUsize,
     pub(super) thread: Mutex<Option<JoinHandle<()>>>,
 }
 

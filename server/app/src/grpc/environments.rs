@@ -98,6 +98,8 @@ impl EnvironmentService for Environments {
         let (tx, rx) = tokio::sync::mpsc::channel(1);
         tokio::spawn(async move {
             let mut id: Option<String> = None;
+            // The stream holds its environment while it is open (limits.environment_idle_secs).
+            let mut hold = None;
             while let Some(message) = inbound.next().await {
                 let Ok(message) = message else {
                     break; // the client went away
@@ -116,6 +118,9 @@ impl EnvironmentService for Environments {
                             ));
                         }
                     };
+                    if hold.is_none() {
+                        hold = Some(pool.hold(&env)?);
+                    }
                     id = Some(env.clone());
                     let action = message.action.unwrap_or_default();
                     let actions = convert::actions(&[action], &limits)?;
@@ -146,7 +151,8 @@ impl EnvironmentService for Environments {
         &self,
         request: Request<pb::CreateEnvironmentRequest>,
     ) -> Result<Response<pb::Environment>, Status> {
-        let spec = convert::create_request(request.into_inner(), &self.limits)?;
+        let created_by = middleware::client_ip(&request);
+        let spec = convert::create_request(request.into_inner(), &self.limits, created_by)?;
         let summary = self.pool.create(spec).await?;
         Ok(Response::new(convert::environment(&summary)))
     }

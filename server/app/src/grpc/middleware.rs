@@ -198,6 +198,20 @@ fn connection<B>(req: &http::Request<B>) -> Option<&ConnectionInfo> {
     })
 }
 
+/// The client's IP address, from the connection a gRPC request came on ("unknown" in tests
+/// that call a service directly).
+pub fn client_ip<T>(req: &tonic::Request<T>) -> String {
+    use tonic::transport::server::TlsConnectInfo;
+    let ext = req.extensions();
+    ext.get::<ConnectionInfo>()
+        .or_else(|| {
+            ext.get::<TlsConnectInfo<ConnectionInfo>>()
+                .map(TlsConnectInfo::get_ref)
+        })
+        .and_then(ConnectionInfo::remote_addr)
+        .map_or_else(|| "unknown".to_owned(), |a| a.ip().to_string())
+}
+
 fn peer<B>(req: &http::Request<B>) -> Option<std::net::SocketAddr> {
     connection(req).and_then(ConnectionInfo::remote_addr)
 }

@@ -57,6 +57,7 @@ pub fn env_id(id: &str) -> Result<&str, ServerError> {
 pub fn create_request(
     req: pb::CreateEnvironmentRequest,
     limits: &Limits,
+    created_by: String,
 ) -> Result<EnvSpec, ServerError> {
     let gear = if req.gear == 0 {
         Gear::Gear150
@@ -91,6 +92,7 @@ pub fn create_request(
             ..EnvConfig::default()
         },
         arena_name,
+        created_by,
     })
 }
 
@@ -692,29 +694,40 @@ mod tests {
             contact_forces: false,
             ..Default::default()
         };
-        let m = msg(create_request(req(None, 150), &limits()));
+        let m = msg(create_request(req(None, 150), &limits(), "test".into()));
         assert!(
             m.starts_with("arena: is required") && m.contains("cross"),
             "{m}"
         );
-        let m = msg(create_request(req(builtin("nope"), 150), &limits()));
+        let m = msg(create_request(
+            req(builtin("nope"), 150),
+            &limits(),
+            "test".into(),
+        ));
         assert!(m.contains("nope") && m.contains("skull"), "{m}");
-        let m = msg(create_request(req(builtin("cross"), 77), &limits()));
+        let m = msg(create_request(
+            req(builtin("cross"), 77),
+            &limits(),
+            "test".into(),
+        ));
         assert!(m.starts_with("gear:") && m.contains("150 or 30"), "{m}");
         // A malformed map relays the sim's message, with the request path.
         let m = msg(create_request(
             req(maze(&["111", "1x1", "111"], 0.0), 150),
             &limits(),
+            "test".into(),
         ));
         assert!(m.starts_with("arena.maze.rows"), "{m}");
         let m = msg(create_request(
             req(maze(&["111", "101", "111"], 0.0), 150),
             &limits(),
+            "test".into(),
         ));
         assert!(m.starts_with("arena.maze"), "no reset cell: {m}");
         let m = msg(create_request(
             req(maze(&["1r1"], f64::NAN), 150),
             &limits(),
+            "test".into(),
         ));
         assert!(m.starts_with("arena.maze.scale"), "{m}");
     }
@@ -730,6 +743,7 @@ mod tests {
                 ..Default::default()
             },
             &limits(),
+            "test".into(),
         );
         let spec = spec.unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(spec.arena_name, "custom-maze");
