@@ -371,7 +371,7 @@ fn environments_of_gone_clients_are_deleted_and_agents_keep_theirs() -> anyhow::
         Ok(client
             .list_environments()?
             .iter()
-            .any(|e| serde_json::Value::from(e.id.as_str()) == *id))
+            .any(|e| id.as_str() == Some(e.id.as_str())))
     };
     assert!(
         !listed(&ids["collected"])?,
