@@ -450,6 +450,7 @@ pub fn step_request(
             .collect(),
         include_raw,
         last_only,
+        render: None,
     }
 }
 

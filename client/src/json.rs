@@ -476,6 +476,7 @@ mod tests {
             falls: 1,
             episode_steps: 2,
             episode_falls: 0,
+            frames: Vec::new(),
         };
         let v = step_response(&r);
         assert_eq!(v["steps"], 3);

@@ -74,6 +74,7 @@ fn step(id: &str, actions: Vec<Vec<f64>>) -> pb::StepEnvironmentRequest {
             .collect(),
         include_raw: false,
         last_only: true,
+        render: None,
     }
 }
 

@@ -111,6 +111,7 @@ async fn gymnasium_ant_v5_over_the_service() -> anyhow::Result<()> {
             actions,
             include_raw: false,
             last_only: false,
+            render: None,
         })
         .await?
         .into_inner();
@@ -212,19 +213,39 @@ async fn step_stream_steps_in_order_and_refuses_what_it_cannot_do() -> anyhow::R
             values: vec![0.1; 8],
         }),
         include_raw: false,
+        render: None,
     };
-    let requests = vec![step(&id), step(""), step(&id)];
+    // Frames on the steps whose count is even.
+    let framed = |id: &str| proto::StepStreamRequest {
+        render: Some(proto::RenderOptions {
+            camera: "top".into(),
+            width: 32,
+            height: 24,
+            every: 2,
+            format: proto::FrameFormat::Rgb8 as i32,
+        }),
+        ..step(id)
+    };
+    let requests = vec![framed(&id), framed(""), step(&id)];
     let mut out = stub
         .step_stream(tokio_stream::iter(requests))
         .await?
         .into_inner();
     let mut steps = Vec::new();
+    let mut frames = Vec::new();
     while let Some(r) = out.message().await? {
         assert!(r.transition.is_some(), "{r:?}");
         steps.push(r.episode_steps);
+        frames.push(r.frame.map(|f| (f.episode_steps, f.data.len())));
     }
     assert_eq!(steps.len(), 3);
     assert!(steps.windows(2).all(|w| w[1] == w[0] + 1), "{steps:?}");
+    let want: Vec<_> = steps
+        .iter()
+        .enumerate()
+        .map(|(i, &s)| (i < 2 && s % 2 == 0).then_some((s, 32 * 24 * 3)))
+        .collect();
+    assert_eq!(frames, want, "{steps:?}");
 
     let mut out = stub
         .step_stream(tokio_stream::iter(vec![step("env-nope")]))

@@ -198,3 +198,42 @@ fn without_egl_rendering_names_the_packages_and_the_server_stays_up() -> anyhow:
     client.step(&id, vec![vec![0.0; 8]; 3], false, true)?;
     server.assert_serving()
 }
+
+#[test]
+fn steps_bring_frames_every_n_steps() -> anyhow::Result<()> {
+    let server = TestServer::start()?;
+    let client = BlockingClient::connect(&server.url())?;
+    let id = create(&client, "cross")?;
+    let render = |every, width| proto::RenderOptions {
+        camera: "track".into(),
+        width,
+        height: 48,
+        every,
+        format: proto::FrameFormat::Png as i32,
+    };
+    let mut step = hrl_client::step_request(&id, vec![vec![0.2; 8]; 20], false, true);
+    step.render = Some(render(5, 64));
+    let out = client.step_environment(step.clone())?;
+    let steps: Vec<u64> = out.frames.iter().map(|f| f.episode_steps).collect();
+    assert_eq!(steps, [5, 10, 15, 20]);
+    for f in &out.frames {
+        assert_eq!(decode_png(&f.data)?.0, 64);
+        assert_eq!(f.camera, "track");
+    }
+    // A frame after the batch equals the one rendered with its last step.
+    let after = client.render_environment(request(&id, "track", 64, 48))?;
+    assert_eq!(after.data, out.frames[3].data);
+    // Too many pixels for one answer: refused before a step is taken.
+    step.render = Some(render(1, 1024));
+    step.actions = vec![
+        proto::Action {
+            values: vec![0.0; 8]
+        };
+        200
+    ];
+    let e = client.step_environment(step).expect_err("too many frames");
+    assert_eq!(e.code(), Some(tonic::Code::ResourceExhausted), "{e}");
+    assert!(e.to_string().contains("render.every"), "{e}");
+    assert_eq!(client.get_environment_state(&id)?.episode_steps, 20);
+    server.assert_serving()
+}

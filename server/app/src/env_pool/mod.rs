@@ -22,8 +22,8 @@ mod worker;
 
 pub use claim::EnvClaim;
 pub use state::{
-    Action, Counters, EnvInfo, EnvSnapshot, EnvSpec, EnvSummary, RawState, StepBatch, StepOptions,
-    StepTransition, StopReason,
+    Action, Counters, EnvInfo, EnvSnapshot, EnvSpec, EnvSummary, FrameEvery, RawState, StepBatch,
+    StepOptions, StepTransition, StopReason,
 };
 use worker::{
     CancelOnDrop, Command, Published, Reply, StopSignal, Worker, join_worker, run_worker,
@@ -616,6 +616,7 @@ mod tests {
         let opts = StepOptions {
             include_raw: true,
             last_only: true,
+            frames: None,
         };
         let batch = pool.step(&id, vec![[0.0; ACTION_DIM]; 7], opts).await;
         let batch = batch.unwrap_or_else(|e| panic!("{e}"));
@@ -682,10 +683,16 @@ mod tests {
         let opts = StepOptions {
             include_raw: false,
             last_only: true,
+            frames: None,
         };
         let deadline = Instant::now() + std::time::Duration::from_millis(100);
         let r = pool
-            .step_until(&id, vec![[0.0; ACTION_DIM]; N], opts, Some(deadline))
+            .step_until(
+                &id,
+                vec![[0.0; ACTION_DIM]; N],
+                opts.clone(),
+                Some(deadline),
+            )
             .await;
         let msg = match r {
             Err(ServerError::DeadlineExceeded { message }) => message,

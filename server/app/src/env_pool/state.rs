@@ -3,7 +3,9 @@
 
 use std::sync::Arc;
 
-use hrl_sim::{ACTION_DIM, AntEnv, Arena, EnvConfig, Observation, StateLayout};
+use hrl_sim::{
+    ACTION_DIM, AntEnv, Arena, EnvConfig, Frame, FrameRequest, Observation, StateLayout,
+};
 
 /// One validated control vector.
 pub type Action = [f64; ACTION_DIM];
@@ -135,6 +137,8 @@ pub struct StepBatch {
     pub done: usize,
     /// Why the batch stopped before its last action, if it did.
     pub stopped: Option<StopReason>,
+    /// The frames `StepOptions::frames` asked for, each with its episode step count.
+    pub frames: Vec<(u64, Frame)>,
 }
 
 /// Why a batch stopped before its last action.
@@ -149,10 +153,21 @@ pub enum StopReason {
 }
 
 /// How to report a batch.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Default)]
 pub struct StepOptions {
     /// Add qpos/qvel to each reported transition.
     pub include_raw: bool,
     /// Report only the last transition.
     pub last_only: bool,
+    /// Frames to render during the batch.
+    pub frames: Option<FrameEvery>,
+}
+
+/// A frame after every `every`-th step of an episode (`every` ≥ 1).
+#[derive(Debug, Clone)]
+pub struct FrameEvery {
+    /// What to render.
+    pub request: FrameRequest,
+    /// The episode step counts that get a frame are its multiples.
+    pub every: u64,
 }

@@ -221,7 +221,7 @@ pub(super) fn run_worker(
                     shutdown: Some(Arc::clone(abort)),
                     ..stop
                 };
-                let result = step_batch(&mut env, &actions, options, &stop);
+                let result = step_batch(&mut env, &mut renderer, &actions, &options, &stop);
                 metrics::add_env_steps(env.total_steps().saturating_sub(before));
                 if let Ok(StepBatch {
                     stopped: Some(why),
@@ -267,12 +267,14 @@ pub(super) fn run_worker(
 
 pub(super) fn step_batch(
     env: &mut AntEnv,
+    renderer: &mut Renderer,
     actions: &[Action],
-    options: StepOptions,
+    options: &StepOptions,
     stop: &StopSignal,
 ) -> Result<StepBatch, SimError> {
     let n = actions.len();
     let mut transitions = Vec::with_capacity(if options.last_only { 1 } else { n });
+    let mut frames = Vec::new();
     for (i, a) in actions.iter().enumerate() {
         // Checked before every action: an atomic load and a clock read, ~1% of a step.
         if let Some(why) = stop.check() {
@@ -281,9 +283,15 @@ pub(super) fn step_batch(
                 counters: Counters::of(env),
                 done: i,
                 stopped: Some(why),
+                frames,
             });
         }
         let out = env.step(a)?;
+        if let Some(f) = &options.frames
+            && env.steps() % f.every == 0
+        {
+            frames.push((env.steps(), renderer.render(env, &f.request)?));
+        }
         if options.last_only && i + 1 < n {
             continue;
         }
@@ -304,5 +312,6 @@ pub(super) fn step_batch(
         counters: Counters::of(env),
         done: n,
         stopped: None,
+        frames,
     })
 }

@@ -72,13 +72,13 @@ impl EnvironmentService for Environments {
         }
         let options = StepOptions {
             include_raw: req.include_raw,
-            last_only: false,
+            ..StepOptions::default()
         };
-        let batches =
-            futures::future::try_join_all(steps.into_iter().map(|(id, action)| async move {
-                self.pool.step(&id, vec![action], options).await
-            }))
-            .await?;
+        let batches = futures::future::try_join_all(steps.into_iter().map(|(id, action)| {
+            let options = options.clone();
+            async move { self.pool.step(&id, vec![action], options).await }
+        }))
+        .await?;
         let transitions = batches
             .into_iter()
             .filter_map(|mut b| b.transitions.pop().map(convert::transition))
@@ -124,16 +124,21 @@ impl EnvironmentService for Environments {
                     id = Some(env.clone());
                     let action = message.action.unwrap_or_default();
                     let actions = convert::actions(&[action], &limits)?;
+                    let render = frames::frame_every(message.render.as_ref(), &limits)?;
                     let options = StepOptions {
                         include_raw: message.include_raw,
                         last_only: false,
+                        frames: render.as_ref().map(|(f, _)| f.clone()),
                     };
                     let mut batch = pool.step(&env, actions, options).await?;
                     let episode_steps = batch.counters.episode_steps;
                     let transition = batch.transitions.pop().map(convert::transition);
+                    let frame =
+                        frames::frames(std::mem::take(&mut batch.frames), render.as_ref())?.pop();
                     Ok(pb::StepStreamResponse {
                         transition,
                         episode_steps,
+                        frame,
                     })
                 }
                 .await
@@ -181,14 +186,28 @@ impl EnvironmentService for Environments {
         let id = convert::env_id(&req.id)?;
         // Whole batch validated before any step runs.
         let actions = convert::actions(&req.actions, &self.limits)?;
+        let render = frames::frame_every(req.render.as_ref(), &self.limits)?;
+        if let Some((every, _)) = &render {
+            frames::check_frames_fit(every, actions.len(), self.max_message_bytes)?;
+        }
         let options = StepOptions {
             include_raw: req.include_raw,
             last_only: req.last_only,
+            frames: render.as_ref().map(|(f, _)| f.clone()),
         };
         let info = self.pool.info(id)?;
-        convert::check_response_size(&info.layout, actions.len(), options, self.max_message_bytes)?;
-        let batch = self.pool.step_until(id, actions, options, deadline).await?;
-        Ok(Response::new(convert::step_response(batch)))
+        // Frames may take a quarter of the answer (check_frames_fit); transitions the rest.
+        let for_transitions = if render.is_some() {
+            self.max_message_bytes - self.max_message_bytes / 4
+        } else {
+            self.max_message_bytes
+        };
+        convert::check_response_size(&info.layout, actions.len(), &options, for_transitions)?;
+        let mut batch = self.pool.step_until(id, actions, options, deadline).await?;
+        let frames = frames::frames(std::mem::take(&mut batch.frames), render.as_ref())?;
+        let mut response = convert::step_response(batch);
+        response.frames = frames;
+        Ok(Response::new(response))
     }
 
     #[tracing::instrument(skip_all, fields(env = ?request.get_ref().id))]

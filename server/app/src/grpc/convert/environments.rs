@@ -331,7 +331,7 @@ fn transition_bytes(layout: &StateLayout, include_raw: bool) -> usize {
 pub fn check_response_size(
     layout: &StateLayout,
     n_actions: usize,
-    options: StepOptions,
+    options: &StepOptions,
     max_message_bytes: usize,
 ) -> Result<(), ServerError> {
     let shown = if options.last_only { 1 } else { n_actions };
@@ -485,6 +485,7 @@ pub fn step_response(b: StepBatch) -> pb::StepEnvironmentResponse {
         falls: b.counters.falls,
         episode_steps: b.counters.episode_steps,
         episode_falls: b.counters.episode_falls,
+        frames: Vec::new(),
     }
 }
 
@@ -821,18 +822,19 @@ mod tests {
     fn response_size_limit() {
         let layout = StateLayout::new(false);
         let opts = |include_raw, last_only| StepOptions {
+            frames: None,
             include_raw,
             last_only,
         };
         let one = transition_bytes(&layout, false);
-        assert!(check_response_size(&layout, 100, opts(false, false), 100 * one).is_ok());
-        let r = check_response_size(&layout, 101, opts(false, false), 100 * one);
+        assert!(check_response_size(&layout, 100, &opts(false, false), 100 * one).is_ok());
+        let r = check_response_size(&layout, 101, &opts(false, false), 100 * one);
         assert!(
             matches!(r, Err(ServerError::LimitExceeded { ref message }) if message.contains("server.max_message_bytes")),
             "{r:?}"
         );
-        assert!(check_response_size(&layout, 100_000, opts(true, true), 100 * one).is_ok());
-        assert!(check_response_size(&layout, 100, opts(true, false), 100 * one).is_err());
+        assert!(check_response_size(&layout, 100_000, &opts(true, true), 100 * one).is_ok());
+        assert!(check_response_size(&layout, 100, &opts(true, false), 100 * one).is_err());
     }
 
     #[test]

@@ -5,6 +5,7 @@ use hrl_proto::v1 as pb;
 use hrl_sim::{Camera, Frame, FrameRequest};
 
 use crate::bounds::Limits;
+use crate::env_pool::FrameEvery;
 use crate::error::ServerError;
 
 /// Gymnasium's default frame side (MujocoEnv's width and height).
@@ -18,18 +19,84 @@ pub fn frame_request(
     req: &pb::RenderEnvironmentRequest,
     limits: &Limits,
 ) -> Result<(FrameRequest, pb::FrameFormat), ServerError> {
-    let format = pb::FrameFormat::try_from(req.format).map_err(|_| {
+    checked(
+        "",
+        &req.camera,
+        req.width,
+        req.height,
+        req.format,
+        req.depth,
+        limits,
+    )
+}
+
+/// The frames a step call's `render` asks for (None: none), and their format.
+pub fn frame_every(
+    render: Option<&pb::RenderOptions>,
+    limits: &Limits,
+) -> Result<Option<(FrameEvery, pb::FrameFormat)>, ServerError> {
+    let Some(r) = render.filter(|r| r.every > 0) else {
+        return Ok(None);
+    };
+    let (request, format) = checked(
+        "render.", &r.camera, r.width, r.height, r.format, false, limits,
+    )?;
+    Ok(Some((
+        FrameEvery {
+            request,
+            every: u64::from(r.every),
+        },
+        format,
+    )))
+}
+
+/// Refuses a batch whose frames could not fit one answer: at most a quarter of
+/// `max_message_bytes` of raw pixels (PNG is smaller, but its size is not known beforehand).
+pub fn check_frames_fit(
+    frames: &FrameEvery,
+    actions: usize,
+    max_message_bytes: usize,
+) -> Result<(), ServerError> {
+    // Whatever the episode's step count, `actions` steps hit at most this many multiples.
+    let count = (actions as u64).div_ceil(frames.every);
+    let each = u64::from(frames.request.width) * u64::from(frames.request.height) * 3;
+    let budget = max_message_bytes as u64 / 4;
+    if count.saturating_mul(each) > budget {
+        return Err(ServerError::LimitExceeded {
+            message: format!(
+                "this batch would render {count} frames of {} x {} ({} MB of pixels), above a \
+                 quarter of server.max_message_bytes ({} MB); render every Nth step (render.every), \
+                 smaller frames, or fewer actions per call",
+                frames.request.width,
+                frames.request.height,
+                count.saturating_mul(each) / 1_000_000,
+                budget / 1_000_000
+            ),
+        });
+    }
+    Ok(())
+}
+
+fn checked(
+    prefix: &str,
+    camera: &str,
+    width: u32,
+    height: u32,
+    format: i32,
+    depth: bool,
+    limits: &Limits,
+) -> Result<(FrameRequest, pb::FrameFormat), ServerError> {
+    let format = pb::FrameFormat::try_from(format).map_err(|_| {
         ServerError::invalid(
-            "format",
+            format!("{prefix}format"),
             format!(
-                "unknown frame format {}; use FRAME_FORMAT_PNG (0) or FRAME_FORMAT_RGB8 (1)",
-                req.format
+                "unknown frame format {format}; use FRAME_FORMAT_PNG (0) or FRAME_FORMAT_RGB8 (1)"
             ),
         )
     })?;
-    if req.camera.len() > MAX_CAMERA_NAME || req.camera.chars().any(char::is_control) {
+    if camera.len() > MAX_CAMERA_NAME || camera.chars().any(char::is_control) {
         return Err(ServerError::invalid(
-            "camera",
+            format!("{prefix}camera"),
             format!(
                 "must be a camera name of at most {MAX_CAMERA_NAME} printable bytes: \
                  gymnasium, track, top or one the model names"
@@ -52,12 +119,26 @@ pub fn frame_request(
         Ok(v)
     };
     let request = FrameRequest {
-        camera: req.camera.parse().unwrap_or(Camera::Gymnasium),
-        width: side("width", req.width, limits.max_frame_width)?,
-        height: side("height", req.height, limits.max_frame_height)?,
-        depth: req.depth,
+        camera: camera.parse().unwrap_or(Camera::Gymnasium),
+        width: side("width", width, limits.max_frame_width)?,
+        height: side("height", height, limits.max_frame_height)?,
+        depth,
     };
     Ok((request, format))
+}
+
+/// The frames of a step batch in `format`.
+pub fn frames(
+    frames: Vec<(u64, Frame)>,
+    render: Option<&(FrameEvery, pb::FrameFormat)>,
+) -> Result<Vec<pb::Frame>, ServerError> {
+    let Some((every, format)) = render else {
+        return Ok(Vec::new());
+    };
+    frames
+        .into_iter()
+        .map(|(step, f)| frame(f, *format, &every.request.camera, step))
+        .collect()
 }
 
 /// The frame in `format`, with `camera` and the episode's step count.
