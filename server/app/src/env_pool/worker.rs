@@ -288,7 +288,7 @@ pub(super) fn step_batch(
         }
         let out = env.step(a)?;
         if let Some(f) = &options.frames
-            && env.steps() % f.every == 0
+            && env.steps().is_multiple_of(f.every)
         {
             frames.push((env.steps(), renderer.render(env, &f.request)?));
         }
