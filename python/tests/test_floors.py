@@ -7,6 +7,7 @@ Usage: python python/tests/test_floors.py VENV_DIR
 
 import json
 import pathlib
+import shutil
 import subprocess
 import sys
 import tomllib
@@ -27,7 +28,10 @@ def main() -> None:
     py = target / "bin" / "python"
     pip = [str(py), "-m", "pip", "install", "-q", "--disable-pip-version-check"]
     subprocess.run(pip + pins, check=True)
-    subprocess.run(pip + ["--no-deps", str(ROOT)], check=True, cwd=target)
+    # Built from a copy: setuptools writes build/ and *.egg-info beside the sources.
+    source = target.parent / "hrl-source"
+    shutil.copytree(ROOT, source, ignore=shutil.ignore_patterns("build", "*.egg-info", "__pycache__"))
+    subprocess.run(pip + ["--no-deps", str(source)], check=True, cwd=target)
     probe = (
         "import json, grpc, google.protobuf, numpy, gymnasium, hrl, hrl.gym, hrl.connection;"
         "from hrl.v1 import agents_pb2_grpc, environment_pb2_grpc, experiments_pb2_grpc;"
