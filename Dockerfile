@@ -24,9 +24,11 @@ FROM ${BINARIES} AS binaries
 FROM debian:bookworm-slim AS runtime
 # Mesa's EGL: RenderEnvironment renders headless (llvmpipe without a GPU; a GPU's own EGL, where
 # the container runtime passes one in, is used before it).
+# (Mesa's llvmpipe needs LLVM: about 220 MB installed, libllvm15 and libicu72 most of it.)
 RUN apt-get update \
  && apt-get install -y --no-install-recommends libegl1 libegl-mesa0 libgl1-mesa-dri \
- && rm -rf /var/lib/apt/lists/* \
+ && apt-get clean \
+ && rm -rf /var/lib/apt/lists/* /var/cache/apt/*.bin /var/cache/apt/archives/*.deb \
  && useradd --system --uid 10001 --create-home hrl \
  && mkdir -p /data && chown hrl /data
 # libmujoco.so sits beside the binaries: they carry an $ORIGIN rpath.

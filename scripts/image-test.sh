@@ -95,7 +95,9 @@ podman build --quiet --network host --format docker --build-arg BINARIES=prebuil
 BUILD_SECS=$(secs "$t0" "$(now)")
 SIZE=$(podman image inspect --format '{{.Size}}' "$TAG")
 SIZE_MB=$((SIZE / 1000000))
-say "image $TAG built in ${BUILD_SECS} s: ${SIZE_MB} MB"
+# The layer that installs Mesa's EGL (what rendering costs in size).
+MESA_MB=$(podman history --format '{{.Size}}|{{.CreatedBy}}' "$TAG" | grep 'libegl-mesa0' | cut -d'|' -f1 | head -1)
+say "image $TAG built in ${BUILD_SECS} s: ${SIZE_MB} MB, of which Mesa's EGL layer ${MESA_MB:-?}"
 
 # --- run, healthy, drive it ---------------------------------------------------------------------
 PORT=$(python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
