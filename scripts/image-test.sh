@@ -96,7 +96,8 @@ BUILD_SECS=$(secs "$t0" "$(now)")
 SIZE=$(podman image inspect --format '{{.Size}}' "$TAG")
 SIZE_MB=$((SIZE / 1000000))
 # The layer that installs Mesa's EGL (what rendering costs in size).
-MESA_MB=$(podman history --format '{{.Size}}|{{.CreatedBy}}' "$TAG" | grep 'libegl-mesa0' | cut -d'|' -f1 | head -1)
+MESA_MB=$(podman history --no-trunc --format '{{.Size}}|{{.CreatedBy}}' "$TAG" \
+  | awk -F'|' '/libegl-mesa0/ { print $1; exit }' || true)
 say "image $TAG built in ${BUILD_SECS} s: ${SIZE_MB} MB, of which Mesa's EGL layer ${MESA_MB:-?}"
 
 # --- run, healthy, drive it ---------------------------------------------------------------------
