@@ -224,6 +224,7 @@ fn create_request(args: &CreateArgs) -> anyhow::Result<proto::CreateEnvironmentR
         fall_handling: gymnasium(proto::FallHandling::Terminate as i32),
         health_rule: gymnasium(proto::HealthRule::Gymnasium as i32),
         reward: gymnasium(proto::RewardKind::AntV5 as i32),
+        ..Default::default()
     })
 }
 

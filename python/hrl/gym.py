@@ -67,24 +67,61 @@ def position_info(qpos_xy, origin) -> dict:
     }
 
 
-def step_result(t, action, origin=np.zeros(2)):
+class AntV5Options:
+    """Ant-v5's keyword arguments that the client applies: the reward's weights, what the
+    observation holds, termination and the reset noise. (``healthy_z_range`` and
+    ``contact_force_range`` go to the server, which applies them.)"""
+
+    def __init__(self, forward_reward_weight: float = 1.0, ctrl_cost_weight: float = 0.5,
+                 contact_cost_weight: float = 5e-4, healthy_reward: float = 1.0,
+                 terminate_when_unhealthy: bool = True, reset_noise_scale: float = 0.1,
+                 exclude_current_positions_from_observation: bool = True,
+                 include_cfrc_ext_in_observation: bool = True):
+        self.forward_reward_weight = forward_reward_weight
+        self.ctrl_cost_weight = ctrl_cost_weight
+        self.contact_cost_weight = contact_cost_weight
+        self.healthy_reward = healthy_reward
+        self.terminate_when_unhealthy = terminate_when_unhealthy
+        self.reset_noise_scale = reset_noise_scale
+        self.exclude_positions = exclude_current_positions_from_observation
+        self.include_cfrc = include_cfrc_ext_in_observation
+
+    def observation(self, o) -> np.ndarray:
+        """Ant-v5's observation from the server's: qpos[2:] ++ qvel (++ clipped cfrc_ext),
+        with qpos[:2] in front unless current positions are excluded."""
+        low = np.array(o.low, dtype=np.float64)
+        if self.exclude_positions:
+            return low
+        return np.concatenate([np.array(o.high, dtype=np.float64), low])
+
+
+DEFAULT_OPTIONS = AntV5Options()
+
+
+def step_result(t, action, origin=np.zeros(2), options: AntV5Options = DEFAULT_OPTIONS):
     """Gymnasium's step tuple (without truncation) from a server transition for `action`, with
-    Ant-v5's ``info``: positions, velocities and the reward's terms."""
-    obs = np.array(t.observation.low, dtype=np.float64)
+    Ant-v5's ``info``: positions, velocities and the reward's terms, under ``options``."""
+    obs = options.observation(t.observation)
     terms = dict(t.reward_terms)
     info = position_info(t.observation.high, origin)
-    info["x_velocity"] = terms.pop("x_velocity", 0.0)
+    x_velocity = terms.pop("x_velocity", 0.0)
+    info["x_velocity"] = x_velocity
     info["y_velocity"] = terms.pop("y_velocity", 0.0)
-    info.update(terms)
-    # The server's terms are float64. Ant-v5 takes the control cost in the action's own dtype
-    # (float32 for its action space) and sums in this order: done the same way here, the
-    # reward is Ant-v5's to the last bit.
-    ctrl_cost = 0.5 * np.sum(np.square(action))
-    contact_cost = np.float64(-info["reward_contact"])
-    forward, survive = np.float64(info["reward_forward"]), np.float64(info["reward_survive"])
+    contact_squared = np.float64(terms.pop("contact_forces_squared", 0.0))
+    # Ant-v5's _get_rew, operation for operation: the server sends float64 terms, the control
+    # cost is taken in the action's own dtype (float32 for its action space), and the sums go
+    # in Ant-v5's order, so the reward is Ant-v5's to the last bit.
+    forward = np.float64(x_velocity) * options.forward_reward_weight
+    survive = np.float64(terms["reward_survive"]) * options.healthy_reward
+    ctrl_cost = options.ctrl_cost_weight * np.sum(np.square(action))
+    contact_cost = options.contact_cost_weight * contact_squared
     reward = (forward + survive) - (ctrl_cost + contact_cost)
+    info["reward_forward"] = float(forward)
     info["reward_ctrl"] = -float(ctrl_cost)
-    return obs, float(reward), bool(t.terminated), False, info
+    info["reward_contact"] = -float(contact_cost)
+    info["reward_survive"] = float(survive)
+    terminated = bool(t.terminated) and options.terminate_when_unhealthy
+    return obs, float(reward), terminated, False, info
 
 
 def _delete_environment(stub, channel, env_id: str, metadata, timeout: float) -> None:
@@ -134,6 +171,13 @@ class RemoteAnt(gymnasium.Env):
     the stream included, has ``timeout`` seconds: a dead or frozen server raises
     ``ConnectionError``.
 
+    Ant-v5's keyword arguments (``forward_reward_weight``, ``ctrl_cost_weight``,
+    ``contact_cost_weight``, ``healthy_reward``, ``terminate_when_unhealthy``,
+    ``healthy_z_range``, ``contact_force_range``, ``reset_noise_scale``,
+    ``exclude_current_positions_from_observation``, ``include_cfrc_ext_in_observation``) have
+    Ant-v5's meaning; ``gear=30`` is the paper's weaker ant. ``xml_file`` and ``frame_skip``
+    cannot change: the server's model is its own.
+
     ``render_mode`` is None, ``"rgb_array"`` or ``"depth_array"``; frames are ``width`` x
     ``height`` pixels from ``camera``: ``"gymnasium"`` (Ant-v5's own), ``"track"`` (follows
     the torso), ``"top"`` (the whole arena from above) or a camera of the model."""
@@ -144,7 +188,33 @@ class RemoteAnt(gymnasium.Env):
                  render_mode: str | None = None, width: int = 480, height: int = 480,
                  camera: str = "gymnasium", token: str | None = None,
                  root_certificates: bytes | str | None = None,
-                 credentials: grpc.ChannelCredentials | None = None):
+                 credentials: grpc.ChannelCredentials | None = None, gear: int = 150,
+                 xml_file: str | None = None, frame_skip: int = 5,
+                 default_camera_config: dict | None = None,
+                 forward_reward_weight: float = 1.0, ctrl_cost_weight: float = 0.5,
+                 contact_cost_weight: float = 5e-4, healthy_reward: float = 1.0,
+                 main_body: int | str = 1, terminate_when_unhealthy: bool = True,
+                 healthy_z_range: tuple[float, float] = (0.2, 1.0),
+                 contact_force_range: tuple[float, float] = (-1.0, 1.0),
+                 reset_noise_scale: float = 0.1,
+                 exclude_current_positions_from_observation: bool = True,
+                 include_cfrc_ext_in_observation: bool = True):
+        # Ant-v5's keyword arguments keep Ant-v5's meaning; the model is the server's own
+        # (equal to Ant-v5's, or its gear-30 variant with gear=30).
+        if xml_file is not None:
+            raise ValueError("xml_file: the server simulates its own Ant model (equal to Ant-v5's); "
+                             "leave xml_file out, and pass gear=30 for the gear-30 model")
+        if frame_skip != 5:
+            raise ValueError(f"frame_skip: the server steps 5 MuJoCo steps per action, got {frame_skip}")
+        if main_body not in (1, "torso"):
+            raise ValueError(f"main_body: the torso (1) is the only main body, got {main_body!r}")
+        if default_camera_config not in (None, {"distance": 4.0}):
+            raise ValueError("default_camera_config: the `gymnasium` camera is Ant-v5's default; "
+                             "pick another view with camera='track' or 'top'")
+        self._ant = AntV5Options(
+            forward_reward_weight, ctrl_cost_weight, contact_cost_weight, healthy_reward,
+            terminate_when_unhealthy, reset_noise_scale,
+            exclude_current_positions_from_observation, include_cfrc_ext_in_observation)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(
                 f"render_mode {render_mode!r} is not one of {self.metadata['render_modes']} (or None)"
@@ -158,11 +228,13 @@ class RemoteAnt(gymnasium.Env):
             env = self._stub.CreateEnvironment(
                 pb.CreateEnvironmentRequest(
                     arena=pb.ArenaSpec(builtin=arena),
-                    gear=150,
-                    contact_forces=True,
+                    gear=gear,
+                    contact_forces=include_cfrc_ext_in_observation,
                     fall_handling=pb.FALL_HANDLING_TERMINATE,
                     health_rule=pb.HEALTH_RULE_GYMNASIUM,
                     reward=pb.REWARD_KIND_ANT_V5,
+                    healthy_z_range=list(healthy_z_range),
+                    contact_force_range=list(contact_force_range),
                 ),
                 timeout=timeout,
                 metadata=self._metadata,
@@ -195,6 +267,9 @@ class RemoteAnt(gymnasium.Env):
         self._answers: queue.SimpleQueue | None = None
         self._call_handle = None
         self.observation_space = box(env.observation_space)
+        if not exclude_current_positions_from_observation:
+            n = self.observation_space.shape[0] + 2
+            self.observation_space = spaces.Box(-np.inf, np.inf, shape=(n,), dtype=np.float64)
         self.action_space = box(env.action_space)
 
     def _call(self, method, request):
@@ -252,22 +327,23 @@ class RemoteAnt(gymnasium.Env):
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
         # Ant-v5's reset_model: uniform qpos noise, normal qvel noise, from np_random.
-        s = RESET_NOISE_SCALE
+        s = self._ant.reset_noise_scale
         qpos = self._init_qpos + self.np_random.uniform(low=-s, high=s, size=INIT_QPOS.shape)
         qvel = INIT_QVEL + s * self.np_random.standard_normal(INIT_QVEL.shape)
         state = self._call(
             self._stub.ResetEnvironment,
             pb.ResetEnvironmentRequest(id=self.id, qpos=qpos.tolist(), qvel=qvel.tolist()),
         )
-        obs = np.array(state.observation.low, dtype=np.float64)
+        obs = self._ant.observation(state.observation)
         # Gymnasium has not run mj_rnePostConstraint at reset: its contact forces read 0 there.
-        obs[N_POS_VEL:] = 0.0
+        if self._ant.include_cfrc:
+            obs[N_POS_VEL + (0 if self._ant.exclude_positions else 2):] = 0.0
         return obs, position_info(state.observation.high, self._init_qpos[:2])
 
     def step(self, action):
         a = checked_action(self, action)
         t = self._stream_step(pb.StepStreamRequest(id=self.id, action=pb.Action(values=a.tolist())))
-        return step_result(t, action, self._init_qpos[:2])
+        return step_result(t, action, self._init_qpos[:2], self._ant)
 
     def render(self):
         return render_frame(self)
@@ -351,7 +427,7 @@ class RemoteAntVector(gymnasium.vector.VectorEnv):
                 self._elapsed[i] = 0
             else:
                 obs[i], rewards[i], terminated[i], _, _ = step_result(
-                    results[i], actions[i], self.envs[i]._init_qpos[:2])
+                    results[i], actions[i], self.envs[i]._init_qpos[:2], self.envs[i]._ant)
                 self._elapsed[i] += 1
                 truncated[i] = self._elapsed[i] >= self._limit
         self._autoreset = terminated | truncated

@@ -24,9 +24,9 @@ def info_difference(local: dict, remote: dict, where: str) -> float:
     return max((abs(float(local[k]) - float(remote[k])) for k in local), default=0.0)
 
 
-def compare(address: str, seed: int, steps: int) -> dict:
-    local = gym.make("Ant-v5")
-    remote = gym.make("hrl/RemoteAnt-v0", address=address)
+def compare(address: str, seed: int, steps: int, **kwargs) -> dict:
+    local = gym.make("Ant-v5", **kwargs)
+    remote = gym.make("hrl/RemoteAnt-v0", address=address, **kwargs)
     rng = np.random.default_rng(seed)
     worst = {"obs": 0.0, "reward": 0.0, "info": 0.0}
     ends = 0
@@ -105,6 +105,20 @@ def main() -> None:
         check_env(env.unwrapped)
     env.close()
     runs = [compare(address, seed, 1200) for seed in (0, 1)]
+    # Ant-v5's keyword arguments, away from their defaults.
+    kwargs = dict(forward_reward_weight=2.0, ctrl_cost_weight=0.1, contact_cost_weight=1e-3,
+                  healthy_reward=0.5, healthy_z_range=(0.3, 1.0),
+                  contact_force_range=(-0.5, 0.5), reset_noise_scale=0.05,
+                  exclude_current_positions_from_observation=False,
+                  terminate_when_unhealthy=False)
+    runs.append({"kwargs": "weights, ranges, positions, no termination",
+                 **compare(address, 2, 400, **kwargs)})
+    runs.append({"kwargs": "no contact forces in the observation",
+                 **compare(address, 3, 400, include_cfrc_ext_in_observation=False)})
+    gear30 = RemoteAnt(address=address, gear=30)
+    gear30.reset(seed=0)
+    gear30.step(np.zeros(8))
+    gear30.close()
     summary = {
         "check_env_warnings": [str(w.message) for w in caught],
         "runs": runs,

@@ -110,6 +110,8 @@ pub struct AntV5Reward {
     pub reward_ctrl: f64,
     /// Minus the contact cost.
     pub reward_contact: f64,
+    /// The sum of the squared clipped contact forces that `reward_contact` weighs by 5e-4.
+    pub contact_forces_squared: f64,
     /// The healthy reward: 1 while Gymnasium's health test holds, else 0.
     pub reward_survive: f64,
 }
@@ -505,12 +507,14 @@ impl AntEnv {
             .map(|f| f.clamp(lo, hi).powi(2))
             .sum();
         let reward_contact = -5e-4 * contact;
+        let contact_forces_squared = contact;
         AntV5Reward {
             reward: reward_forward + reward_survive + reward_ctrl + reward_contact,
             reward_forward,
             y_velocity,
             reward_ctrl,
             reward_contact,
+            contact_forces_squared,
             reward_survive,
         }
     }

@@ -74,6 +74,7 @@ async fn gymnasium_ant_v5_over_the_service() -> anyhow::Result<()> {
             fall_handling: proto::FallHandling::Terminate as i32,
             health_rule: proto::HealthRule::Gymnasium as i32,
             reward: proto::RewardKind::AntV5 as i32,
+            ..Default::default()
         })
         .await?
         .into_inner();

@@ -80,6 +80,18 @@ pub fn create_request(
         Ok(pb::RewardKind::AntV5) => true,
         Err(_) => return Err(unknown_enum("reward", req.reward)),
     };
+    let defaults = EnvConfig::default();
+    let pair = |field: &str, v: &[f64], default: (f64, f64)| match v {
+        [] => Ok(default),
+        [lo, hi] => Ok((*lo, *hi)),
+        _ => Err(ServerError::invalid(
+            field,
+            format!(
+                "must be empty (the default) or two numbers (min, max), got {} values",
+                v.len()
+            ),
+        )),
+    };
     Ok(EnvSpec {
         config: EnvConfig {
             arena,
@@ -89,7 +101,17 @@ pub fn create_request(
             recover_falls,
             health,
             ant_v5_reward,
-            ..EnvConfig::default()
+            healthy_z_range: pair(
+                "healthy_z_range",
+                &req.healthy_z_range,
+                defaults.healthy_z_range,
+            )?,
+            contact_force_range: pair(
+                "contact_force_range",
+                &req.contact_force_range,
+                defaults.contact_force_range,
+            )?,
+            ..defaults
         },
         arena_name,
         created_by,
@@ -564,6 +586,7 @@ pub fn transition(t: StepTransition) -> pb::Transition {
                     // Ant-v5's forward reward is its x velocity (forward_reward_weight 1).
                     ("x_velocity", r.reward_forward),
                     ("y_velocity", r.y_velocity),
+                    ("contact_forces_squared", r.contact_forces_squared),
                 ]
                 .into_iter()
                 .map(|(k, v)| (k.to_owned(), v))
