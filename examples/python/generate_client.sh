@@ -23,4 +23,4 @@ if [ ${#protos[@]} -eq 0 ]; then
   exit 1
 fi
 "${PYTHON:-python3}" -m grpc_tools.protoc -I"$repo/proto" \
-  --python_out="$out" --grpc_python_out="$out" "${protos[@]}"
+  --python_out="$out" --pyi_out="$out" --grpc_python_out="$out" "${protos[@]}"

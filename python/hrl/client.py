@@ -326,6 +326,39 @@ class Client:
     def navigate(self, agent_id: str, goal_x: float, goal_y: float, max_steps: int = 0,
                  direct: bool = False) -> Iterator[ag.NavigateEvent]:
         """Drives the agent to (goal_x, goal_y): one event per step, then the result event.
-        Stopping the iteration early stops the navigation."""
-        return self._stream(self.agents.Navigate, ag.NavigateRequest(
-            agent_id=agent_id, goal_x=goal_x, goal_y=goal_y, max_steps=max_steps, direct=direct))
+        Stopping the iteration early stops the navigation.
+
+        The call starts here, not at the first ``next()``: a bad argument raises
+        ``InvalidArgument`` and an unknown agent ``NotFound`` from this call."""
+        for name, v in (("goal_x", goal_x), ("goal_y", goal_y)):
+            if not isinstance(v, (int, float)) or v != v or v in (float("inf"), float("-inf")):
+                raise InvalidArgument(grpc.StatusCode.INVALID_ARGUMENT,
+                                      f"{name}: must be a finite number, got {v!r}")
+        call = self.agents.Navigate(ag.NavigateRequest(
+            agent_id=agent_id, goal_x=goal_x, goal_y=goal_y, max_steps=max_steps, direct=direct),
+            metadata=self._metadata)
+        try:
+            first = next(call)
+        except StopIteration:
+            return iter(())
+        except grpc.RpcError as e:
+            raise error(e) from None
+
+        def events() -> Iterator[ag.NavigateEvent]:
+            try:
+                yield first
+                yield from call
+            except grpc.RpcError as e:
+                raise error(e) from None
+            finally:
+                call.cancel()  # a no-op when the stream ended; stops it when the caller broke off
+
+        return events()
+
+    def navigate_to(self, agent_id: str, goal_x: float, goal_y: float, max_steps: int = 0,
+                    direct: bool = False) -> ag.NavigationResult:
+        """Drives the agent to (goal_x, goal_y) and returns only the result."""
+        for event in self.navigate(agent_id, goal_x, goal_y, max_steps, direct):
+            if event.WhichOneof("event") == "result":
+                return event.result
+        raise HrlError(grpc.StatusCode.INTERNAL, "the navigation ended without a result")

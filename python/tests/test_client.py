@@ -65,6 +65,11 @@ def agent(c: Client) -> dict:
     result = events[-1].result
     assert events[-1].WhichOneof("event") == "result", events[-1]
     assert all(e.WhichOneof("event") == "step" for e in events[:-1])
+    # The call starts at navigate(), so bad arguments fail there, before any next().
+    expect(NotFound, c.navigate, "ag-doesnotexist", 1.0, 1.0)
+    expect(InvalidArgument, c.navigate, a.id, float("nan"), 0.0)
+    short = c.navigate_to(a.id, graph.x, graph.y + 1.0, max_steps=10, direct=True)
+    assert short.steps <= 10, short
     c.delete_agent(a.id)
     c.delete_operation(op.id)
     c.delete_environment(env.id)
