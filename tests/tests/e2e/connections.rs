@@ -410,3 +410,40 @@ fn failed_accepts_back_off_instead_of_spinning() -> anyhow::Result<()> {
     set_nofile(pid, soft)?;
     server.assert_serving()
 }
+
+/// 512 idle clients (the default `server.max_connections`, 128 from each of four loopback
+/// addresses: every peer at `max_connections_per_peer` too) cannot lock out a new one: it is
+/// served, and a real gRPC call on it answers, because the idlest connection makes room.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn idle_clients_at_every_limit_cannot_lock_out_a_new_one() -> anyhow::Result<()> {
+    let server = TestServer::start()?;
+    let addr: std::net::SocketAddr = server.addr().parse()?;
+    let mut idle = Vec::with_capacity(512);
+    for peer in 2..6u8 {
+        for _ in 0..128 {
+            let socket = tokio::net::TcpSocket::new_v4()?;
+            socket.bind(std::net::SocketAddr::from(([127, 0, 0, peer], 0)))?;
+            let stream = socket.connect(addr).await?.into_std()?;
+            stream.set_nonblocking(false)?;
+            idle.push(stream);
+        }
+    }
+    let idle = tokio::task::spawn_blocking(move || -> anyhow::Result<Vec<TcpStream>> {
+        for s in &mut idle {
+            served(s)?;
+        }
+        Ok(idle)
+    })
+    .await??;
+    let started = Instant::now();
+    let client = Client::connect(&server.url()).await?;
+    let envs = client.list_environments().await?;
+    let took = started.elapsed();
+    assert!(envs.is_empty());
+    assert!(
+        took < Duration::from_secs(5),
+        "the new client waited {took:?}"
+    );
+    drop(idle);
+    server.assert_serving()
+}
