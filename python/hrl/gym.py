@@ -27,9 +27,7 @@ from hrl.connection import open_channel
 from hrl.v1 import environment_pb2 as pb
 from hrl.v1 import environment_pb2_grpc as pb_grpc
 
-# Ant-v5's reset_noise_scale, and the model's initial qpos / qvel (torso at 0.75 m, upright,
-# joints at 0; at rest).
-RESET_NOISE_SCALE = 0.1
+# The model's initial qpos / qvel (torso at 0.75 m, upright, joints at 0; at rest).
 INIT_QPOS = np.array([0.0, 0.0, 0.75, 1.0] + [0.0] * 11)
 INIT_QVEL = np.zeros(14)
 # s^l's first 27 values are qpos[2:] and qvel; the contact forces follow.
