@@ -5,8 +5,10 @@ inside a wall before), no warnings at construction, the bearer token (``token=``
 the timeout. Prints one JSON summary line; exits non-zero on a failure.
 
 Usage: python python/tests/test_connection.py ADDR GUARDED_ADDR TOKEN FREEZE_ADDR FREEZE_PID
+       TLS_ADDR CA_FILE
   GUARDED_ADDR requires TOKEN; FREEZE_PID is the server at FREEZE_ADDR, which this script stops
-  with SIGSTOP (and lets go on with SIGCONT before it ends).
+  with SIGSTOP (and lets go on with SIGCONT before it ends); TLS_ADDR serves TLS with a
+  certificate CA_FILE signs, and requires TOKEN.
 """
 
 import json
@@ -116,6 +118,22 @@ def frozen(address: str, pid: int) -> dict:
     return out
 
 
+def tls(address: str, ca_file: str, token: str) -> dict:
+    env = RemoteAnt(address=address, root_certificates=ca_file, token=token)
+    env.reset(seed=0)
+    env.step(np.zeros(8))
+    env.close()
+    creds = grpc.ssl_channel_credentials(root_certificates=open(ca_file, "rb").read())
+    with hrl.Client(address, token=token, credentials=creds) as c:
+        envs = len(c.list_environments())
+    try:
+        RemoteAnt(address=address, token=token, timeout=5.0)
+        raise AssertionError("plaintext to a TLS server: no error")
+    except ConnectionError as e:
+        plaintext = str(e)
+    return {"remote_ant": "ok", "client_envs": envs, "plaintext": plaintext}
+
+
 def dead() -> dict:
     with hrl.Client("127.0.0.1:1", timeout=2.0) as c:
         try:
@@ -127,13 +145,14 @@ def dead() -> dict:
 
 
 def main() -> None:
-    address, guarded, token, freeze_addr, freeze_pid = sys.argv[1:6]
+    address, guarded, token, freeze_addr, freeze_pid, tls_addr, ca_file = sys.argv[1:8]
     summary = {
         "arenas": arena_starts(address),
         "construction_warnings": no_warnings(address),
         "tokens": tokens(guarded, token),
         "frozen": frozen(freeze_addr, int(freeze_pid)),
         "dead": dead(),
+        "tls": tls(tls_addr, ca_file, token),
         "grpc": grpc.__version__,
     }
     print(json.dumps(summary))

@@ -257,7 +257,8 @@ fn python_remote_ant_renders_like_ant_v5_and_records_video() -> anyhow::Result<(
 /// steps stand without a termination and move the ant less than 0.3 m), no warnings at
 /// construction, `token=` and `$HRL_TOKEN` against a server that requires a token, and a
 /// frozen server (SIGSTOP) raising `ConnectionError` from `step()`, `reset()` and `hrl.Client`
-/// within their 3 s timeout; `hrl.Unavailable` is a `ConnectionError`.
+/// within their 3 s timeout; `hrl.Unavailable` is a `ConnectionError`; and TLS with a token,
+/// through `root_certificates=` (RemoteAnt) and `credentials=` (hrl.Client).
 #[test]
 fn python_classes_start_in_the_arena_send_tokens_and_time_out() -> anyhow::Result<()> {
     let repo = repo_root();
@@ -265,6 +266,11 @@ fn python_classes_start_in_the_arena_send_tokens_and_time_out() -> anyhow::Resul
     let token = "py-gym-token";
     let guarded = TestServer::builder().auth_token(token).start()?;
     let frozen = TestServer::start()?;
+    let certificate = std::sync::Arc::new(hrl_tests::TestTls::generate()?);
+    let secure = TestServer::builder()
+        .tls(std::sync::Arc::clone(&certificate))
+        .auth_token(token)
+        .start()?;
     let pid = frozen
         .pid()
         .ok_or_else(|| anyhow::anyhow!("the server has no pid"))?
@@ -278,6 +284,8 @@ fn python_classes_start_in_the_arena_send_tokens_and_time_out() -> anyhow::Resul
         OsStr::new(token),
         OsStr::new(&frozen_addr),
         OsStr::new(&pid),
+        OsStr::new(&secure.addr()),
+        certificate.cert_file().as_os_str(),
     ])?;
     let arenas = summary["arenas"]
         .as_object()
@@ -304,7 +312,9 @@ fn python_classes_start_in_the_arena_send_tokens_and_time_out() -> anyhow::Resul
         );
     }
     assert_eq!(summary["dead"]["client"], "Unavailable", "{summary}");
+    assert_eq!(summary["tls"]["remote_ant"], "ok", "{summary}");
     frozen.assert_serving()?;
+    secure.assert_serving()?;
     server.assert_serving()
 }
 
