@@ -404,12 +404,12 @@ impl EnvPool {
     }
 
     /// Marks `id` held by an open stream until the guard drops (touched then too).
-    pub fn hold(self: &Arc<Self>, id: &str) -> Result<StreamHold, ServerError> {
+    pub fn hold(&self, id: &str) -> Result<StreamHold, ServerError> {
         let worker = self.worker(id)?;
         worker.streams.fetch_add(1, Ordering::AcqRel);
         worker.touched_ms.store(self.now_ms(), Ordering::Release);
         Ok(StreamHold {
-            pool: Arc::clone(self),
+            epoch: self.epoch,
             worker,
         })
     }
@@ -509,7 +509,8 @@ impl EnvPool {
 
 /// An open stream's hold on an environment (see [`EnvPool::hold`]).
 pub struct StreamHold {
-    pool: Arc<EnvPool>,
+    /// The pool's epoch, the origin of `touched_ms`.
+    epoch: Instant,
     worker: Arc<Worker>,
 }
 
@@ -525,7 +526,7 @@ impl Drop for StreamHold {
     fn drop(&mut self) {
         self.worker
             .touched_ms
-            .store(self.pool.now_ms(), Ordering::Release);
+            .store(self.epoch.elapsed().as_millis() as u64, Ordering::Release);
         self.worker.streams.fetch_sub(1, Ordering::AcqRel);
     }
 }
