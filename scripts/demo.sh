@@ -56,7 +56,10 @@ hrlc op get "$op"
 total=0
 for goal in 6,-6 6,6 12,0; do
   echo "== navigating to ($goal) on the learnt graph"
-  summary="$(hrlc --json agent navigate "$agent" --goal "$goal" --svg "$out/path-${goal/,/_}.svg")"
+  # The first goal leg is filmed too: the top camera with the graph and the plan drawn in.
+  video=()
+  [ "$goal" = 6,-6 ] && video=(--video "$out/leg-6_-6.mp4" --stride 4)
+  summary="$(hrlc --json agent navigate "$agent" --goal "$goal" --svg "$out/path-${goal/,/_}.svg" "${video[@]}")"
   echo "$summary" | python3 -c '
 import json, sys
 r = json.load(sys.stdin)
@@ -65,6 +68,6 @@ print("reached" if r.get("reached") else "NOT reached", "in", r.get("steps"), "s
       round(r.get("final_distance", float("nan")), 2), "m")'
 done
 hrlc agent graph "$agent" --svg "$out/cross-graph.svg" | tail -n 5
-echo "== wrote $out/cross-graph.svg and $out/path-*.svg"
+echo "== wrote $out/cross-graph.svg, $out/path-*.svg and $out/leg-6_-6.mp4"
 hrlc env delete "$env_id" >/dev/null || true
 echo "== done; stopping the server"

@@ -11,6 +11,7 @@ use serde_json::json;
 use crate::input::{json_arg, write_output};
 use crate::op_cmd::started;
 use crate::render::{GraphView, Line, List, NavigationView, show};
+use crate::video_cmd::{VideoArgs, save};
 
 /// `hrl agent` verbs.
 #[derive(Debug, Subcommand)]
@@ -67,9 +68,11 @@ pub enum AgentCommand {
         /// Environment steps at most (0: the server's default, 20000).
         #[arg(long, default_value_t = 0)]
         budget: u64,
-        /// Follow the operation until it is done.
+        /// Follow the operation until it is done (implied by --video).
         #[arg(long)]
         watch: bool,
+        #[command(flatten)]
+        video: VideoArgs,
     },
     /// Show the agent's graph; --svg writes its picture.
     Graph {
@@ -95,6 +98,8 @@ pub enum AgentCommand {
         /// Write an SVG picture of the graph, the path and the goal here.
         #[arg(long)]
         svg: Option<PathBuf>,
+        #[command(flatten)]
+        video: VideoArgs,
     },
 }
 
@@ -137,9 +142,29 @@ pub async fn agent_command(
             let op = client.train_dynamics(&library, &cfg).await?;
             return started(client, &op, watch, as_json).await;
         }
-        AgentCommand::Explore { id, budget, watch } => {
-            let op = client.explore(&id, budget).await?;
-            return started(client, &op, watch, as_json).await;
+        AgentCommand::Explore {
+            id,
+            budget,
+            watch,
+            video,
+        } => {
+            let request = proto::ExploreRequest {
+                agent_id: id,
+                budget,
+                video: video.options()?,
+            };
+            let op = client.explore_with(request).await?;
+            let Some(path) = &video.video else {
+                return started(client, &op, watch, as_json).await;
+            };
+            let code = started(client, &op, true, as_json).await?;
+            // A cancelled exploration has its video too; one a restart went on with has one per
+            // part, and the last is the latest.
+            match client.list_videos("", &op.id, "").await?.last() {
+                Some(v) => save(client, v, path).await?,
+                None => eprintln!("operation {} recorded no video", op.id),
+            }
+            return Ok(code);
         }
         AgentCommand::Graph { id, svg } => {
             let graph = client.get_graph(&id).await?;
@@ -155,6 +180,7 @@ pub async fn agent_command(
             max_steps,
             direct,
             svg,
+            video,
         } => {
             let [goal_x, goal_y] = goal[..] else {
                 bail!(
@@ -168,10 +194,14 @@ pub async fn agent_command(
                 goal_y,
                 max_steps,
                 direct,
+                video: video.options()?,
             };
             let navigation = client.navigate(request, |_| {}).await?;
             if let Some(path) = &svg {
                 write_output("--svg", path, &navigation.result.svg)?;
+            }
+            if let (Some(path), Some(v)) = (&video.video, &navigation.result.video) {
+                save(client, v, path).await?;
             }
             let svg = svg.as_deref();
             show(

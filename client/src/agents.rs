@@ -102,11 +102,92 @@ impl Client {
     /// Starts an exploration of at most `budget` steps (0: the server's default); returns the
     /// operation (follow it with [`Client::wait_operation`]).
     pub async fn explore(&self, agent_id: &str, budget: u64) -> Result<pb::Operation, ClientError> {
-        let request = pb::ExploreRequest {
+        self.explore_with(pb::ExploreRequest {
             agent_id: agent_id.to_owned(),
             budget,
-        };
+            video: None,
+        })
+        .await
+    }
+
+    /// Starts an exploration as `request` says (with a video, say).
+    pub async fn explore_with(
+        &self,
+        request: pb::ExploreRequest,
+    ) -> Result<pb::Operation, ClientError> {
         Ok(self.agents.clone().explore(request).await?.into_inner())
+    }
+
+    /// Videos recorded of explorations, navigations and batch runs, oldest first: of
+    /// `agent_id`, of `operation_id` and of `batch_id` when not empty.
+    pub async fn list_videos(
+        &self,
+        agent_id: &str,
+        operation_id: &str,
+        batch_id: &str,
+    ) -> Result<Vec<pb::Video>, ClientError> {
+        let request = pb::ListVideosRequest {
+            agent_id: agent_id.to_owned(),
+            operation_id: operation_id.to_owned(),
+            batch_id: batch_id.to_owned(),
+        };
+        Ok(self
+            .agents
+            .clone()
+            .list_videos(request)
+            .await?
+            .into_inner()
+            .videos)
+    }
+
+    /// Downloads video `id` into `path` (a temp file beside it, renamed when the bytes match
+    /// the video's sha256) and returns its record.
+    pub async fn download_video(
+        &self,
+        id: &str,
+        path: &std::path::Path,
+    ) -> Result<pb::Video, ClientError> {
+        let request = pb::DownloadVideoRequest { id: id.to_owned() };
+        let mut stream = self
+            .agents
+            .clone()
+            .download_video(request)
+            .await?
+            .into_inner();
+        let mut video = None;
+        let mut bytes = Vec::new();
+        while let Some(chunk) = stream.message().await? {
+            if chunk.video.is_some() {
+                video = chunk.video;
+            }
+            bytes.extend_from_slice(&chunk.data);
+        }
+        let video = video.ok_or_else(|| ClientError::Rpc {
+            code: tonic::Code::DataLoss,
+            message: format!("the download of video {id} carried no record"),
+        })?;
+        let sha = sha256_hex(&bytes);
+        if sha != video.sha256 || bytes.len() as u64 != video.size_bytes {
+            return Err(ClientError::Rpc {
+                code: tonic::Code::DataLoss,
+                message: format!(
+                    "video {id} arrived as {} bytes with sha256 {sha}; the server recorded {} \
+                     bytes with sha256 {}",
+                    bytes.len(),
+                    video.size_bytes,
+                    video.sha256
+                ),
+            });
+        }
+        write_atomically(path, &bytes)?;
+        Ok(video)
+    }
+
+    /// Deletes a video.
+    pub async fn delete_video(&self, id: &str) -> Result<(), ClientError> {
+        let request = pb::DeleteVideoRequest { id: id.to_owned() };
+        self.agents.clone().delete_video(request).await?;
+        Ok(())
     }
 
     /// The agent's graph with an SVG picture.
@@ -155,6 +236,32 @@ impl Client {
             ),
         })
     }
+}
+
+fn sha256_hex(bytes: &[u8]) -> String {
+    use sha2::Digest as _;
+    sha2::Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
+}
+
+/// Writes `bytes` to `path` through a temp file in the same directory and a rename.
+fn write_atomically(path: &std::path::Path, bytes: &[u8]) -> Result<(), ClientError> {
+    let io = |e: std::io::Error| ClientError::Io {
+        context: format!("writing {}", path.display()),
+        source: e,
+    };
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{name}.part-{}", std::process::id()));
+    std::fs::write(&tmp, bytes).map_err(io)?;
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        io(e)
+    })
 }
 
 impl BlockingClient {
@@ -207,6 +314,38 @@ impl BlockingClient {
     /// See [`Client::explore`].
     pub fn explore(&self, agent_id: &str, budget: u64) -> Result<pb::Operation, ClientError> {
         self.block_on(self.async_client().explore(agent_id, budget))
+    }
+
+    /// See [`Client::explore_with`].
+    pub fn explore_with(&self, request: pb::ExploreRequest) -> Result<pb::Operation, ClientError> {
+        self.block_on(self.async_client().explore_with(request))
+    }
+
+    /// See [`Client::list_videos`].
+    pub fn list_videos(
+        &self,
+        agent_id: &str,
+        operation_id: &str,
+        batch_id: &str,
+    ) -> Result<Vec<pb::Video>, ClientError> {
+        self.block_on(
+            self.async_client()
+                .list_videos(agent_id, operation_id, batch_id),
+        )
+    }
+
+    /// See [`Client::download_video`].
+    pub fn download_video(
+        &self,
+        id: &str,
+        path: &std::path::Path,
+    ) -> Result<pb::Video, ClientError> {
+        self.block_on(self.async_client().download_video(id, path))
+    }
+
+    /// See [`Client::delete_video`].
+    pub fn delete_video(&self, id: &str) -> Result<(), ClientError> {
+        self.block_on(self.async_client().delete_video(id))
     }
 
     /// See [`Client::get_graph`].

@@ -37,6 +37,15 @@ pub enum ClientError {
         /// What is wrong with it.
         message: String,
     },
+    /// A file the client writes (a downloaded video) could not be written.
+    #[error("{context}: {source}")]
+    Io {
+        /// What was being written.
+        context: String,
+        /// The error.
+        #[source]
+        source: std::io::Error,
+    },
     /// The blocking client could not start its tokio runtime.
     #[error("cannot start the client runtime: {0}")]
     Runtime(#[source] std::io::Error),
@@ -50,6 +59,7 @@ impl ClientError {
             Self::InvalidUrl { .. }
             | Self::Connect { .. }
             | Self::InvalidOption { .. }
+            | Self::Io { .. }
             | Self::Runtime(_) => None,
         }
     }

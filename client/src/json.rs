@@ -328,6 +328,31 @@ pub fn agent(a: &pb::Agent) -> Value {
     })
 }
 
+/// A recorded video.
+pub fn video(v: &pb::Video) -> Value {
+    json!({
+        "id": v.id,
+        "agent_id": v.agent_id,
+        "source": v.source,
+        "operation_id": v.operation_id,
+        "batch_id": v.batch_id,
+        "run_index": v.run_index,
+        "camera": v.camera,
+        "width": v.width,
+        "height": v.height,
+        "fps": v.fps,
+        "stride": v.stride,
+        "overlay": v.overlay,
+        "frames": v.frames,
+        "frames_left_out": v.frames_left_out,
+        "duration_seconds": v.duration_seconds,
+        "env_steps": v.env_steps,
+        "size_bytes": v.size_bytes,
+        "sha256": v.sha256,
+        "create_time": timestamp(v.create_time.as_ref()),
+    })
+}
+
 fn graph_node(n: Option<&pb::GraphNode>) -> Value {
     n.map_or(
         Value::Null,

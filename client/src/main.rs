@@ -14,6 +14,7 @@ mod op_cmd;
 mod progress;
 mod render;
 mod table;
+mod video_cmd;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -106,6 +107,9 @@ enum Command {
     /// Agents: train dynamics, create, explore (grow the graph), graph pictures, navigate.
     #[command(subcommand)]
     Agent(agent_cmd::AgentCommand),
+    /// Videos recorded of explorations and navigations: list, download, delete.
+    #[command(subcommand)]
+    Video(video_cmd::VideoCommand),
     /// Experiment batches: many task × seed runs (submit, watch, results, list, cancel).
     #[command(subcommand)]
     Batch(batch_cmd::BatchCommand),
@@ -169,6 +173,7 @@ async fn run(cli: Cli) -> anyhow::Result<ExitCode> {
         Command::Behaviours(cmd) => behaviours_cmd::behaviours_command(&client, cmd, as_json).await,
         Command::Op(cmd) => op_cmd::op_command(&client, cmd, as_json).await,
         Command::Agent(cmd) => agent_cmd::agent_command(&client, cmd, as_json).await,
+        Command::Video(cmd) => video_cmd::video_command(&client, cmd, as_json).await,
         Command::Batch(cmd) => batch_cmd::batch_command(&client, cmd, as_json).await,
         Command::Experiment(cmd) => batch_cmd::experiment_command(&client, cmd, as_json).await,
     }

@@ -19,7 +19,10 @@ TLS, the token (``$HRL_TOKEN`` when none is given) and ``unix:/path`` addresses:
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
+import tempfile
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from typing import Any, Callable
 
@@ -70,6 +73,18 @@ def error(e: grpc.RpcError) -> HrlError:
 
 def _json(v: Mapping[str, Any] | str | None) -> str:
     return "" if v is None else v if isinstance(v, str) else json.dumps(v)
+
+
+def _video(video: Mapping[str, Any] | ag.VideoOptions | bool | None) -> ag.VideoOptions | None:
+    """``True`` for the defaults (top camera, 480 × 480, 30 fps, a frame every 2 steps, the
+    overlay drawn), a dict of VideoOptions' fields, or the message itself."""
+    if video is None or video is False:
+        return None
+    if video is True:
+        return ag.VideoOptions()
+    if isinstance(video, ag.VideoOptions):
+        return video
+    return ag.VideoOptions(**video)
 
 
 def _id(x: Any) -> str:
@@ -315,18 +330,25 @@ class Client:
         return self._call(self.agents.AttachEnvironment, ag.AttachEnvironmentRequest(
             agent_id=agent_id, env_id=env_id))
 
-    def explore(self, agent_id: str, budget: int = 0) -> ops.Operation:
-        """Starts a reward-free exploration of at most ``budget`` steps (0: 20000)."""
-        return self._call(self.agents.Explore, ag.ExploreRequest(agent_id=agent_id, budget=budget))
+    def explore(self, agent_id: str, budget: int = 0,
+                video: Mapping[str, Any] | ag.VideoOptions | bool | None = None) -> ops.Operation:
+        """Starts a reward-free exploration of at most ``budget`` steps (0: 20000). With
+        ``video`` (``True`` or VideoOptions' fields, e.g. ``{"stride": 10}``) it is filmed;
+        the finished operation's result names the video (``video_id``)."""
+        return self._call(self.agents.Explore, ag.ExploreRequest(
+            agent_id=agent_id, budget=budget, video=_video(video)))
 
     def get_graph(self, agent_id: str) -> ag.Graph:
         """The agent's graph, with an SVG picture."""
         return self._call(self.agents.GetGraph, ag.GetGraphRequest(agent_id=agent_id))
 
     def navigate(self, agent_id: str, goal_x: float, goal_y: float, max_steps: int = 0,
-                 direct: bool = False) -> Iterator[ag.NavigateEvent]:
+                 direct: bool = False,
+                 video: Mapping[str, Any] | ag.VideoOptions | bool | None = None,
+                 ) -> Iterator[ag.NavigateEvent]:
         """Drives the agent to (goal_x, goal_y): one event per step, then the result event.
-        Stopping the iteration early stops the navigation.
+        Stopping the iteration early stops the navigation. With ``video`` (as for
+        :meth:`explore`) the walk is filmed and the result carries the video's record.
 
         The call starts here, not at the first ``next()``: a bad argument raises
         ``InvalidArgument`` and an unknown agent ``NotFound`` from this call."""
@@ -335,8 +357,8 @@ class Client:
                 raise InvalidArgument(grpc.StatusCode.INVALID_ARGUMENT,
                                       f"{name}: must be a finite number, got {v!r}")
         call = self.agents.Navigate(ag.NavigateRequest(
-            agent_id=agent_id, goal_x=goal_x, goal_y=goal_y, max_steps=max_steps, direct=direct),
-            metadata=self._metadata)
+            agent_id=agent_id, goal_x=goal_x, goal_y=goal_y, max_steps=max_steps, direct=direct,
+            video=_video(video)), metadata=self._metadata)
         try:
             first = next(call)
         except StopIteration:
@@ -356,9 +378,54 @@ class Client:
         return events()
 
     def navigate_to(self, agent_id: str, goal_x: float, goal_y: float, max_steps: int = 0,
-                    direct: bool = False) -> ag.NavigationResult:
+                    direct: bool = False,
+                    video: Mapping[str, Any] | ag.VideoOptions | bool | None = None,
+                    ) -> ag.NavigationResult:
         """Drives the agent to (goal_x, goal_y) and returns only the result."""
-        for event in self.navigate(agent_id, goal_x, goal_y, max_steps, direct):
+        for event in self.navigate(agent_id, goal_x, goal_y, max_steps, direct, video):
             if event.WhichOneof("event") == "result":
                 return event.result
         raise HrlError(grpc.StatusCode.INTERNAL, "the navigation ended without a result")
+
+    # --- videos -------------------------------------------------------------------------
+
+    def list_videos(self, agent_id: str = "", operation_id: str = "",
+                    batch_id: str = "") -> list[ag.Video]:
+        """Recorded videos, oldest first; only an agent's, an exploration's or a batch's runs'
+        when given."""
+        return list(self._call(self.agents.ListVideos, ag.ListVideosRequest(
+            agent_id=agent_id, operation_id=operation_id, batch_id=batch_id)).videos)
+
+    def download_video(self, video: str | ag.Video, path: str | os.PathLike[str]) -> ag.Video:
+        """Writes a video's MP4 to ``path`` (through a temporary file and a rename, so a
+        broken download leaves nothing) after checking its size and sha256 against the
+        record; returns the record."""
+        path = os.fspath(path)
+        record: ag.Video | None = None
+        digest, size = hashlib.sha256(), 0
+        fd, tmp = tempfile.mkstemp(prefix=".hrl-video-", dir=os.path.dirname(path) or ".")
+        try:
+            with os.fdopen(fd, "wb") as f:
+                for chunk in self._stream(self.agents.DownloadVideo,
+                                          ag.DownloadVideoRequest(id=_id(video))):
+                    if chunk.HasField("video"):
+                        record = chunk.video
+                    digest.update(chunk.data)
+                    size += len(chunk.data)
+                    f.write(chunk.data)
+            if record is None:
+                raise HrlError(grpc.StatusCode.INTERNAL, "the download sent no video record")
+            if size != record.size_bytes or digest.hexdigest() != record.sha256:
+                raise HrlError(grpc.StatusCode.DATA_LOSS,
+                               f"video {record.id}: got {size} bytes with sha256 "
+                               f"{digest.hexdigest()}, the record says {record.size_bytes} "
+                               f"bytes with {record.sha256}; download it again")
+            os.replace(tmp, path)
+        except BaseException:
+            os.unlink(tmp)
+            raise
+        return record
+
+    def delete_video(self, video: str | ag.Video) -> None:
+        """Deletes a video's file and record."""
+        self._call(self.agents.DeleteVideo, ag.DeleteVideoRequest(id=_id(video)))

@@ -9,8 +9,11 @@ Usage: python python/tests/test_client.py HOST:PORT [--auth HOST:PORT TOKEN]
 """
 
 import argparse
+import hashlib
 import json
 import math
+import os
+import tempfile
 
 import hrl
 from hrl.client import Client, HrlError, InvalidArgument, NotFound, Unauthenticated, Unavailable
@@ -68,8 +71,10 @@ def agent(c: Client) -> dict:
     # The call starts at navigate(), so bad arguments fail there, before any next().
     expect(NotFound, c.navigate, "ag-doesnotexist", 1.0, 1.0)
     expect(InvalidArgument, c.navigate, a.id, float("nan"), 0.0)
-    short = c.navigate_to(a.id, graph.x, graph.y + 1.0, max_steps=10, direct=True)
+    short = c.navigate_to(a.id, graph.x, graph.y + 1.0, max_steps=10, direct=True,
+                          video={"width": 160, "height": 120, "stride": 4})
     assert short.steps <= 10, short
+    video = videos(c, a.id, short)
     c.delete_agent(a.id)
     c.delete_operation(op.id)
     c.delete_environment(env.id)
@@ -86,6 +91,32 @@ def agent(c: Client) -> dict:
         "navigate_steps": len(events) - 1,
         "navigate_status": result.status,
         "navigate_result_steps": result.steps,
+        "video": video,
+    }
+
+
+def videos(c: Client, agent_id: str, result) -> dict:
+    """The navigation's video: listed with its agent, downloaded whole, then deleted."""
+    assert result.HasField("video"), result
+    v = result.video
+    assert v.id in [x.id for x in c.list_videos(agent_id=agent_id)]
+    with tempfile.TemporaryDirectory() as d:
+        path = os.path.join(d, "leg.mp4")
+        record = c.download_video(v.id, path)
+        data = open(path, "rb").read()
+        left = os.listdir(d)
+    c.delete_video(v)
+    return {
+        "frames": record.frames,
+        "steps": result.steps,
+        "stride": record.stride,
+        "size": [record.width, record.height],
+        "bytes_match": len(data) == record.size_bytes,
+        "sha256_match": hashlib.sha256(data).hexdigest() == record.sha256,
+        "mp4": data[4:8] == b"ftyp",
+        "files_left": left,
+        "not_found_after_delete": expect(NotFound, c.download_video, v.id, "/tmp/never.mp4"),
+        "listed_after_delete": v.id in [x.id for x in c.list_videos()],
     }
 
 

@@ -9,6 +9,46 @@ use serde_json::Value;
 use super::{Listed, Render, table_time};
 use crate::table::Align::{self, Left, Right};
 
+impl Listed for proto::Video {
+    const KEY: &'static str = "videos";
+    const COLUMNS: &'static [(&'static str, Align)] = &[
+        ("ID", Left),
+        ("AGENT", Left),
+        ("SOURCE", Left),
+        ("CAMERA", Left),
+        ("SIZE", Left),
+        ("FRAMES", Right),
+        ("SECONDS", Right),
+        ("MB", Right),
+        ("CREATED", Left),
+    ];
+
+    fn row(&self) -> Vec<String> {
+        let source = if !self.batch_id.is_empty() {
+            format!("{} {} #{}", self.source, self.batch_id, self.run_index)
+        } else if !self.operation_id.is_empty() {
+            format!("{} {}", self.source, self.operation_id)
+        } else {
+            self.source.clone()
+        };
+        vec![
+            self.id.clone(),
+            self.agent_id.clone(),
+            source,
+            self.camera.clone(),
+            format!("{}x{}", self.width, self.height),
+            self.frames.to_string(),
+            format!("{:.1}", self.duration_seconds),
+            format!("{:.1}", self.size_bytes as f64 / 1e6),
+            table_time(self.create_time.as_ref()),
+        ]
+    }
+
+    fn item_json(&self) -> Value {
+        json::video(self)
+    }
+}
+
 impl Listed for proto::Agent {
     const KEY: &'static str = "agents";
     const COLUMNS: &'static [(&'static str, Align)] = &[

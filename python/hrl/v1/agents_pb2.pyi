@@ -31,6 +31,104 @@ EDGE_STATE_UNKNOWN: EdgeState
 EDGE_STATE_FEASIBLE: EdgeState
 EDGE_STATE_BLOCKED: EdgeState
 
+class VideoOptions(_message.Message):
+    __slots__ = ("camera", "width", "height", "fps", "stride", "no_overlay")
+    CAMERA_FIELD_NUMBER: _ClassVar[int]
+    WIDTH_FIELD_NUMBER: _ClassVar[int]
+    HEIGHT_FIELD_NUMBER: _ClassVar[int]
+    FPS_FIELD_NUMBER: _ClassVar[int]
+    STRIDE_FIELD_NUMBER: _ClassVar[int]
+    NO_OVERLAY_FIELD_NUMBER: _ClassVar[int]
+    camera: str
+    width: int
+    height: int
+    fps: int
+    stride: int
+    no_overlay: bool
+    def __init__(self, camera: _Optional[str] = ..., width: _Optional[int] = ..., height: _Optional[int] = ..., fps: _Optional[int] = ..., stride: _Optional[int] = ..., no_overlay: _Optional[bool] = ...) -> None: ...
+
+class Video(_message.Message):
+    __slots__ = ("id", "agent_id", "source", "operation_id", "camera", "width", "height", "fps", "stride", "overlay", "frames", "frames_left_out", "duration_seconds", "env_steps", "size_bytes", "sha256", "create_time", "batch_id", "run_index")
+    ID_FIELD_NUMBER: _ClassVar[int]
+    AGENT_ID_FIELD_NUMBER: _ClassVar[int]
+    SOURCE_FIELD_NUMBER: _ClassVar[int]
+    OPERATION_ID_FIELD_NUMBER: _ClassVar[int]
+    CAMERA_FIELD_NUMBER: _ClassVar[int]
+    WIDTH_FIELD_NUMBER: _ClassVar[int]
+    HEIGHT_FIELD_NUMBER: _ClassVar[int]
+    FPS_FIELD_NUMBER: _ClassVar[int]
+    STRIDE_FIELD_NUMBER: _ClassVar[int]
+    OVERLAY_FIELD_NUMBER: _ClassVar[int]
+    FRAMES_FIELD_NUMBER: _ClassVar[int]
+    FRAMES_LEFT_OUT_FIELD_NUMBER: _ClassVar[int]
+    DURATION_SECONDS_FIELD_NUMBER: _ClassVar[int]
+    ENV_STEPS_FIELD_NUMBER: _ClassVar[int]
+    SIZE_BYTES_FIELD_NUMBER: _ClassVar[int]
+    SHA256_FIELD_NUMBER: _ClassVar[int]
+    CREATE_TIME_FIELD_NUMBER: _ClassVar[int]
+    BATCH_ID_FIELD_NUMBER: _ClassVar[int]
+    RUN_INDEX_FIELD_NUMBER: _ClassVar[int]
+    id: str
+    agent_id: str
+    source: str
+    operation_id: str
+    camera: str
+    width: int
+    height: int
+    fps: int
+    stride: int
+    overlay: bool
+    frames: int
+    frames_left_out: int
+    duration_seconds: float
+    env_steps: int
+    size_bytes: int
+    sha256: str
+    create_time: _timestamp_pb2.Timestamp
+    batch_id: str
+    run_index: int
+    def __init__(self, id: _Optional[str] = ..., agent_id: _Optional[str] = ..., source: _Optional[str] = ..., operation_id: _Optional[str] = ..., camera: _Optional[str] = ..., width: _Optional[int] = ..., height: _Optional[int] = ..., fps: _Optional[int] = ..., stride: _Optional[int] = ..., overlay: _Optional[bool] = ..., frames: _Optional[int] = ..., frames_left_out: _Optional[int] = ..., duration_seconds: _Optional[float] = ..., env_steps: _Optional[int] = ..., size_bytes: _Optional[int] = ..., sha256: _Optional[str] = ..., create_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., batch_id: _Optional[str] = ..., run_index: _Optional[int] = ...) -> None: ...
+
+class ListVideosRequest(_message.Message):
+    __slots__ = ("agent_id", "operation_id", "batch_id")
+    AGENT_ID_FIELD_NUMBER: _ClassVar[int]
+    OPERATION_ID_FIELD_NUMBER: _ClassVar[int]
+    BATCH_ID_FIELD_NUMBER: _ClassVar[int]
+    agent_id: str
+    operation_id: str
+    batch_id: str
+    def __init__(self, agent_id: _Optional[str] = ..., operation_id: _Optional[str] = ..., batch_id: _Optional[str] = ...) -> None: ...
+
+class ListVideosResponse(_message.Message):
+    __slots__ = ("videos",)
+    VIDEOS_FIELD_NUMBER: _ClassVar[int]
+    videos: _containers.RepeatedCompositeFieldContainer[Video]
+    def __init__(self, videos: _Optional[_Iterable[_Union[Video, _Mapping]]] = ...) -> None: ...
+
+class DownloadVideoRequest(_message.Message):
+    __slots__ = ("id",)
+    ID_FIELD_NUMBER: _ClassVar[int]
+    id: str
+    def __init__(self, id: _Optional[str] = ...) -> None: ...
+
+class VideoChunk(_message.Message):
+    __slots__ = ("video", "data")
+    VIDEO_FIELD_NUMBER: _ClassVar[int]
+    DATA_FIELD_NUMBER: _ClassVar[int]
+    video: Video
+    data: bytes
+    def __init__(self, video: _Optional[_Union[Video, _Mapping]] = ..., data: _Optional[bytes] = ...) -> None: ...
+
+class DeleteVideoRequest(_message.Message):
+    __slots__ = ("id",)
+    ID_FIELD_NUMBER: _ClassVar[int]
+    id: str
+    def __init__(self, id: _Optional[str] = ...) -> None: ...
+
+class DeleteVideoResponse(_message.Message):
+    __slots__ = ()
+    def __init__(self) -> None: ...
+
 class TrainDynamicsRequest(_message.Message):
     __slots__ = ("library_id", "config_json")
     LIBRARY_ID_FIELD_NUMBER: _ClassVar[int]
@@ -136,12 +234,14 @@ class AttachEnvironmentRequest(_message.Message):
     def __init__(self, agent_id: _Optional[str] = ..., env_id: _Optional[str] = ...) -> None: ...
 
 class ExploreRequest(_message.Message):
-    __slots__ = ("agent_id", "budget")
+    __slots__ = ("agent_id", "budget", "video")
     AGENT_ID_FIELD_NUMBER: _ClassVar[int]
     BUDGET_FIELD_NUMBER: _ClassVar[int]
+    VIDEO_FIELD_NUMBER: _ClassVar[int]
     agent_id: str
     budget: int
-    def __init__(self, agent_id: _Optional[str] = ..., budget: _Optional[int] = ...) -> None: ...
+    video: VideoOptions
+    def __init__(self, agent_id: _Optional[str] = ..., budget: _Optional[int] = ..., video: _Optional[_Union[VideoOptions, _Mapping]] = ...) -> None: ...
 
 class GetGraphRequest(_message.Message):
     __slots__ = ("agent_id",)
@@ -208,18 +308,20 @@ class Graph(_message.Message):
     def __init__(self, agent_id: _Optional[str] = ..., origin_x: _Optional[float] = ..., origin_y: _Optional[float] = ..., spacing_x: _Optional[float] = ..., spacing_y: _Optional[float] = ..., columns: _Optional[int] = ..., rows: _Optional[int] = ..., counts: _Optional[_Union[GraphCounts, _Mapping]] = ..., nodes: _Optional[_Iterable[_Union[GraphNode, _Mapping]]] = ..., edges: _Optional[_Iterable[_Union[GraphEdge, _Mapping]]] = ..., x: _Optional[float] = ..., y: _Optional[float] = ..., position_node: _Optional[_Union[GraphNode, _Mapping]] = ..., graph_json: _Optional[str] = ..., svg: _Optional[str] = ...) -> None: ...
 
 class NavigateRequest(_message.Message):
-    __slots__ = ("agent_id", "goal_x", "goal_y", "max_steps", "direct")
+    __slots__ = ("agent_id", "goal_x", "goal_y", "max_steps", "direct", "video")
     AGENT_ID_FIELD_NUMBER: _ClassVar[int]
     GOAL_X_FIELD_NUMBER: _ClassVar[int]
     GOAL_Y_FIELD_NUMBER: _ClassVar[int]
     MAX_STEPS_FIELD_NUMBER: _ClassVar[int]
     DIRECT_FIELD_NUMBER: _ClassVar[int]
+    VIDEO_FIELD_NUMBER: _ClassVar[int]
     agent_id: str
     goal_x: float
     goal_y: float
     max_steps: int
     direct: bool
-    def __init__(self, agent_id: _Optional[str] = ..., goal_x: _Optional[float] = ..., goal_y: _Optional[float] = ..., max_steps: _Optional[int] = ..., direct: _Optional[bool] = ...) -> None: ...
+    video: VideoOptions
+    def __init__(self, agent_id: _Optional[str] = ..., goal_x: _Optional[float] = ..., goal_y: _Optional[float] = ..., max_steps: _Optional[int] = ..., direct: _Optional[bool] = ..., video: _Optional[_Union[VideoOptions, _Mapping]] = ...) -> None: ...
 
 class NavigationStep(_message.Message):
     __slots__ = ("step", "x", "y", "behaviour", "behaviour_name", "predicted_dx", "predicted_dy", "dx", "dy", "fell", "distance")
@@ -248,7 +350,7 @@ class NavigationStep(_message.Message):
     def __init__(self, step: _Optional[int] = ..., x: _Optional[float] = ..., y: _Optional[float] = ..., behaviour: _Optional[int] = ..., behaviour_name: _Optional[str] = ..., predicted_dx: _Optional[float] = ..., predicted_dy: _Optional[float] = ..., dx: _Optional[float] = ..., dy: _Optional[float] = ..., fell: _Optional[bool] = ..., distance: _Optional[float] = ...) -> None: ...
 
 class NavigationResult(_message.Message):
-    __slots__ = ("status", "reached", "steps", "falls", "final_distance", "final_x", "final_y", "goal_x", "goal_y", "plans", "blocked_edges", "svg")
+    __slots__ = ("status", "reached", "steps", "falls", "final_distance", "final_x", "final_y", "goal_x", "goal_y", "plans", "blocked_edges", "svg", "video")
     STATUS_FIELD_NUMBER: _ClassVar[int]
     REACHED_FIELD_NUMBER: _ClassVar[int]
     STEPS_FIELD_NUMBER: _ClassVar[int]
@@ -261,6 +363,7 @@ class NavigationResult(_message.Message):
     PLANS_FIELD_NUMBER: _ClassVar[int]
     BLOCKED_EDGES_FIELD_NUMBER: _ClassVar[int]
     SVG_FIELD_NUMBER: _ClassVar[int]
+    VIDEO_FIELD_NUMBER: _ClassVar[int]
     status: str
     reached: bool
     steps: int
@@ -273,7 +376,8 @@ class NavigationResult(_message.Message):
     plans: int
     blocked_edges: int
     svg: str
-    def __init__(self, status: _Optional[str] = ..., reached: _Optional[bool] = ..., steps: _Optional[int] = ..., falls: _Optional[int] = ..., final_distance: _Optional[float] = ..., final_x: _Optional[float] = ..., final_y: _Optional[float] = ..., goal_x: _Optional[float] = ..., goal_y: _Optional[float] = ..., plans: _Optional[int] = ..., blocked_edges: _Optional[int] = ..., svg: _Optional[str] = ...) -> None: ...
+    video: Video
+    def __init__(self, status: _Optional[str] = ..., reached: _Optional[bool] = ..., steps: _Optional[int] = ..., falls: _Optional[int] = ..., final_distance: _Optional[float] = ..., final_x: _Optional[float] = ..., final_y: _Optional[float] = ..., goal_x: _Optional[float] = ..., goal_y: _Optional[float] = ..., plans: _Optional[int] = ..., blocked_edges: _Optional[int] = ..., svg: _Optional[str] = ..., video: _Optional[_Union[Video, _Mapping]] = ...) -> None: ...
 
 class NavigateEvent(_message.Message):
     __slots__ = ("step", "result")

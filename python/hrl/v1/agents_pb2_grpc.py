@@ -80,6 +80,21 @@ class AgentServiceStub:
                 request_serializer=hrl_dot_v1_dot_agents__pb2.NavigateRequest.SerializeToString,
                 response_deserializer=hrl_dot_v1_dot_agents__pb2.NavigateEvent.FromString,
                 _registered_method=True)
+        self.ListVideos = channel.unary_unary(
+                '/hrl.v1.AgentService/ListVideos',
+                request_serializer=hrl_dot_v1_dot_agents__pb2.ListVideosRequest.SerializeToString,
+                response_deserializer=hrl_dot_v1_dot_agents__pb2.ListVideosResponse.FromString,
+                _registered_method=True)
+        self.DownloadVideo = channel.unary_stream(
+                '/hrl.v1.AgentService/DownloadVideo',
+                request_serializer=hrl_dot_v1_dot_agents__pb2.DownloadVideoRequest.SerializeToString,
+                response_deserializer=hrl_dot_v1_dot_agents__pb2.VideoChunk.FromString,
+                _registered_method=True)
+        self.DeleteVideo = channel.unary_unary(
+                '/hrl.v1.AgentService/DeleteVideo',
+                request_serializer=hrl_dot_v1_dot_agents__pb2.DeleteVideoRequest.SerializeToString,
+                response_deserializer=hrl_dot_v1_dot_agents__pb2.DeleteVideoResponse.FromString,
+                _registered_method=True)
 
 
 class AgentServiceServicer:
@@ -116,7 +131,7 @@ class AgentServiceServicer:
         raise NotImplementedError('Method not implemented!')
 
     def DeleteAgent(self, request, context):
-        """Deletes an agent's record and graph (not its environment or library).
+        """Deletes an agent's record, graph and videos (not its environment or library).
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
@@ -149,6 +164,30 @@ class AgentServiceServicer:
     def Navigate(self, request, context):
         """Drives the agent to a goal: one event per environment step, then one result event. The
         work stops when the caller goes away (cancelled call, passed deadline).
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def ListVideos(self, request, context):
+        """Videos recorded of explorations, navigations and batch runs (ExploreRequest.video,
+        NavigateRequest.video, a batch spec's "video"), oldest first; filtered by agent,
+        operation and batch when given.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def DownloadVideo(self, request, context):
+        """One video's MP4, checked against its recorded sha256 first: a first message with the
+        video's record, then the file in chunks of up to 1 MiB (data).
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def DeleteVideo(self, request, context):
+        """Deletes a video's file and record.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')
@@ -201,6 +240,21 @@ def add_AgentServiceServicer_to_server(servicer, server):
                     servicer.Navigate,
                     request_deserializer=hrl_dot_v1_dot_agents__pb2.NavigateRequest.FromString,
                     response_serializer=hrl_dot_v1_dot_agents__pb2.NavigateEvent.SerializeToString,
+            ),
+            'ListVideos': grpc.unary_unary_rpc_method_handler(
+                    servicer.ListVideos,
+                    request_deserializer=hrl_dot_v1_dot_agents__pb2.ListVideosRequest.FromString,
+                    response_serializer=hrl_dot_v1_dot_agents__pb2.ListVideosResponse.SerializeToString,
+            ),
+            'DownloadVideo': grpc.unary_stream_rpc_method_handler(
+                    servicer.DownloadVideo,
+                    request_deserializer=hrl_dot_v1_dot_agents__pb2.DownloadVideoRequest.FromString,
+                    response_serializer=hrl_dot_v1_dot_agents__pb2.VideoChunk.SerializeToString,
+            ),
+            'DeleteVideo': grpc.unary_unary_rpc_method_handler(
+                    servicer.DeleteVideo,
+                    request_deserializer=hrl_dot_v1_dot_agents__pb2.DeleteVideoRequest.FromString,
+                    response_serializer=hrl_dot_v1_dot_agents__pb2.DeleteVideoResponse.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -446,6 +500,87 @@ class AgentService:
             '/hrl.v1.AgentService/Navigate',
             hrl_dot_v1_dot_agents__pb2.NavigateRequest.SerializeToString,
             hrl_dot_v1_dot_agents__pb2.NavigateEvent.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ListVideos(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hrl.v1.AgentService/ListVideos',
+            hrl_dot_v1_dot_agents__pb2.ListVideosRequest.SerializeToString,
+            hrl_dot_v1_dot_agents__pb2.ListVideosResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def DownloadVideo(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_stream(
+            request,
+            target,
+            '/hrl.v1.AgentService/DownloadVideo',
+            hrl_dot_v1_dot_agents__pb2.DownloadVideoRequest.SerializeToString,
+            hrl_dot_v1_dot_agents__pb2.VideoChunk.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def DeleteVideo(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hrl.v1.AgentService/DeleteVideo',
+            hrl_dot_v1_dot_agents__pb2.DeleteVideoRequest.SerializeToString,
+            hrl_dot_v1_dot_agents__pb2.DeleteVideoResponse.FromString,
             options,
             channel_credentials,
             insecure,

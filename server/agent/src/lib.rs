@@ -72,7 +72,7 @@ pub use tasks::free_space::{
 pub use tasks::{
     AntMazeConfig, CrossFixedConfig, CurvePoint, FreeSpaceTaskConfig, MazeConfig, RandomGoalConfig,
     ResultsTable, TableRow, TaskConfig, TaskName, TaskObserver, TaskProgress, TaskResult, TaskSpec,
-    WaypointsConfig, curves_csv, curves_svg, results_csv, run_task, run_task_with,
+    WaypointsConfig, curves_csv, curves_svg, results_csv, run_task, run_task_filmed, run_task_with,
 };
 pub use top::explore::{
     ExploreConfig, ExploreProgress, ExploreResult, ExploreStatus, Explorer, FrontierTarget,

@@ -22,6 +22,7 @@ use crate::slurm_training::SlurmTraining;
 use crate::store::batches::Backend;
 use crate::store::s3::{S3Storage, S3Url};
 use crate::store::{ArtefactStorage, DATABASE_FILE, LocalDirStorage, Store, verify_artefacts};
+use crate::videos::Videos;
 
 /// Everything the services call into.
 pub struct Core {
@@ -107,12 +108,18 @@ impl Core {
             config.jobs.max_evaluations,
             config.limits.max_evaluation_steps,
         ));
+        let videos = Arc::new(Videos::new(
+            Arc::clone(&store),
+            Arc::clone(&storage),
+            config.agents.max_video_frames,
+        ));
         // Batch workers requeue runs a crash left RUNNING (batches.on_restart).
         let batches = Arc::new(BatchManager::start(
             &config.batches,
             &config.limits,
             Arc::clone(&store),
             Arc::clone(&libraries),
+            Arc::clone(&videos),
         )?);
         let idle = config.limits.environment_idle_secs;
         let pool = Arc::new(EnvPool::new(
@@ -125,6 +132,7 @@ impl Core {
             Arc::clone(&libraries),
             Arc::clone(&pool),
             Arc::clone(&jobs),
+            videos,
             config.agents.clone(),
         ));
         Ok(Self {

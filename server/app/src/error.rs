@@ -53,6 +53,12 @@ pub enum ServerError {
         /// The id that was asked for.
         id: String,
     },
+    /// No video has this id (never recorded, or deleted).
+    #[error("video '{id}' not found; ListVideos lists the videos")]
+    VideoNotFound {
+        /// The id that was asked for.
+        id: String,
+    },
     /// The request is valid but the resource's state does not allow it (cancelling a finished
     /// operation, evaluating a quarantined library, ...); the message says why.
     #[error("{message}")]
@@ -211,6 +217,8 @@ fn sim_code(sim: &SimError) -> Code {
         SimError::ModelCompile(_) => Code::Internal,
         // The server's machine cannot render (no EGL): its operator has to install it.
         SimError::Render(_) => Code::FailedPrecondition,
+        // Frames are checked before they reach the encoder: a failure there is ours.
+        SimError::Video(_) => Code::Internal,
     }
 }
 
@@ -248,7 +256,8 @@ impl ServerError {
             | ServerError::OperationNotFound { .. }
             | ServerError::LibraryNotFound { .. }
             | ServerError::BatchNotFound { .. }
-            | ServerError::AgentNotFound { .. } => Code::NotFound,
+            | ServerError::AgentNotFound { .. }
+            | ServerError::VideoNotFound { .. } => Code::NotFound,
             ServerError::FailedPrecondition { .. } => Code::FailedPrecondition,
             ServerError::DataLoss { .. } => Code::DataLoss,
             ServerError::LimitExceeded { .. } => Code::ResourceExhausted,

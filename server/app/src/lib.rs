@@ -42,6 +42,7 @@ pub mod store;
 pub mod telemetry;
 pub mod tls;
 pub mod tracked;
+pub mod videos;
 pub mod workers;
 
 use std::net::SocketAddr;

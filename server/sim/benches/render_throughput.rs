@@ -7,15 +7,50 @@
 //! it renders a few frames only, as a smoke test, and skips Gymnasium.
 //! `HRL_BENCH_FRAMES` sets the frames per camera (default 200); each rate is the best of three
 //! rounds, Gymnasium's too.
+//!
+//! The video pipeline: a walk of the complex maze filmed by [`VideoRecorder`] (`top` camera,
+//! an overlay of a few hundred marks, a frame every 2 steps, H.264), timed from the recorder's
+//! start to the finished MP4, against the time its frames take alone at the `top`-with-overlay
+//! frame rate measured just before (the target is at most 1.2×).
 #![allow(clippy::print_stdout)]
 
 use std::path::PathBuf;
 use std::process::Command;
 use std::time::Instant;
 
-use hrl_sim::{AntEnv, Arena, Camera, EnvConfig, FrameRequest, Renderer, bench};
+use hrl_sim::{
+    AntEnv, Arena, Camera, EnvConfig, FrameRequest, Mark, Overlay, Renderer, VideoFormat,
+    VideoOptions, VideoRecorder, bench,
+};
+
+/// A graph-like overlay: a 20 × 10 grid of nodes 1 m apart with their edges, a path and the
+/// two balls (about 600 marks, an explored maze's order of size).
+fn grid_overlay() -> Overlay {
+    let mut o = Overlay::default();
+    for i in 0..20 {
+        for j in 0..10 {
+            let p = [f64::from(i) - 10.0, f64::from(j) - 5.0];
+            o.points.push((p, Mark::VisitedNode));
+            o.segments.push((p, [p[0] + 1.0, p[1]], Mark::FeasibleEdge));
+            o.segments.push((p, [p[0], p[1] + 1.0], Mark::BlockedEdge));
+        }
+    }
+    o.segments.push(([-10.0, -5.0], [9.0, 4.0], Mark::Path));
+    o.points.push(([0.0, 0.0], Mark::Subgoal));
+    o.points.push(([9.0, 4.0], Mark::Goal));
+    o
+}
 
 fn fps(env: &mut AntEnv, camera: &Camera, frames: u32) -> anyhow::Result<f64> {
+    fps_with(env, camera, None, frames)
+}
+
+fn fps_with(
+    env: &mut AntEnv,
+    camera: &Camera,
+    overlay: Option<&Overlay>,
+    frames: u32,
+) -> anyhow::Result<f64> {
     let mut renderer = Renderer::new();
     let request = FrameRequest {
         camera: camera.clone(),
@@ -23,12 +58,12 @@ fn fps(env: &mut AntEnv, camera: &Camera, frames: u32) -> anyhow::Result<f64> {
         height: 480,
         depth: false,
     };
-    renderer.render(env, &request)?; // the GL context is made here
+    renderer.render_with(env, &request, overlay)?; // the GL context is made here
     let mut best = 0.0_f64;
     for _ in 0..3 {
         let start = Instant::now();
         for _ in 0..frames {
-            renderer.render(env, &request)?;
+            renderer.render_with(env, &request, overlay)?;
         }
         best = best.max(f64::from(frames) / start.elapsed().as_secs_f64());
     }
@@ -85,8 +120,54 @@ fn main() -> anyhow::Result<()> {
     }
     println!("track camera (complex maze):    {track:>8.1} frames/s");
     println!("top camera (complex maze):      {top:>8.1} frames/s");
+    let overlaid = fps_with(&mut maze, &Camera::Top, Some(&grid_overlay()), frames)?;
+    println!("top camera + overlay (600 marks): {overlaid:>6.1} frames/s");
+    video(&maze, frames, overlaid)?;
     let steps = if full { 20_000 } else { 200 };
     let env = bench::env_steps_per_sec(&EnvConfig::default(), steps)?;
     println!("AntEnv::step, rendering off:    {env:>8.0} env steps/s");
+    Ok(())
+}
+
+/// Films a walk of `2 * frames` random steps and compares its wall time with `frames` frames
+/// at `fps` (the rate the frames alone take).
+fn video(maze: &AntEnv, frames: u32, fps: f64) -> anyhow::Result<()> {
+    let mut env = AntEnv::new(maze.config().clone())?;
+    let options = VideoOptions {
+        camera: Camera::Top,
+        format: VideoFormat {
+            width: 480,
+            height: 480,
+            fps: 30,
+        },
+        stride: 2,
+        max_frames: u64::MAX,
+    };
+    let overlay = grid_overlay();
+    let started = Instant::now();
+    let mut recorder = VideoRecorder::start(&env, options, Some(overlay.clone()))?;
+    let mut rng = 1_u64;
+    for _ in 0..2 * frames {
+        let action: Vec<f64> = (0..8)
+            .map(|_| {
+                rng = rng.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1);
+                (rng >> 11) as f64 / (1_u64 << 53) as f64 * 2.0 - 1.0
+            })
+            .collect();
+        env.step(&action)?;
+        recorder.step(&env, || Some(overlay.clone()));
+    }
+    let recording = recorder.finish()?;
+    let wall = started.elapsed().as_secs_f64();
+    let alone = recording.frames as f64 / fps;
+    println!(
+        "video, {} frames (top + overlay, stride 2, 480x480 H.264, {:.1} MB): ready in {wall:.2} s \
+         = {:.2}x the {alone:.2} s its frames take alone; render thread {:.2} s, encoder {:.2} s",
+        recording.frames,
+        recording.mp4.len() as f64 / 1e6,
+        wall / alone,
+        recording.render_secs,
+        recording.encode_secs
+    );
     Ok(())
 }

@@ -29,6 +29,9 @@ pub enum SimError {
     /// A frame could not be rendered: no EGL device, or the GL context failed.
     #[error("render: {0}")]
     Render(String),
+    /// A video could not be encoded or recorded.
+    #[error("video: {0}")]
+    Video(String),
 }
 
 impl SimError {

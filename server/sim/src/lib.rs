@@ -8,6 +8,8 @@
 //!   Ant-v5's trajectory (tested against a recorded fixture).
 //! - [`Arena`] is free space, explicit [`WallBox`]es, or a [`MazeMap`]; [`Arena::builtin`] knows
 //!   the names in [`BUILTIN_ARENAS`].
+//! - [`Renderer`] draws frames of an [`AntEnv`] headless (EGL), with an agent's [`Overlay`];
+//!   [`VideoRecorder`] makes an MP4 of a walk beside it ([`Mp4Encoder`]: OpenH264 and `mp4`).
 //! - [`StateLayout`] documents s^l, s^m and s^h dimension by dimension.
 //!
 //! The crate is synchronous and knows nothing of gRPC; every bad input is a [`SimError`] that names
@@ -19,7 +21,10 @@ pub mod bench;
 mod env;
 mod error;
 mod mjcf;
+mod overlay;
+mod recorder;
 mod render;
+mod video;
 
 pub use arena::{
     Arena, BUILTIN_ARENAS, CROSS_GOALS, Cell, MAX_COORD, MAX_MAZE_CELLS, MAX_MAZE_SCALE,
@@ -32,4 +37,7 @@ pub use env::{
 };
 pub use error::SimError;
 pub use mjcf::{ANT_XML, Gear, ant_xml, arena_xml};
+pub use overlay::{MAX_OVERLAY_GEOMS, Mark, Overlay};
+pub use recorder::{Recording, VideoOptions, VideoRecorder};
 pub use render::{Camera, EGL_PACKAGES, Frame, FrameRequest, MAX_FRAME_SIDE, Renderer};
+pub use video::{MAX_VIDEO_FPS, MIN_VIDEO_SIDE, Mp4Encoder, VideoFormat};

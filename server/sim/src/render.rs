@@ -23,7 +23,7 @@ use mujoco_rs::prelude::{
     MjvScene,
 };
 
-use crate::{AntEnv, SimError};
+use crate::{AntEnv, Overlay, SimError};
 
 /// Largest frame width and height (the model's offscreen buffer, `visual/global` in
 /// `assets/ant.xml`).
@@ -141,6 +141,8 @@ pub const EGL_PACKAGES: &str = "libegl1, libegl-mesa0 and libgl1-mesa-dri (Debia
 struct Gl {
     // Field order is drop order: MuJoCo's context goes while the GL context is still there.
     scene: MjvScene,
+    /// Geoms the model's own scene needs (the scene holds these plus an overlay's).
+    base_geoms: usize,
     context: MjrContext,
     surface: Surface<PbufferSurface>,
     gl: PossiblyCurrentContext,
@@ -165,13 +167,15 @@ impl Gl {
                     #[allow(unsafe_code)]
                     let mut context = unsafe { MjrContext::new(env.model()) };
                     context.offscreen();
-                    let scene = MjvScene::new(env.model(), env.model().ffi().ngeom as usize + 100);
+                    let base_geoms = env.model().ffi().ngeom as usize + 100;
+                    let scene = MjvScene::new(env.model(), base_geoms);
                     tracing::debug!(
                         device = device.name().unwrap_or("unnamed"),
                         "EGL context made"
                     );
                     return Ok(Self {
                         scene,
+                        base_geoms,
                         context,
                         surface,
                         gl,
@@ -266,6 +270,17 @@ impl Renderer {
     /// Errors: a bad size or an unknown camera (InvalidArgument), and no EGL on this machine
     /// ([`SimError::Render`], naming the packages to install).
     pub fn render(&mut self, env: &mut AntEnv, request: &FrameRequest) -> Result<Frame, SimError> {
+        self.render_with(env, request, None)
+    }
+
+    /// [`Self::render`], with `overlay`'s marks drawn into the scene (any camera; they are
+    /// made for `top`).
+    pub fn render_with(
+        &mut self,
+        env: &mut AntEnv,
+        request: &FrameRequest,
+        overlay: Option<&Overlay>,
+    ) -> Result<Frame, SimError> {
         request.validate()?;
         if request.camera == Camera::Gymnasium && self.gymnasium_lookat.is_none() {
             self.gymnasium_lookat = Some(median_geom_position(env));
@@ -290,6 +305,27 @@ impl Renderer {
             &MjvPerturb::default(),
             &mut camera,
         );
+        if let Some(overlay) = overlay {
+            let needed = gl.base_geoms + overlay.geoms();
+            if gl.scene.ffi().maxgeom < i32::try_from(needed).unwrap_or(i32::MAX) {
+                // Room for this overlay and some growth; the geoms are remade below.
+                gl.scene = MjvScene::new(env.model(), needed + needed / 2);
+                gl.scene.update(
+                    env.data_mut(),
+                    &MjvOption::default(),
+                    &MjvPerturb::default(),
+                    &mut camera,
+                );
+            }
+            let wall_top = env
+                .config()
+                .arena
+                .walls()
+                .iter()
+                .map(|w| w.height)
+                .fold(0.0, f64::max);
+            overlay.draw(&mut gl.scene, wall_top);
+        }
         let (w, h) = (request.width as usize, request.height as usize);
         let viewport = MjrRectangle::new(0, 0, request.width as i32, request.height as i32);
         gl.scene.render(&viewport, &gl.context);

@@ -61,6 +61,7 @@ fn navigate(agent: &str, goal: [f64; 2], max_steps: u64, direct: bool) -> proto:
         goal_y: goal[1],
         max_steps,
         direct,
+        video: None,
     }
 }
 

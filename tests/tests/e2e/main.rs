@@ -29,3 +29,4 @@ mod python;
 mod render;
 mod shutdown;
 mod slurm;
+mod videos;

@@ -408,7 +408,8 @@ fn environments_of_gone_clients_are_deleted_and_agents_keep_theirs() -> anyhow::
 /// pretrained libraries: gear150 listed, an environment created, stepped and deleted, typed
 /// errors (`NotFound` naming the id, `InvalidArgument`, `Unavailable`, `Unauthenticated`
 /// against a second server that requires a token), an agent on gear150 in the cross arena
-/// exploring 300 steps followed with `watch()` to the end, a short navigation stream, and a
+/// exploring 300 steps followed with `watch()` to the end, a short navigation stream, a filmed
+/// navigation whose video is listed, downloaded (size and sha256 checked) and deleted, and a
 /// one-run `free_space` batch watched to the end with its results.
 #[test]
 fn python_typed_client_drives_agents_and_batches() -> anyhow::Result<()> {
@@ -485,6 +486,25 @@ fn python_typed_client_drives_agents_and_batches() -> anyhow::Result<()> {
             .is_some_and(|n| (1..=40).contains(&n)),
         "{summary}"
     );
+    // The short navigation's video: one frame at the start and one every 4 steps, downloaded
+    // whole and checked, then deleted.
+    let video = &agent["video"];
+    let steps = video["steps"].as_u64().unwrap_or(0);
+    assert_eq!(video["frames"].as_u64(), Some(1 + steps / 4), "{summary}");
+    assert_eq!(video["size"], serde_json::json!([160, 120]), "{summary}");
+    for key in ["bytes_match", "sha256_match", "mp4"] {
+        assert_eq!(video[key], true, "{key}: {summary}");
+    }
+    assert_eq!(
+        video["files_left"],
+        serde_json::json!(["leg.mp4"]),
+        "{summary}"
+    );
+    assert!(
+        text(&video["not_found_after_delete"], &["NOT_FOUND", "vid-"]),
+        "{summary}"
+    );
+    assert_eq!(video["listed_after_delete"], false, "{summary}");
     let batch = &summary["batch"];
     assert_eq!(batch["last_done"], true, "{summary}");
     assert_eq!(batch["state"], "BATCH_STATE_SUCCEEDED", "{summary}");

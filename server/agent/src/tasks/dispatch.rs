@@ -10,7 +10,7 @@
 use std::collections::BTreeMap;
 use std::time::Instant;
 
-use hrl_sim::{AntEnv, EnvConfig};
+use hrl_sim::{AntEnv, EnvConfig, Recording, VideoOptions, VideoRecorder};
 
 use crate::error::{AgentError, Result};
 use crate::low::library::BehaviourLibrary;
@@ -34,6 +34,58 @@ pub fn run_task(
     dynamics: &DynamicsSet,
     observer: &mut dyn TaskObserver,
 ) -> Result<TaskResult> {
+    let (cfg, mut env) = task_ant(spec, library)?;
+    let speed = library.free_space_speed();
+    run_configured(spec, &cfg, &mut env, library, dynamics, speed, observer)
+}
+
+/// [`run_task`], filmed: a [`VideoRecorder`] follows every step of the run (from the first,
+/// with `video`'s camera, size and stride; states beyond `video.max_frames` are left out and
+/// counted). Filming only reads the ant, so the result is the one `run_task` gives.
+pub fn run_task_filmed(
+    spec: &TaskSpec,
+    library: &BehaviourLibrary,
+    dynamics: &DynamicsSet,
+    observer: &mut dyn TaskObserver,
+    video: VideoOptions,
+) -> Result<(TaskResult, Recording)> {
+    let (cfg, env) = task_ant(spec, library)?;
+    let recorder = VideoRecorder::start(&env, video, None)?;
+    let mut filmed = FilmedAnt { env, recorder };
+    let speed = library.free_space_speed();
+    let result = run_configured(spec, &cfg, &mut filmed, library, dynamics, speed, observer)?;
+    Ok((result, filmed.recorder.finish()?))
+}
+
+/// An ant whose every step (and every reset and recovery, through the next step's state) is
+/// handed to a recorder.
+struct FilmedAnt {
+    env: AntEnv,
+    recorder: VideoRecorder,
+}
+
+impl Environment for FilmedAnt {
+    fn observation(&self) -> hrl_sim::Observation {
+        Environment::observation(&self.env)
+    }
+
+    fn step(&mut self, action: &[f64]) -> Result<hrl_sim::StepOutcome> {
+        let outcome = Environment::step(&mut self.env, action)?;
+        self.recorder.step(&self.env, || None);
+        Ok(outcome)
+    }
+
+    fn reset_at_rest(&mut self) -> Result<hrl_sim::Observation> {
+        Environment::reset_at_rest(&mut self.env)
+    }
+
+    fn stand_up(&mut self) -> Option<hrl_sim::Observation> {
+        Environment::stand_up(&mut self.env)
+    }
+}
+
+/// The task's config and the ant it runs on: its arena and gear, seeded, with fall recovery.
+fn task_ant(spec: &TaskSpec, library: &BehaviourLibrary) -> Result<(TaskConfig, AntEnv)> {
     let cfg = spec.config()?;
     let gear = cfg.gear();
     if library.manifest().gear() != gear {
@@ -59,9 +111,7 @@ pub fn run_task(
     };
     // `AntEnv::new` resets once with the seeded Gymnasium start noise: every seed starts from
     // its own pose at the arena's start.
-    let mut env = AntEnv::new(env_cfg)?;
-    let speed = library.free_space_speed();
-    run_configured(spec, &cfg, &mut env, library, dynamics, speed, observer)
+    Ok((cfg, AntEnv::new(env_cfg)?))
 }
 
 /// Runs `spec` in `env`, which must stand at the task's arena start ([`TaskSpec::arena`]):

@@ -23,7 +23,7 @@ pub mod settings;
 pub mod spec;
 pub mod waypoints;
 
-pub use dispatch::{run_task, run_task_with};
+pub use dispatch::{run_task, run_task_filmed, run_task_with};
 pub use free_space::FreeSpaceTaskConfig;
 pub use maze::{AntMazeConfig, CrossFixedConfig, MazeConfig, RandomGoalConfig};
 pub use name::TaskName;

@@ -391,6 +391,21 @@ impl Explorer {
         self.status != ExploreStatus::Running
     }
 
+    /// The frontier node being walked to, if any.
+    pub fn target(&self) -> Option<NodeId> {
+        self.walker.target()
+    }
+
+    /// The subgoal being approached.
+    pub fn subgoal(&self) -> Option<NodeId> {
+        self.walker.subgoal()
+    }
+
+    /// The rest of the current leg's plan: the last node reached, then the subgoals to come.
+    pub fn remaining_path(&self) -> &[NodeId] {
+        self.walker.remaining()
+    }
+
     /// Steps taken so far.
     pub fn steps(&self) -> u64 {
         self.walker.steps()

@@ -5,9 +5,11 @@
 //! - [`walker`] — one leg through the mid level, keeping the graph up to date.
 //! - [`planner`] — Algorithm 1: plan, walk, replan until the goal.
 //! - [`explore`] — learning the graph by visiting the closest frontier node.
+//! - [`overlay`] — the graph and the plan as marks in the renderer's `top` frames.
 
 pub mod explore;
 pub mod graph;
+pub mod overlay;
 pub mod paths;
 pub mod planner;
 pub mod walker;

@@ -1,6 +1,7 @@
 //! Exploration: Algorithm 1's reward-free graph learning on the agent's environment,
 //! checkpointed and resumed after a restart.
 
+use super::videos::{Filming, walk_overlay};
 use super::*;
 
 impl Agents {
@@ -10,8 +11,12 @@ impl Agents {
         self: &Arc<Self>,
         id: &str,
         budget: u64,
+        video: Option<VideoSpec>,
     ) -> Result<OperationRecord, ServerError> {
         let record = self.record(id)?;
+        if let Some(v) = &video {
+            self.videos.check_frames(v, budget)?;
+        }
         let progress = TrainingProgress {
             counters: BTreeMap::from([
                 ("env_steps".to_owned(), 0.0),
@@ -20,8 +25,13 @@ impl Agents {
             ]),
             ..TrainingProgress::default()
         };
-        let spec = json!({ "agent_id": id, "budget": budget }).to_string();
-        self.start_explore(&record, ExploreLeg { budget, done: 0 }, |tracked| {
+        let spec = json!({ "agent_id": id, "budget": budget, "video": video }).to_string();
+        let leg = ExploreLeg {
+            budget,
+            done: 0,
+            video,
+        };
+        self.start_explore(&record, leg, |tracked| {
             tracked.start(OperationKind::Explore, spec, progress)
         })
     }
@@ -57,7 +67,7 @@ impl Agents {
             hrl_agent::enable_flush_denormals();
             let span = tracing::info_span!("explore", op = %tt.id(), agent = %agent);
             let _entered = span.enter();
-            let outcome = this.run_explore(env, ctx, &tt, &agent, brain, graph, &cfg, leg);
+            let outcome = this.run_explore(env, ctx, &tt, &agent, brain, graph, &cfg, &leg);
             // Free the agent and its environment before watchers hear of the end.
             drop(work);
             ctx.release();
@@ -115,6 +125,8 @@ impl Agents {
         struct Spec {
             agent_id: String,
             budget: u64,
+            #[serde(default)]
+            video: Option<VideoSpec>,
         }
         let spec: Spec = serde_json::from_str(&op.spec_json)
             .map_err(|e| ServerError::Store(format!("the stored spec: {e}")))?;
@@ -162,6 +174,7 @@ impl Agents {
             let leg = ExploreLeg {
                 budget: spec.budget,
                 done: done.min(spec.budget),
+                video: spec.video,
             };
             let how = format!(
                 "went on from step {} in a new environment {env_id}, with the ant where the \
@@ -184,10 +197,23 @@ impl Agents {
         brain: Brain,
         graph: GridGraph,
         cfg: &ExploreConfig,
-        leg: ExploreLeg,
+        leg: &ExploreLeg,
     ) -> Outcome {
         let mut explorer = match Explorer::new(env, graph, cfg) {
             Ok(e) => e,
+            Err(e) => return Outcome::failed(e),
+        };
+        let draw = |e: &Explorer| {
+            let target = e.target().map(|n| e.graph().position(n));
+            walk_overlay(e.graph(), e.remaining_path(), e.subgoal(), target)
+        };
+        let mut filming = match leg
+            .video
+            .as_ref()
+            .map(|v| Filming::start(env, v, self.videos.max_frames(), || draw(&explorer)))
+            .transpose()
+        {
+            Ok(f) => f,
             Err(e) => return Outcome::failed(e),
         };
         let started = std::time::Instant::now();
@@ -271,6 +297,9 @@ impl Agents {
                 error = Some(e.into());
                 break;
             }
+            if let Some(rec) = filming.as_mut() {
+                rec.step(env, || draw(&explorer));
+            }
             if explorer.steps() % 100 == 0 {
                 publish(&explorer);
             }
@@ -302,8 +331,23 @@ impl Agents {
             ExploreStatus::Explored => "explored",
             ExploreStatus::BudgetExhausted => "budget_exhausted",
         };
+        let video = filming.map(|f| {
+            f.finish().and_then(|recording| {
+                self.videos.save(
+                    VideoSubject::of_agent(id, "explore"),
+                    Some(t.id()),
+                    recording,
+                    p.env_steps,
+                )
+            })
+        });
+        let video_id = match video.transpose() {
+            Ok(v) => v.map(|v| v.record.id),
+            Err(e) => return Outcome::failed(e),
+        };
         let result = json!({
             "agent_id": id,
+            "video_id": video_id,
             "status": status,
             "env_steps": leg.done + p.env_steps,
             "falls": p.falls,

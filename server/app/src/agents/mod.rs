@@ -49,6 +49,7 @@ use crate::store::{
     Store, library_key,
 };
 use crate::tracked::Tracked;
+use crate::videos::{VideoFilter, VideoSpec, VideoSubject, VideoView, Videos};
 
 /// The mid level of the agent RPCs: ours, as in the tasks (the uniform sampler keeps its last
 /// best sequence), without per-step records.
@@ -67,6 +68,7 @@ mod dynamics;
 mod explore;
 mod import;
 mod navigate;
+mod videos;
 
 pub use import::import_libraries;
 pub use navigate::{NavEvent, NavStep, NavSummary, NavigateParams};
@@ -93,6 +95,9 @@ pub struct AgentsConfig {
     /// An exploration saves the graph it has learnt (and the agent's counters) every this many
     /// environment steps, so that a crash loses at most that much of it.
     pub explore_checkpoint_steps: u64,
+    /// Most frames one video may have (an exploration's or a navigation's steps / stride + 1);
+    /// a video is held in memory until it is saved, about 4 MB per 1,000 frames at 480×480.
+    pub max_video_frames: u64,
 }
 
 impl Default for AgentsConfig {
@@ -103,6 +108,7 @@ impl Default for AgentsConfig {
             default_navigate_steps: 2_000,
             max_navigate_steps: 100_000,
             explore_checkpoint_steps: 1000,
+            max_video_frames: 10_000,
         }
     }
 }
@@ -111,11 +117,12 @@ impl Default for AgentsConfig {
 const SHUTTING_DOWN: &str = "the server is shutting down";
 
 /// The part of an exploration one run does: `done` of `budget` steps were done before (by the
-/// run a restart interrupted).
-#[derive(Debug, Clone, Copy)]
+/// run a restart interrupted), and the video it records.
+#[derive(Debug, Clone)]
 struct ExploreLeg {
     budget: u64,
     done: u64,
+    video: Option<VideoSpec>,
 }
 
 /// What a TrainDynamics operation records as its spec (enough to run it again).
@@ -239,6 +246,7 @@ pub struct Agents {
     libraries: Arc<Libraries>,
     pool: Arc<EnvPool>,
     jobs: Arc<JobManager>,
+    videos: Arc<Videos>,
     cfg: AgentsConfig,
     /// Libraries whose dynamics are being trained now → the operation.
     training: Mutex<HashMap<String, String>>,
@@ -294,6 +302,7 @@ impl Agents {
         libraries: Arc<Libraries>,
         pool: Arc<EnvPool>,
         jobs: Arc<JobManager>,
+        videos: Arc<Videos>,
         cfg: AgentsConfig,
     ) -> Self {
         Self {
@@ -302,6 +311,7 @@ impl Agents {
             libraries,
             pool,
             jobs,
+            videos,
             cfg,
             training: Mutex::new(HashMap::new()),
             working: Mutex::new(HashMap::new()),
@@ -314,6 +324,11 @@ impl Agents {
     /// The limits and defaults in use.
     pub fn config(&self) -> &AgentsConfig {
         &self.cfg
+    }
+
+    /// The videos of explorations, navigations and batch runs.
+    pub fn videos(&self) -> &Videos {
+        &self.videos
     }
 
     fn library_record(&self, id: &str) -> Result<ArtefactRecord, ServerError> {
@@ -510,6 +525,10 @@ impl Agents {
             lock(&self.deleting).insert(id.to_owned());
         }
         let result = (|| -> Result<(), ServerError> {
+            self.videos.delete_all(VideoFilter {
+                agent: Some(id),
+                ..VideoFilter::default()
+            })?;
             self.store.delete_agent(id)?;
             let dir = format!("{}/{id}", crate::store::agents::AGENTS);
             self.storage.delete(&dir)?;

@@ -1,6 +1,8 @@
 //! Navigation to a goal over the learnt graph, streamed step by step.
 
+use super::videos::{Filming, walk_overlay};
 use super::*;
+use hrl_sim::Overlay;
 
 /// One step of a navigation, for the stream.
 #[derive(Debug, Clone, PartialEq)]
@@ -34,6 +36,8 @@ pub struct NavSummary {
     pub blocked_edges: u32,
     /// SVG picture of the graph, the path taken and the goal.
     pub svg: String,
+    /// The video, when one was asked for.
+    pub video: Option<VideoView>,
 }
 
 /// What a navigation stream carries.
@@ -42,11 +46,11 @@ pub enum NavEvent {
     /// One environment step.
     Step(NavStep),
     /// The end (always the last event of a navigation that was not stopped by an error).
-    Done(NavSummary),
+    Done(Box<NavSummary>),
 }
 
 /// What a Navigate call asks for (validated).
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct NavigateParams {
     /// Goal (x, y).
     pub goal: [f64; 2],
@@ -56,6 +60,8 @@ pub struct NavigateParams {
     pub direct: bool,
     /// The call's deadline (`grpc-timeout`): the work stops there.
     pub deadline: Option<Instant>,
+    /// A video to record.
+    pub video: Option<VideoSpec>,
 }
 
 impl Agents {
@@ -67,6 +73,9 @@ impl Agents {
         params: NavigateParams,
     ) -> Result<mpsc::Receiver<Result<NavEvent, ServerError>>, ServerError> {
         let record = self.record(id)?;
+        if let Some(v) = &params.video {
+            self.videos.check_frames(v, params.max_steps)?;
+        }
         let brain = self.load_brain(&record.library_id)?;
         let graph = self.load_graph(&record)?;
         if !params.direct && !graph.covers(params.goal) {
@@ -95,12 +104,12 @@ impl Agents {
             hrl_agent::enable_flush_denormals();
             let span = tracing::info_span!("navigate", agent = %agent, goal = ?params.goal, direct = params.direct);
             let _entered = span.enter();
-            let result = this.run_navigate(env, ctx, &agent, &brain, graph, params, &tx);
+            let result = this.run_navigate(env, ctx, &agent, &brain, graph, &params, &tx);
             // Free the agent and its environment before the caller hears of the end.
             drop(work);
             ctx.release();
             let last = match result {
-                Ok(Some(summary)) => Ok(NavEvent::Done(summary)),
+                Ok(Some(summary)) => Ok(NavEvent::Done(Box::new(summary))),
                 Ok(None) => return,
                 Err(e) => {
                     tracing::warn!(error = %e, "navigation failed");
@@ -121,7 +130,7 @@ impl Agents {
         id: &str,
         brain: &Brain,
         graph: GridGraph,
-        params: NavigateParams,
+        params: &NavigateParams,
         tx: &mpsc::Sender<Result<NavEvent, ServerError>>,
     ) -> Result<Option<NavSummary>, ServerError> {
         let names: Vec<String> = brain
@@ -149,10 +158,24 @@ impl Agents {
             lock(&self.positions).insert(id.to_owned(), at);
             send(record)
         };
+        let film = |env: &AntEnv, first: &dyn Fn() -> Overlay| {
+            params
+                .video
+                .as_ref()
+                .map(|v| Filming::start(env, v, self.videos.max_frames(), first))
+                .transpose()
+        };
+        let goal = Some(params.goal);
+        let mut filming;
         let (mut summary, graph) = if params.direct {
             let mut n = Navigator::new(env, &params.goal, params.max_steps, &nav)?;
+            let draw = || walk_overlay(&graph, &[], None, goal);
+            filming = film(env, &draw)?;
             while !n.is_done() && !ctx.stopping() && !late() {
                 let r = n.step(env, &brain.library, &brain.dynamics)?;
+                if let Some(f) = filming.as_mut() {
+                    f.step(env, draw);
+                }
                 if !send(r) {
                     gone = true;
                     break;
@@ -174,6 +197,7 @@ impl Agents {
                 plans: 0,
                 blocked_edges: 0,
                 svg: String::new(),
+                video: None,
             };
             (s, graph)
         } else {
@@ -183,8 +207,14 @@ impl Agents {
                 ..FollowConfig::default()
             };
             let mut f = PathFollower::new(env, graph, params.goal, &cfg)?;
+            let draw =
+                |f: &PathFollower| walk_overlay(f.graph(), f.remaining_path(), f.subgoal(), goal);
+            filming = film(env, &|| draw(&f))?;
             while !f.is_done() && !ctx.stopping() && !late() {
                 let step = f.step(env, &brain.library, &brain.dynamics)?;
+                if let Some(rec) = filming.as_mut() {
+                    rec.step(env, || draw(&f));
+                }
                 if !send(step.record) {
                     gone = true;
                     break;
@@ -207,6 +237,7 @@ impl Agents {
                 plans: u32::try_from(r.plans.len()).unwrap_or(u32::MAX),
                 blocked_edges: u32::try_from(r.blocked.len()).unwrap_or(u32::MAX),
                 svg: String::new(),
+                video: None,
             };
             (s, graph)
         };
@@ -216,6 +247,14 @@ impl Agents {
         })?;
         let record = self.record(id)?;
         summary.svg = picture(&record, &graph, &thin(&path), &[params.goal]);
+        if let Some(f) = filming.filter(|_| !gone) {
+            summary.video = Some(self.videos.save(
+                VideoSubject::of_agent(id, "navigate"),
+                None,
+                f.finish()?,
+                summary.steps,
+            )?);
+        }
         if gone {
             tracing::info!(
                 steps = summary.steps,

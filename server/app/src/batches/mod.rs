@@ -38,6 +38,7 @@ use crate::libraries::Libraries;
 use crate::operation::now_ms;
 use crate::store::Store;
 use crate::store::batches::{Backend, BatchRecord, RunCounts, RunRecord, RunState};
+use crate::videos::{VideoFilter, VideoSpec, VideoSubject, Videos};
 use crate::workers::{WorkQueue, WorkerPool};
 
 mod config;
@@ -58,7 +59,7 @@ pub use run::{
     DYNAMICS_DIR, LogObserver, RunOutcome, execute_run, library_dir_in_data_dir, run_of_spec,
     run_once,
 };
-pub use spec::{BatchSpec, GridSpec, Seeds};
+pub use spec::{BatchSpec, BatchVideo, GridSpec, Seeds};
 pub use view::{
     BatchResults, BatchState, BatchView, MetricSummary, RunView, batch_state, summarise,
 };
@@ -204,8 +205,12 @@ fn run_queued(shared: &Shared, key: &RunKey) -> Result<(), ServerError> {
     let outcome = std::panic::catch_unwind(AssertUnwindSafe(|| {
         let spec: TaskSpec = serde_json::from_str(&run.spec_json)
             .map_err(|e| ServerError::Store(format!("run {index}'s stored spec: {e}")))?;
+        let video = run_video(shared, batch, index)?;
         let dir = shared.libraries.verified_dir(&run.library_id)?;
-        execute_run(&spec, &dir, &mut observer)
+        let max_frames = shared.videos.max_frames();
+        let options = video.as_ref().map(|v| v.options(max_frames));
+        let (result, recording) = execute_run(&spec, &dir, &mut observer, options)?;
+        Ok((result, video.zip(recording)))
     }))
     .unwrap_or_else(|panic| Err(ServerError::panicked("running a task", "the run", &*panic)));
     let stopped = observer.stopped;
@@ -213,7 +218,19 @@ fn run_queued(shared: &Shared, key: &RunKey) -> Result<(), ServerError> {
     let wall = started.elapsed().as_secs_f64();
     let now = now_ms();
     match outcome {
-        Ok(result) => {
+        Ok((result, video)) => {
+            if let Some(video) = video {
+                let subject = VideoSubject {
+                    source: "run".to_owned(),
+                    batch_id: Some(batch.to_owned()),
+                    run_index: Some(index),
+                    ..VideoSubject::default()
+                };
+                // The result is kept whatever happens to the video.
+                if let Err(e) = shared.videos.save(subject, None, video, result.env_steps) {
+                    tracing::warn!(error = %e, "the run's video could not be saved");
+                }
+            }
             retry_write(shared, "record the run's end", || {
                 record_success(&shared.store, batch, index, &result, now)
             })?;
@@ -273,6 +290,17 @@ fn run_queued(shared: &Shared, key: &RunKey) -> Result<(), ServerError> {
     Ok(())
 }
 
+/// The video run `index` of `batch` asks for (its batch spec's `"video"`), if any.
+fn run_video(shared: &Shared, batch: &str, index: u32) -> Result<Option<VideoSpec>, ServerError> {
+    let Some(record) = shared.store.get_batch(batch)? else {
+        return Ok(None);
+    };
+    match BatchSpec::parse(&record.spec_json)?.video {
+        Some(v) => v.for_run(index, &shared.limits),
+        None => Ok(None),
+    }
+}
+
 /// Batches: records in SQLite, queued runs on worker threads or on a Slurm cluster.
 pub struct BatchManager {
     shared: Arc<Shared>,
@@ -313,6 +341,7 @@ impl BatchManager {
         limits: &Limits,
         store: Arc<Store>,
         libraries: Arc<Libraries>,
+        videos: Arc<Videos>,
     ) -> Result<Self, ServerError> {
         cfg.validate()?;
         let recovery = store.recover_batch_runs(
@@ -332,6 +361,7 @@ impl BatchManager {
         let shared = Arc::new(Shared {
             store,
             libraries,
+            videos,
             cfg: cfg.clone(),
             limits: limits.clone(),
             queue: WorkQueue::new(queued),
@@ -382,6 +412,15 @@ impl BatchManager {
                 "this batch asks for the slurm backend, but the server has no \
                  batches.slurm.shared_dir (the directory every node shares): set it in the \
                  server's config, or submit with \"backend\": \"local\"",
+            ));
+        }
+        if spec.video.is_some() && backend != Backend::Local {
+            return Err(ServerError::invalid(
+                "spec_json.video",
+                format!(
+                    "videos are recorded by the server's own workers, and this batch runs on                      the {} backend; submit it with \"backend\": \"local\" or without                      \"video\"",
+                    backend.as_str()
+                ),
             ));
         }
         let runs = spec.expand(s.cfg.max_runs_per_batch, &s.limits)?;
@@ -521,6 +560,13 @@ impl BatchManager {
             ))),
             Some(true) => {
                 lock(&s.watchers).remove(id);
+                let videos = VideoFilter {
+                    batch: Some(id),
+                    ..VideoFilter::default()
+                };
+                if let Err(e) = s.videos.delete_all(videos) {
+                    tracing::warn!(batch = %id, error = %e, "cannot delete the batch's videos");
+                }
                 if let Some(slurm) = &self.slurm {
                     slurm.remove_batch_dir(id);
                 }

@@ -7,6 +7,7 @@ use std::time::{Duration, Instant};
 
 use hrl_agent::tasks::{TaskName, TaskObserver, TaskProgress, TaskResult, TaskSpec};
 use hrl_agent::{BehaviourLibrary, DynamicsSet};
+use hrl_sim::{Recording, VideoOptions};
 use serde::{Deserialize, Serialize};
 
 use crate::bounds::Limits;
@@ -42,13 +43,14 @@ pub fn run_of_spec(
 }
 
 /// Runs one task against the library in `library_dir` and the dynamics models in its
-/// `dynamics/` directory. The single code path of the batch queue and `hrl-server run`.
-/// Blocking and CPU-bound: call it on a worker thread.
+/// `dynamics/` directory, filmed when `video` is given. The single code path of the batch
+/// queue and `hrl-server run`. Blocking and CPU-bound: call it on a worker thread.
 pub fn execute_run(
     spec: &TaskSpec,
     library_dir: &Path,
     observer: &mut dyn TaskObserver,
-) -> Result<TaskResult, ServerError> {
+    video: Option<VideoOptions>,
+) -> Result<(TaskResult, Option<Recording>), ServerError> {
     let dynamics_dir = library_dir.join(DYNAMICS_DIR);
     if !dynamics_dir.is_dir() {
         return Err(ServerError::precondition(format!(
@@ -60,9 +62,17 @@ pub fn execute_run(
     }
     let library = BehaviourLibrary::load(library_dir)?;
     let dynamics = DynamicsSet::load(&dynamics_dir)?;
-    Ok(hrl_agent::tasks::run_task(
-        spec, &library, &dynamics, observer,
-    )?)
+    Ok(match video {
+        Some(video) => {
+            let (result, recording) =
+                hrl_agent::tasks::run_task_filmed(spec, &library, &dynamics, observer, video)?;
+            (result, Some(recording))
+        }
+        None => (
+            hrl_agent::tasks::run_task(spec, &library, &dynamics, observer)?,
+            None,
+        ),
+    })
 }
 
 /// The library directory `hrl-server run` uses without `--library-dir`: the spec's library
@@ -314,5 +324,11 @@ pub fn run_once(
     let span = tracing::info_span!("batch_run", spec = %spec_path.display(), run = index);
     let _entered = span.enter();
     tracing::info!(task = run.task.as_str(), seed = run.seed, library = %dir.display(), "run started");
-    execute_run(&run, &dir, &mut LogObserver::writing_to(progress_file))
+    let (result, _) = execute_run(
+        &run,
+        &dir,
+        &mut LogObserver::writing_to(progress_file),
+        None,
+    )?;
+    Ok(result)
 }

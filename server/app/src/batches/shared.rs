@@ -15,6 +15,7 @@ use crate::error::ServerError;
 use crate::libraries::Libraries;
 use crate::store::Store;
 use crate::store::batches::{BatchRecord, RunCounts, RunState};
+use crate::videos::Videos;
 use crate::workers::WorkQueue;
 
 /// The latest progress of a running run and its stop flag.
@@ -31,6 +32,7 @@ pub(super) type RunKey = (String, u32);
 pub(super) struct Shared {
     pub(super) store: Arc<Store>,
     pub(super) libraries: Arc<Libraries>,
+    pub(super) videos: Arc<Videos>,
     pub(super) cfg: BatchesConfig,
     pub(super) limits: Limits,
     pub(super) queue: WorkQueue<RunKey>,

@@ -8,6 +8,7 @@ use crate::bounds::Limits;
 use crate::bounds::len_u64;
 use crate::error::ServerError;
 use crate::store::batches::Backend;
+use crate::videos::{VideoRequest, VideoSpec};
 
 /// Seeds of a grid: a count N (seeds 0..N) or an explicit list.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -90,11 +91,74 @@ pub struct BatchSpec {
     /// Absent: `batches.backend`.
     #[serde(default)]
     pub backend: Option<Backend>,
+    /// Videos of the runs (the local backend only), e.g. `{"camera": "top", "stride": 4,
+    /// "runs": [0, 1]}`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub video: Option<BatchVideo>,
     /// The limits the batch was accepted under, written by the server into the spec file a
     /// cluster task reads (never sent by a client), so that a node checks each run against
     /// them rather than against its own defaults.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub server_limits: Option<ServerLimits>,
+}
+
+/// Videos of a batch's runs: each filmed run gets one from its first step (a run longer than
+/// `agents.max_video_frames` frames keeps its first frames and counts the rest as left out).
+/// Batch runs draw no overlay: the graph a task builds stays inside the task.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct BatchVideo {
+    /// `top` (default), `track`, `gymnasium` or a camera the model names.
+    pub camera: String,
+    /// Pixels, even; 0: 480.
+    pub width: u32,
+    /// Pixels, even; 0: 480.
+    pub height: u32,
+    /// Playback frames per second; 0: 30.
+    pub fps: u32,
+    /// A frame every `stride` environment steps; 0: 2.
+    pub stride: u32,
+    /// The runs to film, by index; absent: every run.
+    pub runs: Option<Vec<u32>>,
+}
+
+impl BatchVideo {
+    /// The video of run `index` (None if it is not filmed), checked against `limits`.
+    pub fn for_run(&self, index: u32, limits: &Limits) -> Result<Option<VideoSpec>, ServerError> {
+        if self.runs.as_ref().is_some_and(|r| !r.contains(&index)) {
+            return Ok(None);
+        }
+        self.spec(limits).map(Some)
+    }
+
+    fn spec(&self, limits: &Limits) -> Result<VideoSpec, ServerError> {
+        let request = VideoRequest {
+            camera: self.camera.clone(),
+            width: self.width,
+            height: self.height,
+            fps: self.fps,
+            stride: self.stride,
+            no_overlay: true,
+        };
+        VideoSpec::resolve(&request, limits, "spec_json.video")
+    }
+
+    /// Checks the options and that every filmed run exists among `runs` runs.
+    fn check(&self, runs: usize, limits: &Limits) -> Result<(), ServerError> {
+        self.spec(limits)?;
+        if let Some(i) = self
+            .runs
+            .iter()
+            .flatten()
+            .find(|&&i| usize::try_from(i).map_or(true, |i| i >= runs))
+        {
+            return Err(ServerError::invalid(
+                "spec_json.video.runs",
+                format!("run {i} does not exist: the batch has {runs} runs (0..{runs})"),
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// The server's limits as a cluster task needs them (see [`BatchSpec::server_limits`]).
@@ -271,6 +335,9 @@ impl BatchSpec {
                     }
                 }
             }
+        }
+        if let Some(video) = &self.video {
+            video.check(out.len(), limits)?;
         }
         for (i, run) in out.iter().enumerate() {
             run.validate()

@@ -17,8 +17,9 @@ use crate::agents::{
 use crate::bounds::Limits;
 use crate::error::ServerError;
 use crate::grpc::convert::environments::MAX_ID_BYTES;
-use crate::grpc::convert::{self, operations};
+use crate::grpc::convert::{self, operations, videos};
 use crate::runtime::blocking;
+use crate::videos::VideoFilter;
 
 /// The AgentService implementation.
 #[derive(Debug, Clone)]
@@ -53,6 +54,9 @@ pub fn id_field<'a>(field: &str, id: &'a str, what: &str) -> Result<&'a str, Ser
 
 const AGENT_ID: &str = "an agent id (ag-...) from CreateAgent or ListAgents";
 const LIBRARY_ID: &str = "a library id (lib-... or an imported name) from ListLibraries";
+const VIDEO_ID: &str = "a video id (vid-...) from ListVideos";
+/// Bytes of MP4 per DownloadVideo message.
+const VIDEO_CHUNK_BYTES: usize = 1 << 20;
 const ENV_ID: &str = "an environment id (env-...) from CreateEnvironment";
 
 /// A goal coordinate: finite and within the arena limit.
@@ -215,10 +219,14 @@ pub fn nav_event(e: NavEvent) -> pb::NavigateEvent {
             plans: s.plans,
             blocked_edges: s.blocked_edges,
             svg: s.svg,
+            video: s.video.as_ref().map(videos::video),
         }),
     };
     pb::NavigateEvent { event: Some(event) }
 }
+
+/// The stream DownloadVideo returns.
+pub type DownloadVideoStream = Pin<Box<dyn Stream<Item = Result<pb::VideoChunk, Status>> + Send>>;
 
 /// The stream Navigate returns.
 pub type NavigateStream = Pin<Box<dyn Stream<Item = Result<pb::NavigateEvent, Status>> + Send>>;
@@ -316,8 +324,9 @@ impl AgentService for AgentsService {
             cfg.max_explore_budget,
             "agents.max_explore_budget",
         )?;
+        let video = videos::video_spec(req.video.as_ref(), &self.limits)?;
         let agents = Arc::clone(&self.agents);
-        let record = blocking(move || agents.explore(&id, budget)).await?;
+        let record = blocking(move || agents.explore(&id, budget, video)).await?;
         Ok(Response::new(operations::operation(&record)))
     }
 
@@ -359,6 +368,7 @@ impl AgentService for AgentsService {
             max_steps,
             direct: req.direct,
             deadline,
+            video: videos::video_spec(req.video.as_ref(), &self.limits)?,
         };
         let agents = Arc::clone(&self.agents);
         let rx = blocking(move || agents.navigate(&id, params)).await?;
@@ -368,6 +378,72 @@ impl AgentService for AgentsService {
             Some((event.map(nav_event).map_err(Status::from), rx))
         });
         Ok(Response::new(Box::pin(stream)))
+    }
+
+    #[tracing::instrument(skip_all, fields(agent = ?request.get_ref().agent_id))]
+    async fn list_videos(
+        &self,
+        request: Request<pb::ListVideosRequest>,
+    ) -> Result<Response<pb::ListVideosResponse>, Status> {
+        let req = request.into_inner();
+        let filter = |field: &str, v: String, what: &str| -> Result<Option<String>, ServerError> {
+            if v.is_empty() {
+                return Ok(None);
+            }
+            id_field(field, &v, what)?;
+            Ok(Some(v))
+        };
+        let agent = filter("agent_id", req.agent_id, AGENT_ID)?;
+        let op = filter("operation_id", req.operation_id, "an operation id (op-...)")?;
+        let batch = filter("batch_id", req.batch_id, "a batch id (batch-...)")?;
+        let agents = Arc::clone(&self.agents);
+        let list = blocking(move || {
+            agents.videos().list(VideoFilter {
+                agent: agent.as_deref(),
+                operation: op.as_deref(),
+                batch: batch.as_deref(),
+            })
+        })
+        .await?;
+        Ok(Response::new(pb::ListVideosResponse {
+            videos: list.iter().map(videos::video).collect(),
+        }))
+    }
+
+    type DownloadVideoStream = DownloadVideoStream;
+
+    #[tracing::instrument(skip_all, fields(video = ?request.get_ref().id))]
+    async fn download_video(
+        &self,
+        request: Request<pb::DownloadVideoRequest>,
+    ) -> Result<Response<Self::DownloadVideoStream>, Status> {
+        let id = id_field("id", &request.get_ref().id, VIDEO_ID)?.to_owned();
+        let agents = Arc::clone(&self.agents);
+        let (view, bytes) = blocking(move || agents.videos().file(&id)).await?;
+        let first = pb::VideoChunk {
+            video: Some(videos::video(&view)),
+            data: Vec::new(),
+        };
+        let chunks: Vec<pb::VideoChunk> = std::iter::once(first)
+            .chain(bytes.chunks(VIDEO_CHUNK_BYTES).map(|c| pb::VideoChunk {
+                video: None,
+                data: c.to_vec(),
+            }))
+            .collect();
+        Ok(Response::new(Box::pin(futures::stream::iter(
+            chunks.into_iter().map(Ok),
+        ))))
+    }
+
+    #[tracing::instrument(skip_all, fields(video = ?request.get_ref().id))]
+    async fn delete_video(
+        &self,
+        request: Request<pb::DeleteVideoRequest>,
+    ) -> Result<Response<pb::DeleteVideoResponse>, Status> {
+        let id = id_field("id", &request.get_ref().id, VIDEO_ID)?.to_owned();
+        let agents = Arc::clone(&self.agents);
+        blocking(move || agents.videos().delete(&id)).await?;
+        Ok(Response::new(pb::DeleteVideoResponse {}))
     }
 }
 

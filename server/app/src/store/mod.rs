@@ -36,24 +36,36 @@ pub fn library_key(id: &str) -> String {
     format!("{LIBRARIES}/{id}")
 }
 
+/// Key prefix (directory under the data dir) of recorded videos.
+pub const VIDEOS: &str = "videos";
+
+/// The artefact key of video `id` (one MP4 file).
+pub fn video_key(id: &str) -> String {
+    format!("{VIDEOS}/{id}.mp4")
+}
+
 /// What kind of artefact a record is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ArtefactKind {
     /// A behaviour library directory.
     Library,
+    /// A video (MP4) of an exploration or a navigation.
+    Video,
 }
 
 impl ArtefactKind {
     fn as_str(self) -> &'static str {
         match self {
             Self::Library => "library",
+            Self::Video => "video",
         }
     }
 
     fn parse(s: &str) -> Result<Self, ServerError> {
         match s {
             "library" => Ok(Self::Library),
+            "video" => Ok(Self::Video),
             other => Err(ServerError::Store(format!(
                 "artefact kind {other:?} in the database is not one this server knows"
             ))),
@@ -604,8 +616,8 @@ pub struct VerifyReport {
 }
 
 /// Hashes every usable artefact and compares it with its record; quarantines and marks what
-/// does not match, marks what is gone, and quarantines files under `libraries/` that no record
-/// names. Also empties the staging area. Run at start-up, before anything is loaded.
+/// does not match, marks what is gone, and quarantines files under `libraries/` and `videos/`
+/// that no record names. Also empties the staging area. Run at start-up, before anything is loaded.
 pub fn verify_artefacts(
     store: &Store,
     storage: &dyn ArtefactStorage,
@@ -642,7 +654,9 @@ pub fn verify_artefacts(
             }
         }
     }
-    for key in storage.list(LIBRARIES)? {
+    let mut keys = storage.list(LIBRARIES)?;
+    keys.extend(storage.list(VIDEOS)?);
+    for key in keys {
         if records.iter().any(|a| a.path == key) {
             continue;
         }

@@ -94,15 +94,7 @@ fn checked(
             ),
         )
     })?;
-    if camera.len() > MAX_CAMERA_NAME || camera.chars().any(char::is_control) {
-        return Err(ServerError::invalid(
-            format!("{prefix}camera"),
-            format!(
-                "must be a camera name of at most {MAX_CAMERA_NAME} printable bytes: \
-                 gymnasium, track, top or one the model names"
-            ),
-        ));
-    }
+    check_camera(&format!("{prefix}camera"), camera)?;
     let side = |field: &str, v: u32, max: u32| {
         let v = if v == 0 {
             DEFAULT_FRAME_SIDE.min(max)
@@ -125,6 +117,21 @@ fn checked(
         depth,
     };
     Ok((request, format))
+}
+
+/// Checks a camera name's length and characters (whether the model has it is checked when a
+/// frame is rendered).
+pub fn check_camera(field: &str, camera: &str) -> Result<(), ServerError> {
+    if camera.len() > MAX_CAMERA_NAME || camera.chars().any(char::is_control) {
+        return Err(ServerError::invalid(
+            field,
+            format!(
+                "must be a camera name of at most {MAX_CAMERA_NAME} printable bytes: \
+                 gymnasium, track, top or one the model names"
+            ),
+        ));
+    }
+    Ok(())
 }
 
 /// The frames of a step batch in `format`.

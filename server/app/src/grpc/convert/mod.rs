@@ -5,6 +5,7 @@
 pub mod environments;
 pub mod frames;
 pub mod operations;
+pub mod videos;
 
 /// Milliseconds since the epoch as a protobuf Timestamp.
 pub fn timestamp(ms: i64) -> prost_types::Timestamp {
