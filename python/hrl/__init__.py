@@ -7,6 +7,7 @@ server environment; importing ``hrl`` registers it as ``hrl/RemoteAnt-v0``::
     import gymnasium as gym
     import hrl  # noqa: F401  (registers hrl/RemoteAnt-v0)
     env = gym.make("hrl/RemoteAnt-v0", address="127.0.0.1:50051")
+    envs = gym.make_vec("hrl/RemoteAnt-v0", num_envs=4, address="127.0.0.1:50051")
 
 ``hrl.client.Client`` is a small typed client over every service (environments, libraries,
 operations, batches, agents); failed calls raise ``hrl.client.HrlError`` subclasses::
@@ -45,6 +46,8 @@ __all__ = [
 gymnasium.register(
     id="hrl/RemoteAnt-v0",
     entry_point="hrl.gym:RemoteAnt",
+    # gym.make_vec steps every sub-env in one StepEnvironments call.
+    vector_entry_point="hrl.gym:RemoteAntVector",
     # Ant-v5's limit: episodes are truncated (not terminated) after 1000 steps.
     max_episode_steps=1000,
 )

@@ -356,8 +356,13 @@ class RemoteAnt(gymnasium.Env):
 
 class RemoteAntVector(gymnasium.vector.VectorEnv):
     """``num_envs`` RemoteAnts stepped by one StepEnvironments call (in parallel on the
-    server), with ``gymnasium.vector.SyncVectorEnv``'s semantics: next-step autoreset, sub-env
-    ``i`` seeded ``seed + i``, each truncated after ``max_episode_steps``."""
+    server), with ``gymnasium.vector.SyncVectorEnv``'s semantics: sub-env ``i`` seeded
+    ``seed + i``, each truncated after ``max_episode_steps``, Gymnasium's vector ``info``
+    (arrays with ``_key`` masks) and either autoreset mode (``autoreset_mode``: NEXT_STEP, the
+    default, or SAME_STEP, which puts ``final_obs`` and ``final_info`` in ``info``). Every
+    other keyword argument is :class:`RemoteAnt`'s (the arena, Ant-v5's options, the
+    connection, rendering). It is ``hrl/RemoteAnt-v0``'s vector entry point:
+    ``gym.make_vec("hrl/RemoteAnt-v0", num_envs=4, arena="cross")``."""
 
     metadata = {
         "autoreset_mode": gymnasium.vector.AutoresetMode.NEXT_STEP,
@@ -365,19 +370,24 @@ class RemoteAntVector(gymnasium.vector.VectorEnv):
         "render_fps": 20,
     }
 
-    def __init__(self, num_envs: int = 2, address: str = "127.0.0.1:50051",
-                 max_episode_steps: int = 1000, timeout: float = 30.0,
-                 render_mode: str | None = None, width: int = 480, height: int = 480,
-                 camera: str = "gymnasium", arena: str = "free", token: str | None = None,
-                 root_certificates: bytes | str | None = None,
-                 credentials: grpc.ChannelCredentials | None = None):
-        self.envs = [
-            RemoteAnt(address=address, arena=arena, timeout=timeout, render_mode=render_mode,
-                      width=width, height=height, camera=camera, token=token,
-                      root_certificates=root_certificates, credentials=credentials)
-            for _ in range(num_envs)
-        ]
-        self.render_mode = render_mode
+    def __init__(self, num_envs: int = 2, max_episode_steps: int = 1000,
+                 autoreset_mode: gymnasium.vector.AutoresetMode | str =
+                 gymnasium.vector.AutoresetMode.NEXT_STEP, **kwargs):
+        mode = gymnasium.vector.AutoresetMode(autoreset_mode)
+        if mode not in (gymnasium.vector.AutoresetMode.NEXT_STEP,
+                        gymnasium.vector.AutoresetMode.SAME_STEP):
+            raise ValueError(f"autoreset_mode: NEXT_STEP or SAME_STEP, got {mode}")
+        self.metadata = {**type(self).metadata, "autoreset_mode": mode}
+        self.autoreset_mode = mode
+        self.envs: list[RemoteAnt] = []
+        try:
+            for _ in range(num_envs):
+                self.envs.append(RemoteAnt(**kwargs))
+        except BaseException:
+            for env in self.envs:
+                env.close()
+            raise
+        self.render_mode = kwargs.get("render_mode")
         self.num_envs = num_envs
         self.single_observation_space = self.envs[0].observation_space
         self.single_action_space = self.envs[0].action_space
@@ -385,17 +395,21 @@ class RemoteAntVector(gymnasium.vector.VectorEnv):
         self.action_space = gymnasium.vector.utils.batch_space(self.single_action_space, num_envs)
         self._stub = self.envs[0]._stub
         self._metadata = self.envs[0]._metadata
-        self._timeout = timeout
+        self._timeout = self.envs[0]._timeout
         self._limit = max_episode_steps
         self._elapsed = np.zeros(num_envs, dtype=np.int64)
         self._autoreset = np.zeros(num_envs, dtype=np.bool_)
 
     def reset(self, *, seed=None, options=None):
         seeds = [None] * self.num_envs if seed is None else [seed + i for i in range(self.num_envs)]
-        obs = np.stack([env.reset(seed=s)[0] for env, s in zip(self.envs, seeds)])
+        obs = np.zeros((self.num_envs,) + self.single_observation_space.shape)
+        infos: dict = {}
+        for i, (env, s) in enumerate(zip(self.envs, seeds)):
+            obs[i], info = env.reset(seed=s, options=options)
+            infos = self._add_info(infos, info, i)
         self._elapsed[:] = 0
         self._autoreset[:] = False
-        return obs, {}
+        return obs, infos
 
     def step(self, actions):
         actions = np.asarray(actions)
@@ -418,18 +432,27 @@ class RemoteAntVector(gymnasium.vector.VectorEnv):
         rewards = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=np.bool_)
         truncated = np.zeros(self.num_envs, dtype=np.bool_)
+        infos: dict = {}
         results = dict(zip(stepping, transitions))
-        for i in range(self.num_envs):
-            if self._autoreset[i]:
-                obs[i], _ = self.envs[i].reset()
+        for i, env in enumerate(self.envs):
+            if self._autoreset[i]:  # NEXT_STEP: this step only resets
+                obs[i], info = env.reset()
                 self._elapsed[i] = 0
             else:
-                obs[i], rewards[i], terminated[i], _, _ = step_result(
-                    results[i], actions[i], self.envs[i]._init_qpos[:2], self.envs[i]._ant)
+                obs[i], rewards[i], terminated[i], _, info = step_result(
+                    results[i], actions[i], env._init_qpos[:2], env._ant)
                 self._elapsed[i] += 1
                 truncated[i] = self._elapsed[i] >= self._limit
-        self._autoreset = terminated | truncated
-        return obs, rewards, terminated, truncated, {}
+                if self.autoreset_mode == gymnasium.vector.AutoresetMode.SAME_STEP and (
+                        terminated[i] or truncated[i]):
+                    infos = self._add_info(infos, {"final_obs": obs[i].copy(),
+                                                   "final_info": info}, i)
+                    obs[i], info = env.reset()
+                    self._elapsed[i] = 0
+            infos = self._add_info(infos, info, i)
+        if self.autoreset_mode == gymnasium.vector.AutoresetMode.NEXT_STEP:
+            self._autoreset = terminated | truncated
+        return obs, rewards, terminated, truncated, infos
 
     def render(self):
         """One frame per sub-environment, as ``SyncVectorEnv.render()`` returns them."""

@@ -55,27 +55,62 @@ def compare(address: str, seed: int, steps: int, **kwargs) -> dict:
     return {"seed": seed, "steps": steps, "episode_ends": ends, **worst}
 
 
-def compare_vector(address: str, seed: int, steps: int) -> dict:
-    local = gym.vector.SyncVectorEnv([lambda: gym.make("Ant-v5") for _ in range(2)])
-    remote = RemoteAntVector(num_envs=2, address=address)
+def vector_info_difference(local: dict, remote: dict, where: str) -> float:
+    """The largest difference between two vector infos (arrays with `_key` masks, nested
+    dicts for final_info); their keys and masks must be the same."""
+    assert sorted(local) == sorted(remote), f"{where}: info keys {sorted(local)} vs {sorted(remote)}"
+    worst = 0.0
+    for k, a in local.items():
+        b = remote[k]
+        if isinstance(a, dict):
+            worst = max(worst, vector_info_difference(a, b, f"{where} {k}"))
+        elif k.startswith("_"):
+            assert (np.asarray(a) == np.asarray(b)).all(), f"{where}: mask {k} {a} vs {b}"
+        elif np.asarray(a).dtype == object:  # final_obs: one array or None per env
+            for x, y in zip(a, b):
+                assert (x is None) == (y is None), f"{where}: {k} {a} vs {b}"
+                if x is not None:
+                    worst = max(worst, float(np.max(np.abs(np.asarray(x) - np.asarray(y)))))
+        else:
+            worst = max(worst, float(np.max(np.abs(np.asarray(a, dtype=np.float64)
+                                                   - np.asarray(b, dtype=np.float64)))))
+    return worst
+
+
+def compare_vector(address: str, seed: int, steps: int, mode: str) -> dict:
+    """gym.make_vec("hrl/RemoteAnt-v0") (its vector entry point) against Gymnasium's own
+    SyncVectorEnv of two Ant-v5, in autoreset mode `mode`: observations, rewards, ends and
+    every info key with its mask."""
+    autoreset = gym.vector.AutoresetMode(mode)
+    local = gym.make_vec("Ant-v5", num_envs=2, vectorization_mode="sync",
+                         vector_kwargs={"autoreset_mode": autoreset})
+    remote = gym.make_vec("hrl/RemoteAnt-v0", num_envs=2, address=address,
+                          autoreset_mode=autoreset)
+    assert isinstance(remote.unwrapped, RemoteAntVector), type(remote.unwrapped)
+    assert remote.metadata["autoreset_mode"] == autoreset
     rng = np.random.default_rng(seed)
-    obs_l, _ = local.reset(seed=seed)
-    obs_r, _ = remote.reset(seed=seed)
-    worst = {"obs": float(np.max(np.abs(obs_l - obs_r))), "reward": 0.0}
+    obs_l, info_l = local.reset(seed=seed)
+    obs_r, info_r = remote.reset(seed=seed)
+    worst = {"obs": float(np.max(np.abs(obs_l - obs_r))), "reward": 0.0,
+             "info": vector_info_difference(info_l, info_r, "reset")}
     ends = 0
+    keys = set()
     for t in range(steps):
         actions = rng.uniform(-1.0, 1.0, size=(2, 8)).astype(np.float32)
-        obs_l, rew_l, term_l, trunc_l, _ = local.step(actions)
-        obs_r, rew_r, term_r, trunc_r, _ = remote.step(actions)
+        obs_l, rew_l, term_l, trunc_l, info_l = local.step(actions)
+        obs_r, rew_r, term_r, trunc_r, info_r = remote.step(actions)
         worst["obs"] = max(worst["obs"], float(np.max(np.abs(obs_l - obs_r))))
         worst["reward"] = max(worst["reward"], float(np.max(np.abs(rew_l - rew_r))))
+        worst["info"] = max(worst["info"], vector_info_difference(info_l, info_r, f"step {t}"))
         assert (term_l == term_r).all() and (trunc_l == trunc_r).all(), (
             f"vector step {t}: local {term_l, trunc_l}, remote {term_r, trunc_r}"
         )
         ends += int(np.sum(term_l | trunc_l))
+        keys |= set(info_r)
     local.close()
     remote.close()
-    return {"seed": seed, "steps": steps, "episode_ends": ends, **worst}
+    return {"seed": seed, "steps": steps, "mode": mode, "episode_ends": ends,
+            "info_keys": sorted(keys), **worst}
 
 
 def errors(address: str) -> dict:
@@ -125,7 +160,8 @@ def main() -> None:
         "worst_obs": max(r["obs"] for r in runs),
         "worst_reward": max(r["reward"] for r in runs),
         "worst_info": max(r["info"] for r in runs),
-        "vector": compare_vector(address, 3, 1200),
+        "vector": compare_vector(address, 3, 1200, "NextStep"),
+        "vector_same_step": compare_vector(address, 4, 1200, "SameStep"),
         "errors": errors(address),
     }
     print(json.dumps(summary))

@@ -5,6 +5,8 @@
 //! Nodes, feasible edges and the path lie on the floor (the ant walks over them); blocked
 //! edges are drawn just above the tallest wall, because most of them cross one.
 
+use std::collections::BTreeMap;
+
 use mujoco_rs::prelude::{MjtGeom, MjvScene};
 
 /// Largest number of geoms an overlay draws; what is beyond is left out (a 64×64 maze's
@@ -12,7 +14,7 @@ use mujoco_rs::prelude::{MjtGeom, MjvScene};
 pub const MAX_OVERLAY_GEOMS: usize = 16_384;
 
 /// What one mark of an overlay stands for; it sets its colour, size and height.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash)]
 pub enum Mark {
     /// A node the agent has visited (a small blue square).
     VisitedNode,
@@ -76,11 +78,11 @@ impl Overlay {
             Mark::VisitedNode | Mark::FeasibleEdge => FLOOR_Z,
         };
         // Segments first: the path over the edges, and balls over everything.
-        let mut segments: Vec<&([f64; 2], [f64; 2], Mark)> = self.segments.iter().collect();
+        let mut segments = joined(&self.segments);
         segments.sort_by_key(|s| s.2 == Mark::Path);
         let mut points: Vec<&([f64; 2], Mark)> = self.points.iter().collect();
         points.sort_by_key(|p| p.1 != Mark::VisitedNode);
-        for (a, b, mark) in segments.into_iter().take(MAX_OVERLAY_GEOMS) {
+        for (a, b, mark) in segments.iter().take(MAX_OVERLAY_GEOMS) {
             let width = if *mark == Mark::Path {
                 PATH_WIDTH
             } else {
@@ -116,5 +118,85 @@ impl Overlay {
                 return;
             }
         }
+    }
+}
+
+/// `segments` with the ones of one mark that continue each other along a row or a column
+/// joined into one line. A grid graph's edges are mostly unit steps along rows and columns,
+/// and every geom is a draw call of its own (about 25 µs on llvmpipe), so a row of 20
+/// feasible edges drawn as one line saves most of an explored maze's overlay time. The
+/// pixels are the same: the joined line covers exactly the segments it replaces.
+fn joined(segments: &[([f64; 2], [f64; 2], Mark)]) -> Vec<([f64; 2], [f64; 2], Mark)> {
+    // (mark, axis, the coordinate that stays fixed) → spans along the other axis.
+    let mut lines: BTreeMap<(Mark, usize, u64), Vec<(f64, f64)>> = BTreeMap::new();
+    let mut out = Vec::new();
+    for &(a, b, mark) in segments {
+        let axis = if a[1] == b[1] {
+            0
+        } else if a[0] == b[0] {
+            1
+        } else {
+            out.push((a, b, mark));
+            continue;
+        };
+        let fixed = a[1 - axis];
+        lines
+            .entry((mark, axis, fixed.to_bits()))
+            .or_default()
+            .push((a[axis].min(b[axis]), a[axis].max(b[axis])));
+    }
+    for ((mark, axis, fixed), mut spans) in lines {
+        let fixed = f64::from_bits(fixed);
+        let at = |v: f64| {
+            let mut p = [fixed; 2];
+            p[axis] = v;
+            p
+        };
+        spans.sort_by(|x, y| x.0.total_cmp(&y.0));
+        let mut current: Option<(f64, f64)> = None;
+        for (lo, hi) in spans {
+            current = match current {
+                Some((l, h)) if lo <= h => Some((l, h.max(hi))),
+                Some((l, h)) => {
+                    out.push((at(l), at(h), mark));
+                    Some((lo, hi))
+                }
+                None => Some((lo, hi)),
+            };
+        }
+        if let Some((l, h)) = current {
+            out.push((at(l), at(h), mark));
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn touching_segments_along_a_line_join_and_others_stay() {
+        let (e, b) = (Mark::FeasibleEdge, Mark::BlockedEdge);
+        let segments = vec![
+            ([1.0, 0.0], [2.0, 0.0], e),
+            ([0.0, 0.0], [1.0, 0.0], e),
+            ([3.0, 0.0], [4.0, 0.0], e), // a gap: a line of its own
+            ([2.0, 0.0], [2.0, 1.0], e), // the other axis
+            ([2.0, 1.0], [2.0, 2.0], e),
+            ([1.0, 0.0], [2.0, 0.0], b), // another mark
+            ([0.0, 0.0], [1.0, 1.0], e), // diagonal: kept as it is
+        ];
+        let mut got = joined(&segments);
+        got.sort_by(|x, y| format!("{x:?}").cmp(&format!("{y:?}")));
+        let mut want = vec![
+            ([0.0, 0.0], [2.0, 0.0], e),
+            ([3.0, 0.0], [4.0, 0.0], e),
+            ([2.0, 0.0], [2.0, 2.0], e),
+            ([1.0, 0.0], [2.0, 0.0], b),
+            ([0.0, 0.0], [1.0, 1.0], e),
+        ];
+        want.sort_by(|x, y| format!("{x:?}").cmp(&format!("{y:?}")));
+        assert_eq!(got, want);
     }
 }

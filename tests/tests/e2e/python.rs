@@ -158,20 +158,30 @@ fn python_package_is_fresh_and_remote_ant_equals_ant_v5() -> anyhow::Result<()> 
         ends > 0,
         "no episode ended, so terminations went untested: {summary}"
     );
-    // RemoteAntVector against gymnasium.vector.SyncVectorEnv of two Ant-v5.
-    let vector = &summary["vector"];
-    assert!(
-        vector["obs"].as_f64().is_some_and(|d| d <= 1e-9),
-        "{summary}"
-    );
-    assert!(
-        vector["reward"].as_f64().is_some_and(|d| d <= 1e-9),
-        "{summary}"
-    );
-    assert!(
-        vector["episode_ends"].as_u64().is_some_and(|n| n > 0),
-        "{summary}"
-    );
+    // gym.make_vec (RemoteAntVector) against gymnasium.vector.SyncVectorEnv of two Ant-v5,
+    // in both autoreset modes: observations, rewards, ends and every info key with its mask.
+    for key in ["vector", "vector_same_step"] {
+        let vector = &summary[key];
+        for what in ["obs", "reward", "info"] {
+            assert!(
+                vector[what].as_f64().is_some_and(|d| d <= 1e-9),
+                "{key} {what}: {summary}"
+            );
+        }
+        assert!(
+            vector["episode_ends"].as_u64().is_some_and(|n| n > 0),
+            "{key}: {summary}"
+        );
+        let has = |k: &str| {
+            vector["info_keys"]
+                .as_array()
+                .is_some_and(|keys| keys.iter().any(|x| x == k))
+        };
+        assert!(has("x_position") && has("_x_position"), "{key}: {summary}");
+        if key == "vector_same_step" {
+            assert!(has("final_obs") && has("final_info"), "{key}: {summary}");
+        }
+    }
     let errors = &summary["errors"];
     assert!(
         errors["wrong_shape"]
