@@ -146,6 +146,9 @@ fn video(maze: &AntEnv, frames: u32, fps: f64) -> anyhow::Result<()> {
     let overlay = grid_overlay();
     let started = Instant::now();
     let mut recorder = VideoRecorder::start(&env, options, Some(overlay.clone()))?;
+    // Making the render thread's GL context and its first frame; the frame rate above was
+    // measured after that.
+    let setup = started.elapsed().as_secs_f64();
     let mut rng = 1_u64;
     for _ in 0..2 * frames {
         let action: Vec<f64> = (0..8)
@@ -162,10 +165,12 @@ fn video(maze: &AntEnv, frames: u32, fps: f64) -> anyhow::Result<()> {
     let alone = recording.frames as f64 / fps;
     println!(
         "video, {} frames (top + overlay, stride 2, 480x480 H.264, {:.1} MB): ready in {wall:.2} s \
-         = {:.2}x the {alone:.2} s its frames take alone; render thread {:.2} s, encoder {:.2} s",
+         = {:.2}x the {alone:.2} s its frames take alone ({:.2}x after the {setup:.2} s of GL \
+         setup and first frame); render thread {:.2} s, encoder {:.2} s",
         recording.frames,
         recording.mp4.len() as f64 / 1e6,
         wall / alone,
+        (wall - setup) / alone,
         recording.render_secs,
         recording.encode_secs
     );
