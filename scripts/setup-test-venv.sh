@@ -37,6 +37,8 @@ requirements=(
   "PyYAML==6.0.2"
   # An S3-compatible server on loopback for the object-store and Kubernetes export tests.
   "moto[server]==5.2.7"
+  # TensorBoard's own event reader, for the server's event files.
+  "tensorboard==2.20.0"
 )
 
 stamp="$venv/.hrl-test-requirements"
@@ -48,7 +50,7 @@ find_grpcurl() {
 }
 
 check() {
-  "$venv/bin/python" -c 'import grpc, grpc_tools.protoc, google.protobuf, gymnasium, mujoco, imageio, imageio_ffmpeg, moviepy, av, yaml, moto.server, boto3' \
+  "$venv/bin/python" -c 'import grpc, grpc_tools.protoc, google.protobuf, gymnasium, mujoco, imageio, imageio_ffmpeg, moviepy, av, yaml, moto.server, boto3, tensorboard' \
     2>/dev/null || return 1
   local g
   g="$(find_grpcurl)" || return 1

@@ -247,7 +247,7 @@ fn sha256_hex(bytes: &[u8]) -> String {
 }
 
 /// Writes `bytes` to `path` through a temp file in the same directory and a rename.
-fn write_atomically(path: &std::path::Path, bytes: &[u8]) -> Result<(), ClientError> {
+pub(crate) fn write_atomically(path: &std::path::Path, bytes: &[u8]) -> Result<(), ClientError> {
     let io = |e: std::io::Error| ClientError::Io {
         context: format!("writing {}", path.display()),
         source: e,

@@ -166,6 +166,16 @@ impl BlockingClient {
         self.runtime.block_on(self.inner.delete_operation(id))
     }
 
+    /// See [`Client::download_tensorboard`].
+    pub fn download_tensorboard(
+        &self,
+        id: &str,
+        dir: &std::path::Path,
+    ) -> Result<Vec<std::path::PathBuf>, ClientError> {
+        self.runtime
+            .block_on(self.inner.download_tensorboard(id, dir))
+    }
+
     /// See [`Client::cancel_operation`].
     pub fn cancel_operation(&self, id: &str) -> Result<pb::Operation, ClientError> {
         self.runtime.block_on(self.inner.cancel_operation(id))

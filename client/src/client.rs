@@ -380,6 +380,57 @@ impl Client {
         Ok(())
     }
 
+    /// Writes operation `id`'s TensorBoard event files into `dir` (made if missing; each file
+    /// through a temp file and a rename); returns their paths.
+    pub async fn download_tensorboard(
+        &self,
+        id: &str,
+        dir: &std::path::Path,
+    ) -> Result<Vec<std::path::PathBuf>, ClientError> {
+        let request = pb::DownloadTensorBoardRequest {
+            name: id.to_owned(),
+        };
+        let mut stream = self
+            .operations
+            .clone()
+            .download_tensor_board(request)
+            .await?
+            .into_inner();
+        let mut files: Vec<(String, Vec<u8>)> = Vec::new();
+        while let Some(chunk) = stream.message().await? {
+            match files.last_mut() {
+                Some((name, bytes)) if *name == chunk.file => bytes.extend_from_slice(&chunk.data),
+                _ => files.push((chunk.file, chunk.data)),
+            }
+        }
+        std::fs::create_dir_all(dir).map_err(|e| ClientError::Io {
+            context: format!("creating {}", dir.display()),
+            source: e,
+        })?;
+        let mut written = Vec::with_capacity(files.len());
+        for (name, bytes) in files {
+            // `events...` or `RUN/events...`: the server names files, but a path must not
+            // escape `dir`.
+            let (run, file) = name.rsplit_once('/').unwrap_or(("", &name));
+            let plain = |s: &str| !s.contains(['/', '\\']) && s != "." && s != "..";
+            if !file.starts_with("events.out.tfevents.") || !plain(file) || !plain(run) {
+                return Err(ClientError::Rpc {
+                    code: tonic::Code::DataLoss,
+                    message: format!("the server sent an event file named {name:?}"),
+                });
+            }
+            let run_dir = dir.join(run);
+            std::fs::create_dir_all(&run_dir).map_err(|e| ClientError::Io {
+                context: format!("creating {}", run_dir.display()),
+                source: e,
+            })?;
+            let path = run_dir.join(file);
+            crate::agents::write_atomically(&path, &bytes)?;
+            written.push(path);
+        }
+        Ok(written)
+    }
+
     /// Asks an operation to stop; returns it as it is right after the request (a running one
     /// becomes CANCELLED within a training chunk: use [`Client::wait_operation`]).
     pub async fn cancel_operation(&self, id: &str) -> Result<pb::Operation, ClientError> {

@@ -39,6 +39,14 @@ pub enum OpCommand {
         /// Operation id (op-...).
         id: String,
     },
+    /// Download an operation's TensorBoard event files (then `tensorboard --logdir DIR`).
+    Tensorboard {
+        /// Operation id (op-...).
+        id: String,
+        /// Write the event files into this directory.
+        #[arg(long)]
+        out: std::path::PathBuf,
+    },
 }
 
 /// Runs one `hrl op` verb.
@@ -51,6 +59,17 @@ pub async fn op_command(
         OpCommand::List => show(&List(&client.list_operations().await?), as_json),
         OpCommand::Get { id } => show(&client.get_operation(&id).await?, as_json),
         OpCommand::Watch { id } => return watch_to_end(client, &id, as_json).await,
+        OpCommand::Tensorboard { id, out } => {
+            let files = client.download_tensorboard(&id, &out).await?;
+            let paths: Vec<String> = files.iter().map(|p| p.display().to_string()).collect();
+            let text = format!(
+                "{} event file(s) of {id} written to {}; run: tensorboard --logdir {}",
+                files.len(),
+                out.display(),
+                out.display()
+            );
+            show(&Line(text, json!({ "id": id, "files": paths })), as_json);
+        }
         OpCommand::Delete { id } => {
             client.delete_operation(&id).await?;
             let deleted = json!({ "id": id, "deleted": true });

@@ -237,6 +237,36 @@ class Client:
         """Forgets a finished operation (what it produced stays)."""
         self._call(self.operations.DeleteOperation, ops.DeleteOperationRequest(name=_id(op)))
 
+    def download_tensorboard(self, op: str | ops.Operation,
+                             out_dir: str | os.PathLike[str]) -> list[str]:
+        """Writes the operation's TensorBoard event files into ``out_dir`` (made if missing;
+        each through a temporary file and a rename); returns their paths. Then
+        ``tensorboard --logdir out_dir``."""
+        files: list[tuple[str, bytearray]] = []
+        for chunk in self._stream(self.operations.DownloadTensorBoard,
+                                  ops.DownloadTensorBoardRequest(name=_id(op))):
+            if files and files[-1][0] == chunk.file:
+                files[-1][1].extend(chunk.data)
+            else:
+                files.append((chunk.file, bytearray(chunk.data)))
+        written = []
+        for name, data in files:
+            # "events..." or "RUN/events...": a path from the server must not escape out_dir.
+            run, _, file = name.rpartition("/")
+            plain = all("/" not in s and "\\" not in s and s not in (".", "..") for s in (run, file))
+            if not file.startswith("events.out.tfevents.") or not plain:
+                raise HrlError(grpc.StatusCode.DATA_LOSS,
+                               f"the server sent an event file named {name!r}")
+            run_dir = os.path.join(os.fspath(out_dir), run)
+            os.makedirs(run_dir, exist_ok=True)
+            path = os.path.join(run_dir, file)
+            fd, tmp = tempfile.mkstemp(prefix=".hrl-events-", dir=run_dir)
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+            os.replace(tmp, path)
+            written.append(path)
+        return written
+
     def watch(self, op: str | ops.Operation) -> Iterator[ops.Operation]:
         """Yields the operation's snapshots (the current one, then one per progress update),
         the last one with ``done`` set."""

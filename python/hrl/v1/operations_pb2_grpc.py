@@ -60,6 +60,11 @@ class OperationServiceStub:
                 request_serializer=hrl_dot_v1_dot_operations__pb2.DeleteOperationRequest.SerializeToString,
                 response_deserializer=hrl_dot_v1_dot_operations__pb2.DeleteOperationResponse.FromString,
                 _registered_method=True)
+        self.DownloadTensorBoard = channel.unary_stream(
+                '/hrl.v1.OperationService/DownloadTensorBoard',
+                request_serializer=hrl_dot_v1_dot_operations__pb2.DownloadTensorBoardRequest.SerializeToString,
+                response_deserializer=hrl_dot_v1_dot_operations__pb2.TensorBoardChunk.FromString,
+                _registered_method=True)
 
 
 class OperationServiceServicer:
@@ -105,6 +110,16 @@ class OperationServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def DownloadTensorBoard(self, request, context):
+        """The operation's TensorBoard event files as far as they are written (progress as scalars:
+        per behaviour for a library training, the counters for an exploration), each sent in
+        chunks of up to 1 MiB with its file name. Write them into one directory and point
+        `tensorboard --logdir` at it.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_OperationServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -132,6 +147,11 @@ def add_OperationServiceServicer_to_server(servicer, server):
                     servicer.DeleteOperation,
                     request_deserializer=hrl_dot_v1_dot_operations__pb2.DeleteOperationRequest.FromString,
                     response_serializer=hrl_dot_v1_dot_operations__pb2.DeleteOperationResponse.SerializeToString,
+            ),
+            'DownloadTensorBoard': grpc.unary_stream_rpc_method_handler(
+                    servicer.DownloadTensorBoard,
+                    request_deserializer=hrl_dot_v1_dot_operations__pb2.DownloadTensorBoardRequest.FromString,
+                    response_serializer=hrl_dot_v1_dot_operations__pb2.TensorBoardChunk.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -270,6 +290,33 @@ class OperationService:
             '/hrl.v1.OperationService/DeleteOperation',
             hrl_dot_v1_dot_operations__pb2.DeleteOperationRequest.SerializeToString,
             hrl_dot_v1_dot_operations__pb2.DeleteOperationResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def DownloadTensorBoard(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_stream(
+            request,
+            target,
+            '/hrl.v1.OperationService/DownloadTensorBoard',
+            hrl_dot_v1_dot_operations__pb2.DownloadTensorBoardRequest.SerializeToString,
+            hrl_dot_v1_dot_operations__pb2.TensorBoardChunk.FromString,
             options,
             channel_credentials,
             insecure,

@@ -40,6 +40,7 @@ mod server;
 pub mod slurm_training;
 pub mod store;
 pub mod telemetry;
+pub mod tensorboard;
 pub mod tls;
 pub mod tracked;
 pub mod videos;

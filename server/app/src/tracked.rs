@@ -11,6 +11,7 @@
 //! the graph and pose it saved last (`Agents::restart_dynamics`, `Agents::restart_explorations`).
 
 use std::collections::HashMap;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex, PoisonError, RwLock, Weak};
 use std::time::{Duration, Instant};
@@ -22,10 +23,13 @@ use crate::operation::{
     OpState, OperationKind, OperationRecord, Outcome, TrainingProgress, new_operation_id, now_ms,
 };
 use crate::store::Store;
+use crate::tensorboard::OperationLog;
 
 struct Inner {
     record: OperationRecord,
     last_persist: Instant,
+    /// Its TensorBoard events, written with every stored record.
+    log: OperationLog,
 }
 
 /// One running operation.
@@ -90,6 +94,8 @@ impl Tracked {
             if let Err(e) = self.store.put_operation(&st.record) {
                 tracing::error!(op = %self.id, error = %e, "cannot record progress");
             }
+            let Inner { record, log, .. } = &mut *st;
+            log.write(record);
         }
         self.tx.send_replace(st.record.clone());
     }
@@ -101,11 +107,12 @@ impl Tracked {
         if st.record.state.is_done() {
             return st.record.clone();
         }
-        let r = &mut st.record;
+        let Inner { record: r, log, .. } = &mut *st;
         r.finish(outcome);
         if let Err(e) = self.store.put_operation(r) {
             tracing::error!(op = %self.id, error = %e, "cannot record the final state");
         }
+        log.write(r);
         let record = r.clone();
         self.tx.send_replace(record.clone());
         drop(st);
@@ -122,6 +129,7 @@ impl Tracked {
 struct RegistryInner {
     active: RwLock<HashMap<String, Arc<Tracked>>>,
     store: Arc<Store>,
+    data_dir: PathBuf,
     persist_every: Duration,
     /// Set once the server starts stopping ([`Registry::stop_all`]).
     stopping: AtomicBool,
@@ -141,11 +149,13 @@ impl std::fmt::Debug for Registry {
 
 impl Registry {
     /// An empty registry writing to `store`, progress at most every `persist_every`.
-    pub fn new(store: Arc<Store>, persist_every: Duration) -> Self {
+    /// `data_dir` holds the operations' TensorBoard events ([`crate::tensorboard`]).
+    pub fn new(store: Arc<Store>, persist_every: Duration, data_dir: &Path) -> Self {
         Self {
             inner: Arc::new(RegistryInner {
                 active: RwLock::new(HashMap::new()),
                 store,
+                data_dir: data_dir.to_path_buf(),
                 persist_every,
                 stopping: AtomicBool::new(false),
             }),
@@ -193,6 +203,7 @@ impl Registry {
             id: record.id.clone(),
             cancel: AtomicBool::new(false),
             inner: Mutex::new(Inner {
+                log: OperationLog::new(&self.inner.data_dir, &record.id),
                 record,
                 last_persist: Instant::now(),
             }),
@@ -252,7 +263,7 @@ mod tests {
     fn start_update_cancel_finish() -> Result<(), ServerError> {
         let dir = tempfile::tempdir().map_err(|e| ServerError::io("tempdir", e))?;
         let store = Arc::new(Store::open(&dir.path().join(DATABASE_FILE))?);
-        let reg = Registry::new(Arc::clone(&store), Duration::from_secs(3600));
+        let reg = Registry::new(Arc::clone(&store), Duration::from_secs(3600), dir.path());
         let t = reg.start(
             OperationKind::Explore,
             "{}".into(),

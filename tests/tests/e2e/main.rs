@@ -29,4 +29,5 @@ mod python;
 mod render;
 mod shutdown;
 mod slurm;
+mod tensorboard;
 mod videos;

@@ -34,6 +34,13 @@ impl Operations {
 /// The stream WatchOperation returns.
 pub type OperationStream = WatchStream<pb::Operation>;
 
+/// The stream DownloadTensorBoard returns.
+pub type TensorBoardStream =
+    std::pin::Pin<Box<dyn futures::Stream<Item = Result<pb::TensorBoardChunk, Status>> + Send>>;
+
+/// Largest data of one TensorBoardChunk.
+const TENSORBOARD_CHUNK_BYTES: usize = 1 << 20;
+
 #[tonic::async_trait]
 impl OperationService for Operations {
     #[tracing::instrument(skip_all, fields(op = ?request.get_ref().name))]
@@ -95,6 +102,33 @@ impl OperationService for Operations {
         let jobs = Arc::clone(&self.jobs);
         let record = blocking(move || jobs.cancel(&id)).await?;
         Ok(Response::new(convert::operation(&record)))
+    }
+
+    type DownloadTensorBoardStream = TensorBoardStream;
+
+    #[tracing::instrument(skip_all, fields(op = ?request.get_ref().name))]
+    async fn download_tensor_board(
+        &self,
+        request: Request<pb::DownloadTensorBoardRequest>,
+    ) -> Result<Response<Self::DownloadTensorBoardStream>, Status> {
+        let id = parse_operation_name(&request.get_ref().name)?.to_owned();
+        let jobs = Arc::clone(&self.jobs);
+        let files = blocking(move || jobs.tensorboard_files(&id)).await?;
+        let chunks: Vec<Result<pb::TensorBoardChunk, Status>> = files
+            .into_iter()
+            .flat_map(|(file, bytes)| {
+                bytes
+                    .chunks(TENSORBOARD_CHUNK_BYTES)
+                    .map(|c| {
+                        Ok(pb::TensorBoardChunk {
+                            file: file.clone(),
+                            data: c.to_vec(),
+                        })
+                    })
+                    .collect::<Vec<_>>()
+            })
+            .collect();
+        Ok(Response::new(Box::pin(futures::stream::iter(chunks))))
     }
 
     type WatchOperationStream = OperationStream;

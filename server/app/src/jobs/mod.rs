@@ -39,6 +39,7 @@ use crate::operation::{
 };
 use crate::slurm_training::SlurmTraining;
 use crate::store::{ArtefactStorage, Store};
+use crate::tensorboard::OperationLog;
 use crate::workers::{WorkQueue, WorkerPool};
 
 use state::{Job, JobState, Shared, Unit, initial_progress, lock};
@@ -104,6 +105,7 @@ impl JobManager {
             storage,
             slurm,
             jobs_dir,
+            data_dir: data_dir.to_path_buf(),
             cfg: cfg.clone(),
             queue: WorkQueue::new([]),
             active: RwLock::new(HashMap::new()),
@@ -112,6 +114,7 @@ impl JobManager {
             tracked: crate::tracked::Registry::new(
                 Arc::clone(&shared.store),
                 Duration::from_secs(cfg.progress_persist_secs),
+                data_dir,
             ),
             shared: Arc::clone(&shared),
             workers: WorkerPool::empty("job"),
@@ -200,6 +203,7 @@ impl JobManager {
             spec,
             cancel: Arc::new(AtomicBool::new(false)),
             state: Mutex::new(JobState {
+                log: OperationLog::new(&self.shared.data_dir, &record.id),
                 record: record.clone(),
                 trained: (0..n).map(|_| None).collect(),
                 running: 0,
@@ -306,6 +310,13 @@ impl JobManager {
             .ok_or_else(|| ServerError::OperationNotFound { id: id.to_owned() })
     }
 
+    /// The TensorBoard event files of operation `id` (name, bytes), oldest first, as far as
+    /// they are written. Blocking.
+    pub fn tensorboard_files(&self, id: &str) -> Result<Vec<(String, Vec<u8>)>, ServerError> {
+        self.get(id)?;
+        crate::tensorboard::operation_files(&self.shared.data_dir, id)
+    }
+
     /// Every operation, oldest first, active ones with their live progress. Blocking.
     pub fn list(&self) -> Result<Vec<OperationRecord>, ServerError> {
         let mut all = self.shared.store.list_operations()?;
@@ -334,12 +345,15 @@ impl JobManager {
             None => Err(ServerError::OperationNotFound { id: id.to_owned() }),
             Some(false) => Err(unfinished()),
             Some(true) => {
-                // Checkpoints kept by jobs.keep_checkpoints go with the record.
-                let dir = self.shared.jobs_dir.join(id);
-                if let Err(e) = std::fs::remove_dir_all(&dir)
-                    && e.kind() != std::io::ErrorKind::NotFound
-                {
-                    tracing::warn!(op = %id, error = %e, "cannot remove the operation's checkpoints");
+                // Checkpoints kept by jobs.keep_checkpoints and the TensorBoard events go with
+                // the record.
+                let events = crate::tensorboard::operation_dir(&self.shared.data_dir, id);
+                for dir in [self.shared.jobs_dir.join(id), events] {
+                    if let Err(e) = std::fs::remove_dir_all(&dir)
+                        && e.kind() != std::io::ErrorKind::NotFound
+                    {
+                        tracing::warn!(op = %id, dir = %dir.display(), error = %e, "cannot remove the operation's files");
+                    }
                 }
                 tracing::info!(op = %id, "operation deleted");
                 Ok(())

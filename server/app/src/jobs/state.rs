@@ -16,6 +16,7 @@ use crate::operation::{
 };
 use crate::slurm_training::SlurmTraining;
 use crate::store::{ArtefactStorage, Store};
+use crate::tensorboard::OperationLog;
 use crate::workers::WorkQueue;
 
 use super::config::JobsConfig;
@@ -40,6 +41,8 @@ pub(super) struct Job {
 
 pub(super) struct JobState {
     pub(super) record: OperationRecord,
+    /// Its TensorBoard events, written with every stored record.
+    pub(super) log: OperationLog,
     pub(super) trained: Vec<Option<TrainedBehaviour>>,
     /// Units a worker is on now.
     pub(super) running: usize,
@@ -70,6 +73,8 @@ pub(super) struct Shared {
     /// With `jobs.backend = "slurm"`: behaviours train as Slurm array tasks.
     pub(super) slurm: Option<SlurmTraining>,
     pub(super) jobs_dir: PathBuf,
+    /// The data directory (its `tensorboard/` holds the jobs' events).
+    pub(super) data_dir: PathBuf,
     pub(super) cfg: JobsConfig,
     pub(super) queue: WorkQueue<Unit>,
     pub(super) active: RwLock<HashMap<String, Arc<Job>>>,
@@ -236,6 +241,7 @@ impl Job {
         if let Err(e) = shared.store.put_operation(&st.record) {
             tracing::error!(op = %self.id, error = %e, "cannot record progress");
         }
+        st.log.write(&st.record);
     }
 
     /// Marks the operation done (FAILED with the first failure if there was one, else

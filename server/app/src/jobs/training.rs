@@ -16,7 +16,7 @@ use crate::operation::{Outcome, library_id_for, now_ms};
 use crate::slurm_training::{SlurmTraining, Waited, finished_trainer};
 use crate::store::{ArtefactKind, ArtefactRecord, ArtefactState, LibraryMeta, library_key};
 
-use super::state::{Job, Shared, Stop, lock};
+use super::state::{Job, JobState, Shared, Stop, lock};
 
 /// Environment steps a training worker takes between two looks at the cancel and stop flags
 /// (at the paper's sizes a step with its share of updates takes about 1 ms).
@@ -391,6 +391,8 @@ pub(super) fn finalize(
         .store
         .put_operation_with_artefact(&record, &artefact)?;
     st.record = record;
+    let JobState { record, log, .. } = &mut *st;
+    log.write(record);
     job.tx.send_replace(st.record.clone());
     tracing::info!(op = %job.id, library = %id, bytes = artefact.digest.size, "library saved");
     Ok(())
