@@ -64,6 +64,9 @@ def agent(c: Client) -> dict:
     assert c.wait(op.id) == c.get_operation(op.id)  # done: one snapshot, the same as Get
     assert op.id in [o.id for o in c.list_operations(page_size=1)]  # every page followed
     graph = c.get_graph(a.id)
+    with tempfile.TemporaryDirectory() as d:
+        event_files = c.download_tensorboard(op, d)
+        event_bytes = [os.path.getsize(f) for f in event_files]
     events = list(c.navigate(a.id, graph.x + 1.0, graph.y, max_steps=40, direct=True))
     result = events[-1].result
     assert events[-1].WhichOneof("event") == "result", events[-1]
@@ -92,6 +95,8 @@ def agent(c: Client) -> dict:
         "navigate_status": result.status,
         "navigate_result_steps": result.steps,
         "video": video,
+        "tensorboard_files": len(event_files),
+        "tensorboard_bytes": event_bytes,
     }
 
 

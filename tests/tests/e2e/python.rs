@@ -496,6 +496,12 @@ fn python_typed_client_drives_agents_and_batches() -> anyhow::Result<()> {
             .is_some_and(|n| (1..=40).contains(&n)),
         "{summary}"
     );
+    // The exploration's TensorBoard events: one file (its counters), more than the header.
+    assert_eq!(agent["tensorboard_files"], 1, "{summary}");
+    assert!(
+        agent["tensorboard_bytes"][0].as_u64().is_some_and(|n| n > 64),
+        "{summary}"
+    );
     // The short navigation's video: one frame at the start and one every 4 steps, downloaded
     // whole and checked, then deleted.
     let video = &agent["video"];
