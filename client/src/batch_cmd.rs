@@ -96,6 +96,14 @@ pub enum BatchCommand {
         /// Batch id (batch-...).
         id: String,
     },
+    /// Download the TensorBoard event files of a batch's finished runs (one run each).
+    Tensorboard {
+        /// Batch id (batch-...).
+        id: String,
+        /// Write the event files into this directory.
+        #[arg(long)]
+        out: std::path::PathBuf,
+    },
 }
 
 /// `hrl experiment ...`.
@@ -333,6 +341,9 @@ pub async fn batch_command(
                     }
                 }
             }
+        }
+        BatchCommand::Tensorboard { id, out } => {
+            crate::op_cmd::download_tensorboard(client, &id, &out, as_json).await?;
         }
         BatchCommand::Delete { id } => {
             client.delete_batch(&id).await?;

@@ -60,15 +60,7 @@ pub async fn op_command(
         OpCommand::Get { id } => show(&client.get_operation(&id).await?, as_json),
         OpCommand::Watch { id } => return watch_to_end(client, &id, as_json).await,
         OpCommand::Tensorboard { id, out } => {
-            let files = client.download_tensorboard(&id, &out).await?;
-            let paths: Vec<String> = files.iter().map(|p| p.display().to_string()).collect();
-            let text = format!(
-                "{} event file(s) of {id} written to {}; run: tensorboard --logdir {}",
-                files.len(),
-                out.display(),
-                out.display()
-            );
-            show(&Line(text, json!({ "id": id, "files": paths })), as_json);
+            download_tensorboard(client, &id, &out, as_json).await?
         }
         OpCommand::Delete { id } => {
             client.delete_operation(&id).await?;
@@ -134,4 +126,24 @@ pub async fn watch_to_end(client: &Client, id: &str, as_json: bool) -> anyhow::R
         .unwrap_or_default();
     eprintln!("error: operation {id} {}{why}", operation_state_name(&op));
     Ok(ExitCode::FAILURE)
+}
+
+/// `hrl op tensorboard` and `hrl batch tensorboard`: writes the event files of `id` into
+/// `out` and says where.
+pub async fn download_tensorboard(
+    client: &Client,
+    id: &str,
+    out: &std::path::Path,
+    as_json: bool,
+) -> anyhow::Result<()> {
+    let files = client.download_tensorboard(id, out).await?;
+    let paths: Vec<String> = files.iter().map(|p| p.display().to_string()).collect();
+    let text = format!(
+        "{} event file(s) of {id} written to {}; run: tensorboard --logdir {}",
+        files.len(),
+        out.display(),
+        out.display()
+    );
+    show(&Line(text, json!({ "id": id, "files": paths })), as_json);
+    Ok(())
 }

@@ -111,10 +111,10 @@ class OperationServiceServicer:
         raise NotImplementedError('Method not implemented!')
 
     def DownloadTensorBoard(self, request, context):
-        """The operation's TensorBoard event files as far as they are written (progress as scalars:
-        per behaviour for a library training, the counters for an exploration), each sent in
-        chunks of up to 1 MiB with its file name. Write them into one directory and point
-        `tensorboard --logdir` at it.
+        """The TensorBoard event files of an operation or a batch as far as they are written
+        (scalars: per behaviour for a library training, the counters for an exploration, each
+        finished run's curve and metrics for a batch), each sent in chunks of up to 1 MiB with its
+        file name. Write them into one directory and point `tensorboard --logdir` at it.
         """
         context.set_code(grpc.StatusCode.UNIMPLEMENTED)
         context.set_details('Method not implemented!')

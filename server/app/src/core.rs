@@ -120,6 +120,7 @@ impl Core {
             Arc::clone(&store),
             Arc::clone(&libraries),
             Arc::clone(&videos),
+            data_dir,
         )?);
         let idle = config.limits.environment_idle_secs;
         let pool = Arc::new(EnvPool::new(

@@ -18,6 +18,7 @@ use prost::Message;
 
 use crate::error::ServerError;
 use crate::operation::{OperationRecord, TrainingProgress};
+use hrl_agent::tasks::TaskResult;
 
 /// Directory of the event files, inside the data directory.
 pub const TENSORBOARD_DIR: &str = "tensorboard";
@@ -259,13 +260,38 @@ impl OperationLog {
     }
 }
 
-/// The event directory of operation `id`.
+/// Writes a finished batch run's events into its own TensorBoard run of the batch's
+/// directory (`<index>-<task>-s<seed>/`): its curve (`curve`: success or waypoints reached)
+/// at the steps it was measured, then its metrics, `falls` and `wall_secs` at its last step.
+/// Errors are logged: the run's result is recorded whatever happens here.
+pub fn write_batch_run(data_dir: &Path, batch: &str, index: u32, result: &TaskResult) {
+    let run = format!("{index:04}-{}-s{}", result.task.as_str(), result.seed);
+    let written =
+        EventFile::create(&operation_dir(data_dir, batch).join(&run)).and_then(|mut f| {
+            for p in &result.curve {
+                f.scalars(p.env_steps, &[("curve".to_owned(), p.value)])?;
+            }
+            let mut values: Vec<(String, f64)> = result
+                .metrics
+                .iter()
+                .map(|(k, v)| (format!("metrics/{k}"), *v))
+                .collect();
+            values.push(("falls".to_owned(), result.falls as f64));
+            values.push(("wall_secs".to_owned(), result.wall_secs));
+            f.scalars(result.env_steps, &values)
+        });
+    if let Err(e) = written {
+        tracing::warn!(batch, run = index, error = %e, "cannot write the run's TensorBoard events");
+    }
+}
+
+/// The event directory of operation or batch `id`.
 pub fn operation_dir(data_dir: &Path, id: &str) -> PathBuf {
     data_dir.join(TENSORBOARD_DIR).join(id)
 }
 
-/// The event files of operation `id` as (path relative to its directory, bytes): its own and
-/// its runs' (`<run>/events.out.tfevents...`), in path order; none when it wrote none.
+/// The event files of operation or batch `id` as (path relative to its directory, bytes): its
+/// own and its runs' (`<run>/events.out.tfevents...`), in path order; none when it wrote none.
 /// Blocking.
 pub fn operation_files(data_dir: &Path, id: &str) -> Result<Vec<(String, Vec<u8>)>, ServerError> {
     let root = operation_dir(data_dir, id);

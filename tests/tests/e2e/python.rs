@@ -499,7 +499,9 @@ fn python_typed_client_drives_agents_and_batches() -> anyhow::Result<()> {
     // The exploration's TensorBoard events: one file (its counters), more than the header.
     assert_eq!(agent["tensorboard_files"], 1, "{summary}");
     assert!(
-        agent["tensorboard_bytes"][0].as_u64().is_some_and(|n| n > 64),
+        agent["tensorboard_bytes"][0]
+            .as_u64()
+            .is_some_and(|n| n > 64),
         "{summary}"
     );
     // The short navigation's video: one frame at the start and one every 4 steps, downloaded

@@ -1,8 +1,9 @@
 //! TensorBoard: a library training and an exploration write event files that TensorBoard's
 //! own reader (`tensorboard`'s EventAccumulator, from PyPI) reads back: each behaviour's
 //! scalars in a run of its own at its steps, the exploration's counters at its environment steps, the last
-//! values equal to the operation's own. `hrl op tensorboard` and `Client::download_tensorboard`
-//! fetch them; deleting the operation deletes them.
+//! values equal to the operation's own; a batch's finished runs each in a run with their
+//! metrics. `hrl op tensorboard`, `hrl batch tensorboard` and `Client::download_tensorboard`
+//! fetch them; deleting the operation or the batch deletes them.
 
 use std::ffi::OsStr;
 use std::path::Path;
@@ -120,6 +121,44 @@ fn trainings_and_explorations_write_event_files_tensorboard_reads() -> anyhow::R
             .as_array()
             .is_some_and(|p| p.len() >= 2 && p.iter().all(|p| p[0].as_f64() == p[1].as_f64())),
         "counters are written at their env_steps: {scalars}"
+    );
+
+    // A batch: each finished run in a run of its own, its metrics at its last step.
+    let spec = serde_json::json!({ "library": "gear150",
+        "runs": [crate::batches::free_space(0, 30), crate::batches::free_space(1, 30)] });
+    let batch = client.submit_batch(&spec.to_string())?;
+    let batch = client.wait_batch(&batch.id, |_| {})?;
+    assert_eq!(
+        batch.state,
+        proto::BatchState::Succeeded as i32,
+        "{batch:?}"
+    );
+    let out = dir.path().join("batch");
+    let out_arg = out.to_string_lossy().into_owned();
+    server
+        .hrl(&["batch", "tensorboard", &batch.id, "--out", &out_arg])?
+        .ok()?;
+    let results = client.batch_results(&batch.id, false)?;
+    for (i, run) in results.runs.iter().enumerate() {
+        let scalars = read(&out.join(format!("{i:04}-free_space-s{}", run.seed)))?;
+        let distance = run.metrics.get("normalised_distance").copied();
+        let got = last(&scalars, "metrics/normalised_distance");
+        assert_eq!(
+            got,
+            distance.map(|d| f64::from(d as f32)),
+            "run {i}: {scalars}"
+        );
+        assert_eq!(
+            scalars["falls"][0][0].as_u64(),
+            Some(run.env_steps),
+            "metrics at the run's last step: {scalars}"
+        );
+    }
+    client.delete_batch(&batch.id)?;
+    assert!(
+        client
+            .download_tensorboard(&batch.id, &dir.path().join("gone"))
+            .is_err()
     );
 
     // Deleting the operation deletes its events.

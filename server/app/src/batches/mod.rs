@@ -234,6 +234,7 @@ fn run_queued(shared: &Shared, key: &RunKey) -> Result<(), ServerError> {
             retry_write(shared, "record the run's end", || {
                 record_success(&shared.store, batch, index, &result, now)
             })?;
+            crate::tensorboard::write_batch_run(&shared.data_dir, batch, index, &result);
             tracing::info!(
                 env_steps = result.env_steps,
                 wall_secs = result.wall_secs,
@@ -342,6 +343,7 @@ impl BatchManager {
         store: Arc<Store>,
         libraries: Arc<Libraries>,
         videos: Arc<Videos>,
+        data_dir: &std::path::Path,
     ) -> Result<Self, ServerError> {
         cfg.validate()?;
         let recovery = store.recover_batch_runs(
@@ -362,6 +364,7 @@ impl BatchManager {
             store,
             libraries,
             videos,
+            data_dir: data_dir.to_path_buf(),
             cfg: cfg.clone(),
             limits: limits.clone(),
             queue: WorkQueue::new(queued),
@@ -492,6 +495,16 @@ impl BatchManager {
         view
     }
 
+    /// The TensorBoard event files of batch `id` (one run per finished batch run), as
+    /// [`crate::tensorboard::operation_files`] gives them. Blocking.
+    pub fn tensorboard_files(&self, id: &str) -> Result<Vec<(String, Vec<u8>)>, ServerError> {
+        self.shared
+            .store
+            .get_batch(id)?
+            .ok_or_else(|| not_found(id))?;
+        crate::tensorboard::operation_files(&self.shared.data_dir, id)
+    }
+
     /// One batch with its runs and their live progress. Blocking (SQLite).
     pub fn get(&self, id: &str) -> Result<BatchView, ServerError> {
         let record = self
@@ -566,6 +579,12 @@ impl BatchManager {
                 };
                 if let Err(e) = s.videos.delete_all(videos) {
                     tracing::warn!(batch = %id, error = %e, "cannot delete the batch's videos");
+                }
+                let events = crate::tensorboard::operation_dir(&s.data_dir, id);
+                if let Err(e) = std::fs::remove_dir_all(&events)
+                    && e.kind() != std::io::ErrorKind::NotFound
+                {
+                    tracing::warn!(batch = %id, error = %e, "cannot delete the batch's TensorBoard events");
                 }
                 if let Some(slurm) = &self.slurm {
                     slurm.remove_batch_dir(id);

@@ -33,6 +33,8 @@ pub(super) struct Shared {
     pub(super) store: Arc<Store>,
     pub(super) libraries: Arc<Libraries>,
     pub(super) videos: Arc<Videos>,
+    /// The data directory (its `tensorboard/` holds the runs' events).
+    pub(super) data_dir: std::path::PathBuf,
     pub(super) cfg: BatchesConfig,
     pub(super) limits: Limits,
     pub(super) queue: WorkQueue<RunKey>,

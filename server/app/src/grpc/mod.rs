@@ -151,10 +151,13 @@ pub async fn serve(
     ))
     .max_decoding_message_size(max)
     .max_encoding_message_size(max);
-    let operation_service =
-        OperationServiceServer::new(Operations::new(Arc::clone(&core.jobs), draining.clone()))
-            .max_decoding_message_size(max)
-            .max_encoding_message_size(max);
+    let operation_service = OperationServiceServer::new(Operations::new(
+        Arc::clone(&core.jobs),
+        Arc::clone(&core.batches),
+        draining.clone(),
+    ))
+    .max_decoding_message_size(max)
+    .max_encoding_message_size(max);
     let experiment_service = ExperimentServiceServer::new(Experiments::new(
         Arc::clone(&core.batches),
         draining.clone(),

@@ -7,6 +7,7 @@ use hrl_proto::v1::operation_service_server::OperationService;
 use tokio::sync::watch;
 use tonic::{Request, Response, Status};
 
+use crate::batches::{BATCH_ID_PREFIX, BatchManager};
 use crate::error::ServerError;
 use crate::grpc::convert::operations as convert;
 use crate::grpc::watch_stream::{WatchStream, watch_stream};
@@ -19,15 +20,25 @@ use crate::runtime::blocking;
 #[derive(Debug, Clone)]
 pub struct Operations {
     jobs: Arc<JobManager>,
+    /// For a batch's TensorBoard events (DownloadTensorBoard takes a batch id too).
+    batches: Arc<BatchManager>,
     /// Flips to true when the server starts stopping: open watch streams end then, so that
     /// they do not hold up the graceful shutdown.
     stopping: watch::Receiver<bool>,
 }
 
 impl Operations {
-    /// Serves `jobs`; `stopping` ends watch streams at shutdown.
-    pub fn new(jobs: Arc<JobManager>, stopping: watch::Receiver<bool>) -> Self {
-        Self { jobs, stopping }
+    /// Serves `jobs` (and `batches`' event files); `stopping` ends watch streams at shutdown.
+    pub fn new(
+        jobs: Arc<JobManager>,
+        batches: Arc<BatchManager>,
+        stopping: watch::Receiver<bool>,
+    ) -> Self {
+        Self {
+            jobs,
+            batches,
+            stopping,
+        }
     }
 }
 
@@ -112,8 +123,15 @@ impl OperationService for Operations {
         request: Request<pb::DownloadTensorBoardRequest>,
     ) -> Result<Response<Self::DownloadTensorBoardStream>, Status> {
         let id = parse_operation_name(&request.get_ref().name)?.to_owned();
-        let jobs = Arc::clone(&self.jobs);
-        let files = blocking(move || jobs.tensorboard_files(&id)).await?;
+        let (jobs, batches) = (Arc::clone(&self.jobs), Arc::clone(&self.batches));
+        let files = blocking(move || {
+            if id.starts_with(BATCH_ID_PREFIX) {
+                batches.tensorboard_files(&id)
+            } else {
+                jobs.tensorboard_files(&id)
+            }
+        })
+        .await?;
         let chunks: Vec<Result<pb::TensorBoardChunk, Status>> = files
             .into_iter()
             .flat_map(|(file, bytes)| {

@@ -344,6 +344,7 @@ impl SlurmBackend {
                     return Ok(true);
                 }
                 record_success(&shared.store, batch, index, &result, now_ms())?;
+                crate::tensorboard::write_batch_run(&shared.data_dir, batch, index, &result);
                 lock(&shared.live).remove(&(batch.to_owned(), index));
                 tracing::info!(batch = %batch, run = index, job = %job, env_steps = result.env_steps, "run succeeded on slurm");
                 return Ok(true);
