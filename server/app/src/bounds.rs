@@ -10,6 +10,24 @@ use serde_json::Value;
 
 use crate::error::ServerError;
 
+/// Longest camera name a request may give.
+const MAX_CAMERA_NAME: usize = 128;
+
+/// Checks a camera name's length and characters (whether the model has it is checked when a
+/// frame is rendered).
+pub fn check_camera(field: &str, camera: &str) -> Result<(), ServerError> {
+    if camera.len() > MAX_CAMERA_NAME || camera.chars().any(char::is_control) {
+        return Err(ServerError::invalid(
+            field,
+            format!(
+                "must be a camera name of at most {MAX_CAMERA_NAME} printable bytes: \
+                 gymnasium, track, top or one the model names"
+            ),
+        ));
+    }
+    Ok(())
+}
+
 /// Caps on requests. Hitting one is an error that names the key, never a crash.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]

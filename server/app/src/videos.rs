@@ -7,7 +7,7 @@ use std::sync::Arc;
 use hrl_sim::{Camera, Recording, VideoFormat, VideoOptions};
 use serde::{Deserialize, Serialize};
 
-use crate::bounds::Limits;
+use crate::bounds::{Limits, check_camera};
 use crate::error::ServerError;
 use crate::operation::now_ms;
 use crate::store::{
@@ -19,9 +19,6 @@ pub const VIDEO_ID_PREFIX: &str = "vid-";
 
 /// Frame side when a request says 0 (clamped to the limit).
 pub const DEFAULT_VIDEO_SIDE: u32 = 480;
-
-/// Longest camera name a request may give.
-const MAX_CAMERA_NAME: usize = 64;
 
 /// A video as a request gives it: 0 and "" mean the default.
 #[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -77,15 +74,7 @@ impl VideoSpec {
         field: &str,
     ) -> Result<Self, ServerError> {
         let r = request;
-        if r.camera.len() > MAX_CAMERA_NAME || r.camera.chars().any(char::is_control) {
-            return Err(ServerError::invalid(
-                format!("{field}.camera"),
-                format!(
-                    "must be a camera name of at most {MAX_CAMERA_NAME} printable bytes: \
-                     gymnasium, track, top or one the model names"
-                ),
-            ));
-        }
+        check_camera(&format!("{field}.camera"), &r.camera)?;
         let side = |part: &str, v: u32, max: u32| {
             let v = if v == 0 {
                 DEFAULT_VIDEO_SIDE.min(max)

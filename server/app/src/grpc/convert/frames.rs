@@ -12,7 +12,6 @@ use crate::error::ServerError;
 pub const DEFAULT_FRAME_SIDE: u32 = 480;
 
 /// Longest camera name accepted (MuJoCo names are short; this bounds the error message).
-const MAX_CAMERA_NAME: usize = 128;
 
 /// The frame to render for `req`, and the format to send it in.
 pub fn frame_request(
@@ -94,7 +93,7 @@ fn checked(
             ),
         )
     })?;
-    check_camera(&format!("{prefix}camera"), camera)?;
+    crate::bounds::check_camera(&format!("{prefix}camera"), camera)?;
     let side = |field: &str, v: u32, max: u32| {
         let v = if v == 0 {
             DEFAULT_FRAME_SIDE.min(max)
@@ -117,21 +116,6 @@ fn checked(
         depth,
     };
     Ok((request, format))
-}
-
-/// Checks a camera name's length and characters (whether the model has it is checked when a
-/// frame is rendered).
-pub fn check_camera(field: &str, camera: &str) -> Result<(), ServerError> {
-    if camera.len() > MAX_CAMERA_NAME || camera.chars().any(char::is_control) {
-        return Err(ServerError::invalid(
-            field,
-            format!(
-                "must be a camera name of at most {MAX_CAMERA_NAME} printable bytes: \
-                 gymnasium, track, top or one the model names"
-            ),
-        ));
-    }
-    Ok(())
 }
 
 /// The frames of a step batch in `format`.
