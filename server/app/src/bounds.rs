@@ -10,7 +10,7 @@ use serde_json::Value;
 
 use crate::error::ServerError;
 
-/// Longest camera name a request may give.
+/// Longest camera name accepted (MuJoCo names are short; this bounds the error message).
 const MAX_CAMERA_NAME: usize = 128;
 
 /// Checks a camera name's length and characters (whether the model has it is checked when a

@@ -11,8 +11,6 @@ use crate::error::ServerError;
 /// Gymnasium's default frame side (MujocoEnv's width and height).
 pub const DEFAULT_FRAME_SIDE: u32 = 480;
 
-/// Longest camera name accepted (MuJoCo names are short; this bounds the error message).
-
 /// The frame to render for `req`, and the format to send it in.
 pub fn frame_request(
     req: &pb::RenderEnvironmentRequest,
