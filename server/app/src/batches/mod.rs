@@ -296,6 +296,10 @@ fn run_video(shared: &Shared, batch: &str, index: u32) -> Result<Option<VideoSpe
     let Some(record) = shared.store.get_batch(batch)? else {
         return Ok(None);
     };
+    // Most batches film nothing: skip parsing their (possibly large) spec once per run.
+    if !record.spec_json.contains("\"video\"") {
+        return Ok(None);
+    }
     match BatchSpec::parse(&record.spec_json)?.video {
         Some(v) => v.for_run(index, &shared.limits),
         None => Ok(None),
