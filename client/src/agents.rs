@@ -179,7 +179,7 @@ impl Client {
                 ),
             });
         }
-        write_atomically(path, &bytes)?;
+        crate::client::write_atomically(path, &bytes)?;
         Ok(video)
     }
 
@@ -244,24 +244,6 @@ fn sha256_hex(bytes: &[u8]) -> String {
         .iter()
         .map(|b| format!("{b:02x}"))
         .collect()
-}
-
-/// Writes `bytes` to `path` through a temp file in the same directory and a rename.
-pub(crate) fn write_atomically(path: &std::path::Path, bytes: &[u8]) -> Result<(), ClientError> {
-    let io = |e: std::io::Error| ClientError::Io {
-        context: format!("writing {}", path.display()),
-        source: e,
-    };
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let tmp = path.with_file_name(format!(".{name}.part-{}", std::process::id()));
-    std::fs::write(&tmp, bytes).map_err(io)?;
-    std::fs::rename(&tmp, path).map_err(|e| {
-        let _ = std::fs::remove_file(&tmp);
-        io(e)
-    })
 }
 
 impl BlockingClient {

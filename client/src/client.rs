@@ -425,7 +425,7 @@ impl Client {
                 source: e,
             })?;
             let path = run_dir.join(file);
-            crate::agents::write_atomically(&path, &bytes)?;
+            write_atomically(&path, &bytes)?;
             written.push(path);
         }
         Ok(written)
@@ -521,6 +521,24 @@ pub fn maze_arena(rows: Vec<String>, scale: f64, wall_height: f64) -> pb::ArenaS
             wall_height,
         })),
     }
+}
+
+/// Writes `bytes` to `path` through a temp file in the same directory and a rename.
+pub(crate) fn write_atomically(path: &std::path::Path, bytes: &[u8]) -> Result<(), ClientError> {
+    let io = |e: std::io::Error| ClientError::Io {
+        context: format!("writing {}", path.display()),
+        source: e,
+    };
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = path.with_file_name(format!(".{name}.part-{}", std::process::id()));
+    std::fs::write(&tmp, bytes).map_err(io)?;
+    std::fs::rename(&tmp, path).map_err(|e| {
+        let _ = std::fs::remove_file(&tmp);
+        io(e)
+    })
 }
 
 #[cfg(test)]
