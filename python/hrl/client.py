@@ -87,6 +87,19 @@ def _video(video: Mapping[str, Any] | ag.VideoOptions | bool | None) -> ag.Video
     return ag.VideoOptions(**video)
 
 
+def _write_atomically(path: str, data: bytes | bytearray) -> None:
+    """Writes ``path`` through a temporary file beside it and a rename: a failed write
+    leaves nothing."""
+    fd, tmp = tempfile.mkstemp(prefix=".hrl-", dir=os.path.dirname(path) or ".")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+        os.replace(tmp, path)
+    except BaseException:
+        os.unlink(tmp)
+        raise
+
+
 def _id(x: Any) -> str:
     """An id string, or the ``id`` of a message (Operation, Batch, Agent, Environment)."""
     return x if isinstance(x, str) else x.id
@@ -260,10 +273,7 @@ class Client:
             run_dir = os.path.join(os.fspath(out_dir), run)
             os.makedirs(run_dir, exist_ok=True)
             path = os.path.join(run_dir, file)
-            fd, tmp = tempfile.mkstemp(prefix=".hrl-events-", dir=run_dir)
-            with os.fdopen(fd, "wb") as f:
-                f.write(data)
-            os.replace(tmp, path)
+            _write_atomically(path, data)
             written.append(path)
         return written
 
@@ -430,30 +440,21 @@ class Client:
         """Writes a video's MP4 to ``path`` (through a temporary file and a rename, so a
         broken download leaves nothing) after checking its size and sha256 against the
         record; returns the record."""
-        path = os.fspath(path)
         record: ag.Video | None = None
-        digest, size = hashlib.sha256(), 0
-        fd, tmp = tempfile.mkstemp(prefix=".hrl-video-", dir=os.path.dirname(path) or ".")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                for chunk in self._stream(self.agents.DownloadVideo,
-                                          ag.DownloadVideoRequest(id=_id(video))):
-                    if chunk.HasField("video"):
-                        record = chunk.video
-                    digest.update(chunk.data)
-                    size += len(chunk.data)
-                    f.write(chunk.data)
-            if record is None:
-                raise HrlError(grpc.StatusCode.INTERNAL, "the download sent no video record")
-            if size != record.size_bytes or digest.hexdigest() != record.sha256:
-                raise HrlError(grpc.StatusCode.DATA_LOSS,
-                               f"video {record.id}: got {size} bytes with sha256 "
-                               f"{digest.hexdigest()}, the record says {record.size_bytes} "
-                               f"bytes with {record.sha256}; download it again")
-            os.replace(tmp, path)
-        except BaseException:
-            os.unlink(tmp)
-            raise
+        data = bytearray()
+        for chunk in self._stream(self.agents.DownloadVideo, ag.DownloadVideoRequest(id=_id(video))):
+            if chunk.HasField("video"):
+                record = chunk.video
+            data.extend(chunk.data)
+        if record is None:
+            raise HrlError(grpc.StatusCode.INTERNAL, "the download sent no video record")
+        sha = hashlib.sha256(data).hexdigest()
+        if len(data) != record.size_bytes or sha != record.sha256:
+            raise HrlError(grpc.StatusCode.DATA_LOSS,
+                           f"video {record.id}: got {len(data)} bytes with sha256 {sha}, the "
+                           f"record says {record.size_bytes} bytes with {record.sha256}; "
+                           "download it again")
+        _write_atomically(os.fspath(path), data)
         return record
 
     def delete_video(self, video: str | ag.Video) -> None:
