@@ -28,6 +28,9 @@ requirements=(
   "gymnasium[mujoco]==1.4.0"
   "mujoco==3.17.0"
   "numpy==2.4.6"
+  # Gymnasium-Robotics' AntMaze, which hrl/AntMaze_*-v5 is checked against.
+  "gymnasium-robotics==1.4.2"
+  "PettingZoo==1.28.0"
   # RecordVideo over RemoteAnt (moviepy writes the MP4; imageio-ffmpeg's ffmpeg reads it back).
   "moviepy==2.2.1"
   "imageio-ffmpeg==0.8.2"
@@ -50,7 +53,7 @@ find_grpcurl() {
 }
 
 check() {
-  "$venv/bin/python" -c 'import grpc, grpc_tools.protoc, google.protobuf, gymnasium, mujoco, imageio, imageio_ffmpeg, moviepy, av, yaml, moto.server, boto3, tensorboard' \
+  "$venv/bin/python" -c 'import grpc, grpc_tools.protoc, google.protobuf, gymnasium, gymnasium_robotics, mujoco, imageio, imageio_ffmpeg, moviepy, av, yaml, moto.server, boto3, tensorboard' \
     2>/dev/null || return 1
   local g
   g="$(find_grpcurl)" || return 1

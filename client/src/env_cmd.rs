@@ -171,6 +171,7 @@ pub async fn env_command(
                     height,
                     format: proto::FrameFormat::Png as i32,
                     depth: false,
+                    goal: Vec::new(),
                 })
                 .await?;
             write_bytes("--out", &out, &frame.data)?;

@@ -9,6 +9,11 @@ server environment; importing ``hrl`` registers it as ``hrl/RemoteAnt-v0``::
     env = gym.make("hrl/RemoteAnt-v0", address="127.0.0.1:50051")
     envs = gym.make_vec("hrl/RemoteAnt-v0", num_envs=4, address="127.0.0.1:50051")
 
+``hrl.maze.RemoteAntMaze`` is Gymnasium-Robotics' AntMaze (v5) on the server, goal-conditioned
+(``Dict`` observations, ``compute_reward``); importing ``hrl`` registers every map of theirs::
+
+    env = gym.make("hrl/AntMaze_UMaze-v5", address="127.0.0.1:50051")
+
 ``hrl.client.Client`` is a small typed client over every service (environments, libraries,
 operations, batches, agents); failed calls raise ``hrl.client.HrlError`` subclasses::
 
@@ -19,6 +24,7 @@ operations, batches, agents); failed calls raise ``hrl.client.HrlError`` subclas
 
 import gymnasium
 
+import hrl.maze
 from hrl.client import (
     Client,
     DeadlineExceeded,
@@ -51,3 +57,6 @@ gymnasium.register(
     # Ant-v5's limit: episodes are truncated (not terminated) after 1000 steps.
     max_episode_steps=1000,
 )
+
+# Gymnasium-Robotics' AntMaze maps as goal-conditioned envs: hrl/AntMaze_UMaze-v5 and the rest.
+hrl.maze.register_all()

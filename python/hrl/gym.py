@@ -55,13 +55,14 @@ def rpc_error(e: grpc.RpcError, what: str) -> Exception:
     return RuntimeError(f"hrl-server: {code.name}: {e.details()}")
 
 
-def position_info(qpos_xy, origin) -> dict:
-    """Ant-v5's position keys of ``info``."""
+def position_info(qpos_xy) -> dict:
+    """Ant-v5's position keys of ``info`` (its distance is from the world's origin, also in a
+    maze that starts elsewhere)."""
     x, y = float(qpos_xy[0]), float(qpos_xy[1])
     return {
         "x_position": x,
         "y_position": y,
-        "distance_from_origin": float(np.linalg.norm(np.array([x, y]) - origin)),
+        "distance_from_origin": float(np.linalg.norm(np.array([x, y]))),
     }
 
 
@@ -96,12 +97,12 @@ class AntV5Options:
 DEFAULT_OPTIONS = AntV5Options()
 
 
-def step_result(t, action, origin=np.zeros(2), options: AntV5Options = DEFAULT_OPTIONS):
+def step_result(t, action, options: AntV5Options = DEFAULT_OPTIONS):
     """Gymnasium's step tuple (without truncation) from a server transition for `action`, with
     Ant-v5's ``info``: positions, velocities and the reward's terms, under ``options``."""
     obs = options.observation(t.observation)
     terms = dict(t.reward_terms)
-    info = position_info(t.observation.high, origin)
+    info = position_info(t.observation.high)
     x_velocity = terms.pop("x_velocity", 0.0)
     info["x_velocity"] = x_velocity
     info["y_velocity"] = terms.pop("y_velocity", 0.0)
@@ -133,9 +134,10 @@ def _delete_environment(stub, channel, env_id: str, metadata, timeout: float) ->
     channel.close()
 
 
-def render_frame(env: "RemoteAnt"):
+def render_frame(env: "RemoteAnt", goal=None):
     """A frame of ``env`` as Gymnasium returns one: H x W x 3 uint8 for ``rgb_array``, H x W
-    float32 metres for ``depth_array``; None (with Gymnasium's warning) without a render mode."""
+    float32 metres for ``depth_array``; None (with Gymnasium's warning) without a render mode.
+    ``goal`` (x, y), when given, is drawn as a ball."""
     if env.render_mode is None:
         gymnasium.logger.warn(
             "You are calling render method without specifying any render mode. "
@@ -146,7 +148,8 @@ def render_frame(env: "RemoteAnt"):
     frame = env._call(
         env._stub.RenderEnvironment,
         pb.RenderEnvironmentRequest(id=env.id, camera=env.camera, width=env.width,
-                                    height=env.height, format=pb.FRAME_FORMAT_RGB8, depth=depth),
+                                    height=env.height, format=pb.FRAME_FORMAT_RGB8, depth=depth,
+                                    goal=[] if goal is None else [float(v) for v in goal]),
     )
     if depth:
         return np.frombuffer(frame.depth, dtype="<f4").reshape(frame.height, frame.width)
@@ -163,11 +166,12 @@ def box(space) -> spaces.Box:
 class RemoteAnt(gymnasium.Env):
     """Gymnasium Ant-v5 on an hrl-server (``address``: ``HOST:PORT`` or ``unix:/path``).
 
-    ``arena``: a built-in arena (``hrl env arenas``); mazes reset around their start, as free
-    space resets around the origin. ``token``, ``root_certificates`` and ``credentials``: see
-    :mod:`hrl.connection` (``$HRL_TOKEN`` when no token is given). Every call, each step of
-    the stream included, has ``timeout`` seconds: a dead or frozen server raises
-    ``ConnectionError``.
+    ``arena``: a built-in arena's name (``hrl env arenas``) or any ``ArenaSpec`` of
+    ``hrl.v1.environment_pb2`` (a maze map, a list of walls). Mazes reset around their start,
+    as free space resets around the origin (``init_qpos``, as in Gymnasium's MuJoCo envs).
+    ``token``, ``root_certificates`` and ``credentials``: see :mod:`hrl.connection`
+    (``$HRL_TOKEN`` when no token is given). Every call, each step of the stream included, has
+    ``timeout`` seconds: a dead or frozen server raises ``ConnectionError``.
 
     Ant-v5's keyword arguments (``forward_reward_weight``, ``ctrl_cost_weight``,
     ``contact_cost_weight``, ``healthy_reward``, ``terminate_when_unhealthy``,
@@ -182,7 +186,8 @@ class RemoteAnt(gymnasium.Env):
 
     metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 20}
 
-    def __init__(self, address: str = "127.0.0.1:50051", arena: str = "free", timeout: float = 30.0,
+    def __init__(self, address: str = "127.0.0.1:50051", arena: str | pb.ArenaSpec = "free",
+                 timeout: float = 30.0,
                  render_mode: str | None = None, width: int = 480, height: int = 480,
                  camera: str = "gymnasium", token: str | None = None,
                  root_certificates: bytes | str | None = None,
@@ -225,7 +230,7 @@ class RemoteAnt(gymnasium.Env):
         try:
             env = self._stub.CreateEnvironment(
                 pb.CreateEnvironmentRequest(
-                    arena=pb.ArenaSpec(builtin=arena),
+                    arena=pb.ArenaSpec(builtin=arena) if isinstance(arena, str) else arena,
                     gear=gear,
                     contact_forces=include_cfrc_ext_in_observation,
                     fall_handling=pb.FALL_HANDLING_TERMINATE,
@@ -256,9 +261,9 @@ class RemoteAnt(gymnasium.Env):
         # Not a method of self: the finalizer must not keep self alive.
         self._finalizer = weakref.finalize(self, _delete_environment, self._stub, self._channel,
                                            env.id, self._metadata, timeout)
-        # Where the arena starts: resets add Ant-v5's noise around it.
-        self._init_qpos = INIT_QPOS.copy()
-        self._init_qpos[:2] = [env.start_x, env.start_y]
+        # Where the arena starts: resets add Ant-v5's noise around it (AntMaze moves it).
+        self.init_qpos = INIT_QPOS.copy()
+        self.init_qpos[:2] = [env.start_x, env.start_y]
         # Steps go through one long-lived StepStream call, opened at the first step; a reader
         # thread hands its answers over, so that each step can wait at most `timeout`.
         self._requests: queue.SimpleQueue | None = None
@@ -326,7 +331,7 @@ class RemoteAnt(gymnasium.Env):
         super().reset(seed=seed)
         # Ant-v5's reset_model: uniform qpos noise, normal qvel noise, from np_random.
         s = self._ant.reset_noise_scale
-        qpos = self._init_qpos + self.np_random.uniform(low=-s, high=s, size=INIT_QPOS.shape)
+        qpos = self.init_qpos + self.np_random.uniform(low=-s, high=s, size=INIT_QPOS.shape)
         qvel = INIT_QVEL + s * self.np_random.standard_normal(INIT_QVEL.shape)
         state = self._call(
             self._stub.ResetEnvironment,
@@ -336,12 +341,12 @@ class RemoteAnt(gymnasium.Env):
         # Gymnasium has not run mj_rnePostConstraint at reset: its contact forces read 0 there.
         if self._ant.include_cfrc:
             obs[N_POS_VEL + (0 if self._ant.exclude_positions else 2):] = 0.0
-        return obs, position_info(state.observation.high, self._init_qpos[:2])
+        return obs, position_info(state.observation.high)
 
     def step(self, action):
         a = checked_action(self, action)
         t = self._stream_step(pb.StepStreamRequest(id=self.id, action=pb.Action(values=a.tolist())))
-        return step_result(t, action, self._init_qpos[:2], self._ant)
+        return step_result(t, action, self._ant)
 
     def render(self):
         return render_frame(self)
@@ -440,7 +445,7 @@ class RemoteAntVector(gymnasium.vector.VectorEnv):
                 self._elapsed[i] = 0
             else:
                 obs[i], rewards[i], terminated[i], _, info = step_result(
-                    results[i], actions[i], env._init_qpos[:2], env._ant)
+                    results[i], actions[i], env._ant)
                 self._elapsed[i] += 1
                 truncated[i] = self._elapsed[i] >= self._limit
                 if self.autoreset_mode == gymnasium.vector.AutoresetMode.SAME_STEP and (

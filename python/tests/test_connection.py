@@ -31,7 +31,7 @@ def arena_starts(address: str) -> dict:
     out = {}
     for name in arenas:
         env = RemoteAnt(address=address, arena=name)
-        start = env._init_qpos[:2].copy()
+        start = env.init_qpos[:2].copy()
         _, info = env.reset(seed=0)
         assert np.linalg.norm([info["x_position"] - start[0], info["y_position"] - start[1]]) < 0.2, (
             name, info, start)

@@ -385,20 +385,22 @@ class ListArenasResponse(_message.Message):
     def __init__(self, arenas: _Optional[_Iterable[_Union[BuiltinArena, _Mapping]]] = ...) -> None: ...
 
 class RenderEnvironmentRequest(_message.Message):
-    __slots__ = ("id", "camera", "width", "height", "format", "depth")
+    __slots__ = ("id", "camera", "width", "height", "format", "depth", "goal")
     ID_FIELD_NUMBER: _ClassVar[int]
     CAMERA_FIELD_NUMBER: _ClassVar[int]
     WIDTH_FIELD_NUMBER: _ClassVar[int]
     HEIGHT_FIELD_NUMBER: _ClassVar[int]
     FORMAT_FIELD_NUMBER: _ClassVar[int]
     DEPTH_FIELD_NUMBER: _ClassVar[int]
+    GOAL_FIELD_NUMBER: _ClassVar[int]
     id: str
     camera: str
     width: int
     height: int
     format: FrameFormat
     depth: bool
-    def __init__(self, id: _Optional[str] = ..., camera: _Optional[str] = ..., width: _Optional[int] = ..., height: _Optional[int] = ..., format: _Optional[_Union[FrameFormat, str]] = ..., depth: _Optional[bool] = ...) -> None: ...
+    goal: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, id: _Optional[str] = ..., camera: _Optional[str] = ..., width: _Optional[int] = ..., height: _Optional[int] = ..., format: _Optional[_Union[FrameFormat, str]] = ..., depth: _Optional[bool] = ..., goal: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class Frame(_message.Message):
     __slots__ = ("width", "height", "format", "data", "depth", "camera", "episode_steps")

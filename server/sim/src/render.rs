@@ -295,6 +295,14 @@ impl Renderer {
                 .make_current(&gl.surface)
                 .map_err(|e| SimError::Render(format!("making the GL context current: {e}")))?;
         }
+        if let Some(overlay) = overlay {
+            let needed = gl.base_geoms + overlay.geoms();
+            if gl.scene.ffi().maxgeom < i32::try_from(needed).unwrap_or(i32::MAX) {
+                // Room for this overlay and some growth. Made before the flags are set: a new
+                // scene starts with its own.
+                gl.scene = MjvScene::new(env.model(), needed + needed / 2);
+            }
+        }
         let effects = matches!(request.camera, Camera::Gymnasium | Camera::Named(_));
         for flag in [MjtRndFlag::mjRND_SHADOW, MjtRndFlag::mjRND_REFLECTION] {
             gl.scene.flags_mut()[flag as usize] = u8::from(effects);
@@ -306,17 +314,6 @@ impl Renderer {
             &mut camera,
         );
         if let Some(overlay) = overlay {
-            let needed = gl.base_geoms + overlay.geoms();
-            if gl.scene.ffi().maxgeom < i32::try_from(needed).unwrap_or(i32::MAX) {
-                // Room for this overlay and some growth; the geoms are remade below.
-                gl.scene = MjvScene::new(env.model(), needed + needed / 2);
-                gl.scene.update(
-                    env.data_mut(),
-                    &MjvOption::default(),
-                    &MjvPerturb::default(),
-                    &mut camera,
-                );
-            }
             let wall_top = env
                 .config()
                 .arena

@@ -263,6 +263,66 @@ fn python_remote_ant_renders_like_ant_v5_and_records_video() -> anyhow::Result<(
     server.assert_serving()
 }
 
+/// `python/tests/test_antmaze.py`: `hrl/AntMaze_*-v5` equal to Gymnasium-Robotics' own
+/// `AntMaze_*-v5` (`gymnasium_robotics` from PyPI): the same maps, and with the same seeds,
+/// actions and reset options the same observations, rewards, terminated, truncated and `info`
+/// (`success` included) over 1,920 steps, through the U-maze's 700-step limit, tasks that end
+/// at the goal, targets that move, a map of one's own and Ant-v5's keyword arguments; HER's
+/// vectorised `compute_reward`; Gymnasium's env checker; `render()` drawing the goal; errors
+/// for bad reset options.
+#[test]
+fn antmaze_equals_gymnasium_robotics() -> anyhow::Result<()> {
+    let server = TestServer::start()?;
+    let script = repo_root().join("python/tests/test_antmaze.py");
+    let summary = python_summary(&[script.as_os_str(), OsStr::new(&server.addr())])?;
+    for k in [
+        "worst_obs",
+        "worst_reward",
+        "worst_info",
+        "worst_her_reward",
+    ] {
+        assert!(
+            summary[k].as_f64().is_some_and(|d| d <= 1e-9),
+            "{k}: {summary}"
+        );
+    }
+    // Every path of Gymnasium-Robotics' goal logic was taken, not only the common one.
+    for k in ["truncations", "terminations", "successes", "goal_moves"] {
+        assert!(summary[k].as_u64().is_some_and(|n| n > 0), "{k}: {summary}");
+    }
+    // Only the checker's note on unbounded Boxes, which Ant-v5 gets too.
+    let warnings = summary["check_env_warnings"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
+    assert!(
+        warnings
+            .iter()
+            .all(|w| w.as_str().is_some_and(|w| w.contains("infinity"))),
+        "{summary}"
+    );
+    let error = |k: &str, needle: &str| {
+        assert!(
+            summary["errors"][k]
+                .as_str()
+                .is_some_and(|m| m.contains(needle)),
+            "{k}: {summary}"
+        );
+    };
+    // render() shows the goal: a ball of some pixels in a 160 x 160 frame from the top.
+    assert_eq!(summary["frame_shape"], serde_json::json!([160, 160, 3]));
+    assert!(
+        summary["goal_pixels"]
+            .as_u64()
+            .is_some_and(|n| (4..2000).contains(&n)),
+        "{summary}"
+    );
+    error("wall_cell", "is a wall cell");
+    error("outside", "lies outside");
+    error("unknown_option", "only 'goal_cell' and 'reset_cell'");
+    server.assert_serving()
+}
+
 /// `python/tests/test_connection.py`: every built-in arena resets at its start (30 zero-action
 /// steps stand without a termination and move the ant less than 0.3 m), no warnings at
 /// construction, `token=` and `$HRL_TOKEN` against a server that requires a token, and a

@@ -23,6 +23,7 @@ fn request(id: &str, camera: &str, width: u32, height: u32) -> proto::RenderEnvi
         height,
         format: proto::FrameFormat::Png as i32,
         depth: false,
+        goal: Vec::new(),
     }
 }
 
@@ -61,6 +62,23 @@ fn frames_come_as_png_or_rgb_and_change_nothing() -> anyhow::Result<()> {
         "the PNG holds the same pixels as the raw frame"
     );
     assert_eq!(raw.depth.len(), 160 * 120 * 4);
+    // A goal is drawn into the same picture, and changes nothing else.
+    let with_goal = client.render_environment(proto::RenderEnvironmentRequest {
+        format: proto::FrameFormat::Rgb8 as i32,
+        goal: vec![2.0, 1.0],
+        ..request(&id, "top", 160, 120)
+    })?;
+    let changed = with_goal
+        .data
+        .chunks(3)
+        .zip(raw.data.chunks(3))
+        .filter(|(a, b)| a != b)
+        .count();
+    assert!(
+        (10..160 * 120 / 4).contains(&changed),
+        "the goal ball changed {changed} pixels"
+    );
+    assert_eq!(with_goal.episode_steps, png.episode_steps);
     // Defaults: Gymnasium's camera at Gymnasium's 480 x 480.
     let default = client.render_environment(proto::RenderEnvironmentRequest {
         format: proto::FrameFormat::Rgb8 as i32,
@@ -131,6 +149,14 @@ fn bad_render_requests_say_what_to_fix() -> anyhow::Result<()> {
             },
             tonic::Code::InvalidArgument,
             "FRAME_FORMAT_PNG",
+        ),
+        (
+            proto::RenderEnvironmentRequest {
+                goal: vec![f64::NAN, 0.0],
+                ..request(&id, "top", 10, 10)
+            },
+            tonic::Code::InvalidArgument,
+            "goal",
         ),
         (
             request("env-nope", "top", 10, 10),

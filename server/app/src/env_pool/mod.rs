@@ -10,7 +10,7 @@ use std::sync::mpsc;
 use std::sync::{Arc, Mutex, PoisonError, RwLock};
 use std::time::Instant;
 
-use hrl_sim::{ACTION_DIM, AntEnv, EnvConfig, Frame, FrameRequest, SimError};
+use hrl_sim::{ACTION_DIM, AntEnv, EnvConfig, Frame, FrameRequest, Overlay, SimError};
 use tokio::sync::oneshot;
 
 use crate::error::ServerError;
@@ -393,14 +393,20 @@ impl EnvPool {
         self.call(id, |reply| Command::State { reply }).await
     }
 
-    /// A frame of the current state (already validated) and the episode's step count then.
+    /// A frame of the current state (already validated), with `overlay`'s marks drawn, and the
+    /// episode's step count then.
     pub async fn render(
         &self,
         id: &str,
         request: FrameRequest,
+        overlay: Option<Overlay>,
     ) -> Result<(Frame, u64), ServerError> {
-        self.call(id, |reply| Command::Render { request, reply })
-            .await
+        self.call(id, |reply| Command::Render {
+            request,
+            overlay,
+            reply,
+        })
+        .await
     }
 
     /// Marks `id` held by an open stream until the guard drops (touched then too).

@@ -6,7 +6,7 @@ use std::sync::{Arc, Mutex, PoisonError};
 use std::thread::JoinHandle;
 use std::time::Instant;
 
-use hrl_sim::{AntEnv, Frame, FrameRequest, Observation, Renderer, SimError};
+use hrl_sim::{AntEnv, Frame, FrameRequest, Observation, Overlay, Renderer, SimError};
 use tokio::sync::oneshot;
 
 use super::state::{
@@ -105,6 +105,7 @@ pub(super) enum Command {
     },
     Render {
         request: FrameRequest,
+        overlay: Option<Overlay>,
         reply: Reply<(Frame, u64)>,
     },
     /// Agent work that drives the environment itself (see [`super::EnvPool::claim`]).
@@ -239,8 +240,12 @@ pub(super) fn run_worker(
                 let obs = env.observation();
                 let _ = reply.send(Ok(snapshot(&env, obs, id)));
             }
-            Command::Render { request, reply } => {
-                let frame = renderer.render(&mut env, &request);
+            Command::Render {
+                request,
+                overlay,
+                reply,
+            } => {
+                let frame = renderer.render_with(&mut env, &request, overlay.as_ref());
                 let _ = reply.send(frame.map(|f| (f, env.steps())));
             }
             Command::Run { job } => {

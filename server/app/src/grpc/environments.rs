@@ -48,9 +48,9 @@ impl EnvironmentService for Environments {
     ) -> Result<Response<pb::Frame>, Status> {
         let req = request.into_inner();
         let id = convert::env_id(&req.id)?;
-        let (frame_request, format) = frames::frame_request(&req, &self.limits)?;
+        let (frame_request, format, overlay) = frames::frame_request(&req, &self.limits)?;
         let camera = frame_request.camera.clone();
-        let (frame, episode_steps) = self.pool.render(id, frame_request).await?;
+        let (frame, episode_steps) = self.pool.render(id, frame_request, overlay).await?;
         Ok(Response::new(frames::frame(
             frame,
             format,

@@ -2,7 +2,7 @@
 //! as PNG or raw RGB8.
 
 use hrl_proto::v1 as pb;
-use hrl_sim::{Camera, Frame, FrameRequest};
+use hrl_sim::{Camera, Frame, FrameRequest, MAX_COORD, Mark, Overlay};
 
 use crate::bounds::Limits;
 use crate::env_pool::FrameEvery;
@@ -11,12 +11,12 @@ use crate::error::ServerError;
 /// Gymnasium's default frame side (MujocoEnv's width and height).
 pub const DEFAULT_FRAME_SIDE: u32 = 480;
 
-/// The frame to render for `req`, and the format to send it in.
+/// The frame to render for `req`, the format to send it in, and the marks to draw (its goal).
 pub fn frame_request(
     req: &pb::RenderEnvironmentRequest,
     limits: &Limits,
-) -> Result<(FrameRequest, pb::FrameFormat), ServerError> {
-    checked(
+) -> Result<(FrameRequest, pb::FrameFormat, Option<Overlay>), ServerError> {
+    let (request, format) = checked(
         "",
         &req.camera,
         req.width,
@@ -24,7 +24,23 @@ pub fn frame_request(
         req.format,
         req.depth,
         limits,
-    )
+    )?;
+    let overlay = match req.goal.as_slice() {
+        [] => None,
+        &[x, y] if [x, y].iter().all(|v| v.is_finite() && v.abs() <= MAX_COORD) => Some(Overlay {
+            points: vec![([x, y], Mark::Goal)],
+            segments: Vec::new(),
+        }),
+        other => {
+            return Err(ServerError::invalid(
+                "goal",
+                format!(
+                    "must be empty or two finite numbers (x, y) within ±{MAX_COORD}, got {other:?}"
+                ),
+            ));
+        }
+    };
+    Ok((request, format, overlay))
 }
 
 /// The frames a step call's `render` asks for (None: none), and their format.
