@@ -359,6 +359,28 @@ class RemoteAnt(gymnasium.Env):
         self._channel = None
 
 
+def step_together(envs: list[RemoteAnt], actions, indices: list[int]) -> dict[int, tuple]:
+    """Steps ``envs[i]`` by ``actions[i]`` for each ``i`` in ``indices``, all in one
+    StepEnvironments call (in parallel on the server); Gymnasium's step tuple for each
+    (``truncated`` is left to the caller's time limit)."""
+    if not indices:
+        return {}
+    request = pb.StepEnvironmentsRequest(steps=[
+        pb.EnvironmentAction(
+            id=envs[i].id,
+            action=pb.Action(values=checked_action(envs[i], actions[i]).tolist()),
+        )
+        for i in indices
+    ])
+    first = envs[indices[0]]
+    try:
+        transitions = first._stub.StepEnvironments(
+            request, timeout=first._timeout, metadata=first._metadata).transitions
+    except grpc.RpcError as e:
+        raise rpc_error(e, "did not step the environments") from e
+    return {i: step_result(t, actions[i], envs[i]._ant) for i, t in zip(indices, transitions)}
+
+
 class RemoteAntVector(gymnasium.vector.VectorEnv):
     """``num_envs`` RemoteAnts stepped by one StepEnvironments call (in parallel on the
     server), with ``gymnasium.vector.SyncVectorEnv``'s semantics: sub-env ``i`` seeded
@@ -398,15 +420,20 @@ class RemoteAntVector(gymnasium.vector.VectorEnv):
         self.single_action_space = self.envs[0].action_space
         self.observation_space = gymnasium.vector.utils.batch_space(self.single_observation_space, num_envs)
         self.action_space = gymnasium.vector.utils.batch_space(self.single_action_space, num_envs)
-        self._stub = self.envs[0]._stub
-        self._metadata = self.envs[0]._metadata
-        self._timeout = self.envs[0]._timeout
         self._limit = max_episode_steps
         self._elapsed = np.zeros(num_envs, dtype=np.int64)
         self._autoreset = np.zeros(num_envs, dtype=np.bool_)
 
     def reset(self, *, seed=None, options=None):
-        seeds = [None] * self.num_envs if seed is None else [seed + i for i in range(self.num_envs)]
+        # As SyncVectorEnv: an int seeds sub-env i with seed + i; a list gives each its own.
+        if seed is None:
+            seeds = [None] * self.num_envs
+        elif isinstance(seed, int):
+            seeds = [seed + i for i in range(self.num_envs)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != self.num_envs:
+                raise ValueError(f"seed: {len(seeds)} seeds for {self.num_envs} environments")
         obs = np.zeros((self.num_envs,) + self.single_observation_space.shape)
         infos: dict = {}
         for i, (env, s) in enumerate(zip(self.envs, seeds)):
@@ -419,33 +446,18 @@ class RemoteAntVector(gymnasium.vector.VectorEnv):
     def step(self, actions):
         actions = np.asarray(actions)
         stepping = [i for i in range(self.num_envs) if not self._autoreset[i]]
-        request = pb.StepEnvironmentsRequest(steps=[
-            pb.EnvironmentAction(
-                id=self.envs[i].id,
-                action=pb.Action(values=checked_action(self.envs[i], actions[i]).tolist()),
-            )
-            for i in stepping
-        ])
-        transitions = []
-        if stepping:
-            try:
-                transitions = self._stub.StepEnvironments(
-                    request, timeout=self._timeout, metadata=self._metadata).transitions
-            except grpc.RpcError as e:
-                raise rpc_error(e, "did not step the environments") from e
+        results = step_together(self.envs, actions, stepping)
         obs = np.zeros((self.num_envs,) + self.single_observation_space.shape)
         rewards = np.zeros(self.num_envs)
         terminated = np.zeros(self.num_envs, dtype=np.bool_)
         truncated = np.zeros(self.num_envs, dtype=np.bool_)
         infos: dict = {}
-        results = dict(zip(stepping, transitions))
         for i, env in enumerate(self.envs):
             if self._autoreset[i]:  # NEXT_STEP: this step only resets
                 obs[i], info = env.reset()
                 self._elapsed[i] = 0
             else:
-                obs[i], rewards[i], terminated[i], _, info = step_result(
-                    results[i], actions[i], env._ant)
+                obs[i], rewards[i], terminated[i], _, info = results[i]
                 self._elapsed[i] += 1
                 truncated[i] = self._elapsed[i] >= self._limit
                 if self.autoreset_mode == gymnasium.vector.AutoresetMode.SAME_STEP and (

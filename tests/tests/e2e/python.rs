@@ -5,7 +5,9 @@ use std::ffi::OsStr;
 use std::process::Command;
 use std::time::Duration;
 
-use hrl_tests::{COMMAND_TIMEOUT, TestServer, python, python_bin, repo_root, run};
+use hrl_tests::{
+    COMMAND_TIMEOUT, TestServer, python, python_bin, repo_root, run, torch_python_bin,
+};
 
 #[test]
 fn generated_python_client_walks_the_ant() -> anyhow::Result<()> {
@@ -320,6 +322,50 @@ fn antmaze_equals_gymnasium_robotics() -> anyhow::Result<()> {
     error("wall_cell", "is a wall cell");
     error("outside", "lies outside");
     error("unknown_option", "only 'goal_cell' and 'reset_cell'");
+    server.assert_serving()
+}
+
+/// `python/tests/test_sb3.py` in the PyTorch venv: Stable-Baselines3's SAC (300 steps) and
+/// PPO (256 steps) through `hrl.sb3.RemoteVecEnv` and through SB3's `make_vec_env` on
+/// `hrl/RemoteAnt-v0`, each beside the same algorithm and seed on local Ant-v5s. Learning
+/// moved the weights, and the two sides end with the same weights and replay buffers, through
+/// time limits and falls; SB3's env checker passes on RemoteAnt.
+#[test]
+fn stable_baselines3_trains_the_same_as_on_local_ant_v5() -> anyhow::Result<()> {
+    let server = TestServer::start()?;
+    let repo = repo_root();
+    let mut cmd = Command::new(torch_python_bin()?);
+    cmd.arg(repo.join("python/tests/test_sb3.py"))
+        .arg(server.addr())
+        .current_dir(&repo)
+        .env("PYTHONPATH", repo.join("python"));
+    let out = run(cmd, None, COMMAND_TIMEOUT)?.ok()?;
+    let summary: serde_json::Value = serde_json::from_str(
+        out.stdout
+            .lines()
+            .last()
+            .ok_or_else(|| anyhow::anyhow!("no output: {out}"))?,
+    )?;
+    for run in [
+        "sac_remote_vec_env",
+        "ppo_remote_vec_env",
+        "sac_make_vec_env",
+        "ppo_make_vec_env",
+    ] {
+        let r = &summary[run];
+        assert!(
+            r["moved"].as_f64().is_some_and(|m| m > 0.0),
+            "{run}: {summary}"
+        );
+        assert_eq!(r["weights"].as_f64(), Some(0.0), "{run}: {summary}");
+        if run.starts_with("sac") {
+            assert_eq!(r["buffer"].as_f64(), Some(0.0), "{run}: {summary}");
+            assert!(
+                r["episode_ends"].as_u64().is_some_and(|n| n > 0),
+                "{run}: {summary}"
+            );
+        }
+    }
     server.assert_serving()
 }
 
