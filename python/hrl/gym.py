@@ -13,6 +13,7 @@ headless on EGL) with Ant-v5's camera by default, so ``render()`` gives the fram
 
 from __future__ import annotations
 
+import os
 import queue
 import threading
 import weakref
@@ -27,6 +28,8 @@ from hrl.connection import open_channel
 from hrl.v1 import environment_pb2 as pb
 from hrl.v1 import environment_pb2_grpc as pb_grpc
 
+# Where RemoteAnt looks for the server when neither `address` nor $HRL_ADDRESS says.
+DEFAULT_ADDRESS = "127.0.0.1:50051"
 # The model's initial qpos / qvel (torso at 0.75 m, upright, joints at 0; at rest).
 INIT_QPOS = np.array([0.0, 0.0, 0.75, 1.0] + [0.0] * 11)
 INIT_QVEL = np.zeros(14)
@@ -164,7 +167,10 @@ def box(space) -> spaces.Box:
 
 
 class RemoteAnt(gymnasium.Env):
-    """Gymnasium Ant-v5 on an hrl-server (``address``: ``HOST:PORT`` or ``unix:/path``).
+    """Gymnasium Ant-v5 on an hrl-server (``address``: ``HOST:PORT`` or ``unix:/path``; by
+    default ``$HRL_ADDRESS``, else ``127.0.0.1:50051``, so that scripts which only call
+    ``gym.make(env_id)``, such as CleanRL's, reach the server with ``--env-id
+    hrl:hrl/RemoteAnt-v0``).
 
     ``arena``: a built-in arena's name (``hrl env arenas``) or any ``ArenaSpec`` of
     ``hrl.v1.environment_pb2`` (a maze map, a list of walls). Mazes reset around their start,
@@ -186,7 +192,7 @@ class RemoteAnt(gymnasium.Env):
 
     metadata = {"render_modes": ["rgb_array", "depth_array"], "render_fps": 20}
 
-    def __init__(self, address: str = "127.0.0.1:50051", arena: str | pb.ArenaSpec = "free",
+    def __init__(self, address: str | None = None, arena: str | pb.ArenaSpec = "free",
                  timeout: float = 30.0,
                  render_mode: str | None = None, width: int = 480, height: int = 480,
                  camera: str = "gymnasium", token: str | None = None,
@@ -224,6 +230,7 @@ class RemoteAnt(gymnasium.Env):
             )
         self.render_mode = render_mode
         self.width, self.height, self.camera = width, height, camera
+        address = address or os.environ.get("HRL_ADDRESS") or DEFAULT_ADDRESS
         self._channel, self._metadata = open_channel(address, token, root_certificates, credentials)
         self._stub = pb_grpc.EnvironmentServiceStub(self._channel)
         self._timeout = timeout

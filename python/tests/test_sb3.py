@@ -9,6 +9,7 @@ Usage: python python/tests/test_sb3.py HOST:PORT   (torch and stable-baselines3 
 """
 
 import json
+import os
 import sys
 import time
 
@@ -16,6 +17,7 @@ import gymnasium as gym
 import numpy as np
 import torch
 from stable_baselines3 import PPO, SAC
+from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.env_checker import check_env
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -83,6 +85,35 @@ def compare(name: str, make, steps: int, remote_env, local_env) -> dict:
     return out
 
 
+def cleanrl_recipe(address: str, steps: int) -> dict:
+    """The env setup of CleanRL's td3_continuous_action.py, which only knows an env id: a
+    SyncVectorEnv of ``gym.make("hrl:hrl/RemoteAnt-v0")`` (the ``module:`` prefix imports hrl;
+    $HRL_ADDRESS names the server) under RecordEpisodeStatistics, into SB3's ReplayBuffer."""
+    os.environ["HRL_ADDRESS"] = address
+
+    def thunk():
+        env = gym.wrappers.RecordEpisodeStatistics(gym.make("hrl:hrl/RemoteAnt-v0",
+                                                            max_episode_steps=EPISODE))
+        env.action_space.seed(1)
+        return env
+
+    envs = gym.vector.SyncVectorEnv([thunk])
+    envs.single_observation_space.dtype = np.float32
+    rb = ReplayBuffer(steps, envs.single_observation_space, envs.single_action_space, "cpu",
+                      handle_timeout_termination=False)
+    obs, _ = envs.reset(seed=1)
+    episodes = 0
+    for _ in range(steps):
+        actions = np.array([envs.single_action_space.sample()])
+        next_obs, rewards, terminations, truncations, infos = envs.step(actions)
+        episodes += int(np.sum(infos.get("_episode", [])))
+        rb.add(obs, next_obs.copy(), actions, rewards, terminations, infos)
+        obs = next_obs
+    envs.close()
+    del os.environ["HRL_ADDRESS"]
+    return {"steps": int(rb.size()), "episodes": episodes}
+
+
 def main(address: str) -> int:
     torch.set_num_threads(1)
     check_env(gym.make("hrl/RemoteAnt-v0", address=address).unwrapped)
@@ -97,6 +128,7 @@ def main(address: str) -> int:
                                       env_kwargs={"max_episode_steps": EPISODE})
     runs["sac_make_vec_env"] = compare("sac", sac, 300, made(), made_local())
     runs["ppo_make_vec_env"] = compare("ppo", ppo, 256, made(), made_local())
+    runs["cleanrl_recipe"] = cleanrl_recipe(address, 300)
     print(json.dumps(runs))
     return 0
 

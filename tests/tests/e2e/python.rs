@@ -329,7 +329,8 @@ fn antmaze_equals_gymnasium_robotics() -> anyhow::Result<()> {
 /// PPO (256 steps) through `hrl.sb3.RemoteVecEnv` and through SB3's `make_vec_env` on
 /// `hrl/RemoteAnt-v0`, each beside the same algorithm and seed on local Ant-v5s. Learning
 /// moved the weights, and the two sides end with the same weights and replay buffers, through
-/// time limits and falls; SB3's env checker passes on RemoteAnt.
+/// time limits and falls; SB3's env checker passes on RemoteAnt; CleanRL's env setup works
+/// from `--env-id hrl:hrl/RemoteAnt-v0` and `$HRL_ADDRESS` alone.
 #[test]
 fn stable_baselines3_trains_the_same_as_on_local_ant_v5() -> anyhow::Result<()> {
     let server = TestServer::start()?;
@@ -366,6 +367,14 @@ fn stable_baselines3_trains_the_same_as_on_local_ant_v5() -> anyhow::Result<()> 
             );
         }
     }
+    // CleanRL's env setup, from the env id alone: 300 steps into SB3's ReplayBuffer, and
+    // RecordEpisodeStatistics saw the episodes end.
+    let recipe = &summary["cleanrl_recipe"];
+    assert_eq!(recipe["steps"].as_u64(), Some(300), "{summary}");
+    assert!(
+        recipe["episodes"].as_u64().is_some_and(|n| n > 0),
+        "{summary}"
+    );
     server.assert_serving()
 }
 
