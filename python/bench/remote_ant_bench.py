@@ -6,8 +6,11 @@ Measures, with the same random actions (uniform in [-1, 1]) and resets on episod
   unary     one StepEnvironment call per action (the same environment settings as RemoteAnt)
   vector×1  hrl.gym.RemoteAntVector(1): one StepEnvironments call per step
   vector×2  hrl.gym.RemoteAntVector(2): steps/s counted over both environments
-then prints a table and the ratios stream/local, unary/local and vector×2/vector×1 beside the
-targets (stream >= 0.9x local, vector×2 >= 1.7x vector×1). Each mode is warmed up, then timed
+  async×1   hrl.envpool.RemoteEnvPool(1): send then recv over one StepPool call
+  async×2   hrl.envpool.RemoteEnvPool(2, batch_size=1): EnvPool's loop, recv one environment and
+            send its next action while the other steps; steps/s over both
+then prints a table and each mode's ratio to local beside the targets (one environment: stream
+and async×1 >= 0.9x local; two: vector×2 and async×2 >= 1.8x local). Each mode is warmed up, then timed
 (time.perf_counter) over --steps steps --repeats times, interleaved; the best repeat counts.
 
 Usage: python python/bench/remote_ant_bench.py HOST:PORT [--steps N] [--repeats R] [--json]
@@ -27,6 +30,7 @@ import numpy as np
 
 import hrl  # noqa: F401  (registers hrl/RemoteAnt-v0)
 from hrl.client import Client
+from hrl.envpool import RemoteEnvPool
 from hrl.gym import RemoteAntVector
 from hrl.v1 import environment_pb2 as pb
 
@@ -62,6 +66,27 @@ def vector_stepper(env: RemoteAntVector) -> Callable[[np.ndarray], None]:
     return lambda actions: env.step(actions)
 
 
+def pool_stepper(pool: RemoteEnvPool) -> Callable[[np.ndarray], None]:
+    """One environment step per call; with batch_size < num_envs the others keep stepping."""
+    pool.async_reset(seed=0)
+    pending = pool.num_envs
+
+    def step(action: np.ndarray) -> None:
+        nonlocal pending
+        if pending == pool.num_envs:
+            _, _, _, _, info = pool.recv()
+            pending -= len(info["env_id"])
+            step.ready = info["env_id"]
+        pool.send(np.repeat(action[None], len(step.ready), axis=0), step.ready)
+        pending += len(step.ready)
+        _, _, _, _, info = pool.recv()
+        pending -= len(info["env_id"])
+        step.ready = info["env_id"]
+
+    step.ready = np.arange(0)
+    return step
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("address", help="HOST:PORT of a running hrl-server")
@@ -84,6 +109,8 @@ def main() -> None:
     stream = gym.make("hrl/RemoteAnt-v0", address=args.address)
     vec1 = RemoteAntVector(num_envs=1, address=args.address)
     vec2 = RemoteAntVector(num_envs=2, address=args.address)
+    pool1 = RemoteEnvPool(num_envs=1, address=args.address)
+    pool2 = RemoteEnvPool(num_envs=2, batch_size=1, address=args.address)
     # name -> (step function, action of step i, environments stepped per step)
     modes: dict[str, tuple[Callable, Callable[[int], np.ndarray], int]] = {
         "local": (gym_stepper(local), lambda i: actions[i, 0], 1),
@@ -91,6 +118,8 @@ def main() -> None:
         "unary": (unary_stepper(client, unary_env.id), lambda i: actions[i, 0], 1),
         "vector×1": (vector_stepper(vec1), lambda i: actions[i, :1], 1),
         "vector×2": (vector_stepper(vec2), lambda i: actions[i], 2),
+        "async×1": (pool_stepper(pool1), lambda i: actions[i, 0], 1),
+        "async×2": (pool_stepper(pool2), lambda i: actions[i, 0], 1),
     }
     try:
         for step, action, _ in modes.values():
@@ -104,7 +133,7 @@ def main() -> None:
                     step(action(i))
                 best[name] = max(best[name], k * args.steps / (time.perf_counter() - start))
     finally:
-        for env in (local, stream, vec1, vec2):
+        for env in (local, stream, vec1, vec2, pool1, pool2):
             env.close()
         client.delete_environment(unary_env.id)
         client.close()
@@ -116,8 +145,11 @@ def main() -> None:
         print(f"{name:<10} {rate:>10.0f}")
     ratios = {
         "stream/local": (best["stream"] / best["local"], 0.9),
+        "async×1/local": (best["async×1"] / best["local"], 0.9),
         "unary/local": (best["unary"] / best["local"], None),
-        "vector×2/vector×1": (best["vector×2"] / best["vector×1"], 1.7),
+        "vector×2/local": (best["vector×2"] / best["local"], 1.8),
+        "async×2/local": (best["async×2"] / best["local"], 1.8),
+        "vector×2/vector×1": (best["vector×2"] / best["vector×1"], None),
     }
     for name, (r, target) in ratios.items():
         met = target is not None and r >= target

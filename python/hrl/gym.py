@@ -35,6 +35,8 @@ INIT_QPOS = np.array([0.0, 0.0, 0.75, 1.0] + [0.0] * 11)
 INIT_QVEL = np.zeros(14)
 # s^l's first 27 values are qpos[2:] and qvel; the contact forces follow.
 N_POS_VEL = 27
+N_CFRC = 78
+WORLD_CFRC = np.zeros(6)
 
 
 def checked_action(env: "RemoteAnt", action) -> np.ndarray:
@@ -110,6 +112,11 @@ def step_result(t, action, options: AntV5Options = DEFAULT_OPTIONS):
     info["x_velocity"] = x_velocity
     info["y_velocity"] = terms.pop("y_velocity", 0.0)
     contact_squared = np.float64(terms.pop("contact_forces_squared", 0.0))
+    if options.include_cfrc:
+        # The same sum from the observation's clipped forces, in numpy's order as Ant-v5 takes
+        # it (over every body's row, the world's zeros first): the server's own sum can differ
+        # in its last bit.
+        contact_squared = np.sum(np.square(np.concatenate((WORLD_CFRC, obs[-N_CFRC:]))))
     # Ant-v5's _get_rew, operation for operation: the server sends float64 terms, the control
     # cost is taken in the action's own dtype (float32 for its action space), and the sums go
     # in Ant-v5's order, so the reward is Ant-v5's to the last bit.
@@ -157,6 +164,54 @@ def render_frame(env: "RemoteAnt", goal=None):
     if depth:
         return np.frombuffer(frame.depth, dtype="<f4").reshape(frame.height, frame.width)
     return np.frombuffer(frame.data, dtype=np.uint8).reshape(frame.height, frame.width, 3)
+
+
+class StreamCall:
+    """A long-lived bidirectional call used from one thread: ``send`` queues a request, and
+    ``receive`` waits at most ``timeout`` seconds for the next answer, which a reader thread
+    hands over (grpcio's streams have no per-message deadline of their own)."""
+
+    def __init__(self, method, metadata, what: str):
+        self._what = what
+        self._requests: queue.SimpleQueue = queue.SimpleQueue()
+        self._answers: queue.SimpleQueue = queue.SimpleQueue()
+
+        def messages():
+            while (m := self._requests.get()) is not None:
+                yield m
+
+        self._call = method(messages(), metadata=metadata)
+
+        def read():
+            try:
+                for response in self._call:
+                    self._answers.put(response)
+            except grpc.RpcError as e:
+                self._answers.put(e)
+            self._answers.put(None)
+
+        threading.Thread(target=read, name=f"hrl: {what}", daemon=True).start()
+
+    def send(self, request) -> None:
+        self._requests.put(request)
+
+    def receive(self, timeout: float):
+        """The next answer; ConnectionError when none comes within ``timeout`` or the call
+        ended, and the call's own error when it failed."""
+        try:
+            answer = self._answers.get(timeout=timeout)
+        except queue.Empty:
+            raise ConnectionError(
+                f"hrl-server did not answer on {self._what} within {timeout} s") from None
+        if isinstance(answer, grpc.RpcError):
+            raise rpc_error(answer, f"ended {self._what}") from answer
+        if answer is None:
+            raise ConnectionError(f"hrl-server closed {self._what}")
+        return answer
+
+    def close(self) -> None:
+        self._requests.put(None)
+        self._call.cancel()
 
 
 def box(space) -> spaces.Box:
@@ -271,11 +326,8 @@ class RemoteAnt(gymnasium.Env):
         # Where the arena starts: resets add Ant-v5's noise around it (AntMaze moves it).
         self.init_qpos = INIT_QPOS.copy()
         self.init_qpos[:2] = [env.start_x, env.start_y]
-        # Steps go through one long-lived StepStream call, opened at the first step; a reader
-        # thread hands its answers over, so that each step can wait at most `timeout`.
-        self._requests: queue.SimpleQueue | None = None
-        self._answers: queue.SimpleQueue | None = None
-        self._call_handle = None
+        # Steps go through one long-lived StepStream call, opened at the first step.
+        self._stream: StreamCall | None = None
         self.observation_space = box(env.observation_space)
         if not exclude_current_positions_from_observation:
             n = self.observation_space.shape[0] + 2
@@ -288,62 +340,37 @@ class RemoteAnt(gymnasium.Env):
         except grpc.RpcError as e:
             raise rpc_error(e, f"did not answer {type(request).__name__}") from e
 
-    def _open_stream(self):
-        requests, answers = queue.SimpleQueue(), queue.SimpleQueue()
-
-        def messages():
-            while (m := requests.get()) is not None:
-                yield m
-
-        call = self._stub.StepStream(messages(), metadata=self._metadata)
-
-        def read():
-            try:
-                for response in call:
-                    answers.put(response)
-            except grpc.RpcError as e:
-                answers.put(e)
-            answers.put(None)
-
-        threading.Thread(target=read, name=f"hrl-stream-{self.id}", daemon=True).start()
-        self._requests, self._answers, self._call_handle = requests, answers, call
-
     def _stream_step(self, request):
-        if self._requests is None:
-            self._open_stream()
-        self._requests.put(request)
+        if self._stream is None:
+            self._stream = StreamCall(self._stub.StepStream, self._metadata,
+                                      f"the step stream of {self.id}")
+        self._stream.send(request)
         try:
-            answer = self._answers.get(timeout=self._timeout)
-        except queue.Empty:
+            return self._stream.receive(self._timeout).transition
+        except Exception:
             self._end_stream()
-            raise ConnectionError(
-                f"hrl-server did not answer a step of {self.id} within {self._timeout} s"
-            ) from None
-        if isinstance(answer, grpc.RpcError):
-            self._end_stream()
-            raise rpc_error(answer, "ended the step stream") from answer
-        if answer is None:
-            self._end_stream()
-            raise ConnectionError(f"hrl-server closed the step stream of {self.id}")
-        return answer.transition
+            raise
 
     def _end_stream(self):
-        if self._requests is not None:
-            self._requests.put(None)
-        if self._call_handle is not None:
-            self._call_handle.cancel()
-        self._requests, self._answers, self._call_handle = None, None, None
+        if self._stream is not None:
+            self._stream.close()
+        self._stream = None
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)
-        # Ant-v5's reset_model: uniform qpos noise, normal qvel noise, from np_random.
+        state = self._call(self._stub.ResetEnvironment, self.reset_request())
+        return self.reset_answer(state)
+
+    def reset_request(self) -> pb.ResetEnvironmentRequest:
+        """The reset Ant-v5's reset_model would make: uniform qpos noise and normal qvel noise
+        around ``init_qpos``, drawn from ``np_random``, as an exact state."""
         s = self._ant.reset_noise_scale
         qpos = self.init_qpos + self.np_random.uniform(low=-s, high=s, size=INIT_QPOS.shape)
         qvel = INIT_QVEL + s * self.np_random.standard_normal(INIT_QVEL.shape)
-        state = self._call(
-            self._stub.ResetEnvironment,
-            pb.ResetEnvironmentRequest(id=self.id, qpos=qpos.tolist(), qvel=qvel.tolist()),
-        )
+        return pb.ResetEnvironmentRequest(id=self.id, qpos=qpos.tolist(), qvel=qvel.tolist())
+
+    def reset_answer(self, state: pb.EnvironmentState):
+        """Gymnasium's ``(obs, info)`` for the state a reset reached."""
         obs = self._ant.observation(state.observation)
         # Gymnasium has not run mj_rnePostConstraint at reset: its contact forces read 0 there.
         if self._ant.include_cfrc:

@@ -14,6 +14,7 @@ import numpy as np
 from gymnasium.utils.env_checker import check_env
 
 import hrl  # noqa: F401  (registers hrl/RemoteAnt-v0)
+from hrl.envpool import RemoteEnvPool
 from hrl.gym import RemoteAnt, RemoteAntVector
 
 
@@ -113,6 +114,49 @@ def compare_vector(address: str, seed: int, steps: int, mode: str) -> dict:
             "info_keys": sorted(keys), **worst}
 
 
+def compare_envpool(address: str, seed: int, steps: int) -> dict:
+    """RemoteEnvPool (4 environments, recv in batches of 2, so they finish in any order)
+    against one local Ant-v5 per environment: each environment's own sequence of actions gives
+    it the same observations, rewards and ends as its local twin, resets included."""
+    n, limit = 4, 150
+    pool = RemoteEnvPool(num_envs=n, batch_size=2, max_episode_steps=limit, address=address)
+    local = [gym.make("Ant-v5", max_episode_steps=limit) for _ in range(n)]
+    rngs = [np.random.default_rng(seed + 100 + i) for i in range(n)]
+    worst = {"obs": 0.0, "reward": 0.0}
+    local_obs = [env.reset(seed=seed + i)[0] for i, env in enumerate(local)]
+    obs, info = pool.reset(seed=seed)
+    for i in range(n):
+        worst["obs"] = max(worst["obs"], float(np.max(np.abs(obs[i] - local_obs[i]))))
+    ends, orders, done = 0, set(), 0
+    local_end = [False] * n
+    sent = {}  # each environment's action in flight
+    ready = list(range(n))
+    while done < steps:
+        actions = [rngs[i].uniform(-1.0, 1.0, size=8).astype(np.float32) for i in ready]
+        pool.send(np.array(actions), ready)
+        sent.update(zip(ready, actions))
+        obs, rewards, terminated, truncated, info = pool.recv()
+        ready = [int(i) for i in info["env_id"]]
+        orders.add(tuple(ready))
+        for k, i in enumerate(ready):
+            if local_end[i]:  # EnvPool: the send after an end resets, its action unused
+                o_l, r_l, te_l, tr_l = local[i].reset()[0], 0.0, False, False
+                local_end[i] = False
+            else:
+                o_l, r_l, te_l, tr_l, _ = local[i].step(sent[i])
+                local_end[i] = te_l or tr_l
+                ends += int(local_end[i])
+                done += 1
+            worst["obs"] = max(worst["obs"], float(np.max(np.abs(obs[k] - o_l))))
+            worst["reward"] = max(worst["reward"], abs(float(rewards[k]) - float(r_l)))
+            assert (terminated[k], truncated[k]) == (te_l, tr_l), (
+                f"envpool env {i}: {terminated[k], truncated[k]}, local {te_l, tr_l}")
+    pool.close()
+    for env in local:
+        env.close()
+    return {"steps": done, "episode_ends": ends, "orders": len(orders), **worst}
+
+
 def errors(address: str) -> dict:
     env = RemoteAnt(address=address)
     env.reset(seed=0)
@@ -162,6 +206,7 @@ def main() -> None:
         "worst_info": max(r["info"] for r in runs),
         "vector": compare_vector(address, 3, 1200, "NextStep"),
         "vector_same_step": compare_vector(address, 4, 1200, "SameStep"),
+        "envpool": compare_envpool(address, 5, 1600),
         "errors": errors(address),
     }
     print(json.dumps(summary))

@@ -298,6 +298,38 @@ class StepEnvironmentsResponse(_message.Message):
     transitions: _containers.RepeatedCompositeFieldContainer[Transition]
     def __init__(self, transitions: _Optional[_Iterable[_Union[Transition, _Mapping]]] = ...) -> None: ...
 
+class StepPoolRequest(_message.Message):
+    __slots__ = ("work",)
+    WORK_FIELD_NUMBER: _ClassVar[int]
+    work: _containers.RepeatedCompositeFieldContainer[PoolWork]
+    def __init__(self, work: _Optional[_Iterable[_Union[PoolWork, _Mapping]]] = ...) -> None: ...
+
+class PoolWork(_message.Message):
+    __slots__ = ("id", "action", "reset")
+    ID_FIELD_NUMBER: _ClassVar[int]
+    ACTION_FIELD_NUMBER: _ClassVar[int]
+    RESET_FIELD_NUMBER: _ClassVar[int]
+    id: str
+    action: Action
+    reset: ResetEnvironmentRequest
+    def __init__(self, id: _Optional[str] = ..., action: _Optional[_Union[Action, _Mapping]] = ..., reset: _Optional[_Union[ResetEnvironmentRequest, _Mapping]] = ...) -> None: ...
+
+class StepPoolResponse(_message.Message):
+    __slots__ = ("done",)
+    DONE_FIELD_NUMBER: _ClassVar[int]
+    done: _containers.RepeatedCompositeFieldContainer[PoolDone]
+    def __init__(self, done: _Optional[_Iterable[_Union[PoolDone, _Mapping]]] = ...) -> None: ...
+
+class PoolDone(_message.Message):
+    __slots__ = ("id", "transition", "state")
+    ID_FIELD_NUMBER: _ClassVar[int]
+    TRANSITION_FIELD_NUMBER: _ClassVar[int]
+    STATE_FIELD_NUMBER: _ClassVar[int]
+    id: str
+    transition: Transition
+    state: EnvironmentState
+    def __init__(self, id: _Optional[str] = ..., transition: _Optional[_Union[Transition, _Mapping]] = ..., state: _Optional[_Union[EnvironmentState, _Mapping]] = ...) -> None: ...
+
 class StepStreamRequest(_message.Message):
     __slots__ = ("id", "action", "include_raw", "render")
     ID_FIELD_NUMBER: _ClassVar[int]

@@ -63,6 +63,11 @@ class EnvironmentServiceStub:
                 request_serializer=hrl_dot_v1_dot_environment__pb2.StepEnvironmentsRequest.SerializeToString,
                 response_deserializer=hrl_dot_v1_dot_environment__pb2.StepEnvironmentsResponse.FromString,
                 _registered_method=True)
+        self.StepPool = channel.stream_stream(
+                '/hrl.v1.EnvironmentService/StepPool',
+                request_serializer=hrl_dot_v1_dot_environment__pb2.StepPoolRequest.SerializeToString,
+                response_deserializer=hrl_dot_v1_dot_environment__pb2.StepPoolResponse.FromString,
+                _registered_method=True)
         self.GetEnvironmentState = channel.unary_unary(
                 '/hrl.v1.EnvironmentService/GetEnvironmentState',
                 request_serializer=hrl_dot_v1_dot_environment__pb2.GetEnvironmentStateRequest.SerializeToString,
@@ -136,6 +141,17 @@ class EnvironmentServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def StepPool(self, request_iterator, context):
+        """EnvPool's asynchronous send / recv over one long-lived call for many environments: each
+        message sends work (a step or a reset) to some environments, which start it at once, each
+        on its own worker thread; answers carry the work that has finished, in the order it
+        finished, not the order it was sent. Work for one environment is done in the order sent.
+        The call holds its environments while it is open; an error ends it with that status.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
     def GetEnvironmentState(self, request, context):
         """The current observation (and raw state) without stepping.
         """
@@ -200,6 +216,11 @@ def add_EnvironmentServiceServicer_to_server(servicer, server):
                     servicer.StepEnvironments,
                     request_deserializer=hrl_dot_v1_dot_environment__pb2.StepEnvironmentsRequest.FromString,
                     response_serializer=hrl_dot_v1_dot_environment__pb2.StepEnvironmentsResponse.SerializeToString,
+            ),
+            'StepPool': grpc.stream_stream_rpc_method_handler(
+                    servicer.StepPool,
+                    request_deserializer=hrl_dot_v1_dot_environment__pb2.StepPoolRequest.FromString,
+                    response_serializer=hrl_dot_v1_dot_environment__pb2.StepPoolResponse.SerializeToString,
             ),
             'GetEnvironmentState': grpc.unary_unary_rpc_method_handler(
                     servicer.GetEnvironmentState,
@@ -366,6 +387,33 @@ class EnvironmentService:
             '/hrl.v1.EnvironmentService/StepEnvironments',
             hrl_dot_v1_dot_environment__pb2.StepEnvironmentsRequest.SerializeToString,
             hrl_dot_v1_dot_environment__pb2.StepEnvironmentsResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def StepPool(request_iterator,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.stream_stream(
+            request_iterator,
+            target,
+            '/hrl.v1.EnvironmentService/StepPool',
+            hrl_dot_v1_dot_environment__pb2.StepPoolRequest.SerializeToString,
+            hrl_dot_v1_dot_environment__pb2.StepPoolResponse.FromString,
             options,
             channel_credentials,
             insecure,

@@ -270,6 +270,103 @@ async fn step_stream_steps_in_order_and_refuses_what_it_cannot_do() -> anyhow::R
     server.assert_serving()
 }
 
+/// StepPool: work sent to two environments comes back once each, tagged with its id (steps
+/// with a transition, resets with a state); one environment's work is done in the order sent;
+/// bad work ends the call with a status that names it.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn step_pool_answers_each_piece_of_work_and_refuses_bad_work() -> anyhow::Result<()> {
+    let server = TestServer::start()?;
+    let mut stub = EnvironmentServiceClient::connect(server.url()).await?;
+    let create = || proto::CreateEnvironmentRequest {
+        arena: Some(hrl_client::builtin_arena("free")),
+        gear: 150,
+        ..Default::default()
+    };
+    let a = stub.create_environment(create()).await?.into_inner().id;
+    let b = stub.create_environment(create()).await?.into_inner().id;
+    let step = |id: &str| proto::PoolWork {
+        id: id.to_owned(),
+        kind: Some(proto::pool_work::Kind::Action(proto::Action {
+            values: vec![0.1; 8],
+        })),
+    };
+    let reset = |id: &str| proto::PoolWork {
+        id: id.to_owned(),
+        kind: Some(proto::pool_work::Kind::Reset(
+            proto::ResetEnvironmentRequest::default(),
+        )),
+    };
+    let send = |work: Vec<proto::PoolWork>| proto::StepPoolRequest { work };
+    let requests = vec![
+        send(vec![reset(&a), reset(&b)]),
+        send(vec![step(&a), step(&b)]),
+        send(vec![step(&a)]),
+    ];
+    let mut out = stub
+        .step_pool(tokio_stream::iter(requests))
+        .await?
+        .into_inner();
+    let mut seen: Vec<(String, &str)> = Vec::new();
+    while let Some(r) = out.message().await? {
+        for d in r.done {
+            let what = match (&d.transition, &d.state) {
+                (Some(_), None) => "step",
+                (None, Some(_)) => "reset",
+                other => anyhow::bail!("a step or a reset, not {other:?}"),
+            };
+            seen.push((d.id, what));
+        }
+    }
+    let of = |id: &str| -> Vec<&str> {
+        seen.iter()
+            .filter(|(i, _)| i == id)
+            .map(|(_, w)| *w)
+            .collect()
+    };
+    assert_eq!(of(&a), ["reset", "step", "step"], "{seen:?}");
+    assert_eq!(of(&b), ["reset", "step"], "{seen:?}");
+
+    for (work, code, needle) in [
+        (vec![step("env-nope")], tonic::Code::NotFound, "env-nope"),
+        (vec![], tonic::Code::InvalidArgument, "work"),
+        (
+            vec![step(&a), reset(&a)],
+            tonic::Code::InvalidArgument,
+            "listed twice",
+        ),
+        (
+            vec![proto::PoolWork {
+                id: a.clone(),
+                kind: None,
+            }],
+            tonic::Code::InvalidArgument,
+            "work[0].kind",
+        ),
+        (
+            vec![proto::PoolWork {
+                id: a.clone(),
+                kind: Some(proto::pool_work::Kind::Action(proto::Action {
+                    values: vec![0.1; 7],
+                })),
+            }],
+            tonic::Code::InvalidArgument,
+            "work[0].",
+        ),
+    ] {
+        let mut out = stub
+            .step_pool(tokio_stream::iter(vec![send(work)]))
+            .await?
+            .into_inner();
+        let err = out.message().await.err();
+        assert!(
+            err.as_ref()
+                .is_some_and(|s| s.code() == code && s.message().contains(needle)),
+            "{needle}: {err:?}"
+        );
+    }
+    server.assert_serving()
+}
+
 /// StepEnvironments: one transition per environment in the request's order; an environment
 /// listed twice or an unknown one is refused.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

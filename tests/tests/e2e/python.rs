@@ -121,7 +121,8 @@ fn python_summary(args: &[&OsStr]) -> anyhow::Result<serde_json::Value> {
 /// `python/tests/test_remote_ant.py` passes against this server: Gymnasium's env checker,
 /// `hrl/RemoteAnt-v0` equal to a local `gymnasium.make("Ant-v5")` (same seeds and actions, two
 /// runs of 1200 steps through terminations and truncations), `RemoteAntVector` equal to a
-/// `SyncVectorEnv` of two, errors that say what to fix.
+/// `SyncVectorEnv` of two, `RemoteEnvPool` (StepPool) equal to one Ant-v5 per environment,
+/// errors that say what to fix.
 #[test]
 fn python_package_is_fresh_and_remote_ant_equals_ant_v5() -> anyhow::Result<()> {
     let repo = repo_root();
@@ -184,6 +185,23 @@ fn python_package_is_fresh_and_remote_ant_equals_ant_v5() -> anyhow::Result<()> 
             assert!(has("final_obs") && has("final_info"), "{key}: {summary}");
         }
     }
+    // hrl.envpool.RemoteEnvPool (4 environments received 2 at a time over one StepPool call)
+    // against a local Ant-v5 per environment: equal, through resets, in any finishing order.
+    let pool = &summary["envpool"];
+    for what in ["obs", "reward"] {
+        assert!(
+            pool[what].as_f64().is_some_and(|d| d <= 1e-9),
+            "envpool {what}: {summary}"
+        );
+    }
+    assert!(
+        pool["episode_ends"].as_u64().is_some_and(|n| n > 0),
+        "{summary}"
+    );
+    assert!(
+        pool["orders"].as_u64().is_some_and(|n| n > 1),
+        "the environments always finished in one order: {summary}"
+    );
     let errors = &summary["errors"];
     assert!(
         errors["wrong_shape"]

@@ -1,9 +1,11 @@
 //! `hrl.v1.EnvironmentService`: thin handlers (validate → convert → domain → convert back).
 
+use std::collections::HashMap;
 use std::pin::Pin;
 use std::sync::Arc;
 
-use futures::{Stream, StreamExt as _};
+use futures::stream::FuturesUnordered;
+use futures::{FutureExt as _, Stream, StreamExt as _};
 use hrl_proto::v1 as pb;
 use hrl_proto::v1::environment_service_server::EnvironmentService;
 use tokio_stream::wrappers::ReceiverStream;
@@ -34,12 +36,103 @@ impl Environments {
     }
 }
 
+/// The stream StepPool returns.
+pub type StepPoolStream = Pin<Box<dyn Stream<Item = Result<pb::StepPoolResponse, Status>> + Send>>;
+
+/// One piece of StepPool work on `id`, done.
+async fn pool_work(
+    pool: Arc<EnvPool>,
+    id: String,
+    work: convert::PoolWork,
+) -> Result<pb::PoolDone, crate::ServerError> {
+    let (transition, state) = match work {
+        convert::PoolWork::Step(action) => {
+            let mut batch = pool.step(&id, vec![action], StepOptions::default()).await?;
+            (batch.transitions.pop().map(convert::transition), None)
+        }
+        convert::PoolWork::Reset { state, seed } => {
+            let snap = pool.reset_seeded(&id, state, seed).await?;
+            (None, Some(convert::environment_state(snap)))
+        }
+    };
+    Ok(pb::PoolDone {
+        id,
+        transition,
+        state,
+    })
+}
+
 /// The stream StepStream returns.
 pub type StepStream = Pin<Box<dyn Stream<Item = Result<pb::StepStreamResponse, Status>> + Send>>;
 
 #[tonic::async_trait]
 impl EnvironmentService for Environments {
     type StepStreamStream = StepStream;
+    type StepPoolStream = StepPoolStream;
+
+    #[tracing::instrument(skip_all)]
+    async fn step_pool(
+        &self,
+        request: Request<Streaming<pb::StepPoolRequest>>,
+    ) -> Result<Response<StepPoolStream>, Status> {
+        let mut inbound = request.into_inner();
+        let (pool, limits) = (Arc::clone(&self.pool), self.limits.clone());
+        let (tx, rx) = tokio::sync::mpsc::channel(4);
+        tokio::spawn(async move {
+            // The call holds every environment it has sent work to while it is open.
+            let mut holds = HashMap::new();
+            let mut running = FuturesUnordered::new();
+            let mut open = true;
+            while open || !running.is_empty() {
+                tokio::select! {
+                    // Work beyond limits.max_environments in flight waits: a client that
+                    // sends without receiving is slowed, not buffered.
+                    message = inbound.next(), if open && running.len() < limits.max_environments => {
+                        let Some(Ok(message)) = message else {
+                            open = false; // the client closed its side (or went away)
+                            continue;
+                        };
+                        let work = match convert::pool_work(message.work, &limits) {
+                            Ok(work) => work,
+                            Err(e) => {
+                                let _ = tx.send(Err(Status::from(e))).await;
+                                return;
+                            }
+                        };
+                        for (id, w) in work {
+                            if !holds.contains_key(&id) {
+                                match pool.hold(&id) {
+                                    Ok(hold) => holds.insert(id.clone(), hold),
+                                    Err(e) => {
+                                        let _ = tx.send(Err(Status::from(e))).await;
+                                        return;
+                                    }
+                                };
+                            }
+                            running.push(pool_work(Arc::clone(&pool), id, w));
+                        }
+                    }
+                    Some(first) = running.next(), if !running.is_empty() => {
+                        // Everything else already finished goes in the same answer.
+                        let mut done = vec![first];
+                        while let Some(Some(more)) = running.next().now_or_never() {
+                            done.push(more);
+                        }
+                        let reply = done
+                            .into_iter()
+                            .collect::<Result<Vec<_>, _>>()
+                            .map(|done| pb::StepPoolResponse { done })
+                            .map_err(Status::from);
+                        let failed = reply.is_err();
+                        if tx.send(reply).await.is_err() || failed {
+                            return;
+                        }
+                    }
+                }
+            }
+        });
+        Ok(Response::new(Box::pin(ReceiverStream::new(rx))))
+    }
 
     #[tracing::instrument(skip_all, fields(env = %request.get_ref().id, camera = %request.get_ref().camera))]
     async fn render_environment(

@@ -553,6 +553,84 @@ pub fn vector_steps(
     Ok(out)
 }
 
+/// One environment's work in a StepPool call, checked.
+#[derive(Debug, Clone)]
+pub enum PoolWork {
+    /// Step once with this action.
+    Step(Action),
+    /// Reset as ResetEnvironment does: to `state`, or (`None`) a random one, reseeded first
+    /// with `seed` when given.
+    Reset {
+        /// The explicit state.
+        state: Option<RawState>,
+        /// The new seed of the reset noise.
+        seed: Option<u64>,
+    },
+}
+
+/// The work of one StepPool message: at most `limits.max_environments` items, each
+/// environment once, each action or reset state valid (errors name `work[i]`).
+pub fn pool_work(
+    work: Vec<pb::PoolWork>,
+    limits: &Limits,
+) -> Result<Vec<(String, PoolWork)>, ServerError> {
+    if work.is_empty() {
+        return Err(ServerError::invalid(
+            "work",
+            "is empty; give one {id, action or reset} per environment",
+        ));
+    }
+    if work.len() > limits.max_environments {
+        return Err(ServerError::LimitExceeded {
+            message: format!(
+                "work: {} environments, above the limit of {} (limits.max_environments)",
+                work.len(),
+                limits.max_environments
+            ),
+        });
+    }
+    let mut out: Vec<(String, PoolWork)> = Vec::with_capacity(work.len());
+    for (i, w) in work.into_iter().enumerate() {
+        let field = format!("work[{i}].");
+        let id = env_id(&w.id).map_err(|e| prefix_field(e, &field))?;
+        if out.iter().any(|(seen, _)| seen == id) {
+            return Err(ServerError::invalid(
+                format!("work[{i}].id"),
+                format!("environment '{id}' is listed twice; send it one piece of work at a time"),
+            ));
+        }
+        let item = match w.kind {
+            Some(pb::pool_work::Kind::Action(a)) => PoolWork::Step(
+                actions(std::slice::from_ref(&a), limits)
+                    .map_err(|e| prefix_field(e, &field))?
+                    .pop()
+                    .ok_or_else(|| ServerError::invalid(format!("{field}action"), "is missing"))?,
+            ),
+            Some(pb::pool_work::Kind::Reset(r)) => {
+                if !r.id.is_empty() && r.id != id {
+                    return Err(ServerError::invalid(
+                        format!("{field}reset.id"),
+                        format!("names '{}' inside work for '{id}'; leave it empty", r.id),
+                    ));
+                }
+                PoolWork::Reset {
+                    state: reset_state(r.qpos, r.qvel)
+                        .map_err(|e| prefix_field(e, &format!("{field}reset.")))?,
+                    seed: r.seed,
+                }
+            }
+            None => {
+                return Err(ServerError::invalid(
+                    format!("{field}kind"),
+                    "is missing; send an action or a reset",
+                ));
+            }
+        };
+        out.push((id.to_owned(), item));
+    }
+    Ok(out)
+}
+
 /// `prefix` in front of an invalid-argument error's field path.
 fn prefix_field(e: ServerError, prefix: &str) -> ServerError {
     match e {
