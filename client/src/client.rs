@@ -243,7 +243,7 @@ impl Client {
         Ok(self
             .envs
             .clone()
-            .list_environments(pb::ListEnvironmentsRequest {})
+            .list_environments(pb::ListEnvironmentsRequest::default())
             .await?
             .into_inner()
             .environments)

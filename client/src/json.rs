@@ -35,6 +35,7 @@ pub fn environment(e: &pb::Environment) -> Value {
         "health_rule": pb::HealthRule::try_from(e.health_rule).map_or("unknown", |h| h.as_str_name()),
         "reward": pb::RewardKind::try_from(e.reward).map_or("unknown", |r| r.as_str_name()),
         "dt": e.dt,
+        "lease": e.lease,
         "observation_space": e.observation_space.as_ref().map(space),
         "action_space": e.action_space.as_ref().map(space),
     })

@@ -28,7 +28,7 @@ from typing import Any, Callable
 
 import grpc
 
-from hrl.connection import open_channel
+from hrl.connection import default_lease, open_channel
 from hrl.v1 import agents_pb2 as ag, agents_pb2_grpc as ag_grpc
 from hrl.v1 import behaviours_pb2 as bh, behaviours_pb2_grpc as bh_grpc
 from hrl.v1 import environment_pb2 as env, environment_pb2_grpc as env_grpc
@@ -155,6 +155,7 @@ class Client:
         """Creates an environment in a built-in arena (by name) or an ``ArenaSpec``; other
         CreateEnvironmentRequest fields (fall_handling, health_rule, reward) by keyword."""
         spec = env.ArenaSpec(builtin=arena) if isinstance(arena, str) else arena
+        fields.setdefault("lease", default_lease())
         return self._call(self.environments.CreateEnvironment, env.CreateEnvironmentRequest(
             arena=spec, gear=gear, seed=seed, contact_forces=contact_forces, **fields))
 
@@ -187,10 +188,22 @@ class Client:
         return self._call(self.environments.GetEnvironmentState,
                           env.GetEnvironmentStateRequest(id=env_id))
 
-    def list_environments(self) -> list[env.Environment]:
-        """All live environments."""
-        request = env.ListEnvironmentsRequest()
+    def list_environments(self, lease: str = "") -> list[env.Environment]:
+        """All live environments (only ``lease``'s, when given)."""
+        request = env.ListEnvironmentsRequest(lease=lease)
         return list(self._call(self.environments.ListEnvironments, request).environments)
+
+    def renew_lease(self, lease: str | None = None) -> env.LeaseResponse:
+        """Keeps every environment of ``lease`` (default: this process's) alive for another
+        ``limits.environment_idle_secs``."""
+        return self._call(self.environments.RenewLease,
+                          env.LeaseRequest(lease=lease or default_lease()))
+
+    def release_lease(self, lease: str | None = None) -> env.LeaseResponse:
+        """Deletes every environment of ``lease`` (default: this process's), for example those
+        an earlier run with the same ``$HRL_LEASE`` left behind."""
+        return self._call(self.environments.ReleaseLease,
+                          env.LeaseRequest(lease=lease or default_lease()))
 
     def list_arenas(self) -> list[env.BuiltinArena]:
         """The built-in arenas, with their maze maps or wall lists."""

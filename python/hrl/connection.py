@@ -1,6 +1,9 @@
 """How every class of the package reaches hrl-server: the address (``HOST:PORT``, or
 ``unix:/path`` for a Unix domain socket), TLS, and the bearer token.
 
+- ``lease``: the name the client's environments are held under (``default_lease()``:
+  ``$HRL_LEASE``, else one per process). A call on any of them keeps all of them alive, and
+  ``Client.release_lease`` deletes them all at once.
 - ``token``: sent as ``authorization: Bearer <token>``; when None, ``$HRL_TOKEN`` is used.
 - ``root_certificates``: PEM bytes (or a path to a PEM file) of the CA that signed the server's
   certificate: the channel is TLS. ``credentials``: any ``grpc.ChannelCredentials`` instead.
@@ -11,8 +14,25 @@ from __future__ import annotations
 
 import os
 import pathlib
+import re
+import socket
+import uuid
 
 import grpc
+
+_PROCESS_LEASE = None
+
+
+def default_lease() -> str:
+    """``$HRL_LEASE``, else this process's own lease: host, pid and a random part."""
+    global _PROCESS_LEASE
+    if os.environ.get("HRL_LEASE"):
+        return os.environ["HRL_LEASE"]
+    if _PROCESS_LEASE is None:
+        host = re.sub(r"[^A-Za-z0-9._:@-]", "-", socket.gethostname())[:64]
+        _PROCESS_LEASE = f"{host}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+    return _PROCESS_LEASE
+
 
 # A frozen or vanished server is noticed by HTTP/2 pings even on an idle channel: a ping every
 # 20 s, answered within 10 s. hrl-server accepts pings this often.

@@ -24,7 +24,7 @@ import gymnasium
 import gymnasium.vector
 from gymnasium import spaces
 
-from hrl.connection import open_channel
+from hrl.connection import default_lease, open_channel
 from hrl.v1 import environment_pb2 as pb
 from hrl.v1 import environment_pb2_grpc as pb_grpc
 
@@ -230,7 +230,8 @@ class RemoteAnt(gymnasium.Env):
     ``arena``: a built-in arena's name (``hrl env arenas``) or any ``ArenaSpec`` of
     ``hrl.v1.environment_pb2`` (a maze map, a list of walls). Mazes reset around their start,
     as free space resets around the origin (``init_qpos``, as in Gymnasium's MuJoCo envs).
-    ``token``, ``root_certificates`` and ``credentials``: see :mod:`hrl.connection`
+    ``lease`` (default ``$HRL_LEASE`` or one per process), ``token``, ``root_certificates``
+    and ``credentials``: see :mod:`hrl.connection`
     (``$HRL_TOKEN`` when no token is given). Every call, each step of the stream included, has
     ``timeout`` seconds: a dead or frozen server raises ``ConnectionError``.
 
@@ -252,7 +253,8 @@ class RemoteAnt(gymnasium.Env):
                  render_mode: str | None = None, width: int = 480, height: int = 480,
                  camera: str = "gymnasium", token: str | None = None,
                  root_certificates: bytes | str | None = None,
-                 credentials: grpc.ChannelCredentials | None = None, gear: int = 150,
+                 credentials: grpc.ChannelCredentials | None = None, lease: str | None = None,
+                 gear: int = 150,
                  xml_file: str | None = None, frame_skip: int = 5,
                  default_camera_config: dict | None = None,
                  forward_reward_weight: float = 1.0, ctrl_cost_weight: float = 0.5,
@@ -300,6 +302,7 @@ class RemoteAnt(gymnasium.Env):
                     reward=pb.REWARD_KIND_ANT_V5,
                     healthy_z_range=list(healthy_z_range),
                     contact_force_range=list(contact_force_range),
+                    lease=lease or default_lease(),
                 ),
                 timeout=timeout,
                 metadata=self._metadata,

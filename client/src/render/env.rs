@@ -16,6 +16,7 @@ impl Listed for proto::Environment {
         ("SEED", Right),
         ("STEPS", Right),
         ("FALLS", Right),
+        ("LEASE", Left),
     ];
 
     fn row(&self) -> Vec<String> {
@@ -26,6 +27,7 @@ impl Listed for proto::Environment {
             self.seed.to_string(),
             self.steps.to_string(),
             self.falls.to_string(),
+            self.lease.clone(),
         ]
     }
 

@@ -86,7 +86,7 @@ class WallList(_message.Message):
     def __init__(self, walls: _Optional[_Iterable[_Union[WallBox, _Mapping]]] = ..., start_x: _Optional[float] = ..., start_y: _Optional[float] = ...) -> None: ...
 
 class CreateEnvironmentRequest(_message.Message):
-    __slots__ = ("arena", "gear", "seed", "contact_forces", "fall_handling", "health_rule", "reward", "healthy_z_range", "contact_force_range")
+    __slots__ = ("arena", "gear", "seed", "contact_forces", "fall_handling", "health_rule", "reward", "healthy_z_range", "contact_force_range", "lease")
     ARENA_FIELD_NUMBER: _ClassVar[int]
     GEAR_FIELD_NUMBER: _ClassVar[int]
     SEED_FIELD_NUMBER: _ClassVar[int]
@@ -96,6 +96,7 @@ class CreateEnvironmentRequest(_message.Message):
     REWARD_FIELD_NUMBER: _ClassVar[int]
     HEALTHY_Z_RANGE_FIELD_NUMBER: _ClassVar[int]
     CONTACT_FORCE_RANGE_FIELD_NUMBER: _ClassVar[int]
+    LEASE_FIELD_NUMBER: _ClassVar[int]
     arena: ArenaSpec
     gear: int
     seed: int
@@ -105,7 +106,26 @@ class CreateEnvironmentRequest(_message.Message):
     reward: RewardKind
     healthy_z_range: _containers.RepeatedScalarFieldContainer[float]
     contact_force_range: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, arena: _Optional[_Union[ArenaSpec, _Mapping]] = ..., gear: _Optional[int] = ..., seed: _Optional[int] = ..., contact_forces: _Optional[bool] = ..., fall_handling: _Optional[_Union[FallHandling, str]] = ..., health_rule: _Optional[_Union[HealthRule, str]] = ..., reward: _Optional[_Union[RewardKind, str]] = ..., healthy_z_range: _Optional[_Iterable[float]] = ..., contact_force_range: _Optional[_Iterable[float]] = ...) -> None: ...
+    lease: str
+    def __init__(self, arena: _Optional[_Union[ArenaSpec, _Mapping]] = ..., gear: _Optional[int] = ..., seed: _Optional[int] = ..., contact_forces: _Optional[bool] = ..., fall_handling: _Optional[_Union[FallHandling, str]] = ..., health_rule: _Optional[_Union[HealthRule, str]] = ..., reward: _Optional[_Union[RewardKind, str]] = ..., healthy_z_range: _Optional[_Iterable[float]] = ..., contact_force_range: _Optional[_Iterable[float]] = ..., lease: _Optional[str] = ...) -> None: ...
+
+class LeaseRequest(_message.Message):
+    __slots__ = ("lease",)
+    LEASE_FIELD_NUMBER: _ClassVar[int]
+    lease: str
+    def __init__(self, lease: _Optional[str] = ...) -> None: ...
+
+class LeaseResponse(_message.Message):
+    __slots__ = ("lease", "environment_ids", "kept_ids", "idle_secs")
+    LEASE_FIELD_NUMBER: _ClassVar[int]
+    ENVIRONMENT_IDS_FIELD_NUMBER: _ClassVar[int]
+    KEPT_IDS_FIELD_NUMBER: _ClassVar[int]
+    IDLE_SECS_FIELD_NUMBER: _ClassVar[int]
+    lease: str
+    environment_ids: _containers.RepeatedScalarFieldContainer[str]
+    kept_ids: _containers.RepeatedScalarFieldContainer[str]
+    idle_secs: int
+    def __init__(self, lease: _Optional[str] = ..., environment_ids: _Optional[_Iterable[str]] = ..., kept_ids: _Optional[_Iterable[str]] = ..., idle_secs: _Optional[int] = ...) -> None: ...
 
 class Space(_message.Message):
     __slots__ = ("shape", "low", "high", "dtype")
@@ -136,7 +156,7 @@ class StateLayout(_message.Message):
     def __init__(self, low: _Optional[_Iterable[str]] = ..., mid: _Optional[_Iterable[str]] = ..., high: _Optional[_Iterable[str]] = ..., action_dim: _Optional[int] = ..., nq: _Optional[int] = ..., nv: _Optional[int] = ...) -> None: ...
 
 class Environment(_message.Message):
-    __slots__ = ("id", "arena", "gear", "seed", "layout", "steps", "falls", "start_x", "start_y", "contact_forces", "fall_handling", "health_rule", "reward", "dt", "observation_space", "action_space")
+    __slots__ = ("id", "arena", "gear", "seed", "layout", "steps", "falls", "start_x", "start_y", "contact_forces", "fall_handling", "health_rule", "reward", "dt", "observation_space", "action_space", "lease")
     ID_FIELD_NUMBER: _ClassVar[int]
     ARENA_FIELD_NUMBER: _ClassVar[int]
     GEAR_FIELD_NUMBER: _ClassVar[int]
@@ -153,6 +173,7 @@ class Environment(_message.Message):
     DT_FIELD_NUMBER: _ClassVar[int]
     OBSERVATION_SPACE_FIELD_NUMBER: _ClassVar[int]
     ACTION_SPACE_FIELD_NUMBER: _ClassVar[int]
+    LEASE_FIELD_NUMBER: _ClassVar[int]
     id: str
     arena: str
     gear: int
@@ -169,7 +190,8 @@ class Environment(_message.Message):
     dt: float
     observation_space: Space
     action_space: Space
-    def __init__(self, id: _Optional[str] = ..., arena: _Optional[str] = ..., gear: _Optional[int] = ..., seed: _Optional[int] = ..., layout: _Optional[_Union[StateLayout, _Mapping]] = ..., steps: _Optional[int] = ..., falls: _Optional[int] = ..., start_x: _Optional[float] = ..., start_y: _Optional[float] = ..., contact_forces: _Optional[bool] = ..., fall_handling: _Optional[_Union[FallHandling, str]] = ..., health_rule: _Optional[_Union[HealthRule, str]] = ..., reward: _Optional[_Union[RewardKind, str]] = ..., dt: _Optional[float] = ..., observation_space: _Optional[_Union[Space, _Mapping]] = ..., action_space: _Optional[_Union[Space, _Mapping]] = ...) -> None: ...
+    lease: str
+    def __init__(self, id: _Optional[str] = ..., arena: _Optional[str] = ..., gear: _Optional[int] = ..., seed: _Optional[int] = ..., layout: _Optional[_Union[StateLayout, _Mapping]] = ..., steps: _Optional[int] = ..., falls: _Optional[int] = ..., start_x: _Optional[float] = ..., start_y: _Optional[float] = ..., contact_forces: _Optional[bool] = ..., fall_handling: _Optional[_Union[FallHandling, str]] = ..., health_rule: _Optional[_Union[HealthRule, str]] = ..., reward: _Optional[_Union[RewardKind, str]] = ..., dt: _Optional[float] = ..., observation_space: _Optional[_Union[Space, _Mapping]] = ..., action_space: _Optional[_Union[Space, _Mapping]] = ..., lease: _Optional[str] = ...) -> None: ...
 
 class Observation(_message.Message):
     __slots__ = ("low", "mid", "high")
@@ -375,8 +397,10 @@ class GetEnvironmentStateRequest(_message.Message):
     def __init__(self, id: _Optional[str] = ...) -> None: ...
 
 class ListEnvironmentsRequest(_message.Message):
-    __slots__ = ()
-    def __init__(self) -> None: ...
+    __slots__ = ("lease",)
+    LEASE_FIELD_NUMBER: _ClassVar[int]
+    lease: str
+    def __init__(self, lease: _Optional[str] = ...) -> None: ...
 
 class ListEnvironmentsResponse(_message.Message):
     __slots__ = ("environments",)

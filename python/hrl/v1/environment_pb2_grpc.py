@@ -83,6 +83,16 @@ class EnvironmentServiceStub:
                 request_serializer=hrl_dot_v1_dot_environment__pb2.DeleteEnvironmentRequest.SerializeToString,
                 response_deserializer=hrl_dot_v1_dot_environment__pb2.DeleteEnvironmentResponse.FromString,
                 _registered_method=True)
+        self.RenewLease = channel.unary_unary(
+                '/hrl.v1.EnvironmentService/RenewLease',
+                request_serializer=hrl_dot_v1_dot_environment__pb2.LeaseRequest.SerializeToString,
+                response_deserializer=hrl_dot_v1_dot_environment__pb2.LeaseResponse.FromString,
+                _registered_method=True)
+        self.ReleaseLease = channel.unary_unary(
+                '/hrl.v1.EnvironmentService/ReleaseLease',
+                request_serializer=hrl_dot_v1_dot_environment__pb2.LeaseRequest.SerializeToString,
+                response_deserializer=hrl_dot_v1_dot_environment__pb2.LeaseResponse.FromString,
+                _registered_method=True)
         self.ListArenas = channel.unary_unary(
                 '/hrl.v1.EnvironmentService/ListArenas',
                 request_serializer=hrl_dot_v1_dot_environment__pb2.ListArenasRequest.SerializeToString,
@@ -173,6 +183,22 @@ class EnvironmentServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def RenewLease(self, request, context):
+        """Keeps every environment of a lease alive for another limits.environment_idle_secs, as a
+        call on any one of them does. NOT_FOUND when the lease holds no environment.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def ReleaseLease(self, request, context):
+        """Deletes every environment of a lease at once (a client that restarts with the same
+        lease cleans up after its last run). Environments an agent is using are kept.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
     def ListArenas(self, request, context):
         """The built-in arena names and their maze maps.
         """
@@ -236,6 +262,16 @@ def add_EnvironmentServiceServicer_to_server(servicer, server):
                     servicer.DeleteEnvironment,
                     request_deserializer=hrl_dot_v1_dot_environment__pb2.DeleteEnvironmentRequest.FromString,
                     response_serializer=hrl_dot_v1_dot_environment__pb2.DeleteEnvironmentResponse.SerializeToString,
+            ),
+            'RenewLease': grpc.unary_unary_rpc_method_handler(
+                    servicer.RenewLease,
+                    request_deserializer=hrl_dot_v1_dot_environment__pb2.LeaseRequest.FromString,
+                    response_serializer=hrl_dot_v1_dot_environment__pb2.LeaseResponse.SerializeToString,
+            ),
+            'ReleaseLease': grpc.unary_unary_rpc_method_handler(
+                    servicer.ReleaseLease,
+                    request_deserializer=hrl_dot_v1_dot_environment__pb2.LeaseRequest.FromString,
+                    response_serializer=hrl_dot_v1_dot_environment__pb2.LeaseResponse.SerializeToString,
             ),
             'ListArenas': grpc.unary_unary_rpc_method_handler(
                     servicer.ListArenas,
@@ -495,6 +531,60 @@ class EnvironmentService:
             '/hrl.v1.EnvironmentService/DeleteEnvironment',
             hrl_dot_v1_dot_environment__pb2.DeleteEnvironmentRequest.SerializeToString,
             hrl_dot_v1_dot_environment__pb2.DeleteEnvironmentResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def RenewLease(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hrl.v1.EnvironmentService/RenewLease',
+            hrl_dot_v1_dot_environment__pb2.LeaseRequest.SerializeToString,
+            hrl_dot_v1_dot_environment__pb2.LeaseResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ReleaseLease(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hrl.v1.EnvironmentService/ReleaseLease',
+            hrl_dot_v1_dot_environment__pb2.LeaseRequest.SerializeToString,
+            hrl_dot_v1_dot_environment__pb2.LeaseResponse.FromString,
             options,
             channel_credentials,
             insecure,

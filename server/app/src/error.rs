@@ -53,6 +53,12 @@ pub enum ServerError {
         /// The id that was asked for.
         id: String,
     },
+    /// No live environment holds this lease.
+    #[error("lease '{lease}' holds no environment (CreateEnvironmentRequest.lease names one)")]
+    LeaseNotFound {
+        /// The lease that was asked for.
+        lease: String,
+    },
     /// No video has this id (never recorded, or deleted).
     #[error("video '{id}' not found; ListVideos lists the videos")]
     VideoNotFound {
@@ -257,7 +263,8 @@ impl ServerError {
             | ServerError::LibraryNotFound { .. }
             | ServerError::BatchNotFound { .. }
             | ServerError::AgentNotFound { .. }
-            | ServerError::VideoNotFound { .. } => Code::NotFound,
+            | ServerError::VideoNotFound { .. }
+            | ServerError::LeaseNotFound { .. } => Code::NotFound,
             ServerError::FailedPrecondition { .. } => Code::FailedPrecondition,
             ServerError::DataLoss { .. } => Code::DataLoss,
             ServerError::LimitExceeded { .. } => Code::ResourceExhausted,

@@ -416,7 +416,7 @@ macro_rules! cases {
             )*
             still_works(&server, &mut stub, &env).await?;
             // Nothing half-created: only the healthy environment is live.
-            let live = stub.list_environments(pb::ListEnvironmentsRequest {}).await?.into_inner();
+            let live = stub.list_environments(pb::ListEnvironmentsRequest::default()).await?.into_inner();
             anyhow::ensure!(live.environments.len() == 1, "live after bad input: {live:?}");
             Ok(())
         }

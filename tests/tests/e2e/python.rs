@@ -547,6 +547,49 @@ fn environments_of_gone_clients_are_deleted_and_agents_keep_theirs() -> anyhow::
     server.assert_serving()
 }
 
+/// Leases (`python/tests/test_lease.py`, idle limit 2 s): calls on one environment of a lease
+/// keep its other environments alive for 5 s while those of other leases go; RenewLease and
+/// ReleaseLease (every environment of the lease deleted at once); ListEnvironments by lease;
+/// the limit's message names the leases; RemoteAnt's default lease is its process's own; an
+/// unknown lease is NOT_FOUND and a malformed one INVALID_ARGUMENT.
+#[test]
+fn a_lease_keeps_its_environments_together_and_releases_them_at_once() -> anyhow::Result<()> {
+    let server = TestServer::builder()
+        .config(serde_json::json!({
+            "limits": { "environment_idle_secs": 2, "max_environments": 4 }
+        }))
+        .start()?;
+    let script = repo_root().join("python/tests/test_lease.py");
+    let summary = python_summary(&[script.as_os_str(), OsStr::new(&server.addr())])?;
+    let yes = |k: &str| summary[k] == serde_json::json!(true);
+    for k in [
+        "default_lease_is_the_process's",
+        "a",
+        "b",
+        "renewed",
+        "listed_by_lease",
+        "released",
+    ] {
+        assert!(yes(k), "{k}: {summary}");
+    }
+    assert!(
+        !yes("c") && !yes("mine"),
+        "the other leases' idle environments went: {summary}"
+    );
+    assert_eq!(summary["left_after_release"], 0, "{summary}");
+    assert_eq!(summary["idle_secs"], 2, "{summary}");
+    let says = |k: &str, needle: &str| {
+        assert!(
+            summary[k].as_str().is_some_and(|m| m.contains(needle)),
+            "{k}: {summary}"
+        );
+    };
+    says("limit", "2 created from 127.0.0.1 (lease 'test-lease')");
+    says("renew_unknown", "NotFound");
+    says("renew_bad", "InvalidArgument");
+    server.assert_serving()
+}
+
 /// `hrl.client.Client` (`python/tests/test_client.py`) against a server that imported the
 /// pretrained libraries: gear150 listed, an environment created, stepped and deleted, typed
 /// errors (`NotFound` naming the id, `InvalidArgument`, `Unavailable`, `Unauthenticated`

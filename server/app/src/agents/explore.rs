@@ -154,6 +154,7 @@ impl Agents {
                 config: pose.env.clone(),
                 arena_name: record.arena_name.clone(),
                 created_by: format!("the server (resuming agent {})", record.id),
+                lease: None,
             })
             .await?;
         let env_id = env.info.id.clone();

@@ -39,6 +39,10 @@ pub struct EnvPool {
     /// `limits.environment_idle_secs`: an environment nobody has called on for this long, with
     /// no stream open and no agent work, is deleted (None: never).
     idle_after: Option<std::time::Duration>,
+    /// When each lease was last renewed (ms since `epoch`): a call on any of its environments
+    /// or RenewLease. An environment's idle time counts from its own last call or its lease's
+    /// renewal, whichever is later.
+    leases: Mutex<HashMap<String, u64>>,
     /// The origin of `Worker::touched_ms`.
     epoch: Instant,
     sequence: AtomicU64,
@@ -68,6 +72,16 @@ impl Drop for SlotGuard<'_> {
     }
 }
 
+/// When `w` was last used: its own last call, or its lease's renewal if later.
+fn last_renewed(w: &Worker, leases: &HashMap<String, u64>) -> u64 {
+    let own = w.touched_ms.load(Ordering::Acquire);
+    w.info
+        .lease
+        .as_ref()
+        .and_then(|l| leases.get(l))
+        .map_or(own, |&l| own.max(l))
+}
+
 fn new_id() -> String {
     let u = uuid::Uuid::new_v4().simple().to_string();
     format!("env-{}", &u[..12])
@@ -82,6 +96,7 @@ impl EnvPool {
             reserved: AtomicUsize::new(0),
             max_environments,
             idle_after,
+            leases: Mutex::new(HashMap::new()),
             epoch: Instant::now(),
             sequence: AtomicU64::new(0),
             shutting_down: AtomicBool::new(false),
@@ -111,14 +126,19 @@ impl EnvPool {
     /// Who created the live environments and when idle ones go, for the limit's message.
     fn who_holds(&self) -> String {
         let workers = self.workers.read().unwrap_or_else(PoisonError::into_inner);
-        let mut by_peer: std::collections::BTreeMap<&str, usize> = Default::default();
+        let mut by_holder: std::collections::BTreeMap<String, usize> = Default::default();
         for w in workers.values() {
-            *by_peer.entry(w.info.created_by.as_str()).or_default() += 1;
+            let holder = match &w.info.lease {
+                Some(lease) => format!("{} (lease '{lease}')", w.info.created_by),
+                None => w.info.created_by.clone(),
+            };
+            *by_holder.entry(holder).or_default() += 1;
         }
-        let peers: Vec<String> = by_peer
+        let peers: Vec<String> = by_holder
             .iter()
-            .map(|(peer, n)| format!("{n} created from {peer}"))
+            .map(|(holder, n)| format!("{n} created from {holder}"))
             .collect();
+        let leases = self.leases.lock().unwrap_or_else(PoisonError::into_inner);
         let idle = match self.idle_after {
             None => "; idle environments are kept (limits.environment_idle_secs is 0)".to_owned(),
             Some(after) => {
@@ -126,7 +146,7 @@ impl EnvPool {
                 let next = workers
                     .values()
                     .filter(|w| w.streams.load(Ordering::Acquire) == 0)
-                    .map(|w| w.touched_ms.load(Ordering::Acquire))
+                    .map(|w| last_renewed(w, &leases))
                     .min()
                     .map(|t| {
                         let due = t + after.as_millis() as u64;
@@ -202,6 +222,7 @@ impl EnvPool {
                         arena: env.config().arena.clone(),
                         sequence,
                         created_by: spec.created_by,
+                        lease: spec.lease,
                     };
                     // The caller gave up (cancelled RPC): nobody will ever talk to this env.
                     if ready_tx.send(Ok(info)).is_err() {
@@ -302,7 +323,7 @@ impl EnvPool {
     ) -> Result<T, ServerError> {
         let worker = self.worker(id)?;
         busy_error(&worker)?;
-        worker.touched_ms.store(self.now_ms(), Ordering::Release);
+        self.touch(&worker);
         let (tx, rx) = oneshot::channel();
         let stopped = || ServerError::WorkerStopped { id: id.to_owned() };
         worker.tx.send(make(tx)).map_err(|_| stopped())?;
@@ -413,7 +434,7 @@ impl EnvPool {
     pub fn hold(&self, id: &str) -> Result<StreamHold, ServerError> {
         let worker = self.worker(id)?;
         worker.streams.fetch_add(1, Ordering::AcqRel);
-        worker.touched_ms.store(self.now_ms(), Ordering::Release);
+        self.touch(&worker);
         Ok(StreamHold {
             epoch: self.epoch,
             worker,
@@ -427,23 +448,25 @@ impl EnvPool {
             return Vec::new();
         };
         let now = self.now_ms();
-        let idle: Vec<String> = self
-            .workers
-            .read()
-            .unwrap_or_else(PoisonError::into_inner)
-            .values()
-            .filter(|w| {
-                w.streams.load(Ordering::Acquire) == 0
-                    && w.busy
-                        .lock()
-                        .unwrap_or_else(PoisonError::into_inner)
-                        .is_none()
-                    && now.saturating_sub(w.touched_ms.load(Ordering::Acquire))
-                        >= after.as_millis() as u64
-            })
-            .map(|w| w.info.id.clone())
-            .filter(|id| !keep(id))
-            .collect();
+        let idle: Vec<String> = {
+            let workers = self.workers.read().unwrap_or_else(PoisonError::into_inner);
+            let mut leases = self.leases.lock().unwrap_or_else(PoisonError::into_inner);
+            // Leases with no environment left are forgotten here.
+            leases.retain(|l, _| workers.values().any(|w| w.info.lease.as_ref() == Some(l)));
+            workers
+                .values()
+                .filter(|w| {
+                    w.streams.load(Ordering::Acquire) == 0
+                        && w.busy
+                            .lock()
+                            .unwrap_or_else(PoisonError::into_inner)
+                            .is_none()
+                        && now.saturating_sub(last_renewed(w, &leases)) >= after.as_millis() as u64
+                })
+                .map(|w| w.info.id.clone())
+                .filter(|id| !keep(id))
+                .collect()
+        };
         let mut deleted = Vec::new();
         for id in idle {
             if self.delete(&id).await.is_ok() {
@@ -452,6 +475,63 @@ impl EnvPool {
             }
         }
         deleted
+    }
+
+    /// Marks `worker` (and its lease) as used now.
+    fn touch(&self, worker: &Worker) {
+        let now = self.now_ms();
+        worker.touched_ms.store(now, Ordering::Release);
+        if let Some(lease) = &worker.info.lease {
+            self.leases
+                .lock()
+                .unwrap_or_else(PoisonError::into_inner)
+                .insert(lease.clone(), now);
+        }
+    }
+
+    /// The ids of `lease`'s environments, in creation order.
+    fn lease_ids(&self, lease: &str) -> Vec<String> {
+        self.list()
+            .into_iter()
+            .filter(|s| s.info.lease.as_deref() == Some(lease))
+            .map(|s| s.info.id.clone())
+            .collect()
+    }
+
+    /// Renews `lease`: its environments count as used now. Returns their ids; LeaseNotFound
+    /// when it holds none.
+    pub fn renew_lease(&self, lease: &str) -> Result<Vec<String>, ServerError> {
+        let ids = self.lease_ids(lease);
+        if ids.is_empty() {
+            return Err(ServerError::LeaseNotFound {
+                lease: lease.to_owned(),
+            });
+        }
+        self.leases
+            .lock()
+            .unwrap_or_else(PoisonError::into_inner)
+            .insert(lease.to_owned(), self.now_ms());
+        Ok(ids)
+    }
+
+    /// Deletes `lease`'s environments; those an agent is working on are kept. Returns the
+    /// deleted and the kept ids.
+    pub async fn release_lease(&self, lease: &str) -> (Vec<String>, Vec<String>) {
+        let (mut deleted, mut kept) = (Vec::new(), Vec::new());
+        for id in self.lease_ids(lease) {
+            match self.delete(&id).await {
+                Ok(()) => deleted.push(id),
+                // Deleted meanwhile by someone else: gone all the same.
+                Err(ServerError::EnvironmentNotFound { .. }) => {}
+                Err(_) => kept.push(id),
+            }
+        }
+        (deleted, kept)
+    }
+
+    /// `limits.environment_idle_secs`, when idle environments are deleted.
+    pub fn idle_after(&self) -> Option<std::time::Duration> {
+        self.idle_after
     }
 
     /// Every live environment, in creation order.
@@ -582,6 +662,7 @@ mod tests {
             },
             arena_name: "free".to_owned(),
             created_by: "test".to_owned(),
+            lease: None,
         }
     }
 

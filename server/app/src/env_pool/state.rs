@@ -19,6 +19,8 @@ pub struct EnvSpec {
     pub arena_name: String,
     /// Who asked for it: the client's IP address (or "in-process").
     pub created_by: String,
+    /// The client's lease (validated), renewed with all its environments together.
+    pub lease: Option<String>,
 }
 
 /// The fixed description of a live environment.
@@ -50,6 +52,8 @@ pub struct EnvInfo {
     pub(super) sequence: u64,
     /// [`EnvSpec::created_by`].
     pub created_by: String,
+    /// [`EnvSpec::lease`].
+    pub lease: Option<String>,
 }
 
 /// A live environment's description with its current counters.

@@ -36,6 +36,22 @@ impl Environments {
     }
 }
 
+impl Environments {
+    fn lease_response(
+        &self,
+        lease: String,
+        environment_ids: Vec<String>,
+        kept_ids: Vec<String>,
+    ) -> pb::LeaseResponse {
+        pb::LeaseResponse {
+            lease,
+            environment_ids,
+            kept_ids,
+            idle_secs: self.pool.idle_after().map_or(0, |d| d.as_secs()),
+        }
+    }
+}
+
 /// The stream StepPool returns.
 pub type StepPoolStream = Pin<Box<dyn Stream<Item = Result<pb::StepPoolResponse, Status>> + Send>>;
 
@@ -317,10 +333,41 @@ impl EnvironmentService for Environments {
     #[tracing::instrument(skip_all)]
     async fn list_environments(
         &self,
-        _request: Request<pb::ListEnvironmentsRequest>,
+        request: Request<pb::ListEnvironmentsRequest>,
     ) -> Result<Response<pb::ListEnvironmentsResponse>, Status> {
-        let environments = self.pool.list().iter().map(convert::environment).collect();
+        let lease = request.into_inner().lease;
+        let environments = self
+            .pool
+            .list()
+            .iter()
+            .filter(|s| lease.is_empty() || s.info.lease.as_deref() == Some(lease.as_str()))
+            .map(convert::environment)
+            .collect();
         Ok(Response::new(pb::ListEnvironmentsResponse { environments }))
+    }
+
+    #[tracing::instrument(skip_all, fields(lease = %request.get_ref().lease))]
+    async fn renew_lease(
+        &self,
+        request: Request<pb::LeaseRequest>,
+    ) -> Result<Response<pb::LeaseResponse>, Status> {
+        let lease = convert::lease(&request.into_inner().lease)?;
+        let environment_ids = self.pool.renew_lease(&lease)?;
+        Ok(Response::new(self.lease_response(
+            lease,
+            environment_ids,
+            Vec::new(),
+        )))
+    }
+
+    #[tracing::instrument(skip_all, fields(lease = %request.get_ref().lease))]
+    async fn release_lease(
+        &self,
+        request: Request<pb::LeaseRequest>,
+    ) -> Result<Response<pb::LeaseResponse>, Status> {
+        let lease = convert::lease(&request.into_inner().lease)?;
+        let (deleted, kept) = self.pool.release_lease(&lease).await;
+        Ok(Response::new(self.lease_response(lease, deleted, kept)))
     }
 
     #[tracing::instrument(skip_all, fields(env = ?request.get_ref().id))]

@@ -115,7 +115,28 @@ pub fn create_request(
         },
         arena_name,
         created_by,
+        lease: (!req.lease.is_empty())
+            .then(|| lease(&req.lease))
+            .transpose()?,
     })
+}
+
+/// Longest lease name.
+pub const MAX_LEASE_LEN: usize = 128;
+
+/// A lease name as given, or an error saying what it may hold.
+pub fn lease(lease: &str) -> Result<String, ServerError> {
+    let fine = |c: char| c.is_ascii_alphanumeric() || "._:-@".contains(c);
+    if lease.is_empty() || lease.len() > MAX_LEASE_LEN || !lease.chars().all(fine) {
+        return Err(ServerError::invalid(
+            "lease",
+            format!(
+                "must be 1 to {MAX_LEASE_LEN} of A-Z a-z 0-9 . _ : - @, got {:?}",
+                lease.chars().take(MAX_LEASE_LEN + 1).collect::<String>()
+            ),
+        ));
+    }
+    Ok(lease.to_owned())
 }
 
 fn unknown_enum(field: &str, value: i32) -> ServerError {
@@ -451,6 +472,7 @@ pub fn environment(s: &EnvSummary) -> pb::Environment {
         } else {
             pb::RewardKind::None
         } as i32,
+        lease: i.lease.clone().unwrap_or_default(),
         dt: hrl_sim::DT,
         // Gymnasium Ant-v5's spaces: a float64 observation, unbounded; float32 controls in [-1, 1].
         observation_space: Some(pb::Space {
