@@ -36,6 +36,7 @@ pub fn environment(e: &pb::Environment) -> Value {
         "reward": pb::RewardKind::try_from(e.reward).map_or("unknown", |r| r.as_str_name()),
         "dt": e.dt,
         "lease": e.lease,
+        "owner": e.owner,
         "observation_space": e.observation_space.as_ref().map(space),
         "action_space": e.action_space.as_ref().map(space),
     })
@@ -203,6 +204,7 @@ pub fn operation(o: &pb::Operation) -> Value {
     json!({
         "id": o.id,
         "name": o.name,
+        "owner": o.owner,
         "kind": o.kind,
         "state": crate::client::operation_state_name(o),
         "done": o.done,
@@ -230,6 +232,7 @@ pub fn library(l: &pb::Library) -> Value {
     };
     json!({
         "id": l.id,
+        "owner": l.owner,
         "name": l.name,
         "gear": l.gear,
         "obs_dim": l.obs_dim,
@@ -312,6 +315,7 @@ fn graph_counts(c: Option<&pb::GraphCounts>) -> Value {
 pub fn agent(a: &pb::Agent) -> Value {
     json!({
         "id": a.id,
+        "owner": a.owner,
         "library_id": a.library_id,
         "env_id": a.env_id,
         "env_live": a.env_live,
@@ -419,6 +423,7 @@ pub fn batch(b: &pb::Batch) -> Value {
     json!({
         "id": b.id,
         "name": b.name,
+        "owner": b.owner,
         "display_name": b.display_name,
         "state": crate::experiments::batch_state_name(b),
         "done": b.done,

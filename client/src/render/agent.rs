@@ -58,6 +58,7 @@ impl Listed for proto::Agent {
         ("ARENA", Left),
         ("VISITED", Right),
         ("STEPS", Right),
+        ("OWNER", Left),
         ("CREATED", Left),
     ];
 
@@ -74,6 +75,7 @@ impl Listed for proto::Agent {
             self.arena.clone(),
             format!("{}/{}", c.visited, c.nodes),
             (self.explore_steps + self.navigate_steps).to_string(),
+            self.owner.clone(),
             table_time(self.create_time.as_ref()),
         ]
     }

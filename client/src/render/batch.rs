@@ -31,6 +31,7 @@ impl Listed for proto::Batch {
         ("RUNS", Right),
         ("DONE", Right),
         ("FAILED", Right),
+        ("OWNER", Left),
         ("CREATED", Left),
     ];
 
@@ -43,6 +44,7 @@ impl Listed for proto::Batch {
             c.total.to_string(),
             format!("{:.0}%", self.fraction * 100.0),
             c.failed.to_string(),
+            self.owner.clone(),
             // The full RFC 3339 time, unlike the other lists' table_time.
             self.create_time
                 .as_ref()

@@ -17,6 +17,7 @@ impl Listed for proto::Environment {
         ("STEPS", Right),
         ("FALLS", Right),
         ("LEASE", Left),
+        ("OWNER", Left),
     ];
 
     fn row(&self) -> Vec<String> {
@@ -28,6 +29,7 @@ impl Listed for proto::Environment {
             self.steps.to_string(),
             self.falls.to_string(),
             self.lease.clone(),
+            self.owner.clone(),
         ]
     }
 

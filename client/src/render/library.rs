@@ -16,6 +16,7 @@ impl Listed for proto::Library {
         ("BEHAVIOURS", Left),
         ("STEPS", Right),
         ("STATE", Left),
+        ("OWNER", Left),
         ("CREATED", Left),
     ];
 
@@ -29,6 +30,7 @@ impl Listed for proto::Library {
             names.join(" "),
             steps.to_string(),
             json::library_state(self.state).to_owned(),
+            self.owner.clone(),
             table_time(self.create_time.as_ref()),
         ]
     }

@@ -15,6 +15,7 @@ impl Listed for proto::Operation {
         ("KIND", Left),
         ("STATE", Left),
         ("STEPS", Right),
+        ("OWNER", Left),
         ("CREATED", Left),
         ("RESULT", Left),
     ];
@@ -29,6 +30,7 @@ impl Listed for proto::Operation {
             self.kind.clone(),
             operation_state_name(self).to_owned(),
             format!("{done}/{total}"),
+            self.owner.clone(),
             table_time(self.create_time.as_ref()),
             self.result.clone(),
         ]

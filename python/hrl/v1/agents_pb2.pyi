@@ -164,7 +164,7 @@ class GraphCounts(_message.Message):
     def __init__(self, nodes: _Optional[int] = ..., visited: _Optional[int] = ..., edges: _Optional[int] = ..., feasible: _Optional[int] = ..., blocked: _Optional[int] = ..., unknown: _Optional[int] = ...) -> None: ...
 
 class Agent(_message.Message):
-    __slots__ = ("id", "library_id", "env_id", "env_live", "arena", "gear", "graph_config_json", "counts", "explore_steps", "navigate_steps", "falls", "x", "y", "busy_with", "create_time", "update_time")
+    __slots__ = ("id", "library_id", "env_id", "env_live", "arena", "gear", "graph_config_json", "counts", "explore_steps", "navigate_steps", "falls", "x", "y", "busy_with", "create_time", "update_time", "owner")
     ID_FIELD_NUMBER: _ClassVar[int]
     LIBRARY_ID_FIELD_NUMBER: _ClassVar[int]
     ENV_ID_FIELD_NUMBER: _ClassVar[int]
@@ -181,6 +181,7 @@ class Agent(_message.Message):
     BUSY_WITH_FIELD_NUMBER: _ClassVar[int]
     CREATE_TIME_FIELD_NUMBER: _ClassVar[int]
     UPDATE_TIME_FIELD_NUMBER: _ClassVar[int]
+    OWNER_FIELD_NUMBER: _ClassVar[int]
     id: str
     library_id: str
     env_id: str
@@ -197,7 +198,8 @@ class Agent(_message.Message):
     busy_with: str
     create_time: _timestamp_pb2.Timestamp
     update_time: _timestamp_pb2.Timestamp
-    def __init__(self, id: _Optional[str] = ..., library_id: _Optional[str] = ..., env_id: _Optional[str] = ..., env_live: _Optional[bool] = ..., arena: _Optional[str] = ..., gear: _Optional[int] = ..., graph_config_json: _Optional[str] = ..., counts: _Optional[_Union[GraphCounts, _Mapping]] = ..., explore_steps: _Optional[int] = ..., navigate_steps: _Optional[int] = ..., falls: _Optional[int] = ..., x: _Optional[float] = ..., y: _Optional[float] = ..., busy_with: _Optional[str] = ..., create_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., update_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ...) -> None: ...
+    owner: str
+    def __init__(self, id: _Optional[str] = ..., library_id: _Optional[str] = ..., env_id: _Optional[str] = ..., env_live: _Optional[bool] = ..., arena: _Optional[str] = ..., gear: _Optional[int] = ..., graph_config_json: _Optional[str] = ..., counts: _Optional[_Union[GraphCounts, _Mapping]] = ..., explore_steps: _Optional[int] = ..., navigate_steps: _Optional[int] = ..., falls: _Optional[int] = ..., x: _Optional[float] = ..., y: _Optional[float] = ..., busy_with: _Optional[str] = ..., create_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., update_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., owner: _Optional[str] = ...) -> None: ...
 
 class GetAgentRequest(_message.Message):
     __slots__ = ("id",)

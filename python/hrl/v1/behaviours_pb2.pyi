@@ -45,7 +45,7 @@ class LibraryBehaviour(_message.Message):
     def __init__(self, name: _Optional[str] = ..., v: _Optional[_Iterable[float]] = ..., env_steps: _Optional[int] = ..., episodes: _Optional[int] = ..., falls: _Optional[int] = ..., updates: _Optional[int] = ...) -> None: ...
 
 class Library(_message.Message):
-    __slots__ = ("id", "name", "gear", "behaviours", "state", "state_reason", "operation_id", "path", "size_bytes", "sha256", "create_time", "manifest_json", "obs_dim")
+    __slots__ = ("id", "name", "gear", "behaviours", "state", "state_reason", "operation_id", "path", "size_bytes", "sha256", "create_time", "manifest_json", "obs_dim", "owner")
     ID_FIELD_NUMBER: _ClassVar[int]
     NAME_FIELD_NUMBER: _ClassVar[int]
     GEAR_FIELD_NUMBER: _ClassVar[int]
@@ -59,6 +59,7 @@ class Library(_message.Message):
     CREATE_TIME_FIELD_NUMBER: _ClassVar[int]
     MANIFEST_JSON_FIELD_NUMBER: _ClassVar[int]
     OBS_DIM_FIELD_NUMBER: _ClassVar[int]
+    OWNER_FIELD_NUMBER: _ClassVar[int]
     id: str
     name: str
     gear: int
@@ -72,7 +73,8 @@ class Library(_message.Message):
     create_time: _timestamp_pb2.Timestamp
     manifest_json: str
     obs_dim: int
-    def __init__(self, id: _Optional[str] = ..., name: _Optional[str] = ..., gear: _Optional[int] = ..., behaviours: _Optional[_Iterable[_Union[LibraryBehaviour, _Mapping]]] = ..., state: _Optional[_Union[LibraryState, str]] = ..., state_reason: _Optional[str] = ..., operation_id: _Optional[str] = ..., path: _Optional[str] = ..., size_bytes: _Optional[int] = ..., sha256: _Optional[str] = ..., create_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., manifest_json: _Optional[str] = ..., obs_dim: _Optional[int] = ...) -> None: ...
+    owner: str
+    def __init__(self, id: _Optional[str] = ..., name: _Optional[str] = ..., gear: _Optional[int] = ..., behaviours: _Optional[_Iterable[_Union[LibraryBehaviour, _Mapping]]] = ..., state: _Optional[_Union[LibraryState, str]] = ..., state_reason: _Optional[str] = ..., operation_id: _Optional[str] = ..., path: _Optional[str] = ..., size_bytes: _Optional[int] = ..., sha256: _Optional[str] = ..., create_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., manifest_json: _Optional[str] = ..., obs_dim: _Optional[int] = ..., owner: _Optional[str] = ...) -> None: ...
 
 class ListLibrariesRequest(_message.Message):
     __slots__ = ()

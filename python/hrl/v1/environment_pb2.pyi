@@ -156,7 +156,7 @@ class StateLayout(_message.Message):
     def __init__(self, low: _Optional[_Iterable[str]] = ..., mid: _Optional[_Iterable[str]] = ..., high: _Optional[_Iterable[str]] = ..., action_dim: _Optional[int] = ..., nq: _Optional[int] = ..., nv: _Optional[int] = ...) -> None: ...
 
 class Environment(_message.Message):
-    __slots__ = ("id", "arena", "gear", "seed", "layout", "steps", "falls", "start_x", "start_y", "contact_forces", "fall_handling", "health_rule", "reward", "dt", "observation_space", "action_space", "lease")
+    __slots__ = ("id", "arena", "gear", "seed", "layout", "steps", "falls", "start_x", "start_y", "contact_forces", "fall_handling", "health_rule", "reward", "dt", "observation_space", "action_space", "lease", "owner")
     ID_FIELD_NUMBER: _ClassVar[int]
     ARENA_FIELD_NUMBER: _ClassVar[int]
     GEAR_FIELD_NUMBER: _ClassVar[int]
@@ -174,6 +174,7 @@ class Environment(_message.Message):
     OBSERVATION_SPACE_FIELD_NUMBER: _ClassVar[int]
     ACTION_SPACE_FIELD_NUMBER: _ClassVar[int]
     LEASE_FIELD_NUMBER: _ClassVar[int]
+    OWNER_FIELD_NUMBER: _ClassVar[int]
     id: str
     arena: str
     gear: int
@@ -191,7 +192,8 @@ class Environment(_message.Message):
     observation_space: Space
     action_space: Space
     lease: str
-    def __init__(self, id: _Optional[str] = ..., arena: _Optional[str] = ..., gear: _Optional[int] = ..., seed: _Optional[int] = ..., layout: _Optional[_Union[StateLayout, _Mapping]] = ..., steps: _Optional[int] = ..., falls: _Optional[int] = ..., start_x: _Optional[float] = ..., start_y: _Optional[float] = ..., contact_forces: _Optional[bool] = ..., fall_handling: _Optional[_Union[FallHandling, str]] = ..., health_rule: _Optional[_Union[HealthRule, str]] = ..., reward: _Optional[_Union[RewardKind, str]] = ..., dt: _Optional[float] = ..., observation_space: _Optional[_Union[Space, _Mapping]] = ..., action_space: _Optional[_Union[Space, _Mapping]] = ..., lease: _Optional[str] = ...) -> None: ...
+    owner: str
+    def __init__(self, id: _Optional[str] = ..., arena: _Optional[str] = ..., gear: _Optional[int] = ..., seed: _Optional[int] = ..., layout: _Optional[_Union[StateLayout, _Mapping]] = ..., steps: _Optional[int] = ..., falls: _Optional[int] = ..., start_x: _Optional[float] = ..., start_y: _Optional[float] = ..., contact_forces: _Optional[bool] = ..., fall_handling: _Optional[_Union[FallHandling, str]] = ..., health_rule: _Optional[_Union[HealthRule, str]] = ..., reward: _Optional[_Union[RewardKind, str]] = ..., dt: _Optional[float] = ..., observation_space: _Optional[_Union[Space, _Mapping]] = ..., action_space: _Optional[_Union[Space, _Mapping]] = ..., lease: _Optional[str] = ..., owner: _Optional[str] = ...) -> None: ...
 
 class Observation(_message.Message):
     __slots__ = ("low", "mid", "high")

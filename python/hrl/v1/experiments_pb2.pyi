@@ -108,7 +108,7 @@ class BatchRun(_message.Message):
     def __init__(self, index: _Optional[int] = ..., task: _Optional[str] = ..., seed: _Optional[int] = ..., overrides_json: _Optional[str] = ..., library_id: _Optional[str] = ..., state: _Optional[_Union[RunState, str]] = ..., fraction: _Optional[float] = ..., phase: _Optional[str] = ..., env_steps: _Optional[int] = ..., counters: _Optional[_Mapping[str, float]] = ..., error: _Optional[str] = ..., attempts: _Optional[int] = ..., start_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., finish_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., wall_secs: _Optional[float] = ..., backend_job: _Optional[str] = ..., backend_task: _Optional[str] = ...) -> None: ...
 
 class Batch(_message.Message):
-    __slots__ = ("id", "name", "display_name", "state", "done", "counts", "fraction", "runs", "spec_json", "create_time", "update_time", "notes", "cancel_requested", "backend")
+    __slots__ = ("id", "name", "display_name", "state", "done", "counts", "fraction", "runs", "spec_json", "create_time", "update_time", "notes", "cancel_requested", "backend", "owner")
     ID_FIELD_NUMBER: _ClassVar[int]
     NAME_FIELD_NUMBER: _ClassVar[int]
     DISPLAY_NAME_FIELD_NUMBER: _ClassVar[int]
@@ -123,6 +123,7 @@ class Batch(_message.Message):
     NOTES_FIELD_NUMBER: _ClassVar[int]
     CANCEL_REQUESTED_FIELD_NUMBER: _ClassVar[int]
     BACKEND_FIELD_NUMBER: _ClassVar[int]
+    OWNER_FIELD_NUMBER: _ClassVar[int]
     id: str
     name: str
     display_name: str
@@ -137,7 +138,8 @@ class Batch(_message.Message):
     notes: _containers.RepeatedScalarFieldContainer[str]
     cancel_requested: bool
     backend: str
-    def __init__(self, id: _Optional[str] = ..., name: _Optional[str] = ..., display_name: _Optional[str] = ..., state: _Optional[_Union[BatchState, str]] = ..., done: _Optional[bool] = ..., counts: _Optional[_Union[RunCounts, _Mapping]] = ..., fraction: _Optional[float] = ..., runs: _Optional[_Iterable[_Union[BatchRun, _Mapping]]] = ..., spec_json: _Optional[str] = ..., create_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., update_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., notes: _Optional[_Iterable[str]] = ..., cancel_requested: _Optional[bool] = ..., backend: _Optional[str] = ...) -> None: ...
+    owner: str
+    def __init__(self, id: _Optional[str] = ..., name: _Optional[str] = ..., display_name: _Optional[str] = ..., state: _Optional[_Union[BatchState, str]] = ..., done: _Optional[bool] = ..., counts: _Optional[_Union[RunCounts, _Mapping]] = ..., fraction: _Optional[float] = ..., runs: _Optional[_Iterable[_Union[BatchRun, _Mapping]]] = ..., spec_json: _Optional[str] = ..., create_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., update_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., notes: _Optional[_Iterable[str]] = ..., cancel_requested: _Optional[bool] = ..., backend: _Optional[str] = ..., owner: _Optional[str] = ...) -> None: ...
 
 class GetBatchRequest(_message.Message):
     __slots__ = ("id",)

@@ -25,7 +25,7 @@ _sym_db = _symbol_database.Default()
 from google.protobuf import timestamp_pb2 as google_dot_protobuf_dot_timestamp__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x17hrl/v1/operations.proto\x12\x06hrl.v1\x1a\x1fgoogle/protobuf/timestamp.proto\"\xf8\x03\n\x11\x42\x65haviourProgress\x12\r\n\x05index\x18\x01 \x01(\r\x12\x0c\n\x04name\x18\x02 \x01(\t\x12-\n\x05state\x18\x03 \x01(\x0e\x32\x1e.hrl.v1.BehaviourTrainingState\x12\x11\n\tenv_steps\x18\x04 \x01(\x04\x12\x13\n\x0btotal_steps\x18\x05 \x01(\x04\x12\x10\n\x08\x65pisodes\x18\x06 \x01(\x04\x12\r\n\x05\x66\x61lls\x18\x07 \x01(\x04\x12 \n\x13last_episode_return\x18\x08 \x01(\x01H\x00\x88\x01\x01\x12\x1b\n\x0emean_return_10\x18\t \x01(\x01H\x01\x88\x01\x01\x12\x18\n\x0b\x63ritic_loss\x18\n \x01(\x01H\x02\x88\x01\x01\x12\x17\n\nactor_loss\x18\x0b \x01(\x01H\x03\x88\x01\x01\x12\x0f\n\x07updates\x18\x0c \x01(\x04\x12\x17\n\x0fupdates_per_sec\x18\r \x01(\x01\x12\x19\n\x11\x65nv_steps_per_sec\x18\x0e \x01(\x01\x12\x17\n\x0f\x63heckpoint_step\x18\x0f \x01(\x04\x12\x1e\n\x11resumed_from_step\x18\x10 \x01(\x04H\x04\x88\x01\x01\x42\x16\n\x14_last_episode_returnB\x11\n\x0f_mean_return_10B\x0e\n\x0c_critic_lossB\r\n\x0b_actor_lossB\x14\n\x12_resumed_from_step\"\xe0\x02\n\x10TrainingProgress\x12\x11\n\tenv_steps\x18\x01 \x01(\x04\x12\x13\n\x0btotal_steps\x18\x02 \x01(\x04\x12\x10\n\x08\x66raction\x18\x03 \x01(\x01\x12\x19\n\x11\x65nv_steps_per_sec\x18\x04 \x01(\x01\x12\x17\n\x0fupdates_per_sec\x18\x05 \x01(\x01\x12\x18\n\x0b\x65ta_seconds\x18\x06 \x01(\x01H\x00\x88\x01\x01\x12-\n\nbehaviours\x18\x07 \x03(\x0b\x32\x19.hrl.v1.BehaviourProgress\x12\x1a\n\x12resumed_from_steps\x18\x08 \x01(\x04\x12\x38\n\x08\x63ounters\x18\t \x03(\x0b\x32&.hrl.v1.TrainingProgress.CountersEntry\x1a/\n\rCountersEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\x42\x0e\n\x0c_eta_seconds\"/\n\x0eOperationError\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x0f\n\x07message\x18\x02 \x01(\t\"\x8e\x03\n\tOperation\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\n\n\x02id\x18\x02 \x01(\t\x12\x0c\n\x04kind\x18\x03 \x01(\t\x12\x0c\n\x04\x64one\x18\x04 \x01(\x08\x12%\n\x05state\x18\x05 \x01(\x0e\x32\x16.hrl.v1.OperationState\x12*\n\x08progress\x18\x06 \x01(\x0b\x32\x18.hrl.v1.TrainingProgress\x12%\n\x05\x65rror\x18\x07 \x01(\x0b\x32\x16.hrl.v1.OperationError\x12\x0e\n\x06result\x18\x08 \x01(\t\x12\x12\n\nlibrary_id\x18\t \x01(\t\x12/\n\x0b\x63reate_time\x18\n \x01(\x0b\x32\x1a.google.protobuf.Timestamp\x12/\n\x0bupdate_time\x18\x0b \x01(\x0b\x32\x1a.google.protobuf.Timestamp\x12\x14\n\x0cresume_count\x18\x0c \x01(\r\x12\r\n\x05notes\x18\r \x03(\t\x12\x11\n\tspec_json\x18\x0e \x01(\t\x12\x13\n\x0bresult_json\x18\x14 \x01(\t\"#\n\x13GetOperationRequest\x12\x0c\n\x04name\x18\x01 \x01(\t\">\n\x15ListOperationsRequest\x12\x11\n\tpage_size\x18\x01 \x01(\x05\x12\x12\n\npage_token\x18\x02 \x01(\t\"X\n\x16ListOperationsResponse\x12%\n\noperations\x18\x01 \x03(\x0b\x32\x11.hrl.v1.Operation\x12\x17\n\x0fnext_page_token\x18\x02 \x01(\t\"&\n\x16\x44\x65leteOperationRequest\x12\x0c\n\x04name\x18\x01 \x01(\t\"\x19\n\x17\x44\x65leteOperationResponse\"*\n\x1a\x44ownloadTensorBoardRequest\x12\x0c\n\x04name\x18\x01 \x01(\t\".\n\x10TensorBoardChunk\x12\x0c\n\x04\x66ile\x18\x01 \x01(\t\x12\x0c\n\x04\x64\x61ta\x18\x02 \x01(\x0c\"&\n\x16\x43\x61ncelOperationRequest\x12\x0c\n\x04name\x18\x01 \x01(\t\"%\n\x15WatchOperationRequest\x12\x0c\n\x04name\x18\x01 \x01(\t*\xc4\x01\n\x0eOperationState\x12\x1f\n\x1bOPERATION_STATE_UNSPECIFIED\x10\x00\x12\x1a\n\x16OPERATION_STATE_QUEUED\x10\x01\x12\x1b\n\x17OPERATION_STATE_RUNNING\x10\x02\x12\x1d\n\x19OPERATION_STATE_SUCCEEDED\x10\x03\x12\x1a\n\x16OPERATION_STATE_FAILED\x10\x04\x12\x1d\n\x19OPERATION_STATE_CANCELLED\x10\x05*\xb2\x01\n\x16\x42\x65haviourTrainingState\x12(\n$BEHAVIOUR_TRAINING_STATE_UNSPECIFIED\x10\x00\x12$\n BEHAVIOUR_TRAINING_STATE_PENDING\x10\x01\x12%\n!BEHAVIOUR_TRAINING_STATE_TRAINING\x10\x02\x12!\n\x1d\x42\x45HAVIOUR_TRAINING_STATE_DONE\x10\x03\x32\xda\x03\n\x10OperationService\x12>\n\x0cGetOperation\x12\x1b.hrl.v1.GetOperationRequest\x1a\x11.hrl.v1.Operation\x12O\n\x0eListOperations\x12\x1d.hrl.v1.ListOperationsRequest\x1a\x1e.hrl.v1.ListOperationsResponse\x12\x44\n\x0f\x43\x61ncelOperation\x12\x1e.hrl.v1.CancelOperationRequest\x1a\x11.hrl.v1.Operation\x12\x44\n\x0eWatchOperation\x12\x1d.hrl.v1.WatchOperationRequest\x1a\x11.hrl.v1.Operation0\x01\x12R\n\x0f\x44\x65leteOperation\x12\x1e.hrl.v1.DeleteOperationRequest\x1a\x1f.hrl.v1.DeleteOperationResponse\x12U\n\x13\x44ownloadTensorBoard\x12\".hrl.v1.DownloadTensorBoardRequest\x1a\x18.hrl.v1.TensorBoardChunk0\x01\x62\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x17hrl/v1/operations.proto\x12\x06hrl.v1\x1a\x1fgoogle/protobuf/timestamp.proto\"\xf8\x03\n\x11\x42\x65haviourProgress\x12\r\n\x05index\x18\x01 \x01(\r\x12\x0c\n\x04name\x18\x02 \x01(\t\x12-\n\x05state\x18\x03 \x01(\x0e\x32\x1e.hrl.v1.BehaviourTrainingState\x12\x11\n\tenv_steps\x18\x04 \x01(\x04\x12\x13\n\x0btotal_steps\x18\x05 \x01(\x04\x12\x10\n\x08\x65pisodes\x18\x06 \x01(\x04\x12\r\n\x05\x66\x61lls\x18\x07 \x01(\x04\x12 \n\x13last_episode_return\x18\x08 \x01(\x01H\x00\x88\x01\x01\x12\x1b\n\x0emean_return_10\x18\t \x01(\x01H\x01\x88\x01\x01\x12\x18\n\x0b\x63ritic_loss\x18\n \x01(\x01H\x02\x88\x01\x01\x12\x17\n\nactor_loss\x18\x0b \x01(\x01H\x03\x88\x01\x01\x12\x0f\n\x07updates\x18\x0c \x01(\x04\x12\x17\n\x0fupdates_per_sec\x18\r \x01(\x01\x12\x19\n\x11\x65nv_steps_per_sec\x18\x0e \x01(\x01\x12\x17\n\x0f\x63heckpoint_step\x18\x0f \x01(\x04\x12\x1e\n\x11resumed_from_step\x18\x10 \x01(\x04H\x04\x88\x01\x01\x42\x16\n\x14_last_episode_returnB\x11\n\x0f_mean_return_10B\x0e\n\x0c_critic_lossB\r\n\x0b_actor_lossB\x14\n\x12_resumed_from_step\"\xe0\x02\n\x10TrainingProgress\x12\x11\n\tenv_steps\x18\x01 \x01(\x04\x12\x13\n\x0btotal_steps\x18\x02 \x01(\x04\x12\x10\n\x08\x66raction\x18\x03 \x01(\x01\x12\x19\n\x11\x65nv_steps_per_sec\x18\x04 \x01(\x01\x12\x17\n\x0fupdates_per_sec\x18\x05 \x01(\x01\x12\x18\n\x0b\x65ta_seconds\x18\x06 \x01(\x01H\x00\x88\x01\x01\x12-\n\nbehaviours\x18\x07 \x03(\x0b\x32\x19.hrl.v1.BehaviourProgress\x12\x1a\n\x12resumed_from_steps\x18\x08 \x01(\x04\x12\x38\n\x08\x63ounters\x18\t \x03(\x0b\x32&.hrl.v1.TrainingProgress.CountersEntry\x1a/\n\rCountersEntry\x12\x0b\n\x03key\x18\x01 \x01(\t\x12\r\n\x05value\x18\x02 \x01(\x01:\x02\x38\x01\x42\x0e\n\x0c_eta_seconds\"/\n\x0eOperationError\x12\x0c\n\x04\x63ode\x18\x01 \x01(\x05\x12\x0f\n\x07message\x18\x02 \x01(\t\"\x9d\x03\n\tOperation\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\n\n\x02id\x18\x02 \x01(\t\x12\x0c\n\x04kind\x18\x03 \x01(\t\x12\x0c\n\x04\x64one\x18\x04 \x01(\x08\x12%\n\x05state\x18\x05 \x01(\x0e\x32\x16.hrl.v1.OperationState\x12*\n\x08progress\x18\x06 \x01(\x0b\x32\x18.hrl.v1.TrainingProgress\x12%\n\x05\x65rror\x18\x07 \x01(\x0b\x32\x16.hrl.v1.OperationError\x12\x0e\n\x06result\x18\x08 \x01(\t\x12\x12\n\nlibrary_id\x18\t \x01(\t\x12/\n\x0b\x63reate_time\x18\n \x01(\x0b\x32\x1a.google.protobuf.Timestamp\x12/\n\x0bupdate_time\x18\x0b \x01(\x0b\x32\x1a.google.protobuf.Timestamp\x12\x14\n\x0cresume_count\x18\x0c \x01(\r\x12\r\n\x05notes\x18\r \x03(\t\x12\x11\n\tspec_json\x18\x0e \x01(\t\x12\x13\n\x0bresult_json\x18\x14 \x01(\t\x12\r\n\x05owner\x18\x1e \x01(\t\"#\n\x13GetOperationRequest\x12\x0c\n\x04name\x18\x01 \x01(\t\">\n\x15ListOperationsRequest\x12\x11\n\tpage_size\x18\x01 \x01(\x05\x12\x12\n\npage_token\x18\x02 \x01(\t\"X\n\x16ListOperationsResponse\x12%\n\noperations\x18\x01 \x03(\x0b\x32\x11.hrl.v1.Operation\x12\x17\n\x0fnext_page_token\x18\x02 \x01(\t\"&\n\x16\x44\x65leteOperationRequest\x12\x0c\n\x04name\x18\x01 \x01(\t\"\x19\n\x17\x44\x65leteOperationResponse\"*\n\x1a\x44ownloadTensorBoardRequest\x12\x0c\n\x04name\x18\x01 \x01(\t\".\n\x10TensorBoardChunk\x12\x0c\n\x04\x66ile\x18\x01 \x01(\t\x12\x0c\n\x04\x64\x61ta\x18\x02 \x01(\x0c\"&\n\x16\x43\x61ncelOperationRequest\x12\x0c\n\x04name\x18\x01 \x01(\t\"%\n\x15WatchOperationRequest\x12\x0c\n\x04name\x18\x01 \x01(\t*\xc4\x01\n\x0eOperationState\x12\x1f\n\x1bOPERATION_STATE_UNSPECIFIED\x10\x00\x12\x1a\n\x16OPERATION_STATE_QUEUED\x10\x01\x12\x1b\n\x17OPERATION_STATE_RUNNING\x10\x02\x12\x1d\n\x19OPERATION_STATE_SUCCEEDED\x10\x03\x12\x1a\n\x16OPERATION_STATE_FAILED\x10\x04\x12\x1d\n\x19OPERATION_STATE_CANCELLED\x10\x05*\xb2\x01\n\x16\x42\x65haviourTrainingState\x12(\n$BEHAVIOUR_TRAINING_STATE_UNSPECIFIED\x10\x00\x12$\n BEHAVIOUR_TRAINING_STATE_PENDING\x10\x01\x12%\n!BEHAVIOUR_TRAINING_STATE_TRAINING\x10\x02\x12!\n\x1d\x42\x45HAVIOUR_TRAINING_STATE_DONE\x10\x03\x32\xda\x03\n\x10OperationService\x12>\n\x0cGetOperation\x12\x1b.hrl.v1.GetOperationRequest\x1a\x11.hrl.v1.Operation\x12O\n\x0eListOperations\x12\x1d.hrl.v1.ListOperationsRequest\x1a\x1e.hrl.v1.ListOperationsResponse\x12\x44\n\x0f\x43\x61ncelOperation\x12\x1e.hrl.v1.CancelOperationRequest\x1a\x11.hrl.v1.Operation\x12\x44\n\x0eWatchOperation\x12\x1d.hrl.v1.WatchOperationRequest\x1a\x11.hrl.v1.Operation0\x01\x12R\n\x0f\x44\x65leteOperation\x12\x1e.hrl.v1.DeleteOperationRequest\x1a\x1f.hrl.v1.DeleteOperationResponse\x12U\n\x13\x44ownloadTensorBoard\x12\".hrl.v1.DownloadTensorBoardRequest\x1a\x18.hrl.v1.TensorBoardChunk0\x01\x62\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
@@ -34,10 +34,10 @@ if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
   _globals['_TRAININGPROGRESS_COUNTERSENTRY']._loaded_options = None
   _globals['_TRAININGPROGRESS_COUNTERSENTRY']._serialized_options = b'8\001'
-  _globals['_OPERATIONSTATE']._serialized_start=1810
-  _globals['_OPERATIONSTATE']._serialized_end=2006
-  _globals['_BEHAVIOURTRAININGSTATE']._serialized_start=2009
-  _globals['_BEHAVIOURTRAININGSTATE']._serialized_end=2187
+  _globals['_OPERATIONSTATE']._serialized_start=1825
+  _globals['_OPERATIONSTATE']._serialized_end=2021
+  _globals['_BEHAVIOURTRAININGSTATE']._serialized_start=2024
+  _globals['_BEHAVIOURTRAININGSTATE']._serialized_end=2202
   _globals['_BEHAVIOURPROGRESS']._serialized_start=69
   _globals['_BEHAVIOURPROGRESS']._serialized_end=573
   _globals['_TRAININGPROGRESS']._serialized_start=576
@@ -47,25 +47,25 @@ if not _descriptor._USE_C_DESCRIPTORS:
   _globals['_OPERATIONERROR']._serialized_start=930
   _globals['_OPERATIONERROR']._serialized_end=977
   _globals['_OPERATION']._serialized_start=980
-  _globals['_OPERATION']._serialized_end=1378
-  _globals['_GETOPERATIONREQUEST']._serialized_start=1380
-  _globals['_GETOPERATIONREQUEST']._serialized_end=1415
-  _globals['_LISTOPERATIONSREQUEST']._serialized_start=1417
-  _globals['_LISTOPERATIONSREQUEST']._serialized_end=1479
-  _globals['_LISTOPERATIONSRESPONSE']._serialized_start=1481
-  _globals['_LISTOPERATIONSRESPONSE']._serialized_end=1569
-  _globals['_DELETEOPERATIONREQUEST']._serialized_start=1571
-  _globals['_DELETEOPERATIONREQUEST']._serialized_end=1609
-  _globals['_DELETEOPERATIONRESPONSE']._serialized_start=1611
-  _globals['_DELETEOPERATIONRESPONSE']._serialized_end=1636
-  _globals['_DOWNLOADTENSORBOARDREQUEST']._serialized_start=1638
-  _globals['_DOWNLOADTENSORBOARDREQUEST']._serialized_end=1680
-  _globals['_TENSORBOARDCHUNK']._serialized_start=1682
-  _globals['_TENSORBOARDCHUNK']._serialized_end=1728
-  _globals['_CANCELOPERATIONREQUEST']._serialized_start=1730
-  _globals['_CANCELOPERATIONREQUEST']._serialized_end=1768
-  _globals['_WATCHOPERATIONREQUEST']._serialized_start=1770
-  _globals['_WATCHOPERATIONREQUEST']._serialized_end=1807
-  _globals['_OPERATIONSERVICE']._serialized_start=2190
-  _globals['_OPERATIONSERVICE']._serialized_end=2664
+  _globals['_OPERATION']._serialized_end=1393
+  _globals['_GETOPERATIONREQUEST']._serialized_start=1395
+  _globals['_GETOPERATIONREQUEST']._serialized_end=1430
+  _globals['_LISTOPERATIONSREQUEST']._serialized_start=1432
+  _globals['_LISTOPERATIONSREQUEST']._serialized_end=1494
+  _globals['_LISTOPERATIONSRESPONSE']._serialized_start=1496
+  _globals['_LISTOPERATIONSRESPONSE']._serialized_end=1584
+  _globals['_DELETEOPERATIONREQUEST']._serialized_start=1586
+  _globals['_DELETEOPERATIONREQUEST']._serialized_end=1624
+  _globals['_DELETEOPERATIONRESPONSE']._serialized_start=1626
+  _globals['_DELETEOPERATIONRESPONSE']._serialized_end=1651
+  _globals['_DOWNLOADTENSORBOARDREQUEST']._serialized_start=1653
+  _globals['_DOWNLOADTENSORBOARDREQUEST']._serialized_end=1695
+  _globals['_TENSORBOARDCHUNK']._serialized_start=1697
+  _globals['_TENSORBOARDCHUNK']._serialized_end=1743
+  _globals['_CANCELOPERATIONREQUEST']._serialized_start=1745
+  _globals['_CANCELOPERATIONREQUEST']._serialized_end=1783
+  _globals['_WATCHOPERATIONREQUEST']._serialized_start=1785
+  _globals['_WATCHOPERATIONREQUEST']._serialized_end=1822
+  _globals['_OPERATIONSERVICE']._serialized_start=2205
+  _globals['_OPERATIONSERVICE']._serialized_end=2679
 # @@protoc_insertion_point(module_scope)

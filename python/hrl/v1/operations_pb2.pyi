@@ -110,7 +110,7 @@ class OperationError(_message.Message):
     def __init__(self, code: _Optional[int] = ..., message: _Optional[str] = ...) -> None: ...
 
 class Operation(_message.Message):
-    __slots__ = ("name", "id", "kind", "done", "state", "progress", "error", "result", "library_id", "create_time", "update_time", "resume_count", "notes", "spec_json", "result_json")
+    __slots__ = ("name", "id", "kind", "done", "state", "progress", "error", "result", "library_id", "create_time", "update_time", "resume_count", "notes", "spec_json", "result_json", "owner")
     NAME_FIELD_NUMBER: _ClassVar[int]
     ID_FIELD_NUMBER: _ClassVar[int]
     KIND_FIELD_NUMBER: _ClassVar[int]
@@ -126,6 +126,7 @@ class Operation(_message.Message):
     NOTES_FIELD_NUMBER: _ClassVar[int]
     SPEC_JSON_FIELD_NUMBER: _ClassVar[int]
     RESULT_JSON_FIELD_NUMBER: _ClassVar[int]
+    OWNER_FIELD_NUMBER: _ClassVar[int]
     name: str
     id: str
     kind: str
@@ -141,7 +142,8 @@ class Operation(_message.Message):
     notes: _containers.RepeatedScalarFieldContainer[str]
     spec_json: str
     result_json: str
-    def __init__(self, name: _Optional[str] = ..., id: _Optional[str] = ..., kind: _Optional[str] = ..., done: _Optional[bool] = ..., state: _Optional[_Union[OperationState, str]] = ..., progress: _Optional[_Union[TrainingProgress, _Mapping]] = ..., error: _Optional[_Union[OperationError, _Mapping]] = ..., result: _Optional[str] = ..., library_id: _Optional[str] = ..., create_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., update_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., resume_count: _Optional[int] = ..., notes: _Optional[_Iterable[str]] = ..., spec_json: _Optional[str] = ..., result_json: _Optional[str] = ...) -> None: ...
+    owner: str
+    def __init__(self, name: _Optional[str] = ..., id: _Optional[str] = ..., kind: _Optional[str] = ..., done: _Optional[bool] = ..., state: _Optional[_Union[OperationState, str]] = ..., progress: _Optional[_Union[TrainingProgress, _Mapping]] = ..., error: _Optional[_Union[OperationError, _Mapping]] = ..., result: _Optional[str] = ..., library_id: _Optional[str] = ..., create_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., update_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., resume_count: _Optional[int] = ..., notes: _Optional[_Iterable[str]] = ..., spec_json: _Optional[str] = ..., result_json: _Optional[str] = ..., owner: _Optional[str] = ...) -> None: ...
 
 class GetOperationRequest(_message.Message):
     __slots__ = ("name",)

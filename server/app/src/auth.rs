@@ -14,6 +14,13 @@
 //!
 //! Tokens are compared as SHA-256 digests in constant time, so neither the token's content
 //! nor its length leaks through timing. The server keeps only the digest.
+//!
+//! **Users.** `auth.tokens_file` names a JSON file of users, each with the SHA-256 digest of
+//! its token (`{"users": [{"name": "alice", "token_sha256": "<64 hex>", "admin": false}]}`,
+//! made with `printf %s "$TOKEN" | sha256sum`). A call's [`Caller`] is the user whose token it
+//! sent; the single token above, when also set, is the user `admin`, an admin. Resources
+//! belong to the user that made them ([`crate::owners`]); without auth everybody is the one
+//! anonymous admin.
 
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
@@ -43,14 +50,78 @@ pub const EXEMPT_PREFIXES: [&str; 3] = [
 pub struct AuthConfig {
     /// File holding the bearer token that every RPC except health and reflection must send
     /// (`authorization: Bearer <token>`); `null` with `HRL_AUTH_TOKEN` unset means no auth.
-    /// `HRL_AUTH_TOKEN`, when set, wins over this file.
+    /// `HRL_AUTH_TOKEN`, when set, wins over this file. Its caller is the admin `admin`.
     pub token_file: Option<PathBuf>,
+    /// JSON file of users and their tokens' SHA-256 digests (see the module docs); each
+    /// user's resources are its own.
+    pub tokens_file: Option<PathBuf>,
 }
 
-/// The token the server expects, kept only as its SHA-256 digest.
+/// Who a call comes from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Caller {
+    /// The user's name (`auth.tokens_file`); empty without auth.
+    pub name: String,
+    /// Admins may use every user's resources.
+    pub admin: bool,
+}
+
+impl Caller {
+    /// The caller of a server without auth: one user, who may do everything.
+    pub fn anonymous() -> Self {
+        Self {
+            name: String::new(),
+            admin: true,
+        }
+    }
+
+    /// The caller the middleware did not name (never on a served call): allowed nothing.
+    pub fn nobody() -> Self {
+        Self {
+            name: String::new(),
+            admin: false,
+        }
+    }
+}
+
+/// Name of the user the single token (`HRL_AUTH_TOKEN`, `auth.token_file`) stands for.
+pub const SINGLE_TOKEN_USER: &str = "admin";
+
+/// One user's token, kept only as its SHA-256 digest.
 #[derive(Clone)]
 pub struct BearerToken {
     digest: [u8; 32],
+    user: Caller,
+}
+
+/// Every token the server accepts, and whose each is.
+#[derive(Debug, Clone)]
+pub struct Credentials {
+    tokens: Vec<BearerToken>,
+}
+
+impl Credentials {
+    /// Just `token`.
+    pub fn single(token: BearerToken) -> Self {
+        Self {
+            tokens: vec![token],
+        }
+    }
+
+    /// The caller whose token the `authorization` header of a request carries.
+    pub fn check(&self, headers: &http::HeaderMap) -> Result<Caller, tonic::Status> {
+        let given = presented(headers)?;
+        // Every digest is compared, so the time taken does not say which user matched.
+        let mut found = None;
+        for t in &self.tokens {
+            if bool::from(given.ct_eq(&t.digest)) {
+                found = Some(t.user.clone());
+            }
+        }
+        found.ok_or_else(|| {
+            tonic::Status::unauthenticated("invalid bearer token in the `authorization` metadata")
+        })
+    }
 }
 
 impl std::fmt::Debug for BearerToken {
@@ -66,6 +137,23 @@ fn digest(bytes: &[u8]) -> [u8; 32] {
 /// What a client must send, for error messages.
 const HOW: &str = "send the metadata header `authorization: Bearer <token>` (hrl: --token-file \
                    FILE or HRL_TOKEN; grpcurl: -H 'authorization: Bearer <token>')";
+
+/// The digest of the token the `authorization` header presents.
+fn presented(headers: &http::HeaderMap) -> Result<[u8; 32], tonic::Status> {
+    let Some(value) = headers.get(http::header::AUTHORIZATION) else {
+        return Err(unauthenticated("missing `authorization` metadata"));
+    };
+    let Ok(value) = value.to_str() else {
+        return Err(unauthenticated("the `authorization` metadata is not ASCII"));
+    };
+    let (scheme, token) = value.trim().split_once(' ').unwrap_or((value, ""));
+    if !scheme.eq_ignore_ascii_case("bearer") {
+        return Err(unauthenticated(
+            "the `authorization` metadata must use the Bearer scheme",
+        ));
+    }
+    Ok(digest(token.trim().as_bytes()))
+}
 
 fn unauthenticated(why: &str) -> tonic::Status {
     tonic::Status::unauthenticated(format!("{why}: this server requires a bearer token; {HOW}"))
@@ -93,31 +181,16 @@ impl BearerToken {
         }
         Ok(Self {
             digest: digest(token.as_bytes()),
+            user: Caller {
+                name: SINGLE_TOKEN_USER.to_owned(),
+                admin: true,
+            },
         })
     }
 
-    /// Checks the `authorization` header of a request.
+    /// Checks the `authorization` header of a request against this one token.
     pub fn check(&self, headers: &http::HeaderMap) -> Result<(), tonic::Status> {
-        let Some(value) = headers.get(http::header::AUTHORIZATION) else {
-            return Err(unauthenticated("missing `authorization` metadata"));
-        };
-        let Ok(value) = value.to_str() else {
-            return Err(unauthenticated("the `authorization` metadata is not ASCII"));
-        };
-        let (scheme, token) = value.trim().split_once(' ').unwrap_or((value, ""));
-        if !scheme.eq_ignore_ascii_case("bearer") {
-            return Err(unauthenticated(
-                "the `authorization` metadata must use the Bearer scheme",
-            ));
-        }
-        let given = digest(token.trim().as_bytes());
-        if bool::from(given.ct_eq(&self.digest)) {
-            Ok(())
-        } else {
-            Err(tonic::Status::unauthenticated(
-                "invalid bearer token in the `authorization` metadata",
-            ))
-        }
+        Credentials::single(self.clone()).check(headers).map(|_| ())
     }
 }
 
@@ -126,9 +199,82 @@ pub fn exempt(path: &str) -> bool {
     EXEMPT_PREFIXES.iter().any(|p| path.starts_with(p))
 }
 
-/// The configured token, reading `HRL_AUTH_TOKEN` from the process environment.
-pub fn resolve(config: &AuthConfig) -> Result<Option<BearerToken>, ServerError> {
-    resolve_from(config, std::env::var_os(TOKEN_ENV))
+/// The configured tokens (the single one and `auth.tokens_file`'s users), reading
+/// `HRL_AUTH_TOKEN` from the process environment; None: auth is off.
+pub fn resolve(config: &AuthConfig) -> Result<Option<Credentials>, ServerError> {
+    let mut tokens: Vec<BearerToken> = resolve_from(config, std::env::var_os(TOKEN_ENV))?
+        .into_iter()
+        .collect();
+    if let Some(file) = &config.tokens_file {
+        tokens.extend(read_tokens_file(file)?);
+        tracing::info!(file = %file.display(), users = tokens.len(), "bearer-token auth on (users from auth.tokens_file)");
+    }
+    Ok((!tokens.is_empty()).then_some(Credentials { tokens }))
+}
+
+/// `auth.tokens_file`'s form.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct TokensFile {
+    users: Vec<UserEntry>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct UserEntry {
+    name: String,
+    token_sha256: String,
+    #[serde(default)]
+    admin: bool,
+}
+
+/// Longest user name.
+pub const MAX_USER_NAME: usize = 64;
+
+fn read_tokens_file(path: &Path) -> Result<Vec<BearerToken>, ServerError> {
+    let source = format!("auth.tokens_file {}", path.display());
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| ServerError::Config(format!("{source}: cannot read: {e}")))?;
+    warn_if_readable_by_others(path);
+    let file: TokensFile = serde_json::from_str(&text).map_err(|e| {
+        ServerError::Config(format!(
+            "{source}: {e}; expected {{\"users\": [{{\"name\": \"alice\", \"token_sha256\": \"<64 hex>\", \"admin\": false}}]}}"
+        ))
+    })?;
+    let mut tokens: Vec<BearerToken> = Vec::with_capacity(file.users.len());
+    for (i, u) in file.users.into_iter().enumerate() {
+        let at = format!("{source}: users[{i}]");
+        let fine = |c: char| c.is_ascii_alphanumeric() || "._-".contains(c);
+        if u.name.is_empty() || u.name.len() > MAX_USER_NAME || !u.name.chars().all(fine) {
+            return Err(ServerError::Config(format!(
+                "{at}.name {:?}: use 1 to {MAX_USER_NAME} of A-Z a-z 0-9 . _ -",
+                u.name
+            )));
+        }
+        let mut d = [0u8; 32];
+        hex::decode_to_slice(u.token_sha256.trim(), &mut d).map_err(|_| {
+            ServerError::Config(format!(
+                "{at}.token_sha256 must be 64 hex digits (printf %s \"$TOKEN\" | sha256sum)"
+            ))
+        })?;
+        if let Some(other) = tokens
+            .iter()
+            .find(|t| t.user.name == u.name || t.digest == d)
+        {
+            return Err(ServerError::Config(format!(
+                "{at}: the name or the token of '{}' again; every user needs its own",
+                other.user.name
+            )));
+        }
+        tokens.push(BearerToken {
+            digest: d,
+            user: Caller {
+                name: u.name,
+                admin: u.admin,
+            },
+        });
+    }
+    Ok(tokens)
 }
 
 /// The configured token, given the value of `HRL_AUTH_TOKEN` (see the module docs for which
@@ -247,6 +393,7 @@ mod tests {
         std::fs::write(&file, "from-file\n").map_err(|e| ServerError::io("write", e))?;
         let cfg = AuthConfig {
             token_file: Some(file.clone()),
+            ..AuthConfig::default()
         };
         let ok = |t: &Option<BearerToken>, s: &str| {
             t.as_ref()
@@ -272,6 +419,7 @@ mod tests {
         assert!(e.is_some_and(|e| e.contains("auth.token_file") && e.contains("empty")));
         let missing = AuthConfig {
             token_file: Some(dir.path().join("nope")),
+            ..AuthConfig::default()
         };
         assert!(resolve_from(&missing, None).is_err());
         assert!(BearerToken::new("has space", "t").is_err());

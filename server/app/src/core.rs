@@ -36,6 +36,8 @@ pub struct Core {
     pub batches: Arc<BatchManager>,
     /// Agents: dynamics, exploration, navigation.
     pub agents: Arc<Agents>,
+    /// Who owns each agent, operation, batch and library.
+    pub owners: Arc<crate::owners::Owners>,
 }
 
 impl std::fmt::Debug for Core {
@@ -127,6 +129,7 @@ impl Core {
             config.limits.max_environments,
             (idle > 0).then(|| std::time::Duration::from_secs(idle)),
         ));
+        let owners = Arc::new(crate::owners::Owners::new(Arc::clone(&store)));
         let agents = Arc::new(Agents::new(
             store,
             storage,
@@ -142,6 +145,7 @@ impl Core {
             libraries,
             batches,
             agents,
+            owners,
         })
     }
 

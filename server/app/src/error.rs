@@ -53,6 +53,12 @@ pub enum ServerError {
         /// The id that was asked for.
         id: String,
     },
+    /// The resource belongs to another user (`auth.tokens_file`); the message names both.
+    #[error("{message}")]
+    PermissionDenied {
+        /// What was refused, and whose it is.
+        message: String,
+    },
     /// No live environment holds this lease.
     #[error("lease '{lease}' holds no environment (CreateEnvironmentRequest.lease names one)")]
     LeaseNotFound {
@@ -266,6 +272,7 @@ impl ServerError {
             | ServerError::VideoNotFound { .. }
             | ServerError::LeaseNotFound { .. } => Code::NotFound,
             ServerError::FailedPrecondition { .. } => Code::FailedPrecondition,
+            ServerError::PermissionDenied { .. } => Code::PermissionDenied,
             ServerError::DataLoss { .. } => Code::DataLoss,
             ServerError::LimitExceeded { .. } => Code::ResourceExhausted,
             ServerError::DeadlineExceeded { .. } => Code::DeadlineExceeded,

@@ -34,6 +34,7 @@ pub mod jobs;
 pub mod libraries;
 pub mod metrics;
 pub mod operation;
+pub mod owners;
 pub mod paging;
 pub mod runtime;
 mod server;

@@ -326,7 +326,8 @@ impl Videos {
         Ok(out)
     }
 
-    fn get(&self, id: &str) -> Result<VideoView, ServerError> {
+    /// Video `id`'s record (VideoNotFound if none). Blocking (SQLite).
+    pub fn get(&self, id: &str) -> Result<VideoView, ServerError> {
         let record = self
             .store
             .get_artefact(id)?

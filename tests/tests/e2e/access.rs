@@ -258,3 +258,127 @@ fn tls_config_errors_name_the_keys() -> anyhow::Result<()> {
     assert!(err.contains("tls.key_file"), "{err}");
     Ok(())
 }
+
+/// Owners (`auth.tokens_file`): each user's environments, agents, operations and batches are
+/// its own. Another user's are PERMISSION_DENIED by id and missing from its listings; the
+/// imported libraries are everybody's; an admin may use everything; every answer names the
+/// owner; the single token (`HRL_AUTH_TOKEN`) still works, as the admin `admin`.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn each_user_owns_what_it_made_and_admins_see_everything() -> anyhow::Result<()> {
+    let repo = hrl_tests::repo_root();
+    let dir = tempfile::tempdir()?;
+    let digest = |t: &str| {
+        use sha2::Digest as _;
+        hex::encode(sha2::Sha256::digest(t.as_bytes()))
+    };
+    let users = serde_json::json!({ "users": [
+        { "name": "alice", "token_sha256": digest("alice-token") },
+        { "name": "bob", "token_sha256": digest("bob-token") },
+        { "name": "root", "token_sha256": digest("root-token"), "admin": true },
+    ]});
+    let file = dir.path().join("users.json");
+    std::fs::write(&file, serde_json::to_vec(&users)?)?;
+    let server = TestServer::builder()
+        .auth_token(TOKEN)
+        .config(serde_json::json!({
+            "auth": { "tokens_file": file },
+            "libraries": { "import_dirs": [repo.join("assets/libraries")] },
+        }))
+        .start()?;
+    let alice = client_with_token(&server, Some("alice-token")).await?;
+    let bob = client_with_token(&server, Some("bob-token")).await?;
+    let root = client_with_token(&server, Some("root-token")).await?;
+    let single = client_with_token(&server, Some(TOKEN)).await?;
+
+    let env = alice
+        .create_environment(proto::CreateEnvironmentRequest {
+            arena: Some(builtin_arena("cross")),
+            ..create_request()
+        })
+        .await?;
+    assert_eq!(env.owner, "alice");
+    let agent = alice.create_agent("gear150", &env.id, "").await?;
+    assert_eq!(agent.owner, "alice");
+    let op = alice.explore(&agent.id, 200).await?;
+    let spec = serde_json::json!({ "library": "gear150", "runs": [
+        { "task": "free_space", "seed": 0, "overrides": { "episodes": 1, "episode_steps": 5 } }
+    ]});
+    let batch = alice.submit_batch(&spec.to_string()).await?;
+    assert_eq!(batch.owner, "alice");
+
+    // Bob: denied by id, naming the owner, and none of it listed.
+    let denied = "belongs to user 'alice'";
+    expect_code(
+        bob.step(&env.id, vec![vec![0.0; 8]], false, false).await,
+        Code::PermissionDenied,
+        denied,
+    )?;
+    expect_code(
+        bob.delete_environment(&env.id).await,
+        Code::PermissionDenied,
+        denied,
+    )?;
+    expect_code(
+        bob.get_agent(&agent.id).await,
+        Code::PermissionDenied,
+        denied,
+    )?;
+    expect_code(
+        bob.explore(&agent.id, 10).await,
+        Code::PermissionDenied,
+        denied,
+    )?;
+    expect_code(
+        bob.get_operation(&op.id).await,
+        Code::PermissionDenied,
+        denied,
+    )?;
+    expect_code(
+        bob.cancel_operation(&op.id).await,
+        Code::PermissionDenied,
+        denied,
+    )?;
+    expect_code(
+        bob.get_batch(&batch.id).await,
+        Code::PermissionDenied,
+        denied,
+    )?;
+    expect_code(
+        bob.delete_batch(&batch.id).await,
+        Code::PermissionDenied,
+        denied,
+    )?;
+    expect_code(
+        bob.create_agent("gear150", &env.id, "").await,
+        Code::PermissionDenied,
+        denied,
+    )?;
+    assert!(bob.list_environments().await?.is_empty());
+    assert!(bob.list_agents().await?.is_empty());
+    assert!(bob.list_batches().await?.is_empty());
+    assert!(
+        bob.list_operations().await?.iter().all(|o| o.id != op.id),
+        "bob lists alice's operation"
+    );
+    // The imported libraries are everybody's.
+    assert!(
+        bob.list_libraries()
+            .await?
+            .iter()
+            .any(|l| l.id == "gear150")
+    );
+    let bobs = bob.create_environment(create_request()).await?;
+    assert_eq!(bob.list_environments().await?.len(), 1);
+
+    // Alice sees hers with their owner; admins see everything.
+    let op = alice.get_operation(&op.id).await?;
+    assert_eq!(op.owner, "alice");
+    assert_eq!(alice.list_environments().await?.len(), 1);
+    for admin in [&root, &single] {
+        assert_eq!(admin.list_environments().await?.len(), 2);
+        assert_eq!(admin.get_agent(&agent.id).await?.owner, "alice");
+        assert_eq!(admin.get_batch(&batch.id).await?.owner, "alice");
+    }
+    root.delete_environment(&bobs.id).await?;
+    server.assert_serving()
+}

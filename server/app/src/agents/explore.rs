@@ -155,6 +155,7 @@ impl Agents {
                 arena_name: record.arena_name.clone(),
                 created_by: format!("the server (resuming agent {})", record.id),
                 lease: None,
+                owner: None,
             })
             .await?;
         let env_id = env.info.id.clone();

@@ -403,8 +403,13 @@ impl BatchManager {
         })
     }
 
-    /// Validates, records and queues a batch; returns it QUEUED. Blocking (SQLite).
-    pub fn submit(&self, spec_json: String) -> Result<BatchView, ServerError> {
+    /// Validates, records and queues a batch; returns it QUEUED. `may_use` refuses a library
+    /// the submitter may not use, before anything is recorded. Blocking (SQLite).
+    pub fn submit(
+        &self,
+        spec_json: String,
+        may_use: &dyn Fn(&str) -> Result<(), ServerError>,
+    ) -> Result<BatchView, ServerError> {
         let s = &self.shared;
         if s.queue.is_stopping() {
             return Err(ServerError::ShuttingDown);
@@ -455,6 +460,7 @@ impl BatchManager {
                 Some(l) => l.clone(),
                 None => {
                     let l = run::resolve_library(&s.libraries, spec.library.as_deref(), run.task)?;
+                    may_use(&l)?;
                     by_task.insert(run.task, l.clone());
                     l
                 }

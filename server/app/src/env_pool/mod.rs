@@ -223,6 +223,7 @@ impl EnvPool {
                         sequence,
                         created_by: spec.created_by,
                         lease: spec.lease,
+                        owner: spec.owner,
                     };
                     // The caller gave up (cancelled RPC): nobody will ever talk to this env.
                     if ready_tx.send(Ok(info)).is_err() {
@@ -489,19 +490,23 @@ impl EnvPool {
         }
     }
 
-    /// The ids of `lease`'s environments, in creation order.
-    fn lease_ids(&self, lease: &str) -> Vec<String> {
+    /// The ids of `lease`'s environments that `mine` accepts, in creation order.
+    fn lease_ids(&self, lease: &str, mine: &(dyn Fn(&EnvInfo) -> bool + Sync)) -> Vec<String> {
         self.list()
             .into_iter()
-            .filter(|s| s.info.lease.as_deref() == Some(lease))
+            .filter(|s| s.info.lease.as_deref() == Some(lease) && mine(&s.info))
             .map(|s| s.info.id.clone())
             .collect()
     }
 
-    /// Renews `lease`: its environments count as used now. Returns their ids; LeaseNotFound
-    /// when it holds none.
-    pub fn renew_lease(&self, lease: &str) -> Result<Vec<String>, ServerError> {
-        let ids = self.lease_ids(lease);
+    /// Renews `lease` (its environments that `mine` accepts): they count as used now.
+    /// Returns their ids; LeaseNotFound when there are none.
+    pub fn renew_lease(
+        &self,
+        lease: &str,
+        mine: &(dyn Fn(&EnvInfo) -> bool + Sync),
+    ) -> Result<Vec<String>, ServerError> {
+        let ids = self.lease_ids(lease, mine);
         if ids.is_empty() {
             return Err(ServerError::LeaseNotFound {
                 lease: lease.to_owned(),
@@ -514,11 +519,15 @@ impl EnvPool {
         Ok(ids)
     }
 
-    /// Deletes `lease`'s environments; those an agent is working on are kept. Returns the
-    /// deleted and the kept ids.
-    pub async fn release_lease(&self, lease: &str) -> (Vec<String>, Vec<String>) {
+    /// Deletes `lease`'s environments that `mine` accepts; those an agent is working on are
+    /// kept. Returns the deleted and the kept ids.
+    pub async fn release_lease(
+        &self,
+        lease: &str,
+        mine: &(dyn Fn(&EnvInfo) -> bool + Sync),
+    ) -> (Vec<String>, Vec<String>) {
         let (mut deleted, mut kept) = (Vec::new(), Vec::new());
-        for id in self.lease_ids(lease) {
+        for id in self.lease_ids(lease, mine) {
             match self.delete(&id).await {
                 Ok(()) => deleted.push(id),
                 // Deleted meanwhile by someone else: gone all the same.
@@ -663,6 +672,7 @@ mod tests {
             arena_name: "free".to_owned(),
             created_by: "test".to_owned(),
             lease: None,
+            owner: None,
         }
     }
 

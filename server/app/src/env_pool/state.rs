@@ -21,6 +21,8 @@ pub struct EnvSpec {
     pub created_by: String,
     /// The client's lease (validated), renewed with all its environments together.
     pub lease: Option<String>,
+    /// The user it belongs to (None: everybody's, see [`crate::owners`]).
+    pub owner: Option<String>,
 }
 
 /// The fixed description of a live environment.
@@ -54,6 +56,8 @@ pub struct EnvInfo {
     pub created_by: String,
     /// [`EnvSpec::lease`].
     pub lease: Option<String>,
+    /// [`EnvSpec::owner`].
+    pub owner: Option<String>,
 }
 
 /// A live environment's description with its current counters.

@@ -14,10 +14,13 @@ use crate::agents::{
     AgentView, Agents, GraphView, MAX_GOAL_COORD, NavEvent, NavigateParams, dynamics_config,
     graph_config,
 };
+use crate::auth::Caller;
 use crate::bounds::Limits;
+use crate::env_pool::EnvPool;
 use crate::error::ServerError;
 use crate::grpc::convert::environments::MAX_ID_BYTES;
 use crate::grpc::convert::{self, operations, videos};
+use crate::owners::{self, Owners, Resource};
 use crate::runtime::blocking;
 use crate::videos::VideoFilter;
 
@@ -25,13 +28,53 @@ use crate::videos::VideoFilter;
 #[derive(Debug, Clone)]
 pub struct AgentsService {
     agents: Arc<Agents>,
+    owners: Arc<Owners>,
+    pool: Arc<EnvPool>,
     limits: Limits,
 }
 
 impl AgentsService {
-    /// Serves `agents`; configs in requests are held to `limits`.
-    pub fn new(agents: Arc<Agents>, limits: Limits) -> Self {
-        Self { agents, limits }
+    /// Serves `agents` for their `owners` (environments from `pool`); configs in requests are
+    /// held to `limits`.
+    pub fn new(
+        agents: Arc<Agents>,
+        owners: Arc<Owners>,
+        pool: Arc<EnvPool>,
+        limits: Limits,
+    ) -> Self {
+        Self {
+            agents,
+            owners,
+            pool,
+            limits,
+        }
+    }
+
+    /// PERMISSION_DENIED unless `caller` may use environment `id`.
+    fn check_env(&self, caller: &Caller, id: &str) -> Result<(), ServerError> {
+        if caller.admin {
+            return Ok(());
+        }
+        let info = self.pool.info(id)?;
+        owners::check_owner(
+            caller,
+            info.owner.as_deref(),
+            &format!("environment '{id}'"),
+        )
+    }
+
+    /// PERMISSION_DENIED unless `caller` may use the agent or batch a video is of.
+    fn check_video(
+        &self,
+        caller: &Caller,
+        video: &crate::videos::VideoView,
+    ) -> Result<(), ServerError> {
+        let subject = &video.meta.subject;
+        match (&subject.batch_id, subject.agent_id.as_str()) {
+            (Some(batch), _) => self.owners.check(caller, Resource::Batch, batch),
+            (None, "") => Ok(()),
+            (None, agent) => self.owners.check(caller, Resource::Agent, agent),
+        }
     }
 }
 
@@ -104,6 +147,8 @@ fn counts(c: &GraphCounts) -> pb::GraphCounts {
 pub fn agent(v: &AgentView) -> pb::Agent {
     let r = &v.record;
     pb::Agent {
+        // Filled in by the handlers, which know the owners.
+        owner: String::new(),
         id: r.id.clone(),
         library_id: r.library_id.clone(),
         env_id: r.env_id.clone(),
@@ -238,12 +283,19 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::TrainDynamicsRequest>,
     ) -> Result<Response<pb::Operation>, Status> {
+        let caller = super::caller(&request);
         let req = request.into_inner();
         let lib = id_field("library_id", &req.library_id, LIBRARY_ID)?.to_owned();
         let cfg = dynamics_config(&req.config_json)?;
         self.limits.check_dynamics("config_json", &cfg)?;
-        let agents = Arc::clone(&self.agents);
-        let record = blocking(move || agents.train_dynamics(&lib, cfg)).await?;
+        let (agents, owners) = (Arc::clone(&self.agents), Arc::clone(&self.owners));
+        let record = blocking(move || {
+            owners.check(&caller, Resource::Library, &lib)?;
+            let record = agents.train_dynamics(&lib, cfg)?;
+            owners.record(&caller, Resource::Operation, &record.id)?;
+            Ok(record)
+        })
+        .await?;
         Ok(Response::new(operations::operation(&record)))
     }
 
@@ -252,14 +304,25 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::CreateAgentRequest>,
     ) -> Result<Response<pb::Agent>, Status> {
+        let caller = super::caller(&request);
         let req = request.into_inner();
         let lib = id_field("library_id", &req.library_id, LIBRARY_ID)?.to_owned();
         let env = id_field("env_id", &req.env_id, ENV_ID)?.to_owned();
         let cfg = graph_config(&req.graph_config_json)?;
         self.limits.check_graph("graph_config_json", &cfg)?;
-        let agents = Arc::clone(&self.agents);
-        let view = blocking(move || agents.create(&lib, &env, cfg)).await?;
-        Ok(Response::new(agent(&view)))
+        self.check_env(&caller, &env)?;
+        let (agents, owners) = (Arc::clone(&self.agents), Arc::clone(&self.owners));
+        let (view, owner) = blocking(move || {
+            owners.check(&caller, Resource::Library, &lib)?;
+            let view = agents.create(&lib, &env, cfg)?;
+            owners.record(&caller, Resource::Agent, &view.record.id)?;
+            Ok((view, caller.name))
+        })
+        .await?;
+        Ok(Response::new(pb::Agent {
+            owner,
+            ..agent(&view)
+        }))
     }
 
     #[tracing::instrument(skip_all, fields(agent = ?request.get_ref().id))]
@@ -267,21 +330,40 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::GetAgentRequest>,
     ) -> Result<Response<pb::Agent>, Status> {
+        let caller = super::caller(&request);
         let id = id_field("id", &request.get_ref().id, AGENT_ID)?.to_owned();
-        let agents = Arc::clone(&self.agents);
-        let view = blocking(move || agents.get(&id)).await?;
-        Ok(Response::new(agent(&view)))
+        let (agents, owners) = (Arc::clone(&self.agents), Arc::clone(&self.owners));
+        let (view, owner) = blocking(move || {
+            owners.check(&caller, Resource::Agent, &id)?;
+            Ok((agents.get(&id)?, owners.owner(Resource::Agent, &id)?))
+        })
+        .await?;
+        Ok(Response::new(pb::Agent {
+            owner: owner.unwrap_or_default(),
+            ..agent(&view)
+        }))
     }
 
     #[tracing::instrument(skip_all)]
     async fn list_agents(
         &self,
-        _request: Request<pb::ListAgentsRequest>,
+        request: Request<pb::ListAgentsRequest>,
     ) -> Result<Response<pb::ListAgentsResponse>, Status> {
-        let agents = Arc::clone(&self.agents);
-        let views = blocking(move || agents.list()).await?;
+        let caller = super::caller(&request);
+        let (agents, owners) = (Arc::clone(&self.agents), Arc::clone(&self.owners));
+        let (views, owned) =
+            blocking(move || Ok((agents.list()?, owners.all(Resource::Agent, &[])?))).await?;
         Ok(Response::new(pb::ListAgentsResponse {
-            agents: views.iter().map(agent).collect(),
+            agents: views
+                .iter()
+                .filter_map(|v| {
+                    let owner = owned.get(&v.record.id);
+                    owners::may_use(&caller, owner.map(String::as_str)).then(|| pb::Agent {
+                        owner: owner.cloned().unwrap_or_default(),
+                        ..agent(v)
+                    })
+                })
+                .collect(),
         }))
     }
 
@@ -290,9 +372,15 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::DeleteAgentRequest>,
     ) -> Result<Response<pb::DeleteAgentResponse>, Status> {
+        let caller = super::caller(&request);
         let id = id_field("id", &request.get_ref().id, AGENT_ID)?.to_owned();
-        let agents = Arc::clone(&self.agents);
-        blocking(move || agents.delete(&id)).await?;
+        let (agents, owners) = (Arc::clone(&self.agents), Arc::clone(&self.owners));
+        blocking(move || {
+            owners.check(&caller, Resource::Agent, &id)?;
+            agents.delete(&id)?;
+            owners.forget(Resource::Agent, &id)
+        })
+        .await?;
         Ok(Response::new(pb::DeleteAgentResponse {}))
     }
 
@@ -301,11 +389,17 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::AttachEnvironmentRequest>,
     ) -> Result<Response<pb::Agent>, Status> {
+        let caller = super::caller(&request);
         let req = request.into_inner();
         let id = id_field("agent_id", &req.agent_id, AGENT_ID)?.to_owned();
         let env = id_field("env_id", &req.env_id, ENV_ID)?.to_owned();
-        let agents = Arc::clone(&self.agents);
-        let view = blocking(move || agents.attach(&id, &env)).await?;
+        self.check_env(&caller, &env)?;
+        let (agents, owners) = (Arc::clone(&self.agents), Arc::clone(&self.owners));
+        let view = blocking(move || {
+            owners.check(&caller, Resource::Agent, &id)?;
+            agents.attach(&id, &env)
+        })
+        .await?;
         Ok(Response::new(agent(&view)))
     }
 
@@ -314,6 +408,7 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::ExploreRequest>,
     ) -> Result<Response<pb::Operation>, Status> {
+        let caller = super::caller(&request);
         let req = request.into_inner();
         let id = id_field("agent_id", &req.agent_id, AGENT_ID)?.to_owned();
         let cfg = self.agents.config();
@@ -325,8 +420,14 @@ impl AgentService for AgentsService {
             "agents.max_explore_budget",
         )?;
         let video = videos::video_spec(req.video.as_ref(), &self.limits)?;
-        let agents = Arc::clone(&self.agents);
-        let record = blocking(move || agents.explore(&id, budget, video)).await?;
+        let (agents, owners) = (Arc::clone(&self.agents), Arc::clone(&self.owners));
+        let record = blocking(move || {
+            owners.check(&caller, Resource::Agent, &id)?;
+            let record = agents.explore(&id, budget, video)?;
+            owners.record(&caller, Resource::Operation, &record.id)?;
+            Ok(record)
+        })
+        .await?;
         Ok(Response::new(operations::operation(&record)))
     }
 
@@ -335,8 +436,12 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::GetGraphRequest>,
     ) -> Result<Response<pb::Graph>, Status> {
-        let id = id_field("agent_id", &request.get_ref().agent_id, AGENT_ID)?;
-        let view = self.agents.graph(id).await?;
+        let caller = super::caller(&request);
+        let id = id_field("agent_id", &request.get_ref().agent_id, AGENT_ID)?.to_owned();
+        let owners = Arc::clone(&self.owners);
+        let checked = id.clone();
+        blocking(move || owners.check(&caller, Resource::Agent, &checked)).await?;
+        let view = self.agents.graph(&id).await?;
         Ok(Response::new(graph(&view)))
     }
 
@@ -349,6 +454,7 @@ impl AgentService for AgentsService {
     ) -> Result<Response<Self::NavigateStream>, Status> {
         // The work stops at the client's deadline (and when the stream is dropped).
         let deadline = crate::grpc::middleware::deadline(&request);
+        let caller = super::caller(&request);
         let req = request.into_inner();
         let id = id_field("agent_id", &req.agent_id, AGENT_ID)?.to_owned();
         let goal = [
@@ -370,8 +476,12 @@ impl AgentService for AgentsService {
             deadline,
             video: videos::video_spec(req.video.as_ref(), &self.limits)?,
         };
-        let agents = Arc::clone(&self.agents);
-        let rx = blocking(move || agents.navigate(&id, params)).await?;
+        let (agents, owners) = (Arc::clone(&self.agents), Arc::clone(&self.owners));
+        let rx = blocking(move || {
+            owners.check(&caller, Resource::Agent, &id)?;
+            agents.navigate(&id, params)
+        })
+        .await?;
         // Dropping the stream (caller gone) drops `rx`, which stops the work at its next step.
         let stream = futures::stream::unfold(rx, |mut rx| async move {
             let event = rx.recv().await?;
@@ -385,6 +495,7 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::ListVideosRequest>,
     ) -> Result<Response<pb::ListVideosResponse>, Status> {
+        let caller = super::caller(&request);
         let req = request.into_inner();
         let filter = |field: &str, v: String, what: &str| -> Result<Option<String>, ServerError> {
             if v.is_empty() {
@@ -406,7 +517,11 @@ impl AgentService for AgentsService {
         })
         .await?;
         Ok(Response::new(pb::ListVideosResponse {
-            videos: list.iter().map(videos::video).collect(),
+            videos: list
+                .iter()
+                .filter(|v| self.check_video(&caller, v).is_ok())
+                .map(videos::video)
+                .collect(),
         }))
     }
 
@@ -417,9 +532,14 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::DownloadVideoRequest>,
     ) -> Result<Response<Self::DownloadVideoStream>, Status> {
+        let caller = super::caller(&request);
         let id = id_field("id", &request.get_ref().id, VIDEO_ID)?.to_owned();
-        let agents = Arc::clone(&self.agents);
-        let (view, bytes) = blocking(move || agents.videos().file(&id)).await?;
+        let (agents, this) = (Arc::clone(&self.agents), self.clone());
+        let (view, bytes) = blocking(move || {
+            this.check_video(&caller, &agents.videos().get(&id)?)?;
+            agents.videos().file(&id)
+        })
+        .await?;
         let first = pb::VideoChunk {
             video: Some(videos::video(&view)),
             data: Vec::new(),
@@ -440,9 +560,14 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::DeleteVideoRequest>,
     ) -> Result<Response<pb::DeleteVideoResponse>, Status> {
+        let caller = super::caller(&request);
         let id = id_field("id", &request.get_ref().id, VIDEO_ID)?.to_owned();
-        let agents = Arc::clone(&self.agents);
-        blocking(move || agents.videos().delete(&id)).await?;
+        let (agents, this) = (Arc::clone(&self.agents), self.clone());
+        blocking(move || {
+            this.check_video(&caller, &agents.videos().get(&id)?)?;
+            agents.videos().delete(&id)
+        })
+        .await?;
         Ok(Response::new(pb::DeleteVideoResponse {}))
     }
 }

@@ -10,6 +10,7 @@ use crate::bounds::Limits;
 use crate::grpc::convert::operations as convert;
 use crate::jobs::JobManager;
 use crate::libraries::Libraries;
+use crate::owners::{self, Owners, Resource};
 use crate::runtime::blocking;
 
 /// The BehaviourService implementation.
@@ -17,17 +18,30 @@ use crate::runtime::blocking;
 pub struct Behaviours {
     jobs: Arc<JobManager>,
     libraries: Arc<Libraries>,
+    owners: Arc<Owners>,
     limits: Limits,
 }
 
 impl Behaviours {
-    /// Trains through `jobs`, serves libraries from `libraries`; specs are held to `limits`.
-    pub fn new(jobs: Arc<JobManager>, libraries: Arc<Libraries>, limits: Limits) -> Self {
+    /// Trains through `jobs`, serves libraries from `libraries` to their `owners`; specs are
+    /// held to `limits`.
+    pub fn new(
+        jobs: Arc<JobManager>,
+        libraries: Arc<Libraries>,
+        owners: Arc<Owners>,
+        limits: Limits,
+    ) -> Self {
         Self {
             jobs,
             libraries,
+            owners,
             limits,
         }
+    }
+
+    /// PERMISSION_DENIED unless the caller may use library `id`. Blocking.
+    fn check(&self, caller: &crate::auth::Caller, id: &str) -> Result<(), crate::ServerError> {
+        self.owners.check(caller, Resource::Library, id)
     }
 }
 
@@ -38,24 +52,48 @@ impl BehaviourService for Behaviours {
         &self,
         request: Request<pb::TrainLibraryRequest>,
     ) -> Result<Response<pb::Operation>, Status> {
+        let caller = super::caller(&request);
         let spec_json = request.into_inner().spec_json;
         self.limits.check_spec_size("spec_json", &spec_json)?;
         let spec = convert::library_spec(&spec_json)?;
         self.limits.check_library(&spec)?;
         let spec_json = self.limits.canonical_spec("spec_json", &spec_json)?;
-        let jobs = Arc::clone(&self.jobs);
-        let record = blocking(move || jobs.submit_training(spec, spec_json)).await?;
+        let (jobs, owners) = (Arc::clone(&self.jobs), Arc::clone(&self.owners));
+        let record = blocking(move || {
+            let record = jobs.submit_training(spec, spec_json)?;
+            owners.record(&caller, Resource::Operation, &record.id)?;
+            Ok(record)
+        })
+        .await?;
         Ok(Response::new(convert::operation(&record)))
     }
 
     #[tracing::instrument(skip_all)]
     async fn list_libraries(
         &self,
-        _request: Request<pb::ListLibrariesRequest>,
+        request: Request<pb::ListLibrariesRequest>,
     ) -> Result<Response<pb::ListLibrariesResponse>, Status> {
-        let libs = Arc::clone(&self.libraries);
-        let records = blocking(move || libs.list()).await?;
-        let libraries = records.iter().map(|r| convert::library(r, None)).collect();
+        let caller = super::caller(&request);
+        let (libs, owners) = (Arc::clone(&self.libraries), Arc::clone(&self.owners));
+        let (records, owned) = blocking(move || {
+            let records = libs.list()?;
+            let trained_by: Vec<(String, String)> = records
+                .iter()
+                .filter_map(|r| Some((r.id.clone(), r.operation_id.clone()?)))
+                .collect();
+            Ok((records, owners.all(Resource::Library, &trained_by)?))
+        })
+        .await?;
+        let libraries = records
+            .iter()
+            .filter_map(|r| {
+                let owner = owned.get(&r.id);
+                owners::may_use(&caller, owner.map(String::as_str)).then(|| pb::Library {
+                    owner: owner.cloned().unwrap_or_default(),
+                    ..convert::library(r, None)
+                })
+            })
+            .collect();
         Ok(Response::new(pb::ListLibrariesResponse { libraries }))
     }
 
@@ -64,11 +102,20 @@ impl BehaviourService for Behaviours {
         &self,
         request: Request<pb::GetLibraryRequest>,
     ) -> Result<Response<pb::Library>, Status> {
+        let caller = super::caller(&request);
         let req = request.into_inner();
         let id = convert::library_id(&req.id)?.to_owned();
-        let libs = Arc::clone(&self.libraries);
-        let (record, manifest) = blocking(move || libs.get(&id, req.include_curves)).await?;
-        Ok(Response::new(convert::library(&record, manifest)))
+        let (libs, this) = (Arc::clone(&self.libraries), self.clone());
+        let (record, manifest, owner) = blocking(move || {
+            let (record, manifest) = libs.get(&id, req.include_curves)?;
+            this.check(&caller, &id)?;
+            Ok((record, manifest, this.owners.owner(Resource::Library, &id)?))
+        })
+        .await?;
+        Ok(Response::new(pb::Library {
+            owner: owner.unwrap_or_default(),
+            ..convert::library(&record, manifest)
+        }))
     }
 
     #[tracing::instrument(skip_all, fields(library = ?request.get_ref().id))]
@@ -76,9 +123,15 @@ impl BehaviourService for Behaviours {
         &self,
         request: Request<pb::DeleteLibraryRequest>,
     ) -> Result<Response<pb::DeleteLibraryResponse>, Status> {
+        let caller = super::caller(&request);
         let id = convert::library_id(&request.get_ref().id)?.to_owned();
-        let libs = Arc::clone(&self.libraries);
-        blocking(move || libs.delete(&id)).await?;
+        let (libs, this) = (Arc::clone(&self.libraries), self.clone());
+        blocking(move || {
+            this.check(&caller, &id)?;
+            libs.delete(&id)?;
+            this.owners.forget(Resource::Library, &id)
+        })
+        .await?;
         Ok(Response::new(pb::DeleteLibraryResponse {}))
     }
 
@@ -87,8 +140,12 @@ impl BehaviourService for Behaviours {
         &self,
         request: Request<pb::EvaluateLibraryRequest>,
     ) -> Result<Response<pb::EvaluateLibraryResponse>, Status> {
+        let caller = super::caller(&request);
         let req = request.into_inner();
         let id = convert::library_id(&req.id)?;
+        let this = self.clone();
+        let checked = id.to_owned();
+        blocking(move || this.check(&caller, &checked)).await?;
         let params = convert::eval_params(&req);
         let evals = self.libraries.evaluate(id, params).await?;
         Ok(Response::new(convert::evaluation(id, params, evals)))

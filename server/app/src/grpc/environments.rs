@@ -11,11 +11,13 @@ use hrl_proto::v1::environment_service_server::EnvironmentService;
 use tokio_stream::wrappers::ReceiverStream;
 use tonic::{Request, Response, Status, Streaming};
 
+use crate::auth::Caller;
 use crate::bounds::Limits;
-use crate::env_pool::{EnvPool, StepOptions};
+use crate::env_pool::{EnvInfo, EnvPool, StepOptions};
 use crate::grpc::convert::environments as convert;
 use crate::grpc::convert::frames;
 use crate::grpc::middleware;
+use crate::owners;
 
 /// The EnvironmentService implementation over an [`EnvPool`].
 #[derive(Debug, Clone)]
@@ -37,6 +39,19 @@ impl Environments {
 }
 
 impl Environments {
+    /// PERMISSION_DENIED unless `caller` may use environment `id` (NOT_FOUND if none).
+    fn check(&self, caller: &Caller, id: &str) -> Result<(), crate::ServerError> {
+        if caller.admin {
+            return Ok(());
+        }
+        let info = self.pool.info(id)?;
+        owners::check_owner(
+            caller,
+            info.owner.as_deref(),
+            &format!("environment '{id}'"),
+        )
+    }
+
     fn lease_response(
         &self,
         lease: String,
@@ -91,6 +106,8 @@ impl EnvironmentService for Environments {
         &self,
         request: Request<Streaming<pb::StepPoolRequest>>,
     ) -> Result<Response<StepPoolStream>, Status> {
+        let caller = super::caller(&request);
+        let me = self.clone();
         let mut inbound = request.into_inner();
         let (pool, limits) = (Arc::clone(&self.pool), self.limits.clone());
         let (tx, rx) = tokio::sync::mpsc::channel(4);
@@ -117,7 +134,7 @@ impl EnvironmentService for Environments {
                         };
                         for (id, w) in work {
                             if !holds.contains_key(&id) {
-                                match pool.hold(&id) {
+                                match me.check(&caller, &id).and_then(|()| pool.hold(&id)) {
                                     Ok(hold) => holds.insert(id.clone(), hold),
                                     Err(e) => {
                                         let _ = tx.send(Err(Status::from(e))).await;
@@ -155,8 +172,10 @@ impl EnvironmentService for Environments {
         &self,
         request: Request<pb::RenderEnvironmentRequest>,
     ) -> Result<Response<pb::Frame>, Status> {
+        let caller = super::caller(&request);
         let req = request.into_inner();
         let id = convert::env_id(&req.id)?;
+        self.check(&caller, id)?;
         let (frame_request, format, overlay) = frames::frame_request(&req, &self.limits)?;
         let camera = frame_request.camera.clone();
         let (frame, episode_steps) = self.pool.render(id, frame_request, overlay).await?;
@@ -173,11 +192,13 @@ impl EnvironmentService for Environments {
         &self,
         request: Request<pb::StepEnvironmentsRequest>,
     ) -> Result<Response<pb::StepEnvironmentsResponse>, Status> {
+        let caller = super::caller(&request);
         let req = request.into_inner();
         let steps = convert::vector_steps(&req.steps, &self.limits)?;
-        // Every environment exists, or nothing steps.
+        // Every environment exists and is the caller's, or nothing steps.
         for (id, _) in &steps {
             self.pool.info(id)?;
+            self.check(&caller, id)?;
         }
         let options = StepOptions {
             include_raw: req.include_raw,
@@ -200,6 +221,8 @@ impl EnvironmentService for Environments {
         &self,
         request: Request<Streaming<pb::StepStreamRequest>>,
     ) -> Result<Response<StepStream>, Status> {
+        let caller = super::caller(&request);
+        let me = self.clone();
         let mut inbound = request.into_inner();
         let (pool, limits) = (Arc::clone(&self.pool), self.limits.clone());
         // One response in flight at a time is all a single-step loop needs; a reader that
@@ -228,6 +251,7 @@ impl EnvironmentService for Environments {
                         }
                     };
                     if hold.is_none() {
+                        me.check(&caller, &env)?;
                         hold = Some(pool.hold(&env)?);
                     }
                     id = Some(env.clone());
@@ -266,7 +290,9 @@ impl EnvironmentService for Environments {
         request: Request<pb::CreateEnvironmentRequest>,
     ) -> Result<Response<pb::Environment>, Status> {
         let created_by = middleware::client_ip(&request);
-        let spec = convert::create_request(request.into_inner(), &self.limits, created_by)?;
+        let caller = super::caller(&request);
+        let owner = (!caller.name.is_empty()).then_some(caller.name);
+        let spec = convert::create_request(request.into_inner(), &self.limits, created_by, owner)?;
         let summary = self.pool.create(spec).await?;
         Ok(Response::new(convert::environment(&summary)))
     }
@@ -276,8 +302,10 @@ impl EnvironmentService for Environments {
         &self,
         request: Request<pb::ResetEnvironmentRequest>,
     ) -> Result<Response<pb::EnvironmentState>, Status> {
+        let caller = super::caller(&request);
         let req = request.into_inner();
         let id = convert::env_id(&req.id)?;
+        self.check(&caller, id)?;
         let state = convert::reset_state(req.qpos, req.qvel)?;
         let snap = self.pool.reset_seeded(id, state, req.seed).await?;
         Ok(Response::new(convert::environment_state(snap)))
@@ -291,8 +319,10 @@ impl EnvironmentService for Environments {
         // The worker stops between actions at the client's deadline (or when this call is
         // dropped), so an abandoned huge batch does not keep the environment busy.
         let deadline = middleware::deadline(&request);
+        let caller = super::caller(&request);
         let req = request.into_inner();
         let id = convert::env_id(&req.id)?;
+        self.check(&caller, id)?;
         // Whole batch validated before any step runs.
         let actions = convert::actions(&req.actions, &self.limits)?;
         let render = frames::frame_every(req.render.as_ref(), &self.limits)?;
@@ -324,8 +354,10 @@ impl EnvironmentService for Environments {
         &self,
         request: Request<pb::GetEnvironmentStateRequest>,
     ) -> Result<Response<pb::EnvironmentState>, Status> {
+        let caller = super::caller(&request);
         let req = request.into_inner();
         let id = convert::env_id(&req.id)?;
+        self.check(&caller, id)?;
         let snap = self.pool.state(id).await?;
         Ok(Response::new(convert::environment_state(snap)))
     }
@@ -335,11 +367,13 @@ impl EnvironmentService for Environments {
         &self,
         request: Request<pb::ListEnvironmentsRequest>,
     ) -> Result<Response<pb::ListEnvironmentsResponse>, Status> {
+        let caller = super::caller(&request);
         let lease = request.into_inner().lease;
         let environments = self
             .pool
             .list()
             .iter()
+            .filter(|s| owners::may_use(&caller, s.info.owner.as_deref()))
             .filter(|s| lease.is_empty() || s.info.lease.as_deref() == Some(lease.as_str()))
             .map(convert::environment)
             .collect();
@@ -351,8 +385,10 @@ impl EnvironmentService for Environments {
         &self,
         request: Request<pb::LeaseRequest>,
     ) -> Result<Response<pb::LeaseResponse>, Status> {
+        let caller = super::caller(&request);
         let lease = convert::lease(&request.into_inner().lease)?;
-        let environment_ids = self.pool.renew_lease(&lease)?;
+        let mine = |i: &EnvInfo| owners::may_use(&caller, i.owner.as_deref());
+        let environment_ids = self.pool.renew_lease(&lease, &mine)?;
         Ok(Response::new(self.lease_response(
             lease,
             environment_ids,
@@ -365,8 +401,10 @@ impl EnvironmentService for Environments {
         &self,
         request: Request<pb::LeaseRequest>,
     ) -> Result<Response<pb::LeaseResponse>, Status> {
+        let caller = super::caller(&request);
         let lease = convert::lease(&request.into_inner().lease)?;
-        let (deleted, kept) = self.pool.release_lease(&lease).await;
+        let mine = |i: &EnvInfo| owners::may_use(&caller, i.owner.as_deref());
+        let (deleted, kept) = self.pool.release_lease(&lease, &mine).await;
         Ok(Response::new(self.lease_response(lease, deleted, kept)))
     }
 
@@ -375,8 +413,10 @@ impl EnvironmentService for Environments {
         &self,
         request: Request<pb::DeleteEnvironmentRequest>,
     ) -> Result<Response<pb::DeleteEnvironmentResponse>, Status> {
+        let caller = super::caller(&request);
         let req = request.into_inner();
         let id = convert::env_id(&req.id)?;
+        self.check(&caller, id)?;
         self.pool.delete(id).await?;
         Ok(Response::new(pb::DeleteEnvironmentResponse {}))
     }

@@ -8,6 +8,7 @@ use hrl_proto::v1::experiment_service_server::ExperimentService;
 use tokio::sync::watch;
 use tonic::{Request, Response, Status};
 
+use crate::auth::Caller;
 use crate::batches::{
     BatchManager, BatchResults, BatchState, BatchView, ExportSource, MetricSummary, RunView,
     parse_batch_name,
@@ -15,6 +16,7 @@ use crate::batches::{
 use crate::error::ServerError;
 use crate::grpc::convert::timestamp;
 use crate::grpc::watch_stream::{WatchStream, watch_stream};
+use crate::owners::{self, Owners, Resource};
 use crate::paging;
 use crate::runtime::blocking;
 use crate::store::batches::{RunCounts, RunState};
@@ -23,14 +25,29 @@ use crate::store::batches::{RunCounts, RunState};
 #[derive(Debug, Clone)]
 pub struct Experiments {
     batches: Arc<BatchManager>,
+    owners: Arc<Owners>,
     /// Flips to true when the server starts stopping: open watch streams end then.
     stopping: watch::Receiver<bool>,
 }
 
 impl Experiments {
-    /// Serves `batches`; `stopping` ends watch streams at shutdown.
-    pub fn new(batches: Arc<BatchManager>, stopping: watch::Receiver<bool>) -> Self {
-        Self { batches, stopping }
+    /// Serves `batches` to their `owners`; `stopping` ends watch streams at shutdown.
+    pub fn new(
+        batches: Arc<BatchManager>,
+        owners: Arc<Owners>,
+        stopping: watch::Receiver<bool>,
+    ) -> Self {
+        Self {
+            batches,
+            owners,
+            stopping,
+        }
+    }
+
+    /// The owner of batch `id`, after checking that `caller` may use it. Blocking.
+    fn owner(&self, caller: &Caller, id: &str) -> Result<String, ServerError> {
+        self.owners.check(caller, Resource::Batch, id)?;
+        Ok(self.owners.owner(Resource::Batch, id)?.unwrap_or_default())
     }
 }
 
@@ -123,6 +140,8 @@ fn batch_summary(v: &BatchView) -> pb::Batch {
 pub fn batch(v: &BatchView) -> pb::Batch {
     let state = v.state();
     pb::Batch {
+        // Filled in by the handlers, which know the owners.
+        owner: String::new(),
         id: v.record.id.clone(),
         name: format!("batches/{}", v.record.id),
         display_name: v.record.name.clone(),
@@ -192,11 +211,22 @@ impl ExperimentService for Experiments {
         &self,
         request: Request<pb::SubmitBatchRequest>,
     ) -> Result<Response<pb::Batch>, Status> {
+        let caller = super::caller(&request);
         let spec_json = request.into_inner().spec_json;
-        let m = Arc::clone(&self.batches);
-        let view = blocking(move || m.submit(spec_json)).await?;
+        let this = self.clone();
+        let (view, owner) = blocking(move || {
+            let may_use = |lib: &str| this.owners.check(&caller, Resource::Library, lib);
+            let view = this.batches.submit(spec_json, &may_use)?;
+            this.owners
+                .record(&caller, Resource::Batch, &view.record.id)?;
+            Ok((view, caller.name))
+        })
+        .await?;
         tracing::info!(batch = %view.record.id, runs = view.total(), "batch submitted");
-        Ok(Response::new(batch(&view)))
+        Ok(Response::new(pb::Batch {
+            owner,
+            ..batch(&view)
+        }))
     }
 
     #[tracing::instrument(skip_all, fields(batch = ?request.get_ref().id))]
@@ -204,10 +234,18 @@ impl ExperimentService for Experiments {
         &self,
         request: Request<pb::GetBatchRequest>,
     ) -> Result<Response<pb::Batch>, Status> {
+        let caller = super::caller(&request);
         let id = parse_batch_name(&request.get_ref().id)?.to_owned();
-        let m = Arc::clone(&self.batches);
-        let view = blocking(move || m.get(&id)).await?;
-        Ok(Response::new(batch(&view)))
+        let this = self.clone();
+        let (view, owner) = blocking(move || {
+            let view = this.batches.get(&id)?;
+            Ok((view, this.owner(&caller, &id)?))
+        })
+        .await?;
+        Ok(Response::new(pb::Batch {
+            owner,
+            ..batch(&view)
+        }))
     }
 
     #[tracing::instrument(skip_all)]
@@ -215,9 +253,16 @@ impl ExperimentService for Experiments {
         &self,
         request: Request<pb::ListBatchesRequest>,
     ) -> Result<Response<pb::ListBatchesResponse>, Status> {
+        let caller = super::caller(&request);
         let req = request.into_inner();
-        let m = Arc::clone(&self.batches);
-        let views = blocking(move || m.list()).await?;
+        let (m, owners) = (Arc::clone(&self.batches), Arc::clone(&self.owners));
+        let (views, owned) =
+            blocking(move || Ok((m.list()?, owners.all(Resource::Batch, &[])?))).await?;
+        // Only the caller's: pages are of what it may see.
+        let views: Vec<_> = views
+            .into_iter()
+            .filter(|v| owners::may_use(&caller, owned.get(&v.record.id).map(String::as_str)))
+            .collect();
         let (views, next_page_token) = paging::page(
             views,
             |v| (v.record.created_ms, v.record.id.as_str()),
@@ -225,7 +270,13 @@ impl ExperimentService for Experiments {
             &req.page_token,
         )?;
         Ok(Response::new(pb::ListBatchesResponse {
-            batches: views.iter().map(batch_summary).collect(),
+            batches: views
+                .iter()
+                .map(|v| pb::Batch {
+                    owner: owned.get(&v.record.id).cloned().unwrap_or_default(),
+                    ..batch_summary(v)
+                })
+                .collect(),
             next_page_token,
         }))
     }
@@ -235,9 +286,15 @@ impl ExperimentService for Experiments {
         &self,
         request: Request<pb::DeleteBatchRequest>,
     ) -> Result<Response<pb::DeleteBatchResponse>, Status> {
+        let caller = super::caller(&request);
         let id = parse_batch_name(&request.get_ref().id)?.to_owned();
-        let m = Arc::clone(&self.batches);
-        blocking(move || m.delete(&id)).await?;
+        let this = self.clone();
+        blocking(move || {
+            this.owner(&caller, &id)?;
+            this.batches.delete(&id)?;
+            this.owners.forget(Resource::Batch, &id)
+        })
+        .await?;
         Ok(Response::new(pb::DeleteBatchResponse {}))
     }
 
@@ -246,10 +303,18 @@ impl ExperimentService for Experiments {
         &self,
         request: Request<pb::CancelBatchRequest>,
     ) -> Result<Response<pb::Batch>, Status> {
+        let caller = super::caller(&request);
         let id = parse_batch_name(&request.get_ref().id)?.to_owned();
-        let m = Arc::clone(&self.batches);
-        let view = blocking(move || m.cancel(&id)).await?;
-        Ok(Response::new(batch(&view)))
+        let this = self.clone();
+        let (view, owner) = blocking(move || {
+            let owner = this.owner(&caller, &id)?;
+            Ok((this.batches.cancel(&id)?, owner))
+        })
+        .await?;
+        Ok(Response::new(pb::Batch {
+            owner,
+            ..batch(&view)
+        }))
     }
 
     #[tracing::instrument(skip_all, fields(batch = ?request.get_ref().id))]
@@ -257,10 +322,18 @@ impl ExperimentService for Experiments {
         &self,
         request: Request<pb::RetryBatchRequest>,
     ) -> Result<Response<pb::Batch>, Status> {
+        let caller = super::caller(&request);
         let id = parse_batch_name(&request.get_ref().id)?.to_owned();
-        let m = Arc::clone(&self.batches);
-        let view = blocking(move || m.retry(&id)).await?;
-        Ok(Response::new(batch(&view)))
+        let this = self.clone();
+        let (view, owner) = blocking(move || {
+            let owner = this.owner(&caller, &id)?;
+            Ok((this.batches.retry(&id)?, owner))
+        })
+        .await?;
+        Ok(Response::new(pb::Batch {
+            owner,
+            ..batch(&view)
+        }))
     }
 
     #[tracing::instrument(skip_all)]
@@ -268,6 +341,7 @@ impl ExperimentService for Experiments {
         &self,
         request: Request<pb::ExportBatchRequest>,
     ) -> Result<Response<pb::ExportBatchResponse>, Status> {
+        let caller = super::caller(&request);
         let pb::ExportBatchRequest { source, image } = request.into_inner();
         let source = match source {
             Some(pb::export_batch_request::Source::Id(id)) => {
@@ -282,8 +356,14 @@ impl ExperimentService for Experiments {
                 .into());
             }
         };
-        let m = Arc::clone(&self.batches);
-        let export = blocking(move || m.export_kubernetes(source, Some(image))).await?;
+        let this = self.clone();
+        let export = blocking(move || {
+            if let ExportSource::Batch(id) = &source {
+                this.owner(&caller, id)?;
+            }
+            this.batches.export_kubernetes(source, Some(image))
+        })
+        .await?;
         Ok(Response::new(pb::ExportBatchResponse {
             manifest_json: export.manifest_json,
             runs: export.runs,
@@ -300,12 +380,17 @@ impl ExperimentService for Experiments {
         &self,
         request: Request<pb::WatchBatchRequest>,
     ) -> Result<Response<Self::WatchBatchStream>, Status> {
+        let caller = super::caller(&request);
         let id = parse_batch_name(&request.get_ref().id)?.to_owned();
         if *self.stopping.borrow() {
             return Err(ServerError::ShuttingDown.into());
         }
-        let (m, i) = (Arc::clone(&self.batches), id.clone());
-        let rx = blocking(move || m.watch(&i)).await?;
+        let (this, i) = (self.clone(), id.clone());
+        let (rx, owner) = blocking(move || {
+            let rx = this.batches.watch(&i)?;
+            Ok((rx, this.owner(&caller, &i)?))
+        })
+        .await?;
         let batches = Arc::clone(&self.batches);
         Ok(Response::new(watch_stream(
             rx,
@@ -314,10 +399,16 @@ impl ExperimentService for Experiments {
              starts again, watch it then",
             move |_changes: u64| {
                 // The channel only counts changes: each snapshot is read from the store.
-                let (m, i) = (Arc::clone(&batches), id.clone());
+                let (m, i, owner) = (Arc::clone(&batches), id.clone(), owner.clone());
                 async move {
                     let view = blocking(move || m.get(&i)).await?;
-                    Ok((batch(&view), view.done()))
+                    Ok((
+                        pb::Batch {
+                            owner,
+                            ..batch(&view)
+                        },
+                        view.done(),
+                    ))
                 }
             },
         )))
@@ -328,10 +419,15 @@ impl ExperimentService for Experiments {
         &self,
         request: Request<pb::GetBatchResultsRequest>,
     ) -> Result<Response<pb::BatchResults>, Status> {
+        let caller = super::caller(&request);
         let req = request.into_inner();
         let id = parse_batch_name(&req.id)?.to_owned();
-        let m = Arc::clone(&self.batches);
-        let r = blocking(move || m.results(&id)).await?;
+        let this = self.clone();
+        let r = blocking(move || {
+            this.owner(&caller, &id)?;
+            this.batches.results(&id)
+        })
+        .await?;
         Ok(Response::new(results(&r, req.include_result_json)))
     }
 }

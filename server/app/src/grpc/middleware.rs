@@ -26,7 +26,7 @@ use tonic::body::Body;
 use tonic::{Code, Status};
 
 use super::incoming::{CallGuard, ConnectionInfo};
-use crate::auth::{self, BearerToken};
+use crate::auth::{self, Caller, Credentials};
 use crate::metrics::{RpcTimer, code_name};
 
 /// When the calling client stops waiting (from its `grpc-timeout` header), in the request
@@ -75,13 +75,13 @@ pub struct RpcLayer {
 
 #[derive(Debug)]
 struct Shared {
-    token: Option<BearerToken>,
+    token: Option<Credentials>,
     max_message_bytes: usize,
 }
 
 impl RpcLayer {
     /// A layer checking `token` (None: no auth) and naming `max_message_bytes` in size errors.
-    pub fn new(token: Option<BearerToken>, max_message_bytes: usize) -> Self {
+    pub fn new(token: Option<Credentials>, max_message_bytes: usize) -> Self {
         Self {
             shared: Arc::new(Shared {
                 token,
@@ -132,13 +132,19 @@ where
         let path = req.uri().path().to_owned();
         let timer = RpcTimer::start(&path);
         let shared = Arc::clone(&self.shared);
-        if let Some(token) = &shared.token
-            && !auth::exempt(&path)
-            && let Err(status) = token.check(req.headers())
-        {
-            tracing::info!(method = %path, peer = ?peer(&req), "rejected a call: {}", status.message());
-            return ready(status.into_http(), timer);
-        }
+        // Who calls, for the handlers' owner checks (crate::owners).
+        let caller = match &shared.token {
+            None => Caller::anonymous(),
+            Some(_) if auth::exempt(&path) => Caller::nobody(),
+            Some(token) => match token.check(req.headers()) {
+                Ok(caller) => caller,
+                Err(status) => {
+                    tracing::info!(method = %path, peer = ?peer(&req), "rejected a call: {}", status.message());
+                    return ready(status.into_http(), timer);
+                }
+            },
+        };
+        req.extensions_mut().insert(caller);
         let timeout = match req.headers().get("grpc-timeout").map(|v| v.to_str()) {
             None => None,
             Some(Ok(v)) => match parse_grpc_timeout(v) {
@@ -399,7 +405,9 @@ mod tests {
 
     #[tokio::test]
     async fn deadline_auth_and_bad_timeout() -> Result<(), Infallible> {
-        let token = BearerToken::new("tok", "test").ok();
+        let token = crate::auth::BearerToken::new("tok", "test")
+            .ok()
+            .map(Credentials::single);
         let layer = RpcLayer::new(token, 1024);
         let mut svc = layer.layer(Slow(Duration::from_secs(5)));
         let r = svc

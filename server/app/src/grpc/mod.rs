@@ -26,7 +26,7 @@ use tonic::server::NamedService as _;
 use tonic::transport::{Server, ServerTlsConfig};
 use tonic_health::ServingStatus;
 
-use crate::auth::BearerToken;
+use crate::auth::Credentials;
 use crate::config::ServerConfig;
 use crate::core::Core;
 use crate::env_pool::self_check;
@@ -60,6 +60,15 @@ const HEALTH_NAMES: [&str; 6] = [
     AGENT_SERVICE,
 ];
 
+/// Who made the call: the middleware names every call it serves ([`crate::auth::Caller`]).
+pub(crate) fn caller<T>(request: &tonic::Request<T>) -> crate::auth::Caller {
+    request
+        .extensions()
+        .get::<crate::auth::Caller>()
+        .cloned()
+        .unwrap_or_else(crate::auth::Caller::nobody)
+}
+
 /// The largest EnvironmentService request: what a StepEnvironment of
 /// `limits.max_actions_per_step` actions needs (an action of 8 doubles is about 70 bytes on the
 /// wire), at least 1 MiB (a maze or 1024 walls take far less), at most
@@ -73,8 +82,8 @@ pub fn environment_request_bytes(config: &ServerConfig) -> usize {
 /// What secures the gRPC listener: the bearer token and TLS (both optional).
 #[derive(Debug, Default)]
 pub struct Security {
-    /// The bearer token every call must carry (`auth`).
-    pub token: Option<BearerToken>,
+    /// The bearer tokens a call must carry one of (`auth`), and whose each is.
+    pub token: Option<Credentials>,
     /// TLS settings (`tls`).
     pub tls: Option<ServerTlsConfig>,
 }
@@ -141,12 +150,15 @@ pub async fn serve(
     let behaviour_service = BehaviourServiceServer::new(Behaviours::new(
         Arc::clone(&core.jobs),
         Arc::clone(&core.libraries),
+        Arc::clone(&core.owners),
         config.limits.clone(),
     ))
     .max_decoding_message_size(max)
     .max_encoding_message_size(max);
     let agent_service = AgentServiceServer::new(AgentsService::new(
         Arc::clone(&core.agents),
+        Arc::clone(&core.owners),
+        Arc::clone(&core.pool),
         config.limits.clone(),
     ))
     .max_decoding_message_size(max)
@@ -154,12 +166,14 @@ pub async fn serve(
     let operation_service = OperationServiceServer::new(Operations::new(
         Arc::clone(&core.jobs),
         Arc::clone(&core.batches),
+        Arc::clone(&core.owners),
         draining.clone(),
     ))
     .max_decoding_message_size(max)
     .max_encoding_message_size(max);
     let experiment_service = ExperimentServiceServer::new(Experiments::new(
         Arc::clone(&core.batches),
+        Arc::clone(&core.owners),
         draining.clone(),
     ))
     .max_decoding_message_size(max)

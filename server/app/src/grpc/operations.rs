@@ -7,12 +7,14 @@ use hrl_proto::v1::operation_service_server::OperationService;
 use tokio::sync::watch;
 use tonic::{Request, Response, Status};
 
+use crate::auth::Caller;
 use crate::batches::{BATCH_ID_PREFIX, BatchManager};
 use crate::error::ServerError;
 use crate::grpc::convert::operations as convert;
 use crate::grpc::watch_stream::{WatchStream, watch_stream};
 use crate::jobs::{JobManager, Watch};
 use crate::operation::{OperationRecord, parse_operation_name};
+use crate::owners::{self, Owners, Resource};
 use crate::paging;
 use crate::runtime::blocking;
 
@@ -22,23 +24,36 @@ pub struct Operations {
     jobs: Arc<JobManager>,
     /// For a batch's TensorBoard events (DownloadTensorBoard takes a batch id too).
     batches: Arc<BatchManager>,
+    owners: Arc<Owners>,
     /// Flips to true when the server starts stopping: open watch streams end then, so that
     /// they do not hold up the graceful shutdown.
     stopping: watch::Receiver<bool>,
 }
 
 impl Operations {
-    /// Serves `jobs` (and `batches`' event files); `stopping` ends watch streams at shutdown.
+    /// Serves `jobs` (and `batches`' event files) to their `owners`; `stopping` ends watch
+    /// streams at shutdown.
     pub fn new(
         jobs: Arc<JobManager>,
         batches: Arc<BatchManager>,
+        owners: Arc<Owners>,
         stopping: watch::Receiver<bool>,
     ) -> Self {
         Self {
             jobs,
             batches,
+            owners,
             stopping,
         }
+    }
+
+    /// The owner of operation `id`, after checking that `caller` may use it. Blocking.
+    fn owner(&self, caller: &Caller, id: &str) -> Result<String, ServerError> {
+        self.owners.check(caller, Resource::Operation, id)?;
+        Ok(self
+            .owners
+            .owner(Resource::Operation, id)?
+            .unwrap_or_default())
     }
 }
 
@@ -59,10 +74,18 @@ impl OperationService for Operations {
         &self,
         request: Request<pb::GetOperationRequest>,
     ) -> Result<Response<pb::Operation>, Status> {
+        let caller = super::caller(&request);
         let id = parse_operation_name(&request.get_ref().name)?.to_owned();
-        let jobs = Arc::clone(&self.jobs);
-        let record = blocking(move || jobs.get(&id)).await?;
-        Ok(Response::new(convert::operation(&record)))
+        let this = self.clone();
+        let (record, owner) = blocking(move || {
+            let record = this.jobs.get(&id)?;
+            Ok((record, this.owner(&caller, &id)?))
+        })
+        .await?;
+        Ok(Response::new(pb::Operation {
+            owner,
+            ..convert::operation(&record)
+        }))
     }
 
     #[tracing::instrument(skip_all)]
@@ -70,9 +93,16 @@ impl OperationService for Operations {
         &self,
         request: Request<pb::ListOperationsRequest>,
     ) -> Result<Response<pb::ListOperationsResponse>, Status> {
+        let caller = super::caller(&request);
         let req = request.into_inner();
-        let jobs = Arc::clone(&self.jobs);
-        let records = blocking(move || jobs.list()).await?;
+        let (jobs, owners) = (Arc::clone(&self.jobs), Arc::clone(&self.owners));
+        let (records, owned) =
+            blocking(move || Ok((jobs.list()?, owners.all(Resource::Operation, &[])?))).await?;
+        // Only the caller's: pages are of what it may see.
+        let records: Vec<OperationRecord> = records
+            .into_iter()
+            .filter(|r| owners::may_use(&caller, owned.get(&r.id).map(String::as_str)))
+            .collect();
         let (records, next_page_token) = paging::page(
             records,
             |r| (r.created_ms, r.id.as_str()),
@@ -84,6 +114,7 @@ impl OperationService for Operations {
             .iter()
             .map(|r| pb::Operation {
                 spec_json: String::new(),
+                owner: owned.get(&r.id).cloned().unwrap_or_default(),
                 ..convert::operation(r)
             })
             .collect();
@@ -98,9 +129,15 @@ impl OperationService for Operations {
         &self,
         request: Request<pb::DeleteOperationRequest>,
     ) -> Result<Response<pb::DeleteOperationResponse>, Status> {
+        let caller = super::caller(&request);
         let id = parse_operation_name(&request.get_ref().name)?.to_owned();
-        let jobs = Arc::clone(&self.jobs);
-        blocking(move || jobs.delete(&id)).await?;
+        let this = self.clone();
+        blocking(move || {
+            this.owner(&caller, &id)?;
+            this.jobs.delete(&id)?;
+            this.owners.forget(Resource::Operation, &id)
+        })
+        .await?;
         Ok(Response::new(pb::DeleteOperationResponse {}))
     }
 
@@ -109,10 +146,18 @@ impl OperationService for Operations {
         &self,
         request: Request<pb::CancelOperationRequest>,
     ) -> Result<Response<pb::Operation>, Status> {
+        let caller = super::caller(&request);
         let id = parse_operation_name(&request.get_ref().name)?.to_owned();
-        let jobs = Arc::clone(&self.jobs);
-        let record = blocking(move || jobs.cancel(&id)).await?;
-        Ok(Response::new(convert::operation(&record)))
+        let this = self.clone();
+        let (record, owner) = blocking(move || {
+            let owner = this.owner(&caller, &id)?;
+            Ok((this.jobs.cancel(&id)?, owner))
+        })
+        .await?;
+        Ok(Response::new(pb::Operation {
+            owner,
+            ..convert::operation(&record)
+        }))
     }
 
     type DownloadTensorBoardStream = TensorBoardStream;
@@ -122,13 +167,16 @@ impl OperationService for Operations {
         &self,
         request: Request<pb::DownloadTensorBoardRequest>,
     ) -> Result<Response<Self::DownloadTensorBoardStream>, Status> {
+        let caller = super::caller(&request);
         let id = parse_operation_name(&request.get_ref().name)?.to_owned();
-        let (jobs, batches) = (Arc::clone(&self.jobs), Arc::clone(&self.batches));
+        let this = self.clone();
         let files = blocking(move || {
             if id.starts_with(BATCH_ID_PREFIX) {
-                batches.tensorboard_files(&id)
+                this.owners.check(&caller, Resource::Batch, &id)?;
+                this.batches.tensorboard_files(&id)
             } else {
-                jobs.tensorboard_files(&id)
+                this.owner(&caller, &id)?;
+                this.jobs.tensorboard_files(&id)
             }
         })
         .await?;
@@ -156,23 +204,39 @@ impl OperationService for Operations {
         &self,
         request: Request<pb::WatchOperationRequest>,
     ) -> Result<Response<Self::WatchOperationStream>, Status> {
+        let caller = super::caller(&request);
         let id = parse_operation_name(&request.get_ref().name)?.to_owned();
         if *self.stopping.borrow() {
             return Err(ServerError::ShuttingDown.into());
         }
-        let jobs = Arc::clone(&self.jobs);
-        let stream = match blocking(move || jobs.watch(&id)).await? {
+        let this = self.clone();
+        let (watch, owner) = blocking(move || {
+            let owner = this.owner(&caller, &id)?;
+            Ok((this.jobs.watch(&id)?, owner))
+        })
+        .await?;
+        let stream = match watch {
             Watch::Live(rx) => watch_stream(
                 rx,
                 self.stopping.clone(),
                 "the server is shutting down; the operation resumes when it starts again, watch \
                  it then",
-                |record: OperationRecord| async move {
-                    Ok((convert::operation(&record), record.state.is_done()))
+                move |record: OperationRecord| {
+                    let owner = owner.clone();
+                    async move {
+                        let op = pb::Operation {
+                            owner,
+                            ..convert::operation(&record)
+                        };
+                        Ok((op, record.state.is_done()))
+                    }
                 },
             ),
             Watch::Finished(record) => {
-                let op = convert::operation(&record);
+                let op = pb::Operation {
+                    owner,
+                    ..convert::operation(&record)
+                };
                 Box::pin(futures::stream::once(async move { Ok(op) })) as OperationStream
             }
         };

@@ -97,6 +97,14 @@ pub const MIGRATIONS: &[&str] = &[
     // 8: a cancel asked for while an operation ran, recorded at once, so that a restart
     // before its workers stopped ends it CANCELLED instead of resuming it.
     "ALTER TABLE operations ADD COLUMN cancel_requested INTEGER NOT NULL DEFAULT 0;",
+    // 9: who owns each agent, operation, batch and library (server/app/src/owners.rs). A
+    // resource without a row (made before owners, or by the server itself) is everybody's.
+    "CREATE TABLE owners (
+        kind   TEXT NOT NULL,
+        id     TEXT NOT NULL,
+        owner  TEXT NOT NULL,
+        PRIMARY KEY (kind, id)
+    );",
 ];
 
 /// The schema version this build writes.

@@ -12,6 +12,7 @@ pub mod agents;
 pub mod artefacts;
 pub mod batches;
 pub mod migrations;
+pub mod owners;
 pub mod s3;
 
 use std::path::{Path, PathBuf};

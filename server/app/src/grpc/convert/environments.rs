@@ -58,6 +58,7 @@ pub fn create_request(
     req: pb::CreateEnvironmentRequest,
     limits: &Limits,
     created_by: String,
+    owner: Option<String>,
 ) -> Result<EnvSpec, ServerError> {
     let gear = if req.gear == 0 {
         Gear::Gear150
@@ -118,6 +119,7 @@ pub fn create_request(
         lease: (!req.lease.is_empty())
             .then(|| lease(&req.lease))
             .transpose()?,
+        owner,
     })
 }
 
@@ -473,6 +475,7 @@ pub fn environment(s: &EnvSummary) -> pb::Environment {
             pb::RewardKind::None
         } as i32,
         lease: i.lease.clone().unwrap_or_default(),
+        owner: i.owner.clone().unwrap_or_default(),
         dt: hrl_sim::DT,
         // Gymnasium Ant-v5's spaces: a float64 observation, unbounded; float32 controls in [-1, 1].
         observation_space: Some(pb::Space {
@@ -818,7 +821,12 @@ mod tests {
             contact_forces: false,
             ..Default::default()
         };
-        let m = msg(create_request(req(None, 150), &limits(), "test".into()));
+        let m = msg(create_request(
+            req(None, 150),
+            &limits(),
+            "test".into(),
+            None,
+        ));
         assert!(
             m.starts_with("arena: is required") && m.contains("cross"),
             "{m}"
@@ -827,12 +835,14 @@ mod tests {
             req(builtin("nope"), 150),
             &limits(),
             "test".into(),
+            None,
         ));
         assert!(m.contains("nope") && m.contains("skull"), "{m}");
         let m = msg(create_request(
             req(builtin("cross"), 77),
             &limits(),
             "test".into(),
+            None,
         ));
         assert!(m.starts_with("gear:") && m.contains("150 or 30"), "{m}");
         // A malformed map relays the sim's message, with the request path.
@@ -840,18 +850,21 @@ mod tests {
             req(maze(&["111", "1x1", "111"], 0.0), 150),
             &limits(),
             "test".into(),
+            None,
         ));
         assert!(m.starts_with("arena.maze.rows"), "{m}");
         let m = msg(create_request(
             req(maze(&["111", "101", "111"], 0.0), 150),
             &limits(),
             "test".into(),
+            None,
         ));
         assert!(m.starts_with("arena.maze"), "no reset cell: {m}");
         let m = msg(create_request(
             req(maze(&["1r1"], f64::NAN), 150),
             &limits(),
             "test".into(),
+            None,
         ));
         assert!(m.starts_with("arena.maze.scale"), "{m}");
     }
@@ -868,6 +881,7 @@ mod tests {
             },
             &limits(),
             "test".into(),
+            None,
         );
         let spec = spec.unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(spec.arena_name, "custom-maze");

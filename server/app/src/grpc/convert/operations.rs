@@ -160,6 +160,8 @@ pub fn operation(r: &OperationRecord) -> pb::Operation {
         }
     };
     pb::Operation {
+        // Filled in by the handlers, which know the owners.
+        owner: String::new(),
         name: format!("operations/{}", r.id),
         id: r.id.clone(),
         kind: r.kind.as_str().to_owned(),
@@ -197,6 +199,8 @@ fn library_state(s: ArtefactState) -> pb::LibraryState {
 pub fn library(r: &ArtefactRecord, manifest_json: Option<String>) -> pb::Library {
     let meta = libraries::meta(r);
     pb::Library {
+        // Filled in by the handlers, which know the owners.
+        owner: String::new(),
         id: r.id.clone(),
         name: meta.name,
         gear: meta.gear,
