@@ -12,6 +12,7 @@ use std::collections::HashMap;
 use std::sync::Arc;
 
 use crate::auth::Caller;
+use crate::env_pool::EnvPool;
 use crate::error::ServerError;
 use crate::store::Store;
 
@@ -57,6 +58,19 @@ pub fn check_owner(caller: &Caller, owner: Option<&str>, what: &str) -> Result<(
             caller.name
         ),
     })
+}
+
+/// PERMISSION_DENIED unless `caller` may use environment `id` of `pool` (NOT_FOUND if none).
+pub fn check_environment(pool: &EnvPool, caller: &Caller, id: &str) -> Result<(), ServerError> {
+    if caller.admin {
+        return Ok(());
+    }
+    let info = pool.info(id)?;
+    check_owner(
+        caller,
+        info.owner.as_deref(),
+        &format!("environment '{id}'"),
+    )
 }
 
 /// The owners of stored resources.

@@ -52,15 +52,7 @@ impl AgentsService {
 
     /// PERMISSION_DENIED unless `caller` may use environment `id`.
     fn check_env(&self, caller: &Caller, id: &str) -> Result<(), ServerError> {
-        if caller.admin {
-            return Ok(());
-        }
-        let info = self.pool.info(id)?;
-        owners::check_owner(
-            caller,
-            info.owner.as_deref(),
-            &format!("environment '{id}'"),
-        )
+        owners::check_environment(&self.pool, caller, id)
     }
 
     /// PERMISSION_DENIED unless `caller` may use the agent or batch a video is of.
@@ -283,7 +275,7 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::TrainDynamicsRequest>,
     ) -> Result<Response<pb::Operation>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let req = request.into_inner();
         let lib = id_field("library_id", &req.library_id, LIBRARY_ID)?.to_owned();
         let cfg = dynamics_config(&req.config_json)?;
@@ -304,7 +296,7 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::CreateAgentRequest>,
     ) -> Result<Response<pb::Agent>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let req = request.into_inner();
         let lib = id_field("library_id", &req.library_id, LIBRARY_ID)?.to_owned();
         let env = id_field("env_id", &req.env_id, ENV_ID)?.to_owned();
@@ -330,7 +322,7 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::GetAgentRequest>,
     ) -> Result<Response<pb::Agent>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let id = id_field("id", &request.get_ref().id, AGENT_ID)?.to_owned();
         let (agents, owners) = (Arc::clone(&self.agents), Arc::clone(&self.owners));
         let (view, owner) = blocking(move || {
@@ -349,7 +341,7 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::ListAgentsRequest>,
     ) -> Result<Response<pb::ListAgentsResponse>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let (agents, owners) = (Arc::clone(&self.agents), Arc::clone(&self.owners));
         let (views, owned) =
             blocking(move || Ok((agents.list()?, owners.all(Resource::Agent, &[])?))).await?;
@@ -372,7 +364,7 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::DeleteAgentRequest>,
     ) -> Result<Response<pb::DeleteAgentResponse>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let id = id_field("id", &request.get_ref().id, AGENT_ID)?.to_owned();
         let (agents, owners) = (Arc::clone(&self.agents), Arc::clone(&self.owners));
         blocking(move || {
@@ -389,7 +381,7 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::AttachEnvironmentRequest>,
     ) -> Result<Response<pb::Agent>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let req = request.into_inner();
         let id = id_field("agent_id", &req.agent_id, AGENT_ID)?.to_owned();
         let env = id_field("env_id", &req.env_id, ENV_ID)?.to_owned();
@@ -408,7 +400,7 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::ExploreRequest>,
     ) -> Result<Response<pb::Operation>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let req = request.into_inner();
         let id = id_field("agent_id", &req.agent_id, AGENT_ID)?.to_owned();
         let cfg = self.agents.config();
@@ -436,7 +428,7 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::GetGraphRequest>,
     ) -> Result<Response<pb::Graph>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let id = id_field("agent_id", &request.get_ref().agent_id, AGENT_ID)?.to_owned();
         let owners = Arc::clone(&self.owners);
         let checked = id.clone();
@@ -454,7 +446,7 @@ impl AgentService for AgentsService {
     ) -> Result<Response<Self::NavigateStream>, Status> {
         // The work stops at the client's deadline (and when the stream is dropped).
         let deadline = crate::grpc::middleware::deadline(&request);
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let req = request.into_inner();
         let id = id_field("agent_id", &req.agent_id, AGENT_ID)?.to_owned();
         let goal = [
@@ -495,7 +487,7 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::ListVideosRequest>,
     ) -> Result<Response<pb::ListVideosResponse>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let req = request.into_inner();
         let filter = |field: &str, v: String, what: &str| -> Result<Option<String>, ServerError> {
             if v.is_empty() {
@@ -532,7 +524,7 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::DownloadVideoRequest>,
     ) -> Result<Response<Self::DownloadVideoStream>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let id = id_field("id", &request.get_ref().id, VIDEO_ID)?.to_owned();
         let (agents, this) = (Arc::clone(&self.agents), self.clone());
         let (view, bytes) = blocking(move || {
@@ -560,7 +552,7 @@ impl AgentService for AgentsService {
         &self,
         request: Request<pb::DeleteVideoRequest>,
     ) -> Result<Response<pb::DeleteVideoResponse>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let id = id_field("id", &request.get_ref().id, VIDEO_ID)?.to_owned();
         let (agents, this) = (Arc::clone(&self.agents), self.clone());
         blocking(move || {

@@ -52,7 +52,7 @@ impl BehaviourService for Behaviours {
         &self,
         request: Request<pb::TrainLibraryRequest>,
     ) -> Result<Response<pb::Operation>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let spec_json = request.into_inner().spec_json;
         self.limits.check_spec_size("spec_json", &spec_json)?;
         let spec = convert::library_spec(&spec_json)?;
@@ -73,7 +73,7 @@ impl BehaviourService for Behaviours {
         &self,
         request: Request<pb::ListLibrariesRequest>,
     ) -> Result<Response<pb::ListLibrariesResponse>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let (libs, owners) = (Arc::clone(&self.libraries), Arc::clone(&self.owners));
         let (records, owned) = blocking(move || {
             let records = libs.list()?;
@@ -102,7 +102,7 @@ impl BehaviourService for Behaviours {
         &self,
         request: Request<pb::GetLibraryRequest>,
     ) -> Result<Response<pb::Library>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let req = request.into_inner();
         let id = convert::library_id(&req.id)?.to_owned();
         let (libs, this) = (Arc::clone(&self.libraries), self.clone());
@@ -123,7 +123,7 @@ impl BehaviourService for Behaviours {
         &self,
         request: Request<pb::DeleteLibraryRequest>,
     ) -> Result<Response<pb::DeleteLibraryResponse>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let id = convert::library_id(&request.get_ref().id)?.to_owned();
         let (libs, this) = (Arc::clone(&self.libraries), self.clone());
         blocking(move || {
@@ -140,7 +140,7 @@ impl BehaviourService for Behaviours {
         &self,
         request: Request<pb::EvaluateLibraryRequest>,
     ) -> Result<Response<pb::EvaluateLibraryResponse>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let req = request.into_inner();
         let id = convert::library_id(&req.id)?;
         let this = self.clone();

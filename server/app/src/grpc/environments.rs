@@ -41,15 +41,7 @@ impl Environments {
 impl Environments {
     /// PERMISSION_DENIED unless `caller` may use environment `id` (NOT_FOUND if none).
     fn check(&self, caller: &Caller, id: &str) -> Result<(), crate::ServerError> {
-        if caller.admin {
-            return Ok(());
-        }
-        let info = self.pool.info(id)?;
-        owners::check_owner(
-            caller,
-            info.owner.as_deref(),
-            &format!("environment '{id}'"),
-        )
+        owners::check_environment(&self.pool, caller, id)
     }
 
     fn lease_response(
@@ -106,8 +98,7 @@ impl EnvironmentService for Environments {
         &self,
         request: Request<Streaming<pb::StepPoolRequest>>,
     ) -> Result<Response<StepPoolStream>, Status> {
-        let caller = super::caller(&request);
-        let me = self.clone();
+        let caller = crate::grpc::middleware::caller(&request);
         let mut inbound = request.into_inner();
         let (pool, limits) = (Arc::clone(&self.pool), self.limits.clone());
         let (tx, rx) = tokio::sync::mpsc::channel(4);
@@ -134,7 +125,7 @@ impl EnvironmentService for Environments {
                         };
                         for (id, w) in work {
                             if !holds.contains_key(&id) {
-                                match me.check(&caller, &id).and_then(|()| pool.hold(&id)) {
+                                match owners::check_environment(&pool, &caller, &id).and_then(|()| pool.hold(&id)) {
                                     Ok(hold) => holds.insert(id.clone(), hold),
                                     Err(e) => {
                                         let _ = tx.send(Err(Status::from(e))).await;
@@ -172,7 +163,7 @@ impl EnvironmentService for Environments {
         &self,
         request: Request<pb::RenderEnvironmentRequest>,
     ) -> Result<Response<pb::Frame>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let req = request.into_inner();
         let id = convert::env_id(&req.id)?;
         self.check(&caller, id)?;
@@ -192,7 +183,7 @@ impl EnvironmentService for Environments {
         &self,
         request: Request<pb::StepEnvironmentsRequest>,
     ) -> Result<Response<pb::StepEnvironmentsResponse>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let req = request.into_inner();
         let steps = convert::vector_steps(&req.steps, &self.limits)?;
         // Every environment exists and is the caller's, or nothing steps.
@@ -221,8 +212,7 @@ impl EnvironmentService for Environments {
         &self,
         request: Request<Streaming<pb::StepStreamRequest>>,
     ) -> Result<Response<StepStream>, Status> {
-        let caller = super::caller(&request);
-        let me = self.clone();
+        let caller = crate::grpc::middleware::caller(&request);
         let mut inbound = request.into_inner();
         let (pool, limits) = (Arc::clone(&self.pool), self.limits.clone());
         // One response in flight at a time is all a single-step loop needs; a reader that
@@ -251,7 +241,7 @@ impl EnvironmentService for Environments {
                         }
                     };
                     if hold.is_none() {
-                        me.check(&caller, &env)?;
+                        owners::check_environment(&pool, &caller, &env)?;
                         hold = Some(pool.hold(&env)?);
                     }
                     id = Some(env.clone());
@@ -290,7 +280,7 @@ impl EnvironmentService for Environments {
         request: Request<pb::CreateEnvironmentRequest>,
     ) -> Result<Response<pb::Environment>, Status> {
         let created_by = middleware::client_ip(&request);
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let owner = (!caller.name.is_empty()).then_some(caller.name);
         let spec = convert::create_request(request.into_inner(), &self.limits, created_by, owner)?;
         let summary = self.pool.create(spec).await?;
@@ -302,7 +292,7 @@ impl EnvironmentService for Environments {
         &self,
         request: Request<pb::ResetEnvironmentRequest>,
     ) -> Result<Response<pb::EnvironmentState>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let req = request.into_inner();
         let id = convert::env_id(&req.id)?;
         self.check(&caller, id)?;
@@ -319,7 +309,7 @@ impl EnvironmentService for Environments {
         // The worker stops between actions at the client's deadline (or when this call is
         // dropped), so an abandoned huge batch does not keep the environment busy.
         let deadline = middleware::deadline(&request);
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let req = request.into_inner();
         let id = convert::env_id(&req.id)?;
         self.check(&caller, id)?;
@@ -354,7 +344,7 @@ impl EnvironmentService for Environments {
         &self,
         request: Request<pb::GetEnvironmentStateRequest>,
     ) -> Result<Response<pb::EnvironmentState>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let req = request.into_inner();
         let id = convert::env_id(&req.id)?;
         self.check(&caller, id)?;
@@ -367,7 +357,7 @@ impl EnvironmentService for Environments {
         &self,
         request: Request<pb::ListEnvironmentsRequest>,
     ) -> Result<Response<pb::ListEnvironmentsResponse>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let lease = request.into_inner().lease;
         let environments = self
             .pool
@@ -385,7 +375,7 @@ impl EnvironmentService for Environments {
         &self,
         request: Request<pb::LeaseRequest>,
     ) -> Result<Response<pb::LeaseResponse>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let lease = convert::lease(&request.into_inner().lease)?;
         let mine = |i: &EnvInfo| owners::may_use(&caller, i.owner.as_deref());
         let environment_ids = self.pool.renew_lease(&lease, &mine)?;
@@ -401,7 +391,7 @@ impl EnvironmentService for Environments {
         &self,
         request: Request<pb::LeaseRequest>,
     ) -> Result<Response<pb::LeaseResponse>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let lease = convert::lease(&request.into_inner().lease)?;
         let mine = |i: &EnvInfo| owners::may_use(&caller, i.owner.as_deref());
         let (deleted, kept) = self.pool.release_lease(&lease, &mine).await;
@@ -413,7 +403,7 @@ impl EnvironmentService for Environments {
         &self,
         request: Request<pb::DeleteEnvironmentRequest>,
     ) -> Result<Response<pb::DeleteEnvironmentResponse>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let req = request.into_inner();
         let id = convert::env_id(&req.id)?;
         self.check(&caller, id)?;

@@ -211,7 +211,7 @@ impl ExperimentService for Experiments {
         &self,
         request: Request<pb::SubmitBatchRequest>,
     ) -> Result<Response<pb::Batch>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let spec_json = request.into_inner().spec_json;
         let this = self.clone();
         let (view, owner) = blocking(move || {
@@ -234,7 +234,7 @@ impl ExperimentService for Experiments {
         &self,
         request: Request<pb::GetBatchRequest>,
     ) -> Result<Response<pb::Batch>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let id = parse_batch_name(&request.get_ref().id)?.to_owned();
         let this = self.clone();
         let (view, owner) = blocking(move || {
@@ -253,7 +253,7 @@ impl ExperimentService for Experiments {
         &self,
         request: Request<pb::ListBatchesRequest>,
     ) -> Result<Response<pb::ListBatchesResponse>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let req = request.into_inner();
         let (m, owners) = (Arc::clone(&self.batches), Arc::clone(&self.owners));
         let (views, owned) =
@@ -286,7 +286,7 @@ impl ExperimentService for Experiments {
         &self,
         request: Request<pb::DeleteBatchRequest>,
     ) -> Result<Response<pb::DeleteBatchResponse>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let id = parse_batch_name(&request.get_ref().id)?.to_owned();
         let this = self.clone();
         blocking(move || {
@@ -303,7 +303,7 @@ impl ExperimentService for Experiments {
         &self,
         request: Request<pb::CancelBatchRequest>,
     ) -> Result<Response<pb::Batch>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let id = parse_batch_name(&request.get_ref().id)?.to_owned();
         let this = self.clone();
         let (view, owner) = blocking(move || {
@@ -322,7 +322,7 @@ impl ExperimentService for Experiments {
         &self,
         request: Request<pb::RetryBatchRequest>,
     ) -> Result<Response<pb::Batch>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let id = parse_batch_name(&request.get_ref().id)?.to_owned();
         let this = self.clone();
         let (view, owner) = blocking(move || {
@@ -341,7 +341,7 @@ impl ExperimentService for Experiments {
         &self,
         request: Request<pb::ExportBatchRequest>,
     ) -> Result<Response<pb::ExportBatchResponse>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let pb::ExportBatchRequest { source, image } = request.into_inner();
         let source = match source {
             Some(pb::export_batch_request::Source::Id(id)) => {
@@ -380,7 +380,7 @@ impl ExperimentService for Experiments {
         &self,
         request: Request<pb::WatchBatchRequest>,
     ) -> Result<Response<Self::WatchBatchStream>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let id = parse_batch_name(&request.get_ref().id)?.to_owned();
         if *self.stopping.borrow() {
             return Err(ServerError::ShuttingDown.into());
@@ -419,7 +419,7 @@ impl ExperimentService for Experiments {
         &self,
         request: Request<pb::GetBatchResultsRequest>,
     ) -> Result<Response<pb::BatchResults>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let req = request.into_inner();
         let id = parse_batch_name(&req.id)?.to_owned();
         let this = self.clone();

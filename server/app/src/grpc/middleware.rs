@@ -194,6 +194,15 @@ where
     }
 }
 
+/// Who made the call: the middleware names every call it serves ([`crate::auth::Caller`]).
+pub fn caller<T>(request: &tonic::Request<T>) -> crate::auth::Caller {
+    request
+        .extensions()
+        .get::<crate::auth::Caller>()
+        .cloned()
+        .unwrap_or_else(crate::auth::Caller::nobody)
+}
+
 /// The connection a request came on (plain or under TLS).
 fn connection<B>(req: &http::Request<B>) -> Option<&ConnectionInfo> {
     use tonic::transport::server::TlsConnectInfo;

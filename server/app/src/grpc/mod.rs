@@ -60,15 +60,6 @@ const HEALTH_NAMES: [&str; 6] = [
     AGENT_SERVICE,
 ];
 
-/// Who made the call: the middleware names every call it serves ([`crate::auth::Caller`]).
-pub(crate) fn caller<T>(request: &tonic::Request<T>) -> crate::auth::Caller {
-    request
-        .extensions()
-        .get::<crate::auth::Caller>()
-        .cloned()
-        .unwrap_or_else(crate::auth::Caller::nobody)
-}
-
 /// The largest EnvironmentService request: what a StepEnvironment of
 /// `limits.max_actions_per_step` actions needs (an action of 8 doubles is about 70 bytes on the
 /// wire), at least 1 MiB (a maze or 1024 walls take far less), at most

@@ -74,7 +74,7 @@ impl OperationService for Operations {
         &self,
         request: Request<pb::GetOperationRequest>,
     ) -> Result<Response<pb::Operation>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let id = parse_operation_name(&request.get_ref().name)?.to_owned();
         let this = self.clone();
         let (record, owner) = blocking(move || {
@@ -93,7 +93,7 @@ impl OperationService for Operations {
         &self,
         request: Request<pb::ListOperationsRequest>,
     ) -> Result<Response<pb::ListOperationsResponse>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let req = request.into_inner();
         let (jobs, owners) = (Arc::clone(&self.jobs), Arc::clone(&self.owners));
         let (records, owned) =
@@ -129,7 +129,7 @@ impl OperationService for Operations {
         &self,
         request: Request<pb::DeleteOperationRequest>,
     ) -> Result<Response<pb::DeleteOperationResponse>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let id = parse_operation_name(&request.get_ref().name)?.to_owned();
         let this = self.clone();
         blocking(move || {
@@ -146,7 +146,7 @@ impl OperationService for Operations {
         &self,
         request: Request<pb::CancelOperationRequest>,
     ) -> Result<Response<pb::Operation>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let id = parse_operation_name(&request.get_ref().name)?.to_owned();
         let this = self.clone();
         let (record, owner) = blocking(move || {
@@ -167,7 +167,7 @@ impl OperationService for Operations {
         &self,
         request: Request<pb::DownloadTensorBoardRequest>,
     ) -> Result<Response<Self::DownloadTensorBoardStream>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let id = parse_operation_name(&request.get_ref().name)?.to_owned();
         let this = self.clone();
         let files = blocking(move || {
@@ -204,7 +204,7 @@ impl OperationService for Operations {
         &self,
         request: Request<pb::WatchOperationRequest>,
     ) -> Result<Response<Self::WatchOperationStream>, Status> {
-        let caller = super::caller(&request);
+        let caller = crate::grpc::middleware::caller(&request);
         let id = parse_operation_name(&request.get_ref().name)?.to_owned();
         if *self.stopping.borrow() {
             return Err(ServerError::ShuttingDown.into());
