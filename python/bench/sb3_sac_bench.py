@@ -17,12 +17,15 @@ import time
 
 import gymnasium as gym
 from stable_baselines3 import SAC
+from stable_baselines3.common.logger import Logger
 
 import hrl  # noqa: F401  (registers hrl/RemoteAnt-v0)
 
 
 def timed(env, steps: int, learning_starts: int) -> float:
     model = SAC("MlpPolicy", env, seed=0, learning_starts=learning_starts, device="cpu")
+    # A logger with no output: SB3's default makes a folder in /tmp for every run.
+    model.set_logger(Logger(folder=None, output_formats=[]))
     start = time.perf_counter()
     model.learn(steps)
     secs = time.perf_counter() - start

@@ -20,6 +20,7 @@ from stable_baselines3 import PPO, SAC
 from stable_baselines3.common.buffers import ReplayBuffer
 from stable_baselines3.common.env_checker import check_env
 from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.logger import Logger
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 import hrl  # noqa: F401  (registers hrl/RemoteAnt-v0)
@@ -52,6 +53,8 @@ def difference(a: list, b: list) -> float:
 def learn(make, env, steps: int):
     """The model trained for `steps`, and how far its weights moved from their start."""
     model = make(env)
+    # A logger with no output: SB3's default makes a folder in /tmp for every run.
+    model.set_logger(Logger(folder=None, output_formats=[]))
     start = weights(model)
     model.learn(steps)
     return model, difference(start, weights(model))
