@@ -230,10 +230,10 @@ class RemoteAnt(gymnasium.Env):
     ``arena``: a built-in arena's name (``hrl env arenas``) or any ``ArenaSpec`` of
     ``hrl.v1.environment_pb2`` (a maze map, a list of walls). Mazes reset around their start,
     as free space resets around the origin (``init_qpos``, as in Gymnasium's MuJoCo envs).
-    ``lease`` (default ``$HRL_LEASE`` or one per process), ``token``, ``root_certificates``
-    and ``credentials``: see :mod:`hrl.connection`
-    (``$HRL_TOKEN`` when no token is given). Every call, each step of the stream included, has
-    ``timeout`` seconds: a dead or frozen server raises ``ConnectionError``.
+    ``lease`` (default ``$HRL_LEASE`` or one per process), ``token`` (default
+    ``$HRL_TOKEN``), ``root_certificates`` and ``credentials``: see :mod:`hrl.connection`.
+    Every call, each step of the stream included, has ``timeout`` seconds: a dead or frozen
+    server raises ``ConnectionError``.
 
     Ant-v5's keyword arguments (``forward_reward_weight``, ``ctrl_cost_weight``,
     ``contact_cost_weight``, ``healthy_reward``, ``terminate_when_unhealthy``,
