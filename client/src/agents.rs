@@ -4,7 +4,7 @@
 use hrl_proto::v1 as pb;
 
 use crate::blocking::BlockingClient;
-use crate::client::Client;
+use crate::client::{Client, all_pages};
 use crate::error::ClientError;
 
 /// What a finished navigation stream held: every step, then the result.
@@ -63,15 +63,22 @@ impl Client {
         Ok(self.agents.clone().get_agent(request).await?.into_inner())
     }
 
-    /// Every agent, oldest first.
+    /// Every agent the caller may use, oldest first (all pages).
     pub async fn list_agents(&self) -> Result<Vec<pb::Agent>, ClientError> {
-        Ok(self
-            .agents
-            .clone()
-            .list_agents(pb::ListAgentsRequest {})
-            .await?
-            .into_inner()
-            .agents)
+        all_pages(|page_token| {
+            let mut stub = self.agents.clone();
+            async move {
+                let page = stub
+                    .list_agents(pb::ListAgentsRequest {
+                        page_size: 0,
+                        page_token,
+                    })
+                    .await?
+                    .into_inner();
+                Ok((page.agents, page.next_page_token))
+            }
+        })
+        .await
     }
 
     /// Deletes an agent (record and graph).
@@ -126,18 +133,21 @@ impl Client {
         operation_id: &str,
         batch_id: &str,
     ) -> Result<Vec<pb::Video>, ClientError> {
-        let request = pb::ListVideosRequest {
-            agent_id: agent_id.to_owned(),
-            operation_id: operation_id.to_owned(),
-            batch_id: batch_id.to_owned(),
-        };
-        Ok(self
-            .agents
-            .clone()
-            .list_videos(request)
-            .await?
-            .into_inner()
-            .videos)
+        all_pages(|page_token| {
+            let mut stub = self.agents.clone();
+            let request = pb::ListVideosRequest {
+                agent_id: agent_id.to_owned(),
+                operation_id: operation_id.to_owned(),
+                batch_id: batch_id.to_owned(),
+                page_size: 0,
+                page_token,
+            };
+            async move {
+                let page = stub.list_videos(request).await?.into_inner();
+                Ok((page.videos, page.next_page_token))
+            }
+        })
+        .await
     }
 
     /// Downloads video `id` into `path` (a temp file beside it, renamed when the bytes match

@@ -1,4 +1,4 @@
-//! `hrl behaviours ...`: behaviour libraries (train, list, show, evaluate, delete).
+//! `hrl behaviours ...`: behaviour libraries (train, list, show, evaluate, share, delete).
 
 use std::process::ExitCode;
 
@@ -48,6 +48,15 @@ pub enum BehavioursCommand {
         #[arg(long, default_value_t = 0)]
         seed: u64,
     },
+    /// Let every user of the server use a library you trained (list, show, build agents and
+    /// batches on it); with --off, keep it to yourself again.
+    Share {
+        /// Library id (lib-...).
+        id: String,
+        /// Stop sharing it.
+        #[arg(long)]
+        off: bool,
+    },
     /// Delete a library (record and files).
     Delete {
         /// Library id (lib-...).
@@ -83,6 +92,9 @@ pub async fn behaviours_command(
         } => {
             let eval = client.evaluate_library(&id, rollouts, steps, seed).await?;
             show(&eval, as_json);
+        }
+        BehavioursCommand::Share { id, off } => {
+            show(&client.share_library(&id, !off).await?, as_json);
         }
         BehavioursCommand::Delete { id } => {
             client.delete_library(&id).await?;

@@ -43,7 +43,6 @@ pub fn operation_state_name(op: &pb::Operation) -> &'static str {
     name.strip_prefix("OPERATION_STATE_").unwrap_or(name)
 }
 
-/// Adds `http://` when the URL has no scheme, so `127.0.0.1:50051` works too.
 /// Every item of a paged list RPC: `fetch` gets a page token ("" first) and returns a page
 /// and the next token ("" after the last page).
 pub(crate) async fn all_pages<T, Fut>(
@@ -64,6 +63,7 @@ where
     }
 }
 
+/// Adds `http://` when the URL has no scheme, so `127.0.0.1:50051` works too.
 fn normalise_url(url: &str) -> String {
     if url.contains("://") {
         url.to_owned()
@@ -281,15 +281,22 @@ impl Client {
             .into_inner())
     }
 
-    /// Every library the server holds.
+    /// Every library the caller may use, oldest first (all pages).
     pub async fn list_libraries(&self) -> Result<Vec<pb::Library>, ClientError> {
-        Ok(self
-            .behaviours
-            .clone()
-            .list_libraries(pb::ListLibrariesRequest {})
-            .await?
-            .into_inner()
-            .libraries)
+        all_pages(|page_token| {
+            let mut stub = self.behaviours.clone();
+            async move {
+                let page = stub
+                    .list_libraries(pb::ListLibrariesRequest {
+                        page_size: 0,
+                        page_token,
+                    })
+                    .await?
+                    .into_inner();
+                Ok((page.libraries, page.next_page_token))
+            }
+        })
+        .await
     }
 
     /// One library with its manifest (learning curves only with `include_curves`).
@@ -306,6 +313,20 @@ impl Client {
             .behaviours
             .clone()
             .get_library(request)
+            .await?
+            .into_inner())
+    }
+
+    /// Shares a library one owns with every user (`shared`), or keeps it to oneself again.
+    pub async fn share_library(&self, id: &str, shared: bool) -> Result<pb::Library, ClientError> {
+        let request = pb::ShareLibraryRequest {
+            id: id.to_owned(),
+            shared,
+        };
+        Ok(self
+            .behaviours
+            .clone()
+            .share_library(request)
             .await?
             .into_inner())
     }

@@ -233,6 +233,7 @@ pub fn library(l: &pb::Library) -> Value {
     json!({
         "id": l.id,
         "owner": l.owner,
+        "shared": l.shared,
         "name": l.name,
         "gear": l.gear,
         "obs_dim": l.obs_dim,

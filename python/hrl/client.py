@@ -138,6 +138,16 @@ class Client:
         except grpc.RpcError as e:
             raise error(e) from None
 
+    def _pages(self, method: Callable[..., Any], request: Callable[[str], Any],
+               field: str) -> list[Any]:
+        """Every item of a paged list RPC: ``request(token)`` makes each page's request."""
+        out, token = [], ""
+        while True:
+            page = self._call(method, request(token))
+            out.extend(getattr(page, field))
+            if not (token := page.next_page_token):
+                return out
+
     def _stream(self, method: Callable[..., Any], request: Any) -> Iterator[Any]:
         call = method(request, metadata=self._metadata)
         try:
@@ -220,9 +230,16 @@ class Client:
         return self._call(self.behaviours.TrainLibrary,
                           bh.TrainLibraryRequest(spec_json=_json(spec)))
 
-    def list_libraries(self) -> list[bh.Library]:
-        """Every library the server holds, oldest first."""
-        return list(self._call(self.behaviours.ListLibraries, bh.ListLibrariesRequest()).libraries)
+    def list_libraries(self, page_size: int = 0) -> list[bh.Library]:
+        """Every library the caller may use, oldest first (all pages)."""
+        return self._pages(self.behaviours.ListLibraries,
+                           lambda t: bh.ListLibrariesRequest(page_size=page_size, page_token=t),
+                           "libraries")
+
+    def share_library(self, library_id: str, shared: bool = True) -> bh.Library:
+        """Lets every user use a library one trained (``shared=False``: only oneself again)."""
+        return self._call(self.behaviours.ShareLibrary,
+                          bh.ShareLibraryRequest(id=library_id, shared=shared))
 
     def get_library(self, library_id: str, include_curves: bool = False) -> bh.Library:
         """One library with its manifest (``manifest_json``)."""
@@ -247,13 +264,8 @@ class Client:
 
     def list_operations(self, page_size: int = 0) -> list[ops.Operation]:
         """Every operation, oldest first (all pages)."""
-        out, token = [], ""
-        while True:
-            page = self._call(self.operations.ListOperations, ops.ListOperationsRequest(
-                page_size=page_size, page_token=token))
-            out.extend(page.operations)
-            if not (token := page.next_page_token):
-                return out
+        return self._pages(self.operations.ListOperations, lambda t: ops.ListOperationsRequest(
+            page_size=page_size, page_token=t), "operations")
 
     def cancel_operation(self, op: str | ops.Operation) -> ops.Operation:
         """Asks a queued or running operation to stop; returns it after the request."""
@@ -319,13 +331,8 @@ class Client:
 
     def list_batches(self, page_size: int = 0) -> list[ex.Batch]:
         """Every batch, oldest first (all pages; without their run lists)."""
-        out, token = [], ""
-        while True:
-            page = self._call(self.experiments.ListBatches, ex.ListBatchesRequest(
-                page_size=page_size, page_token=token))
-            out.extend(page.batches)
-            if not (token := page.next_page_token):
-                return out
+        return self._pages(self.experiments.ListBatches, lambda t: ex.ListBatchesRequest(
+            page_size=page_size, page_token=t), "batches")
 
     def cancel_batch(self, batch: str | ex.Batch) -> ex.Batch:
         """Cancels a batch (finished runs keep their results)."""
@@ -370,9 +377,10 @@ class Client:
         """One agent."""
         return self._call(self.agents.GetAgent, ag.GetAgentRequest(id=agent_id))
 
-    def list_agents(self) -> list[ag.Agent]:
-        """Every agent, oldest first."""
-        return list(self._call(self.agents.ListAgents, ag.ListAgentsRequest()).agents)
+    def list_agents(self, page_size: int = 0) -> list[ag.Agent]:
+        """Every agent the caller may use, oldest first (all pages)."""
+        return self._pages(self.agents.ListAgents, lambda t: ag.ListAgentsRequest(
+            page_size=page_size, page_token=t), "agents")
 
     def delete_agent(self, agent_id: str) -> None:
         """Deletes an agent's record and graph (not its environment or library)."""
@@ -446,8 +454,9 @@ class Client:
                     batch_id: str = "") -> list[ag.Video]:
         """Recorded videos, oldest first; only an agent's, an exploration's or a batch's runs'
         when given."""
-        return list(self._call(self.agents.ListVideos, ag.ListVideosRequest(
-            agent_id=agent_id, operation_id=operation_id, batch_id=batch_id)).videos)
+        return self._pages(self.agents.ListVideos, lambda t: ag.ListVideosRequest(
+            agent_id=agent_id, operation_id=operation_id, batch_id=batch_id, page_token=t),
+            "videos")
 
     def download_video(self, video: str | ag.Video, path: str | os.PathLike[str]) -> ag.Video:
         """Writes a video's MP4 to ``path`` (through a temporary file and a rename, so a

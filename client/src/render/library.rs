@@ -7,6 +7,15 @@ use super::{Listed, Render, table_time};
 use crate::table::Align::{self, Left, Right};
 use crate::table::{Table, escape_controls};
 
+/// Its owner, and whether other users may use it ("everybody" for a library without owner).
+fn owner(l: &proto::Library) -> String {
+    match (l.owner.as_str(), l.shared) {
+        ("", _) => "everybody".to_owned(),
+        (o, true) => format!("{o} (shared)"),
+        (o, false) => o.to_owned(),
+    }
+}
+
 impl Listed for proto::Library {
     const KEY: &'static str = "libraries";
     const COLUMNS: &'static [(&'static str, Align)] = &[
@@ -30,7 +39,7 @@ impl Listed for proto::Library {
             names.join(" "),
             steps.to_string(),
             json::library_state(self.state).to_owned(),
-            self.owner.clone(),
+            owner(self),
             table_time(self.create_time.as_ref()),
         ]
     }
@@ -49,6 +58,7 @@ impl Render for proto::Library {
         if !self.state_reason.is_empty() {
             outln!("reason      {}", escape_controls(&self.state_reason));
         }
+        outln!("owner       {}", owner(self));
         outln!("operation   {}", self.operation_id);
         outln!("path        {}", self.path);
         outln!("size        {} bytes", self.size_bytes);

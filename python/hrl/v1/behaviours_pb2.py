@@ -26,39 +26,41 @@ from google.protobuf import timestamp_pb2 as google_dot_protobuf_dot_timestamp__
 from hrl.v1 import operations_pb2 as hrl_dot_v1_dot_operations__pb2
 
 
-DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x17hrl/v1/behaviours.proto\x12\x06hrl.v1\x1a\x1fgoogle/protobuf/timestamp.proto\x1a\x17hrl/v1/operations.proto\"(\n\x13TrainLibraryRequest\x12\x11\n\tspec_json\x18\x01 \x01(\t\"p\n\x10LibraryBehaviour\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\t\n\x01v\x18\x02 \x03(\x01\x12\x11\n\tenv_steps\x18\x03 \x01(\x04\x12\x10\n\x08\x65pisodes\x18\x04 \x01(\x04\x12\r\n\x05\x66\x61lls\x18\x05 \x01(\x04\x12\x0f\n\x07updates\x18\x06 \x01(\x04\"\xca\x02\n\x07Library\x12\n\n\x02id\x18\x01 \x01(\t\x12\x0c\n\x04name\x18\x02 \x01(\t\x12\x0c\n\x04gear\x18\x03 \x01(\r\x12,\n\nbehaviours\x18\x04 \x03(\x0b\x32\x18.hrl.v1.LibraryBehaviour\x12#\n\x05state\x18\x05 \x01(\x0e\x32\x14.hrl.v1.LibraryState\x12\x14\n\x0cstate_reason\x18\x06 \x01(\t\x12\x14\n\x0coperation_id\x18\x07 \x01(\t\x12\x0c\n\x04path\x18\x08 \x01(\t\x12\x12\n\nsize_bytes\x18\t \x01(\x04\x12\x0e\n\x06sha256\x18\n \x01(\t\x12/\n\x0b\x63reate_time\x18\x0b \x01(\x0b\x32\x1a.google.protobuf.Timestamp\x12\x15\n\rmanifest_json\x18\x0c \x01(\t\x12\x0f\n\x07obs_dim\x18\r \x01(\r\x12\r\n\x05owner\x18\x0e \x01(\t\"\x16\n\x14ListLibrariesRequest\";\n\x15ListLibrariesResponse\x12\"\n\tlibraries\x18\x01 \x03(\x0b\x32\x0f.hrl.v1.Library\"7\n\x11GetLibraryRequest\x12\n\n\x02id\x18\x01 \x01(\t\x12\x16\n\x0einclude_curves\x18\x02 \x01(\x08\"\"\n\x14\x44\x65leteLibraryRequest\x12\n\n\x02id\x18\x01 \x01(\t\"\x17\n\x15\x44\x65leteLibraryResponse\"S\n\x16\x45valuateLibraryRequest\x12\n\n\x02id\x18\x01 \x01(\t\x12\x10\n\x08rollouts\x18\x02 \x01(\r\x12\r\n\x05steps\x18\x03 \x01(\r\x12\x0c\n\x04seed\x18\x04 \x01(\x04\"\x8c\x01\n\x0eRolloutMetrics\x12\x10\n\x08progress\x18\x01 \x01(\x01\x12\r\n\x05\x64rift\x18\x02 \x01(\x01\x12\x1a\n\x12heading_change_deg\x18\x03 \x01(\x01\x12\x16\n\x0e\x64isplacement_x\x18\x04 \x01(\x01\x12\x16\n\x0e\x64isplacement_y\x18\x05 \x01(\x01\x12\r\n\x05\x66\x61lls\x18\x06 \x01(\x04\"\x96\x02\n\x13\x42\x65haviourEvaluation\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x15\n\rprogress_mean\x18\x02 \x01(\x01\x12\x14\n\x0cprogress_std\x18\x03 \x01(\x01\x12\x12\n\ndrift_mean\x18\x04 \x01(\x01\x12\x1f\n\x17heading_change_mean_deg\x18\x05 \x01(\x01\x12#\n\x1bheading_change_abs_mean_deg\x18\x06 \x01(\x01\x12\r\n\x05\x66\x61lls\x18\x07 \x01(\x04\x12\x1a\n\x12\x63ommanded_distance\x18\x08 \x01(\x01\x12\x12\n\nspeed_mean\x18\t \x01(\x01\x12+\n\x0bper_rollout\x18\n \x03(\x0b\x32\x16.hrl.v1.RolloutMetrics\"\x8d\x01\n\x17\x45valuateLibraryResponse\x12\x12\n\nlibrary_id\x18\x01 \x01(\t\x12\x10\n\x08rollouts\x18\x02 \x01(\r\x12\r\n\x05steps\x18\x03 \x01(\r\x12\x0c\n\x04seed\x18\x04 \x01(\x04\x12/\n\nbehaviours\x18\x05 \x03(\x0b\x32\x1b.hrl.v1.BehaviourEvaluation*}\n\x0cLibraryState\x12\x1d\n\x19LIBRARY_STATE_UNSPECIFIED\x10\x00\x12\x14\n\x10LIBRARY_STATE_OK\x10\x01\x12\x1d\n\x19LIBRARY_STATE_QUARANTINED\x10\x02\x12\x19\n\x15LIBRARY_STATE_MISSING\x10\x03\x32\xfc\x02\n\x10\x42\x65haviourService\x12>\n\x0cTrainLibrary\x12\x1b.hrl.v1.TrainLibraryRequest\x1a\x11.hrl.v1.Operation\x12L\n\rListLibraries\x12\x1c.hrl.v1.ListLibrariesRequest\x1a\x1d.hrl.v1.ListLibrariesResponse\x12\x38\n\nGetLibrary\x12\x19.hrl.v1.GetLibraryRequest\x1a\x0f.hrl.v1.Library\x12L\n\rDeleteLibrary\x12\x1c.hrl.v1.DeleteLibraryRequest\x1a\x1d.hrl.v1.DeleteLibraryResponse\x12R\n\x0f\x45valuateLibrary\x12\x1e.hrl.v1.EvaluateLibraryRequest\x1a\x1f.hrl.v1.EvaluateLibraryResponseb\x06proto3')
+DESCRIPTOR = _descriptor_pool.Default().AddSerializedFile(b'\n\x17hrl/v1/behaviours.proto\x12\x06hrl.v1\x1a\x1fgoogle/protobuf/timestamp.proto\x1a\x17hrl/v1/operations.proto\"(\n\x13TrainLibraryRequest\x12\x11\n\tspec_json\x18\x01 \x01(\t\"p\n\x10LibraryBehaviour\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\t\n\x01v\x18\x02 \x03(\x01\x12\x11\n\tenv_steps\x18\x03 \x01(\x04\x12\x10\n\x08\x65pisodes\x18\x04 \x01(\x04\x12\r\n\x05\x66\x61lls\x18\x05 \x01(\x04\x12\x0f\n\x07updates\x18\x06 \x01(\x04\"\xda\x02\n\x07Library\x12\n\n\x02id\x18\x01 \x01(\t\x12\x0c\n\x04name\x18\x02 \x01(\t\x12\x0c\n\x04gear\x18\x03 \x01(\r\x12,\n\nbehaviours\x18\x04 \x03(\x0b\x32\x18.hrl.v1.LibraryBehaviour\x12#\n\x05state\x18\x05 \x01(\x0e\x32\x14.hrl.v1.LibraryState\x12\x14\n\x0cstate_reason\x18\x06 \x01(\t\x12\x14\n\x0coperation_id\x18\x07 \x01(\t\x12\x0c\n\x04path\x18\x08 \x01(\t\x12\x12\n\nsize_bytes\x18\t \x01(\x04\x12\x0e\n\x06sha256\x18\n \x01(\t\x12/\n\x0b\x63reate_time\x18\x0b \x01(\x0b\x32\x1a.google.protobuf.Timestamp\x12\x15\n\rmanifest_json\x18\x0c \x01(\t\x12\x0f\n\x07obs_dim\x18\r \x01(\r\x12\r\n\x05owner\x18\x0e \x01(\t\x12\x0e\n\x06shared\x18\x0f \x01(\x08\"=\n\x14ListLibrariesRequest\x12\x11\n\tpage_size\x18\x01 \x01(\x05\x12\x12\n\npage_token\x18\x02 \x01(\t\"T\n\x15ListLibrariesResponse\x12\"\n\tlibraries\x18\x01 \x03(\x0b\x32\x0f.hrl.v1.Library\x12\x17\n\x0fnext_page_token\x18\x02 \x01(\t\"7\n\x11GetLibraryRequest\x12\n\n\x02id\x18\x01 \x01(\t\x12\x16\n\x0einclude_curves\x18\x02 \x01(\x08\"\"\n\x14\x44\x65leteLibraryRequest\x12\n\n\x02id\x18\x01 \x01(\t\"\x17\n\x15\x44\x65leteLibraryResponse\"1\n\x13ShareLibraryRequest\x12\n\n\x02id\x18\x01 \x01(\t\x12\x0e\n\x06shared\x18\x02 \x01(\x08\"S\n\x16\x45valuateLibraryRequest\x12\n\n\x02id\x18\x01 \x01(\t\x12\x10\n\x08rollouts\x18\x02 \x01(\r\x12\r\n\x05steps\x18\x03 \x01(\r\x12\x0c\n\x04seed\x18\x04 \x01(\x04\"\x8c\x01\n\x0eRolloutMetrics\x12\x10\n\x08progress\x18\x01 \x01(\x01\x12\r\n\x05\x64rift\x18\x02 \x01(\x01\x12\x1a\n\x12heading_change_deg\x18\x03 \x01(\x01\x12\x16\n\x0e\x64isplacement_x\x18\x04 \x01(\x01\x12\x16\n\x0e\x64isplacement_y\x18\x05 \x01(\x01\x12\r\n\x05\x66\x61lls\x18\x06 \x01(\x04\"\x96\x02\n\x13\x42\x65haviourEvaluation\x12\x0c\n\x04name\x18\x01 \x01(\t\x12\x15\n\rprogress_mean\x18\x02 \x01(\x01\x12\x14\n\x0cprogress_std\x18\x03 \x01(\x01\x12\x12\n\ndrift_mean\x18\x04 \x01(\x01\x12\x1f\n\x17heading_change_mean_deg\x18\x05 \x01(\x01\x12#\n\x1bheading_change_abs_mean_deg\x18\x06 \x01(\x01\x12\r\n\x05\x66\x61lls\x18\x07 \x01(\x04\x12\x1a\n\x12\x63ommanded_distance\x18\x08 \x01(\x01\x12\x12\n\nspeed_mean\x18\t \x01(\x01\x12+\n\x0bper_rollout\x18\n \x03(\x0b\x32\x16.hrl.v1.RolloutMetrics\"\x8d\x01\n\x17\x45valuateLibraryResponse\x12\x12\n\nlibrary_id\x18\x01 \x01(\t\x12\x10\n\x08rollouts\x18\x02 \x01(\r\x12\r\n\x05steps\x18\x03 \x01(\r\x12\x0c\n\x04seed\x18\x04 \x01(\x04\x12/\n\nbehaviours\x18\x05 \x03(\x0b\x32\x1b.hrl.v1.BehaviourEvaluation*}\n\x0cLibraryState\x12\x1d\n\x19LIBRARY_STATE_UNSPECIFIED\x10\x00\x12\x14\n\x10LIBRARY_STATE_OK\x10\x01\x12\x1d\n\x19LIBRARY_STATE_QUARANTINED\x10\x02\x12\x19\n\x15LIBRARY_STATE_MISSING\x10\x03\x32\xba\x03\n\x10\x42\x65haviourService\x12>\n\x0cTrainLibrary\x12\x1b.hrl.v1.TrainLibraryRequest\x1a\x11.hrl.v1.Operation\x12L\n\rListLibraries\x12\x1c.hrl.v1.ListLibrariesRequest\x1a\x1d.hrl.v1.ListLibrariesResponse\x12\x38\n\nGetLibrary\x12\x19.hrl.v1.GetLibraryRequest\x1a\x0f.hrl.v1.Library\x12L\n\rDeleteLibrary\x12\x1c.hrl.v1.DeleteLibraryRequest\x1a\x1d.hrl.v1.DeleteLibraryResponse\x12R\n\x0f\x45valuateLibrary\x12\x1e.hrl.v1.EvaluateLibraryRequest\x1a\x1f.hrl.v1.EvaluateLibraryResponse\x12<\n\x0cShareLibrary\x12\x1b.hrl.v1.ShareLibraryRequest\x1a\x0f.hrl.v1.Libraryb\x06proto3')
 
 _globals = globals()
 _builder.BuildMessageAndEnumDescriptors(DESCRIPTOR, _globals)
 _builder.BuildTopDescriptorsAndMessages(DESCRIPTOR, 'hrl.v1.behaviours_pb2', _globals)
 if not _descriptor._USE_C_DESCRIPTORS:
   DESCRIPTOR._loaded_options = None
-  _globals['_LIBRARYSTATE']._serialized_start=1438
-  _globals['_LIBRARYSTATE']._serialized_end=1563
+  _globals['_LIBRARYSTATE']._serialized_start=1569
+  _globals['_LIBRARYSTATE']._serialized_end=1694
   _globals['_TRAINLIBRARYREQUEST']._serialized_start=93
   _globals['_TRAINLIBRARYREQUEST']._serialized_end=133
   _globals['_LIBRARYBEHAVIOUR']._serialized_start=135
   _globals['_LIBRARYBEHAVIOUR']._serialized_end=247
   _globals['_LIBRARY']._serialized_start=250
-  _globals['_LIBRARY']._serialized_end=580
-  _globals['_LISTLIBRARIESREQUEST']._serialized_start=582
-  _globals['_LISTLIBRARIESREQUEST']._serialized_end=604
-  _globals['_LISTLIBRARIESRESPONSE']._serialized_start=606
-  _globals['_LISTLIBRARIESRESPONSE']._serialized_end=665
-  _globals['_GETLIBRARYREQUEST']._serialized_start=667
-  _globals['_GETLIBRARYREQUEST']._serialized_end=722
-  _globals['_DELETELIBRARYREQUEST']._serialized_start=724
-  _globals['_DELETELIBRARYREQUEST']._serialized_end=758
-  _globals['_DELETELIBRARYRESPONSE']._serialized_start=760
-  _globals['_DELETELIBRARYRESPONSE']._serialized_end=783
-  _globals['_EVALUATELIBRARYREQUEST']._serialized_start=785
-  _globals['_EVALUATELIBRARYREQUEST']._serialized_end=868
-  _globals['_ROLLOUTMETRICS']._serialized_start=871
-  _globals['_ROLLOUTMETRICS']._serialized_end=1011
-  _globals['_BEHAVIOUREVALUATION']._serialized_start=1014
-  _globals['_BEHAVIOUREVALUATION']._serialized_end=1292
-  _globals['_EVALUATELIBRARYRESPONSE']._serialized_start=1295
-  _globals['_EVALUATELIBRARYRESPONSE']._serialized_end=1436
-  _globals['_BEHAVIOURSERVICE']._serialized_start=1566
-  _globals['_BEHAVIOURSERVICE']._serialized_end=1946
+  _globals['_LIBRARY']._serialized_end=596
+  _globals['_LISTLIBRARIESREQUEST']._serialized_start=598
+  _globals['_LISTLIBRARIESREQUEST']._serialized_end=659
+  _globals['_LISTLIBRARIESRESPONSE']._serialized_start=661
+  _globals['_LISTLIBRARIESRESPONSE']._serialized_end=745
+  _globals['_GETLIBRARYREQUEST']._serialized_start=747
+  _globals['_GETLIBRARYREQUEST']._serialized_end=802
+  _globals['_DELETELIBRARYREQUEST']._serialized_start=804
+  _globals['_DELETELIBRARYREQUEST']._serialized_end=838
+  _globals['_DELETELIBRARYRESPONSE']._serialized_start=840
+  _globals['_DELETELIBRARYRESPONSE']._serialized_end=863
+  _globals['_SHARELIBRARYREQUEST']._serialized_start=865
+  _globals['_SHARELIBRARYREQUEST']._serialized_end=914
+  _globals['_EVALUATELIBRARYREQUEST']._serialized_start=916
+  _globals['_EVALUATELIBRARYREQUEST']._serialized_end=999
+  _globals['_ROLLOUTMETRICS']._serialized_start=1002
+  _globals['_ROLLOUTMETRICS']._serialized_end=1142
+  _globals['_BEHAVIOUREVALUATION']._serialized_start=1145
+  _globals['_BEHAVIOUREVALUATION']._serialized_end=1423
+  _globals['_EVALUATELIBRARYRESPONSE']._serialized_start=1426
+  _globals['_EVALUATELIBRARYRESPONSE']._serialized_end=1567
+  _globals['_BEHAVIOURSERVICE']._serialized_start=1697
+  _globals['_BEHAVIOURSERVICE']._serialized_end=2139
 # @@protoc_insertion_point(module_scope)

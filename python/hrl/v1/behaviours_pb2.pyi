@@ -45,7 +45,7 @@ class LibraryBehaviour(_message.Message):
     def __init__(self, name: _Optional[str] = ..., v: _Optional[_Iterable[float]] = ..., env_steps: _Optional[int] = ..., episodes: _Optional[int] = ..., falls: _Optional[int] = ..., updates: _Optional[int] = ...) -> None: ...
 
 class Library(_message.Message):
-    __slots__ = ("id", "name", "gear", "behaviours", "state", "state_reason", "operation_id", "path", "size_bytes", "sha256", "create_time", "manifest_json", "obs_dim", "owner")
+    __slots__ = ("id", "name", "gear", "behaviours", "state", "state_reason", "operation_id", "path", "size_bytes", "sha256", "create_time", "manifest_json", "obs_dim", "owner", "shared")
     ID_FIELD_NUMBER: _ClassVar[int]
     NAME_FIELD_NUMBER: _ClassVar[int]
     GEAR_FIELD_NUMBER: _ClassVar[int]
@@ -60,6 +60,7 @@ class Library(_message.Message):
     MANIFEST_JSON_FIELD_NUMBER: _ClassVar[int]
     OBS_DIM_FIELD_NUMBER: _ClassVar[int]
     OWNER_FIELD_NUMBER: _ClassVar[int]
+    SHARED_FIELD_NUMBER: _ClassVar[int]
     id: str
     name: str
     gear: int
@@ -74,17 +75,24 @@ class Library(_message.Message):
     manifest_json: str
     obs_dim: int
     owner: str
-    def __init__(self, id: _Optional[str] = ..., name: _Optional[str] = ..., gear: _Optional[int] = ..., behaviours: _Optional[_Iterable[_Union[LibraryBehaviour, _Mapping]]] = ..., state: _Optional[_Union[LibraryState, str]] = ..., state_reason: _Optional[str] = ..., operation_id: _Optional[str] = ..., path: _Optional[str] = ..., size_bytes: _Optional[int] = ..., sha256: _Optional[str] = ..., create_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., manifest_json: _Optional[str] = ..., obs_dim: _Optional[int] = ..., owner: _Optional[str] = ...) -> None: ...
+    shared: bool
+    def __init__(self, id: _Optional[str] = ..., name: _Optional[str] = ..., gear: _Optional[int] = ..., behaviours: _Optional[_Iterable[_Union[LibraryBehaviour, _Mapping]]] = ..., state: _Optional[_Union[LibraryState, str]] = ..., state_reason: _Optional[str] = ..., operation_id: _Optional[str] = ..., path: _Optional[str] = ..., size_bytes: _Optional[int] = ..., sha256: _Optional[str] = ..., create_time: _Optional[_Union[datetime.datetime, _timestamp_pb2.Timestamp, _Mapping]] = ..., manifest_json: _Optional[str] = ..., obs_dim: _Optional[int] = ..., owner: _Optional[str] = ..., shared: _Optional[bool] = ...) -> None: ...
 
 class ListLibrariesRequest(_message.Message):
-    __slots__ = ()
-    def __init__(self) -> None: ...
+    __slots__ = ("page_size", "page_token")
+    PAGE_SIZE_FIELD_NUMBER: _ClassVar[int]
+    PAGE_TOKEN_FIELD_NUMBER: _ClassVar[int]
+    page_size: int
+    page_token: str
+    def __init__(self, page_size: _Optional[int] = ..., page_token: _Optional[str] = ...) -> None: ...
 
 class ListLibrariesResponse(_message.Message):
-    __slots__ = ("libraries",)
+    __slots__ = ("libraries", "next_page_token")
     LIBRARIES_FIELD_NUMBER: _ClassVar[int]
+    NEXT_PAGE_TOKEN_FIELD_NUMBER: _ClassVar[int]
     libraries: _containers.RepeatedCompositeFieldContainer[Library]
-    def __init__(self, libraries: _Optional[_Iterable[_Union[Library, _Mapping]]] = ...) -> None: ...
+    next_page_token: str
+    def __init__(self, libraries: _Optional[_Iterable[_Union[Library, _Mapping]]] = ..., next_page_token: _Optional[str] = ...) -> None: ...
 
 class GetLibraryRequest(_message.Message):
     __slots__ = ("id", "include_curves")
@@ -103,6 +111,14 @@ class DeleteLibraryRequest(_message.Message):
 class DeleteLibraryResponse(_message.Message):
     __slots__ = ()
     def __init__(self) -> None: ...
+
+class ShareLibraryRequest(_message.Message):
+    __slots__ = ("id", "shared")
+    ID_FIELD_NUMBER: _ClassVar[int]
+    SHARED_FIELD_NUMBER: _ClassVar[int]
+    id: str
+    shared: bool
+    def __init__(self, id: _Optional[str] = ..., shared: _Optional[bool] = ...) -> None: ...
 
 class EvaluateLibraryRequest(_message.Message):
     __slots__ = ("id", "rollouts", "steps", "seed")

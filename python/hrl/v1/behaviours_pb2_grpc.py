@@ -60,6 +60,11 @@ class BehaviourServiceStub:
                 request_serializer=hrl_dot_v1_dot_behaviours__pb2.EvaluateLibraryRequest.SerializeToString,
                 response_deserializer=hrl_dot_v1_dot_behaviours__pb2.EvaluateLibraryResponse.FromString,
                 _registered_method=True)
+        self.ShareLibrary = channel.unary_unary(
+                '/hrl.v1.BehaviourService/ShareLibrary',
+                request_serializer=hrl_dot_v1_dot_behaviours__pb2.ShareLibraryRequest.SerializeToString,
+                response_deserializer=hrl_dot_v1_dot_behaviours__pb2.Library.FromString,
+                _registered_method=True)
 
 
 class BehaviourServiceServicer:
@@ -101,6 +106,14 @@ class BehaviourServiceServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def ShareLibrary(self, request, context):
+        """Shares a library one trained with every user (they may list, inspect and use it, not
+        delete or unshare it), or stops sharing it. Only its owner and admins may.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_BehaviourServiceServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -128,6 +141,11 @@ def add_BehaviourServiceServicer_to_server(servicer, server):
                     servicer.EvaluateLibrary,
                     request_deserializer=hrl_dot_v1_dot_behaviours__pb2.EvaluateLibraryRequest.FromString,
                     response_serializer=hrl_dot_v1_dot_behaviours__pb2.EvaluateLibraryResponse.SerializeToString,
+            ),
+            'ShareLibrary': grpc.unary_unary_rpc_method_handler(
+                    servicer.ShareLibrary,
+                    request_deserializer=hrl_dot_v1_dot_behaviours__pb2.ShareLibraryRequest.FromString,
+                    response_serializer=hrl_dot_v1_dot_behaviours__pb2.Library.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -265,6 +283,33 @@ class BehaviourService:
             '/hrl.v1.BehaviourService/EvaluateLibrary',
             hrl_dot_v1_dot_behaviours__pb2.EvaluateLibraryRequest.SerializeToString,
             hrl_dot_v1_dot_behaviours__pb2.EvaluateLibraryResponse.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ShareLibrary(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/hrl.v1.BehaviourService/ShareLibrary',
+            hrl_dot_v1_dot_behaviours__pb2.ShareLibraryRequest.SerializeToString,
+            hrl_dot_v1_dot_behaviours__pb2.Library.FromString,
             options,
             channel_credentials,
             insecure,

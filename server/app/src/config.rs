@@ -226,6 +226,15 @@ impl ServerConfig {
                 )));
             }
         }
+        // A listing's page holds up to paging::MAX_PAGE_BYTES of records.
+        if self.server.max_message_bytes < 2 * crate::paging::MAX_PAGE_BYTES {
+            return Err(ServerError::Config(format!(
+                "server.max_message_bytes must be at least {} (twice the bytes of one page of a \
+                 listing), not {}",
+                2 * crate::paging::MAX_PAGE_BYTES,
+                self.server.max_message_bytes
+            )));
+        }
         // A batch's answer holds its spec and its runs: both must fit one message, with room
         // for the runs' own fields.
         let answer = self

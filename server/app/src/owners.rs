@@ -1,14 +1,15 @@
 //! Who owns what. Every environment, agent, operation, batch and library belongs to the user
 //! that made it ([`Caller`], from `auth.tokens_file`); a call on another user's resource is
-//! PERMISSION_DENIED, and listings show a user only its own. Admins may use everything.
+//! PERMISSION_DENIED, and listings show a user only its own. Admins may use everything, and
+//! every user may use a library its owner shared (but not delete or unshare it).
 //!
-//! Resources made by the server itself (libraries imported at start-up, the environment of a
-//! resumed agent) or before owners existed have no owner: they are everybody's, which is how
-//! the pretrained libraries are shared. A library trained through the API belongs to the owner
-//! of the operation that trained it. Without auth every call is the one anonymous admin, and
+//! Libraries imported at start-up, and resources made before owners existed, have no owner:
+//! they are everybody's, which is how the pretrained libraries are shared. A library trained
+//! through the API belongs to the owner of the operation that trained it, and the environment
+//! the server makes for a resumed agent to the agent's owner. Without auth every call is the one anonymous admin, and
 //! nothing is recorded.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
 
 use crate::auth::Caller;
@@ -109,9 +110,11 @@ impl Owners {
         }
     }
 
-    /// PERMISSION_DENIED unless `caller` may use `kind` `id`.
+    /// PERMISSION_DENIED unless `caller` may use `kind` `id` (a shared library: everybody
+    /// may).
     pub fn check(&self, caller: &Caller, kind: Resource, id: &str) -> Result<(), ServerError> {
-        if caller.admin {
+        if caller.admin || (kind == Resource::Library && self.store.shared_libraries()?.contains(id))
+        {
             return Ok(());
         }
         let owner = self.owner(kind, id)?;
@@ -120,6 +123,42 @@ impl Owners {
             owner.as_deref(),
             &format!("{} '{id}'", kind.as_str()),
         )
+    }
+
+    /// PERMISSION_DENIED unless `caller` owns `kind` `id` or is an admin: what deletes or
+    /// changes a resource, for which sharing is not enough. What has no owner (the imported
+    /// libraries) only admins may change.
+    pub fn check_own(&self, caller: &Caller, kind: Resource, id: &str) -> Result<(), ServerError> {
+        if caller.admin {
+            return Ok(());
+        }
+        let what = format!("{} '{id}'", kind.as_str());
+        match self.owner(kind, id)? {
+            Some(owner) => check_owner(caller, Some(&owner), &what),
+            None => Err(ServerError::PermissionDenied {
+                message: format!(
+                    "{what} has no owner: it is everybody's to use, and only admins may change \
+                     or delete it"
+                ),
+            }),
+        }
+    }
+
+    /// Shares library `id` with every user (or stops): its owner or an admin may.
+    /// FAILED_PRECONDITION for a library without an owner, which is everybody's already.
+    pub fn share_library(&self, caller: &Caller, id: &str, shared: bool) -> Result<(), ServerError> {
+        if self.owner(Resource::Library, id)?.is_none() {
+            return Err(ServerError::precondition(format!(
+                "library '{id}' has no owner: it is everybody's already, and cannot be unshared"
+            )));
+        }
+        self.check_own(caller, Resource::Library, id)?;
+        self.store.set_library_shared(id, shared)
+    }
+
+    /// The libraries their owners shared.
+    pub fn shared_libraries(&self) -> Result<HashSet<String>, ServerError> {
+        self.store.shared_libraries()
     }
 
     /// Every recorded owner of `kind` resources, by id, for listings (libraries: also through

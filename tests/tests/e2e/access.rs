@@ -380,5 +380,37 @@ async fn each_user_owns_what_it_made_and_admins_see_everything() -> anyhow::Resu
         assert_eq!(admin.get_batch(&batch.id).await?.owner, "alice");
     }
     root.delete_environment(&bobs.id).await?;
+
+    // A library alice trains is hers until she shares it; sharing lets bob use it, not delete
+    // or unshare it. What nobody owns only admins may delete.
+    let spec = hrl_tests::tiny_library_spec("alices", 2, 200, 100, 100);
+    let training = alice.train_library(&spec.to_string()).await?;
+    let trained = alice.wait_operation(&training.id, |_| {}).await?;
+    let lib = trained.library_id.clone();
+    anyhow::ensure!(!lib.is_empty(), "no library: {trained:?}");
+    let mine = alice.get_library(&lib, false).await?;
+    assert_eq!((mine.owner.as_str(), mine.shared), ("alice", false));
+    expect_code(bob.get_library(&lib, false).await, Code::PermissionDenied, denied)?;
+    expect_code(bob.share_library(&lib, true).await, Code::PermissionDenied, denied)?;
+    assert!(alice.share_library(&lib, true).await?.shared);
+    let seen = bob.get_library(&lib, false).await?;
+    assert_eq!((seen.owner.as_str(), seen.shared), ("alice", true));
+    assert!(bob.list_libraries().await?.iter().any(|l| l.id == lib));
+    expect_code(bob.delete_library(&lib).await, Code::PermissionDenied, denied)?;
+    expect_code(bob.share_library(&lib, false).await, Code::PermissionDenied, denied)?;
+    expect_code(
+        bob.delete_library("gear150").await,
+        Code::PermissionDenied,
+        "only admins may",
+    )?;
+    expect_code(
+        alice.share_library("gear150", false).await,
+        Code::FailedPrecondition,
+        "everybody's already",
+    )?;
+    assert!(!alice.share_library(&lib, false).await?.shared);
+    expect_code(bob.get_library(&lib, false).await, Code::PermissionDenied, denied)?;
+    assert!(bob.list_libraries().await?.iter().all(|l| l.id != lib));
+    alice.delete_library(&lib).await?;
     server.assert_serving()
 }

@@ -132,7 +132,13 @@ impl Agents {
             .map_err(|e| ServerError::Store(format!("the stored spec: {e}")))?;
         let this = Arc::clone(self);
         let agent = spec.agent_id.clone();
-        let mut record = crate::runtime::blocking(move || this.record(&agent)).await?;
+        // The new environment belongs to the agent's owner, as the old one did.
+        let (mut record, owner) = crate::runtime::blocking(move || {
+            let owner = crate::owners::Owners::new(Arc::clone(&this.store))
+                .owner(crate::owners::Resource::Agent, &agent)?;
+            Ok((this.record(&agent)?, owner))
+        })
+        .await?;
         let pose = record.explore_pose.clone().ok_or_else(|| {
             ServerError::precondition("no checkpoint of the ant's pose was saved")
         })?;
@@ -155,7 +161,7 @@ impl Agents {
                 arena_name: record.arena_name.clone(),
                 created_by: format!("the server (resuming agent {})", record.id),
                 lease: None,
-                owner: None,
+                owner,
             })
             .await?;
         let env_id = env.info.id.clone();

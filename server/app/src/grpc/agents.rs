@@ -21,6 +21,7 @@ use crate::error::ServerError;
 use crate::grpc::convert::environments::MAX_ID_BYTES;
 use crate::grpc::convert::{self, operations, videos};
 use crate::owners::{self, Owners, Resource};
+use crate::paging;
 use crate::runtime::blocking;
 use crate::videos::VideoFilter;
 
@@ -342,20 +343,28 @@ impl AgentService for AgentsService {
         request: Request<pb::ListAgentsRequest>,
     ) -> Result<Response<pb::ListAgentsResponse>, Status> {
         let caller = crate::grpc::middleware::caller(&request);
+        let req = request.into_inner();
         let (agents, owners) = (Arc::clone(&self.agents), Arc::clone(&self.owners));
         let (views, owned) =
             blocking(move || Ok((agents.list()?, owners.all(Resource::Agent, &[])?))).await?;
+        // Only the caller's, a page at a time.
+        let views: Vec<AgentView> = views
+            .into_iter()
+            .filter(|v| owners::may_use(&caller, owned.get(&v.record.id).map(String::as_str)))
+            .collect();
+        let (agents, next_page_token) = paging::page(
+            views,
+            |v| (v.record.created_ms, v.record.id.as_str()),
+            req.page_size,
+            &req.page_token,
+            |v| pb::Agent {
+                owner: owned.get(&v.record.id).cloned().unwrap_or_default(),
+                ..agent(v)
+            },
+        )?;
         Ok(Response::new(pb::ListAgentsResponse {
-            agents: views
-                .iter()
-                .filter_map(|v| {
-                    let owner = owned.get(&v.record.id);
-                    owners::may_use(&caller, owner.map(String::as_str)).then(|| pb::Agent {
-                        owner: owner.cloned().unwrap_or_default(),
-                        ..agent(v)
-                    })
-                })
-                .collect(),
+            agents,
+            next_page_token,
         }))
     }
 
@@ -508,12 +517,20 @@ impl AgentService for AgentsService {
             })
         })
         .await?;
+        let list: Vec<_> = list
+            .into_iter()
+            .filter(|v| self.check_video(&caller, v).is_ok())
+            .collect();
+        let (videos, next_page_token) = paging::page(
+            list,
+            |v| (v.record.created_ms, v.record.id.as_str()),
+            req.page_size,
+            &req.page_token,
+            videos::video,
+        )?;
         Ok(Response::new(pb::ListVideosResponse {
-            videos: list
-                .iter()
-                .filter(|v| self.check_video(&caller, v).is_ok())
-                .map(videos::video)
-                .collect(),
+            videos,
+            next_page_token,
         }))
     }
 

@@ -11,6 +11,7 @@ use crate::grpc::convert::operations as convert;
 use crate::jobs::JobManager;
 use crate::libraries::Libraries;
 use crate::owners::{self, Owners, Resource};
+use crate::paging;
 use crate::runtime::blocking;
 
 /// The BehaviourService implementation.
@@ -43,6 +44,25 @@ impl Behaviours {
     fn check(&self, caller: &crate::auth::Caller, id: &str) -> Result<(), crate::ServerError> {
         self.owners.check(caller, Resource::Library, id)
     }
+
+    /// Library `id` as the caller sees it: with its manifest when asked, its owner and whether
+    /// it is shared. Blocking.
+    fn library(
+        &self,
+        caller: &crate::auth::Caller,
+        id: &str,
+        include_curves: bool,
+    ) -> Result<pb::Library, crate::ServerError> {
+        let (record, manifest) = self.libraries.get(id, include_curves)?;
+        self.check(caller, id)?;
+        let owner = self.owners.owner(Resource::Library, id)?;
+        let shared = owner.is_none() || self.owners.shared_libraries()?.contains(id);
+        Ok(pb::Library {
+            owner: owner.unwrap_or_default(),
+            shared,
+            ..convert::library(&record, manifest)
+        })
+    }
 }
 
 #[tonic::async_trait]
@@ -74,27 +94,44 @@ impl BehaviourService for Behaviours {
         request: Request<pb::ListLibrariesRequest>,
     ) -> Result<Response<pb::ListLibrariesResponse>, Status> {
         let caller = crate::grpc::middleware::caller(&request);
+        let req = request.into_inner();
         let (libs, owners) = (Arc::clone(&self.libraries), Arc::clone(&self.owners));
-        let (records, owned) = blocking(move || {
+        let (records, owned, shared) = blocking(move || {
             let records = libs.list()?;
             let trained_by: Vec<(String, String)> = records
                 .iter()
                 .filter_map(|r| Some((r.id.clone(), r.operation_id.clone()?)))
                 .collect();
-            Ok((records, owners.all(Resource::Library, &trained_by)?))
+            let owned = owners.all(Resource::Library, &trained_by)?;
+            Ok((records, owned, owners.shared_libraries()?))
         })
         .await?;
-        let libraries = records
-            .iter()
-            .filter_map(|r| {
-                let owner = owned.get(&r.id);
-                owners::may_use(&caller, owner.map(String::as_str)).then(|| pb::Library {
-                    owner: owner.cloned().unwrap_or_default(),
-                    ..convert::library(r, None)
-                })
+        // Only what the caller may use, a page at a time.
+        let records: Vec<_> = records
+            .into_iter()
+            .filter(|r| {
+                shared.contains(&r.id)
+                    || owners::may_use(&caller, owned.get(&r.id).map(String::as_str))
             })
             .collect();
-        Ok(Response::new(pb::ListLibrariesResponse { libraries }))
+        let (libraries, next_page_token) = paging::page(
+            records,
+            |r| (r.created_ms, r.id.as_str()),
+            req.page_size,
+            &req.page_token,
+            |r| {
+                let owner = owned.get(&r.id);
+                pb::Library {
+                    owner: owner.cloned().unwrap_or_default(),
+                    shared: owner.is_none() || shared.contains(&r.id),
+                    ..convert::library(r, None)
+                }
+            },
+        )?;
+        Ok(Response::new(pb::ListLibrariesResponse {
+            libraries,
+            next_page_token,
+        }))
     }
 
     #[tracing::instrument(skip_all, fields(library = ?request.get_ref().id))]
@@ -105,17 +142,27 @@ impl BehaviourService for Behaviours {
         let caller = crate::grpc::middleware::caller(&request);
         let req = request.into_inner();
         let id = convert::library_id(&req.id)?.to_owned();
-        let (libs, this) = (Arc::clone(&self.libraries), self.clone());
-        let (record, manifest, owner) = blocking(move || {
-            let (record, manifest) = libs.get(&id, req.include_curves)?;
-            this.check(&caller, &id)?;
-            Ok((record, manifest, this.owners.owner(Resource::Library, &id)?))
+        let this = self.clone();
+        let library = blocking(move || this.library(&caller, &id, req.include_curves)).await?;
+        Ok(Response::new(library))
+    }
+
+    #[tracing::instrument(skip_all, fields(library = ?request.get_ref().id))]
+    async fn share_library(
+        &self,
+        request: Request<pb::ShareLibraryRequest>,
+    ) -> Result<Response<pb::Library>, Status> {
+        let caller = crate::grpc::middleware::caller(&request);
+        let req = request.into_inner();
+        let id = convert::library_id(&req.id)?.to_owned();
+        let this = self.clone();
+        let library = blocking(move || {
+            this.libraries.get(&id, false)?;
+            this.owners.share_library(&caller, &id, req.shared)?;
+            this.library(&caller, &id, false)
         })
         .await?;
-        Ok(Response::new(pb::Library {
-            owner: owner.unwrap_or_default(),
-            ..convert::library(&record, manifest)
-        }))
+        Ok(Response::new(library))
     }
 
     #[tracing::instrument(skip_all, fields(library = ?request.get_ref().id))]
@@ -127,7 +174,7 @@ impl BehaviourService for Behaviours {
         let id = convert::library_id(&request.get_ref().id)?.to_owned();
         let (libs, this) = (Arc::clone(&self.libraries), self.clone());
         blocking(move || {
-            this.check(&caller, &id)?;
+            this.owners.check_own(&caller, Resource::Library, &id)?;
             libs.delete(&id)?;
             this.owners.forget(Resource::Library, &id)
         })

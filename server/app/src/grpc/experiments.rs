@@ -14,7 +14,7 @@ use crate::batches::{
     parse_batch_name,
 };
 use crate::error::ServerError;
-use crate::grpc::convert::timestamp;
+use crate::grpc::convert::{self, timestamp};
 use crate::grpc::watch_stream::{WatchStream, watch_stream};
 use crate::owners::{self, Owners, Resource};
 use crate::paging;
@@ -112,7 +112,7 @@ fn run(r: &RunView) -> pb::BatchRun {
         phase,
         env_steps,
         counters,
-        error: rec.error.clone().unwrap_or_default(),
+        error: convert::text(rec.error.as_deref().unwrap_or_default()),
         attempts: rec.attempts,
         start_time: rec.started_ms.map(timestamp),
         finish_time: rec.finished_ms.map(timestamp),
@@ -153,7 +153,7 @@ pub fn batch(v: &BatchView) -> pb::Batch {
         spec_json: v.record.spec_json.clone(),
         create_time: Some(timestamp(v.record.created_ms)),
         update_time: Some(timestamp(v.record.updated_ms)),
-        notes: v.record.notes.clone(),
+        notes: convert::notes(&v.record.notes),
         cancel_requested: v.record.cancel_requested,
         backend: v.record.backend.as_str().to_owned(),
     }
@@ -263,20 +263,18 @@ impl ExperimentService for Experiments {
             .into_iter()
             .filter(|v| owners::may_use(&caller, owned.get(&v.record.id).map(String::as_str)))
             .collect();
-        let (views, next_page_token) = paging::page(
+        let (batches, next_page_token) = paging::page(
             views,
             |v| (v.record.created_ms, v.record.id.as_str()),
             req.page_size,
             &req.page_token,
+            |v| pb::Batch {
+                owner: owned.get(&v.record.id).cloned().unwrap_or_default(),
+                ..batch_summary(v)
+            },
         )?;
         Ok(Response::new(pb::ListBatchesResponse {
-            batches: views
-                .iter()
-                .map(|v| pb::Batch {
-                    owner: owned.get(&v.record.id).cloned().unwrap_or_default(),
-                    ..batch_summary(v)
-                })
-                .collect(),
+            batches,
             next_page_token,
         }))
     }

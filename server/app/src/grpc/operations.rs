@@ -103,21 +103,18 @@ impl OperationService for Operations {
             .into_iter()
             .filter(|r| owners::may_use(&caller, owned.get(&r.id).map(String::as_str)))
             .collect();
-        let (records, next_page_token) = paging::page(
+        // Without their specs: a page stays small however large each spec is.
+        let (operations, next_page_token) = paging::page(
             records,
             |r| (r.created_ms, r.id.as_str()),
             req.page_size,
             &req.page_token,
-        )?;
-        // Without their specs: a page stays small however large each spec is.
-        let operations = records
-            .iter()
-            .map(|r| pb::Operation {
+            |r| pb::Operation {
                 spec_json: String::new(),
                 owner: owned.get(&r.id).cloned().unwrap_or_default(),
                 ..convert::operation(r)
-            })
-            .collect();
+            },
+        )?;
         Ok(Response::new(pb::ListOperationsResponse {
             operations,
             next_page_token,

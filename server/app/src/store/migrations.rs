@@ -105,6 +105,8 @@ pub const MIGRATIONS: &[&str] = &[
         owner  TEXT NOT NULL,
         PRIMARY KEY (kind, id)
     );",
+    // 10: the libraries their owners shared with every user (ShareLibrary).
+    "CREATE TABLE shared_libraries (id TEXT PRIMARY KEY);",
 ];
 
 /// The schema version this build writes.

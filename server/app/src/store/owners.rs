@@ -1,6 +1,7 @@
-//! Owner records: the `owners` table (see [`super::migrations`]), one row per owned resource.
+//! Owner records: the `owners` table (see [`super::migrations`]), one row per owned resource,
+//! and the `shared_libraries` table, one row per library its owner shared.
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 
 use rusqlite::{OptionalExtension as _, params};
 
@@ -42,6 +43,30 @@ impl Store {
             .map_err(|e| ServerError::db(format!("listing the owners of {kind}s"), e))
     }
 
+    /// Shares library `id` with every user, or stops sharing it.
+    pub fn set_library_shared(&self, id: &str, shared: bool) -> Result<(), ServerError> {
+        let sql = if shared {
+            "INSERT OR IGNORE INTO shared_libraries (id) VALUES (?1)"
+        } else {
+            "DELETE FROM shared_libraries WHERE id = ?1"
+        };
+        self.conn()
+            .execute(sql, [id])
+            .map_err(|e| ServerError::db(format!("sharing library {id}"), e))?;
+        Ok(())
+    }
+
+    /// The ids of the libraries their owners shared.
+    pub fn shared_libraries(&self) -> Result<HashSet<String>, ServerError> {
+        let conn = self.conn();
+        let mut stmt = conn
+            .prepare("SELECT id FROM shared_libraries")
+            .map_err(|e| ServerError::db("listing the shared libraries", e))?;
+        stmt.query_map([], |r| r.get(0))
+            .and_then(Iterator::collect)
+            .map_err(|e| ServerError::db("listing the shared libraries", e))
+    }
+
     /// Forgets the owner of the `kind` resource `id` (it was deleted).
     pub fn delete_owner(&self, kind: &str, id: &str) -> Result<(), ServerError> {
         self.conn()
@@ -50,6 +75,9 @@ impl Store {
                 params![kind, id],
             )
             .map_err(|e| ServerError::db(format!("forgetting the owner of {kind} {id}"), e))?;
+        if kind == "library" {
+            self.set_library_shared(id, false)?;
+        }
         Ok(())
     }
 }

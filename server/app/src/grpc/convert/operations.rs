@@ -170,7 +170,7 @@ pub fn operation(r: &OperationRecord) -> pb::Operation {
         progress: Some(training_progress(&r.progress)),
         error: r.error.as_ref().map(|(code, message)| pb::OperationError {
             code: *code,
-            message: message.clone(),
+            message: super::text(message),
         }),
         result: match resource {
             Some(name) => name,
@@ -181,7 +181,7 @@ pub fn operation(r: &OperationRecord) -> pb::Operation {
         create_time: Some(timestamp(r.created_ms)),
         update_time: Some(timestamp(r.updated_ms)),
         resume_count: r.resume_count,
-        notes: r.notes.clone(),
+        notes: super::notes(&r.notes),
         spec_json: r.spec_json.clone(),
         result_json,
     }
@@ -199,8 +199,9 @@ fn library_state(s: ArtefactState) -> pb::LibraryState {
 pub fn library(r: &ArtefactRecord, manifest_json: Option<String>) -> pb::Library {
     let meta = libraries::meta(r);
     pb::Library {
-        // Filled in by the handlers, which know the owners.
+        // Filled in by the handlers, which know the owners and what is shared.
         owner: String::new(),
+        shared: false,
         id: r.id.clone(),
         name: meta.name,
         gear: meta.gear,
@@ -217,7 +218,7 @@ pub fn library(r: &ArtefactRecord, manifest_json: Option<String>) -> pb::Library
             })
             .collect(),
         state: library_state(r.state) as i32,
-        state_reason: r.state_reason.clone(),
+        state_reason: super::text(&r.state_reason),
         operation_id: r.operation_id.clone().unwrap_or_default(),
         path: r.path.clone(),
         size_bytes: r.digest.size,
