@@ -113,7 +113,8 @@ impl Owners {
     /// PERMISSION_DENIED unless `caller` may use `kind` `id` (a shared library: everybody
     /// may).
     pub fn check(&self, caller: &Caller, kind: Resource, id: &str) -> Result<(), ServerError> {
-        if caller.admin || (kind == Resource::Library && self.store.shared_libraries()?.contains(id))
+        if caller.admin
+            || (kind == Resource::Library && self.store.shared_libraries()?.contains(id))
         {
             return Ok(());
         }
@@ -146,7 +147,12 @@ impl Owners {
 
     /// Shares library `id` with every user (or stops): its owner or an admin may.
     /// FAILED_PRECONDITION for a library without an owner, which is everybody's already.
-    pub fn share_library(&self, caller: &Caller, id: &str, shared: bool) -> Result<(), ServerError> {
+    pub fn share_library(
+        &self,
+        caller: &Caller,
+        id: &str,
+        shared: bool,
+    ) -> Result<(), ServerError> {
         if self.owner(Resource::Library, id)?.is_none() {
             return Err(ServerError::precondition(format!(
                 "library '{id}' has no owner: it is everybody's already, and cannot be unshared"

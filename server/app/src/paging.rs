@@ -98,7 +98,11 @@ mod tests {
         let third = |_: &(i64, String)| "x".repeat(MAX_PAGE_BYTES / 3);
         let all = items(5);
         let (p, next) = page(all.clone(), key, 0, "", third).unwrap_or_else(|e| panic!("{e}"));
-        assert_eq!(p.len(), 2, "three thirds and their prefixes are over the budget");
+        assert_eq!(
+            p.len(),
+            2,
+            "three thirds and their prefixes are over the budget"
+        );
         let (p, next) = page(all.clone(), key, 0, &next, third).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(p.len(), 2);
         let (p, next) = page(all.clone(), key, 0, &next, third).unwrap_or_else(|e| panic!("{e}"));
@@ -116,7 +120,8 @@ mod tests {
         let mut seen = Vec::new();
         let mut token = String::new();
         loop {
-            let (p, next) = page(all.clone(), key, 10, &token, name).unwrap_or_else(|e| panic!("{e}"));
+            let (p, next) =
+                page(all.clone(), key, 10, &token, name).unwrap_or_else(|e| panic!("{e}"));
             assert!(p.len() <= 10);
             seen.extend(p);
             if next.is_empty() {

@@ -390,14 +390,30 @@ async fn each_user_owns_what_it_made_and_admins_see_everything() -> anyhow::Resu
     anyhow::ensure!(!lib.is_empty(), "no library: {trained:?}");
     let mine = alice.get_library(&lib, false).await?;
     assert_eq!((mine.owner.as_str(), mine.shared), ("alice", false));
-    expect_code(bob.get_library(&lib, false).await, Code::PermissionDenied, denied)?;
-    expect_code(bob.share_library(&lib, true).await, Code::PermissionDenied, denied)?;
+    expect_code(
+        bob.get_library(&lib, false).await,
+        Code::PermissionDenied,
+        denied,
+    )?;
+    expect_code(
+        bob.share_library(&lib, true).await,
+        Code::PermissionDenied,
+        denied,
+    )?;
     assert!(alice.share_library(&lib, true).await?.shared);
     let seen = bob.get_library(&lib, false).await?;
     assert_eq!((seen.owner.as_str(), seen.shared), ("alice", true));
     assert!(bob.list_libraries().await?.iter().any(|l| l.id == lib));
-    expect_code(bob.delete_library(&lib).await, Code::PermissionDenied, denied)?;
-    expect_code(bob.share_library(&lib, false).await, Code::PermissionDenied, denied)?;
+    expect_code(
+        bob.delete_library(&lib).await,
+        Code::PermissionDenied,
+        denied,
+    )?;
+    expect_code(
+        bob.share_library(&lib, false).await,
+        Code::PermissionDenied,
+        denied,
+    )?;
     expect_code(
         bob.delete_library("gear150").await,
         Code::PermissionDenied,
@@ -409,7 +425,11 @@ async fn each_user_owns_what_it_made_and_admins_see_everything() -> anyhow::Resu
         "everybody's already",
     )?;
     assert!(!alice.share_library(&lib, false).await?.shared);
-    expect_code(bob.get_library(&lib, false).await, Code::PermissionDenied, denied)?;
+    expect_code(
+        bob.get_library(&lib, false).await,
+        Code::PermissionDenied,
+        denied,
+    )?;
     assert!(bob.list_libraries().await?.iter().all(|l| l.id != lib));
     alice.delete_library(&lib).await?;
     server.assert_serving()
