@@ -4,9 +4,12 @@
 //! MPC search; these checks refuse it with RESOURCE_EXHAUSTED, naming the field, its value,
 //! the limit and the config key that sets it.
 
+use std::collections::BTreeMap;
+
 use hrl_agent::{DynamicsConfig, GraphConfig, LibrarySpec, TaskSpec, Training};
+use serde::de::IgnoredAny;
 use serde::{Deserialize, Serialize};
-use serde_json::Value;
+use serde_json::value::RawValue;
 
 use crate::error::ServerError;
 
@@ -570,17 +573,51 @@ impl Limits {
         )
     }
 
+    /// The lists a run's overrides give (goals, waypoints, a maze map's rows), counted in
+    /// their JSON text before anything is parsed into a config: a list of 100,000 goals
+    /// would cost about 16 bytes of config per 6 bytes of text, only to be refused.
+    fn check_override_lists(&self, origin: &str, spec: &TaskSpec) -> Result<(), ServerError> {
+        let count = |value: &RawValue| {
+            // Not a list: the config's own parse names the error.
+            serde_json::from_str::<Vec<IgnoredAny>>(value.get()).map_or(0, |items| items.len())
+        };
+        for (key, value) in spec.overrides.iter() {
+            if task_key(key) == Some(TaskKey::Goals) {
+                let n = len_u64(count(value));
+                if n > len_u64(self.max_goals) {
+                    let what = format!("`{key}` has");
+                    return Err(over(origin, &what, n, len_u64(self.max_goals), "max_goals"));
+                }
+            } else if key == "map" && count(value) > hrl_sim::MAX_MAZE_SIDE {
+                return Err(ServerError::invalid(
+                    origin,
+                    format!(
+                        "`map` has {} rows; a maze map has at most {}",
+                        count(value),
+                        hrl_sim::MAX_MAZE_SIDE
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// One run of a batch, on its resolved config (defaults with the overrides merged in);
     /// `origin` says where in the batch spec the run came from.
     pub fn check_task(&self, origin: &str, spec: &TaskSpec) -> Result<(), ServerError> {
+        self.check_override_lists(origin, spec)?;
         let config = spec
-            .config_json()
+            .config()
             .map_err(|e| ServerError::invalid(origin, e.to_string()))?;
-        let Value::Object(map) = config else {
+        // Read key by key from its JSON text: a `Value` tree of a long goal list would cost
+        // about 16 times the list's text.
+        let text = serde_json::to_string(&config)
+            .map_err(|e| ServerError::Store(format!("serialising a task config: {e}")))?;
+        let Ok(map) = serde_json::from_str::<BTreeMap<String, Box<RawValue>>>(&text) else {
             return Ok(());
         };
         for (key, value) in &map {
-            let number = || value.as_u64().unwrap_or(0);
+            let number = || serde_json::from_str::<u64>(value.get()).unwrap_or(0);
             let at_most = |value: u64, limit: u64, limit_key: &str| {
                 if value <= limit {
                     Ok(())
@@ -604,7 +641,9 @@ impl Limits {
                     at_most(number(), len_u64(self.max_lookahead), "max_lookahead")?;
                 }
                 Some(TaskKey::Goals) => {
-                    let n = value.as_array().map_or(0, Vec::len);
+                    // Counted without keeping the goals.
+                    let n =
+                        serde_json::from_str::<Vec<IgnoredAny>>(value.get()).map_or(0, |g| g.len());
                     at_most(len_u64(n), len_u64(self.max_goals), "max_goals")?;
                 }
                 Some(TaskKey::Unbounded) => {}
@@ -623,6 +662,7 @@ impl Limits {
 #[cfg(test)]
 mod tests {
     use hrl_agent::TaskName;
+    use serde_json::Value;
 
     use super::*;
 
@@ -869,6 +909,18 @@ mod tests {
         let goals = vec![serde_json::json!([1.0, 1.0]); l.max_goals + 1];
         let spec = TaskSpec::new(TaskName::Waypoints, 0).with_override("waypoints", goals);
         let m = limit_message(l.check_task("run", &spec));
-        assert!(m.contains("max_goals"), "{m}");
+        assert!(m.contains("`waypoints` has 1025 is above"), "{m}");
+        // Counted in the text, before the config is parsed: these are not even pairs.
+        let spec = TaskSpec::new(TaskName::Waypoints, 0)
+            .with_override("waypoints", vec![0; l.max_goals + 1]);
+        assert!(limit_message(l.check_task("run", &spec)).contains("max_goals"));
+        let rows = vec!["1"; hrl_sim::MAX_MAZE_SIDE + 1];
+        let spec = TaskSpec::new(TaskName::Maze, 0).with_override("map", rows);
+        match l.check_task("run", &spec) {
+            Err(ServerError::InvalidArgument { reason, .. }) => {
+                assert!(reason.contains("`map` has 65 rows"), "{reason}");
+            }
+            other => panic!("expected InvalidArgument, got {other:?}"),
+        }
     }
 }

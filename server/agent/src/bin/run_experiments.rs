@@ -243,7 +243,7 @@ fn main() -> Result<()> {
             let mut spec = TaskSpec::new(t, seed);
             for (k, v) in &overrides {
                 if keys.contains(k) {
-                    spec.overrides.insert(k.clone(), v.clone());
+                    spec = spec.with_override(k, v.clone());
                 }
             }
             spec.validate()

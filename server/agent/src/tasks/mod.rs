@@ -31,5 +31,5 @@ pub use report::{CurvePoint, MAX_TRAJECTORY_POINTS, TaskObserver, TaskProgress, 
 pub use results::{
     ResultsTable, TableRow, curves_csv, curves_svg, mean_curve, mean_std, paper_value, results_csv,
 };
-pub use spec::{TaskConfig, TaskSpec};
+pub use spec::{Overrides, TaskConfig, TaskSpec};
 pub use waypoints::{PAPER_WAYPOINTS, WaypointsConfig};

@@ -1,8 +1,11 @@
 //! A run's [`TaskSpec`] (task, seed, config overrides) and the [`TaskConfig`] it resolves to:
 //! the task's defaults, the paper's preset, and the overrides merged over them.
 
+use std::collections::BTreeMap;
+
 use hrl_sim::Arena;
 use serde::{Deserialize, Serialize};
+use serde_json::value::RawValue;
 use serde_json::{Map, Value};
 
 use crate::error::{AgentError, Result};
@@ -24,7 +27,45 @@ pub struct TaskSpec {
     pub seed: u64,
     /// Top-level keys of the task's config to replace (a key's whole value is replaced).
     #[serde(default)]
-    pub overrides: Map<String, Value>,
+    pub overrides: Overrides,
+}
+
+/// Config overrides by key, each value kept as the JSON text it came as. They are parsed only
+/// into the task's typed config, never into a `serde_json::Value` tree, which would cost
+/// about 16 times the text (32 bytes for each `0,` of a list).
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct Overrides(pub BTreeMap<String, Box<RawValue>>);
+
+impl Overrides {
+    /// No overrides.
+    pub fn new() -> Self {
+        Self::default()
+    }
+}
+
+impl std::ops::Deref for Overrides {
+    type Target = BTreeMap<String, Box<RawValue>>;
+    fn deref(&self) -> &Self::Target {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for Overrides {
+    fn deref_mut(&mut self) -> &mut Self::Target {
+        &mut self.0
+    }
+}
+
+/// Equal when the same keys have the same text.
+impl PartialEq for Overrides {
+    fn eq(&self, other: &Self) -> bool {
+        self.len() == other.len()
+            && self
+                .iter()
+                .zip(other.iter())
+                .all(|((k, v), (l, w))| k == l && v.get() == w.get())
+    }
 }
 
 impl TaskSpec {
@@ -33,13 +74,15 @@ impl TaskSpec {
         Self {
             task,
             seed,
-            overrides: Map::new(),
+            overrides: Overrides::new(),
         }
     }
 
     /// The spec with `key` overridden by `value`.
     pub fn with_override(mut self, key: &str, value: impl Into<Value>) -> Self {
-        self.overrides.insert(key.to_owned(), value.into());
+        let raw = serde_json::value::to_raw_value(&value.into())
+            .unwrap_or_else(|_| RawValue::NULL.to_owned());
+        self.overrides.insert(key.to_owned(), raw);
         self
     }
 
@@ -108,7 +151,7 @@ fn merge_antmaze(spec: &TaskSpec) -> Result<AntMazeConfig> {
     )
 }
 
-fn merge<T>(task: TaskName, overrides: &Map<String, Value>) -> Result<T>
+fn merge<T>(task: TaskName, overrides: &Overrides) -> Result<T>
 where
     T: Default + Serialize + serde::de::DeserializeOwned,
 {
@@ -139,7 +182,11 @@ pub fn paper_preset() -> [(&'static str, Value); 8] {
 /// Merges `overrides` over `defaults` key by key. An unknown key, or a value of the wrong
 /// type, is an error naming the key. `"preset": "paper"` first applies [`paper_preset`]
 /// (explicit overrides still win); `"preset": "ours"` is the defaults.
-fn merge_over<T>(defaults: T, task: TaskName, overrides: &Map<String, Value>) -> Result<T>
+///
+/// The merge is done in JSON text: the defaults' values, with each overridden key's text in
+/// their place, parsed straight into `T`, so that an override's value is never held as a
+/// `Value` tree.
+fn merge_over<T>(defaults: T, task: TaskName, overrides: &Overrides) -> Result<T>
 where
     T: Serialize + serde::de::DeserializeOwned,
 {
@@ -152,40 +199,91 @@ where
     else {
         return Err(bad("a task config serialises as a JSON object".into()));
     };
-    match overrides.get(PRESET_KEY).map(|v| (v, v.as_str())) {
-        None | Some((_, Some("ours"))) => {}
-        Some((_, Some("paper"))) => {
-            for (key, value) in paper_preset() {
-                if base.contains_key(key) {
-                    base.insert(key.to_owned(), value);
+    if let Some(preset) = overrides.get(PRESET_KEY) {
+        match serde_json::from_str::<&str>(preset.get()) {
+            Ok("ours") => {}
+            Ok("paper") => {
+                for (key, value) in paper_preset() {
+                    if base.contains_key(key) {
+                        base.insert(key.to_owned(), value);
+                    }
                 }
             }
-        }
-        Some((v, _)) => {
-            return Err(bad(format!(
-                "`{PRESET_KEY}` must be \"paper\" or \"ours\", got {v}"
-            )));
+            _ => {
+                return Err(bad(format!(
+                    "`{PRESET_KEY}` must be \"paper\" or \"ours\", got {}",
+                    shortened(preset.get())
+                )));
+            }
         }
     }
-    for (key, value) in overrides.iter().filter(|(k, _)| *k != PRESET_KEY) {
-        if !base.contains_key(key) {
-            let known: Vec<&str> = std::iter::once(PRESET_KEY)
-                .chain(base.keys().map(String::as_str))
-                .collect();
-            return Err(bad(format!(
-                "unknown key `{key}` for task {task}; known keys: {}",
-                known.join(", ")
-            )));
-        }
-        // One key at a time over the defaults, so that a type error names its key.
-        let mut trial = base.clone();
-        trial.insert(key.clone(), value.clone());
-        if let Err(e) = serde_json::from_value::<T>(Value::Object(trial)) {
-            return Err(bad(format!("`{key}` for task {task}: {e}")));
-        }
-        base.insert(key.clone(), value.clone());
+    let given: Vec<(&str, &RawValue)> = overrides
+        .iter()
+        .filter(|(k, _)| *k != PRESET_KEY)
+        .map(|(k, v)| (k.as_str(), &**v))
+        .collect();
+    if let Some((key, _)) = given.iter().find(|(k, _)| !base.contains_key(*k)) {
+        let known: Vec<&str> = std::iter::once(PRESET_KEY)
+            .chain(base.keys().map(String::as_str))
+            .collect();
+        return Err(bad(format!(
+            "unknown key `{key}` for task {task}; known keys: {}",
+            known.join(", ")
+        )));
     }
-    serde_json::from_value(Value::Object(base)).map_err(|e| bad(format!("task {task}: {e}")))
+    match serde_json::from_str::<T>(&merged_text(&base, &given)) {
+        Ok(config) => Ok(config),
+        // One key at a time over the defaults, so that the error names its key.
+        Err(all) => {
+            for (key, value) in &given {
+                if let Err(e) = serde_json::from_str::<T>(&merged_text(&base, &[(key, value)])) {
+                    return Err(bad(format!(
+                        "`{key}` for task {task}: {}",
+                        without_place(&e)
+                    )));
+                }
+            }
+            Err(bad(format!("task {task}: {}", without_place(&all))))
+        }
+    }
+}
+
+/// `base` as a JSON object, with the keys of `given` taking its values' text.
+fn merged_text(base: &Map<String, Value>, given: &[(&str, &RawValue)]) -> String {
+    let extra: usize = given.iter().map(|(_, v)| v.get().len()).sum();
+    let mut text = String::with_capacity(extra + 64 * base.len());
+    text.push('{');
+    for (i, (key, default)) in base.iter().enumerate() {
+        if i > 0 {
+            text.push(',');
+        }
+        text.push_str(&Value::from(key.as_str()).to_string());
+        text.push(':');
+        match given.iter().find(|(k, _)| k == key) {
+            Some((_, raw)) => text.push_str(raw.get()),
+            None => text.push_str(&default.to_string()),
+        }
+    }
+    text.push('}');
+    text
+}
+
+/// A serde_json error without its "at line … column …", which would point into the merged
+/// text rather than into anything the user wrote.
+fn without_place(e: &serde_json::Error) -> String {
+    let text = e.to_string();
+    match text.rsplit_once(" at line ") {
+        Some((message, _)) if e.line() > 0 => message.to_owned(),
+        _ => text,
+    }
+}
+
+/// At most 64 characters of `text`, for error messages.
+fn shortened(text: &str) -> String {
+    match text.char_indices().nth(64) {
+        Some((end, _)) => format!("{}…", &text[..end]),
+        None => text.to_owned(),
+    }
 }
 
 /// A task's resolved config (defaults with the overrides merged in).

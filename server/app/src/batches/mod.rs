@@ -415,6 +415,7 @@ impl BatchManager {
             return Err(ServerError::ShuttingDown);
         }
         s.limits.check_spec_size("spec_json", &spec_json)?;
+        BatchSpec::check_explicit_runs(&spec_json, s.cfg.max_runs_per_batch)?;
         let spec = BatchSpec::parse(&spec_json)?;
         spec.check_from_client()?;
         let spec_json = s.limits.canonical_spec("spec_json", &spec_json)?;

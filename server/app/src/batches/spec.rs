@@ -1,11 +1,11 @@
 //! What a client submits: explicit runs and/or a grid of tasks x overrides x seeds, expanded
 //! into checked task specs.
 
-use hrl_agent::tasks::{TaskName, TaskSpec};
+use hrl_agent::tasks::{Overrides, TaskName, TaskSpec};
 use serde::{Deserialize, Serialize};
+use serde_json::value::RawValue;
 
-use crate::bounds::Limits;
-use crate::bounds::len_u64;
+use crate::bounds::{Limits, compact_json, len_u64};
 use crate::error::ServerError;
 use crate::store::batches::Backend;
 use crate::videos::{VideoRequest, VideoSpec};
@@ -55,15 +55,15 @@ pub struct GridSpec {
     /// Override sets, each merged over the task's default config; every set makes its own
     /// runs. Empty (the default) means one run set with no overrides.
     #[serde(default)]
-    pub overrides: Vec<serde_json::Map<String, serde_json::Value>>,
+    pub overrides: Vec<Overrides>,
 }
 
 impl GridSpec {
     /// The override sets a grid crosses with its tasks and seeds: one empty set when none
     /// are given.
-    fn override_sets(&self) -> std::borrow::Cow<'_, [serde_json::Map<String, serde_json::Value>]> {
+    fn override_sets(&self) -> std::borrow::Cow<'_, [Overrides]> {
         if self.overrides.is_empty() {
-            std::borrow::Cow::Owned(vec![serde_json::Map::new()])
+            std::borrow::Cow::Owned(vec![Overrides::new()])
         } else {
             std::borrow::Cow::Borrowed(&self.overrides)
         }
@@ -212,6 +212,30 @@ fn origin(spec: &BatchSpec, index: usize) -> String {
     at
 }
 
+fn too_many_runs(n: u64, max_runs: usize) -> ServerError {
+    ServerError::LimitExceeded {
+        message: format!(
+            "the batch expands to {n} runs, above the limit of {max_runs} \
+             (batches.max_runs_per_batch); split it into smaller batches"
+        ),
+    }
+}
+
+/// Counts the bytes written to it, so that a spec's serialised size is known without
+/// holding its text.
+struct ByteCount(u64);
+
+impl std::io::Write for ByteCount {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        self.0 = self.0.saturating_add(len_u64(buf.len()));
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}
+
 impl BatchSpec {
     /// Parses a spec; a bad one is INVALID_ARGUMENT naming the field's path
     /// (`spec_json.runs[2].task: unknown variant ...`).
@@ -224,7 +248,7 @@ impl BatchSpec {
             ));
         }
         let de = &mut serde_json::Deserializer::from_str(json);
-        serde_path_to_error::deserialize::<_, Self>(de).map_err(|e| {
+        let mut spec = serde_path_to_error::deserialize::<_, Self>(de).map_err(|e| {
             let path = e.path().to_string();
             let field = if path == "." || path.is_empty() {
                 "spec_json".to_owned()
@@ -239,7 +263,34 @@ impl BatchSpec {
                 );
             }
             ServerError::invalid(field, reason)
-        })
+        })?;
+        // Overrides keep their text as sent: without its whitespace, as the runs store it.
+        let grid = spec.grid.iter_mut().flat_map(|g| g.overrides.iter_mut());
+        for set in spec.runs.iter_mut().map(|r| &mut r.overrides).chain(grid) {
+            for value in set.values_mut() {
+                if value.get().contains(char::is_whitespace) {
+                    *value = RawValue::from_string(compact_json(value.get()))
+                        .map_err(|e| ServerError::Store(format!("compacting an override: {e}")))?;
+                }
+            }
+        }
+        Ok(spec)
+    }
+
+    /// Refuses a spec with more than `max_runs` explicit runs from its text, before
+    /// [`BatchSpec::parse`] makes a task spec of each (about 50 bytes for a run's 30).
+    pub fn check_explicit_runs(json: &str, max_runs: usize) -> Result<(), ServerError> {
+        #[derive(Deserialize)]
+        struct Runs {
+            #[serde(default)]
+            runs: Vec<serde::de::IgnoredAny>,
+        }
+        // A spec that does not parse is left to `parse`, which names the field.
+        let n = serde_json::from_str::<Runs>(json).map_or(0, |r| r.runs.len());
+        if n > max_runs {
+            return Err(too_many_runs(len_u64(n), max_runs));
+        }
+        Ok(())
     }
 
     /// The number of runs the spec expands to (computed, not expanded).
@@ -267,7 +318,10 @@ impl BatchSpec {
     /// task, seed and overrides), computed without expanding the grid: each of its task ×
     /// override pairs is serialised once, with the widest seed, and counted once per seed.
     fn runs_bytes(&self) -> u64 {
-        let size = |run: &TaskSpec| len_u64(serde_json::to_string(run).map_or(0, |j| j.len()));
+        let size = |run: &TaskSpec| {
+            let mut counted = ByteCount(0);
+            serde_json::to_writer(&mut counted, run).map_or(0, |()| counted.0)
+        };
         let mut total = self.runs.iter().map(size).fold(0, u64::saturating_add);
         if let Some(grid) = &self.grid {
             let seeds = grid.seeds.len();
@@ -295,13 +349,8 @@ impl BatchSpec {
             limits.check_name("spec_json.library", library)?;
         }
         let n = self.run_count();
-        if n > max_runs as u64 {
-            return Err(ServerError::LimitExceeded {
-                message: format!(
-                    "the batch expands to {n} runs, above the limit of {max_runs} \
-                     (batches.max_runs_per_batch); split it into smaller batches"
-                ),
-            });
+        if n > len_u64(max_runs) {
+            return Err(too_many_runs(n, max_runs));
         }
         if n == 0 {
             return Err(ServerError::invalid(
@@ -321,11 +370,26 @@ impl BatchSpec {
                 ),
             });
         }
+        if let Some(video) = &self.video {
+            video.check(usize::try_from(n).unwrap_or(usize::MAX), limits)?;
+        }
+        // Every run is checked before anything is copied, limits first: they count long
+        // lists in their text, before validation parses them. A run's checks do not depend
+        // on its seed, so a grid's task × override pair is checked once, as its first seed.
+        let check = |i: usize, run: &TaskSpec| {
+            limits.check_task(&origin(self, i), run)?;
+            run.validate()
+                .map_err(|e| ServerError::invalid(origin(self, i), e.to_string()))
+        };
+        for (i, run) in self.runs.iter().enumerate() {
+            check(i, run)?;
+        }
         let mut out = self.runs.clone();
         if let Some(grid) = &self.grid {
             let sets = grid.override_sets();
             for task in &grid.tasks {
                 for set in sets.iter() {
+                    let first = out.len();
                     for seed in grid.seeds.iter() {
                         out.push(TaskSpec {
                             task: *task,
@@ -333,16 +397,11 @@ impl BatchSpec {
                             overrides: set.clone(),
                         });
                     }
+                    if let Some(run) = out.get(first) {
+                        check(first, run)?;
+                    }
                 }
             }
-        }
-        if let Some(video) = &self.video {
-            video.check(out.len(), limits)?;
-        }
-        for (i, run) in out.iter().enumerate() {
-            run.validate()
-                .map_err(|e| ServerError::invalid(origin(self, i), e.to_string()))?;
-            limits.check_task(&origin(self, i), run)?;
         }
         Ok(out)
     }
@@ -352,6 +411,21 @@ impl BatchSpec {
 mod tests {
     use super::*;
     use crate::batches::run_of_spec;
+
+    #[test]
+    fn explicit_runs_are_counted_in_the_text() {
+        let run = r#"{"task": "free_space", "seed": 0}"#;
+        let json = format!(r#"{{"name": "n", "runs": [{run}, {run}, {run}]}}"#);
+        assert!(BatchSpec::check_explicit_runs(&json, 3).is_ok());
+        match BatchSpec::check_explicit_runs(&json, 2) {
+            Err(ServerError::LimitExceeded { message }) => {
+                assert!(message.contains("expands to 3 runs"), "{message}");
+            }
+            other => panic!("expected LimitExceeded, got {other:?}"),
+        }
+        // Left to `parse`, which names what is wrong.
+        assert!(BatchSpec::check_explicit_runs("{\"runs\": 3", 2).is_ok());
+    }
 
     #[test]
     fn grid_expands_in_order_with_limits() {

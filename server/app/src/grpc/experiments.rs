@@ -83,12 +83,18 @@ fn counts(c: &RunCounts) -> pb::RunCounts {
     }
 }
 
-/// The overrides of a stored run spec (`{}` when it has none or does not parse).
+/// The overrides of a stored run spec (`{}` when it has none or does not parse), read as
+/// text rather than as a `Value` tree.
 fn overrides_json(spec_json: &str) -> String {
-    serde_json::from_str::<serde_json::Value>(spec_json)
+    #[derive(serde::Deserialize)]
+    struct Stored<'a> {
+        #[serde(borrow)]
+        overrides: Option<&'a serde_json::value::RawValue>,
+    }
+    serde_json::from_str::<Stored<'_>>(spec_json)
         .ok()
-        .and_then(|v| v.get("overrides").cloned())
-        .map_or_else(|| "{}".to_owned(), |o| o.to_string())
+        .and_then(|s| s.overrides)
+        .map_or_else(|| "{}".to_owned(), |o| o.get().to_owned())
 }
 
 fn run(r: &RunView) -> pb::BatchRun {
