@@ -108,6 +108,11 @@ fn ensure_single_threaded_matmuls() -> Result<(), String> {
 }
 
 fn main() -> ExitCode {
+    // mimalloc backs the heap with transparent huge pages, so RSS grows in 2 MiB steps and a
+    // request of a few kB can cost 2 MiB (python/bench/spec_memory_bench.py). Training was no
+    // slower without them (SESSION-24). A kernel without the flag keeps its huge pages.
+    #[cfg(target_os = "linux")]
+    let _ = rustix::thread::disable_transparent_huge_pages(true);
     let args = Args::parse();
     if let Err(e) = ensure_single_threaded_matmuls() {
         eprintln!("hrl-server: {e}");
