@@ -373,8 +373,8 @@ impl BatchSpec {
         if let Some(video) = &self.video {
             video.check(usize::try_from(n).unwrap_or(usize::MAX), limits)?;
         }
-        // Every run is checked before anything is copied, limits first: they count long
-        // lists in their text, before validation parses them. A run's checks do not depend
+        // Limits first: they count long lists in their text, before validation parses them.
+        // The explicit runs are checked before they are copied. A run's checks do not depend
         // on its seed, so a grid's task × override pair is checked once, as its first seed.
         let check = |i: usize, run: &TaskSpec| {
             limits.check_task(&origin(self, i), run)?;
