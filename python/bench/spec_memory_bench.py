@@ -57,7 +57,47 @@ def cases() -> list[tuple[str, str, str]]:
         ("batch: list of pairs, padded to 4 MiB", "batch",
          '{"runs":[' + run % pairs + "]" + " " * (3 * MIB) + "}"),
         ("library: behaviours, a list of zeros", "library", '{"behaviours":' + zeros + "}"),
+        # Not JSON, for comparison: the largest StepEnvironment the default limits accept.
+        ("step: 10,000 actions, last transition", "step", "last_only"),
+        ("step: 10,000 actions, every transition", "step", "all"),
     ]
+
+
+def warm_up(client: hrl.Client, method: str) -> str | None:
+    """One small request of the same kind; returns the environment made for "step"."""
+    try:
+        if method == "batch":
+            client.submit_batch(
+                '{"runs":[{"task":"waypoints","seed":0,"overrides":{"waypoints":[0]}}]}')
+        elif method == "library":
+            client.train_library('{"behaviours":[0]}')
+        else:
+            env_id = client.create_environment("free").id
+            client.step_environment(env_id, [[0.0] * 8] * 10)
+            return env_id
+    except hrl.HrlError:
+        pass
+    return None
+
+
+def send(client: hrl.Client, method: str, spec: str, env_id: str | None) -> tuple[int, str]:
+    """Sends the measured request; returns its size in bytes and what came back."""
+    if method == "step":
+        actions = [[0.1] * 8] * 10_000
+        request = hrl.v1.environment_pb2.StepEnvironmentRequest(
+            id=env_id, actions=[hrl.v1.environment_pb2.Action(values=a) for a in actions],
+            last_only=spec == "last_only")
+        answer = client.step_environment(env_id, actions, last_only=spec == "last_only")
+        return request.ByteSize(), f"accepted, answer {answer.ByteSize() / MIB:.2f} MiB"
+    try:
+        if method == "batch":
+            client.submit_batch(spec)
+        else:
+            client.train_library(spec)
+        outcome = "accepted"
+    except hrl.HrlError as e:
+        outcome = f"{e.code.name}: {str(e)[:60]}"
+    return len(spec.encode()), outcome
 
 
 def measure(server: str, name: str, method: str, spec: str) -> None:
@@ -82,14 +122,7 @@ def measure(server: str, name: str, method: str, spec: str) -> None:
                     time.sleep(0.1)
             # One small request of the same kind first, so that what any request costs once
             # (the first call's lazy set-up, its connection's buffers) is in the baseline.
-            warm_up = '{"runs":[{"task":"waypoints","seed":0,"overrides":{"waypoints":[0]}}]}'
-            try:
-                if method == "batch":
-                    client.submit_batch(warm_up)
-                else:
-                    client.train_library('{"behaviours":[0]}')
-            except hrl.HrlError:
-                pass
+            env_id = warm_up(client, method)
             # The start-up self check runs on after the first answer: wait for a steady RSS.
             base = status(proc.pid, "VmRSS")
             for _ in range(60):
@@ -100,16 +133,8 @@ def measure(server: str, name: str, method: str, spec: str) -> None:
                 base = now
             with open(f"/proc/{proc.pid}/clear_refs", "w") as f:
                 f.write("5")  # resets VmHWM to the current RSS
-            outcome = "accepted"
-            try:
-                if method == "batch":
-                    client.submit_batch(spec)
-                else:
-                    client.train_library(spec)
-            except hrl.HrlError as e:
-                outcome = f"{e.code.name}: {str(e)[:60]}"
+            size, outcome = send(client, method, spec, env_id)
             peak = status(proc.pid, "VmHWM")
-            size = len(spec.encode())
             rise = max(peak - base, 0)
             print(f"{name:40s} {size / MIB:6.2f} MiB  peak +{rise / MIB:7.1f} MiB  "
                   f"{rise / size:5.1f}x  ({outcome})", flush=True)
