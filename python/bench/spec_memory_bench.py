@@ -8,9 +8,8 @@ rise over the baseline against the request's size. Each case is near the default
 
 Usage: python python/bench/spec_memory_bench.py PATH/TO/hrl-server
 
-mimalloc backs the server's heap with transparent huge pages where the system allows them
-(madvise), so RSS then grows in 2 MiB steps; `MIMALLOC_ALLOW_THP=0 python ...` measures the
-bytes the request really touches.
+The server turns transparent huge pages off for itself (with them, RSS grew in 2 MiB steps),
+so the rise counts the pages the request touches.
 """
 import json
 import os
@@ -107,7 +106,7 @@ def measure(server: str, name: str, method: str, spec: str) -> None:
         # and the server imports no library (it runs where there is no assets/libraries), so
         # that memory freed before the baseline cannot hide what the request costs. Runs that
         # need a library stop at that check, after their specs were parsed, expanded and
-        # validated. MIMALLOC_ALLOW_THP=0 in the environment measures without huge pages.
+        # validated.
         env = dict(os.environ, MIMALLOC_PURGE_DELAY="0")
         proc = subprocess.Popen(
             [server, "--listen", f"127.0.0.1:{port}", "--data-dir", data],
