@@ -2,16 +2,15 @@
 
 For each case the bench starts a fresh hrl-server (the binary given), sends a small request of
 the same kind, takes its RSS once it is steady, sends one request, and reads the peak RSS
-(VmHWM) afterwards. It prints the peak's
-rise over the baseline against the request's size. Each case is near the default limits
-(limits.max_spec_bytes 1 MiB compact, four times that as sent, limits.max_batch_bytes 4 MiB).
+(VmHWM) afterwards. It prints the peak's rise over the baseline against the request's size.
+Each case is near the default limits (limits.max_spec_bytes 1 MiB compact, four times that as
+sent, limits.max_batch_bytes 4 MiB, limits.max_actions_per_step 10,000).
 
 Usage: python python/bench/spec_memory_bench.py PATH/TO/hrl-server
 
 The server turns transparent huge pages off for itself (with them, RSS grew in 2 MiB steps),
 so the rise counts the pages the request touches.
 """
-import json
 import os
 import re
 import socket
