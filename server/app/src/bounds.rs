@@ -582,18 +582,20 @@ impl Limits {
             serde_json::from_str::<Vec<IgnoredAny>>(value.get()).map_or(0, |items| items.len())
         };
         for (key, value) in spec.overrides.iter() {
-            if task_key(key) == Some(TaskKey::Goals) {
-                let n = len_u64(count(value));
-                if n > len_u64(self.max_goals) {
-                    let what = format!("`{key}` has");
-                    return Err(over(origin, &what, n, len_u64(self.max_goals), "max_goals"));
-                }
-            } else if key == "map" && count(value) > hrl_sim::MAX_MAZE_SIDE {
+            let goals = task_key(key) == Some(TaskKey::Goals);
+            if !goals && key != "map" {
+                continue;
+            }
+            let n = count(value);
+            if goals && n > self.max_goals {
+                let (n, max) = (len_u64(n), len_u64(self.max_goals));
+                return Err(over(origin, &format!("`{key}` has"), n, max, "max_goals"));
+            }
+            if !goals && n > hrl_sim::MAX_MAZE_SIDE {
                 return Err(ServerError::invalid(
                     origin,
                     format!(
-                        "`map` has {} rows; a maze map has at most {}",
-                        count(value),
+                        "`map` has {n} rows; a maze map has at most {}",
                         hrl_sim::MAX_MAZE_SIDE
                     ),
                 ));

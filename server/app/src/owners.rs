@@ -6,8 +6,8 @@
 //! Libraries imported at start-up, and resources made before owners existed, have no owner:
 //! they are everybody's, which is how the pretrained libraries are shared. A library trained
 //! through the API belongs to the owner of the operation that trained it, and the environment
-//! the server makes for a resumed agent to the agent's owner. Without auth every call is the one anonymous admin, and
-//! nothing is recorded.
+//! the server makes for a resumed agent to the agent's owner. Without auth every call is the
+//! one anonymous admin, and nothing is recorded.
 
 use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
@@ -113,9 +113,7 @@ impl Owners {
     /// PERMISSION_DENIED unless `caller` may use `kind` `id` (a shared library: everybody
     /// may).
     pub fn check(&self, caller: &Caller, kind: Resource, id: &str) -> Result<(), ServerError> {
-        if caller.admin
-            || (kind == Resource::Library && self.store.shared_libraries()?.contains(id))
-        {
+        if caller.admin || (kind == Resource::Library && self.store.is_library_shared(id)?) {
             return Ok(());
         }
         let owner = self.owner(kind, id)?;
@@ -165,6 +163,11 @@ impl Owners {
     /// The libraries their owners shared.
     pub fn shared_libraries(&self) -> Result<HashSet<String>, ServerError> {
         self.store.shared_libraries()
+    }
+
+    /// Whether library `id`'s owner shared it.
+    pub fn is_library_shared(&self, id: &str) -> Result<bool, ServerError> {
+        self.store.is_library_shared(id)
     }
 
     /// Every recorded owner of `kind` resources, by id, for listings (libraries: also through

@@ -22,7 +22,7 @@ pub const MAX_PAGE_BYTES: usize = 512 * 1024;
 /// and the token of the next page (empty on the last one). A page holds at most `page_size`
 /// records and [`MAX_PAGE_BYTES`] of them, and at least one.
 pub fn page<T, P: prost::Message>(
-    items: Vec<T>,
+    items: &[T],
     key: impl Fn(&T) -> (i64, &str),
     page_size: i32,
     page_token: &str,
@@ -97,19 +97,19 @@ mod tests {
     fn a_page_ends_before_it_outgrows_its_bytes() {
         let third = |_: &(i64, String)| "x".repeat(MAX_PAGE_BYTES / 3);
         let all = items(5);
-        let (p, next) = page(all.clone(), key, 0, "", third).unwrap_or_else(|e| panic!("{e}"));
+        let (p, next) = page(&all, key, 0, "", third).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(
             p.len(),
             2,
             "three thirds and their prefixes are over the budget"
         );
-        let (p, next) = page(all.clone(), key, 0, &next, third).unwrap_or_else(|e| panic!("{e}"));
+        let (p, next) = page(&all, key, 0, &next, third).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(p.len(), 2);
-        let (p, next) = page(all.clone(), key, 0, &next, third).unwrap_or_else(|e| panic!("{e}"));
+        let (p, next) = page(&all, key, 0, &next, third).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!((p.len(), next.as_str()), (1, ""));
         // A record over the budget on its own still makes a page.
         let huge = |_: &(i64, String)| "y".repeat(MAX_PAGE_BYTES + 1);
-        let (p, next) = page(all.clone(), key, 0, "", huge).unwrap_or_else(|e| panic!("{e}"));
+        let (p, next) = page(&all, key, 0, "", huge).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(p.len(), 1);
         assert!(!next.is_empty());
     }
@@ -120,8 +120,7 @@ mod tests {
         let mut seen = Vec::new();
         let mut token = String::new();
         loop {
-            let (p, next) =
-                page(all.clone(), key, 10, &token, name).unwrap_or_else(|e| panic!("{e}"));
+            let (p, next) = page(&all, key, 10, &token, name).unwrap_or_else(|e| panic!("{e}"));
             assert!(p.len() <= 10);
             seen.extend(p);
             if next.is_empty() {
@@ -130,13 +129,13 @@ mod tests {
             token = next;
         }
         assert_eq!(seen, all.iter().map(name).collect::<Vec<_>>());
-        let (p, next) = page(all.clone(), key, 0, "", name).unwrap_or_else(|e| panic!("{e}"));
+        let (p, next) = page(&all, key, 0, "", name).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(
             (p.len(), next.as_str()),
             (25, ""),
             "default page size fits all"
         );
-        let (p, next) = page(all.clone(), key, 25, "", name).unwrap_or_else(|e| panic!("{e}"));
+        let (p, next) = page(&all, key, 25, "", name).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(
             (p.len(), next.as_str()),
             (25, ""),
@@ -147,10 +146,10 @@ mod tests {
     #[test]
     fn a_deleted_last_item_neither_repeats_nor_skips() {
         let all = items(6);
-        let (p, token) = page(all.clone(), key, 3, "", name).unwrap_or_else(|e| panic!("{e}"));
+        let (p, token) = page(&all, key, 3, "", name).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(p.len(), 3);
         let after_delete: Vec<_> = all.iter().filter(|t| t.1 != "x-02").cloned().collect();
-        let (p, next) = page(after_delete, key, 3, &token, name).unwrap_or_else(|e| panic!("{e}"));
+        let (p, next) = page(&after_delete, key, 3, &token, name).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(p, all[3..].iter().map(name).collect::<Vec<_>>());
         assert!(next.is_empty());
     }
@@ -158,7 +157,7 @@ mod tests {
     #[test]
     fn bad_sizes_and_tokens_name_the_field() {
         for (size, token, field) in [(-1, "", "page_size"), (1, "nonsense", "page_token")] {
-            let r = page(items(3), key, size, token, name);
+            let r = page(&items(3), key, size, token, name);
             assert!(
                 matches!(&r, Err(ServerError::InvalidArgument { field: f, .. }) if f == field),
                 "{r:?}"

@@ -353,7 +353,7 @@ impl AgentService for AgentsService {
             .filter(|v| owners::may_use(&caller, owned.get(&v.record.id).map(String::as_str)))
             .collect();
         let (agents, next_page_token) = paging::page(
-            views,
+            &views,
             |v| (v.record.created_ms, v.record.id.as_str()),
             req.page_size,
             &req.page_token,
@@ -522,7 +522,7 @@ impl AgentService for AgentsService {
             .filter(|v| self.check_video(&caller, v).is_ok())
             .collect();
         let (videos, next_page_token) = paging::page(
-            list,
+            &list,
             |v| (v.record.created_ms, v.record.id.as_str()),
             req.page_size,
             &req.page_token,

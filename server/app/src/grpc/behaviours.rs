@@ -56,7 +56,7 @@ impl Behaviours {
         let (record, manifest) = self.libraries.get(id, include_curves)?;
         self.check(caller, id)?;
         let owner = self.owners.owner(Resource::Library, id)?;
-        let shared = owner.is_none() || self.owners.shared_libraries()?.contains(id);
+        let shared = owner.is_none() || self.owners.is_library_shared(id)?;
         Ok(pb::Library {
             owner: owner.unwrap_or_default(),
             shared,
@@ -115,7 +115,7 @@ impl BehaviourService for Behaviours {
             })
             .collect();
         let (libraries, next_page_token) = paging::page(
-            records,
+            &records,
             |r| (r.created_ms, r.id.as_str()),
             req.page_size,
             &req.page_token,

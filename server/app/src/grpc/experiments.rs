@@ -270,7 +270,7 @@ impl ExperimentService for Experiments {
             .filter(|v| owners::may_use(&caller, owned.get(&v.record.id).map(String::as_str)))
             .collect();
         let (batches, next_page_token) = paging::page(
-            views,
+            &views,
             |v| (v.record.created_ms, v.record.id.as_str()),
             req.page_size,
             &req.page_token,

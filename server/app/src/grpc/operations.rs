@@ -105,7 +105,7 @@ impl OperationService for Operations {
             .collect();
         // Without their specs: a page stays small however large each spec is.
         let (operations, next_page_token) = paging::page(
-            records,
+            &records,
             |r| (r.created_ms, r.id.as_str()),
             req.page_size,
             &req.page_token,

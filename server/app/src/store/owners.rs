@@ -56,6 +56,17 @@ impl Store {
         Ok(())
     }
 
+    /// Whether library `id`'s owner shared it.
+    pub fn is_library_shared(&self, id: &str) -> Result<bool, ServerError> {
+        self.conn()
+            .query_row("SELECT 1 FROM shared_libraries WHERE id = ?1", [id], |_| {
+                Ok(())
+            })
+            .optional()
+            .map(|row| row.is_some())
+            .map_err(|e| ServerError::db(format!("reading whether library {id} is shared"), e))
+    }
+
     /// The ids of the libraries their owners shared.
     pub fn shared_libraries(&self) -> Result<HashSet<String>, ServerError> {
         let conn = self.conn();
